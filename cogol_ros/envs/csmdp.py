@@ -232,7 +232,7 @@ class BatchedCSMDP(VectorEnv, ABC):
                 idx = np.flatnonzero(done)
                 self._start(idx)
                 obs = self._obs()
-                info["z"] = self.z.copy()
+                info["z"], info["t"] = self.z.copy(), self.t.copy()
             else:
                 self._needs_reset = True
         return obs, reward.astype(np.float64), terminated, truncated, info

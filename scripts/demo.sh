@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Set up (or reuse) .venv and run the main job: the demo of the node stack on the embedded default.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+bash "$root/scripts/venv.sh"
+cd "$root"
+export ROS_LOG_DIR="${ROS_LOG_DIR:-$root/out/ros_log}"
+exec "$root/.venv/bin/cogol" demo "$@"
