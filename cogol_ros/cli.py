@@ -1,0 +1,144 @@
+"""`cogol`: the one command-line entry point (train, eval, situations, demo)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _parse_kv(items: list[str] | None) -> dict:
+    """`--env-arg num_skus=3` -> {"num_skus": 3} (values parsed as JSON where possible)."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise SystemExit(f"--env-arg {item!r}: expected NAME=VALUE")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def cmd_train(a: argparse.Namespace) -> int:
+    from cogol_ros.sac import SACConfig
+    from cogol_ros.trainer import TrainConfig, train
+
+    cfg = TrainConfig(env=a.env, algo=a.algo, total_steps=a.steps, seed=a.seed, num_envs=a.num_envs,
+                      offline_situations=a.offline_situations, env_kwargs=_parse_kv(a.env_arg),
+                      learning_starts=min(a.learning_starts, a.steps), sac=SACConfig())
+    path = train(cfg, a.out, resume=a.resume, progress=not a.quiet, tensorboard=not a.no_tensorboard)
+    print(f"policy checkpoint: {path}")
+    return 0
+
+
+def cmd_eval(a: argparse.Namespace) -> int:
+    from cogol_ros.evaluate import evaluate_policy, format_table, z_rows_for
+    from cogol_ros.policy import Policy
+
+    policy = Policy.load(a.checkpoint)
+    env = a.env or policy.meta["env"]
+    env_kwargs = policy.meta.get("env_kwargs", {}) if env == policy.meta["env"] else {}
+    result = evaluate_policy(policy, env, z_rows_for(env, a.z, env_kwargs), episodes=a.episodes, seed=a.seed,
+                             env_kwargs=env_kwargs)
+    print(format_table(result))
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(result, indent=1))
+        print(f"wrote {a.json}")
+    return 0
+
+
+def cmd_situations_generate(a: argparse.Namespace) -> int:
+    from cogol_ros import data
+    from cogol_ros.envs import get_spec
+    from cogol_ros.evaluate import z_rows_for
+
+    env_kwargs = _parse_kv(a.env_arg)
+    z = z_rows_for(a.env, a.z, env_kwargs)
+    length = a.length or get_spec(a.env, **env_kwargs).episode_length
+    d = data.generate(a.env, z, a.num_per_z, length, seed=a.seed, **env_kwargs)
+    data.save(d, a.out)
+    print(f"wrote {d.sequences.shape[0]} sequences x {d.sequences.shape[1]} steps to {a.out}")
+    return 0
+
+
+def cmd_demo(a: argparse.Namespace) -> int:
+    """Short train-and-evaluate on tracking: unseen test z, COGOL against Situational RL."""
+    from cogol_ros.evaluate import evaluate_policy, format_table
+    from cogol_ros.policy import Policy
+    from cogol_ros.trainer import TrainConfig, train
+
+    out = Path(a.out)
+    for algo in ("cogol", "situational"):
+        cfg = TrainConfig(env="tracking", algo=algo, total_steps=a.steps, seed=a.seed,
+                          learning_starts=min(2000, a.steps))
+        path = train(cfg, out / algo, resume=True, progress=not a.quiet, tensorboard=False)
+        res = evaluate_policy(Policy.load(path), "tracking", np.asarray([[1.5], [3.0], [3.5]]), episodes=5, seed=123)
+        print(f"\n{algo} on the test z (never seen in training):\n{format_table(res)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cogol", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train COGOL or a baseline, writing a self-describing checkpoint")
+    t.add_argument("--env", default="tracking")
+    t.add_argument("--algo", default="cogol", choices=["cogol", "cogol-no-offdyn", "situational", "oracle"])
+    t.add_argument("--offline-situations", default=None, help=".npz or .csv of test-environment situation sequences")
+    t.add_argument("--steps", type=int, default=40_000)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--num-envs", type=int, default=8)
+    t.add_argument("--learning-starts", type=int, default=2_000)
+    t.add_argument("--env-arg", action="append", metavar="NAME=VALUE", help="environment keyword argument")
+    t.add_argument("--out", required=True)
+    t.add_argument("--resume", action="store_true", help="continue from OUT/resume.safetensors if present")
+    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--no-tensorboard", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", help="per-z returns of a checkpoint (table and JSON)")
+    e.add_argument("checkpoint")
+    e.add_argument("--env", default=None, help="default: the checkpoint's env")
+    e.add_argument("--z", default=None, help="z-set name (test, train, ...) or rows '1.5;3.0'")
+    e.add_argument("--episodes", type=int, default=10)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--json", default=None, help="write the results here")
+    e.set_defaults(func=cmd_eval)
+
+    s = sub.add_parser("situations", help="offline situation data")
+    ssub = s.add_subparsers(dest="situations_command", required=True)
+    g = ssub.add_parser("generate", help="sample situation sequences of an env for given z (no agent)")
+    g.add_argument("--env", default="tracking")
+    g.add_argument("--z", default="test")
+    g.add_argument("--num-per-z", type=int, default=16)
+    g.add_argument("--length", type=int, default=None)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--env-arg", action="append", metavar="NAME=VALUE")
+    g.add_argument("--out", required=True, help=".npz or .csv")
+    g.set_defaults(func=cmd_situations_generate)
+
+    d = sub.add_parser("demo", help="the main job: a short demonstration")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("--steps", type=int, default=20_000)
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--quiet", action="store_true")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"cogol: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
