@@ -1,0 +1,12 @@
+"""Offline situation data: sequences c_1:T generated from an env's situation process or read from logs.
+
+`generate` samples the situation process of an environment without any agent; `load`/`save` read and
+write .npz (exact, with channel names, env, z and a format version) and CSV (episode, step, one column
+per channel: the form a demand history or a sensor log arrives in). Bad files raise
+`SituationDataError` naming the file and the line.
+"""
+from cogol_ros.data.files import FORMAT_VERSION, load, load_csv, load_npz, save, save_csv, save_npz
+from cogol_ros.data.situations import SituationData, SituationDataError, concat, generate
+
+__all__ = ["FORMAT_VERSION", "SituationData", "SituationDataError", "concat", "generate",
+           "load", "load_csv", "load_npz", "save", "save_csv", "save_npz"]
