@@ -175,7 +175,7 @@ def test_csv_without_expected_channels_takes_the_file_order(tmp_path):
 def test_expected_channels_from_the_env_spec(tmp_path, data):
     path = tmp_path / "d.csv"
     save_csv(data, path)
-    assert load_csv(path, channels=CHANNELS) == SituationData(data.sequences, CHANNELS, data.z)
+    assert load_csv(path, expected_channels=CHANNELS) == SituationData(data.sequences, CHANNELS, data.z)
     wrong = write(tmp_path, "episode,step,target_x,target_sin\n0,0,1,0\n")
     with pytest.raises(SituationDataError, match=r"missing \[target_cos\], unknown \[target_x\]") as e:
         load_csv(wrong, env="tracking")
@@ -223,7 +223,7 @@ def test_csv_rejections_name_the_file_and_the_line(tmp_path, case):
     text, row, match = BAD_CSV[case]
     path = write(tmp_path, text)
     with pytest.raises(SituationDataError, match=match) as e:
-        load(path, channels=CHANNELS)
+        load(path, expected_channels=CHANNELS)
     assert isinstance(e.value, ValueError)
     assert e.value.path == str(path) and e.value.row == row
     assert str(e.value).startswith(f"{path}: line {row}: ")
@@ -286,6 +286,6 @@ def test_npz_expected_channels_and_env(tmp_path, data):
     assert got == data
     save_npz(data, path)
     with pytest.raises(SituationDataError, match="env 'tracking', expected 'inventory'"):
-        load_npz(path, channels=CHANNELS, env="inventory")
+        load_npz(path, expected_channels=CHANNELS, env="inventory")
     with pytest.raises(SituationDataError, match=r"missing \[demand\], unknown \[target_cos, target_sin\]"):
-        load_npz(path, channels=("demand",))
+        load_npz(path, expected_channels=("demand",))

@@ -78,10 +78,10 @@ def _npz_array(npz, key: str, kinds: str, ndim: int, path: PathLike) -> np.ndarr
     return a
 
 
-def load_npz(path: PathLike, channels: Sequence[str] | None = None, env: str | None = None) -> SituationData:
-    """Read an .npz written by `save_npz` (never unpickles). `channels` (or the spec of `env`) must be the
+def load_npz(path: PathLike, expected_channels: Sequence[str] | None = None, env: str | None = None) -> SituationData:
+    """Read an .npz written by `save_npz` (never unpickles). `expected_channels` (or the spec of `env`) must be the
     stored channel set and gives their order; `env` must match the stored env or fills it in when absent."""
-    expected = _expected_channels(channels, env)
+    expected = _expected_channels(expected_channels, env)
     with open(path, "rb") as f:
         magic = f.read(4)
     if not magic:
@@ -208,14 +208,14 @@ def _parse_header(header: list[str], expected: tuple[str, ...] | None, path: Pat
             tuple(cols[j] for j in channel_cols), cols)
 
 
-def load_csv(path: PathLike, channels: Sequence[str] | None = None, env: str | None = None) -> SituationData:
+def load_csv(path: PathLike, expected_channels: Sequence[str] | None = None, env: str | None = None) -> SituationData:
     """Read situation sequences from a CSV in this module's layout.
 
-    `channels` (or, when None, the spec of `env`) is the exact set of channel columns the file must have
+    `expected_channels` (or, when None, the spec of `env`) is the exact set of channel columns the file must have
     and the order of the result; without either the file's channel columns are taken in file order.
     `env` is recorded in the result. z comes from z_* columns, else it is None.
     """
-    expected = _expected_channels(channels, env)
+    expected = _expected_channels(expected_channels, env)
     header, rows = _csv_rows(path)
     ep_j, step_j, ch_js, z_js, names, cols = _parse_header(header, expected, path)
     if not rows:
@@ -274,6 +274,6 @@ def save(data: SituationData, path: PathLike) -> None:
     (save_npz if _format(path) == ".npz" else save_csv)(data, path)
 
 
-def load(path: PathLike, channels: Sequence[str] | None = None, env: str | None = None) -> SituationData:
-    """`load_npz` or `load_csv` by the suffix of `path`; `channels` and `env` as there."""
-    return (load_npz if _format(path) == ".npz" else load_csv)(path, channels, env)
+def load(path: PathLike, expected_channels: Sequence[str] | None = None, env: str | None = None) -> SituationData:
+    """`load_npz` or `load_csv` by the suffix of `path`; `expected_channels` and `env` as there."""
+    return (load_npz if _format(path) == ".npz" else load_csv)(path, expected_channels, env)
