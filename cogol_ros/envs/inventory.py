@@ -1,0 +1,284 @@
+"""Inventory: one warehouse orders k SKUs with lead time L against seasonal, autocorrelated demand.
+
+Pure numpy plant (no MuJoCo), batched over N warehouses. Each day t the warehouse sees its stock,
+the orders in transit and today's demand with the calendar, orders up to `max_order` units per SKU,
+and sells what it can; unmet demand is lost (no backorders). The demand pattern z is shared by all
+SKUs (one product category: "ice cream" is strongly seasonal and noisy, "daily necessities" flat and
+steady); each SKU draws its own noise.
+
+| space       | channels                                              | notes                                    |
+|-------------|-------------------------------------------------------|------------------------------------------|
+| state s     | onhand_i (i < k), pipeline_i_j (i < k, j < L)         | units; pipeline_i_j arrives in j days    |
+| situation c | demand_i (i < k), calendar_cos, calendar_sin          | units/day; day of a 364-day year on S^1  |
+| action a    | order_i in [0, max_order]                             | units ordered today, arrive in L days    |
+| z           | level, amplitude, period, autocorrelation, noise      | sets below (train has a gap)             |
+
+Timing of day t: the shipment due today (pipeline_i_0) arrives, available = onhand + pipeline_i_0,
+sales = min(available, demand), lost = demand - sales, onhand' = available - sales; the order a_t
+enters the pipeline at j = L - 1 and is on the shelf for the sales of day t + L. So the inventory
+position onhand + sum_j pipeline_i_j plus the order covers the demand of days t .. t + L.
+
+Reward r(s, a, c) = sum over SKUs of price * sales - unit_cost * order - holding_cost * onhand'
+- lost_sales_cost * lost (revenue, ordering, holding, goodwill); all terms are in `info`.
+
+Demand process (Markov in c given z): the calendar day D_t in {0..363} is c's angle 2 pi D_t / 364
+and advances by one each step, so any period dividing 364 (7, 28, 91, 364, ...) makes the seasonal mean
+m_t = level * (1 + amplitude * sin(2 pi D_t / period)) a function of c. The log deviation is AR(1),
+x_{t+1} = rho x_t + noise eps, started stationary (variance v = noise^2 / (1 - rho^2)), and
+d_t = m_t exp(x_t - v / 2), so E[d_t] = m_t and x_t = log(d_t / m_t) + v / 2 is recovered from c and z.
+Episodes are 100 days from a uniformly random calendar day; dt = 1 day.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, SituationProcess
+
+DAYS_PER_YEAR = 364
+EPISODE_LENGTH = 100
+MAX_ORDER = 100.0
+MIN_DEMAND_RATIO = 1e-6
+"""Demand below this fraction of the seasonal mean (only from an external feed: the process itself
+never makes it) is read as this fraction, so log(d / m) stays finite."""
+
+Z_NAMES = ("level", "amplitude", "period", "autocorrelation", "noise")
+
+# (level units/day, seasonal amplitude, period days, AR(1) rho, log-noise std)
+Z_TRAIN = (
+    (10.0, 0.0, 7.0, 0.2, 0.05),    # daily necessities: flat, steady
+    (20.0, 0.1, 7.0, 0.3, 0.10),    # weekly staple
+    (10.0, 0.4, 91.0, 0.6, 0.25),   # quarterly seasonal snack
+    (20.0, 0.5, 364.0, 0.7, 0.30),  # ice cream, mild
+)
+Z_TEST_INTERP = (                   # in the gap: level, amplitude, rho and noise between the train ones
+    (15.0, 0.25, 91.0, 0.5, 0.15),
+    (15.0, 0.25, 7.0, 0.4, 0.20),
+)
+Z_TEST_EXTRAP = (                   # outside: stronger season and noise, a period not trained, lower level
+    (30.0, 0.8, 364.0, 0.8, 0.40),  # ice cream, strong
+    (10.0, 0.6, 28.0, 0.6, 0.30),   # monthly promotion cycle
+    (5.0, 0.0, 7.0, 0.1, 0.05),     # slow, steady
+)
+
+
+@dataclass(frozen=True)
+class InventoryConfig:
+    """Economics and initial stock (per unit, per SKU); the spec-shaping sizes are constructor kwargs."""
+
+    price: float = 1.0
+    """Revenue per unit sold."""
+    unit_cost: float = 0.6
+    """Cost per unit ordered, paid when the order is placed."""
+    holding_cost: float = 0.05
+    """Cost per unit left on hand at the end of a day."""
+    lost_sales_cost: float = 0.2
+    """Goodwill penalty per unit of demand not met (on top of the margin lost)."""
+    initial_onhand_max: float = 40.0
+    """On-hand stock at reset is uniform in [0, this], independent of z (s_1 reveals nothing of z)."""
+    initial_pipeline_max: float = 20.0
+    """Each pipeline slot at reset is uniform in [0, this]."""
+
+    def __post_init__(self):
+        for name in ("price", "unit_cost", "holding_cost", "lost_sales_cost",
+                     "initial_onhand_max", "initial_pipeline_max"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"InventoryConfig.{name} must be finite and >= 0, got {value}")
+
+
+def _check_sizes(num_skus: int, lead_time: int, max_order: float) -> None:
+    if int(num_skus) != num_skus or num_skus < 1:
+        raise ValueError(f"inventory: num_skus must be an integer >= 1, got {num_skus}")
+    if int(lead_time) != lead_time or lead_time < 1:
+        raise ValueError(f"inventory: lead_time must be an integer >= 1 (days), got {lead_time}")
+    if not (np.isfinite(max_order) and max_order > 0):
+        raise ValueError(f"inventory: max_order must be finite and > 0, got {max_order}")
+
+
+def state_names(num_skus: int, lead_time: int) -> tuple[str, ...]:
+    """onhand_i, then pipeline_i_j SKU-major (the layout of `split_state`)."""
+    return (tuple(f"onhand_{i}" for i in range(num_skus))
+            + tuple(f"pipeline_{i}_{j}" for i in range(num_skus) for j in range(lead_time)))
+
+
+def situation_names(num_skus: int) -> tuple[str, ...]:
+    return tuple(f"demand_{i}" for i in range(num_skus)) + ("calendar_cos", "calendar_sin")
+
+
+def make_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_ORDER) -> CSMDPSpec:
+    """The spec of an inventory with `num_skus` SKUs and `lead_time` days (its names depend on both)."""
+    _check_sizes(num_skus, lead_time, max_order)
+    return CSMDPSpec(
+        name="inventory",
+        state_names=state_names(num_skus, lead_time),
+        situation_names=situation_names(num_skus),
+        action_names=tuple(f"order_{i}" for i in range(num_skus)),
+        z_names=Z_NAMES,
+        action_low=(0.0,) * num_skus,
+        action_high=(float(max_order),) * num_skus,
+        episode_length=EPISODE_LENGTH,
+        z_sets={
+            "train": Z_TRAIN,
+            "test": Z_TEST_INTERP + Z_TEST_EXTRAP,
+            "test_interp": Z_TEST_INTERP,
+            "test_extrap": Z_TEST_EXTRAP,
+        },
+        dt=1.0,
+    )
+
+
+SPEC = make_spec()
+
+
+def split_state(state: np.ndarray, num_skus: int, lead_time: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, k (1 + L)) state -> on-hand (N, k) and pipeline (N, k, L), pipeline[..., j] due in j days."""
+    state = np.atleast_2d(np.asarray(state, dtype=np.float64))
+    if state.shape[1] != num_skus * (1 + lead_time):
+        raise ValueError(f"inventory: state must have {num_skus * (1 + lead_time)} channels for "
+                         f"{num_skus} SKUs and lead time {lead_time}, got shape {state.shape}")
+    return state[:, :num_skus], state[:, num_skus:].reshape(-1, num_skus, lead_time)
+
+
+def check_z(z: np.ndarray) -> np.ndarray:
+    """Validate demand patterns (N, 5): the process is only Markov in c for periods dividing 364."""
+    z = np.atleast_2d(np.asarray(z, dtype=np.float64))
+    if z.ndim != 2 or z.shape[1] != len(Z_NAMES) or not np.all(np.isfinite(z)):
+        raise ValueError(f"inventory: z must be finite (N, {len(Z_NAMES)}) ({', '.join(Z_NAMES)}), "
+                         f"got shape {z.shape}")
+    level, amplitude, period, rho, noise = z.T
+    cycles = DAYS_PER_YEAR / np.where(period > 0, period, np.nan)
+    problems = [
+        (level <= 0, "level must be > 0"),
+        ((amplitude < 0) | (amplitude >= 1), "amplitude must be in [0, 1) so the seasonal mean stays > 0"),
+        (~(np.abs(cycles - np.rint(cycles)) < 1e-9), f"period must divide {DAYS_PER_YEAR} days "
+                                                      "(1, 2, 4, 7, 13, 14, 26, 28, 52, 91, 182, 364)"),
+        ((rho <= -1) | (rho >= 1), "autocorrelation must be in (-1, 1)"),
+        (noise < 0, "noise must be >= 0"),
+    ]
+    for bad, message in problems:
+        if np.any(bad):
+            raise ValueError(f"inventory: {message}; bad z: {z[bad].tolist()}")
+    return z
+
+
+def seasonal_mean(z: np.ndarray, day: np.ndarray) -> np.ndarray:
+    """m = level (1 + amplitude sin(2 pi day / period)): (N, 5), (N,) -> (N,)."""
+    return z[:, 0] * (1.0 + z[:, 1] * np.sin(2 * np.pi * day / z[:, 2]))
+
+
+def stationary_variance(z: np.ndarray) -> np.ndarray:
+    """Variance of the stationary log-AR(1) deviation, noise^2 / (1 - rho^2): (N, 5) -> (N,)."""
+    return z[:, 4] ** 2 / (1.0 - z[:, 3] ** 2)
+
+
+def calendar_day(c: np.ndarray) -> np.ndarray:
+    """The integer day {0..363} encoded by the calendar channels (the last two) of c: (N, dc) -> (N,)."""
+    angle = np.arctan2(c[:, -1], c[:, -2])
+    return np.rint(angle * DAYS_PER_YEAR / (2 * np.pi)).astype(np.int64) % DAYS_PER_YEAR
+
+
+def calendar_channels(day: np.ndarray) -> np.ndarray:
+    """(N,) day -> (N, 2) (cos, sin) of 2 pi day / 364."""
+    angle = 2 * np.pi * np.asarray(day) / DAYS_PER_YEAR
+    return np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+
+
+class DemandProcess(SituationProcess):
+    """Seasonal log-AR(1) demand per SKU plus the calendar; see the module docstring for p_z(c'|c)."""
+
+    z_names = Z_NAMES
+
+    def __init__(self, num_skus: int = 1):
+        if int(num_skus) != num_skus or num_skus < 1:
+            raise ValueError(f"inventory: num_skus must be an integer >= 1, got {num_skus}")
+        self.num_skus = int(num_skus)
+        self.names = situation_names(self.num_skus)
+
+    def deviation(self, c: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """x_t = log(d_t / m_t) + v / 2 recovered from c and z: (N, dc), (N, 5) -> (N, k)."""
+        m = seasonal_mean(z, calendar_day(c))[:, None]
+        ratio = np.maximum(c[:, :self.num_skus] / m, MIN_DEMAND_RATIO)
+        return np.log(ratio) + 0.5 * stationary_variance(z)[:, None]
+
+    def _situation(self, x: np.ndarray, day: np.ndarray, z: np.ndarray) -> np.ndarray:
+        demand = seasonal_mean(z, day)[:, None] * np.exp(x - 0.5 * stationary_variance(z)[:, None])
+        return np.concatenate([demand, calendar_channels(day)], axis=-1)
+
+    def _check_c(self, c: np.ndarray, z: np.ndarray) -> np.ndarray:
+        c = np.asarray(c, dtype=np.float64)
+        if c.shape != (len(z), self.dim) or not np.all(np.isfinite(c)):
+            raise ValueError(f"inventory: situation must be finite ({len(z)}, {self.dim}) "
+                             f"({', '.join(self.names)}), got shape {c.shape}")
+        return c
+
+    def initial(self, z, rng):
+        z = check_z(z)
+        day = rng.integers(DAYS_PER_YEAR, size=len(z))
+        x = np.sqrt(stationary_variance(z))[:, None] * rng.standard_normal((len(z), self.num_skus))
+        return self._situation(x, day, z)
+
+    def step(self, c, z, rng):
+        z = check_z(z)
+        c = self._check_c(c, z)
+        x = z[:, 3:4] * self.deviation(c, z) + z[:, 4:5] * rng.standard_normal((len(z), self.num_skus))
+        return self._situation(x, (calendar_day(c) + 1) % DAYS_PER_YEAR, z)
+
+
+class InventoryVec(BatchedCSMDP):
+    """N warehouses with `num_skus` SKUs and `lead_time` days, stepped together (lost sales)."""
+
+    spec_ = SPEC
+
+    def __init__(self, num_envs: int = 1, z=None, z_set: str = "train", autoreset: bool = True,
+                 episode_length: int | None = None, num_skus: int = 1, lead_time: int = 2,
+                 max_order: float = MAX_ORDER, config: InventoryConfig | None = None):
+        self.spec_ = make_spec(num_skus, lead_time, max_order)
+        self.num_skus, self.lead_time, self.max_order = int(num_skus), int(lead_time), float(max_order)
+        self.config = config or InventoryConfig()
+        if not isinstance(self.config, InventoryConfig):
+            raise ValueError(f"inventory: config must be an InventoryConfig, got {type(self.config).__name__}")
+        self.process = DemandProcess(self.num_skus)
+        self._onhand = np.zeros((num_envs, self.num_skus))
+        self._pipeline = np.zeros((num_envs, self.num_skus, self.lead_time))
+        super().__init__(num_envs, z, z_set, autoreset, episode_length)
+
+    def _check_z(self, z):
+        return check_z(super()._check_z(z))
+
+    def _reset_plant(self, idx, rng):
+        cfg = self.config
+        self._onhand[idx] = rng.uniform(0.0, cfg.initial_onhand_max, size=(len(idx), self.num_skus))
+        self._pipeline[idx] = rng.uniform(0.0, cfg.initial_pipeline_max,
+                                          size=(len(idx), self.num_skus, self.lead_time))
+
+    def _plant_state(self):
+        return np.concatenate([self._onhand, self._pipeline.reshape(self.num_envs, -1)], axis=-1)
+
+    def _plant_step(self, action, situation):
+        cfg = self.config
+        demand = np.maximum(situation[:, :self.num_skus], 0.0)  # an external feed may send negatives
+        arrived = self._pipeline[:, :, 0].copy()
+        available = self._onhand + arrived
+        sales = np.minimum(available, demand)
+        lost = demand - sales
+        self._onhand = available - sales
+        self._pipeline = np.concatenate([self._pipeline[:, :, 1:], action[:, :, None]], axis=-1)
+        terms = {
+            "revenue": cfg.price * sales.sum(-1),
+            "ordering_cost": cfg.unit_cost * action.sum(-1),
+            "holding_cost": cfg.holding_cost * self._onhand.sum(-1),
+            "lost_sales_cost": cfg.lost_sales_cost * lost.sum(-1),
+            "sales": sales,
+            "demand": demand,
+            "lost_units": lost,
+            "arrived": arrived,
+            "ordered": action.copy(),
+        }
+        reward = terms["revenue"] - terms["ordering_cost"] - terms["holding_cost"] - terms["lost_sales_cost"]
+        return reward, np.zeros(self.num_envs, dtype=bool), terms
+
+
+class InventoryEnv(SingleCSMDPEnv):
+    batched_cls = InventoryVec

@@ -1,0 +1,288 @@
+"""Inventory CS-MDP: spaces, seeding, the demand process against its definition, accounting."""
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import cogol_ros.envs  # noqa: F401  (registers the gymnasium ids)
+from cogol_ros.envs import get_spec
+from cogol_ros.envs.inventory import (DAYS_PER_YEAR, SPEC, DemandProcess, InventoryConfig, InventoryEnv,
+                                      InventoryVec, calendar_channels, calendar_day, check_z, make_spec,
+                                      split_state)
+
+ICE_CREAM = np.array([20.0, 0.5, 28.0, 0.6, 0.3])
+
+
+def _rollout(env, seed, steps, action_seed=123):
+    """Observations, rewards and infos of `steps` random-action steps."""
+    rng = np.random.default_rng(action_seed)
+    obs, info = env.reset(seed=seed)
+    trace = [(obs, info)]
+    for _ in range(steps):
+        a = rng.uniform(0, 60, size=env.action_space.shape)
+        trace.append(env.step(a))
+    return trace
+
+
+def _same(a, b):
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return np.array_equal(a, b)
+
+
+def test_spaces_and_names_one_sku():
+    env = InventoryVec(num_envs=2)
+    assert env.spec_ == SPEC == make_spec()
+    assert SPEC.state_names == ("onhand_0", "pipeline_0_0", "pipeline_0_1")
+    assert SPEC.situation_names == ("demand_0", "calendar_cos", "calendar_sin")
+    assert SPEC.action_names == ("order_0",)
+    assert SPEC.z_names == ("level", "amplitude", "period", "autocorrelation", "noise")
+    assert SPEC.dt == 1.0 and SPEC.episode_length == 100
+    assert env.single_action_space.shape == (1,)
+    assert env.single_action_space.low[0] == 0.0 and env.single_action_space.high[0] == 100.0
+    obs, _ = env.reset(seed=0)
+    assert obs["state"].shape == (2, 3) and obs["situation"].shape == (2, 3)
+    assert env.observation_space.contains(obs)
+
+
+def test_spaces_and_names_ten_skus():
+    env = InventoryVec(num_envs=3, num_skus=10, lead_time=3, max_order=50.0)
+    spec = env.spec_
+    assert spec == get_spec("inventory", num_skus=10, lead_time=3, max_order=50.0)
+    assert spec.state_dim == 10 + 30 and spec.situation_dim == 12 and spec.action_dim == 10
+    assert spec.state_names[:2] == ("onhand_0", "onhand_1") and spec.state_names[-1] == "pipeline_9_2"
+    assert spec.state_names[10:13] == ("pipeline_0_0", "pipeline_0_1", "pipeline_0_2")
+    assert spec.situation_names[9:] == ("demand_9", "calendar_cos", "calendar_sin")
+    assert spec.action_high == (50.0,) * 10
+    obs, _ = env.reset(seed=0)
+    assert obs["state"].shape == (3, 40) and obs["situation"].shape == (3, 12)
+    obs, r, term, trunc, info = env.step(np.full((3, 10), 5.0))
+    assert r.shape == (3,) and info["sales"].shape == (3, 10) and info["revenue"].shape == (3,)
+    # The state layout names what split_state returns.
+    onhand, pipeline = split_state(obs["state"], 10, 3)
+    assert np.array_equal(pipeline[:, 4, 2], obs["state"][:, spec.state_names.index("pipeline_4_2")])
+    assert np.array_equal(onhand[:, 7], obs["state"][:, spec.state_names.index("onhand_7")])
+
+
+def test_same_seed_same_trajectory_batched_and_single():
+    a = _rollout(InventoryVec(num_envs=4, num_skus=2), seed=7, steps=30)
+    b = _rollout(InventoryVec(num_envs=4, num_skus=2), seed=7, steps=30)
+    c = _rollout(InventoryVec(num_envs=4, num_skus=2), seed=8, steps=30)
+    assert _same(a, b)
+    assert not np.array_equal(a[-1][0]["situation"], c[-1][0]["situation"])
+    s1 = _rollout(InventoryEnv(num_skus=2), seed=3, steps=30)
+    s2 = _rollout(InventoryEnv(num_skus=2), seed=3, steps=30)
+    assert _same(s1, s2)
+    # The single env is the batch of one: the same seed gives the same numbers.
+    v = _rollout(InventoryVec(num_envs=1, num_skus=2, autoreset=False), seed=3, steps=30)
+    assert np.array_equal(s1[-1][0]["state"], v[-1][0]["state"][0])
+    assert s1[-1][1] == v[-1][1][0]
+
+
+def test_z_in_info_never_in_obs():
+    env = InventoryVec(num_envs=64)
+    obs, info = env.reset(seed=0)
+    assert set(obs) == {"state", "situation"}
+    assert {tuple(z) for z in info["z"]} <= set(SPEC.z_sets["train"])
+    _, _, _, _, info = env.step(np.zeros((64, 1)))
+    assert info["z"].shape == (64, 5)
+    # The initial state is drawn independently of z: it reveals nothing about the pattern.
+    s_low, _ = InventoryVec(num_envs=8, z=SPEC.z_set("train")[0]).reset(seed=5)
+    s_high, _ = InventoryVec(num_envs=8, z=SPEC.z_set("test")[2]).reset(seed=5)
+    assert np.array_equal(s_low["state"], s_high["state"])
+    assert not np.array_equal(s_low["situation"], s_high["situation"])
+
+
+def test_calendar_encoding_round_trips_every_day():
+    days = np.arange(DAYS_PER_YEAR)
+    assert np.array_equal(calendar_day(calendar_channels(days)), days)
+
+
+def _log_ratio_and_deviation(seqs, z):
+    """log(d / m_t) and x_t = log(d / m_t) + v / 2 from the definition, for sequences (N, T, 3)."""
+    level, amp, period, rho, noise = z
+    day = np.rint(np.arctan2(seqs[..., 2], seqs[..., 1]) * DAYS_PER_YEAR / (2 * np.pi)) % DAYS_PER_YEAR
+    m = level * (1 + amp * np.sin(2 * np.pi * day / period))
+    v = noise ** 2 / (1 - rho ** 2)
+    log_ratio = np.log(seqs[..., 0] / m)
+    return day, log_ratio, log_ratio + v / 2
+
+
+@pytest.mark.parametrize("rho,noise", [(0.0, 0.3), (0.6, 0.3), (0.9, 0.1)])
+def test_demand_process_matches_its_definition(rho, noise):
+    z = np.array([20.0, 0.5, 28.0, rho, noise])
+    process = DemandProcess(num_skus=1)
+    seqs = process.sample(np.tile(z, (4000, 1)), 20, np.random.default_rng(0))
+    assert np.all(seqs[..., 0] > 0)
+    day, log_ratio, x = _log_ratio_and_deviation(seqs, z)
+    # The calendar advances one day per step.
+    assert np.array_equal((day[:, 1:] - day[:, :-1]) % DAYS_PER_YEAR, np.ones((4000, 19)))
+    # E[d_t] = m_t: the mean ratio d / m over many samples is 1.
+    ratio = np.exp(log_ratio)
+    se = ratio.std() / np.sqrt(ratio.size / (1 + 2 * rho / (1 - rho)))
+    assert abs(ratio.mean() - 1.0) < 4 * se
+    # x is a stationary AR(1) with coefficient rho and variance noise^2 / (1 - rho^2).
+    v = noise ** 2 / (1 - rho ** 2)
+    assert x.var() == pytest.approx(v, rel=0.05)
+    lag1 = np.mean(x[:, 1:] * x[:, :-1]) / np.mean(x ** 2)
+    assert lag1 == pytest.approx(rho, abs=0.03)
+    innovations = x[:, 1:] - rho * x[:, :-1]
+    assert innovations.std() == pytest.approx(noise, rel=0.03)
+
+
+def test_next_demand_is_computable_from_c_and_z():
+    """Markov in c given z: from c_t alone, log d' ~ N(log m' + rho x - v / 2, noise^2) per SKU."""
+    process = DemandProcess(num_skus=2)
+    z = np.tile(ICE_CREAM, (1, 1))
+    c = process.sample(z, 37, np.random.default_rng(1))[:, -1]  # some c_t reached by some history
+    level, amp, period, rho, noise = ICE_CREAM
+    v = noise ** 2 / (1 - rho ** 2)
+    day = calendar_day(c)[0]
+    m, m_next = (level * (1 + amp * np.sin(2 * np.pi * d / period)) for d in (day, day + 1))
+    x = np.log(c[0, :2] / m) + v / 2
+    expected_mean = np.log(m_next) + rho * x - v / 2
+    nxt = process.step(np.tile(c, (20000, 1)), np.tile(z, (20000, 1)), np.random.default_rng(2))
+    log_d = np.log(nxt[:, :2])
+    assert np.allclose(log_d.mean(0), expected_mean, atol=4 * noise / np.sqrt(20000))
+    assert np.allclose(log_d.std(0), noise, rtol=0.03)
+    assert np.array_equal(calendar_day(nxt), np.full(20000, (day + 1) % DAYS_PER_YEAR))
+
+
+def test_noise_free_flat_pattern_is_deterministic():
+    seqs = DemandProcess().sample(np.array([[12.0, 0.0, 7.0, 0.5, 0.0]]), 10, np.random.default_rng(0))
+    assert np.allclose(seqs[0, :, 0], 12.0)
+
+
+def test_train_and_test_sets():
+    train, test = SPEC.z_set("train"), SPEC.z_set("test")
+    interp, extrap = SPEC.z_set("test_interp"), SPEC.z_set("test_extrap")
+    assert len(train) >= 3 and len(test) >= 3
+    check_z(np.concatenate([train, test]))
+    assert {tuple(z) for z in test} == {tuple(z) for z in np.concatenate([interp, extrap])}
+    assert not {tuple(z) for z in train} & {tuple(z) for z in test}
+    lo, hi = train.min(0), train.max(0)
+    # Interpolation: inside the training range in every dimension; extrapolation: outside in one,
+    # or a period the training set never has.
+    assert np.all((interp >= lo) & (interp <= hi))
+    outside = np.any((extrap < lo) | (extrap > hi), axis=1) | ~np.isin(extrap[:, 2], train[:, 2])
+    assert np.all(outside)
+    # "Ice cream" (seasonal, noisy) and "daily necessities" (flat, steady) are both there.
+    assert train[:, 1].min() == 0.0 and train[:, 1].max() >= 0.5
+
+
+@pytest.mark.parametrize("bad", [
+    [10.0, 0.2, 30.0, 0.5, 0.1],   # period does not divide 364
+    [10.0, 1.0, 7.0, 0.5, 0.1],    # amplitude 1 makes the mean touch 0
+    [10.0, 0.2, 7.0, 1.0, 0.1],    # unit root
+    [0.0, 0.2, 7.0, 0.5, 0.1],     # no demand level
+    [10.0, 0.2, 7.0, 0.5, -0.1],   # negative noise
+    [10.0, 0.2, 7.0, 0.5],         # wrong size
+])
+def test_bad_z_is_rejected(bad):
+    with pytest.raises(ValueError, match="inventory"):
+        InventoryVec(num_envs=2, z=bad)
+    env = InventoryVec(num_envs=2)
+    with pytest.raises(ValueError, match="inventory"):
+        env.reset(seed=0, options={"z": bad})
+
+
+@pytest.mark.parametrize("num_skus,lead_time", [(1, 1), (3, 2), (2, 4)])
+def test_accounting_identities(num_skus, lead_time):
+    cfg = InventoryConfig(price=2.0, unit_cost=1.1, holding_cost=0.07, lost_sales_cost=0.3)
+    env = InventoryVec(num_envs=16, num_skus=num_skus, lead_time=lead_time, max_order=40.0, config=cfg,
+                       autoreset=False)
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=1)
+    for _ in range(40):
+        a = rng.uniform(-10, 60, size=(16, num_skus))  # some below 0 and above max_order
+        onhand, pipeline = split_state(obs["state"], num_skus, lead_time)
+        demand = obs["situation"][:, :num_skus]
+        nxt, reward, term, trunc, info = env.step(a)
+        ordered = np.clip(a, 0, 40.0)
+        available = onhand + pipeline[:, :, 0]
+        sales = np.minimum(available, demand)
+        new_onhand, new_pipeline = split_state(nxt["state"], num_skus, lead_time)
+        assert np.allclose(info["sales"], sales) and np.allclose(info["demand"], demand)
+        assert np.allclose(info["lost_units"], demand - sales)
+        assert np.allclose(info["ordered"], ordered) and np.allclose(info["arrived"], pipeline[:, :, 0])
+        assert np.allclose(new_onhand, available - sales)
+        assert np.allclose(new_pipeline[:, :, :-1], pipeline[:, :, 1:])
+        assert np.allclose(new_pipeline[:, :, -1], ordered)
+        assert np.allclose(info["revenue"], 2.0 * sales.sum(-1))
+        assert np.allclose(info["ordering_cost"], 1.1 * ordered.sum(-1))
+        assert np.allclose(info["holding_cost"], 0.07 * (available - sales).sum(-1))
+        assert np.allclose(info["lost_sales_cost"], 0.3 * (demand - sales).sum(-1))
+        assert np.allclose(reward, info["revenue"] - info["ordering_cost"] - info["holding_cost"]
+                           - info["lost_sales_cost"])
+        assert np.all(new_onhand >= 0) and not term.any()
+        obs = nxt
+
+
+def test_order_arrives_after_lead_time():
+    env = InventoryVec(num_envs=1, lead_time=3, autoreset=False,
+                       config=InventoryConfig(initial_onhand_max=0.0, initial_pipeline_max=0.0))
+    env.reset(seed=0)
+    arrived = []
+    for order in (25.0, 0.0, 0.0, 0.0, 0.0):
+        _, _, _, _, info = env.step(np.array([[order]]))
+        arrived.append(info["arrived"][0, 0])
+    assert arrived == [0.0, 0.0, 0.0, 25.0, 0.0]  # placed on day 0, sold from on day 3
+
+
+def test_episode_ends_by_truncation():
+    env = InventoryEnv(episode_length=5)
+    env.reset(seed=0)
+    for t in range(5):
+        _, _, term, trunc, info = env.step(np.array([1.0]))
+        assert not term and trunc == (t == 4) and info["t"] == t + 1
+
+
+@pytest.mark.parametrize("action", [np.array([[np.nan]] * 2), np.zeros((2, 2)), np.zeros(3), [[np.inf], [1.0]]])
+def test_bad_actions_are_rejected(action):
+    env = InventoryVec(num_envs=2)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(action)
+
+
+@pytest.mark.parametrize("kwargs", [dict(num_skus=0), dict(lead_time=0), dict(lead_time=1.5),
+                                    dict(max_order=-1.0), dict(max_order=np.inf), dict(config="cheap")])
+def test_bad_constructor_arguments_are_rejected(kwargs):
+    with pytest.raises(ValueError, match="inventory"):
+        InventoryVec(num_envs=1, **kwargs)
+
+
+def test_bad_config_is_rejected():
+    with pytest.raises(ValueError, match="holding_cost"):
+        InventoryConfig(holding_cost=-0.1)
+
+
+def test_external_situation_feed():
+    env = InventoryVec(num_envs=2, autoreset=False)
+    obs, _ = env.reset(seed=0)
+    feed = np.concatenate([np.array([[-3.0], [0.0]]), calendar_channels(np.array([10, 11]))], axis=-1)
+    obs, _, _, _, _ = env.step(np.zeros((2, 1)), next_situation=feed)
+    assert np.array_equal(obs["situation"], feed)
+    # Negative or zero demand from a feed sells nothing and the process goes on from it, finite.
+    obs, _, _, _, info = env.step(np.zeros((2, 1)))
+    assert np.array_equal(info["sales"], np.zeros((2, 1)))
+    assert np.all(np.isfinite(obs["situation"])) and np.all(obs["situation"][:, 0] > 0)
+    assert np.array_equal(calendar_day(obs["situation"]), [11, 12])
+    with pytest.raises(ValueError, match="situation"):
+        env.step(np.zeros((2, 1)), next_situation=np.zeros((2, 2)))
+
+
+def test_gymnasium_make_and_make_vec():
+    env = gym.make("cogol/Inventory-v0", num_skus=2, z=ICE_CREAM)
+    obs, info = env.reset(seed=0)
+    assert obs["state"].shape == (6,) and np.array_equal(info["z"], ICE_CREAM)
+    obs, r, term, trunc, info = env.step(env.action_space.sample())
+    assert isinstance(r, float) and info["sales"].shape == (2,)
+    vec = gym.make_vec("cogol/Inventory-v0", num_envs=3, vectorization_mode="vector_entry_point", num_skus=2)
+    assert isinstance(vec.unwrapped, InventoryVec)
+    obs, _ = vec.reset(seed=0)
+    obs, r, term, trunc, info = vec.step(np.ones((3, 2)))
+    assert obs["situation"].shape == (3, 4) and r.shape == (3,)
