@@ -4,6 +4,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 import cogol_ros.envs  # noqa: F401  (registers the gymnasium ids)
 from cogol_ros.envs import get_spec
@@ -275,7 +276,9 @@ def test_external_situation_feed():
         env.step(np.zeros((2, 1)), next_situation=np.zeros((2, 2)))
 
 
+@pytest.mark.filterwarnings("ignore:.*Box observation space (minimum|maximum) value is:UserWarning")
 def test_gymnasium_make_and_make_vec():
+    check_env(InventoryEnv(num_skus=2), skip_render_check=True)
     env = gym.make("cogol/Inventory-v0", num_skus=2, z=ICE_CREAM)
     obs, info = env.reset(seed=0)
     assert obs["state"].shape == (6,) and np.array_equal(info["z"], ICE_CREAM)

@@ -240,9 +240,9 @@ class InventoryVec(BatchedCSMDP):
         if not isinstance(self.config, InventoryConfig):
             raise ValueError(f"inventory: config must be an InventoryConfig, got {type(self.config).__name__}")
         self.process = DemandProcess(self.num_skus)
+        super().__init__(num_envs, z, z_set, autoreset, episode_length)
         self._onhand = np.zeros((num_envs, self.num_skus))
         self._pipeline = np.zeros((num_envs, self.num_skus, self.lead_time))
-        super().__init__(num_envs, z, z_set, autoreset, episode_length)
 
     def _check_z(self, z):
         return check_z(super()._check_z(z))
