@@ -277,6 +277,7 @@ def test_external_situation_feed():
 
 
 @pytest.mark.filterwarnings("ignore:.*Box observation space (minimum|maximum) value is:UserWarning")
+@pytest.mark.filterwarnings("ignore:.*symmetric and normalized space:UserWarning")  # orders are in units
 def test_gymnasium_make_and_make_vec():
     check_env(InventoryEnv(num_skus=2), skip_render_check=True)
     env = gym.make("cogol/Inventory-v0", num_skus=2, z=ICE_CREAM)
