@@ -1,0 +1,222 @@
+"""The simulation node: publishes s_t and c_t of one CS-MDP, applies the action that answers them.
+
+Lockstep (default): publish c_t and s_t with one stamp, wait for the action stamped with it (and, with an
+external feed, for the next feed value), step, publish the reward of step t with the stamp of step t.
+The step runs inside the callback that brings the last missing input, so the loop adds no polling
+delay; a one-shot timer applies the safe action (counted) after `action_timeout`. Realtime: a timer at
+`rate` steps with the newest fresh action or the safe action. With `episodes` > 0 the node exits
+cleanly after the last episode's end event. All decisions live in `sim_node.loop`.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import rclpy
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.task import Future
+from std_msgs.msg import Header
+
+from cogol_ros.contract import episode_event
+from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, stamp_ns
+from sim_node.loop import Rejected, SimConfig, SimLoop
+
+PARAMS = {"env": "tracking", "z": [], "z_set": "test", "seed": 0, "episodes": 0, "mode": "lockstep", "rate": 0.0,
+          "action_timeout": 0.5, "situation_source": "internal", "queue_size": 100, "start_delay": 5.0,
+          "env_kwargs": ""}
+
+
+def header(stamp: int, tag: str) -> Header:
+    return Header(stamp=Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000), frame_id=tag)
+
+
+class SimNode(Node):
+    def __init__(self, **node_kwargs):
+        super().__init__("sim_node", **node_kwargs)
+        dynamic = ParameterDescriptor(dynamic_typing=True)  # rate:=50 and z:=[3] are ints on the command line
+        self.cfg = SimConfig.from_params({k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()})
+        self._diag = Diagnostics(self, "sim")
+        self.loop = SimLoop(self.cfg, counts=self._diag.counters)
+        self._log = RateLimitedLog(self.get_logger())
+        self._pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in ("state", "situation", "reward", "episode")}
+        self._action_sub = self.create_subscription(msg_type("action"), "action", self._on_action, qos("action"))
+        if self.loop.external:
+            for topic, cb in (("situation_in", self._on_situation_in), ("situation_in_raw", self._on_situation_raw)):
+                self.create_subscription(msg_type(topic), topic, cb, qos(topic))
+        self.finished = Future()
+        self._phase = "start"
+        self._stamp = 0
+        self._step_times: deque[float] = deque(maxlen=100)
+        self._t0 = time.monotonic()
+        self._deadline = self.create_timer(self.cfg.action_timeout, self._on_deadline, autostart=False)
+        self._ticker = self.create_timer(1.0 / self.cfg.step_rate, self._on_tick, autostart=False) \
+            if self.loop.realtime else None
+        self._starter = self.create_timer(0.02, self._on_start)
+
+    # -- start: wait for a policy to connect (at most start_delay) -------------------------------
+    def _on_start(self):
+        ready = self._pubs["state"].get_subscription_count() > 0 and self._action_sub.get_publisher_count() > 0
+        if not ready and time.monotonic() - self._t0 < self.cfg.start_delay:
+            return
+        self._starter.cancel()
+        if not ready:
+            self.get_logger().warning(f"no policy connected after {self.cfg.start_delay} s: running with safe actions")
+        self._phase = "begin"
+        if self._ticker is not None:
+            self._ticker.reset()
+        self._try_begin(forced=False)
+
+    # -- the loop --------------------------------------------------------------------------------
+    def _try_begin(self, forced: bool):
+        if self.loop.can_begin() and (forced or self.loop.realtime or self.loop.feed_ready()):
+            self._begin()
+        else:
+            self._log.warn("feed", "waiting for the situation feed (situation_in / situation_in_raw)")
+            if not self.loop.realtime:
+                self._deadline.reset()
+
+    def _advance(self, forced: bool = False):
+        """Lockstep: step as soon as the action (and the feed value) of the awaited step are in."""
+        if self._phase == "begin":
+            self._try_begin(forced)
+        elif self._phase == "step":
+            action = self.loop.gate.take(self._now())
+            if not forced and (action is None or not self.loop.feed_ready()):
+                return
+            if action is None:
+                self._diag.count("timeouts")
+            self._step(action)
+
+    def _on_deadline(self):
+        self._deadline.cancel()
+        self._advance(forced=True)
+
+    def _on_tick(self):
+        if self._phase == "begin":
+            self._try_begin(forced=False)
+        elif self._phase == "step":
+            self._step(self.loop.gate.take(self._now()))
+
+    def _begin(self):
+        ep = self.loop.begin(self._next_stamp())
+        self._diag.values["episode"] = ep.tag
+        self._publish_event("begin", ep.tag, ep.stamp, z=ep.z, seed=ep.seed)
+        self._open_step(ep.stamp)
+
+    def _open_step(self, stamp: int):
+        tag = self.loop.episode.tag
+        self.loop.gate.open(stamp, tag)
+        h = header(stamp, tag)
+        names, position, velocity = self.loop.layout.state_to_joint(self.loop.state)
+        self._pubs["situation"].publish(msg_type("situation")(header=h, name=list(self.loop.layout.situation_names),
+                                                              position=self.loop.situation.tolist()))
+        self._pubs["state"].publish(msg_type("state")(header=h, name=names, position=position, velocity=velocity))
+        self._phase = "step"
+        if not self.loop.realtime:
+            self._deadline.reset()
+
+    def _step(self, action):
+        self._deadline.cancel()
+        stamp, tag = self.loop.gate.awaited, self.loop.episode.tag
+        result = self.loop.step(action)
+        self._step_times.append(time.monotonic())
+        if len(self._step_times) > 1:
+            self._diag.values["step_rate_hz"] = (len(self._step_times) - 1) / max(
+                self._step_times[-1] - self._step_times[0], 1e-9)
+        if not result.done:
+            self._open_step(self._next_stamp())  # the next state first: it is on the loop's critical path
+        self._pubs["reward"].publish(msg_type("reward")(header=header(stamp, tag), name=["reward", *result.terms],
+                                                        position=[result.reward, *result.terms.values()]))
+        if result.done:
+            ep = self.loop.end()
+            self._publish_event("end", tag, stamp, steps=ep.steps, safe_actions=ep.safe_actions, **{"return": ep.ret})
+            if self.loop.finished:
+                self._finish()
+            else:
+                self._phase = "begin"
+                self._try_begin(forced=False)
+
+    def _finish(self):
+        self._phase = "done"
+        self._deadline.cancel()
+        if self._ticker is not None:
+            self._ticker.cancel()
+        self.get_logger().info(f"ran {self.cfg.episodes} episodes")
+        self.finished.set_result(True)
+
+    def flush(self, timeout: float = 2.0):
+        """Wait until subscribers have the last rewards and events, and publish the final diagnostics."""
+        for topic in ("reward", "episode"):
+            self._pubs[topic].wait_for_all_acked(Duration(seconds=timeout))
+        self._diag.publish()
+
+    # -- messages in -----------------------------------------------------------------------------
+    def _on_action(self, msg):
+        now = self._now()
+        try:
+            a = self.loop.read_action(msg.name, msg.effort)
+            self.loop.gate.offer(stamp_ns(msg.header), msg.header.frame_id, a, now)
+        except Rejected as e:
+            return self._reject("action", e)
+        self._diag.count("msgs_action")
+        self._diag.latency.add((now - stamp_ns(msg.header)) * 1e-9)
+        if not self.loop.realtime:
+            self._advance()
+
+    def _on_situation_in(self, msg):
+        self._on_feed("situation_in", lambda: self.loop.push_situation(msg.name, msg.position, stamp_ns(msg.header)))
+
+    def _on_situation_raw(self, msg):
+        self._on_feed("situation_in_raw", lambda: self.loop.push_situation_raw(msg.data))
+
+    def _on_feed(self, topic, push):
+        try:
+            push()
+        except Rejected as e:
+            return self._reject(topic, e)
+        self._diag.count(f"msgs_{topic}")
+        if not self.loop.realtime:
+            self._advance()
+
+    def _reject(self, topic: str, e: Rejected):
+        self._diag.count(f"rejected_{topic}_{e.kind}")
+        self._log.warn(f"{topic}.{e.kind}", f"rejected {topic} ({e.kind}): {e}")
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def _now(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _next_stamp(self) -> int:
+        """The node clock now, strictly after the previous step's stamp (stamps pair messages exactly)."""
+        self._stamp = max(self._now(), self._stamp + 1)
+        return self._stamp
+
+    def _publish_event(self, event: str, tag: str, stamp: int, **fields):
+        data = episode_event(event, tag, (stamp // 1_000_000_000, stamp % 1_000_000_000), **fields)
+        self._pubs["episode"].publish(msg_type("episode")(data=data))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimNode()
+        if node.cfg.episodes:
+            rclpy.spin_until_future_complete(node, node.finished)
+            node.flush()
+        else:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,250 @@
+"""The sim's ROS-free logic: seeding contract, safe actions, action pairing, the external feed queue."""
+import numpy as np
+import pytest
+
+from cogol_ros.envs import get_spec, make_vec, situation_process
+from cogol_ros.evaluate import rollout
+from sim_node.loop import (ActionGate, Rejected, SimConfig, SimLoop, SituationQueue, SituationStream,
+                           episode_z_index, rejection_kind)
+
+SPEC = get_spec("tracking")
+
+
+def scripted(t: int) -> np.ndarray:
+    """A fixed action sequence that exercises the whole torque range (and its clipping)."""
+    return np.array([1.3 * np.sin(0.37 * t)])
+
+
+def run_loop(loop: SimLoop, stamp0: int = 1000) -> list[dict]:
+    """Episodes of `loop` with the scripted actions; per episode the states, rewards and bookkeeping."""
+    out, stamp = [], stamp0
+    while not loop.finished:
+        ep = loop.begin(stamp)
+        states, rewards, terms = [loop.state.copy()], [], {}
+        done, t = False, 0
+        while not done:
+            res = loop.step(scripted(t))
+            rewards.append(res.reward)
+            for k, v in res.terms.items():
+                terms[k] = terms.get(k, 0.0) + v
+            states.append(loop.state.copy())
+            done, t = res.done, t + 1
+        loop.end()
+        out.append({"ep": ep, "states": np.array(states[:-1]), "rewards": np.array(rewards), "terms": terms})
+        stamp += 10_000
+    return out
+
+
+def offline(z: np.ndarray, seed: int, **kwargs) -> tuple[dict, np.ndarray]:
+    """evaluate.rollout of the scripted actions: per-episode sums and the states it acted on."""
+    seen = []
+
+    def act(obs, info):
+        seen.append(obs["state"][0].copy())
+        return scripted(len(seen) - 1)[None]
+
+    return rollout("tracking", act, z, episodes=1, seed=seed, **kwargs), np.array(seen)
+
+
+@pytest.mark.parametrize("z", [(1.5,), ()])
+def test_episode_k_equals_offline_rollout_with_seed_plus_k(z):
+    cfg = SimConfig(env="tracking", z=z, z_set="test", seed=7, episodes=3)
+    results = run_loop(SimLoop(cfg))
+    assert [r["ep"].seed for r in results] == [7, 8, 9]
+    assert [r["ep"].tag for r in results] == ["ep7", "ep8", "ep9"]
+    for k, r in enumerate(results):
+        expected_z = np.array(z) if z else SPEC.z_set("test")[episode_z_index(3, 7 + k)]
+        np.testing.assert_array_equal(r["ep"].z, expected_z)
+        sums, states = offline(expected_z, seed=7 + k)
+        assert r["ep"].steps == SPEC.episode_length == len(r["rewards"])
+        assert r["ep"].ret == float(sums["return"][0])
+        assert r["ep"].ret == pytest.approx(float(r["rewards"].sum()), abs=1e-12)
+        np.testing.assert_array_equal(r["states"], states)
+        assert r["terms"]["distance"] == float(sums["distance"][0])
+        assert r["ep"].safe_actions == 0
+
+
+def test_sampled_z_uses_several_rows_and_is_reproducible():
+    rows = {episode_z_index(3, s) for s in range(30)}
+    assert len(rows) == 3
+    assert [episode_z_index(3, s) for s in range(10)] == [episode_z_index(3, s) for s in range(10)]
+
+
+def test_finished_after_the_requested_episodes_only():
+    loop = SimLoop(SimConfig(z=(3.0,), episodes=1))
+    assert not loop.finished
+    run_loop(loop)
+    assert loop.finished and loop.next_index == 1
+    with pytest.raises(RuntimeError):
+        loop.begin(0)
+    assert not SimLoop(SimConfig(z=(3.0,), episodes=0)).finished
+
+
+def test_safe_action_applied_and_counted():
+    counts = {}
+    loop = SimLoop(SimConfig(z=(1.5,), seed=3), counts=counts)
+    reference = make_vec("tracking", num_envs=1, z=[1.5], autoreset=False)
+    reference.reset(seed=3)
+    loop.begin(1)
+    for t in range(5):
+        safe = t % 2 == 0
+        res = loop.step(None if safe else scripted(t))
+        obs, r, *_ = reference.step((SPEC.safe_action() if safe else scripted(t))[None])
+        assert res.safe == safe and res.reward == float(r[0])
+        np.testing.assert_array_equal(loop.state, obs["state"][0])
+    assert counts["safe_actions"] == 3 and counts["steps"] == 5
+    assert loop.end().safe_actions == 3
+
+
+def test_lockstep_gate_pairs_only_the_awaited_stamp():
+    gate = ActionGate(realtime=False, timeout_ns=10**9)
+    gate.open(100, "ep0")
+    assert gate.take(100) is None
+    with pytest.raises(Rejected) as e:
+        gate.offer(99, "ep0", np.ones(1), 100)
+    assert e.value.kind == "stamp"
+    with pytest.raises(Rejected) as e:
+        gate.offer(100, "ep1", np.ones(1), 100)
+    assert e.value.kind == "tag"
+    gate.offer(100, "ep0", np.array([0.5]), 100)
+    with pytest.raises(Rejected) as e:
+        gate.offer(100, "ep0", np.array([0.7]), 100)
+    assert e.value.kind == "duplicate"
+    np.testing.assert_array_equal(gate.take(10**12), [0.5])  # lockstep actions never age out
+    gate.open(200, "ep0")
+    assert gate.take(200) is None
+    with pytest.raises(Rejected) as e:
+        gate.offer(100, "ep0", np.ones(1), 200)
+    assert e.value.kind == "stale"
+
+
+def test_realtime_gate_takes_newest_fresh_action_of_the_episode():
+    gate = ActionGate(realtime=True, timeout_ns=50)
+    gate.open(100, "ep0")
+    gate.open(110, "ep0")
+    gate.offer(110, "ep0", np.array([0.2]), 115)
+    with pytest.raises(Rejected) as e:
+        gate.offer(100, "ep0", np.array([0.1]), 116)  # older than the one in use
+    assert e.value.kind == "stale"
+    gate.open(120, "ep0")
+    np.testing.assert_array_equal(gate.take(130), [0.2])  # still fresh for the next step
+    assert gate.take(161) is None  # older than the timeout: safe action
+    with pytest.raises(Rejected) as e:
+        gate.offer(120, "ep0", np.array([0.3]), 171)
+    assert e.value.kind == "stale"
+    gate.offer(120, "ep0", np.array([0.3]), 125)
+    gate.open(130, "ep1")
+    assert gate.take(131) is None  # never carried into the next episode
+
+
+def test_queue_oldest_first_gaps_hold_last_and_bound_drops_oldest():
+    counts = {}
+    q = SituationQueue(maxlen=3, counts=counts)
+    assert not q.has_value() and q.take(latest=False) is None and "feed_gaps" not in counts
+    for v in range(5):
+        q.push(np.array([v, -v], dtype=float))
+    assert counts["queue_drops"] == 2 and len(q) == 3
+    assert [q.take(latest=False)[0] for _ in range(3)] == [2.0, 3.0, 4.0]
+    np.testing.assert_array_equal(q.take(latest=False), [4.0, -4.0])
+    np.testing.assert_array_equal(q.take(latest=False), [4.0, -4.0])
+    assert counts["feed_gaps"] == 2
+    for v in (7, 8, 9):
+        q.push(np.array([v, 0.0]))
+    assert q.take(latest=True)[0] == 9.0 and len(q) == 0 and counts["feed_superseded"] == 2
+
+
+def test_queue_rejects_out_of_order_and_duplicate_stamps():
+    q = SituationQueue(maxlen=10, counts={})
+    q.push(np.zeros(2), stamp_ns=5)
+    for stamp, kind in ((5, "duplicate"), (4, "order")):
+        with pytest.raises(Rejected) as e:
+            q.push(np.ones(2), stamp_ns=stamp)
+        assert e.value.kind == kind
+    q.push(np.ones(2), stamp_ns=6)
+    q.push(np.full(2, 2.0))  # unstamped values are taken in arrival order
+    assert len(q) == 3
+
+
+@pytest.mark.parametrize("names, values, kind", [
+    (["target_cos", "target_sin"], [np.nan, 0.0], "nonfinite"),
+    (["target_cos", "target_sin"], [1.0, np.inf], "nonfinite"),
+    (["target_cos"], [1.0], "names"),
+    (["target_cos", "other"], [1.0, 0.0], "names"),
+    (["target_cos", "target_cos"], [1.0, 0.0], "names"),
+    ([], [], "empty"),
+])
+def test_bad_feed_values_rejected_by_kind(names, values, kind):
+    loop = SimLoop(SimConfig(situation_source="external", z=(1.5,)))
+    with pytest.raises(Rejected) as e:
+        loop.push_situation(names, values, stamp_ns=1)
+    assert e.value.kind == kind
+    assert len(loop.feed) == 0
+
+
+def test_raw_feed_and_action_rejections_and_name_order():
+    loop = SimLoop(SimConfig(situation_source="external", z=(1.5,)))
+    for data, kind in (([1.0], "length"), ([1.0, 0.0, 0.0], "length"), ([np.nan, 1.0], "nonfinite"), ([], "empty")):
+        with pytest.raises(Rejected) as e:
+            loop.push_situation_raw(data)
+        assert e.value.kind == kind
+    loop.push_situation(["target_sin", "target_cos"], [0.6, 0.8], stamp_ns=1)  # any order, by name
+    np.testing.assert_array_equal(loop.feed.take(latest=False), [0.8, 0.6])
+    for names, effort, kind in ((["robot"], [np.nan], "nonfinite"), (["robot", "x"], [0.0, 0.0], "names"),
+                                (["elbow"], [0.0], "names"), ([], [], "empty")):
+        with pytest.raises(Rejected) as e:
+            loop.read_action(names, effort)
+        assert e.value.kind == kind
+    np.testing.assert_array_equal(loop.read_action(["robot"], [0.25]), [0.25])
+    assert rejection_kind([1.0, 2.0], 1) == "length"
+
+
+def test_external_loop_uses_the_feed_for_c1_and_every_next_situation():
+    counts = {}
+    loop = SimLoop(SimConfig(situation_source="external", z=(1.5,), seed=0), counts=counts)
+    assert not loop.can_begin() and not loop.feed_ready()
+    feed = [np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0.0, 1.0, 4)]
+    for k, c in enumerate(feed):
+        loop.push_situation_raw(c) if k % 2 else loop.push_situation(["target_cos", "target_sin"], c, stamp_ns=k + 1)
+    loop.begin(1)
+    np.testing.assert_array_equal(loop.situation, feed[0])
+    for c in feed[1:]:
+        loop.step(np.zeros(1))
+        np.testing.assert_array_equal(loop.situation, c)
+    assert not loop.feed_ready() and "feed_gaps" not in counts
+    loop.step(np.zeros(1))  # nothing new: hold the last value, count the gap
+    np.testing.assert_array_equal(loop.situation, feed[-1])
+    assert counts["feed_gaps"] == 1
+
+
+def test_config_rejects_bad_values():
+    for kwargs in ({"mode": "fast"}, {"situation_source": "bag"}, {"seed": -1}, {"episodes": 1.5},
+                   {"z": (1.0, 2.0)}, {"z": (np.nan,)}, {"action_timeout": 0.0}, {"rate": -1.0}):
+        with pytest.raises(ValueError):
+            SimConfig(**kwargs)
+    with pytest.raises(KeyError):
+        SimConfig(z_set="nope")
+    with pytest.raises(ValueError, match="JSON object"):
+        SimConfig.from_params({"env_kwargs": "[1]"})
+    cfg = SimConfig.from_params({"z": [3], "rate": 50, "env_kwargs": ""})
+    assert cfg.z == (3.0,) and cfg.step_rate == 50.0
+    assert SimConfig().step_rate == pytest.approx(1 / SPEC.dt)
+    inv = SimConfig.from_params({"env": "inventory", "env_kwargs": '{"num_skus": 2}', "z": None})
+    assert SimLoop(inv).spec.action_dim == 2
+
+
+def test_streams_replay_loop_and_process_reproducible():
+    values = np.arange(6.0).reshape(3, 2)
+    s = SituationStream(values=values, loop=False)
+    assert [s.next()[0] for _ in range(3)] == [0.0, 2.0, 4.0] and s.next() is None
+    s.restart()
+    assert s.next()[0] == 0.0
+    looped = SituationStream(values=values, loop=True)
+    assert [looped.next()[0] for _ in range(5)] == [0.0, 2.0, 4.0, 0.0, 2.0]
+    proc = situation_process("tracking")
+    stream = SituationStream(process=proc, z=[1.5], rng=np.random.default_rng(4))
+    got = np.array([stream.next() for _ in range(6)])
+    np.testing.assert_array_equal(got, proc.sample(np.array([[1.5]]), 6, np.random.default_rng(4))[0])
+    with pytest.raises(ValueError):
+        SituationStream(values=np.array([[np.nan, 0.0]]))
+    with pytest.raises(ValueError):
+        SituationStream()
