@@ -1,0 +1,310 @@
+"""The context VAE: infers a belief over the latent super-context z from the situation history.
+
+Encoder q_phi(z | c_1:t): a GRU over per-step features of the situation stream, giving a diagonal
+Gaussian belief (mean, log-variance) after every step. Decoder p_theta(c_t | c_t-1, z): a diagonal
+Gaussian over the residual c_t - c_t-1. Both work in normalised units (buffers fitted from data by
+`fit_normalizer`), so inventory demand in the hundreds and unit-circle positions train alike, while
+every public method takes and returns raw situations.
+
+Why the encoder sees the residual c_t - c_t-1 next to c_t: p_z(c'|c) is a transition, so what z
+changes is the step, not the position; handing the GRU the step saves it learning to difference its
+own inputs. The streaming state therefore carries c_t-1 beside the GRU hidden state (see
+`ContextVAE.state_dim`), and `step` runs the same `nn.GRU` on a length-1 sequence, so streaming
+and batch inference agree to float rounding.
+
+Loss (paper eq. 2), per sequence: a belief step t ~ U{1..T} with z ~ q(z | c_1:t) reparametrised,
+one reconstruction step tau ~ U{2..T}, and -log p(c_tau | c_tau-1, z) + kl_weight * KL(q || N(0, I)).
+The likelihood is measured on the normalised residual, so its scale does not depend on the units.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+Generator = np.random.Generator | torch.Generator | None
+
+
+@dataclass
+class VAEConfig:
+    """Sizes and optimisation settings of the context VAE."""
+
+    situation_dim: int
+    """Channels of the situation c."""
+    latent_dim: int = 2
+    """Dimension of z; the belief fed to the policy has 2 * latent_dim entries (mean, variance)."""
+    hidden: int = 64
+    """Width of the GRU state and of the decoder MLP."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    batch_size: int = 64
+    """Sequences per optimiser step."""
+    kl_weight: float = 1.0
+    """Weight of KL(q(z | c_1:t) || N(0, I)) against the one-step reconstruction NLL."""
+    free_bits: float = 0.0
+    """KL nats per sequence not penalised (KL is replaced by max(KL, free_bits)); 0 is plain eq. 2."""
+    min_logvar: float = -8.0
+    """Soft lower bound on the belief log-variance (keeps the policy input bounded)."""
+    max_logvar: float = 2.0
+    """Soft upper bound on the belief log-variance."""
+    decoder_min_logvar: float = -8.0
+    """Soft lower bound on the decoder log-variance, in normalised residual units."""
+    decoder_max_logvar: float = 2.0
+    """Soft upper bound on the decoder log-variance, in normalised residual units."""
+    window: int | None = None
+    """If set, `VAETrainer` trains on random sub-sequences of this many steps (>= 2), else whole ones."""
+    max_grad_norm: float | None = 10.0
+    """Gradient-norm clip per optimiser step (None: no clipping)."""
+
+    def __post_init__(self):
+        for name in ("situation_dim", "latent_dim", "hidden", "batch_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"VAEConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.min_logvar < self.max_logvar or not self.decoder_min_logvar < self.decoder_max_logvar:
+            raise ValueError("VAEConfig: each min_logvar must be below its max_logvar")
+        if self.lr <= 0 or self.kl_weight < 0 or self.free_bits < 0:
+            raise ValueError("VAEConfig: lr must be > 0, kl_weight and free_bits >= 0")
+        if self.window is not None and self.window < 2:
+            raise ValueError(f"VAEConfig.window must be >= 2 (one transition), got {self.window}")
+
+
+def soft_clamp(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
+    """Smooth clamp into [lo, hi] (softplus edges, as in PETS): near-identity well inside, so the
+    network's raw output keeps its gradient there, while exp(logvar) can neither vanish nor blow up."""
+    x = hi - F.softplus(hi - x)
+    return lo + F.softplus(x - lo)
+
+
+def gaussian_nll(x: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """-log N(x; mean, diag(exp(logvar))), summed over the last axis."""
+    return 0.5 * (logvar + (x - mean) ** 2 * torch.exp(-logvar) + math.log(2 * math.pi)).sum(-1)
+
+
+def kl_to_standard_normal(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """KL(N(mean, diag(exp(logvar))) || N(0, I)), summed over the last axis."""
+    return 0.5 * (torch.exp(logvar) + mean ** 2 - 1.0 - logvar).sum(-1)
+
+
+def belief_vector(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """The policy's belief input b = (mean, variance), detached: the RL loss never trains the encoder."""
+    return torch.cat([mean, torch.exp(logvar)], dim=-1).detach()
+
+
+def _normal(shape: tuple[int, ...], generator: Generator, like: torch.Tensor) -> torch.Tensor:
+    """Standard normal noise from a numpy or torch generator (None: torch's global generator)."""
+    if isinstance(generator, np.random.Generator):
+        return torch.as_tensor(generator.standard_normal(shape), dtype=like.dtype, device=like.device)
+    return torch.randn(shape, generator=generator, dtype=like.dtype, device=like.device)
+
+
+def _integers(low: int, high: int, size: int, generator: Generator) -> torch.Tensor:
+    """Integers in [low, high) from a numpy or torch generator."""
+    if isinstance(generator, np.random.Generator):
+        return torch.as_tensor(generator.integers(low, high, size=size), dtype=torch.long)
+    return torch.randint(low, high, (size,), generator=generator)
+
+
+class ContextVAE(nn.Module):
+    """GRU encoder q_phi(z | c_1:t) and Gaussian residual decoder p_theta(c_t | c_t-1, z)."""
+
+    def __init__(self, config: VAEConfig, seed: int = 0):
+        super().__init__()
+        self.config = config
+        dc, dz, h = config.situation_dim, config.latent_dim, config.hidden
+        with torch.random.fork_rng(devices=[]):  # seeded init without touching the global generator
+            torch.manual_seed(seed)
+            self.gru = nn.GRU(2 * dc + 1, h, batch_first=True)
+            self.head = nn.Linear(h, 2 * dz)
+            self.decoder = nn.Sequential(nn.Linear(dc + dz, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(),
+                                         nn.Linear(h, 2 * dc))
+        ones, zeros = torch.ones(dc), torch.zeros(dc)
+        self.register_buffer("c_mean", zeros.clone())
+        self.register_buffer("c_std", ones.clone())
+        self.register_buffer("delta_mean", zeros.clone())
+        self.register_buffer("delta_std", ones.clone())
+        self.register_buffer("normalizer_fitted", torch.zeros((), dtype=torch.bool))
+
+    # -- sizes -------------------------------------------------------------------------------
+    @property
+    def belief_dim(self) -> int:
+        """Entries of `belief_vector`: mean and variance of z."""
+        return 2 * self.config.latent_dim
+
+    @property
+    def state_dim(self) -> int:
+        """Width of the streaming state: GRU hidden, previous raw situation, and a has-previous flag."""
+        return self.config.hidden + self.config.situation_dim + 1
+
+    belief_vector = staticmethod(belief_vector)
+
+    # -- input checking and normalisation ----------------------------------------------------
+    def _as_situations(self, c: Any, ndim: int, name: str) -> torch.Tensor:
+        """A float32 tensor on the model's device with `ndim` axes, last = situation_dim, all finite."""
+        t = torch.as_tensor(np.asarray(c) if not isinstance(c, torch.Tensor) else c)
+        t = t.to(device=self.c_mean.device, dtype=torch.float32)
+        dc = self.config.situation_dim
+        if t.ndim != ndim or t.shape[-1] != dc or t.numel() == 0:
+            raise ValueError(f"{name} must have {ndim} axes with last axis situation_dim={dc}, got shape "
+                             f"{tuple(t.shape)}")
+        if not torch.isfinite(t).all():
+            raise ValueError(f"{name} contains NaN or infinite values")
+        return t
+
+    @torch.no_grad()
+    def fit_normalizer(self, sequences: Any) -> None:
+        """Fit the situation and residual scales from raw sequences (M, T, dc) or (T, dc), T >= 2."""
+        c = torch.as_tensor(sequences if isinstance(sequences, torch.Tensor) else np.asarray(sequences))
+        c = self._as_situations(c[None] if c.ndim == 2 else c, 3, "sequences")
+        if c.shape[1] < 2:
+            raise ValueError(f"sequences must be (M, T, dc) or (T, dc) with T >= 2, got {tuple(c.shape)}")
+        flat, deltas = c.reshape(-1, c.shape[-1]), (c[:, 1:] - c[:, :-1]).reshape(-1, c.shape[-1])
+        self.c_mean.copy_(flat.mean(0))
+        self.c_std.copy_(_safe_std(flat))
+        self.delta_mean.copy_(deltas.mean(0))
+        self.delta_std.copy_(_safe_std(deltas))
+        self.normalizer_fitted.fill_(True)
+
+    def _features(self, c: torch.Tensor, c_prev: torch.Tensor, has_prev: torch.Tensor) -> torch.Tensor:
+        """Encoder input per step: normalised c_t, normalised residual (0 without a previous c), flag."""
+        delta = (c - c_prev - self.delta_mean) / self.delta_std * has_prev
+        return torch.cat([(c - self.c_mean) / self.c_std, delta, has_prev], dim=-1)
+
+    def _belief_head(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, raw = self.head(h).chunk(2, dim=-1)
+        return mean, soft_clamp(raw, self.config.min_logvar, self.config.max_logvar)
+
+    # -- encoder -----------------------------------------------------------------------------
+    def beliefs(self, c_seq: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """Beliefs after each step of raw sequences (B, T, dc): mean and log-variance, each (B, T, dz)."""
+        c = self._as_situations(c_seq, 3, "c_seq")
+        c_prev = torch.cat([c[:, :1], c[:, :-1]], dim=1)
+        has_prev = torch.ones_like(c[..., :1])
+        has_prev[:, 0] = 0.0
+        out, _ = self.gru(self._features(c, c_prev, has_prev))
+        return self._belief_head(out)
+
+    def initial_hidden(self, batch: int) -> torch.Tensor:
+        """The streaming state before any situation (an episode start): zeros of (batch, state_dim)."""
+        if batch < 1:
+            raise ValueError(f"batch must be >= 1, got {batch}")
+        return torch.zeros(batch, self.state_dim, device=self.c_mean.device)
+
+    def step(self, c_t: Any, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One new raw situation per stream (B, dc) with state h (B, state_dim) -> mean, logvar, next state."""
+        c = self._as_situations(c_t, 2, "c_t")
+        hidden, dc = self.config.hidden, self.config.situation_dim
+        if not isinstance(h, torch.Tensor) or tuple(h.shape) != (c.shape[0], self.state_dim):
+            raise ValueError(f"h must be a tensor of shape ({c.shape[0]}, {self.state_dim}) "
+                             f"(see initial_hidden), got {tuple(getattr(h, 'shape', ()))}")
+        h = h.to(device=c.device, dtype=torch.float32)
+        gru_h, c_prev, has_prev = h[:, :hidden], h[:, hidden:hidden + dc], h[:, hidden + dc:]
+        out, gru_next = self.gru(self._features(c, c_prev, has_prev)[:, None], gru_h[None].contiguous())
+        mean, logvar = self._belief_head(out[:, 0])
+        return mean, logvar, torch.cat([gru_next[0], c, torch.ones_like(has_prev)], dim=-1)
+
+    # -- decoder -----------------------------------------------------------------------------
+    def _decode_normalised(self, c_prev: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and log-variance of the normalised residual (c_t - c_t-1 - delta_mean) / delta_std."""
+        mean, raw = self.decoder(torch.cat([(c_prev - self.c_mean) / self.c_std, z], dim=-1)).chunk(2, dim=-1)
+        return mean, soft_clamp(raw, self.config.decoder_min_logvar, self.config.decoder_max_logvar)
+
+    def _as_latent(self, z: Any, batch: int) -> torch.Tensor:
+        t = torch.as_tensor(np.asarray(z) if not isinstance(z, torch.Tensor) else z)
+        t = t.to(device=self.c_mean.device, dtype=torch.float32)
+        if tuple(t.shape) != (batch, self.config.latent_dim) or not torch.isfinite(t).all():
+            raise ValueError(f"z must be finite with shape ({batch}, {self.config.latent_dim}), "
+                             f"got {tuple(t.shape)}")
+        return t
+
+    def decode(self, c_prev: Any, z: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """p_theta(c_t | c_t-1, z) in raw units: mean and log-variance of c_t, each (B, dc)."""
+        c = self._as_situations(c_prev, 2, "c_prev")
+        mean, logvar = self._decode_normalised(c, self._as_latent(z, c.shape[0]))
+        return c + self.delta_mean + self.delta_std * mean, logvar + 2.0 * torch.log(self.delta_std)
+
+    def sample_next(self, c: Any, z: Any, generator: Generator = None) -> torch.Tensor:
+        """c~ ~ p_theta(. | c, z) in raw units (B, dc); numpy or torch generator for the noise."""
+        mean, logvar = self.decode(c, z)
+        return mean + torch.exp(0.5 * logvar) * _normal(tuple(mean.shape), generator, mean)
+
+    # -- training objective ------------------------------------------------------------------
+    def loss(self, c_seq: Any, generator: Generator = None) -> tuple[torch.Tensor, dict[str, float]]:
+        """Eq. 2 averaged over a batch of raw sequences (B, T, dc), T >= 2: (loss, {loss, nll, kl})."""
+        c = self._as_situations(c_seq, 3, "c_seq")
+        b, length = c.shape[0], c.shape[1]
+        if length < 2:
+            raise ValueError(f"c_seq needs T >= 2 steps (one transition) for the loss, got T={length}")
+        rows = torch.arange(b, device=c.device)
+        t = _integers(0, length, b, generator).to(c.device)         # belief after c_1..c_t+1
+        tau = _integers(1, length, b, generator).to(c.device)       # reconstruct c_tau from c_tau-1
+        mean, logvar = self.beliefs(c)
+        mean, logvar = mean[rows, t], logvar[rows, t]
+        z = mean + torch.exp(0.5 * logvar) * _normal(tuple(mean.shape), generator, mean)
+        target = (c[rows, tau] - c[rows, tau - 1] - self.delta_mean) / self.delta_std
+        nll = gaussian_nll(target, *self._decode_normalised(c[rows, tau - 1], z))
+        kl = kl_to_standard_normal(mean, logvar)
+        penalised = torch.clamp(kl, min=self.config.free_bits) if self.config.free_bits > 0 else kl
+        total = (nll + self.config.kl_weight * penalised).mean()
+        return total, {"loss": float(total.detach()), "nll": float(nll.mean().detach()),
+                       "kl": float(kl.mean().detach())}
+
+
+def _safe_std(x: torch.Tensor) -> torch.Tensor:
+    """Per-channel std; a (near-)constant channel gets scale 1 so it is centred but not blown up."""
+    std = x.std(0, unbiased=False)
+    return torch.where(std > 1e-6 * (1.0 + x.mean(0).abs()), std, torch.ones_like(std))
+
+
+class VAETrainer:
+    """Adam on the eq. 2 loss over minibatches of stored situation sequences."""
+
+    def __init__(self, model: ContextVAE):
+        self.model = model
+        self.config = model.config
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=model.config.lr)
+        self.num_updates = 0
+
+    def _minibatch(self, seqs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """batch_size sequences (without replacement when there are enough), optionally random windows."""
+        m, length = seqs.shape[0], seqs.shape[1]
+        idx = rng.choice(m, size=self.config.batch_size, replace=m < self.config.batch_size)
+        window = self.config.window
+        if window is None or window >= length:
+            return seqs[idx]
+        start = rng.integers(0, length - window + 1, size=len(idx))
+        return seqs[idx[:, None], start[:, None] + np.arange(window)]
+
+    def update(self, sequences: np.ndarray, num_steps: int, rng: np.random.Generator) -> dict[str, float]:
+        """`num_steps` optimiser steps on raw sequences (M, T, dc); returns the mean loss, nll and kl.
+
+        Fits the normaliser on the first data it sees if it was not fitted before; later calls keep
+        it, so what the networks see does not drift as new sequences arrive.
+        """
+        seqs = np.asarray(sequences, dtype=np.float32)
+        dc = self.config.situation_dim
+        if seqs.ndim != 3 or seqs.shape[0] < 1 or seqs.shape[1] < 2 or seqs.shape[2] != dc:
+            raise ValueError(f"sequences must be (M, T, {dc}) with M >= 1 and T >= 2, got {seqs.shape}")
+        if not np.all(np.isfinite(seqs)):
+            raise ValueError("sequences contain NaN or infinite values")
+        if num_steps < 1:
+            raise ValueError(f"num_steps must be >= 1, got {num_steps}")
+        if not bool(self.model.normalizer_fitted):
+            self.model.fit_normalizer(seqs)
+        self.model.train()
+        totals = {"loss": 0.0, "nll": 0.0, "kl": 0.0}
+        for _ in range(num_steps):
+            loss, stats = self.model.loss(self._minibatch(seqs, rng), rng)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if self.config.max_grad_norm is not None:
+                nn.utils.clip_grad_norm_(self.model.parameters(), self.config.max_grad_norm)
+            self.optimizer.step()
+            for k in totals:
+                totals[k] += stats[k] / num_steps
+        self.num_updates += num_steps
+        return totals
