@@ -1,0 +1,170 @@
+"""Record topics into a rosbag2 bag: the raw CDR bytes written straight through, closed whole on SIGINT/SIGTERM.
+
+    python -m sim_node.recorder --ros-args -p topics:="[state, situation, action, belief, reward, episode]" \\
+        -p bag:=/path/out [-p types:="[my_topic=std_msgs/msg/Float64MultiArray]"] [-p depth:=1000]
+
+* Types: contract topics (msgs_doc/contract.yaml, matched by name or last name segment, so a namespaced
+  or remapped `robot1/state` is still `state`) take the contract's type; `types` entries `topic=pkg/msg/Name`
+  add or override others (the type must be in the ROS 2 Jazzy typestore of rosbags).
+* QoS: the contract's reliability and durability (transient_local on `episode` picks up the events a late
+  recorder missed), keep-last `depth` so a burst waits for the callback instead of being overwritten; topics
+  outside the contract: reliable, volatile. The bag records each topic's offered QoS (its publishers' profiles
+  when its first message arrives, as `ros2 bag record` does), under its fully qualified name.
+* Log time: the wall-clock receive time in nanoseconds (what `ros2 bag record` stores); the step stamp
+  stays in each message's header, which is what `cogol_ros.bag.read_situations` reads.
+* Signals: rclpy's signal handlers are off. SIGINT and SIGTERM only set a flag that the spin loop checks
+  every 0.1 s, so a signal never lands inside a write (a KeyboardInterrupt there could leave the MCAP index
+  pointing at a record that was never written); then the writer is closed (summary, metadata.yaml).
+* Executor: rclpy's EventsExecutor with one-argument callbacks: measured here about 40k raw JointState
+  msgs/s against 4.6k for SingleThreadedExecutor; the recorder runs no torch, so its caveats do not apply.
+* Diagnostics on /diagnostics: messages per topic (`msgs_<topic>` and their rates), write time p50/p99.
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from datetime import datetime
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from cogol_ros.bag import BagWriter, qos_profile, typestore
+from cogol_ros.contract import load_contract
+from msgs_doc.ros import Diagnostics, qos
+
+DEFAULT_TOPICS = ["state", "situation", "action", "belief", "reward", "episode"]
+
+
+def parse_types(entries: list[str]) -> dict[str, str]:
+    """`topic=pkg/msg/Name` entries as {topic: type}; ValueError naming a malformed entry."""
+    out = {}
+    for entry in entries:
+        topic, sep, msgtype = entry.partition("=")
+        if not sep or not topic.strip() or msgtype.strip().count("/") != 2:
+            raise ValueError(f"types entry {entry!r} must be topic=pkg/msg/Name")
+        out[topic.strip()] = msgtype.strip()
+    return out
+
+
+def message_class(msgtype: str):
+    pkg, _, name = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    except (ImportError, AttributeError):
+        raise ValueError(f"message type {msgtype} is not installed for rclpy") from None
+
+
+def offered_qos(infos) -> list:
+    """The publishers' QoS profiles (rclpy TopicEndpointInfo) as rosbag2 metadata stores them."""
+    return [qos_profile(q.reliability.name.lower(), q.durability.name.lower(), q.depth, q.history.name.lower(),
+                        q.deadline.nanoseconds, q.lifespan.nanoseconds, q.liveliness.name.lower(),
+                        q.liveliness_lease_duration.nanoseconds, q.avoid_ros_namespace_conventions)
+            for q in (i.qos_profile for i in infos)]
+
+
+class Recorder(Node):
+    """Subscribes raw to the chosen topics and appends every message to one bag."""
+
+    def __init__(self):
+        super().__init__("recorder")
+        topics = list(self.declare_parameter("topics", DEFAULT_TOPICS).value)
+        extra = parse_types(self.declare_parameter("types", Parameter.Type.STRING_ARRAY).value or [])
+        bag = self.declare_parameter("bag", "").value or datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+        depth = int(self.declare_parameter("depth", 1000).value)
+        if not topics or depth < 1:
+            raise ValueError(f"need at least one topic and depth >= 1, got topics={topics}, depth={depth}")
+        contract = load_contract()["topics"]
+        plan = {}
+        for t in topics:
+            key = t if t in contract else t.rstrip("/").rsplit("/", 1)[-1]
+            msgtype = extra.get(t) or (contract[key]["type"] if key in contract else None)
+            if msgtype is None:
+                raise ValueError(f"topic {t!r} is not in the contract; give its type with types:=[{t}=pkg/msg/Name]")
+            if msgtype not in typestore().types:
+                raise ValueError(f"type {msgtype} of {t} is unknown to the rosbags ROS 2 Jazzy typestore")
+            base = qos(key) if key in contract else QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                                                                durability=DurabilityPolicy.VOLATILE)
+            plan[t] = (msgtype, QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(depth, base.depth),
+                                           reliability=base.reliability, durability=base.durability))
+        self._bag = BagWriter(bag)  # refuses an existing path before subscribing to anything
+        self._diag = Diagnostics(self, "recorder")
+        self._diag.values["bag"] = str(self._bag.path)
+        self._types, self._conns, self._names = {}, {}, {}
+        for t, (msgtype, profile) in plan.items():
+            sub = self.create_subscription(message_class(msgtype), t, lambda data, t=t: self._on_message(t, data),
+                                           profile, raw=True)
+            self._types[t], self._names[t] = msgtype, sub.topic_name
+        self.get_logger().info(f"recording {', '.join(self._names.values())} to {self._bag.path}")
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        received = time.time_ns()
+        conn = self._conns.get(topic) or self._connect(topic)
+        t0 = time.perf_counter()
+        self._bag.write_connection(conn, received, data)
+        self._diag.latency.add(time.perf_counter() - t0)
+        self._diag.count(f"msgs_{topic}")
+
+    def _connect(self, topic: str):
+        name = self._names[topic]
+        conn = self._conns[topic] = self._bag.add_topic(name, self._types[topic],
+                                                        offered_qos(self.get_publishers_info_by_topic(name)))
+        return conn
+
+    def close(self) -> None:
+        """Close the bag (topics that never had a message are listed with a count of 0)."""
+        if self._bag.closed:
+            return
+        for topic in self._names:
+            if topic not in self._conns:
+                self._connect(topic)
+        self._bag.close()
+        counts = ", ".join(f"{self._names[t]}: {self._bag.count(self._names[t])}" for t in self._names)
+        self.get_logger().info(f"closed {self._bag.path} ({counts})")
+
+
+class StopOnSignal:
+    """SIGINT and SIGTERM set `requested` instead of raising, so the loop stops between callbacks."""
+
+    def __init__(self):
+        self.requested = False
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        self.requested = True
+
+
+def main(args=None):
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopOnSignal()
+    node = executor = None
+    try:
+        try:
+            node = Recorder()
+        except (ValueError, FileExistsError) as e:
+            print(f"recorder: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while not stop.requested and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except ExternalShutdownException:
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            if executor is not None:
+                executor.remove_node(node)
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

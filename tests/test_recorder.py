@@ -1,0 +1,130 @@
+"""The recorder node as a subprocess over real DDS: exact counts after SIGINT/SIGTERM, valid bags, refusals."""
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from mcap.reader import make_reader
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rosbags.rosbag2 import Reader
+
+from cogol_ros.bag import iter_messages, read_situations
+from cogol_ros.contract import episode_event
+from msgs_doc.ros import msg_type, qos
+
+REPO = Path(__file__).resolve().parents[1]
+DOMAIN = 30 + os.getpid() % 60  # per test process, away from other suites' domains
+COUNTS = {"situation": 25, "state": 15, "episode": 2}
+
+
+def start_recorder(bag: Path, ns: str, topics: str = "[situation, state, episode]") -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "sim_node.recorder", "--ros-args", "-p", f"bag:={bag}",
+                             "-p", f"topics:={topics}", "-r", f"__ns:={ns}"],
+                            cwd=REPO, env={**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def spin_until(ex: SingleThreadedExecutor, cond, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    return cond()
+
+
+def publish_known_messages(ns: str, rec: subprocess.Popen) -> None:
+    """Publish COUNTS messages once the recorder subscribed; return when its diagnostics count them all."""
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN)
+    try:
+        node = rclpy.create_node("publisher", namespace=ns, context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        pubs = {t: node.create_publisher(msg_type(t), t, qos(t)) for t in COUNTS}
+        seen: dict[str, str] = {}
+        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: seen.update(
+            {kv.key: kv.value for s in m.status if s.hardware_id == "recorder" and ns in s.name for kv in s.values}),
+            qos("/diagnostics"))
+        assert spin_until(ex, lambda: all(p.get_subscription_count() for p in pubs.values()), 20), rec.poll()
+        spin_until(ex, lambda: False, 0.3)  # discovery settles in both directions
+        n = COUNTS["situation"]
+        pubs["episode"].publish(msg_type("episode")(data=episode_event("begin", "ep0", (1, 0), z=[2.5])))
+        for k in range(n):
+            msg = msg_type("situation")(name=["target_cos", "target_sin"], position=[math.cos(k), math.sin(k)])
+            msg.header.stamp.sec, msg.header.frame_id = 1 + k, "ep0"  # step k at k + 1 s, as the events say
+            pubs["situation"].publish(msg)
+            if k < COUNTS["state"]:
+                pubs["state"].publish(msg_type("state")(name=["robot"], position=[0.1 * k], velocity=[0.0]))
+            time.sleep(0.002)
+        pubs["episode"].publish(msg_type("episode")(data=episode_event("end", "ep0", (n, 0), steps=n)))
+        want = {f"msgs_{t}": str(c) for t, c in COUNTS.items()}
+        assert spin_until(ex, lambda: all(seen.get(k) == v for k, v in want.items()), 15), seen
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_bag_is_complete_after_signal(tmp_path, sig):
+    ns = f"/test_rec_{uuid.uuid4().hex[:8]}"
+    bag = tmp_path / "bag"
+    rec = start_recorder(bag, ns)
+    try:
+        publish_known_messages(ns, rec)
+        rec.send_signal(sig)
+        out, err = rec.communicate(timeout=20)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+            rec.communicate()
+    assert rec.returncode == 0, err
+    expected = {f"{ns}/{t}": c for t, c in COUNTS.items()}
+    with Reader(bag) as r:
+        assert {t: i.msgcount for t, i in r.topics.items()} == expected
+        assert r.message_count == sum(COUNTS.values())
+        assert sum(1 for _ in r.messages()) == sum(COUNTS.values())
+    with open(bag / "bag.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == sum(COUNTS.values())
+        got: dict[str, int] = {}
+        for _, channel, _ in reader.iter_messages():
+            got[channel.topic] = got.get(channel.topic, 0) + 1
+    assert got == expected
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    offered = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
+               for t in meta["topics_with_message_count"]}
+    assert offered[f"{ns}/situation"]["reliability"] == "reliable"
+    assert offered[f"{ns}/episode"]["durability"] == "transient_local"
+    # the recorded situation topic is offline situation data again: one whole episode, in order, with its z
+    data = read_situations(bag, "situation", env="tracking", complete_only=True)
+    k = np.arange(COUNTS["situation"])
+    assert np.array_equal(data.sequences[0], np.stack([np.cos(k), np.sin(k)], axis=1)) and data.z.tolist() == [[2.5]]
+    log_times = [m.timestamp for m in iter_messages(bag, ["situation"])]
+    assert log_times == sorted(log_times) and abs(log_times[0] - time.time_ns()) < 120e9  # receive (wall) time
+
+
+@pytest.mark.timeout(60)
+def test_refuses_an_existing_bag_path(tmp_path):
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "bag" / "metadata.yaml").write_text("precious")
+    rec = start_recorder(tmp_path / "bag", "/test_rec_exists")
+    _, err = rec.communicate(timeout=30)
+    assert rec.returncode == 2 and "exists already" in err, err
+    assert (tmp_path / "bag" / "metadata.yaml").read_text() == "precious"
+
+
+@pytest.mark.timeout(60)
+def test_refuses_a_topic_without_a_type(tmp_path):
+    rec = start_recorder(tmp_path / "bag", "/test_rec_types", "[situation, camera]")
+    _, err = rec.communicate(timeout=30)
+    assert rec.returncode == 2 and "'camera' is not in the contract" in err, err
+    assert not (tmp_path / "bag").exists()
