@@ -1,11 +1,18 @@
 """The simulation node: publishes s_t and c_t of one CS-MDP, applies the action that answers them.
 
-Lockstep (default): publish c_t and s_t with one stamp, wait for the action stamped with it (and, with an
-external feed, for the next feed value), step, publish the reward of step t with the stamp of step t.
-The step runs inside the callback that brings the last missing input, so the loop adds no polling
-delay; a one-shot timer applies the safe action (counted) after `action_timeout`. Realtime: a timer at
-`rate` steps with the newest fresh action or the safe action. With `episodes` > 0 the node exits
-cleanly after the last episode's end event. All decisions live in `sim_node.loop`.
+Lockstep (default): publish c_t and s_t with one stamp (the node clock; header.frame_id the episode tag
+"ep<seed + k>"), wait for the action stamped with it (and, with an external feed, for the next feed
+value), step, publish the reward of step t with the stamp of step t. The step runs inside the callback
+that brings the last missing input, so the loop adds no polling delay; a one-shot timer applies the
+safe action (counted) after `action_timeout`, and holds the last feed value (a counted gap). Realtime:
+a timer at `rate` steps with the newest fresh action or the safe action. The state after an episode's
+last action is not published (nothing acts on it). With `episodes` > 0 the node exits (code 0) after
+the last episode's end event has been acknowledged; with 0 it runs until shut down.
+
+Parameters: see `PARAMS` and `sim_node.loop.SimConfig`, e.g.
+    python -m sim_node.sim_node --ros-args -p z:=[1.5] -p seed:=7 -p episodes:=3 \
+        -p env_kwargs:="'{\"episode_length\": 50}'"     # a JSON object, as a YAML string
+All decisions (seeding, pairing, the feed queue) live in `sim_node.loop`.
 """
 from __future__ import annotations
 
@@ -42,7 +49,9 @@ class SimNode(Node):
         self._diag = Diagnostics(self, "sim")
         self.loop = SimLoop(self.cfg, counts=self._diag.counters)
         self._log = RateLimitedLog(self.get_logger())
-        self._pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in ("state", "situation", "reward", "episode")}
+        out = ("state", "situation", "reward", "episode")
+        self._msg = {t: msg_type(t) for t in out}
+        self._pubs = {t: self.create_publisher(self._msg[t], t, qos(t)) for t in out}
         self._action_sub = self.create_subscription(msg_type("action"), "action", self._on_action, qos("action"))
         if self.loop.external:
             for topic, cb in (("situation_in", self._on_situation_in), ("situation_in_raw", self._on_situation_raw)):
@@ -52,6 +61,7 @@ class SimNode(Node):
         self._stamp = 0
         self._step_times: deque[float] = deque(maxlen=100)
         self._t0 = time.monotonic()
+        self._deadline_ns = 0
         self._deadline = self.create_timer(self.cfg.action_timeout, self._on_deadline, autostart=False)
         self._ticker = self.create_timer(1.0 / self.cfg.step_rate, self._on_tick, autostart=False) \
             if self.loop.realtime else None
@@ -77,7 +87,11 @@ class SimNode(Node):
         else:
             self._log.warn("feed", "waiting for the situation feed (situation_in / situation_in_raw)")
             if not self.loop.realtime:
-                self._deadline.reset()
+                self._arm_deadline()
+
+    def _arm_deadline(self):
+        self._deadline_ns = self._now() + int(self.cfg.action_timeout * 1e9)
+        self._deadline.reset()
 
     def _advance(self, forced: bool = False):
         """Lockstep: step as soon as the action (and the feed value) of the awaited step are in."""
@@ -92,6 +106,8 @@ class SimNode(Node):
             self._step(action)
 
     def _on_deadline(self):
+        if self._now() < self._deadline_ns:
+            return  # made ready before the loop re-armed it (an executor that checks timers early)
         self._deadline.cancel()
         self._advance(forced=True)
 
@@ -112,12 +128,12 @@ class SimNode(Node):
         self.loop.gate.open(stamp, tag)
         h = header(stamp, tag)
         names, position, velocity = self.loop.layout.state_to_joint(self.loop.state)
-        self._pubs["situation"].publish(msg_type("situation")(header=h, name=list(self.loop.layout.situation_names),
+        self._pubs["situation"].publish(self._msg["situation"](header=h, name=list(self.loop.layout.situation_names),
                                                               position=self.loop.situation.tolist()))
-        self._pubs["state"].publish(msg_type("state")(header=h, name=names, position=position, velocity=velocity))
+        self._pubs["state"].publish(self._msg["state"](header=h, name=names, position=position, velocity=velocity))
         self._phase = "step"
         if not self.loop.realtime:
-            self._deadline.reset()
+            self._arm_deadline()
 
     def _step(self, action):
         self._deadline.cancel()
@@ -129,7 +145,7 @@ class SimNode(Node):
                 self._step_times[-1] - self._step_times[0], 1e-9)
         if not result.done:
             self._open_step(self._next_stamp())  # the next state first: it is on the loop's critical path
-        self._pubs["reward"].publish(msg_type("reward")(header=header(stamp, tag), name=["reward", *result.terms],
+        self._pubs["reward"].publish(self._msg["reward"](header=header(stamp, tag), name=["reward", *result.terms],
                                                         position=[result.reward, *result.terms.values()]))
         if result.done:
             ep = self.loop.end()
@@ -148,8 +164,9 @@ class SimNode(Node):
         self.get_logger().info(f"ran {self.cfg.episodes} episodes")
         self.finished.set_result(True)
 
-    def flush(self, timeout: float = 2.0):
-        """Wait until subscribers have the last rewards and events, and publish the final diagnostics."""
+    def flush(self, timeout: float = 3.5):
+        """Wait until subscribers have the last rewards and events, and publish the final diagnostics.
+        (Fast DDS readers acknowledge on the writer's heartbeat, every 3 s by default: exiting takes up to that.)"""
         for topic in ("reward", "episode"):
             self._pubs[topic].wait_for_all_acked(Duration(seconds=timeout))
         self._diag.publish()
@@ -197,14 +214,18 @@ class SimNode(Node):
 
     def _publish_event(self, event: str, tag: str, stamp: int, **fields):
         data = episode_event(event, tag, (stamp // 1_000_000_000, stamp % 1_000_000_000), **fields)
-        self._pubs["episode"].publish(msg_type("episode")(data=data))
+        self._pubs["episode"].publish(self._msg["episode"](data=data))
 
 
 def main(args=None):
     rclpy.init(args=args)
     node = None
     try:
-        node = SimNode()
+        try:
+            node = SimNode()
+        except (ValueError, KeyError) as e:
+            rclpy.logging.get_logger("sim_node").fatal(f"bad parameters: {e}")
+            raise SystemExit(2) from None
         if node.cfg.episodes:
             rclpy.spin_until_future_complete(node, node.finished)
             node.flush()

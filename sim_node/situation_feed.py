@@ -3,8 +3,12 @@
 `pace:=rate` publishes one value per 1/rate seconds (a live sensor). `pace:=state` publishes on demand,
 which keeps a lockstep sim and the feed in step exactly: c_1 at start, the next value each time a
 `state` arrives (so c_{t+1} is on its way while the policy answers s_t) and, after each episode's end
-event, c_1 of a fresh sequence (`restart`). The feed waits for the sim to subscribe (at most
+event, c_1 again (`restart`: a process draws a new c_1, a replay starts over from its first value). The feed waits for the sim to subscribe (at most
 `start_delay` s) and exits when a non-looping replay runs out.
+
+    python -m sim_node.situation_feed --ros-args -p source:=process -p z:=[3.0] -p pace:=state
+    python -m sim_node.situation_feed --ros-args -p source:=file -p file:=demand.csv -p form:=raw -p rate:=1.0
+    python -m sim_node.situation_feed --ros-args -p source:=bag -p bag:=run1 -p topic:=situation -p loop:=true
 """
 from __future__ import annotations
 
@@ -29,7 +33,7 @@ from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos
 from sim_node.loop import SituationStream, episode_z_index, parse_json_object
 
 PARAMS = {"source": "process", "env": "tracking", "z": [], "z_set": "test", "seed": 0, "file": "", "sequence": 0,
-          "bag": "", "topic": "situation", "rate": 0.0, "form": "stamped", "loop": False, "pace": "rate",
+          "bag": "", "topic": "situation", "complete_only": False, "rate": 0.0, "form": "stamped", "loop": False, "pace": "rate",
           "start_delay": 5.0, "env_kwargs": ""}
 
 
@@ -50,7 +54,9 @@ class FeedConfig:
     """Which sequence of the file or bag to replay."""
     bag: str = ""
     topic: str = "situation"
-    """Topic of the bag whose situations are replayed."""
+    """Topic of the bag whose situations are replayed (one sequence per recorded episode)."""
+    complete_only: bool = False
+    """Replay only episodes the bag holds whole (a recording started or stopped mid-episode)."""
     rate: float = 0.0
     """Values per second with pace "rate"; 0 means 1/dt of the env."""
     form: str = "stamped"
@@ -115,9 +121,10 @@ def make_stream(cfg: FeedConfig) -> SituationStream:
 
         data = load(cfg.file, expected_channels=spec.situation_names)
     else:
-        from cogol_ros.bag import read_situations  # the bag reader of cogol_ros.bag
+        from cogol_ros.bag import read_situations
 
-        data = read_situations(cfg.bag, cfg.topic)
+        data = read_situations(cfg.bag, cfg.topic, env=cfg.env, env_kwargs=cfg.env_kwargs,
+                               complete_only=cfg.complete_only)
     return SituationStream(values=replay_sequence(data, spec.situation_names, cfg.sequence), loop=cfg.loop)
 
 
@@ -187,7 +194,8 @@ class SituationFeed(Node):
         self._pub.publish(msg)
         self._diag.count("msgs_published")
 
-    def flush(self, timeout: float = 2.0):
+    def flush(self, timeout: float = 3.5):
+        """Wait until the sim has the last values (acknowledged on the writer's heartbeat, 3 s by default)."""
         self._pub.wait_for_all_acked(Duration(seconds=timeout))
         self._diag.publish()
 
@@ -196,7 +204,11 @@ def main(args=None):
     rclpy.init(args=args)
     node = None
     try:
-        node = SituationFeed()
+        try:
+            node = SituationFeed()
+        except (ValueError, KeyError, OSError, ImportError) as e:  # bad parameters, an unreadable file or bag
+            rclpy.logging.get_logger("situation_feed").fatal(f"cannot start the feed: {e}")
+            raise SystemExit(2) from None
         rclpy.spin_until_future_complete(node, node.finished)
         node.flush()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -248,3 +248,41 @@ def test_streams_replay_loop_and_process_reproducible():
         SituationStream(values=np.array([[np.nan, 0.0]]))
     with pytest.raises(ValueError):
         SituationStream()
+
+
+def test_realtime_external_loop_takes_the_latest_value():
+    counts = {}
+    loop = SimLoop(SimConfig(situation_source="external", mode="realtime", z=(1.5,)), counts=counts)
+    values = [np.array([np.cos(a), np.sin(a)]) for a in (0.1, 0.2, 0.3)]
+    for c in values:
+        loop.push_situation_raw(c)
+    loop.begin(1)
+    np.testing.assert_array_equal(loop.situation, values[-1])
+    assert counts["feed_superseded"] == 2 and len(loop.feed) == 0
+    loop.step(None)
+    np.testing.assert_array_equal(loop.situation, values[-1])
+    assert counts["feed_gaps"] == 1 and counts["safe_actions"] == 1
+
+
+def test_feed_streams_from_process_file_and_bag(tmp_path):
+    from cogol_ros import data
+    from cogol_ros.bag import write_situations_bag
+    from sim_node.situation_feed import FeedConfig, make_stream
+
+    proc = make_stream(FeedConfig(source="process", z=(3.0,), seed=11))
+    expected = situation_process("tracking").sample(np.array([[3.0]]), 4, np.random.default_rng(11))[0]
+    np.testing.assert_array_equal([proc.next() for _ in range(4)], expected)
+    seqs = data.generate("tracking", np.array([[1.5], [3.5]]), length=5, seed=2)
+    data.save(seqs, tmp_path / "s.csv")
+    write_situations_bag(tmp_path / "bag", seqs)
+    for cfg in (FeedConfig(source="file", file=str(tmp_path / "s.csv"), sequence=1),
+                FeedConfig(source="bag", bag=str(tmp_path / "bag"), topic="situation", sequence=1)):
+        stream = make_stream(cfg)
+        np.testing.assert_array_equal([stream.next() for _ in range(5)], seqs.sequences[1])
+        assert stream.next() is None
+    with pytest.raises(ValueError, match="out of range"):
+        make_stream(FeedConfig(source="file", file=str(tmp_path / "s.csv"), sequence=2))
+    for kwargs in ({"source": "camera"}, {"source": "file"}, {"source": "bag"}, {"form": "json"}, {"pace": "fast"},
+                   {"rate": -1.0}):
+        with pytest.raises(ValueError):
+            FeedConfig(**kwargs)

@@ -1,0 +1,288 @@
+"""The sim and feed nodes over real rclpy and DDS, driven by a tiny responder node in the test.
+
+Each test has a fresh Context, its own namespace, and the module a random ROS domain, so tests of other
+modules running at the same time do not cross-talk.
+"""
+import json
+import os
+import random
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from cogol_ros import data
+from cogol_ros.contract import parse_episode_event
+from cogol_ros.envs import get_spec, make_vec, situation_process
+from cogol_ros.evaluate import rollout
+from msgs_doc.ros import msg_type, qos, stamp_ns
+from sim_node.loop import SituationStream
+from sim_node.sim_node import SimNode, header
+from sim_node.situation_feed import SituationFeed
+
+DOMAIN = random.SystemRandom().randint(1, 101)
+ROOT = Path(__file__).resolve().parents[1]
+NAMES = list(get_spec("tracking").situation_names)
+pytestmark = pytest.mark.timeout(60)
+
+
+def scripted(t: int) -> float:
+    return 1.3 * np.sin(0.37 * t)
+
+
+def short(length: int) -> str:
+    return json.dumps({"episode_length": length})
+
+
+class Responder(Node):
+    """Answers every state with the scripted action of its step (or with bad actions only); records
+    the states, situations, rewards and episode events the sim publishes."""
+
+    def __init__(self, ctx, ns: str, bad: bool = False):
+        super().__init__("responder", context=ctx, namespace=ns)
+        self.bad = bad
+        self.pub = self.create_publisher(msg_type("action"), "action", qos("action"))
+        self.states, self.situations, self.rewards, self.events = [], [], [], []
+        self._steps: dict[str, int] = {}
+        self.create_subscription(msg_type("state"), "state", self._on_state, qos("state"))
+        self.create_subscription(msg_type("situation"), "situation", lambda m: self.situations.append(
+            (stamp_ns(m.header), m.header.frame_id, list(m.name), list(m.position))), qos("situation"))
+        self.create_subscription(msg_type("reward"), "reward", lambda m: self.rewards.append(
+            (stamp_ns(m.header), m.header.frame_id, list(m.name), list(m.position))), qos("reward"))
+        self.create_subscription(msg_type("episode"), "episode",
+                                 lambda m: self.events.append(parse_episode_event(m.data)), qos("episode"))
+
+    def _on_state(self, msg):
+        tag = msg.header.frame_id
+        t = self._steps[tag] = self._steps.get(tag, -1) + 1
+        self.states.append((stamp_ns(msg.header), tag))
+        action = msg_type("action")
+        if not self.bad:
+            return self.pub.publish(action(header=msg.header, name=["robot"], effort=[scripted(t)]))
+        stamp = stamp_ns(msg.header)
+        for h, name, effort in ((msg.header, ["robot"], [float("nan")]), (msg.header, ["elbow"], [0.1]),
+                                (msg.header, ["robot"], [0.1, 0.2]), (msg.header, [], []),
+                                (header(stamp + 1, tag), ["robot"], [0.1]), (header(stamp, "other"), ["robot"], [0.1])):
+            self.pub.publish(action(header=h, name=name, effort=effort))
+
+
+@pytest.fixture
+def ros():
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN)
+    ex = SingleThreadedExecutor(context=ctx)
+    nodes = []
+
+    def add(node):
+        nodes.append(node)
+        ex.add_node(node)
+        return node
+
+    try:
+        yield ctx, ex, add
+    finally:
+        ex.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def namespace(name: str) -> str:
+    return f"/sim_{name}_{os.getpid()}"
+
+
+def make_sim(ctx, ns, **params) -> SimNode:
+    return SimNode(context=ctx, namespace=ns, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+
+
+def spin_until(ex, cond, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)
+    return cond()
+
+
+def run_to_end(ex, sim: SimNode, resp: Responder, episodes: int, steps: int, timeout: float = 20.0):
+    """Spin until the sim finished and the responder has every reward and event."""
+    ex.spin_until_future_complete(sim.finished, timeout_sec=timeout)
+    assert sim.finished.done(), f"sim did not finish: {sim.loop.counts}"
+    assert spin_until(ex, lambda: len(resp.events) >= 2 * episodes and len(resp.rewards) >= episodes * steps, 5.0)
+
+
+def offline_rewards(seed: int, length: int, actions=None, situations=None) -> list[float]:
+    """Per-step rewards of the tracking env with z = 1.5 and the scripted (or given) actions."""
+    env = make_vec("tracking", num_envs=1, z=[1.5], autoreset=False, episode_length=length)
+    options = None if situations is None else {"situation": situations[0][None]}
+    env.reset(seed=seed, options=options)
+    out = []
+    for t in range(length):
+        a = np.array([[scripted(t) if actions is None else actions[t]]])
+        nxt = None if situations is None else situations[t + 1][None]
+        out.append(float(env.step(a, nxt)[1][0]))
+    return out
+
+
+def test_lockstep_pairs_stamps_and_reproduces_the_offline_rollout(ros):
+    ctx, ex, add = ros
+    ns = namespace("lockstep")
+    resp = add(Responder(ctx, ns))
+    sim = add(make_sim(ctx, ns, z=[1.5], seed=5, episodes=2, env_kwargs=short(30)))
+    run_to_end(ex, sim, resp, episodes=2, steps=30)
+    stamps = [s for s, _ in resp.states]
+    assert stamps == sorted(set(stamps)) and len(stamps) == 60
+    assert [(s, tag) for s, tag, *_ in resp.rewards] == resp.states  # reward of step t carries its stamp and tag
+    assert [(s, tag) for s, tag, *_ in resp.situations] == resp.states
+    assert resp.rewards[0][2][:3] == ["reward", "distance", "ctrl_cost"]
+    for k, tag in enumerate(["ep5", "ep6"]):
+        begin, end = resp.events[2 * k], resp.events[2 * k + 1]
+        ep_stamps = [s for s, t in resp.states if t == tag]
+        assert begin["event"] == "begin" and begin["episode"] == tag and begin["z"] == [1.5] and begin["seed"] == 5 + k
+        assert begin["stamp"] == list(divmod(ep_stamps[0], 10**9))
+        assert end["event"] == "end" and end["stamp"] == list(divmod(ep_stamps[-1], 10**9))
+        rewards = [r[3][0] for r in resp.rewards if r[1] == tag]
+        assert rewards == offline_rewards(5 + k, 30)
+        assert end["steps"] == 30 and end["safe_actions"] == 0 and end["return"] == pytest.approx(sum(rewards), abs=1e-9)
+        steps = iter(range(30))
+        sums = rollout("tracking", lambda obs, info: np.array([[scripted(next(steps))]]), np.array([1.5]),
+                       episodes=1, seed=5 + k, env_kwargs={"episode_length": 30})
+        assert end["return"] == float(sums["return"][0])
+    assert sim.loop.counts.get("safe_actions", 0) == 0 and sim.loop.counts["msgs_action"] == 60
+
+
+def test_lockstep_timeout_applies_the_safe_action_and_bad_actions_are_counted(ros):
+    ctx, ex, add = ros
+    ns = namespace("timeout")
+    resp = add(Responder(ctx, ns, bad=True))
+    statuses = []
+    diag = add(Node("diag_listener", context=ctx, namespace=ns))
+    diag.create_subscription(msg_type("/diagnostics"), "/diagnostics", lambda m: statuses.extend(
+        s for s in m.status if s.name == f"{ns}/sim_node: sim"), qos("/diagnostics"))
+    sim = add(make_sim(ctx, ns, z=[1.5], episodes=1, action_timeout=0.05, env_kwargs=short(5)))
+    t0 = time.monotonic()
+    run_to_end(ex, sim, resp, episodes=1, steps=5)
+    assert time.monotonic() - t0 < 3.0
+    end = resp.events[1]
+    assert end["steps"] == 5 and end["safe_actions"] == 5
+    assert [r[3][0] for r in resp.rewards] == offline_rewards(0, 5, actions=[0.0] * 5)
+    assert spin_until(ex, lambda: any({kv.key: kv.value for kv in s.values}.get("timeouts") == "5" for s in statuses), 3.0)
+    values = {kv.key: kv.value for kv in statuses[-1].values}
+    assert values["safe_actions"] == "5" and values["steps"] == "5"
+    assert {k: values.get(f"rejected_action_{k}") for k in ("nonfinite", "names", "empty", "stamp", "tag")} == \
+        {"nonfinite": "5", "names": "10", "empty": "5", "stamp": "5", "tag": "5"}
+    assert statuses[-1].level == DiagnosticStatus.WARN
+
+
+def test_realtime_holds_its_rate(ros):
+    ctx, ex, add = ros
+    ns = namespace("realtime")
+    resp = add(Responder(ctx, ns))
+    sim = add(make_sim(ctx, ns, z=[1.5], episodes=2, mode="realtime", rate=50, env_kwargs=short(30)))
+    run_to_end(ex, sim, resp, episodes=2, steps=30)
+    stamps = np.array([s for s, _ in resp.states]) * 1e-9
+    period = (stamps[-1] - stamps[0]) / (len(stamps) - 1)
+    assert period == pytest.approx(1 / 50, rel=0.1)
+    assert [(s, tag) for s, tag, *_ in resp.rewards] == resp.states
+    assert sum(e["safe_actions"] for e in resp.events if e["event"] == "end") <= 3
+
+
+@pytest.mark.parametrize("form", ["stamped", "raw"])
+def test_external_feed_relays_good_values_and_counts_bad_ones(ros, form):
+    ctx, ex, add = ros
+    ns = namespace(f"feed_{form}")
+    resp = add(Responder(ctx, ns))
+    feeder = add(Node("feeder", context=ctx, namespace=ns))
+    topic = "situation_in" if form == "stamped" else "situation_in_raw"
+    pub = feeder.create_publisher(msg_type(topic), topic, qos(topic))
+    sim = add(make_sim(ctx, ns, z=[1.5], episodes=1, situation_source="external", env_kwargs=short(10)))
+    assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 5.0)
+    angles = np.linspace(0.0, 2.0, 11)
+    good = [np.array([np.cos(a), np.sin(a)]) for a in angles]
+    if form == "stamped":
+        js = msg_type(topic)
+        msgs = []
+        for k, c in enumerate(good):
+            msgs.append(js(header=header(10**9 * (k + 1), ""), name=NAMES[::-1], position=c[::-1].tolist()))
+            if k == 3:
+                msgs += [js(header=header(10**9 * k + 5, ""), name=NAMES, position=[1.0, 0.0]),    # out of order
+                         js(header=header(10**9 * (k + 1), ""), name=NAMES, position=[1.0, 0.0]),  # duplicate
+                         js(header=header(10**9 * (k + 9), ""), name=NAMES, position=[np.nan, 0.0]),
+                         js(header=header(10**9 * (k + 9), ""), name=NAMES[:1], position=[1.0]),
+                         js(header=header(10**9 * (k + 9), ""), name=["x", "y"], position=[1.0, 0.0])]
+        expected = {"order": 1, "duplicate": 1, "nonfinite": 1, "names": 2}
+    else:
+        msgs = [msg_type(topic)(data=c.tolist()) for c in good]
+        msgs[4:4] = [msg_type(topic)(data=d) for d in ([np.nan, 0.0], [1.0, 0.0, 0.0], [], [np.inf, 1.0])]
+        expected = {"nonfinite": 2, "length": 1, "empty": 1}
+    for m in msgs:
+        pub.publish(m)
+    run_to_end(ex, sim, resp, episodes=1, steps=10)
+    relayed = [np.array(p) for *_, p in resp.situations]
+    np.testing.assert_array_equal(relayed, good[:10])
+    assert all(n == NAMES for _, _, n, _ in resp.situations)
+    assert [r[3][0] for r in resp.rewards] == offline_rewards(0, 10, situations=good)
+    counts = sim.loop.counts
+    assert {k[len(f"rejected_{topic}_"):]: v for k, v in counts.items() if k.startswith(f"rejected_{topic}_")} == expected
+    assert counts[f"msgs_{topic}"] == 11 and "feed_gaps" not in counts and "timeouts" not in counts
+
+
+def test_feed_node_on_demand_keeps_a_lockstep_sim_in_step(ros):
+    ctx, ex, add = ros
+    ns = namespace("pace")
+    resp = add(Responder(ctx, ns))
+    add(SituationFeed(context=ctx, namespace=ns, parameter_overrides=[
+        Parameter("source", value="process"), Parameter("z", value=[3.0]), Parameter("seed", value=3),
+        Parameter("pace", value="state")]))
+    sim = add(make_sim(ctx, ns, z=[1.5], episodes=2, situation_source="external", env_kwargs=short(15)))
+    run_to_end(ex, sim, resp, episodes=2, steps=15)
+    stream = SituationStream(process=situation_process("tracking"), z=[3.0], rng=np.random.default_rng(3))
+    for tag in ("ep0", "ep1"):
+        expected = [stream.next() for _ in range(16)]  # c_1..c_T published, c_{T+1} used by the last step
+        stream.restart()
+        np.testing.assert_array_equal([p for _, t, _, p in resp.situations if t == tag], expected[:15])
+    assert not {"feed_gaps", "timeouts", "queue_drops"} & set(sim.loop.counts)
+
+
+def test_feed_node_replays_a_file_at_its_rate_in_raw_form(ros, tmp_path):
+    ctx, ex, add = ros
+    ns = namespace("file")
+    seqs = data.generate("tracking", np.array([[1.5], [3.5]]), num_per_z=1, length=12, seed=9)
+    path = tmp_path / "situations.npz"
+    data.save(seqs, path)
+    resp = add(Responder(ctx, ns))
+    feed = add(SituationFeed(context=ctx, namespace=ns, parameter_overrides=[
+        Parameter("source", value="file"), Parameter("file", value=str(path)), Parameter("sequence", value=1),
+        Parameter("form", value="raw"), Parameter("rate", value=200)]))
+    sim = add(make_sim(ctx, ns, z=[1.5], episodes=1, situation_source="external", env_kwargs=short(10)))
+    run_to_end(ex, sim, resp, episodes=1, steps=10)
+    np.testing.assert_array_equal([p for *_, p in resp.situations], seqs.sequences[1, :10])
+    ex.spin_until_future_complete(feed.finished, timeout_sec=2.0)
+    assert feed.finished.done()  # the replay ran out (12 values) and loop is off
+
+
+def test_launcher_runs_the_node_as_a_process_that_exits_after_its_episodes(ros):
+    ctx, ex, add = ros
+    ns = namespace("process")
+    resp = add(Responder(ctx, ns))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
+    proc = subprocess.Popen(["sh", str(ROOT / "sim_node" / "bin" / "sim_node"), "--ros-args", "-p", "episodes:=1",
+                             "-p", "z:=[3]", "-p", "seed:=2", "-p", f"env_kwargs:='{short(20)}'", "-r", f"__ns:={ns}"],
+                            env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        assert spin_until(ex, lambda: len(resp.events) >= 2 or proc.poll() is not None, 30.0)
+        assert proc.wait(timeout=10) == 0, proc.stdout.read().decode()
+        assert spin_until(ex, lambda: len(resp.rewards) == 20, 2.0)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=5)
+    begin, end = resp.events[:2]
+    assert begin["seed"] == 2 and begin["z"] == [3.0] and end["steps"] == 20 and end["safe_actions"] == 0
