@@ -16,6 +16,7 @@ All decisions (seeding, pairing, the feed queue) live in `sim_node.loop`.
 """
 from __future__ import annotations
 
+import gc
 import time
 from collections import deque
 
@@ -226,6 +227,7 @@ def main(args=None):
         except (ValueError, KeyError) as e:
             rclpy.logging.get_logger("sim_node").fatal(f"bad parameters: {e}")
             raise SystemExit(2) from None
+        gc.freeze()  # the start-up heap (imports, env): full collections in the loop skip it (else 50-100 ms pauses)
         if node.cfg.episodes:
             rclpy.spin_until_future_complete(node, node.finished)
             node.flush()

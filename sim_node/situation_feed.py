@@ -3,8 +3,9 @@
 `pace:=rate` publishes one value per 1/rate seconds (a live sensor). `pace:=state` publishes on demand,
 which keeps a lockstep sim and the feed in step exactly: c_1 at start, the next value each time a
 `state` arrives (so c_{t+1} is on its way while the policy answers s_t) and, after each episode's end
-event, c_1 again (`restart`: a process draws a new c_1, a replay starts over from its first value). The feed waits for the sim to subscribe (at most
-`start_delay` s) and exits when a non-looping replay runs out.
+event, c_1 again (`restart`: a process draws a new c_1, a replay starts over from its first value).
+The feed waits for the sim to subscribe (at most `start_delay` s) and exits when a non-looping replay
+runs out.
 
     python -m sim_node.situation_feed --ros-args -p source:=process -p z:=[3.0] -p pace:=state
     python -m sim_node.situation_feed --ros-args -p source:=file -p file:=demand.csv -p form:=raw -p rate:=1.0
@@ -12,6 +13,7 @@ event, c_1 again (`restart`: a process draws a new c_1, a replay starts over fro
 """
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -209,6 +211,7 @@ def main(args=None):
         except (ValueError, KeyError, OSError, ImportError) as e:  # bad parameters, an unreadable file or bag
             rclpy.logging.get_logger("situation_feed").fatal(f"cannot start the feed: {e}")
             raise SystemExit(2) from None
+        gc.freeze()  # the start-up heap (imports, env): full collections in the loop skip it (else 50-100 ms pauses)
         rclpy.spin_until_future_complete(node, node.finished)
         node.flush()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -181,19 +181,6 @@ def test_lockstep_timeout_applies_the_safe_action_and_bad_actions_are_counted(ro
     assert statuses[-1].level == DiagnosticStatus.WARN
 
 
-def test_realtime_holds_its_rate(ros):
-    ctx, ex, add = ros
-    ns = namespace("realtime")
-    resp = add(Responder(ctx, ns))
-    sim = add(make_sim(ctx, ns, z=[1.5], episodes=2, mode="realtime", rate=50, env_kwargs=short(30)))
-    run_to_end(ex, sim, resp, episodes=2, steps=30)
-    stamps = np.array([s for s, _ in resp.states]) * 1e-9
-    period = (stamps[-1] - stamps[0]) / (len(stamps) - 1)
-    assert period == pytest.approx(1 / 50, rel=0.1)
-    assert [(s, tag) for s, tag, *_ in resp.rewards] == resp.states
-    assert sum(e["safe_actions"] for e in resp.events if e["event"] == "end") <= 3
-
-
 @pytest.mark.parametrize("form", ["stamped", "raw"])
 def test_external_feed_relays_good_values_and_counts_bad_ones(ros, form):
     ctx, ex, add = ros
@@ -268,21 +255,29 @@ def test_feed_node_replays_a_file_at_its_rate_in_raw_form(ros, tmp_path):
     assert feed.finished.done()  # the replay ran out (12 values) and loop is off
 
 
-def test_launcher_runs_the_node_as_a_process_that_exits_after_its_episodes(ros):
+def test_launcher_runs_a_realtime_sim_that_holds_its_rate_and_exits_after_its_episodes(ros):
+    """In its own process, as deployed (`ros2 run sim_node sim_node` runs this launcher)."""
     ctx, ex, add = ros
     ns = namespace("process")
     resp = add(Responder(ctx, ns))
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
-    proc = subprocess.Popen(["sh", str(ROOT / "sim_node" / "bin" / "sim_node"), "--ros-args", "-p", "episodes:=1",
-                             "-p", "z:=[3]", "-p", "seed:=2", "-p", f"env_kwargs:='{short(20)}'", "-r", f"__ns:={ns}"],
+    proc = subprocess.Popen(["sh", str(ROOT / "sim_node" / "bin" / "sim_node"), "--ros-args", "-p", "episodes:=2",
+                             "-p", "z:=[3]", "-p", "seed:=2", "-p", "mode:=realtime", "-p", "rate:=50",
+                             "-p", f"env_kwargs:='{short(25)}'", "-r", f"__ns:={ns}"],
                             env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        assert spin_until(ex, lambda: len(resp.events) >= 2 or proc.poll() is not None, 30.0)
-        assert proc.wait(timeout=10) == 0, proc.stdout.read().decode()
-        assert spin_until(ex, lambda: len(resp.rewards) == 20, 2.0)
+        assert spin_until(ex, lambda: len(resp.events) >= 4 or proc.poll() is not None, 30.0)
+        assert spin_until(ex, lambda: proc.poll() is not None, 10.0)  # the sim exits by itself
+        assert proc.returncode == 0, proc.stdout.read().decode()
     finally:
         if proc.poll() is None:
             proc.terminate()
             proc.wait(timeout=5)
-    begin, end = resp.events[:2]
-    assert begin["seed"] == 2 and begin["z"] == [3.0] and end["steps"] == 20 and end["safe_actions"] == 0
+    assert [e["event"] for e in resp.events] == ["begin", "end", "begin", "end"]
+    assert [e["seed"] for e in resp.events[::2]] == [2, 3] and resp.events[0]["z"] == [3.0]
+    assert [e["steps"] for e in resp.events[1::2]] == [25, 25]
+    assert [(s, tag) for s, tag, *_ in resp.rewards] == resp.states  # the reward of each step carries its stamp
+    stamps = np.array([s for s, _ in resp.states]) * 1e-9
+    period = (stamps[-1] - stamps[0]) / (len(stamps) - 1)
+    assert period == pytest.approx(1 / 50, rel=0.1), np.diff(stamps).round(3).tolist()
+    assert sum(e["safe_actions"] for e in resp.events[1::2]) <= 4  # a first step may miss its action
