@@ -159,7 +159,8 @@ class SituationQueue:
         if stamp_ns is not None:
             if self._last_stamp is not None and stamp_ns <= self._last_stamp:
                 kind = "duplicate" if stamp_ns == self._last_stamp else "order"
-                raise Rejected(kind, f"situation_in: stamp {stamp_ns} ns is not after the last one ({self._last_stamp} ns)")
+                raise Rejected(kind, f"situation_in: stamp {stamp_ns} ns is not after the last one "
+                                     f"({self._last_stamp} ns)")
             self._last_stamp = stamp_ns
         self._queue.append(np.array(c, dtype=np.float64))
         if len(self._queue) > self.maxlen:
@@ -217,11 +218,13 @@ class ActionGate:
         if stamp_ns not in self._recent:
             raise Rejected("stamp", f"action: stamp {stamp_ns} ns answers no recent step")
         if self._recent[stamp_ns] != tag:
-            raise Rejected("tag", f"action: frame_id {tag!r} is not the episode tag {self._recent[stamp_ns]!r} of its step")
+            raise Rejected("tag", f"action: frame_id {tag!r} is not the episode tag {self._recent[stamp_ns]!r} "
+                                  "of its step")
         if self._action_stamp == stamp_ns:
             raise Rejected("duplicate", f"action: a second action for step {stamp_ns} ns")
         if self.realtime:
-            if (self._action_stamp is not None and stamp_ns < self._action_stamp) or now_ns - stamp_ns > self.timeout_ns:
+            older = self._action_stamp is not None and stamp_ns < self._action_stamp
+            if older or now_ns - stamp_ns > self.timeout_ns:
                 raise Rejected("stale", f"action: stamp {stamp_ns} ns is older than the action in use or the timeout")
         elif stamp_ns != self.awaited:
             raise Rejected("stale", f"action: stamp {stamp_ns} ns answers an earlier step, not {self.awaited} ns")
@@ -352,7 +355,8 @@ class SimLoop:
         try:
             return self.layout.action_from(names, effort)
         except ContractError as e:
-            raise Rejected(rejection_kind(effort, self.spec.action_dim, names, self.layout.action_joints), str(e)) from e
+            kind = rejection_kind(effort, self.spec.action_dim, names, self.layout.action_joints)
+            raise Rejected(kind, str(e)) from e
 
     def push_situation(self, names: Sequence[str], position: Sequence[float], stamp_ns: int) -> None:
         """Queue a stamped feed value (situation_in)."""

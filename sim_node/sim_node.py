@@ -49,6 +49,9 @@ class SimNode(Node):
         self.cfg = SimConfig.from_params({k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()})
         self._diag = Diagnostics(self, "sim")
         self.loop = SimLoop(self.cfg, counts=self._diag.counters)
+        reported = ["steps", "episodes", "safe_actions", "timeouts"]
+        reported += ["feed_gaps", "queue_drops"] if self.loop.external else []
+        self._diag.counters.update(dict.fromkeys(reported, 0))  # a monitor sees 0 from the start, not nothing
         self._log = RateLimitedLog(self.get_logger())
         out = ("state", "situation", "reward", "episode")
         self._msg = {t: msg_type(t) for t in out}

@@ -35,8 +35,8 @@ from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos
 from sim_node.loop import SituationStream, episode_z_index, parse_json_object
 
 PARAMS = {"source": "process", "env": "tracking", "z": [], "z_set": "test", "seed": 0, "file": "", "sequence": 0,
-          "bag": "", "topic": "situation", "complete_only": False, "rate": 0.0, "form": "stamped", "loop": False, "pace": "rate",
-          "start_delay": 5.0, "env_kwargs": ""}
+          "bag": "", "topic": "situation", "complete_only": False, "rate": 0.0, "form": "stamped", "loop": False,
+          "pace": "rate", "start_delay": 5.0, "env_kwargs": ""}
 
 
 @dataclass(frozen=True)

@@ -150,12 +150,13 @@ def test_lockstep_pairs_stamps_and_reproduces_the_offline_rollout(ros):
         assert end["event"] == "end" and end["stamp"] == list(divmod(ep_stamps[-1], 10**9))
         rewards = [r[3][0] for r in resp.rewards if r[1] == tag]
         assert rewards == offline_rewards(5 + k, 30)
-        assert end["steps"] == 30 and end["safe_actions"] == 0 and end["return"] == pytest.approx(sum(rewards), abs=1e-9)
+        assert end["steps"] == 30 and end["safe_actions"] == 0
+        assert end["return"] == pytest.approx(sum(rewards), abs=1e-9)
         steps = iter(range(30))
         sums = rollout("tracking", lambda obs, info: np.array([[scripted(next(steps))]]), np.array([1.5]),
                        episodes=1, seed=5 + k, env_kwargs={"episode_length": 30})
         assert end["return"] == float(sums["return"][0])
-    assert sim.loop.counts.get("safe_actions", 0) == 0 and sim.loop.counts["msgs_action"] == 60
+    assert sim.loop.counts["safe_actions"] == 0 and sim.loop.counts["msgs_action"] == 60
 
 
 def test_lockstep_timeout_applies_the_safe_action_and_bad_actions_are_counted(ros):
@@ -173,8 +174,11 @@ def test_lockstep_timeout_applies_the_safe_action_and_bad_actions_are_counted(ro
     end = resp.events[1]
     assert end["steps"] == 5 and end["safe_actions"] == 5
     assert [r[3][0] for r in resp.rewards] == offline_rewards(0, 5, actions=[0.0] * 5)
-    assert spin_until(ex, lambda: any({kv.key: kv.value for kv in s.values}.get("timeouts") == "5" for s in statuses), 3.0)
-    values = {kv.key: kv.value for kv in statuses[-1].values}
+    def latest() -> dict[str, str]:
+        return {kv.key: kv.value for kv in statuses[-1].values} if statuses else {}
+
+    assert spin_until(ex, lambda: latest().get("timeouts") == "5" and latest().get("rejected_action_tag") == "5", 3.0)
+    values = latest()
     assert values["safe_actions"] == "5" and values["steps"] == "5"
     assert {k: values.get(f"rejected_action_{k}") for k in ("nonfinite", "names", "empty", "stamp", "tag")} == \
         {"nonfinite": "5", "names": "10", "empty": "5", "stamp": "5", "tag": "5"}
@@ -217,8 +221,9 @@ def test_external_feed_relays_good_values_and_counts_bad_ones(ros, form):
     assert all(n == NAMES for _, _, n, _ in resp.situations)
     assert [r[3][0] for r in resp.rewards] == offline_rewards(0, 10, situations=good)
     counts = sim.loop.counts
-    assert {k[len(f"rejected_{topic}_"):]: v for k, v in counts.items() if k.startswith(f"rejected_{topic}_")} == expected
-    assert counts[f"msgs_{topic}"] == 11 and "feed_gaps" not in counts and "timeouts" not in counts
+    prefix = f"rejected_{topic}_"
+    assert {k[len(prefix):]: v for k, v in counts.items() if k.startswith(prefix)} == expected
+    assert counts[f"msgs_{topic}"] == 11 and counts["feed_gaps"] == 0 and counts["timeouts"] == 0
 
 
 def test_feed_node_on_demand_keeps_a_lockstep_sim_in_step(ros):
@@ -235,7 +240,8 @@ def test_feed_node_on_demand_keeps_a_lockstep_sim_in_step(ros):
         expected = [stream.next() for _ in range(16)]  # c_1..c_T published, c_{T+1} used by the last step
         stream.restart()
         np.testing.assert_array_equal([p for _, t, _, p in resp.situations if t == tag], expected[:15])
-    assert not {"feed_gaps", "timeouts", "queue_drops"} & set(sim.loop.counts)
+    assert {k: sim.loop.counts[k] for k in ("feed_gaps", "timeouts", "queue_drops")} == \
+        {"feed_gaps": 0, "timeouts": 0, "queue_drops": 0}
 
 
 def test_feed_node_replays_a_file_at_its_rate_in_raw_form(ros, tmp_path):
@@ -260,7 +266,8 @@ def test_launcher_runs_a_realtime_sim_that_holds_its_rate_and_exits_after_its_ep
     ctx, ex, add = ros
     ns = namespace("process")
     resp = add(Responder(ctx, ns))
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
+    path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"  # the launcher's python3 fallback
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), PATH=path)
     proc = subprocess.Popen(["sh", str(ROOT / "sim_node" / "bin" / "sim_node"), "--ros-args", "-p", "episodes:=2",
                              "-p", "z:=[3]", "-p", "seed:=2", "-p", "mode:=realtime", "-p", "rate:=50",
                              "-p", f"env_kwargs:='{short(25)}'", "-r", f"__ns:={ns}"],
