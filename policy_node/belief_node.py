@@ -1,0 +1,104 @@
+"""The belief node: the context encoder run on the situation stream, one GRU step per message.
+
+Each accepted `situation` c_t yields `belief` b_t = q(z | c_1:t) (names b.mean*, b.var*, position =
+values) with the situation's header (stamp and episode tag), so the policy node pairs it with s_t and
+c_t exactly. The belief forgets its history when the episode tag (header.frame_id) changes. Bad
+messages (NaN, wrong names or length, empty, a repeated or older stamp within an episode) are
+rejected before they touch the belief: counted, logged at a limited rate, the node keeps running.
+
+    python -m policy_node.belief_node --ros-args -p checkpoint:=/path/policy.safetensors
+
+A checkpoint without a belief (situational, oracle) is refused at start: its policy node runs alone.
+"""
+from __future__ import annotations
+
+import array
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from cogol_ros.contract import ContractError, belief_names
+from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, stamp_ns
+from policy_node import load_policy
+from policy_node.pairing import Rejected, StampOrder, content_kind
+
+
+def doubles(a: np.ndarray) -> array.array:
+    """A float vector as the array.array('d') a message's float64[] field holds (no per-element checks)."""
+    return array.array("d", np.ascontiguousarray(a, dtype=np.float64).tobytes())
+
+
+class BeliefNode(Node):
+    def __init__(self, **node_kwargs):
+        super().__init__("belief_node", **node_kwargs)
+        path = self.declare_parameter("checkpoint", "").value
+        self.policy, self.layout = load_policy(path)
+        if not self.policy.uses_belief:
+            raise ValueError(f"{path}: a {self.policy.algo!r} policy has no belief; run policy_node alone")
+        self._situation_names = list(self.layout.situation_names)
+        self._order = StampOrder("situation")
+        self._diag = Diagnostics(self, "belief")
+        self._log = RateLimitedLog(self.get_logger())
+        self._out = msg_type("belief")(name=belief_names(self.policy.belief_dim))  # reused: publish copies it
+        self._pub = self.create_publisher(msg_type("belief"), "belief", qos("belief"))
+        self.create_subscription(msg_type("situation"), "situation", self._on_situation, qos("situation"))
+
+    def _on_situation(self, msg):
+        t0 = time.perf_counter()
+        h = msg.header
+        try:
+            c = self._read(msg.name, msg.position)
+            if self._order.admit(h.frame_id, stamp_ns(h)):
+                self.policy.reset()
+                self._diag.count("resets")
+            b = self.policy.update_belief(c)[0]
+        except Rejected as e:
+            return self._reject(e)
+        except ValueError as e:  # finite in float64, not in the encoder's float32: the belief is untouched
+            return self._reject(Rejected("range", f"situation: {e}"))
+        if not np.all(np.isfinite(b)):  # only a broken checkpoint gets here; its history is poisoned
+            self.policy.reset()
+            return self._reject(Rejected("nonfinite_belief", f"situation of stamp {stamp_ns(h)} ns gave belief {b}"))
+        self._diag.count("msgs_situation")
+        out = self._out
+        out.header = h
+        out.position = doubles(b)
+        self._pub.publish(out)
+        self._diag.count("msgs_belief")
+        self._diag.latency.add(time.perf_counter() - t0)
+
+    def _read(self, names, values) -> np.ndarray:
+        try:
+            return self.layout.situation_from(names, values)
+        except ContractError as e:
+            kind = content_kind(values, len(self._situation_names), names, self._situation_names)
+            raise Rejected(kind, str(e)) from e
+
+    def _reject(self, e: Rejected):
+        self._diag.count(f"rejected_situation_{e.kind}")
+        self._log.warn(f"situation.{e.kind}", f"rejected situation ({e.kind}): {e}")
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = BeliefNode()
+        except ValueError as e:
+            rclpy.logging.get_logger("belief_node").fatal(f"cannot start: {e}")
+            raise SystemExit(2) from None
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

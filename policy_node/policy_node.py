@@ -1,0 +1,146 @@
+"""The policy node: the deterministic action for each step's (s_t, c_t, b_t), paired by exact stamp.
+
+It subscribes `state`, `situation` and (for a policy with a belief) `belief`; as soon as every part of a
+stamp is in (`policy_node.pairing`) it publishes `action` (JointState effort, header = the state's) and
+its mirror `action_cmd` (Float64MultiArray). A state that waits `input_timeout` seconds for its
+partners is answered with the checkpoint's safe action (counted as a timeout), and so is a step whose
+action comes out non-finite: no NaN ever reaches an actuator. Latency is state arrival to publish.
+
+    python -m policy_node.policy_node --ros-args -p checkpoint:=/path/policy.safetensors -p input_timeout:=0.25
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from cogol_ros.contract import ContractError, belief_names, by_name
+from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, stamp_ns
+from policy_node import load_policy
+from policy_node.belief_node import doubles
+from policy_node.pairing import PairerConfig, Rejected, StampPairer, content_kind
+
+PARAMS = {"checkpoint": "", "input_timeout": 0.25, "max_pending": 32}
+
+
+class PolicyNode(Node):
+    def __init__(self, **node_kwargs):
+        super().__init__("policy_node", **node_kwargs)
+        dynamic = ParameterDescriptor(dynamic_typing=True)  # input_timeout:=1 is an int on the command line
+        p = {k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()}
+        self.policy, self.layout = load_policy(p["checkpoint"])
+        if self.policy.algo == "oracle":
+            raise ValueError(f"{p['checkpoint']}: an oracle policy acts on the true z, it is not deployable")
+        parts = ("state", "situation", "belief") if self.policy.uses_belief else ("state", "situation")
+        self._diag = Diagnostics(self, "policy")
+        self.pairer = StampPairer(PairerConfig(parts, float(p["input_timeout"]), p["max_pending"]),
+                                  counts=self._diag.counters)
+        self._log = RateLimitedLog(self.get_logger())
+        self._belief_names = belief_names(self.policy.belief_dim)
+        self._safe = doubles(self.policy.safe_action)
+        self._action = msg_type("action")(name=list(self.layout.action_joints))  # reused: publish copies it
+        self._cmd = msg_type("action_cmd")()
+        self._pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in ("action", "action_cmd")}
+        for topic in parts:
+            self.create_subscription(msg_type(topic), topic, getattr(self, f"_on_{topic}"), qos(topic))
+        self._timer = self.create_timer(self.pairer.cfg.timeout / 4, self._on_tick)
+
+    # -- messages in -----------------------------------------------------------------------------
+    def _on_state(self, msg):
+        now = time.perf_counter()
+        lay = self.layout
+        try:
+            s = lay.joint_to_state(msg.name, msg.position, msg.velocity)
+        except ContractError as e:
+            kind = content_kind(msg.position, len(lay.joints), msg.name, lay.joints)
+            if kind == "invalid" and lay.state_kind != "vector":
+                kind = content_kind(msg.velocity, len(lay.joints), msg.name, lay.joints)
+            return self._reject("state", Rejected(kind, str(e)))
+        self._offer("state", msg.header, (s, msg.header), now)
+
+    def _on_situation(self, msg):
+        now = time.perf_counter()
+        names = self.layout.situation_names
+        try:
+            c = self.layout.situation_from(msg.name, msg.position)
+        except ContractError as e:
+            return self._reject("situation", Rejected(content_kind(msg.position, len(names), msg.name, names), str(e)))
+        self._offer("situation", msg.header, c, now)
+
+    def _on_belief(self, msg):
+        now = time.perf_counter()
+        names = self._belief_names
+        try:
+            b = by_name(names, msg.name, msg.position, "belief")
+        except ContractError as e:
+            return self._reject("belief", Rejected(content_kind(msg.position, len(names), msg.name, names), str(e)))
+        self._offer("belief", msg.header, b, now)
+
+    def _offer(self, part: str, header, value, now: float):
+        try:
+            answer = self.pairer.offer(part, stamp_ns(header), header.frame_id, value, now)
+        except Rejected as e:
+            return self._reject(part, e)
+        self._diag.count(f"msgs_{part}")
+        if answer is not None:
+            self._answer(answer)
+
+    def _on_tick(self):
+        for answer in self.pairer.expire(time.perf_counter()):
+            self._log.warn("timeout", f"no {', '.join(answer.missing)} for step {answer.stamp} ns of "
+                                      f"{answer.tag!r} within {self.pairer.cfg.timeout} s: safe action")
+            self._answer(answer)
+
+    # -- the action ------------------------------------------------------------------------------
+    def _answer(self, answer):
+        s, header = answer.parts["state"]
+        effort = self._safe
+        if not answer.timed_out:
+            try:
+                effort = doubles(self.policy.act_from(s, answer.parts["situation"], answer.parts.get("belief"))[0])
+            except FloatingPointError as e:  # the policy's output is non-finite
+                self._unsafe("nonfinite", e)
+            except ValueError as e:  # inputs finite in float64 but not in the network's float32
+                self._unsafe("invalid", e)
+        action, cmd = self._action, self._cmd
+        action.header = header
+        action.effort = effort
+        cmd.data = effort
+        self._pubs["action"].publish(action)
+        self._pubs["action_cmd"].publish(cmd)
+        self._diag.count("msgs_action")
+        self._diag.latency.add(time.perf_counter() - answer.state_time)
+
+    def _unsafe(self, kind: str, e: Exception):
+        self._diag.count(f"safe_actions_{kind}")
+        self._log.warn(f"action.{kind}", f"safe action instead of the policy's ({kind}): {e}")
+
+    def _reject(self, topic: str, e: Rejected):
+        self._diag.count(f"rejected_{topic}_{e.kind}")
+        self._log.warn(f"{topic}.{e.kind}", f"rejected {topic} ({e.kind}): {e}")
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = PolicyNode()
+        except (ValueError, TypeError) as e:
+            rclpy.logging.get_logger("policy_node").fatal(f"cannot start: {e}")
+            raise SystemExit(2) from None
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

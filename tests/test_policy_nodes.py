@@ -1,0 +1,297 @@
+"""The belief and policy nodes over real rclpy and DDS, fed by a driver node with known stamps.
+
+The references are `Policy.update_belief` and `Policy.act_from` of a second copy of the same checkpoint
+on the same inputs. Each test has a fresh Context and namespace; the module a random ROS domain.
+"""
+import math
+import os
+import random
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+import torch
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from cogol_ros.contract import belief_names, layout
+from cogol_ros.policy import Policy
+from cogol_ros.sac import SACConfig
+from cogol_ros.trainer import TrainConfig, Trainer
+from msgs_doc.ros import msg_type, qos, stamp_ns
+from policy_node.belief_node import BeliefNode
+from policy_node.policy_node import PolicyNode
+from sim_node.sim_node import header
+
+DOMAIN = random.SystemRandom().randint(1, 101)
+LAYOUT = layout("tracking")
+SITUATION = list(LAYOUT.situation_names)
+NAN = float("nan")
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    """A tiny COGOL checkpoint (with a belief) and a tiny situational one (without)."""
+    out = {}
+    for algo, kw in (("cogol", dict(total_steps=800, vae_pretrain_steps=20, vae_updates_per_episode=5,
+                                    num_offline_per_z=4)), ("situational", dict(total_steps=300))):
+        cfg = TrainConfig(env="tracking", algo=algo, num_envs=2, learning_starts=200,
+                          sac=SACConfig(hidden=(32, 32), batch_size=32), **kw)
+        out[algo] = str(Trainer(cfg, tmp_path_factory.mktemp(algo)).run(progress=False, tensorboard=False))
+    return out
+
+
+class Driver(Node):
+    """Publishes states, situations and beliefs; records beliefs, actions, commands and diagnostics."""
+
+    def __init__(self, ctx, ns: str):
+        super().__init__("driver", context=ctx, namespace=ns)
+        self.pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in ("state", "situation", "belief")}
+        self.beliefs, self.actions, self.cmds, self.diags = {}, [], [], []
+        self.create_subscription(msg_type("belief"), "belief", lambda m: self.beliefs.setdefault(
+            stamp_ns(m.header), (m.header.frame_id, list(m.name), np.array(m.position))), qos("belief"))
+        self.create_subscription(msg_type("action"), "action", lambda m: self.actions.append(
+            (stamp_ns(m.header), m.header.frame_id, list(m.name), np.array(m.effort), time.monotonic())), qos("action"))
+        self.create_subscription(msg_type("action_cmd"), "action_cmd", lambda m: self.cmds.append(np.array(m.data)),
+                                 qos("action_cmd"))
+        self.create_subscription(msg_type("/diagnostics"), "/diagnostics", lambda m: self.diags.extend(
+            s for s in m.status if s.name.startswith(ns)), qos("/diagnostics"))
+
+    def state(self, stamp, tag, angle, vel, name=("robot",)):
+        self.pubs["state"].publish(msg_type("state")(header=header(stamp, tag), name=list(name), position=[angle],
+                                                     velocity=[vel]))
+
+    def situation(self, stamp, tag, values, names=SITUATION):
+        self.pubs["situation"].publish(msg_type("situation")(header=header(stamp, tag), name=list(names),
+                                                             position=[float(v) for v in values]))
+
+    def belief(self, stamp, tag, values):
+        self.pubs["belief"].publish(msg_type("belief")(header=header(stamp, tag), name=belief_names(len(values)),
+                                                       position=[float(v) for v in values]))
+
+
+@pytest.fixture
+def ros():
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN)
+    ex = SingleThreadedExecutor(context=ctx)
+    nodes = []
+
+    def add(node):
+        nodes.append(node)
+        ex.add_node(node)
+        return node
+
+    try:
+        yield ctx, ex, add
+    finally:
+        ex.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def params(**kw):
+    return [Parameter(k, value=v) for k, v in kw.items()]
+
+
+def spin_until(ex, cond, timeout: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)
+    return cond()
+
+
+def connect(ex, driver, belief: BeliefNode | None, policy: PolicyNode):
+    """Spin until every publisher has found its subscribers."""
+    def ready():
+        ok = driver.pubs["state"].get_subscription_count() >= 1
+        ok &= driver.pubs["situation"].get_subscription_count() >= (2 if belief else 1)
+        ok &= policy._pubs["action"].get_subscription_count() >= 1 and policy._pubs["action_cmd"].get_subscription_count() >= 1
+        return ok and (belief is None or belief._pub.get_subscription_count() >= 2)
+    assert spin_until(ex, ready, 10.0), "nodes did not discover each other"
+
+
+def step_inputs(rng, n):
+    """n (angle, velocity, situation) triples of a tracking run."""
+    return [(rng.uniform(-math.pi, math.pi), rng.normal(), (math.cos(a), math.sin(a)))
+            for a in rng.uniform(-math.pi, math.pi, n)]
+
+
+def reference_state(angle, vel):
+    """s_t as the policy node decodes the state message."""
+    return LAYOUT.joint_to_state(["robot"], [angle], [vel])
+
+
+@pytest.mark.timeout(60)
+def test_belief_and_action_equal_the_policy_on_the_same_inputs(ros, checkpoints):
+    ctx, ex, add = ros
+    ns = f"/pn_exact_{os.getpid()}"
+    bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"])))
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
+                                                                              input_timeout=5.0)))
+    drv = add(Driver(ctx, ns))
+    connect(ex, drv, bn, pn)
+    rng = np.random.default_rng(3)
+    episodes = [("ep0", 5_000_000_000, step_inputs(rng, 5)), ("ep1", 1_000_000_000, step_inputs(rng, 4))]
+    for tag, t0, steps in episodes:  # ep1's stamps are lower: a new episode starts afresh
+        for t, (angle, vel, c) in enumerate(steps):
+            stamp, n = t0 + 20_000_000 * t, len(drv.actions)
+            if t % 2:  # either part may come first
+                drv.state(stamp, tag, angle, vel)
+                drv.situation(stamp, tag, c)
+            else:
+                drv.situation(stamp, tag, c)
+                drv.state(stamp, tag, angle, vel)
+            assert spin_until(ex, lambda: len(drv.actions) > n and len(drv.cmds) > n), f"no action for {tag} step {t}"
+
+    ref, unreset = Policy.load(checkpoints["cogol"]), Policy.load(checkpoints["cogol"])
+    k = 0
+    for tag, t0, steps in episodes:
+        ref.reset()
+        for t, (angle, vel, c) in enumerate(steps):
+            stamp = t0 + 20_000_000 * t
+            b_tag, b_names, b = drv.beliefs[stamp]
+            assert (b_tag, b_names) == (tag, belief_names(ref.belief_dim))
+            np.testing.assert_allclose(b, ref.update_belief(c)[0], rtol=0, atol=1e-12)
+            continued = unreset.update_belief(c)[0]
+            if tag == "ep1" and t == 0:
+                assert np.max(np.abs(b - continued)) > 1e-4, "the test cannot tell a reset from none"
+            a_stamp, a_tag, a_names, effort, _ = drv.actions[k]
+            assert (a_stamp, a_tag, a_names) == (stamp, tag, ["robot"])
+            expected = ref.act_from(reference_state(angle, vel), c, b)[0]
+            np.testing.assert_allclose(effort, expected, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(drv.cmds[k], effort)
+            k += 1
+    assert pn._diag.counters["pairs_completed"] == 9 and bn._diag.counters["resets"] == 2
+    assert not [key for node in (bn, pn) for key in node._diag.counters if key.startswith(("rejected", "timeouts"))]
+
+
+@pytest.mark.timeout(60)
+def test_a_missing_belief_gives_the_safe_action_after_the_timeout(ros, checkpoints):
+    ctx, ex, add = ros
+    ns = f"/pn_timeout_{os.getpid()}"
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
+                                                                              input_timeout=0.3)))
+    drv = add(Driver(ctx, ns))
+    connect(ex, drv, None, pn)
+    stamp = 7_000_000_000
+    sent = time.monotonic()
+    drv.situation(stamp, "ep0", (1.0, 0.0))
+    drv.state(stamp, "ep0", 0.5, 0.1)
+    assert spin_until(ex, lambda: drv.actions)
+    a_stamp, a_tag, _, effort, received = drv.actions[0]
+    assert (a_stamp, a_tag) == (stamp, "ep0") and received - sent >= 0.3
+    np.testing.assert_array_equal(effort, pn.policy.safe_action)
+
+    drv.belief(stamp, "ep0", [0.0, 0.0, 1.0, 1.0])  # too late: rejected, no second action
+    assert spin_until(ex, lambda: pn._diag.counters.get("rejected_belief_late"), 3.0)
+    b = np.array([0.2, -0.1, 0.5, 0.7])  # the node keeps running: the next complete step is the policy's
+    drv.state(stamp + 1, "ep0", 0.4, 0.0)
+    drv.situation(stamp + 1, "ep0", (0.0, 1.0))
+    drv.belief(stamp + 1, "ep0", b)
+    assert spin_until(ex, lambda: len(drv.actions) == 2)
+    assert drv.actions[1][0] == stamp + 1
+    np.testing.assert_allclose(drv.actions[1][3], pn.policy.act_from(reference_state(0.4, 0.0), (0.0, 1.0), b)[0],
+                               rtol=0, atol=1e-12)
+
+    def diagnosed():
+        values = {kv.key: kv.value for s in drv.diags if "policy" in s.name for kv in s.values}
+        return values.get("timeouts") == "1" and values.get("pairs_completed") == "1" and "latency_p99_ms" in values
+    assert spin_until(ex, diagnosed, 3.0), drv.diags
+    assert drv.diags[-1].level == DiagnosticStatus.WARN
+
+
+@pytest.mark.timeout(60)
+def test_bad_inputs_are_rejected_counted_and_no_nan_is_ever_published(ros, checkpoints):
+    ctx, ex, add = ros
+    ns = f"/pn_bad_{os.getpid()}"
+    bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"])))
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
+                                                                              input_timeout=0.3)))
+    drv = add(Driver(ctx, ns))
+    connect(ex, drv, bn, pn)
+    tag, s1, s2 = "ep0", 2_000_000_000, 2_020_000_000
+    drv.situation(s1, tag, (1.0, 0.0))
+    drv.state(s1, tag, 0.0, 0.0)
+    assert spin_until(ex, lambda: len(drv.actions) == 1)
+    for stamp, values, names in ((s2, (NAN, 0.0), SITUATION), (s2, (1.0, 0.0), ["goal_x", "target_sin"]),
+                                 (s2, (), []), (s1, (0.0, 1.0), SITUATION), (s1 - 1, (0.0, 1.0), SITUATION)):
+        drv.situation(stamp, tag, values, names)
+    for angle, vel, name in ((NAN, 0.0, ["robot"]), (0.0, math.inf, ["robot"]), (0.0, 0.0, ["elbow"])):
+        drv.state(s2, tag, angle, vel, name)
+    drv.pubs["state"].publish(msg_type("state")(header=header(s2, tag)))  # empty
+    kinds = ("nonfinite", "names", "empty", "duplicate", "order")
+    assert spin_until(ex, lambda: all(bn._diag.counters.get(f"rejected_situation_{k}") == 1 for k in kinds)
+                      and all(pn._diag.counters.get(f"rejected_situation_{k}") == 1 for k in kinds)
+                      and pn._diag.counters.get("rejected_state_nonfinite") == 2
+                      and all(pn._diag.counters.get(f"rejected_state_{k}") == 1 for k in ("names", "empty"))), \
+        (bn._diag.counters, pn._diag.counters)
+
+    drv.situation(s2, tag, (0.0, 1.0))  # the nodes keep running and the bad messages left no trace
+    drv.state(s2, tag, 1.0, -0.5)
+    assert spin_until(ex, lambda: len(drv.actions) == 2)
+    ref = Policy.load(checkpoints["cogol"])
+    ref.update_belief((1.0, 0.0))
+    b2 = ref.update_belief((0.0, 1.0))[0]
+    np.testing.assert_allclose(drv.beliefs[s2][2], b2, rtol=0, atol=1e-12)
+    assert drv.actions[1][0] == s2
+    np.testing.assert_allclose(drv.actions[1][3], ref.act_from(reference_state(1.0, -0.5), (0.0, 1.0), b2)[0],
+                               rtol=0, atol=1e-12)
+
+    s3, s4 = s2 + 20_000_000, s2 + 40_000_000
+    drv.situation(s3, tag, (1e300, 0.0))  # finite, but not in the encoder's float32: no belief, so a timeout
+    drv.state(s3, tag, 0.0, 0.0)
+    assert spin_until(ex, lambda: len(drv.actions) == 3)
+    assert bn._diag.counters["rejected_situation_range"] == 1 and pn._diag.counters["timeouts"] == 1
+    with torch.no_grad():  # a broken actor: the node answers with the safe action, not NaN
+        pn.policy.agent.actor.head.weight.fill_(NAN)
+    drv.situation(s4, tag, (0.0, -1.0))
+    drv.state(s4, tag, 0.0, 0.0)
+    assert spin_until(ex, lambda: len(drv.actions) == 4)
+    assert pn._diag.counters["safe_actions_nonfinite"] == 1
+    assert [a[0] for a in drv.actions] == [s1, s2, s3, s4]
+    for a in drv.actions[2:]:
+        np.testing.assert_array_equal(a[3], pn.policy.safe_action)
+    assert all(np.all(np.isfinite(a[3])) for a in drv.actions) and all(np.all(np.isfinite(c)) for c in drv.cmds)
+
+
+@pytest.mark.timeout(60)
+def test_a_policy_without_belief_pairs_state_and_situation(ros, checkpoints):
+    ctx, ex, add = ros
+    ns = f"/pn_situational_{os.getpid()}"
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["situational"])))
+    drv = add(Driver(ctx, ns))
+    assert [s.topic_name for s in pn.subscriptions] == [f"{ns}/state", f"{ns}/situation"]
+    connect(ex, drv, None, pn)
+    steps = step_inputs(np.random.default_rng(5), 3)
+    for t, (angle, vel, c) in enumerate(steps):
+        drv.state(1_000 + t, "ep4", angle, vel)
+        drv.situation(1_000 + t, "ep4", c)
+        assert spin_until(ex, lambda: len(drv.actions) == t + 1)
+    ref = Policy.load(checkpoints["situational"])
+    for t, (angle, vel, c) in enumerate(steps):
+        assert drv.actions[t][:2] == (1_000 + t, "ep4")
+        np.testing.assert_allclose(drv.actions[t][3], ref.act_from(reference_state(angle, vel), c)[0], rtol=0, atol=1e-12)
+
+
+@pytest.mark.timeout(60)
+def test_nodes_refuse_to_start_with_a_clear_error(checkpoints, tmp_path):
+    env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)}
+    runs = {what: subprocess.Popen([sys.executable, "-m", module, "--ros-args", "-p", f"checkpoint:={path}"],
+                                   env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            for what, module, path in (("no belief", "policy_node.belief_node", checkpoints["situational"]),
+                                       ("missing", "policy_node.policy_node", tmp_path / "none.safetensors"))}
+    try:
+        out = {what: p.communicate(timeout=45)[0] for what, p in runs.items()}
+    finally:
+        for p in runs.values():
+            p.kill()
+    assert runs["no belief"].returncode == 2 and "'situational' policy has no belief" in out["no belief"]
+    assert runs["missing"].returncode == 2 and "no such checkpoint file" in out["missing"]
