@@ -1,0 +1,270 @@
+"""SAC and its replay buffer: bounds, determinism, targets, tuning, checkpoints, and a learning check."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+
+from cogol_ros.replay import ReplayBatch, ReplayBuffer
+from cogol_ros.sac import SAC, SACConfig, soft_td_target
+
+torch.set_num_threads(1)
+SMALL = dict(hidden=(32, 32), batch_size=64)
+
+
+def make_agent(obs_dim=3, action_dim=2, low=(-2.0, 0.0), high=(2.0, 10.0), seed=0, **cfg) -> SAC:
+    return SAC(obs_dim, action_dim, low, high, SACConfig(**{**SMALL, **cfg}), seed=seed)
+
+
+def random_buffer(agent: SAC, n=500, seed=0, terminated_p=0.1) -> ReplayBuffer:
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer(n, agent.obs_dim, agent.action_dim)
+    obs = rng.normal(size=(n, agent.obs_dim))
+    low, high = agent._low.numpy(), agent._high.numpy()
+    buf.add(obs, rng.uniform(low, high, size=(n, agent.action_dim)), rng.normal(size=n),
+            obs + 0.1 * rng.normal(size=obs.shape), rng.random(n) < terminated_p)
+    agent.observe(obs)
+    return buf
+
+
+def batch_of(**fields) -> ReplayBatch:
+    return ReplayBatch(*(torch.as_tensor(np.asarray(fields[k]), dtype=torch.float32) for k in ReplayBatch._fields))
+
+
+# -- acting ---------------------------------------------------------------------------------------
+def test_actions_respect_and_span_bounds():
+    agent = make_agent()
+    obs = np.random.default_rng(0).normal(scale=50.0, size=(2000, 3))
+    for det in (False, True):
+        a = agent.act(obs, deterministic=det, generator=np.random.default_rng(1))
+        assert a.shape == (2000, 2) and a.dtype == np.float32
+        assert np.all(a >= [-2.0, 0.0]) and np.all(a <= [2.0, 10.0])
+    # saturating the pre-tanh mean maps to exactly low / high; zero mean maps to the centre
+    for bias, expected in ((100.0, [2.0, 10.0]), (-100.0, [-2.0, 0.0]), (0.0, [0.0, 5.0])):
+        with torch.no_grad():
+            agent.actor.head.weight.zero_()
+            agent.actor.head.bias[:2] = bias
+        np.testing.assert_allclose(agent.act(obs[:5], deterministic=True), np.tile(expected, (5, 1)), atol=1e-5)
+
+
+def test_act_shapes_and_deployment_module():
+    agent = make_agent()
+    obs = np.random.default_rng(0).normal(size=(7, 3))
+    agent.observe(obs * 10 + 3)
+    a = agent.act(obs, deterministic=True)
+    assert agent.act(obs[0], deterministic=True).shape == (2,)
+    np.testing.assert_allclose(agent.act(obs[0], deterministic=True), a[0], rtol=1e-6, atol=1e-6)
+    module = agent.deterministic_actor_module()
+    with torch.no_grad():
+        np.testing.assert_allclose(module(torch.as_tensor(obs, dtype=torch.float32)).numpy(), a, rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="shape"):
+        agent.act(np.zeros((4, 5)))
+    with pytest.raises(ValueError, match="finite"):
+        agent.act(np.full((1, 3), np.nan))
+
+
+def test_stochastic_actions_depend_only_on_the_generator():
+    agent = make_agent()
+    obs = np.zeros((4, 3))
+    a1 = agent.act(obs, generator=np.random.default_rng(5))
+    a2 = agent.act(obs, generator=np.random.default_rng(5))
+    a3 = agent.act(obs, generator=np.random.default_rng(6))
+    np.testing.assert_array_equal(a1, a2)
+    assert not np.allclose(a1, a3)
+
+
+def test_bad_construction_raises():
+    with pytest.raises(ValueError, match="high > low"):
+        SAC(3, 1, [1.0], [1.0])
+    with pytest.raises(ValueError, match="gamma"):
+        SACConfig(gamma=1.5)
+    with pytest.raises(ValueError, match="tau"):
+        SACConfig(tau=0.0)
+    with pytest.raises(ValueError, match="hidden"):
+        SACConfig(hidden=())
+
+
+# -- normaliser -----------------------------------------------------------------------------------
+def test_running_normaliser_matches_pooled_statistics_and_drives_actions():
+    agent = make_agent()
+    rng = np.random.default_rng(0)
+    batches = [rng.normal(loc=300.0, scale=50.0, size=(n, 3)) for n in (1, 10, 200)]
+    obs = np.zeros((2, 3))
+    before = agent.act(obs, deterministic=True)
+    for b in batches:
+        agent.observe(b)
+    pooled = np.concatenate(batches)
+    np.testing.assert_allclose(agent.obs_norm.mean.numpy(), pooled.mean(0), rtol=1e-10)
+    np.testing.assert_allclose(agent.obs_norm.var.numpy(), pooled.var(0), rtol=1e-8)
+    assert float(agent.obs_norm.count) == len(pooled)
+    assert not np.allclose(before, agent.act(obs, deterministic=True))  # act uses the statistics
+    off = make_agent(normalize_obs=False)
+    off.observe(pooled)
+    assert float(off.obs_norm.count) == 0.0
+
+
+# -- learning step ----------------------------------------------------------------------------------
+def test_update_reports_losses_and_is_deterministic():
+    stats = []
+    for _ in range(2):
+        agent = make_agent(seed=3)
+        buf = random_buffer(agent)
+        rng = np.random.default_rng(0)
+        stats.append([agent.update(buf.sample(64, rng)) for _ in range(5)])
+        stats[-1].append(agent.act(np.ones((3, 3)), generator=np.random.default_rng(0)).tolist())
+    assert stats[0] == stats[1]
+    keys = {"losses/qf1", "losses/qf2", "losses/actor", "losses/alpha", "charts/alpha", "charts/entropy"}
+    assert keys <= set(stats[0][0]) and all(np.isfinite(v) for v in stats[0][0].values())
+    other = make_agent(seed=4)
+    buf = random_buffer(other)
+    assert other.update(buf.sample(64, np.random.default_rng(0))) != stats[0][0]
+
+
+def test_soft_td_target_terminated_cuts_bootstrap_truncated_does_not():
+    r, nq, nlp = torch.tensor([1.0, 1.0]), torch.tensor([10.0, 10.0]), torch.tensor([-2.0, -2.0])
+    y = soft_td_target(r, torch.tensor([1.0, 0.0]), nq, nlp, alpha=0.5, gamma=0.9, reward_scale=2.0)
+    torch.testing.assert_close(y, torch.tensor([2.0, 2.0 + 0.9 * (10.0 + 0.5 * 2.0)]))
+
+
+def test_update_bootstraps_only_when_not_terminated():
+    agent = make_agent(gamma=0.99)
+    rng = np.random.default_rng(0)
+    obs, nxt = rng.normal(size=(64, 3)), rng.normal(size=(64, 3))
+    action, reward = rng.uniform([-2, 0], [2, 10], size=(64, 2)), rng.normal(size=64)
+    q = agent.q_values(obs, action)
+    state = agent.state_dict()
+    # terminated: the target is the reward alone, so the reported loss is mse(Q, r) exactly
+    out = agent.update(batch_of(obs=obs, action=action, reward=reward, next_obs=nxt, terminated=np.ones(64)))
+    for i in range(2):
+        assert out[f"losses/qf{i + 1}"] == pytest.approx(np.mean((q[i] - reward) ** 2), rel=1e-5)
+    # a truncated step is stored as not terminated: the target bootstraps from next_obs
+    agent.load_state_dict(state)
+    out = agent.update(batch_of(obs=obs, action=action, reward=reward, next_obs=nxt, terminated=np.zeros(64)))
+    assert out["losses/qf1"] != pytest.approx(np.mean((q[0] - reward) ** 2), rel=1e-3)
+    buf = ReplayBuffer(4, 3, 2)
+    buf.add(obs[:4], action[:4], reward[:4], nxt[:4], terminated=[False, True, False, False])
+    assert buf.sample(50, rng).terminated.sum() > 0 and set(buf.state_dict()["terminated"]) == {False, True}
+
+
+def test_target_critics_move_by_tau():
+    agent = make_agent(tau=0.05)
+    buf = random_buffer(agent)
+    old_target = [p.detach().clone() for p in agent.critic_target.parameters()]
+    agent.update(buf.sample(64, np.random.default_rng(0)))
+    for old, new, online in zip(old_target, agent.critic_target.parameters(), agent.critic.parameters()):
+        assert not torch.equal(old, online)
+        torch.testing.assert_close(new, 0.95 * old + 0.05 * online, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("target_entropy, direction", [(5.0, 1), (-50.0, -1)])
+def test_entropy_tuning_moves_alpha_toward_the_target(target_entropy, direction):
+    agent = make_agent(target_entropy=target_entropy, init_alpha=0.5)
+    buf = random_buffer(agent)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        out = agent.update(buf.sample(64, rng))
+    assert direction * (agent.alpha - 0.5) > 0.001
+    assert out["charts/alpha"] > 0
+    fixed = make_agent(autotune=False, init_alpha=0.3)
+    fixed_buf = random_buffer(fixed)
+    fixed.update(fixed_buf.sample(64, rng))
+    assert fixed.alpha == pytest.approx(0.3)
+
+
+def test_state_dict_round_trip_resumes_exactly():
+    agent = make_agent(seed=1)
+    buf = random_buffer(agent)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        agent.update(buf.sample(64, rng))
+    sd = agent.state_dict()
+    assert all(isinstance(v, torch.Tensor) for v in sd.values())
+    assert any(k.startswith("optim.") for k in sd) and "obs_norm.mean" in sd and "critic_target.weights.0" in sd
+    restored = make_agent(seed=99)
+    restored.load_state_dict(st_load(st_save(sd)))  # flat tensors survive safetensors
+    obs = np.random.default_rng(2).normal(size=(5, 3))
+    np.testing.assert_array_equal(restored.act(obs, deterministic=True), agent.act(obs, deterministic=True))
+    np.testing.assert_array_equal(restored.act(obs), agent.act(obs))  # internal generator state restored
+    batch = buf.sample(64, rng)
+    assert restored.update(batch) == agent.update(batch)  # optimizer moments and noise generator too
+    with pytest.raises(ValueError, match="missing keys"):
+        restored.load_state_dict({k: v for k, v in sd.items() if k != "log_alpha"})
+    with pytest.raises(ValueError, match="shape mismatch"):
+        make_agent(obs_dim=4).load_state_dict(sd)
+
+
+# -- replay buffer --------------------------------------------------------------------------------
+def rows(start, n, obs_dim=2):
+    i = np.arange(start, start + n, dtype=np.float64)
+    return np.tile(i[:, None], (1, obs_dim)), i[:, None] * 10, i * 100, np.tile(i[:, None] + 0.5, (1, obs_dim)), i % 2 == 1
+
+
+def test_replay_ring_buffer_wraps_around_and_samples_valid_rows():
+    buf = ReplayBuffer(5, 2, 1)
+    buf.add(*rows(0, 3))
+    assert (len(buf), buf.pos) == (3, 3)
+    assert set(buf.sample(200, np.random.default_rng(0)).obs[:, 0].tolist()) == {0.0, 1.0, 2.0}
+    buf.add(*rows(3, 4))  # wraps: rows 0 and 1 are overwritten by 5 and 6
+    assert (len(buf), buf.pos) == (5, 2)
+    b = buf.sample(500, np.random.default_rng(0))
+    assert set(b.obs[:, 0].tolist()) == {2.0, 3.0, 4.0, 5.0, 6.0}
+    i = b.obs[:, 0]  # every field of a sampled row belongs to the same transition
+    torch.testing.assert_close(b.action[:, 0], i * 10)
+    torch.testing.assert_close(b.reward, i * 100)
+    torch.testing.assert_close(b.next_obs[:, 1], i + 0.5)
+    torch.testing.assert_close(b.terminated, (i % 2 == 1).float())
+    assert all(t.dtype == torch.float32 for t in b)
+    again = buf.sample(500, np.random.default_rng(0))
+    assert all(torch.equal(x, y) for x, y in zip(b, again))
+    np.testing.assert_array_equal(buf.state_dict()["obs"][:, 0], [2, 3, 4, 5, 6])  # oldest first
+
+
+def test_replay_state_dict_round_trip_and_oversized_add():
+    buf = ReplayBuffer(4, 2, 1)
+    buf.add(*rows(0, 10))  # more rows than capacity: the last 4 survive
+    np.testing.assert_array_equal(buf.state_dict()["obs"][:, 0], [6, 7, 8, 9])
+    other = ReplayBuffer(4, 2, 1)
+    other.load_state_dict(buf.state_dict())
+    for k, v in buf.state_dict().items():
+        np.testing.assert_array_equal(other.state_dict()[k], v)
+    other.add(*rows(10, 1))
+    np.testing.assert_array_equal(other.state_dict()["obs"][:, 0], [7, 8, 9, 10])
+    with pytest.raises(ValueError, match="capacity"):
+        ReplayBuffer(5, 2, 1).load_state_dict(buf.state_dict())
+
+
+def test_replay_rejects_bad_input():
+    buf = ReplayBuffer(4, 2, 1)
+    with pytest.raises(ValueError, match="empty"):
+        buf.sample(1, np.random.default_rng(0))
+    obs, act, rew, nxt, term = rows(0, 3)
+    with pytest.raises(ValueError, match=r"obs must have shape \(N, 2\)"):
+        buf.add(obs[:, :1], act, rew, nxt, term)
+    with pytest.raises(ValueError, match="reward has 2 rows"):
+        buf.add(obs, act, rew[:2], nxt, term)
+    with pytest.raises(ValueError, match="finite"):
+        buf.add(obs, act, rew * np.nan, nxt, term)
+
+
+# -- learning -------------------------------------------------------------------------------------
+def test_learns_a_contextual_bandit_with_large_observations():
+    """One-step task a* = u from obs = 200 + 100 u (inventory-like scale): needs the normaliser."""
+    rng = np.random.default_rng(0)
+    agent = SAC(1, 1, [-1.0], [1.0], SACConfig(hidden=(64, 64), batch_size=128, lr=1e-3, init_alpha=0.1), seed=0)
+    buf = ReplayBuffer(2000, 1, 1)
+    u = rng.uniform(-0.8, 0.8, size=(2000, 1))
+    obs = 200.0 + 100.0 * u
+    agent.observe(obs)
+    action = rng.uniform(-1.0, 1.0, size=(2000, 1))  # exploratory data, as from a random policy
+    buf.add(obs, action, -(action - u)[:, 0] ** 2, obs, np.ones(2000))
+    test_u = np.linspace(-0.8, 0.8, 17)[:, None]
+    error_before = np.abs(agent.act(200.0 + 100.0 * test_u, deterministic=True) - test_u).mean()
+    for _ in range(600):
+        agent.update(buf.sample(128, rng))
+    error_after = np.abs(agent.act(200.0 + 100.0 * test_u, deterministic=True) - test_u).mean()
+    assert error_after < 0.05 and error_before > 0.3  # (without the normaliser it stays above 0.4)
+    q_opt = agent.q_values(200.0 + 100.0 * test_u, test_u).mean()
+    q_off = agent.q_values(200.0 + 100.0 * test_u, -test_u).mean()
+    assert q_opt > q_off + 0.3  # the critic ranks the optimal action above a wrong one
