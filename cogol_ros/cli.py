@@ -27,9 +27,11 @@ def cmd_train(a: argparse.Namespace) -> int:
     from cogol_ros.sac import SACConfig
     from cogol_ros.trainer import TrainConfig, train
 
+    hidden = tuple(int(h) for h in a.hidden.split(","))
     cfg = TrainConfig(env=a.env, algo=a.algo, total_steps=a.steps, seed=a.seed, num_envs=a.num_envs,
                       offline_situations=a.offline_situations, env_kwargs=_parse_kv(a.env_arg),
-                      learning_starts=min(a.learning_starts, a.steps), sac=SACConfig())
+                      learning_starts=min(a.learning_starts, a.steps), checkpoint_every_episodes=a.checkpoint_every,
+                      sac=SACConfig(hidden=hidden, batch_size=a.batch_size))
     path = train(cfg, a.out, resume=a.resume, progress=not a.quiet, tensorboard=not a.no_tensorboard)
     print(f"policy checkpoint: {path}")
     return 0
@@ -95,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--num-envs", type=int, default=8)
     t.add_argument("--learning-starts", type=int, default=2_000)
     t.add_argument("--env-arg", action="append", metavar="NAME=VALUE", help="environment keyword argument")
+    t.add_argument("--hidden", default="256,256", help="SAC hidden layer widths")
+    t.add_argument("--batch-size", type=int, default=256, help="SAC minibatch")
+    t.add_argument("--checkpoint-every", type=int, default=5, help="episode rounds between checkpoints")
     t.add_argument("--out", required=True)
     t.add_argument("--resume", action="store_true", help="continue from OUT/resume.safetensors if present")
     t.add_argument("--quiet", action="store_true")

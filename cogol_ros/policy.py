@@ -43,8 +43,9 @@ class Policy:
         agent = SAC(len(meta["obs_layout"]), len(meta["action_names"]), np.asarray(meta["action_low"]),
                     np.asarray(meta["action_high"]), SACConfig(**cfg["sac"]), seed=0)
         sac_t = {k[4:]: v for k, v in tensors.items() if k.startswith("sac.")}
-        checkpoint.check_shapes(path, sac_t, agent.state_dict(deploy=True))
-        agent.load_state_dict(sac_t, strict=False)
+        full = agent.state_dict()
+        checkpoint.check_shapes(path, sac_t, {k: v for k, v in full.items() if k in deploy_keys(full)})
+        agent.load_state_dict({**full, **sac_t})
         vae = None
         if meta.get("belief_dim", 0):
             vae = ContextVAE(VAEConfig(**cfg["vae"]))
@@ -103,6 +104,6 @@ class Policy:
         return self.act_from(state, situation, belief, z)
 
 
-@torch.inference_mode()
-def _noop() -> None:  # keeps torch's inference mode import local to this module's users
-    return None
+def deploy_keys(state: dict[str, torch.Tensor]) -> list[str]:
+    """The entries of a SAC state that acting needs (not optimiser moments nor generators)."""
+    return [k for k in state if not k.startswith(("optim.", "rng."))]

@@ -30,6 +30,7 @@ from cogol_ros import checkpoint, data
 from cogol_ros.belief import StreamingBelief
 from cogol_ros.envs import get_spec, make_vec
 from cogol_ros.offdyn import full_sequence_beliefs, relabel
+from cogol_ros.policy import deploy_keys
 from cogol_ros.replay import ReplayBuffer
 from cogol_ros.sac import SAC, SACConfig
 from cogol_ros.vae import ContextVAE, VAEConfig, VAETrainer
@@ -62,9 +63,9 @@ class TrainConfig:
     """Offline situation data of the test environments (.npz or .csv). None: generated from the env's
     test z set (num_offline_per_z sequences per z) without running an agent."""
     num_offline_per_z: int = 16
-    vae_pretrain_steps: int = 1_500
+    vae_pretrain_steps: int = 500
     """VAE updates on the offline sequences before training starts."""
-    vae_updates_per_episode: int = 50
+    vae_updates_per_episode: int = 10
     """Further VAE updates each time the training episodes end."""
     max_vae_sequences: int = 512
     """Training-episode situation sequences kept for VAE training (oldest dropped first)."""
@@ -134,10 +135,10 @@ class Trainer:
         self.vae = self.vae_trainer = None
         belief_dim = 0
         if cfg.uses_belief:
-            vcfg = cfg.vae or VAEConfig(situation_dim=self.spec.situation_dim)
+            vcfg = cfg.vae or VAEConfig(situation_dim=self.spec.situation_dim, kl_weight=0.3)
             cfg.vae = vcfg
-            self.vae = ContextVAE(vcfg)
-            self.vae_trainer = VAETrainer(self.vae, vcfg)
+            self.vae = ContextVAE(vcfg, seed=cfg.seed)
+            self.vae_trainer = VAETrainer(self.vae)
             belief_dim = self.vae.belief_dim
         self.layout = obs_layout(self.spec, cfg.algo, belief_dim)
         self.agent = SAC(len(self.layout), self.spec.action_dim, np.asarray(self.spec.action_low),
@@ -191,7 +192,7 @@ class Trainer:
             if self.steps < cfg.learning_starts:
                 action = self.rng.uniform(self.spec.action_low, self.spec.action_high, size=(n, self.spec.action_dim))
             else:
-                action = self.agent.act(x, generator=self.gen)
+                action = self.agent.act(x)
             self.agent.observe(x)
             next_obs, reward, terminated, truncated, info = env.step(action)
             done = terminated | truncated
@@ -282,7 +283,7 @@ class Trainer:
                 "config": self.cfg.to_dict(), "steps": self.steps, "versions": checkpoint.package_versions()}
 
     def save_policy(self, path: Path) -> None:
-        tensors = {f"sac.{k}": v for k, v in self.agent.state_dict(deploy=True).items()}
+        tensors = {f"sac.{k}": v for k, v in deploy_state(self.agent).items()}
         if self.vae is not None:
             tensors.update({f"vae.{k}": v for k, v in self.vae.state_dict().items()})
         checkpoint.save(path, tensors, self.policy_meta(), kind="policy")
@@ -291,7 +292,7 @@ class Trainer:
         tensors = {f"sac.{k}": v for k, v in self.agent.state_dict().items()}
         tensors.update({f"buffer.{k}": torch.as_tensor(v) for k, v in self.buffer.state_dict().items()})
         if self.vae is not None:
-            tensors.update({f"vae.{k}": v for k, v in self.vae_trainer.state_dict().items()})
+            tensors.update({f"vae.{k}": v for k, v in vae_trainer_state(self.vae_trainer).items()})
             tensors["train_sequences"] = torch.as_tensor(self.train_sequences)
         tensors["torch_rng"] = torch.get_rng_state()
         tensors["torch_gen"] = self.gen.get_state()
@@ -309,7 +310,7 @@ class Trainer:
         self.agent.load_state_dict(_prefixed(tensors, "sac."))
         self.buffer.load_state_dict({k: v.numpy() for k, v in _prefixed(tensors, "buffer.").items()})
         if self.vae is not None:
-            self.vae_trainer.load_state_dict(_prefixed(tensors, "vae."))
+            load_vae_trainer_state(self.vae_trainer, _prefixed(tensors, "vae."))
             self.train_sequences = tensors["train_sequences"].numpy()
         torch.set_rng_state(tensors["torch_rng"])
         self.gen.set_state(tensors["torch_gen"])
@@ -317,6 +318,33 @@ class Trainer:
         self.steps, self.episodes, self.updates_due = meta["steps"], meta["episodes"], meta["updates_due"]
         self.history = meta["history"]
         return self
+
+
+def deploy_state(agent: SAC) -> dict[str, torch.Tensor]:
+    """What acting needs of an agent: networks, normaliser, bounds; not the optimiser or generators."""
+    state = agent.state_dict()
+    return {k: state[k] for k in deploy_keys(state)}
+
+
+def vae_trainer_state(vt: VAETrainer) -> dict[str, torch.Tensor]:
+    """The VAE's weights and buffers plus its Adam moments, as flat tensors (for resume)."""
+    d = {f"model.{k}": v for k, v in vt.model.state_dict().items()}
+    for name, p in vt.model.named_parameters():
+        st = vt.optimizer.state.get(p, {})
+        d[f"optim.{name}.step"] = torch.as_tensor(st.get("step", torch.zeros(())), dtype=torch.float32)
+        d[f"optim.{name}.exp_avg"] = st.get("exp_avg", torch.zeros_like(p))
+        d[f"optim.{name}.exp_avg_sq"] = st.get("exp_avg_sq", torch.zeros_like(p))
+    d["num_updates"] = torch.tensor(vt.num_updates)
+    return {k: v.detach().clone().contiguous() for k, v in d.items()}
+
+
+def load_vae_trainer_state(vt: VAETrainer, d: dict[str, torch.Tensor]) -> None:
+    vt.model.load_state_dict(_prefixed(d, "model."))
+    names = [n for n, _ in vt.model.named_parameters()]
+    state = {i: {"step": d[f"optim.{n}.step"].clone(), "exp_avg": d[f"optim.{n}.exp_avg"].clone(),
+                 "exp_avg_sq": d[f"optim.{n}.exp_avg_sq"].clone()} for i, n in enumerate(names)}
+    vt.optimizer.load_state_dict({"state": state, "param_groups": vt.optimizer.state_dict()["param_groups"]})
+    vt.num_updates = int(d["num_updates"])
 
 
 def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:

@@ -1,0 +1,184 @@
+"""The COGOL trainer and its variants: tiny runs of the real code paths, resume, relabelling, Policy."""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from cogol_ros import checkpoint
+from cogol_ros.evaluate import evaluate_policy
+from cogol_ros.policy import Policy
+from cogol_ros.sac import SACConfig
+from cogol_ros.trainer import ALGOS, TrainConfig, Trainer, obs_layout
+
+
+def tiny(algo: str, **kw) -> TrainConfig:
+    base = dict(env="tracking", algo=algo, total_steps=800, num_envs=2, learning_starts=200, vae_pretrain_steps=10,
+                vae_updates_per_episode=2, num_offline_per_z=2, checkpoint_every_episodes=1,
+                sac=SACConfig(hidden=(16, 16), batch_size=16))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_algo_trains_and_deploys(algo, tmp_path):
+    trainer = Trainer(tiny(algo), tmp_path)
+    path = trainer.run(progress=False, tensorboard=False)
+    assert trainer.steps == 800 and trainer.episodes == 2
+    policy = Policy.load(path)
+    assert policy.meta["obs_layout"] == trainer.layout
+    assert policy.uses_belief == (algo in ("cogol", "cogol-no-offdyn"))
+    res = evaluate_policy(policy, "tracking", [[1.5]], episodes=2, seed=0)
+    assert np.isfinite(res["pooled"]["mean"]) and len(res["per_z"][0]["returns"]) == 2
+    assert (tmp_path / "train.json").exists()
+
+
+def test_off_dynamics_stores_each_tuple_twice(tmp_path):
+    cogol = Trainer(tiny("cogol", total_steps=400), tmp_path / "a")
+    cogol.run(progress=False, tensorboard=False)
+    plain = Trainer(tiny("cogol-no-offdyn", total_steps=400), tmp_path / "b")
+    plain.run(progress=False, tensorboard=False)
+    assert len(cogol.buffer) == 2 * len(plain.buffer) == 800
+    # the relabelled copies carry a test belief, the same one in obs and next obs, and the same action
+    ds, dc = cogol.spec.state_dim, cogol.spec.situation_dim
+    buf = cogol.buffer.state_dict()
+    # rows come in blocks of num_envs=2: collected, relabelled, collected, ...
+    rows = np.arange(800).reshape(-1, 2, 2)
+    collected, relabelled = rows[:, 0].ravel(), rows[:, 1].ravel()
+    obs, nxt = buf["obs"][relabelled], buf["next_obs"][relabelled]
+    np.testing.assert_array_equal(obs[:, ds + dc:], nxt[:, ds + dc:])
+    np.testing.assert_array_equal(buf["action"][collected], buf["action"][relabelled])
+    np.testing.assert_array_equal(obs[:, :ds + dc], buf["obs"][collected, :ds + dc])
+    np.testing.assert_array_equal(nxt[:, :ds], buf["next_obs"][collected, :ds])  # s' is kept, c' is re-imagined
+    assert not np.array_equal(nxt[:, ds:ds + dc], buf["next_obs"][collected, ds:ds + dc])
+
+
+def test_layouts():
+    from cogol_ros.envs import get_spec
+
+    spec = get_spec("tracking")
+    assert obs_layout(spec, "situational", 0) == ["s.robot_cos", "s.robot_sin", "s.robot_vel", "c.target_cos", "c.target_sin"]
+    assert obs_layout(spec, "cogol", 4)[-4:] == ["b.mean0", "b.mean1", "b.var0", "b.var1"]
+    assert obs_layout(spec, "oracle", 0)[-1] == "z.target_speed"
+    with pytest.raises(ValueError, match="algo"):
+        TrainConfig(algo="ppo")
+
+
+def _policy_tensors(path):
+    tensors, _ = checkpoint.load(path, kind="policy")
+    return tensors
+
+
+def test_resume_continues_exactly(tmp_path):
+    whole = Trainer(tiny("cogol", total_steps=1200), tmp_path / "whole")
+    whole.run(progress=False, tensorboard=False)
+    part = Trainer(tiny("cogol", total_steps=1200), tmp_path / "part")
+    part.run(progress=False, tensorboard=False, stop_after_episodes=1)
+    assert part.steps == 400
+    resumed = Trainer.resume(tmp_path / "part")
+    assert resumed.steps == 400 and resumed.episodes == 1
+    resumed.run(progress=False, tensorboard=False)
+    a, b = _policy_tensors(tmp_path / "whole/policy.safetensors"), _policy_tensors(tmp_path / "part/policy.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
+@pytest.mark.timeout(240)
+def test_cli_run_killed_at_any_moment_resumes(tmp_path):
+    """SIGKILL during training; `cogol train --resume` finishes from the last checkpoint, and the result
+    equals an uninterrupted run of the same seed."""
+    args = [sys.executable, "-m", "cogol_ros.cli", "train", "--env", "tracking", "--algo", "situational", "--steps", "2000",
+            "--num-envs", "2", "--learning-starts", "200", "--quiet", "--no-tensorboard", "--hidden", "16,16",
+            "--batch-size", "16", "--checkpoint-every", "1"]
+    whole = subprocess.run(args + ["--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=200)
+    assert whole.returncode == 0, whole.stderr
+    proc = subprocess.Popen(args + ["--out", str(tmp_path / "killed")])
+    resume = tmp_path / "killed/resume.safetensors"
+    deadline = time.time() + 120
+    while not resume.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert resume.exists()
+    again = subprocess.run(args + ["--out", str(tmp_path / "killed"), "--resume"], capture_output=True, text=True,
+                           timeout=200)
+    assert again.returncode == 0, again.stderr
+    a, b = _policy_tensors(tmp_path / "whole/policy.safetensors"), _policy_tensors(tmp_path / "killed/policy.safetensors")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
+def test_policy_step_equals_belief_then_act(tmp_path):
+    path = Trainer(tiny("cogol", total_steps=400), tmp_path).run(progress=False, tensorboard=False)
+    p1, p2 = Policy.load(path), Policy.load(path)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        s, c = rng.normal(size=(1, 3)), rng.normal(size=(1, 2))
+        a1 = p1.step(s, c)
+        b = p2.update_belief(c)
+        np.testing.assert_array_equal(a1, p2.act_from(s, c, b))
+    with pytest.raises(ValueError, match="NaN"):
+        p1.step(np.full((1, 3), np.nan), c)
+    with pytest.raises(ValueError, match="channels"):
+        p1.step(np.zeros((1, 4)), c)
+
+
+def test_checkpoint_rejections(tmp_path):
+    path = Trainer(tiny("situational", total_steps=400), tmp_path).run(progress=False, tensorboard=False)
+    raw = Path(path).read_bytes()
+    bad = tmp_path / "truncated.safetensors"
+    bad.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(checkpoint.CheckpointError, match="truncated"):
+        Policy.load(bad)
+    with pytest.raises(checkpoint.CheckpointError, match="resume"):
+        checkpoint.load(tmp_path / "resume.safetensors", kind="policy")
+    tensors, meta = checkpoint.load(path, kind="policy")
+    tensors["sac.actor.net.0.weight"] = torch.zeros(3, 3)
+    checkpoint.save(tmp_path / "shape.safetensors", tensors, meta, kind="policy")
+    with pytest.raises(checkpoint.CheckpointError, match="shape"):
+        Policy.load(tmp_path / "shape.safetensors")
+    tensors, meta = checkpoint.load(path, kind="policy")
+    first = next(k for k, v in tensors.items() if v.is_floating_point())
+    tensors[first] = tensors[first].clone().fill_(float("nan"))
+    checkpoint.save(tmp_path / "nan.safetensors", tensors, meta, kind="policy")
+    with pytest.raises(checkpoint.CheckpointError, match="NaN"):
+        Policy.load(tmp_path / "nan.safetensors")
+    from safetensors.torch import save_file
+
+    save_file({"x": torch.zeros(1)}, str(tmp_path / "foreign.safetensors"), metadata={"format": checkpoint.FORMAT,
+                                                                                    "format_version": "99"})
+    with pytest.raises(checkpoint.CheckpointError, match="version"):
+        Policy.load(tmp_path / "foreign.safetensors")
+    with pytest.raises(checkpoint.CheckpointError, match="no such"):
+        Policy.load(tmp_path / "missing.safetensors")
+
+
+def test_atomic_write_keeps_old_file_on_failure(tmp_path, monkeypatch):
+    target = tmp_path / "c.safetensors"
+    checkpoint.save(target, {"x": torch.ones(2)}, {"a": 1}, kind="policy")
+    before = target.read_bytes()
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", boom)
+    with pytest.raises(OSError):
+        checkpoint.save(target, {"x": torch.zeros(2)}, {"a": 2}, kind="policy")
+    assert target.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["c.safetensors"]
+
+
+def test_no_pickle_anywhere():
+    """torch.load / pickle of files would be a code-execution hole: the package never uses them."""
+    root = Path(__file__).resolve().parents[1]
+    for pkg in ("cogol_ros", "sim_node", "policy_node", "msgs_doc"):
+        for f in (root / pkg).rglob("*.py"):
+            text = f.read_text()
+            assert "torch.load(" not in text and "import pickle" not in text and "allow_pickle=True" not in text, f
