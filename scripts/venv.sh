@@ -10,10 +10,13 @@ if [ ! -x "$venv/bin/python" ]; then
   "$py" -m venv "$venv"
 fi
 stamp="$venv/.cogol-installed"
-want="$(cat "$root/constraints.txt" "$root/pyproject.toml" "$root/setup.py" | sha256sum | cut -d' ' -f1)"
+# A regular (not editable) install: only it puts the ROS package layout (ament index markers,
+# share/<pkg>/package.xml, lib/<pkg>/ executables) into the prefix. So the stamp covers the sources too.
+want="$(cd "$root" && find constraints.txt pyproject.toml setup.py resource cogol_ros sim_node policy_node msgs_doc \
+  -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   "$venv/bin/python" -m pip install -q --disable-pip-version-check -c "$root/constraints.txt" pip setuptools wheel
-  "$venv/bin/python" -m pip install -q --disable-pip-version-check -c "$root/constraints.txt" -e "$root[dev]"
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check -c "$root/constraints.txt" "$root[dev]"
   # The ROS wheels install an ament prefix into the venv but nothing sets AMENT_PREFIX_PATH;
   # this .pth adds the venv's prefix for every interpreter started from it (ros2 run, ament_index).
   site="$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
