@@ -7,7 +7,10 @@ from other processes hits both alike; medians over rounds are reported. The FLOP
 counted analytically (matmuls only) and compared with torch.mm timed at the same shapes, giving the
 share of this CPU's matmul throughput that one update reaches.
 
-    python bench/bench_sac.py [--env Pendulum-v1|tracking] [--threads 2] [--updates 100] [--rounds 5]
+    python bench/bench_sac.py [--env Pendulum-v1|tracking] [--threads 2] [--updates 50] [--rounds 7] [--budget 40]
+
+The machine is often shared: the load average is printed, and rounds stop once `--budget` seconds
+have been spent timing (at least two rounds run), so the script ends in about a minute.
 """
 from __future__ import annotations
 
@@ -109,8 +112,9 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--env", default="Pendulum-v1", help="gymnasium id, or 'tracking' (flattened CS-MDP)")
     p.add_argument("--threads", type=int, default=os.cpu_count(), help="torch intra-op threads (both agents)")
-    p.add_argument("--updates", type=int, default=100, help="updates per timed round")
-    p.add_argument("--rounds", type=int, default=5, help="alternating timed rounds")
+    p.add_argument("--updates", type=int, default=50, help="updates per timed round")
+    p.add_argument("--rounds", type=int, default=7, help="alternating timed rounds (at most)")
+    p.add_argument("--budget", type=float, default=40.0, help="seconds of timed rounds after which no new round starts")
     p.add_argument("--transitions", type=int, default=5000, help="transitions in the buffers")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
@@ -136,7 +140,10 @@ def main() -> None:
     ours(20)
     theirs(20)  # warm-up
     rates: dict[str, list[float]] = {"ours": [], "sb3": []}
-    for _ in range(args.rounds):
+    start = time.perf_counter()
+    for r in range(args.rounds):
+        if r >= 2 and time.perf_counter() - start > args.budget:
+            break
         for name, run in (("ours", ours), ("sb3", theirs)):
             t = time.perf_counter()
             run(args.updates)
@@ -155,11 +162,15 @@ def main() -> None:
         t_mm = sum(mm_time[s] * c for s, c in shapes.items())  # time of its matmuls alone, at torch.mm speed
         return flops(shapes) * ups / 1e9, flops(shapes) / t_mm / 1e9, t_mm * ups
 
-    res = {"env": args.env, "threads": args.threads, "batch": batch, "hidden": list(hidden), "obs_dim": obs_dim,
+    load = os.getloadavg()[0]
+    res = {"env": args.env, "threads": args.threads, "load_avg_1min": round(load, 2), "rounds": len(rates["ours"]), "batch": batch, "hidden": list(hidden), "obs_dim": obs_dim,
            "action_dim": act_dim, "ours_updates_per_s": round(ours_ups, 1), "sb3_updates_per_s": round(sb3_ups, 1),
            "ratio": round(ratio, 2)}
     print(f"{platform.processor() or platform.machine()}, torch {torch.__version__}, {args.threads} thread(s), "
           f"{args.env} (obs {obs_dim}, action {act_dim}), hidden {hidden}, batch {batch}")
+    if load > os.cpu_count() - 0.5:
+        print(f"note: load average {load:.1f} on {os.cpu_count()} CPUs: other processes share the cores, "
+              "timings are noisy (the per-round ratio is the robust number)")
     print(f"ours: {ours_ups:8.1f} updates/s   (rounds: {', '.join(f'{r:.0f}' for r in rates['ours'])})")
     print(f"sb3:  {sb3_ups:8.1f} updates/s   (rounds: {', '.join(f'{r:.0f}' for r in rates['sb3'])})")
     print(f"ratio ours/sb3: {ratio:.2f}x (median of per-round ratios)")
@@ -170,6 +181,10 @@ def main() -> None:
               f"{100 * frac:.0f}% of torch.mm at the update's shapes ({mm_rate:.1f} GFLOP/s)")
         res[f"{name}_mflop_per_update"] = round(flops(shapes) / 1e6, 1)
         res[f"{name}_share_of_mm"] = round(frac, 3)
+    ceiling = 1.0 / sum(mm_time[s] * c for s, c in shapes_ours.items())
+    print(f"ceiling: our update's matmuls alone, at hot-cache torch.mm speed, allow {ceiling:.0f} updates/s = "
+          f"{ceiling / sb3_ups:.2f}x sb3")
+    res["ours_matmul_ceiling_updates_per_s"] = round(ceiling, 1)
     res["mm_gflops"] = round(mm_gflops, 1)
     print(json.dumps(res))
 

@@ -19,6 +19,7 @@ Built for CPU throughput, staying exact SAC:
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -183,10 +184,10 @@ class Actor(nn.Module):
         dims = (obs_dim, *hidden)
         layers: list[nn.Module] = []
         for fan_in, fan_out in zip(dims[:-1], dims[1:]):
-            layers += [nn.Linear(fan_in, fan_out), nn.ReLU(inplace=True)]
+            layers += [nn.utils.skip_init(nn.Linear, fan_in, fan_out), nn.ReLU(inplace=True)]
         self.trunk = nn.Sequential(*layers)
-        self.head = nn.Linear(dims[-1], 2 * action_dim)
-        for m in (*self.trunk, self.head):
+        self.head = nn.utils.skip_init(nn.Linear, dims[-1], 2 * action_dim)
+        for m in (*self.trunk, self.head):  # nn.Linear's default init, from our generator (not the global one)
             if isinstance(m, nn.Linear):
                 bound = 1.0 / math.sqrt(m.in_features)
                 m.weight.data.uniform_(-bound, bound, generator=generator)
@@ -198,19 +199,21 @@ class Actor(nn.Module):
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalised obs (B, obs_dim) -> mean and log-std of u, each (B, action_dim)."""
         mean, raw = self.head(self.trunk(obs)).chunk(2, dim=-1)
-        log_std = self.log_std_lo + self.log_std_half_range * (torch.tanh(raw) + 1.0)
+        log_std = torch.tanh(raw) * self.log_std_half_range + (self.log_std_lo + self.log_std_half_range)
         return mean, log_std
 
     def sample(self, obs: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparametrised a = tanh(mean + std eps) in [-1, 1] and log pi(a|obs) (B,).
+        """Reparametrised a = tanh(u), u = mean + std eps, in [-1, 1], and log pi(a|obs) (B,).
 
-        log pi = log N(u) - sum log(1 - tanh(u)^2), with log N(u) = -eps^2/2 - log std - log(2 pi)/2
-        (exact since (u - mean)/std = eps) and log(1 - tanh^2 u) = 2 (log 2 - u - softplus(-2u)) (stable).
+        log pi = sum_j [log N(u_j) - log(1 - tanh^2 u_j)] with log N(u) = -eps^2/2 - log std - log(2 pi)/2
+        (exact, since (u - mean)/std = eps) and -log(1 - tanh^2 u) = 2 (u + softplus(-2u) - log 2)
+        (stable); the eps and constant terms carry no gradient and are added once.
         """
         mean, log_std = self(obs)
         u = torch.addcmul(mean, log_std.exp(), eps)
-        log_prob = (-0.5 * eps.square() - log_std - 2.0 * (_LOG2 - u - nn.functional.softplus(-2.0 * u))).sum(-1)
-        return torch.tanh(u), log_prob - self.action_dim * _HALF_LOG_2PI
+        const = -0.5 * eps.square().sum(-1) - self.action_dim * (_HALF_LOG_2PI + 2.0 * _LOG2)
+        log_prob = (2.0 * (u + nn.functional.softplus(-2.0 * u)) - log_std).sum(-1) + const
+        return torch.tanh(u), log_prob
 
 
 class DeterministicActor(nn.Module):
@@ -261,9 +264,7 @@ class SAC:
         self.obs_norm = RunningNormalizer(obs_dim, cfg.obs_clip, cfg.norm_eps)
         self.actor = Actor(obs_dim, action_dim, cfg.hidden, cfg.log_std_bounds, gen)
         self.critic = EnsembleMLP(cfg.num_critics, obs_dim + action_dim, cfg.hidden, 1, gen)
-        self.critic_target = EnsembleMLP(cfg.num_critics, obs_dim + action_dim, cfg.hidden, 1, gen)
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.critic_target.requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_alpha)), requires_grad=cfg.autotune)
         self._update_gen = torch.Generator().manual_seed(int(seed) + 1)
         self._act_gen = torch.Generator().manual_seed(int(seed) + 2)
@@ -334,13 +335,16 @@ class SAC:
         """One gradient step of the critics, the actor and alpha, then the target update.
 
         `batch.action` is in env units; observations are raw (normalised here)."""
-        if batch.obs.shape[-1] != self.obs_dim or batch.action.shape[-1] != self.action_dim:
-            raise ValueError(f"SAC.update: batch has obs dim {batch.obs.shape[-1]} and action dim "
-                             f"{batch.action.shape[-1]}, agent has {self.obs_dim} and {self.action_dim}")
+        n = len(batch.obs)
+        if (batch.obs.shape != (n, self.obs_dim) or batch.next_obs.shape != (n, self.obs_dim)
+                or batch.action.shape != (n, self.action_dim) or batch.reward.shape != (n,)
+                or batch.terminated.shape != (n,)):
+            raise ValueError(f"SAC.update: batch shapes {[tuple(t.shape) for t in batch]} do not match "
+                             f"obs ({n}, {self.obs_dim}), action ({n}, {self.action_dim}), reward and terminated ({n},)")
         cfg = self.config
         obs, next_obs = self._normalize(batch.obs), self._normalize(batch.next_obs)
         action = (batch.action - self._center) * self._inv_half
-        eps = torch.randn((2, len(obs), self.action_dim), generator=self._update_gen)
+        eps = torch.randn((2, n, self.action_dim), generator=self._update_gen)
         alpha = self.log_alpha.detach().exp()
 
         with torch.no_grad():
@@ -365,11 +369,11 @@ class SAC:
             stats = torch.cat([qf_losses, torch.stack([actor_loss, alpha_loss, alpha, -log_prob.mean()]), q.mean(1)])
         self.num_updates += 1
         values = stats.tolist()
-        n = cfg.num_critics
-        out = {f"losses/qf{i + 1}": values[i] for i in range(n)}
-        out.update({"losses/actor": values[n], "losses/alpha": values[n + 1], "charts/alpha": values[n + 2],
-                    "charts/entropy": values[n + 3]})
-        out.update({f"charts/qf{i + 1}_values": values[n + 4 + i] for i in range(n)})
+        k = cfg.num_critics
+        out = {f"losses/qf{i + 1}": values[i] for i in range(k)}
+        out.update({"losses/actor": values[k], "losses/alpha": values[k + 1], "charts/alpha": values[k + 2],
+                    "charts/entropy": values[k + 3]})
+        out.update({f"charts/qf{i + 1}_values": values[k + 4 + i] for i in range(k)})
         return out
 
     # -- checkpoints ----------------------------------------------------------------------------

@@ -75,6 +75,21 @@ def test_stochastic_actions_depend_only_on_the_generator():
     assert not np.allclose(a1, a3)
 
 
+def test_log_prob_is_the_tanh_gaussian_density():
+    agent = make_agent()
+    obs, eps = torch.randn(200, 3), torch.randn(200, 2)
+    with torch.no_grad():
+        action, log_prob = agent.actor.sample(obs, eps)
+        mean, log_std = agent.actor(obs)
+    u = mean + log_std.exp() * eps
+    reference = (torch.distributions.Normal(mean.double(), log_std.exp().double()).log_prob(u.double())
+                 - torch.log1p(-torch.tanh(u.double()) ** 2)).sum(-1)
+    torch.testing.assert_close(log_prob.double(), reference, rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(action, torch.tanh(u))
+    lo, hi = agent.config.log_std_bounds
+    assert lo <= float(log_std.min()) and float(log_std.max()) <= hi
+
+
 def test_bad_construction_raises():
     with pytest.raises(ValueError, match="high > low"):
         SAC(3, 1, [1.0], [1.0])
@@ -107,6 +122,7 @@ def test_running_normaliser_matches_pooled_statistics_and_drives_actions():
 
 # -- learning step ----------------------------------------------------------------------------------
 def test_update_reports_losses_and_is_deterministic():
+    global_rng = torch.get_rng_state()
     stats = []
     for _ in range(2):
         agent = make_agent(seed=3)
@@ -115,6 +131,7 @@ def test_update_reports_losses_and_is_deterministic():
         stats.append([agent.update(buf.sample(64, rng)) for _ in range(5)])
         stats[-1].append(agent.act(np.ones((3, 3)), generator=np.random.default_rng(0)).tolist())
     assert stats[0] == stats[1]
+    assert torch.equal(torch.get_rng_state(), global_rng)  # only the agent's own generators are used
     keys = {"losses/qf1", "losses/qf2", "losses/actor", "losses/alpha", "charts/alpha", "charts/entropy"}
     assert keys <= set(stats[0][0]) and all(np.isfinite(v) for v in stats[0][0].values())
     other = make_agent(seed=4)
