@@ -218,8 +218,9 @@ def _is_complete(ep: _Episode, events: dict[str, dict], path: PathLike) -> bool:
         return False
     steps = end.get("steps")
     if steps is not None and steps != len(ep.values):
-        raise SituationDataError(f"episode {ep.tag!r} has {len(ep.values)} situation messages but its end event "
-                                 f"counts {steps} steps: messages were lost in the recording", path)
+        raise SituationDataError(f"episode {ep.tag!r} (from message {ep.first}) has {len(ep.values)} situation "
+                                 f"messages but its end event counts {steps} steps: messages were lost in the "
+                                 "recording", path)
     return True
 
 

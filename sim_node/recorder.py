@@ -17,7 +17,8 @@
   pointing at a record that was never written); then the writer is closed (summary, metadata.yaml).
 * Executor: rclpy's EventsExecutor with one-argument callbacks: measured here about 40k raw JointState
   msgs/s against 4.6k for SingleThreadedExecutor; the recorder runs no torch, so its caveats do not apply.
-* Diagnostics on /diagnostics: messages per topic (`msgs_<topic>` and their rates), write time p50/p99.
+* Diagnostics on /diagnostics: messages per topic (`msgs_<topic>`, slashes as "_", and their mean rates
+  `msgs_<topic>_rate_hz`), the write time per message p50/p99 (`latency_p50_ms`, `latency_p99_ms`).
 """
 from __future__ import annotations
 
@@ -61,6 +62,28 @@ def message_class(msgtype: str):
         raise ValueError(f"message type {msgtype} is not installed for rclpy") from None
 
 
+def subscription_plan(topics: list[str], types: dict[str, str], depth: int) -> dict[str, tuple[str, QoSProfile]]:
+    """{topic: (type, subscription QoS)}: contract topics (by name or last name segment) take the contract's
+    type, reliability and durability; `types` overrides or adds types; the history is keep-last `depth`
+    (at least the contract's). ValueError for a topic without a type or a type rosbags cannot store."""
+    if not topics or depth < 1:
+        raise ValueError(f"need at least one topic and depth >= 1, got topics={topics}, depth={depth}")
+    contract = load_contract()["topics"]
+    plan = {}
+    for t in topics:
+        key = t if t in contract else t.rstrip("/").rsplit("/", 1)[-1]
+        msgtype = types.get(t) or (contract[key]["type"] if key in contract else None)
+        if msgtype is None:
+            raise ValueError(f"topic {t!r} is not in the contract; give its type with types:=[{t}=pkg/msg/Name]")
+        if msgtype not in typestore().types:
+            raise ValueError(f"type {msgtype} of {t} is unknown to the rosbags ROS 2 Jazzy typestore")
+        base = qos(key) if key in contract else QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                                                            durability=DurabilityPolicy.VOLATILE)
+        plan[t] = (msgtype, QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(depth, base.depth),
+                                       reliability=base.reliability, durability=base.durability))
+    return plan
+
+
 def offered_qos(infos) -> list:
     """The publishers' QoS profiles (rclpy TopicEndpointInfo) as rosbag2 metadata stores them."""
     return [qos_profile(q.reliability.name.lower(), q.durability.name.lower(), q.depth, q.history.name.lower(),
@@ -78,29 +101,16 @@ class Recorder(Node):
         extra = parse_types(self.declare_parameter("types", Parameter.Type.STRING_ARRAY).value or [])
         bag = self.declare_parameter("bag", "").value or datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
         depth = int(self.declare_parameter("depth", 1000).value)
-        if not topics or depth < 1:
-            raise ValueError(f"need at least one topic and depth >= 1, got topics={topics}, depth={depth}")
-        contract = load_contract()["topics"]
-        plan = {}
-        for t in topics:
-            key = t if t in contract else t.rstrip("/").rsplit("/", 1)[-1]
-            msgtype = extra.get(t) or (contract[key]["type"] if key in contract else None)
-            if msgtype is None:
-                raise ValueError(f"topic {t!r} is not in the contract; give its type with types:=[{t}=pkg/msg/Name]")
-            if msgtype not in typestore().types:
-                raise ValueError(f"type {msgtype} of {t} is unknown to the rosbags ROS 2 Jazzy typestore")
-            base = qos(key) if key in contract else QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
-                                                                durability=DurabilityPolicy.VOLATILE)
-            plan[t] = (msgtype, QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(depth, base.depth),
-                                           reliability=base.reliability, durability=base.durability))
+        plan = subscription_plan(topics, extra, depth)
         self._bag = BagWriter(bag)  # refuses an existing path before subscribing to anything
         self._diag = Diagnostics(self, "recorder")
         self._diag.values["bag"] = str(self._bag.path)
-        self._types, self._conns, self._names = {}, {}, {}
+        self._types, self._conns, self._names, self._keys = {}, {}, {}, {}
         for t, (msgtype, profile) in plan.items():
             sub = self.create_subscription(message_class(msgtype), t, lambda data, t=t: self._on_message(t, data),
                                            profile, raw=True)
             self._types[t], self._names[t] = msgtype, sub.topic_name
+            self._keys[t] = "msgs_" + t.strip("/").replace("/", "_")
         self.get_logger().info(f"recording {', '.join(self._names.values())} to {self._bag.path}")
 
     def _on_message(self, topic: str, data: bytes) -> None:
@@ -109,7 +119,7 @@ class Recorder(Node):
         t0 = time.perf_counter()
         self._bag.write_connection(conn, received, data)
         self._diag.latency.add(time.perf_counter() - t0)
-        self._diag.count(f"msgs_{topic}")
+        self._diag.count(self._keys[topic])
 
     def _connect(self, topic: str):
         name = self._names[topic]

@@ -156,7 +156,7 @@ def test_rejects_broken_episodes(tmp_path):
     with pytest.raises(SituationDataError, match=r"message 2 .*stamp does not increase"):
         read_situations(make_bag(tmp_path / "3", [a[0], a[1], ("ep0", 2, NAMES, [1.0, 0.0])], arrival_order=True))
     lossy, elossy = episode("ep0", [1, 2, 4], steps=4)  # both ends recorded, one step in between lost
-    with pytest.raises(SituationDataError, match="'ep0' has 3 situation messages but its end event counts 4"):
+    with pytest.raises(SituationDataError, match=r"'ep0' \(from message 0\) has 3 situation messages but its end event counts 4"):
         read_situations(make_bag(tmp_path / "4", lossy, elossy), complete_only=True)
 
 

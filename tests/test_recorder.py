@@ -17,19 +17,24 @@ from mcap.reader import make_reader
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rosbags.rosbag2 import Reader
+from std_msgs.msg import Float64MultiArray
 
 from cogol_ros.bag import iter_messages, read_situations
+from cogol_ros.data import SituationData
 from cogol_ros.contract import episode_event
 from msgs_doc.ros import msg_type, qos
+from sim_node.recorder import parse_types, subscription_plan
 
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN = 30 + os.getpid() % 60  # per test process, away from other suites' domains
-COUNTS = {"situation": 25, "state": 15, "episode": 2}
+COUNTS = {"situation": 25, "state": 15, "episode": 2, "counter": 5}
+"""Messages published per topic; `counter` is outside the contract (Float64MultiArray, typed by `types`)."""
 
 
-def start_recorder(bag: Path, ns: str, topics: str = "[situation, state, episode]") -> subprocess.Popen:
+def start_recorder(bag: Path, ns: str, topics: str = "[situation, state, episode, counter]") -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "sim_node.recorder", "--ros-args", "-p", f"bag:={bag}",
-                             "-p", f"topics:={topics}", "-r", f"__ns:={ns}"],
+                             "-p", f"topics:={topics}", "-p", "types:=[counter=std_msgs/msg/Float64MultiArray]",
+                             "-r", f"__ns:={ns}"],
                             cwd=REPO, env={**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -49,7 +54,8 @@ def publish_known_messages(ns: str, rec: subprocess.Popen) -> None:
         node = rclpy.create_node("publisher", namespace=ns, context=ctx)
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
-        pubs = {t: node.create_publisher(msg_type(t), t, qos(t)) for t in COUNTS}
+        pubs = {t: node.create_publisher(msg_type(t), t, qos(t)) for t in COUNTS if t != "counter"}
+        pubs["counter"] = node.create_publisher(Float64MultiArray, "counter", 10)
         seen: dict[str, str] = {}
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: seen.update(
             {kv.key: kv.value for s in m.status if s.hardware_id == "recorder" and ns in s.name for kv in s.values}),
@@ -64,6 +70,8 @@ def publish_known_messages(ns: str, rec: subprocess.Popen) -> None:
             pubs["situation"].publish(msg)
             if k < COUNTS["state"]:
                 pubs["state"].publish(msg_type("state")(name=["robot"], position=[0.1 * k], velocity=[0.0]))
+            if k < COUNTS["counter"]:
+                pubs["counter"].publish(Float64MultiArray(data=[float(k)]))
             time.sleep(0.002)
         pubs["episode"].publish(msg_type("episode")(data=episode_event("end", "ep0", (n, 0), steps=n)))
         want = {f"msgs_{t}": str(c) for t, c in COUNTS.items()}
@@ -108,6 +116,7 @@ def test_bag_is_complete_after_signal(tmp_path, sig):
     data = read_situations(bag, "situation", env="tracking", complete_only=True)
     k = np.arange(COUNTS["situation"])
     assert np.array_equal(data.sequences[0], np.stack([np.cos(k), np.sin(k)], axis=1)) and data.z.tolist() == [[2.5]]
+    assert [m.msg.data.tolist() for m in iter_messages(bag, ["counter"])] == [[float(k)] for k in range(5)]
     log_times = [m.timestamp for m in iter_messages(bag, ["situation"])]
     assert log_times == sorted(log_times) and abs(log_times[0] - time.time_ns()) < 120e9  # receive (wall) time
 
@@ -128,3 +137,56 @@ def test_refuses_a_topic_without_a_type(tmp_path):
     _, err = rec.communicate(timeout=30)
     assert rec.returncode == 2 and "'camera' is not in the contract" in err, err
     assert not (tmp_path / "bag").exists()
+
+
+def test_parse_types():
+    assert parse_types([" cam = sensor_msgs/msg/Image", "/a/b=std_msgs/msg/String"]) == {
+        "cam": "sensor_msgs/msg/Image", "/a/b": "std_msgs/msg/String"}
+    for bad in ("cam", "=std_msgs/msg/String", "cam=String"):
+        with pytest.raises(ValueError, match="must be topic=pkg/msg/Name"):
+            parse_types([bad])
+
+
+def test_subscription_plan_follows_the_contract():
+    plan = subscription_plan(["robot1/state", "episode", "/diagnostics", "cam"],
+                             {"cam": "sensor_msgs/msg/Image", "episode": "std_msgs/msg/String"}, 500)
+    assert {t: m for t, (m, _) in plan.items()} == {
+        "robot1/state": "sensor_msgs/msg/JointState", "episode": "std_msgs/msg/String",
+        "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray", "cam": "sensor_msgs/msg/Image"}
+    q = {t: (p.reliability.name, p.durability.name, p.depth) for t, (_, p) in plan.items()}
+    assert q["episode"] == ("RELIABLE", "TRANSIENT_LOCAL", 500) and q["cam"] == ("RELIABLE", "VOLATILE", 500)
+    with pytest.raises(ValueError, match="'camera' is not in the contract"):
+        subscription_plan(["camera"], {}, 10)
+    with pytest.raises(ValueError, match="my_msgs/msg/Thing of x is unknown"):
+        subscription_plan(["x"], {"x": "my_msgs/msg/Thing"}, 10)
+    with pytest.raises(ValueError, match="depth >= 1"):
+        subscription_plan(["state"], {}, 0)
+
+
+@pytest.mark.timeout(60)
+def test_records_the_sim_into_situation_data(tmp_path):
+    """The sim's real output (2 episodes of 10 steps, safe actions) recorded and read back as whole episodes."""
+    ns, bag = f"/test_rec_sim_{uuid.uuid4().hex[:8]}", tmp_path / "bag"
+    env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)}
+    rec = start_recorder(bag, ns, "[situation, reward, episode]")
+    try:
+        assert "recording" in rec.stderr.readline()
+        # start_delay: the sim publishes without waiting for subscribers, so give discovery time to match
+        sim = subprocess.run([sys.executable, "-m", "sim_node.sim_node", "--ros-args", "-p", "mode:=realtime",
+                              "-p", "rate:=100.0", "-p", "episodes:=2", "-p", "seed:=4", "-p", "start_delay:=4.0",
+                              "-p", "env_kwargs:='{\"episode_length\": 10}'", "-r", f"__ns:={ns}"],
+                             cwd=REPO, env=env, capture_output=True, text=True, timeout=40)
+        assert sim.returncode == 0, sim.stderr
+        time.sleep(0.5)
+        rec.send_signal(signal.SIGINT)
+        _, err = rec.communicate(timeout=20)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+            rec.communicate()
+    assert rec.returncode == 0, err
+    data = read_situations(bag, env="tracking", env_kwargs={"episode_length": 10}, complete_only=True)
+    assert (data.num_sequences, data.length) == (2, 10) and data.z.shape == (2, 1)
+    assert read_situations(bag, env="tracking") == SituationData(data.sequences, data.channel_names, data.z, "tracking")
+    rewards = list(iter_messages(bag, ["reward"]))
+    assert len(rewards) == 20 and all(m.msg.name[0] == "reward" for m in rewards)
