@@ -20,8 +20,8 @@ from rosbags.rosbag2 import Reader
 from std_msgs.msg import Float64MultiArray
 
 from cogol_ros.bag import iter_messages, read_situations
-from cogol_ros.data import SituationData
 from cogol_ros.contract import episode_event
+from cogol_ros.data import SituationData
 from msgs_doc.ros import msg_type, qos
 from sim_node.recorder import parse_types, subscription_plan
 
