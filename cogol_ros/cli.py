@@ -68,6 +68,36 @@ def cmd_situations_generate(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_situations_from_bag(a: argparse.Namespace) -> int:
+    from cogol_ros.bag import situations_from_bag
+
+    d = situations_from_bag(a.bag, topic=a.topic, env=a.env, env_kwargs=_parse_kv(a.env_arg), out=a.out,
+                            complete_only=a.complete_only)
+    print(f"wrote {d.num_sequences} sequences x {d.length} steps of {', '.join(d.channel_names)} to {a.out}")
+    return 0
+
+
+def _stack_config(a: argparse.Namespace, checkpoint: str):
+    from cogol_ros.checkpoint import load
+    from cogol_ros.stack import StackConfig
+
+    _, meta = load(checkpoint, kind="policy")
+    return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=meta.get("env_kwargs", {}),
+                       uses_belief=bool(meta.get("belief_dim")), z=[float(v) for v in a.z.split(",")] if a.z else [],
+                       z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
+                       record=a.record, namespace=a.namespace, domain_id=a.domain_id)
+
+
+def cmd_up(a: argparse.Namespace) -> int:
+    from cogol_ros.stack import up
+
+    result = up(_stack_config(a, a.checkpoint))
+    returns = result["returns"]
+    print(f"{len(returns)} episodes, mean return {sum(returns) / max(len(returns), 1):.2f}"
+          + (f"; bag: {result['bag']}" if result["bag"] else ""))
+    return 0
+
+
 def cmd_demo(a: argparse.Namespace) -> int:
     """Short train-and-evaluate on tracking: unseen test z, COGOL against Situational RL."""
     from cogol_ros.evaluate import evaluate_policy, format_table
@@ -82,6 +112,19 @@ def cmd_demo(a: argparse.Namespace) -> int:
         res = evaluate_policy(Policy.load(path), "tracking", np.asarray([[1.5], [3.0], [3.5]]), episodes=5, seed=123)
         print(f"\n{algo} on the test z (never seen in training):\n{format_table(res)}")
     return 0
+
+
+def _stack_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--z", default=None, help="z of the sim, comma separated (default: drawn from --z-set)")
+    p.add_argument("--z-set", default="test")
+    p.add_argument("--seed", type=int, default=0, help="episode k uses env seed SEED + k")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
+    p.add_argument("--rate", type=float, default=0.0, help="realtime steps per second (0: 1/dt)")
+    p.add_argument("--feed", default=None, help="'process' or 'file:PATH': an external situation feed node")
+    p.add_argument("--record", default=None, help="bag folder to record the loop topics into")
+    p.add_argument("--namespace", default="/cogol")
+    p.add_argument("--domain-id", type=int, default=None)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -126,6 +169,20 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--env-arg", action="append", metavar="NAME=VALUE")
     g.add_argument("--out", required=True, help=".npz or .csv")
     g.set_defaults(func=cmd_situations_generate)
+
+    fb = ssub.add_parser("from-bag", help="turn a recorded situation topic into offline situation data")
+    fb.add_argument("bag")
+    fb.add_argument("--topic", default="situation")
+    fb.add_argument("--env", default=None, help="check the channels against this env's spec")
+    fb.add_argument("--env-arg", action="append", metavar="NAME=VALUE")
+    fb.add_argument("--complete-only", action="store_true", help="drop episodes the recording cut off")
+    fb.add_argument("--out", required=True, help=".npz or .csv")
+    fb.set_defaults(func=cmd_situations_from_bag)
+
+    u = sub.add_parser("up", help="start the node stack (sim, belief, policy, feed, recorder) as processes")
+    _stack_args(u)
+    u.add_argument("checkpoint")
+    u.set_defaults(func=cmd_up)
 
     d = sub.add_parser("demo", help="the main job: a short demonstration")
     d.add_argument("--out", default="out/demo")

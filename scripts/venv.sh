@@ -12,7 +12,7 @@ fi
 stamp="$venv/.cogol-installed"
 # A regular (not editable) install: only it puts the ROS package layout (ament index markers,
 # share/<pkg>/package.xml, lib/<pkg>/ executables) into the prefix. So the stamp covers the sources too.
-want="$(cd "$root" && find constraints.txt pyproject.toml setup.py resource cogol_ros sim_node policy_node msgs_doc \
+want="$(cd "$root" && find constraints.txt pyproject.toml setup.py scripts/venv.sh resource cogol_ros sim_node policy_node msgs_doc \
   -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   "$venv/bin/python" -m pip install -q --disable-pip-version-check -c "$root/constraints.txt" pip setuptools wheel
@@ -20,6 +20,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   # The ROS wheels install an ament prefix into the venv but nothing sets AMENT_PREFIX_PATH;
   # this .pth adds the venv's prefix for every interpreter started from it (ros2 run, ament_index).
   site="$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
-  echo "import cogol_ros.ament_env" > "$site/cogol_ros_ament.pth"
+  # (inline, so that starting Python does not import the installed cogol_ros ahead of a checkout)
+  echo "import os, sys; p = [x for x in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if x]; os.environ['AMENT_PREFIX_PATH'] = os.pathsep.join(p if sys.prefix in p else [sys.prefix] + p)" > "$site/cogol_ros_ament.pth"
   echo "$want" > "$stamp"
 fi

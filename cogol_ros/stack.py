@@ -1,0 +1,197 @@
+"""`cogol up`: the node stack as separate processes, started as `ros2 run` would start them.
+
+The process plan (`plan`) is a pure function, so what gets started is testable without ROS. `up` runs
+the plan: recorder first (it must see everything), then the belief and policy nodes and the feed, the sim
+last; it listens to the `episode` topic, waits for the sim to finish its episodes, and stops the rest with
+SIGINT (the recorder closes its bag cleanly on it). Each executable is looked up through the ament index
+(`<prefix>/lib/<pkg>/<exe>`, what `ros2 run <pkg> <exe>` runs); without an installed layout it falls back
+to `python -m <pkg>.<module>`.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+
+@dataclass
+class StackConfig:
+    """One run of the node stack."""
+
+    checkpoint: str
+    """Policy checkpoint (its env and layouts configure every node)."""
+    env: str = "tracking"
+    z: list[float] = field(default_factory=list)
+    """z of the sim (empty: drawn from `z_set` per episode)."""
+    z_set: str = "test"
+    seed: int = 0
+    episodes: int = 1
+    mode: str = "lockstep"
+    rate: float = 0.0
+    """Realtime step rate in Hz (0: 1/dt of the env)."""
+    action_timeout: float = 0.5
+    feed: str | None = None
+    """None: the sim's own situation process. "process": a situation_feed node generating from z.
+    "file:PATH": a feed replaying a situation file (.npz/.csv)."""
+    record: str | None = None
+    """Bag folder to record the control-loop topics into (must not exist)."""
+    namespace: str = "/cogol"
+    domain_id: int | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    uses_belief: bool = True
+
+
+def executable(pkg: str, exe: str) -> list[str]:
+    """The command `ros2 run pkg exe` runs: the ament prefix's lib/<pkg>/<exe>, else `python -m`."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+        path = Path(get_package_prefix(pkg)) / "lib" / pkg / exe
+        if path.is_file() and os.access(path, os.X_OK):
+            return [str(path)]
+    except (ImportError, PackageNotFoundError, KeyError, ValueError):
+        pass
+    return [sys.executable, "-m", f"{pkg}.{exe}"]
+
+
+def _ros_args(ns: str, params: dict[str, Any]) -> list[str]:
+    args = ["--ros-args", "-r", f"__ns:={ns}"]
+    for k, v in params.items():
+        if isinstance(v, (list, dict)) or k == "env_kwargs":
+            v = json.dumps(v) if not isinstance(v, str) else v
+            v = f"'{v}'" if k == "env_kwargs" else v
+        elif isinstance(v, bool):
+            v = "true" if v else "false"
+        args += ["-p", f"{k}:={v}"]
+    return args
+
+
+def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
+    """(name, argv) of every process, in start order."""
+    if cfg.mode not in ("lockstep", "realtime"):
+        raise ValueError(f"mode must be lockstep or realtime, got {cfg.mode!r}")
+    env_kwargs = json.dumps(cfg.env_kwargs) if cfg.env_kwargs else ""
+    procs: list[tuple[str, list[str]]] = []
+    if cfg.record:
+        topics = ["state", "situation", "belief", "action", "reward", "episode"]
+        procs.append(("recorder", executable("sim_node", "recorder") + _ros_args(cfg.namespace, {
+            "bag": cfg.record, "topics": topics if cfg.uses_belief else [t for t in topics if t != "belief"]})))
+    if cfg.uses_belief:
+        procs.append(("belief_node", executable("policy_node", "belief_node")
+                      + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint})))
+    procs.append(("policy_node", executable("policy_node", "policy_node")
+                  + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint})))
+    external = cfg.feed is not None
+    if external:
+        feed: dict[str, Any] = {"env": cfg.env, "seed": cfg.seed, "form": "stamped",
+                                "pace": "state" if cfg.mode == "lockstep" else "rate", "env_kwargs": env_kwargs}
+        if cfg.feed == "process":
+            feed.update(source="process", z_set=cfg.z_set)
+            if cfg.z:
+                feed["z"] = [float(v) for v in cfg.z]
+        elif cfg.feed.startswith("file:"):
+            feed.update(source="file", file=cfg.feed[5:], loop=True)
+        else:
+            raise ValueError(f"feed must be 'process' or 'file:PATH', got {cfg.feed!r}")
+        if cfg.rate:
+            feed["rate"] = float(cfg.rate)
+        procs.append(("situation_feed", executable("sim_node", "situation_feed") + _ros_args(cfg.namespace, feed)))
+    sim: dict[str, Any] = {"env": cfg.env, "z_set": cfg.z_set, "seed": cfg.seed, "episodes": cfg.episodes,
+                           "mode": cfg.mode, "action_timeout": float(cfg.action_timeout),
+                           "situation_source": "external" if external else "internal", "env_kwargs": env_kwargs}
+    if cfg.z:
+        sim["z"] = [float(v) for v in cfg.z]
+    if cfg.rate:
+        sim["rate"] = float(cfg.rate)
+    procs.append(("sim_node", executable("sim_node", "sim_node") + _ros_args(cfg.namespace, sim)))
+    return procs
+
+
+def _wait_ready(node, executor, cfg: StackConfig, procs: dict, deadline: float) -> None:
+    """Start the sim only once the agent side is listening: with the sim's first messages lost, a
+    realtime run would begin on safe actions."""
+    ns = cfg.namespace.rstrip("/")
+    need_situation = int(cfg.uses_belief) + 1  # belief node and policy node
+    while time.monotonic() < deadline:
+        for name, p in procs.items():
+            if p.poll() is not None:
+                raise RuntimeError(f"{name} exited with code {p.returncode} before the sim started")
+        ready = (node.count_subscribers(f"{ns}/situation") >= need_situation
+                 and node.count_subscribers(f"{ns}/state") >= 1 and node.count_publishers(f"{ns}/action") >= 1
+                 and (not cfg.uses_belief or node.count_publishers(f"{ns}/belief") >= 1))
+        if ready:
+            return
+        executor.spin_once(timeout_sec=0.1)
+    raise TimeoutError("the belief and policy nodes did not come up")
+
+
+def up(cfg: StackConfig, log: Callable[[str], None] = print, timeout: float = 600.0) -> dict[str, Any]:
+    """Run the stack until the sim has finished its episodes; returns the episode end events."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    from cogol_ros.contract import parse_episode_event
+    from msgs_doc.ros import qos
+
+    env = dict(os.environ)
+    if cfg.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(cfg.domain_id)
+    os.environ.update({k: v for k, v in env.items() if k == "ROS_DOMAIN_ID"})
+    events: list[dict] = []
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("cogol_up", namespace=cfg.namespace, context=ctx)
+    seen: set[str] = set()
+
+    def on_episode(msg: String) -> None:
+        ev = parse_episode_event(msg.data)
+        if ev["event"] == "end" and ev["episode"] not in seen:
+            seen.add(ev["episode"])
+            events.append(ev)
+            log(f"episode {ev['episode']}: return {ev.get('return', float('nan')):.2f} over {ev.get('steps')} steps, "
+                f"{ev.get('safe_actions', 0)} safe actions")
+
+    node.create_subscription(String, "episode", on_episode, qos("episode"))
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        deadline = time.monotonic() + timeout
+        steps = plan(cfg)
+        for name, argv in steps[:-1]:
+            procs[name] = subprocess.Popen(argv, env=env)
+        _wait_ready(node, executor, cfg, procs, deadline)
+        name, argv = steps[-1]
+        procs[name] = subprocess.Popen(argv, env=env)
+        sim = procs["sim_node"]
+        while sim.poll() is None and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        end = time.monotonic() + 3.0
+        while len(events) < cfg.episodes and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        if sim.poll() is None:
+            raise TimeoutError(f"the sim did not finish {cfg.episodes} episodes within {timeout:.0f} s")
+        if sim.returncode != 0:
+            raise RuntimeError(f"sim_node exited with code {sim.returncode}")
+    finally:
+        for name, p in reversed(list(procs.items())):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for name, p in procs.items():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    return {"episodes": events, "returns": [e.get("return") for e in events], "bag": cfg.record,
+            "exit_codes": {n: p.returncode for n, p in procs.items()}}

@@ -1,0 +1,89 @@
+"""End to end: the nodes as separate processes over DDS, started as `ros2 run` starts them.
+
+A lockstep episode through ROS returns exactly what `cogol eval` gets offline for the same seed and
+checkpoint; a realtime run at 100 Hz holds its rate; the bag of a run reads back with the right counts.
+"""
+import os
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+from cogol_ros.evaluate import evaluate_policy
+from cogol_ros.policy import Policy
+from cogol_ros.sac import SACConfig
+from cogol_ros.stack import StackConfig, executable, plan, up
+from cogol_ros.trainer import TrainConfig, Trainer
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    cfg = TrainConfig(env="tracking", algo="cogol", total_steps=800, num_envs=2, learning_starts=200,
+                      vae_pretrain_steps=20, vae_updates_per_episode=5, num_offline_per_z=4,
+                      sac=SACConfig(hidden=(32, 32), batch_size=32))
+    return str(Trainer(cfg, tmp_path_factory.mktemp("ckpt")).run(progress=False, tensorboard=False))
+
+
+def domain() -> int:
+    return random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
+
+
+def test_ros_packages_are_where_ros2_run_looks():
+    for pkg, exes in {"sim_node": ["sim_node", "situation_feed", "recorder"],
+                      "policy_node": ["belief_node", "policy_node"]}.items():
+        prefix = Path(get_package_prefix(pkg))
+        assert (Path(get_package_share_directory(pkg)) / "package.xml").is_file()
+        listed = sorted(p.name for p in (prefix / "lib" / pkg).iterdir() if os.access(p, os.X_OK))
+        assert listed == sorted(exes)
+        assert executable(pkg, exes[0]) == [str(prefix / "lib" / pkg / exes[0])]
+    assert str(Path(os.sys.prefix)) in os.environ["AMENT_PREFIX_PATH"].split(os.pathsep)
+
+
+def test_plan_starts_recorder_first_and_sim_last(checkpoint):
+    names = [n for n, _ in plan(StackConfig(checkpoint, record="/tmp/x", feed="process"))]
+    assert names == ["recorder", "belief_node", "policy_node", "situation_feed", "sim_node"]
+    assert [n for n, _ in plan(StackConfig(checkpoint, uses_belief=False))] == ["policy_node", "sim_node"]
+    with pytest.raises(ValueError, match="feed"):
+        plan(StackConfig(checkpoint, feed="udp"))
+
+
+@pytest.mark.timeout(180)
+def test_lockstep_through_ros_equals_offline_eval(checkpoint, tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    bag = tmp_path / "bag"
+    result = up(StackConfig(checkpoint, z=[3.0], seed=5, episodes=1, record=str(bag), domain_id=domain(),
+                            namespace="/e2e_lockstep"), log=print, timeout=150)
+    offline = evaluate_policy(Policy.load(checkpoint), "tracking", [[3.0]], episodes=1, seed=5)
+    assert len(result["returns"]) == 1
+    assert result["returns"][0] == pytest.approx(offline["per_z"][0]["mean"], abs=1e-9)
+    assert result["episodes"][0]["safe_actions"] == 0
+    with AnyReader([bag]) as reader:
+        counts = {}
+        for conn in reader.connections:
+            counts[conn.topic.rsplit("/", 1)[-1]] = counts.get(conn.topic.rsplit("/", 1)[-1], 0) + conn.msgcount
+    assert counts == {"state": 200, "situation": 200, "belief": 200, "action": 200, "reward": 200, "episode": 2}
+    assert result["exit_codes"]["recorder"] == 0
+
+
+@pytest.mark.timeout(180)
+def test_realtime_at_100hz_holds_its_rate(checkpoint, tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    bag = tmp_path / "bag"
+    result = up(StackConfig(checkpoint, z=[1.5], seed=1, episodes=1, mode="realtime", rate=100.0, record=str(bag),
+                            domain_id=domain(), namespace="/e2e_realtime"), log=print, timeout=150)
+    assert len(result["returns"]) == 1
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("/reward")]
+        stamps = np.array([reader.deserialize(raw, c.msgtype).header.stamp.sec * 1e9
+                           + reader.deserialize(raw, c.msgtype).header.stamp.nanosec
+                           for c, _, raw in reader.messages(connections=conns)])
+    periods = np.diff(stamps) / 1e9
+    assert len(stamps) == 200
+    assert np.median(periods) == pytest.approx(0.01, rel=0.1)
+    assert (stamps[-1] - stamps[0]) / 1e9 == pytest.approx(199 * 0.01, rel=0.1)
+    # the policy answered in time for most steps: fewer than 10% safe actions
+    assert result["episodes"][0]["safe_actions"] < 20
