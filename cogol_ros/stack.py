@@ -102,7 +102,11 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
         if cfg.rate:
             feed["rate"] = float(cfg.rate)
         procs.append(("situation_feed", executable("sim_node", "situation_feed") + _ros_args(cfg.namespace, feed)))
+    rec, bel, feed_n = int(bool(cfg.record)), int(cfg.uses_belief), int(external)
+    wait_for = {"state": 1 + rec + feed_n, "situation": 1 + bel + rec, "reward": rec,
+                "episode": 1 + rec + (feed_n if cfg.mode == "lockstep" else 0)}
     sim: dict[str, Any] = {"env": cfg.env, "z_set": cfg.z_set, "seed": cfg.seed, "episodes": cfg.episodes,
+                           "wait_for": ",".join(f"{k}:{v}" for k, v in wait_for.items() if v), "start_delay": 20.0,
                            "mode": cfg.mode, "action_timeout": float(cfg.action_timeout),
                            "situation_source": "external" if external else "internal", "env_kwargs": env_kwargs}
     if cfg.z:

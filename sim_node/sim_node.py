@@ -35,7 +35,19 @@ from sim_node.loop import Rejected, SimConfig, SimLoop
 
 PARAMS = {"env": "tracking", "z": [], "z_set": "test", "seed": 0, "episodes": 0, "mode": "lockstep", "rate": 0.0,
           "action_timeout": 0.5, "situation_source": "internal", "queue_size": 100, "start_delay": 5.0,
-          "env_kwargs": ""}
+          "env_kwargs": "", "wait_for": ""}
+
+
+def parse_wait_for(text: str) -> dict[str, int]:
+    """`wait_for:="state:2,situation:3,reward:1"`: start only once each topic has that many subscribers
+    matched (within start_delay), so a recorder or a second consumer misses none of the first steps."""
+    out = {}
+    for item in filter(None, (x.strip() for x in str(text).split(","))):
+        topic, _, n = item.partition(":")
+        if topic not in ("state", "situation", "reward", "episode") or not n.isdigit():
+            raise ValueError(f"wait_for: {item!r} is not <state|situation|reward|episode>:<count>")
+        out[topic] = int(n)
+    return out
 
 
 def header(stamp: int, tag: str) -> Header:
@@ -46,7 +58,9 @@ class SimNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__("sim_node", **node_kwargs)
         dynamic = ParameterDescriptor(dynamic_typing=True)  # rate:=50 and z:=[3] are ints on the command line
-        self.cfg = SimConfig.from_params({k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()})
+        params = {k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()}
+        self._wait_for = parse_wait_for(params.pop("wait_for"))
+        self.cfg = SimConfig.from_params(params)
         self._diag = Diagnostics(self, "sim")
         self.loop = SimLoop(self.cfg, counts=self._diag.counters)
         reported = ["steps", "episodes", "safe_actions", "timeouts"]
@@ -73,7 +87,8 @@ class SimNode(Node):
 
     # -- start: wait for a policy to connect (at most start_delay) -------------------------------
     def _on_start(self):
-        ready = self._pubs["state"].get_subscription_count() > 0 and self._action_sub.get_publisher_count() > 0
+        ready = (self._pubs["state"].get_subscription_count() > 0 and self._action_sub.get_publisher_count() > 0
+                 and all(self._pubs[t].get_subscription_count() >= n for t, n in self._wait_for.items()))
         if not ready and time.monotonic() - self._t0 < self.cfg.start_delay:
             return
         self._starter.cancel()
