@@ -72,14 +72,15 @@ def flops(shapes: Counter) -> int:
     return sum(2 * m * k * n * c for (m, k, n), c in shapes.items())
 
 
-def time_mm(m: int, k: int, n: int, min_time: float = 0.05) -> float:
-    """Seconds of one float32 torch.mm of (m, k) @ (k, n) (best of 3 repeats)."""
+def time_mm(m: int, k: int, n: int, min_time: float = 0.02, repeats: int = 7) -> float:
+    """Seconds of one float32 torch.mm of (m, k) @ (k, n): the best of `repeats` timed loops (the
+    minimum is what the CPU can do when no other process interferes)."""
     a, b = torch.randn(m, k), torch.randn(k, n)
     for _ in range(10):
         torch.mm(a, b)
     reps = max(10, int(min_time / max(1e-7, _once(a, b))))
     best = float("inf")
-    for _ in range(3):
+    for _ in range(repeats):
         t = time.perf_counter()
         for _ in range(reps):
             torch.mm(a, b)
@@ -137,6 +138,12 @@ def main() -> None:
     def theirs(k: int) -> None:
         sb3.train(gradient_steps=k, batch_size=batch)
 
+    hidden, nc = cfg.hidden, cfg.num_critics
+    shapes_ours = update_matmuls(obs_dim, act_dim, hidden, batch, nc, critic_wgrad_in_actor_loss=False)
+    shapes_sb3 = update_matmuls(obs_dim, act_dim, hidden, batch, nc, critic_wgrad_in_actor_loss=True)
+    shapes = set(shapes_ours) | set(shapes_sb3)
+    mm_time = {s: time_mm(*s) for s in shapes}  # timed before and after the rounds, best kept
+
     ours(20)
     theirs(20)  # warm-up
     rates: dict[str, list[float]] = {"ours": [], "sb3": []}
@@ -151,19 +158,17 @@ def main() -> None:
     ours_ups, sb3_ups = statistics.median(rates["ours"]), statistics.median(rates["sb3"])
     ratio = statistics.median(o / s for o, s in zip(rates["ours"], rates["sb3"]))
 
-    hidden, nc = cfg.hidden, cfg.num_critics
-    shapes_ours = update_matmuls(obs_dim, act_dim, hidden, batch, nc, critic_wgrad_in_actor_loss=False)
-    shapes_sb3 = update_matmuls(obs_dim, act_dim, hidden, batch, nc, critic_wgrad_in_actor_loss=True)
-    mm_time = {s: time_mm(*s) for s in set(shapes_ours) | set(shapes_sb3)}
+    mm_time = {s: min(t, time_mm(*s)) for s, t in mm_time.items()}
     big = (batch, hidden[0], hidden[-1])
-    mm_gflops = 2 * np.prod(big) / time_mm(*big) / 1e9
+    mm_gflops = 2 * np.prod(big) / mm_time.get(big, time_mm(*big)) / 1e9
 
     def share(shapes: Counter, ups: float) -> tuple[float, float, float]:
         t_mm = sum(mm_time[s] * c for s, c in shapes.items())  # time of its matmuls alone, at torch.mm speed
         return flops(shapes) * ups / 1e9, flops(shapes) / t_mm / 1e9, t_mm * ups
 
     load = os.getloadavg()[0]
-    res = {"env": args.env, "threads": args.threads, "load_avg_1min": round(load, 2), "rounds": len(rates["ours"]), "batch": batch, "hidden": list(hidden), "obs_dim": obs_dim,
+    res = {"env": args.env, "threads": args.threads, "load_avg_1min": round(load, 2), "rounds": len(rates["ours"]),
+           "batch": batch, "hidden": list(hidden), "obs_dim": obs_dim,
            "action_dim": act_dim, "ours_updates_per_s": round(ours_ups, 1), "sb3_updates_per_s": round(sb3_ups, 1),
            "ratio": round(ratio, 2)}
     print(f"{platform.processor() or platform.machine()}, torch {torch.__version__}, {args.threads} thread(s), "

@@ -64,7 +64,8 @@ class ReplayBuffer:
                 and np.all(np.isfinite(reward))):
             raise ValueError("ReplayBuffer.add: obs, action, reward and next_obs must be finite")
         if n > self.capacity:  # only the last `capacity` rows survive
-            obs, action, reward, next_obs, terminated = (x[-self.capacity:] for x in (obs, action, reward, next_obs, terminated))
+            obs, action, reward, next_obs, terminated = (
+                x[-self.capacity:] for x in (obs, action, reward, next_obs, terminated))
             n = self.capacity
         idx = (self.pos + np.arange(n)) % self.capacity
         block = np.empty((n, self._data.shape[1]), dtype=np.float32)

@@ -7,15 +7,19 @@ the critics. Only `terminated` stops the bootstrap: time-limit truncation is not
 
 Built for CPU throughput, staying exact SAC:
 
-* the two critics are one ensemble (weights with a leading member axis, `torch.baddbmm`), so each
-  layer of both critics is one kernel;
-* the critic, actor and temperature losses are computed from the same parameters and summed into one
-  backward and one fused Adam step. Their gradients do not mix (the actor sees the critics through
-  detached weights, the temperature sees a detached log-probability), so this is the simultaneous
-  update of the reference implementation (softlearning); with detached critic weights the actor loss
-  also skips the critic weight gradients it would throw away;
-* target critics are updated with one `_foreach_lerp_`; the stats of an update come back with one
-  `tolist()`.
+* the critics are one ensemble (weights with a leading member axis, `torch.baddbmm`), so each layer
+  of both critics is one kernel;
+* the critic, actor and temperature losses are computed at the same parameters and summed into one
+  backward and one fused Adam step (one Adam over all parameters is exactly one Adam per network).
+  Their gradients do not mix: the actor sees the critics through detached weights (which also skips
+  the critic weight gradients SB3 computes and discards) and the temperature a detached
+  log-probability. This is the simultaneous form of the SAC updates (all gradients at the same
+  parameters); SB3 and CleanRL instead step the critic before computing the actor loss;
+* target critics move with one `_foreach_lerp_`, and an update's stats come back with one `tolist()`.
+
+On a 2-core Xeon this reaches about 1.5x SB3's update throughput at (256, 256), batch 256 (see
+bench/bench_sac.py): both are bound by the same matmuls (ours does 11% fewer FLOPs), so the gain is the
+overhead removed around them.
 """
 from __future__ import annotations
 
@@ -70,7 +74,8 @@ class SACConfig:
         self.hidden = tuple(int(h) for h in self.hidden)
         self.log_std_bounds = tuple(float(b) for b in self.log_std_bounds)
         checks = [
-            (len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), f"hidden must be positive widths, got {self.hidden}"),
+            (len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
+             f"hidden must be positive widths, got {self.hidden}"),
             (self.lr > 0, f"lr must be > 0, got {self.lr}"),
             (0.0 <= self.gamma <= 1.0, f"gamma must be in [0, 1], got {self.gamma}"),
             (0.0 < self.tau <= 1.0, f"tau must be in (0, 1], got {self.tau}"),
@@ -116,7 +121,8 @@ class RunningNormalizer(nn.Module):
         """Merge a batch (N, dim) of raw observations into the statistics."""
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.mean.numel() or len(x) == 0:
-            raise ValueError(f"RunningNormalizer.update: expected a non-empty (N, {self.mean.numel()}) batch, got {x.shape}")
+            raise ValueError(f"RunningNormalizer.update: expected a non-empty (N, {self.mean.numel()}) batch, "
+                             f"got {x.shape}")
         if not np.all(np.isfinite(x)):
             raise ValueError("RunningNormalizer.update: observations must be finite")
         n, b_mean, b_var = float(len(x)), x.mean(0), x.var(0)
@@ -151,8 +157,9 @@ class EnsembleMLP(nn.Module):
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(dims[:-1], dims[1:]):
             bound = 1.0 / math.sqrt(fan_in)  # nn.Linear's default init, per member
-            self.weights.append(nn.Parameter(torch.empty(n, fan_in, fan_out).uniform_(-bound, bound, generator=generator)))
-            self.biases.append(nn.Parameter(torch.empty(n, 1, fan_out).uniform_(-bound, bound, generator=generator)))
+            w, b = torch.empty(n, fan_in, fan_out), torch.empty(n, 1, fan_out)
+            self.weights.append(nn.Parameter(w.uniform_(-bound, bound, generator=generator)))
+            self.biases.append(nn.Parameter(b.uniform_(-bound, bound, generator=generator)))
         self.n = n
 
     def params(self) -> list[torch.Tensor]:
@@ -312,8 +319,8 @@ class SAC:
             if deterministic:
                 u = mean
             else:
-                eps = (torch.from_numpy(generator.standard_normal(mean.shape, dtype=np.float32)) if generator is not None
-                       else torch.randn(mean.shape, generator=self._act_gen))
+                eps = (torch.randn(mean.shape, generator=self._act_gen) if generator is None
+                       else torch.from_numpy(generator.standard_normal(mean.shape, dtype=np.float32)))
                 u = torch.addcmul(mean, log_std.exp(), eps)
             a = torch.clamp(torch.addcmul(self._center, torch.tanh(u), self._half), self._low, self._high).numpy()
         return a[0] if single else a
@@ -339,8 +346,8 @@ class SAC:
         if (batch.obs.shape != (n, self.obs_dim) or batch.next_obs.shape != (n, self.obs_dim)
                 or batch.action.shape != (n, self.action_dim) or batch.reward.shape != (n,)
                 or batch.terminated.shape != (n,)):
-            raise ValueError(f"SAC.update: batch shapes {[tuple(t.shape) for t in batch]} do not match "
-                             f"obs ({n}, {self.obs_dim}), action ({n}, {self.action_dim}), reward and terminated ({n},)")
+            raise ValueError(f"SAC.update: batch shapes {[tuple(t.shape) for t in batch]} do not match obs "
+                             f"({n}, {self.obs_dim}), action ({n}, {self.action_dim}), reward and terminated ({n},)")
         cfg = self.config
         obs, next_obs = self._normalize(batch.obs), self._normalize(batch.next_obs)
         action = (batch.action - self._center) * self._inv_half
@@ -350,7 +357,8 @@ class SAC:
         with torch.no_grad():
             next_action, next_log_prob = self.actor.sample(next_obs, eps[0])
             next_q = EnsembleMLP.run(self._target_params, torch.cat([next_obs, next_action], -1)).amin(0)[:, 0]
-            target = soft_td_target(batch.reward, batch.terminated, next_q, next_log_prob, alpha, cfg.gamma, cfg.reward_scale)
+            target = soft_td_target(batch.reward, batch.terminated, next_q, next_log_prob, alpha, cfg.gamma,
+                                    cfg.reward_scale)
         q = EnsembleMLP.run(self._critic_params, torch.cat([obs, action], -1))[..., 0]
         qf_losses = (q - target).square().mean(1)
 

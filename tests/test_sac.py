@@ -215,7 +215,8 @@ def test_state_dict_round_trip_resumes_exactly():
 # -- replay buffer --------------------------------------------------------------------------------
 def rows(start, n, obs_dim=2):
     i = np.arange(start, start + n, dtype=np.float64)
-    return np.tile(i[:, None], (1, obs_dim)), i[:, None] * 10, i * 100, np.tile(i[:, None] + 0.5, (1, obs_dim)), i % 2 == 1
+    obs = np.tile(i[:, None], (1, obs_dim))
+    return obs, i[:, None] * 10, i * 100, obs + 0.5, i % 2 == 1
 
 
 def test_replay_ring_buffer_wraps_around_and_samples_valid_rows():
