@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 import rclpy
+import torch
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -43,8 +44,9 @@ class BeliefNode(Node):
         self._diag = Diagnostics(self, "belief")
         self._log = RateLimitedLog(self.get_logger())
         self._out = msg_type("belief")(name=belief_names(self.policy.belief_dim))  # reused: publish copies it
-        self._pub = self.create_publisher(msg_type("belief"), "belief", qos("belief"))
+        # subscribe before advertising: a policy node that sees the belief publisher may start the sim
         self.create_subscription(msg_type("situation"), "situation", self._on_situation, qos("situation"))
+        self._pub = self.create_publisher(msg_type("belief"), "belief", qos("belief"))
 
     def _on_situation(self, msg):
         t0 = time.perf_counter()
@@ -54,6 +56,7 @@ class BeliefNode(Node):
             if self._order.admit(h.frame_id, stamp_ns(h)):
                 self.policy.reset()
                 self._diag.count("resets")
+                self._diag.values["episode"] = h.frame_id
             b = self.policy.update_belief(c)[0]
         except Rejected as e:
             return self._reject(e)
@@ -83,6 +86,7 @@ class BeliefNode(Node):
 
 
 def main(args=None):
+    torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
     rclpy.init(args=args)
     node = None
     try:

@@ -4,7 +4,8 @@ It subscribes `state`, `situation` and (for a policy with a belief) `belief`; as
 stamp is in (`policy_node.pairing`) it publishes `action` (JointState effort, header = the state's) and
 its mirror `action_cmd` (Float64MultiArray). A state that waits `input_timeout` seconds for its
 partners is answered with the checkpoint's safe action (counted as a timeout), and so is a step whose
-action comes out non-finite: no NaN ever reaches an actuator. Latency is state arrival to publish.
+action comes out non-finite: no NaN ever reaches an actuator. Latency is state arrival to publish
+(of the actions the policy computed).
 
     python -m policy_node.policy_node --ros-args -p checkpoint:=/path/policy.safetensors -p input_timeout:=0.25
 """
@@ -14,6 +15,7 @@ import time
 
 import numpy as np
 import rclpy
+import torch
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -44,10 +46,26 @@ class PolicyNode(Node):
         self._safe = doubles(self.policy.safe_action)
         self._action = msg_type("action")(name=list(self.layout.action_joints))  # reused: publish copies it
         self._cmd = msg_type("action_cmd")()
-        self._pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in ("action", "action_cmd")}
-        for topic in parts:
-            self.create_subscription(msg_type(topic), topic, getattr(self, f"_on_{topic}"), qos(topic))
+        self._pubs: dict = {}
+        subs = {t: self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), qos(t)) for t in parts[1:]}
+        self._belief_sub = subs.get("belief")
         self._timer = self.create_timer(self.pairer.cfg.timeout / 4, self._on_tick)
+        self._gate = self.create_timer(0.05, self._on_gate) if self._belief_sub is not None else None
+        if self._gate is None:
+            self._open()
+
+    def _on_gate(self):
+        """A sim starts once it sees a policy; with a belief the policy shows itself only when a belief
+        node is there, so that no c_1 goes out before the belief node can hear it."""
+        if self._belief_sub.get_publisher_count() == 0:
+            return self._log.warn("gate", "waiting for a belief publisher (belief_node) before acting")
+        self.destroy_timer(self._gate)
+        self._open()
+
+    def _open(self):
+        """Advertise the action and take states: from now on the sim may count on this policy."""
+        self._pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in ("action", "action_cmd")}
+        self.create_subscription(msg_type("state"), "state", self._on_state, qos("state"))
 
     # -- messages in -----------------------------------------------------------------------------
     def _on_state(self, msg):
@@ -113,7 +131,8 @@ class PolicyNode(Node):
         self._pubs["action"].publish(action)
         self._pubs["action_cmd"].publish(cmd)
         self._diag.count("msgs_action")
-        self._diag.latency.add(time.perf_counter() - answer.state_time)
+        if not answer.timed_out:  # a timeout's wait is no inference latency
+            self._diag.latency.add(time.perf_counter() - answer.state_time)
 
     def _unsafe(self, kind: str, e: Exception):
         self._diag.count(f"safe_actions_{kind}")
@@ -125,6 +144,7 @@ class PolicyNode(Node):
 
 
 def main(args=None):
+    torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
     rclpy.init(args=args)
     node = None
     try:

@@ -113,8 +113,10 @@ def connect(ex, driver, belief: BeliefNode | None, policy: PolicyNode):
     def ready():
         ok = driver.pubs["state"].get_subscription_count() >= 1
         ok &= driver.pubs["situation"].get_subscription_count() >= (2 if belief else 1)
-        ok &= policy._pubs["action"].get_subscription_count() >= 1 and policy._pubs["action_cmd"].get_subscription_count() >= 1
-        return ok and (belief is None or belief._pub.get_subscription_count() >= 2)
+        ok &= all(t in policy._pubs and policy._pubs[t].get_subscription_count() >= 1 for t in ("action", "action_cmd"))
+        if belief is not None:
+            return ok and belief._pub.get_subscription_count() >= 2
+        return ok and (not policy.policy.uses_belief or driver.pubs["belief"].get_subscription_count() >= 1)
     assert spin_until(ex, ready, 10.0), "nodes did not discover each other"
 
 
@@ -179,6 +181,8 @@ def test_a_missing_belief_gives_the_safe_action_after_the_timeout(ros, checkpoin
     ns = f"/pn_timeout_{os.getpid()}"
     pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
                                                                               input_timeout=0.3)))
+    spin_until(ex, lambda: False, 0.3)  # no belief publisher yet: the policy does not show itself to a sim
+    assert pn._pubs == {} and [s.topic_name for s in pn.subscriptions] == [f"{ns}/situation", f"{ns}/belief"]
     drv = add(Driver(ctx, ns))
     connect(ex, drv, None, pn)
     stamp = 7_000_000_000
@@ -268,7 +272,7 @@ def test_a_policy_without_belief_pairs_state_and_situation(ros, checkpoints):
     ns = f"/pn_situational_{os.getpid()}"
     pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["situational"])))
     drv = add(Driver(ctx, ns))
-    assert [s.topic_name for s in pn.subscriptions] == [f"{ns}/state", f"{ns}/situation"]
+    assert sorted(s.topic_name for s in pn.subscriptions) == [f"{ns}/situation", f"{ns}/state"]
     connect(ex, drv, None, pn)
     steps = step_inputs(np.random.default_rng(5), 3)
     for t, (angle, vel, c) in enumerate(steps):
