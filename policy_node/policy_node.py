@@ -81,22 +81,19 @@ class PolicyNode(Node):
         self._offer("state", msg.header, (s, msg.header), now)
 
     def _on_situation(self, msg):
-        now = time.perf_counter()
-        names = self.layout.situation_names
-        try:
-            c = self.layout.situation_from(msg.name, msg.position)
-        except ContractError as e:
-            return self._reject("situation", Rejected(content_kind(msg.position, len(names), msg.name, names), str(e)))
-        self._offer("situation", msg.header, c, now)
+        self._on_named("situation", msg, self.layout.situation_names)
 
     def _on_belief(self, msg):
+        self._on_named("belief", msg, self._belief_names)
+
+    def _on_named(self, part: str, msg, names):
+        """A situation or belief: JointState position by name, in the order the policy reads it."""
         now = time.perf_counter()
-        names = self._belief_names
         try:
-            b = by_name(names, msg.name, msg.position, "belief")
+            v = by_name(names, msg.name, msg.position, part)
         except ContractError as e:
-            return self._reject("belief", Rejected(content_kind(msg.position, len(names), msg.name, names), str(e)))
-        self._offer("belief", msg.header, b, now)
+            return self._reject(part, Rejected(content_kind(msg.position, len(names), msg.name, names), str(e)))
+        self._offer(part, msg.header, v, now)
 
     def _offer(self, part: str, header, value, now: float):
         try:
