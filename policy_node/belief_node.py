@@ -9,6 +9,7 @@ rejected before they touch the belief: counted, logged at a limited rate, the no
     python -m policy_node.belief_node --ros-args -p checkpoint:=/path/policy.safetensors
 
 A checkpoint without a belief (situational, oracle) is refused at start: its policy node runs alone.
+The belief is advertised once a situation publisher is matched (see `_on_gate`).
 """
 from __future__ import annotations
 
@@ -44,8 +45,19 @@ class BeliefNode(Node):
         self._diag = Diagnostics(self, "belief")
         self._log = RateLimitedLog(self.get_logger())
         self._out = msg_type("belief")(name=belief_names(self.policy.belief_dim))  # reused: publish copies it
-        # subscribe before advertising: a policy node that sees the belief publisher may start the sim
-        self.create_subscription(msg_type("situation"), "situation", self._on_situation, qos("situation"))
+        self._sub = self.create_subscription(msg_type("situation"), "situation", self._on_situation, qos("situation"))
+        self._pub = None
+        self._gate = self.create_timer(0.05, self._on_gate)
+
+    def _on_gate(self):
+        """Advertise the belief only once a situation publisher is matched: a policy node waits for this
+        publisher and a sim for the policy, so the sim's first situation reaches this node in time."""
+        if self._sub.get_publisher_count() == 0:
+            return self._log.warn("gate", "waiting for a situation publisher before advertising the belief")
+        self._open()
+
+    def _open(self):
+        self.destroy_timer(self._gate)
         self._pub = self.create_publisher(msg_type("belief"), "belief", qos("belief"))
 
     def _on_situation(self, msg):
@@ -66,6 +78,8 @@ class BeliefNode(Node):
             self.policy.reset()
             return self._reject(Rejected("nonfinite_belief", f"situation of stamp {stamp_ns(h)} ns gave belief {b}"))
         self._diag.count("msgs_situation")
+        if self._pub is None:  # a situation came before the gate saw its publisher
+            self._open()
         out = self._out
         out.header = h
         out.position = doubles(b)

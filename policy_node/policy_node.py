@@ -5,7 +5,8 @@ stamp is in (`policy_node.pairing`) it publishes `action` (JointState effort, he
 its mirror `action_cmd` (Float64MultiArray). A state that waits `input_timeout` seconds for its
 partners is answered with the checkpoint's safe action (counted as a timeout), and so is a step whose
 action comes out non-finite: no NaN ever reaches an actuator. Latency is state arrival to publish
-(of the actions the policy computed).
+(of the actions the policy computed). The node subscribes `state` and advertises `action` only once its
+other inputs have publishers (see `_on_gate`).
 
     python -m policy_node.policy_node --ros-args -p checkpoint:=/path/policy.safetensors -p input_timeout:=0.25
 """
@@ -47,18 +48,16 @@ class PolicyNode(Node):
         self._action = msg_type("action")(name=list(self.layout.action_joints))  # reused: publish copies it
         self._cmd = msg_type("action_cmd")()
         self._pubs: dict = {}
-        subs = {t: self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), qos(t)) for t in parts[1:]}
-        self._belief_sub = subs.get("belief")
+        self._subs = [self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), qos(t)) for t in parts[1:]]
         self._timer = self.create_timer(self.pairer.cfg.timeout / 4, self._on_tick)
-        self._gate = self.create_timer(0.05, self._on_gate) if self._belief_sub is not None else None
-        if self._gate is None:
-            self._open()
+        self._gate = self.create_timer(0.05, self._on_gate)
 
     def _on_gate(self):
-        """A sim starts once it sees a policy; with a belief the policy shows itself only when a belief
-        node is there, so that no c_1 goes out before the belief node can hear it."""
-        if self._belief_sub.get_publisher_count() == 0:
-            return self._log.warn("gate", "waiting for a belief publisher (belief_node) before acting")
+        """A sim starts once it sees a policy (a state subscriber, an action publisher), so the policy
+        shows itself only when its other inputs have publishers: no c_1 or b_1 goes out unheard."""
+        waiting = [s.topic_name for s in self._subs if s.get_publisher_count() == 0]
+        if waiting:
+            return self._log.warn("gate", f"waiting for publishers of {', '.join(waiting)} before acting")
         self.destroy_timer(self._gate)
         self._open()
 

@@ -115,7 +115,7 @@ def connect(ex, driver, belief: BeliefNode | None, policy: PolicyNode):
         ok &= driver.pubs["situation"].get_subscription_count() >= (2 if belief else 1)
         ok &= all(t in policy._pubs and policy._pubs[t].get_subscription_count() >= 1 for t in ("action", "action_cmd"))
         if belief is not None:
-            return ok and belief._pub.get_subscription_count() >= 2
+            return ok and belief._pub is not None and belief._pub.get_subscription_count() >= 2
         return ok and (not policy.policy.uses_belief or driver.pubs["belief"].get_subscription_count() >= 1)
     assert spin_until(ex, ready, 10.0), "nodes did not discover each other"
 
@@ -181,7 +181,7 @@ def test_a_missing_belief_gives_the_safe_action_after_the_timeout(ros, checkpoin
     ns = f"/pn_timeout_{os.getpid()}"
     pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
                                                                               input_timeout=0.3)))
-    spin_until(ex, lambda: False, 0.3)  # no belief publisher yet: the policy does not show itself to a sim
+    spin_until(ex, lambda: False, 0.3)  # no input publishers yet: the policy does not show itself to a sim
     assert pn._pubs == {} and [s.topic_name for s in pn.subscriptions] == [f"{ns}/situation", f"{ns}/belief"]
     drv = add(Driver(ctx, ns))
     connect(ex, drv, None, pn)
@@ -219,6 +219,8 @@ def test_bad_inputs_are_rejected_counted_and_no_nan_is_ever_published(ros, check
     bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"])))
     pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
                                                                               input_timeout=0.3)))
+    spin_until(ex, lambda: False, 0.3)  # nothing publishes situations yet: neither node shows its output
+    assert bn._pub is None and pn._pubs == {}
     drv = add(Driver(ctx, ns))
     connect(ex, drv, bn, pn)
     tag, s1, s2 = "ep0", 2_000_000_000, 2_020_000_000
@@ -272,8 +274,8 @@ def test_a_policy_without_belief_pairs_state_and_situation(ros, checkpoints):
     ns = f"/pn_situational_{os.getpid()}"
     pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["situational"])))
     drv = add(Driver(ctx, ns))
-    assert sorted(s.topic_name for s in pn.subscriptions) == [f"{ns}/situation", f"{ns}/state"]
     connect(ex, drv, None, pn)
+    assert sorted(s.topic_name for s in pn.subscriptions) == [f"{ns}/situation", f"{ns}/state"]
     steps = step_inputs(np.random.default_rng(5), 3)
     for t, (angle, vel, c) in enumerate(steps):
         drv.state(1_000 + t, "ep4", angle, vel)
