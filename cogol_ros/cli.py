@@ -98,19 +98,35 @@ def cmd_up(a: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_demo(a: argparse.Namespace) -> int:
-    """Short train-and-evaluate on tracking: unseen test z, COGOL against Situational RL."""
-    from cogol_ros.evaluate import evaluate_policy, format_table
-    from cogol_ros.policy import Policy
-    from cogol_ros.trainer import TrainConfig, train
+ASSETS = Path(__file__).resolve().parent / "assets"
 
-    out = Path(a.out)
-    for algo in ("cogol", "situational"):
-        cfg = TrainConfig(env="tracking", algo=algo, total_steps=a.steps, seed=a.seed,
-                          learning_starts=min(2000, a.steps))
-        path = train(cfg, out / algo, resume=True, progress=not a.quiet, tensorboard=False)
-        res = evaluate_policy(Policy.load(path), "tracking", np.asarray([[1.5], [3.0], [3.5]]), episodes=5, seed=123)
-        print(f"\n{algo} on the test z (never seen in training):\n{format_table(res)}")
+
+def cmd_demo(a: argparse.Namespace) -> int:
+    """The node stack on tracking with an unseen test z: sim + situation feed + belief + policy + recorder."""
+    import time
+
+    from cogol_ros.bag import bag_topics
+    from cogol_ros.evaluate import evaluate_policy
+    from cogol_ros.policy import Policy
+    from cogol_ros.stack import StackConfig, up
+
+    checkpoint = a.checkpoint or str(ASSETS / "tracking_cogol.safetensors")
+    bag = Path(a.out) / time.strftime("bag_%Y%m%d_%H%M%S")
+    z = [float(a.z)]
+    print(f"cogol demo: {checkpoint}\n  tracking, target speed z = {z[0]} rad/s (not a training z), {a.episodes} "
+          f"lockstep episodes, situation from a feed node, recording {bag}")
+    result = up(StackConfig(checkpoint=checkpoint, env="tracking", z=z, seed=a.seed, episodes=a.episodes,
+                            feed="process", record=str(bag), namespace="/cogol_demo"))
+    returns = np.asarray(result["returns"], dtype=float)
+    print(f"node stack: mean return {returns.mean():.2f} over {len(returns)} episodes")
+    counts = ", ".join(f"{t.rsplit('/', 1)[-1]} {n}" for t, (_, n) in sorted(bag_topics(bag).items()))
+    print(f"bag {bag}: {counts}")
+    print(f"offline reference at z = {z[0]} (cogol eval, 10 episodes, internal situation process):")
+    for name in ("tracking_cogol", "tracking_situational"):
+        path = checkpoint if name == "tracking_cogol" else str(ASSETS / f"{name}.safetensors")
+        res = evaluate_policy(Policy.load(path), "tracking", np.asarray([z]), episodes=10, seed=1000)
+        lo, hi = res["per_z"][0]["ci95"]
+        print(f"  {Policy.load(path).algo:>12}: {res['per_z'][0]['mean']:8.2f}  95% CI [{lo:.2f}, {hi:.2f}]")
     return 0
 
 
@@ -186,9 +202,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="the main job: a short demonstration")
     d.add_argument("--out", default="out/demo")
-    d.add_argument("--steps", type=int, default=20_000)
+    d.add_argument("--checkpoint", default=None, help="default: the shipped tracking COGOL checkpoint")
+    d.add_argument("--z", default="3.0", help="target speed (rad/s); training z are 0.5, 1, 2, 2.5")
+    d.add_argument("--episodes", type=int, default=3)
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=cmd_demo)
     return p
 

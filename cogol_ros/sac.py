@@ -313,8 +313,7 @@ class SAC:
         the agent's own generator; `deterministic` gives tanh(mean)."""
         single = np.ndim(obs) == 1
         x = self._check_obs(np.atleast_2d(obs), "act")
-        self.actor.eval()
-        with torch.inference_mode():
+        with torch.inference_mode():  # (no dropout or batch norm: train/eval modes do not differ)
             mean, log_std = self.actor(self._normalize(torch.from_numpy(x)))
             if deterministic:
                 u = mean

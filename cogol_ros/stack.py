@@ -89,7 +89,7 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
                   + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint})))
     external = cfg.feed is not None
     if external:
-        feed: dict[str, Any] = {"env": cfg.env, "seed": cfg.seed, "form": "stamped",
+        feed: dict[str, Any] = {"env": cfg.env, "seed": cfg.seed, "form": "stamped", "start_delay": 60.0,
                                 "pace": "state" if cfg.mode == "lockstep" else "rate", "env_kwargs": env_kwargs}
         if cfg.feed == "process":
             feed.update(source="process", z_set=cfg.z_set)
@@ -126,9 +126,11 @@ def _wait_ready(node, executor, cfg: StackConfig, procs: dict, deadline: float) 
         for name, p in procs.items():
             if p.poll() is not None:
                 raise RuntimeError(f"{name} exited with code {p.returncode} before the sim started")
-        ready = (node.count_subscribers(f"{ns}/situation") >= need_situation
-                 and node.count_subscribers(f"{ns}/state") >= 1 and node.count_publishers(f"{ns}/action") >= 1
-                 and (not cfg.uses_belief or node.count_publishers(f"{ns}/belief") >= 1))
+        # The policy node advertises `action` only once its inputs have publishers, i.e. after the sim
+        # starts; the sim itself waits for it (and for `wait_for`). Here: everyone who listens to the
+        # sim's first messages is subscribed.
+        ready = (node.count_subscribers(f"{ns}/situation") >= need_situation + int(bool(cfg.record))
+                 and (not cfg.record or node.count_subscribers(f"{ns}/reward") >= 1))
         if ready:
             return
         executor.spin_once(timeout_sec=0.1)

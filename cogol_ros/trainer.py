@@ -165,7 +165,7 @@ class Trainer:
             pool = data.generate(self.cfg.env, "train", self.cfg.num_offline_per_z, self.spec.episode_length,
                                  seed=self.cfg.seed + 20_011, **self.cfg.env_kwargs).sequences
             self.train_sequences = pool
-        self.vae.fit_normalizer(torch.as_tensor(pool, dtype=torch.float32))
+        self.vae.fit_normalizer(torch.tensor(pool, dtype=torch.float32))
         self.vae_trainer.update(pool, self.cfg.vae_pretrain_steps, self.rng)
 
     # -- one episode round ------------------------------------------------------------------------
