@@ -253,11 +253,14 @@ class Episode:
     steps: int = 0
     ret: float = 0.0
     safe_actions: int = 0
+    run: str = ""
+    """Run id of the sim process: a restarted sim with the same seed gets new tags, so a belief node
+    that outlives it still starts a fresh belief."""
 
     @property
     def tag(self) -> str:
-        """The episode tag (header.frame_id): names the reset seed, so it is unique within a run."""
-        return f"ep{self.seed}"
+        """The episode tag (header.frame_id): the reset seed, and the run id when there is one."""
+        return f"ep{self.seed}.{self.run}" if self.run else f"ep{self.seed}"
 
 
 @dataclass(frozen=True)
@@ -273,8 +276,9 @@ class StepResult:
 class SimLoop:
     """One environment run episode after episode, with the bookkeeping the sim node reports."""
 
-    def __init__(self, cfg: SimConfig, counts: dict[str, int] | None = None):
+    def __init__(self, cfg: SimConfig, counts: dict[str, int] | None = None, run: str = ""):
         self.cfg = cfg
+        self.run = run
         self.counts = {} if counts is None else counts
         self.spec = get_spec(cfg.env, **cfg.env_kwargs)
         self.layout = layout(cfg.env, **cfg.env_kwargs)
@@ -316,7 +320,7 @@ class SimLoop:
             options["situation"] = c[None]
         obs, _ = self.env.reset(seed=seed, options=options)
         self.state, self.situation = obs["state"][0], obs["situation"][0]
-        self.episode = Episode(self.next_index, seed, z.copy(), stamp_ns)
+        self.episode = Episode(self.next_index, seed, z.copy(), stamp_ns, run=self.run)
         self.next_index += 1
         _count(self.counts, "episodes")
         return self.episode

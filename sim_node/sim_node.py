@@ -62,7 +62,7 @@ class SimNode(Node):
         self._wait_for = parse_wait_for(params.pop("wait_for"))
         self.cfg = SimConfig.from_params(params)
         self._diag = Diagnostics(self, "sim")
-        self.loop = SimLoop(self.cfg, counts=self._diag.counters)
+        self.loop = SimLoop(self.cfg, counts=self._diag.counters, run=f"{time.time_ns() // 1_000_000 % 36 ** 6:x}")
         reported = ["steps", "episodes", "safe_actions", "timeouts"]
         reported += ["feed_gaps", "queue_drops"] if self.loop.external else []
         self._diag.counters.update(dict.fromkeys(reported, 0))  # a monitor sees 0 from the start, not nothing

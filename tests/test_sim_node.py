@@ -142,7 +142,9 @@ def test_lockstep_pairs_stamps_and_reproduces_the_offline_rollout(ros):
     assert [(s, tag) for s, tag, *_ in resp.rewards] == resp.states  # reward of step t carries its stamp and tag
     assert [(s, tag) for s, tag, *_ in resp.situations] == resp.states
     assert resp.rewards[0][2][:3] == ["reward", "distance", "ctrl_cost"]
-    for k, tag in enumerate(["ep5", "ep6"]):
+    run = sim.loop.run
+    assert run  # a process-unique run id: a restarted sim with the same seed gets fresh tags
+    for k, tag in enumerate([f"ep5.{run}", f"ep6.{run}"]):
         begin, end = resp.events[2 * k], resp.events[2 * k + 1]
         ep_stamps = [s for s, t in resp.states if t == tag]
         assert begin["event"] == "begin" and begin["episode"] == tag and begin["z"] == [1.5] and begin["seed"] == 5 + k
@@ -236,7 +238,7 @@ def test_feed_node_on_demand_keeps_a_lockstep_sim_in_step(ros):
     sim = add(make_sim(ctx, ns, z=[1.5], episodes=2, situation_source="external", env_kwargs=short(15)))
     run_to_end(ex, sim, resp, episodes=2, steps=15)
     stream = SituationStream(process=situation_process("tracking"), z=[3.0], rng=np.random.default_rng(3))
-    for tag in ("ep0", "ep1"):
+    for tag in (f"ep0.{sim.loop.run}", f"ep1.{sim.loop.run}"):
         expected = [stream.next() for _ in range(16)]  # c_1..c_T published, c_{T+1} used by the last step
         stream.restart()
         np.testing.assert_array_equal([p for _, t, _, p in resp.situations if t == tag], expected[:15])
