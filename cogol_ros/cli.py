@@ -130,6 +130,19 @@ def cmd_demo(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(a: argparse.Namespace) -> int:
+    from cogol_ros.reproduce import EXPERIMENTS, TrackingExperiment
+
+    exp = TrackingExperiment(seeds=tuple(int(s) for s in a.seeds.split(",")), steps=a.steps, workers=a.workers,
+                             eval_episodes=a.eval_episodes)
+    result = EXPERIMENTS[a.name](a.out, exp)
+    for algo, row in result["table"].items():
+        lo, hi = row["test_pooled"]["ci95"]
+        print(f"{algo:>16}: test z pooled {row['test_pooled']['mean']:8.2f}  95% CI [{lo:.2f}, {hi:.2f}]")
+    print(f"wrote {Path(a.out) / (a.name + '.json')} and .png in {result['wall_seconds']:.0f} s")
+    return 0
+
+
 def _stack_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--z", default=None, help="z of the sim, comma separated (default: drawn from --z-set)")
     p.add_argument("--z-set", default="test")
@@ -199,6 +212,15 @@ def build_parser() -> argparse.ArgumentParser:
     _stack_args(u)
     u.add_argument("checkpoint")
     u.set_defaults(func=cmd_up)
+
+    r = sub.add_parser("reproduce", help="run an experiment of docs/results.md (JSON + PNG)")
+    r.add_argument("name", choices=["tracking"])
+    r.add_argument("--out", default="out/reproduce")
+    r.add_argument("--seeds", default="0,1,2,3,4")
+    r.add_argument("--steps", type=int, default=40_000)
+    r.add_argument("--workers", type=int, default=2)
+    r.add_argument("--eval-episodes", type=int, default=10)
+    r.set_defaults(func=cmd_reproduce)
 
     d = sub.add_parser("demo", help="the main job: a short demonstration")
     d.add_argument("--out", default="out/demo")
