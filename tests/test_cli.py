@@ -87,6 +87,7 @@ def test_train_cogol_writes_checkpoints_and_tensorboard(cogol_run):
     assert (cfg["algo"], cfg["total_steps"], cfg["num_envs"], cfg["learning_starts"]) == ("cogol", 400, 2, 200)
     assert cfg["sac"]["hidden"] == [16, 16] and cfg["sac"]["batch_size"] == 16
     assert cfg["offline_situations"] is None
+    assert cfg["vae_pretrain_steps"] == 10, "tiny_vae no longer reaches cmd_train (the run got slow)"
     assert [h["step"] for h in run["history"]] == [400]
 
     events = list((cogol_run / "tb").glob("events.out.tfevents.*"))
