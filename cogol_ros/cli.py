@@ -14,7 +14,7 @@ def _parse_kv(items: list[str] | None) -> dict:
     out = {}
     for item in items or []:
         if "=" not in item:
-            raise SystemExit(f"--env-arg {item!r}: expected NAME=VALUE")
+            raise ValueError(f"--env-arg {item!r}: expected NAME=VALUE")
         k, v = item.split("=", 1)
         try:
             out[k] = json.loads(v)
@@ -27,10 +27,14 @@ def cmd_train(a: argparse.Namespace) -> int:
     from cogol_ros.sac import SACConfig
     from cogol_ros.trainer import TrainConfig, train
 
-    hidden = tuple(int(h) for h in a.hidden.split(","))
+    try:
+        hidden = tuple(int(h) for h in a.hidden.split(","))
+    except ValueError:
+        raise ValueError(f"--hidden {a.hidden!r}: expected layer widths like 256,256") from None
     cfg = TrainConfig(env=a.env, algo=a.algo, total_steps=a.steps, seed=a.seed, num_envs=a.num_envs,
                       offline_situations=a.offline_situations, env_kwargs=_parse_kv(a.env_arg),
                       learning_starts=min(a.learning_starts, a.steps), checkpoint_every_episodes=a.checkpoint_every,
+                      vae_pretrain_steps=a.vae_pretrain_steps, vae_updates_per_episode=a.vae_updates_per_episode,
                       sac=SACConfig(hidden=hidden, batch_size=a.batch_size))
     path = train(cfg, a.out, resume=a.resume, progress=not a.quiet, tensorboard=not a.no_tensorboard)
     print(f"policy checkpoint: {path}")
@@ -60,6 +64,8 @@ def cmd_situations_generate(a: argparse.Namespace) -> int:
     from cogol_ros.evaluate import z_rows_for
 
     env_kwargs = _parse_kv(a.env_arg)
+    if Path(a.out).suffix not in (".npz", ".csv"):
+        raise ValueError(f"--out {a.out}: expected a .npz or .csv file")
     z = z_rows_for(a.env, a.z, env_kwargs)
     length = a.length or get_spec(a.env, **env_kwargs).episode_length
     d = data.generate(a.env, z, a.num_per_z, length, seed=a.seed, **env_kwargs)
@@ -157,11 +163,15 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from cogol_ros.envs import ENVS
+    from cogol_ros.trainer import TrainConfig
+
+    envs = sorted(ENVS)
     p = argparse.ArgumentParser(prog="cogol", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train COGOL or a baseline, writing a self-describing checkpoint")
-    t.add_argument("--env", default="tracking")
+    t.add_argument("--env", default="tracking", choices=envs)
     t.add_argument("--algo", default="cogol", choices=["cogol", "cogol-no-offdyn", "situational", "oracle"])
     t.add_argument("--offline-situations", default=None, help=".npz or .csv of test-environment situation sequences")
     t.add_argument("--steps", type=int, default=40_000)
@@ -172,6 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--hidden", default="256,256", help="SAC hidden layer widths")
     t.add_argument("--batch-size", type=int, default=256, help="SAC minibatch")
     t.add_argument("--checkpoint-every", type=int, default=5, help="episode rounds between checkpoints")
+    t.add_argument("--vae-pretrain-steps", type=int, default=TrainConfig.vae_pretrain_steps,
+                   help="VAE updates on the offline sequences before training")
+    t.add_argument("--vae-updates-per-episode", type=int, default=TrainConfig.vae_updates_per_episode)
     t.add_argument("--out", required=True)
     t.add_argument("--resume", action="store_true", help="continue from OUT/resume.safetensors if present")
     t.add_argument("--quiet", action="store_true")
@@ -180,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="per-z returns of a checkpoint (table and JSON)")
     e.add_argument("checkpoint")
-    e.add_argument("--env", default=None, help="default: the checkpoint's env")
+    e.add_argument("--env", default=None, choices=envs, help="default: the checkpoint's env")
     e.add_argument("--z", default=None, help="z-set name (test, train, ...) or rows '1.5;3.0'")
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--seed", type=int, default=0)
@@ -190,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("situations", help="offline situation data")
     ssub = s.add_subparsers(dest="situations_command", required=True)
     g = ssub.add_parser("generate", help="sample situation sequences of an env for given z (no agent)")
-    g.add_argument("--env", default="tracking")
+    g.add_argument("--env", default="tracking", choices=envs)
     g.add_argument("--z", default="test")
     g.add_argument("--num-per-z", type=int, default=16)
     g.add_argument("--length", type=int, default=None)
@@ -202,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     fb = ssub.add_parser("from-bag", help="turn a recorded situation topic into offline situation data")
     fb.add_argument("bag")
     fb.add_argument("--topic", default="situation")
-    fb.add_argument("--env", default=None, help="check the channels against this env's spec")
+    fb.add_argument("--env", default=None, choices=envs, help="check the channels against this env's spec")
     fb.add_argument("--env-arg", action="append", metavar="NAME=VALUE")
     fb.add_argument("--complete-only", action="store_true", help="drop episodes the recording cut off")
     fb.add_argument("--out", required=True, help=".npz or .csv")

@@ -83,8 +83,8 @@ def z_rows_for(env_name: str, z_arg: str | None, env_kwargs: dict | None = None)
     except ValueError as e:
         raise ValueError(f"--z {z_arg!r}: not a z-set name ({', '.join(spec.z_sets)}) nor numbers") from e
     z = np.asarray(rows, dtype=np.float64)
-    if z.ndim != 2 or z.shape[1] != spec.z_dim:
-        raise ValueError(f"--z {z_arg!r}: each z needs {spec.z_dim} values ({', '.join(spec.z_names)})")
+    if z.ndim != 2 or z.shape[1] != spec.z_dim or not np.all(np.isfinite(z)):
+        raise ValueError(f"--z {z_arg!r}: each z needs {spec.z_dim} finite values ({', '.join(spec.z_names)})")
     return z
 
 
@@ -95,3 +95,21 @@ def format_table(result: dict[str, Any]) -> str:
         lo, hi = r["ci95"]
         lines.append(f"{z:>20}  {r['mean']:12.2f}  [{lo:9.2f}, {hi:9.2f}]  {len(r['returns'])}")
     return "\n".join(lines)
+
+
+def evaluate_on_sequence(policy: Policy, env_name: str, z: np.ndarray, sequence: np.ndarray, seed: int,
+                         env_kwargs: dict | None = None) -> dict[str, float]:
+    """One episode whose situations come from `sequence` (T, dc) instead of the env's process: what the
+    sim does with an external feed replaying it (c_1 = sequence[0], c_{t+1} = sequence[t+1], wrapping)."""
+    sequence = np.asarray(sequence, dtype=np.float64)
+    policy = Policy(policy.agent, policy.vae, policy.meta, num_streams=1)
+    env = make_vec(env_name, num_envs=1, z=z, autoreset=False, **(env_kwargs or {}))
+    obs, info = env.reset(seed=seed, options={"situation": sequence[:1]})
+    sums = {"return": 0.0}
+    for t in range(env.episode_length):
+        action = policy.step(obs["state"], obs["situation"], z=info["z"])
+        obs, reward, terminated, truncated, info = env.step(action, next_situation=sequence[(t + 1) % len(sequence)][None])
+        sums["return"] += float(reward[0])
+        if terminated[0] or truncated[0]:
+            break
+    return sums

@@ -27,7 +27,7 @@ class TestBeliefs(NamedTuple):
 @torch.no_grad()
 def full_sequence_beliefs(vae: ContextVAE, sequences: np.ndarray) -> TestBeliefs:
     """q_phi(z | c_1:T) of each offline sequence (M, T, dc), taken at its last step."""
-    mean, logvar = vae.beliefs(torch.as_tensor(sequences, dtype=torch.float32))
+    mean, logvar = vae.beliefs(torch.tensor(np.asarray(sequences), dtype=torch.float32))
     return TestBeliefs(mean[:, -1].clone(), logvar[:, -1].clone())
 
 

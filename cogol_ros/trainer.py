@@ -78,6 +78,16 @@ class TrainConfig:
     def __post_init__(self):
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
+        for name, low in (("total_steps", 1), ("num_envs", 1), ("learning_starts", 0), ("buffer_size", 1),
+                          ("checkpoint_every_episodes", 1), ("vae_pretrain_steps", 0), ("vae_updates_per_episode", 0),
+                          ("num_offline_per_z", 1)):
+            if getattr(self, name) < low:
+                raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
+        if self.updates_per_step < 0:
+            raise ValueError(f"updates_per_step must be >= 0, got {self.updates_per_step}")
+        if self.offline_situations and self.algo != "cogol":
+            raise ValueError(f"offline situations are used by cogol only (off-dynamics learning); {self.algo} "
+                             "would ignore them")
         if isinstance(self.sac, dict):
             self.sac = SACConfig(**self.sac)
         if isinstance(self.vae, dict):
@@ -166,7 +176,8 @@ class Trainer:
                                  seed=self.cfg.seed + 20_011, **self.cfg.env_kwargs).sequences
             self.train_sequences = pool
         self.vae.fit_normalizer(torch.tensor(pool, dtype=torch.float32))
-        self.vae_trainer.update(pool, self.cfg.vae_pretrain_steps, self.rng)
+        if self.cfg.vae_pretrain_steps:
+            self.vae_trainer.update(pool, self.cfg.vae_pretrain_steps, self.rng)
 
     # -- one episode round ------------------------------------------------------------------------
     def _agent_input(self, obs: dict, belief: np.ndarray | None, z: np.ndarray) -> np.ndarray:
@@ -223,7 +234,8 @@ class Trainer:
         self.episodes += 1
         if self.vae is not None:
             self.train_sequences = np.concatenate([self.train_sequences, seq], axis=0)[-cfg.max_vae_sequences:]
-            self.vae_trainer.update(self._vae_pool(), cfg.vae_updates_per_episode, self.rng)
+            if cfg.vae_updates_per_episode:
+                self.vae_trainer.update(self._vae_pool(), cfg.vae_updates_per_episode, self.rng)
         return float(returns.mean())
 
     def _learn(self, new_steps: int) -> None:

@@ -118,8 +118,6 @@ def test_train_bad_choices_exit_2(tmp_path, capsys):
     assert not (tmp_path / "a").exists()
 
 
-@pytest.mark.xfail(raises=KeyError, strict=True,
-                   reason="cli.main does not catch the KeyError of cogol_ros.envs for an unknown --env")
 @pytest.mark.parametrize("command", [["train", *TINY[2:], "--out", "OUT"],
                                      ["situations", "generate", "--out", "OUT.npz"]])
 def test_unknown_env_exits_2_naming_the_known_ones(command, tmp_path, capsys):
@@ -130,15 +128,11 @@ def test_unknown_env_exits_2_naming_the_known_ones(command, tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.xfail(raises=AssertionError, strict=True,
-                   reason="cli._parse_kv raises SystemExit(message): exit code 1, no 'cogol: error:' prefix")
 def test_bad_env_arg_exits_2(tmp_path, capsys):
     code = cogol("train", *TINY, "--algo", "situational", "--env-arg", "foo", "--out", tmp_path / "a")
     assert code == 2 and capsys.readouterr().err.startswith("cogol: error: --env-arg 'foo'")
 
 
-@pytest.mark.xfail(raises=AssertionError, strict=True,
-                   reason="TrainConfig accepts total_steps=0; cogol train prints a checkpoint it never wrote")
 def test_train_zero_steps_exits_2(tmp_path, capsys):
     code = cogol("train", *TINY, "--algo", "situational", "--no-tensorboard", "--steps", 0, "--out", tmp_path)
     assert code == 2 and "steps" in capsys.readouterr().err
@@ -178,7 +172,7 @@ def test_eval_z_rows(cogol_run, capsys):
     assert [(z, n) for z, *_, n in rows] == [("1.5", 1), ("3", 1), ("pooled", 2)]
 
 
-@pytest.mark.parametrize("z, says", [("fast", "not a z-set name (train, test"), ("1.5,2", "needs 1 values"),
+@pytest.mark.parametrize("z, says", [("fast", "not a z-set name (train, test"), ("1.5,2", "needs 1 finite values"),
                                      ("1.5;x", "nor numbers")])
 def test_eval_bad_z_exits_2(cogol_run, capsys, z, says):
     assert cogol("eval", cogol_run / "policy.safetensors", "--z", z, "--episodes", 1) == 2

@@ -87,3 +87,20 @@ def test_realtime_at_100hz_holds_its_rate(checkpoint, tmp_path):
     assert (stamps[-1] - stamps[0]) / 1e9 == pytest.approx(199 * 0.01, rel=0.1)
     # the policy answered in time for most steps: fewer than 10% safe actions
     assert result["episodes"][0]["safe_actions"] < 20
+
+
+@pytest.mark.timeout(180)
+def test_feed_replaying_test_situations_equals_offline(checkpoint, tmp_path):
+    """Swap in a live feed: a feed node replays an offline test sequence into the sim's external
+    situation input; the return equals the offline evaluation on the same sequence and seed."""
+    from cogol_ros import data
+    from cogol_ros.evaluate import evaluate_on_sequence
+
+    d = data.generate("tracking", np.array([[3.5]]), 1, 200, seed=42)
+    path = tmp_path / "test_situations.csv"
+    data.save(d, path)
+    result = up(StackConfig(checkpoint, z=[3.5], seed=9, episodes=1, feed=f"file:{path}", domain_id=domain(),
+                            namespace="/e2e_feed"), log=print, timeout=150)
+    offline = evaluate_on_sequence(Policy.load(checkpoint), "tracking", np.array([3.5]), d.sequences[0], seed=9)
+    assert result["returns"][0] == pytest.approx(offline["return"], abs=1e-9)
+    assert result["episodes"][0]["safe_actions"] == 0

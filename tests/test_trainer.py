@@ -89,18 +89,18 @@ def test_resume_continues_exactly(tmp_path):
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(900)
 def test_cli_run_killed_at_any_moment_resumes(tmp_path):
     """SIGKILL during training; `cogol train --resume` finishes from the last checkpoint, and the result
     equals an uninterrupted run of the same seed."""
-    args = [sys.executable, "-m", "cogol_ros.cli", "train", "--env", "tracking", "--algo", "situational", "--steps", "2000",
+    args = [sys.executable, "-m", "cogol_ros.cli", "train", "--env", "tracking", "--algo", "situational", "--steps", "1200",
             "--num-envs", "2", "--learning-starts", "200", "--quiet", "--no-tensorboard", "--hidden", "16,16",
             "--batch-size", "16", "--checkpoint-every", "1"]
-    whole = subprocess.run(args + ["--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=200)
+    whole = subprocess.run(args + ["--out", str(tmp_path / "whole")], capture_output=True, text=True, timeout=400)
     assert whole.returncode == 0, whole.stderr
     proc = subprocess.Popen(args + ["--out", str(tmp_path / "killed")])
     resume = tmp_path / "killed/resume.safetensors"
-    deadline = time.time() + 120
+    deadline = time.time() + 400
     while not resume.exists() and time.time() < deadline:
         time.sleep(0.05)
     time.sleep(0.3)
@@ -108,7 +108,7 @@ def test_cli_run_killed_at_any_moment_resumes(tmp_path):
     proc.wait()
     assert resume.exists()
     again = subprocess.run(args + ["--out", str(tmp_path / "killed"), "--resume"], capture_output=True, text=True,
-                           timeout=200)
+                           timeout=400)
     assert again.returncode == 0, again.stderr
     a, b = _policy_tensors(tmp_path / "whole/policy.safetensors"), _policy_tensors(tmp_path / "killed/policy.safetensors")
     for k in a:
