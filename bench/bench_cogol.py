@@ -2,14 +2,17 @@
 
 1. Training. Trainers for `situational` (plain SAC on (s, c)), `cogol-no-offdyn` and `cogol` on the
    same env and budget, built in this process and stepped one episode round each in turn (who goes
-   first rotates), so that load from other processes hits all variants alike. Wall time per environment step covers the episode
-   rounds only (`Trainer._episode`: acting, env steps, buffer adds, SAC updates, belief streaming,
-   relabelling and the per-episode VAE updates); the one-off costs (trainer construction, which for
-   `cogol` generates the offline test sequences, and the VAE pretraining) are reported apart, and so is
-   the checkpoint writing of `Trainer.run`, which this does not call. The issue's target is
+   first rotates), so that load from other processes hits all variants alike. Wall time per
+   environment step covers the episode rounds only (`Trainer._episode`: acting, env steps, buffer adds,
+   SAC updates, belief streaming, relabelling and the per-episode VAE updates); the one-off costs
+   (trainer construction, which for `cogol` generates the offline test sequences, and the VAE
+   pretraining) are reported apart. `Trainer.run`'s checkpoint and TensorBoard writing is not timed
+   (not called). The issue's target is
    cogol / situational <= 1.3: printed as the whole-run ratio, the median per-round ratio over rounds
    past `learning_starts`, and the situational time plus the pieces only COGOL runs (which keeps the
-   load noise of the large shared piece, the SAC updates, out of the ratio). Where the time goes: the
+   load noise of the large shared piece, the SAC updates, out of the ratio); the process CPU time per
+   step and its ratio are printed beside the wall time, as time spent waiting for a core on a loaded
+   machine is in the wall time only. Where the time goes: the
    calls the loop makes (env.step, agent.act, agent.observe, buffer.add, Trainer._learn,
    StreamingBelief.update, relabel, full_sequence_beliefs, VAETrainer.update) are wrapped with timers
    during those same rounds, so the pieces are timed on exactly the shapes training uses and add up,
@@ -215,15 +218,17 @@ def bench_training(args: argparse.Namespace, out_dir: Path) -> dict[str, Any]:
         instrument(tr, timer)
     instrument_modules(timer)
     seconds: dict[str, list[float]] = {a: [] for a in ALGOS}
+    cpu: dict[str, list[float]] = {a: [] for a in ALGOS}
     steps: dict[str, list[int]] = {a: [] for a in ALGOS}
     try:
         for r in range(budget_rounds(args)):
             for algo in rotated(ALGOS, r):  # who goes first changes each round: no position bias
                 tr = trainers[algo]
                 timer.current, s0 = algo, tr.steps
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 tr._episode()
                 seconds[algo].append(time.perf_counter() - t)
+                cpu[algo].append(time.process_time() - c)
                 steps[algo].append(tr.steps - s0)
     finally:
         timer.restore()
@@ -231,6 +236,7 @@ def bench_training(args: argparse.Namespace, out_dir: Path) -> dict[str, Any]:
     per_round = steps[BASELINE][0]
     steady = steady_rounds(len(seconds[BASELINE]), per_round, args.learning_starts)
     per_step = {a: sum(seconds[a]) / sum(steps[a]) for a in ALGOS}
+    cpu_per_step = {a: sum(cpu[a]) / sum(steps[a]) for a in ALGOS}
     out: dict[str, Any] = {}
     for algo, tr in trainers.items():
         total = sum(seconds[algo])
@@ -239,11 +245,15 @@ def bench_training(args: argparse.Namespace, out_dir: Path) -> dict[str, Any]:
         rest = total - sum(timer.seconds[algo].values())
         pieces["rest"] = rest / n * 1e6
         out[algo] = {"us_per_env_step": per_step[algo] * 1e6, "ratio": per_step[algo] / per_step[BASELINE],
+                     "cpu_us_per_env_step": cpu_per_step[algo] * 1e6,
+                     "cpu_ratio": cpu_per_step[algo] / cpu_per_step[BASELINE],
                      "env_steps": n, "rounds": len(seconds[algo]), "train_s": total,
                      "sac_updates": tr.agent.num_updates,
                      "ms_per_sac_update": timer.seconds[algo]["learn"] / max(tr.agent.num_updates, 1) * 1e3,
                      "breakdown_us_per_env_step": pieces,
-                     "calls": dict(timer.calls[algo]), **one_off[algo]}
+                     "calls": dict(timer.calls[algo]),
+                     "ms_per_call": {k: v / timer.calls[algo][k] * 1e3 for k, v in timer.seconds[algo].items()},
+                     **one_off[algo]}
         if tr.vae is not None:  # baseline time plus its own pieces: the ratio with the shared pieces' noise out
             own = own_pieces_us(pieces, timer.calls[algo])
             out[algo]["own_pieces_us_per_env_step"] = own
@@ -327,10 +337,15 @@ def print_report(res: dict[str, Any]) -> None:
         print(f"note: load average above {os.cpu_count() - 0.5:.1f}: other processes share the cores; the "
               "per-round ratios (same round, same load) are the robust numbers")
     w = 17
-    print("\n" + f"{'per env step':<28}" + "".join(f"{a:>{w}}" for a in ALGOS) + f"{'cogol - sit.':>{w}}")
+    print("\n" + f"{'per env step':<28}" + "".join(f"{a:>{w}}" for a in ALGOS) + f"{'cogol - sit.':>{w}}"
+          + f"{'cogol ms/call':>{w}}")
     print(f"{'wall time (us)':<28}" + "".join(f"{v[a]['us_per_env_step']:>{w}.1f}" for a in ALGOS)
           + f"{v['cogol']['us_per_env_step'] - v[BASELINE]['us_per_env_step']:>{w}.1f}")
     print(f"{'ratio vs situational':<28}" + "".join(f"{v[a]['ratio']:>{w}.3f}" for a in ALGOS))
+    print(f"{'CPU time (us)':<28}" + "".join(f"{v[a]['cpu_us_per_env_step']:>{w}.1f}" for a in ALGOS)
+          + f"{v['cogol']['cpu_us_per_env_step'] - v[BASELINE]['cpu_us_per_env_step']:>{w}.1f}")
+    print(f"{'CPU-time ratio':<28}" + "".join(f"{v[a]['cpu_ratio']:>{w}.3f}" for a in ALGOS)
+          + "   (process CPU time: waiting for a core under load left out)")
     if tr["steady_rounds"]:
         print(f"{'median round ratio, steady':<28}" + "".join(f"{v[a]['steady_ratio']:>{w}.3f}" for a in ALGOS)
               + f"   ({tr['steady_rounds']} rounds past learning_starts)")
@@ -344,7 +359,10 @@ def print_report(res: dict[str, Any]) -> None:
             continue
         cells = "".join(f"{'-' if x is None else f'{x:.1f}':>{w}}" for x in vals)
         diff = (vals[2] or 0.0) - (vals[0] or 0.0)
-        print(f"  {key:<26}{cells}{diff:>{w}.1f}   {PIECES.get(key, 'the loop itself: concat, random actions')}")
+        per_call = v["cogol"]["ms_per_call"].get(key)
+        call = "" if per_call is None else f"{per_call:.3f}"
+        print(f"  {key:<26}{cells}{diff:>{w}.1f}{call:>{w}}   "
+              f"{PIECES.get(key, 'the loop itself: concat, random actions')}")
     print(f"{'ms per SAC update':<28}" + "".join(f"{v[a]['ms_per_sac_update']:>{w}.3f}" for a in ALGOS))
     print("one-off (not in the per-step time):")
     print(f"  {'construct (s)':<26}" + "".join(f"{v[a]['construct_s']:>{w}.2f}" for a in ALGOS)
