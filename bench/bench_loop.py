@@ -1,0 +1,449 @@
+"""Lockstep loop rate of the node stack beside a bare rclpy ping-pong round trip, measured in one run.
+
+1. Ping-pong: this script re-invoked twice (`--role ping`, `--role pong`), two processes exchanging a
+   64-float Float64MultiArray with the control-loop QoS of the contract (reliable, keep-last 10), each
+   spun by a SingleThreadedExecutor, the next ping sent from the pong's callback (as the sim steps from
+   the action's). Half of `--pings` round trips run before the stack and half after (load drifts on a
+   shared machine); p50/p99 over both, and the pinger's CPU time per round trip: what one bare node
+   pays to take one message and publish one.
+2. The node stack, lockstep (sim + belief + policy as separate processes, `cogol_ros.stack.up`, no
+   recorder), for about `--steps` steps. The loop period is the difference of consecutive step stamps
+   within an episode, read from the `reward` topic (the reward of step t carries the stamp the sim gave
+   step t when it published s_t), so how late this process hears a reward does not enter it. Per-node
+   latency p50/p99 is each node's last /diagnostics status (over its last 1000 messages):
+     sim     step stamp (s_t published) -> its action received: the round trip through the agent
+     belief  situation callback: message read, one encoder step, belief published
+     policy  state received -> action published (includes the wait for c_t and b_t)
+   and the CPU time of each node process per step (from /proc, over the steps heard).
+3. A table, the ratio loop period / round trip (p50; the issue aims for at most 2: a step crosses three
+   hops, sim -> belief -> policy -> sim, where a round trip crosses two), and one JSON line.
+
+    .venv/bin/python bench/bench_loop.py [--steps 2000] [--pings 2000] [--checkpoint PATH] [--domain N]
+
+Without --checkpoint the shipped cogol_ros/assets/tracking_cogol.safetensors is used, else a tiny one
+is trained into a temporary folder. The nodes run this working tree's code (PYTHONPATH). Node output
+goes to stderr; stdout holds the table and the JSON line. The machine is often shared: the load
+average is printed beside the numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import array
+import contextlib
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # this working tree's packages (main() points the nodes' PYTHONPATH here too)
+
+import rclpy  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.experimental import EventsExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.task import Future  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from msgs_doc.ros import msg_type, qos, stamp_ns  # noqa: E402
+
+ASSET = REPO / "cogol_ros" / "assets" / "tracking_cogol.safetensors"
+FLOATS = 64
+WARMUP = 100
+"""Round trips dropped at the start of each ping-pong run."""
+MIN_CPU_STEPS = 100
+"""Fewer steps between the first and last CPU sample give no CPU per step (the clock ticks at 10 ms)."""
+NODES = {"sim": "step stamp -> its action received (round trip through the agent)",
+         "belief": "situation callback: read, encoder step, publish",
+         "policy": "state received -> action published (waits for c_t, b_t)"}
+
+
+# -- pure helpers ------------------------------------------------------------------------------------
+def step_periods(stamps: dict[str, list[int]]) -> np.ndarray:
+    """Seconds between consecutive step stamps (ns) of each episode, keyed by episode tag; the gap
+    between two episodes is no step period."""
+    out = [np.diff(np.sort(np.asarray(s, dtype=np.int64))) for s in stamps.values() if len(s) > 1]
+    return np.concatenate(out) * 1e-9 if out else np.zeros(0)
+
+
+def percentiles_ms(seconds) -> dict[str, float]:
+    """p50/p99/mean of durations in seconds, in milliseconds."""
+    ms = np.asarray(seconds, dtype=np.float64) * 1e3
+    if ms.size == 0:
+        raise ValueError("no samples to summarise")
+    return {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)), "mean_ms": float(ms.mean())}
+
+
+def episodes_for(steps: int, episode_length: int) -> tuple[int, int]:
+    """(episodes, steps per episode) covering about `steps` steps; fewer steps than one episode
+    shorten the episode."""
+    if steps < 2:
+        raise ValueError(f"steps must be at least 2 (two stamps give one period), got {steps}")
+    length = min(steps, episode_length)
+    return round(steps / length), length
+
+
+def proc_cpu_s(stat: str) -> float:
+    """utime + stime of all threads, in seconds, from the text of /proc/<pid>/stat."""
+    fields = stat.rsplit(")", 1)[1].split()  # after "pid (comm)": fields 3.. ; utime is 14, stime 15
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def node_of(cmdline: str) -> str | None:
+    """The stack node a /proc cmdline (NUL-separated) runs, e.g. `python -m policy_node.belief_node`."""
+    args = cmdline.split("\0")
+    for name, module in (("sim", "sim_node.sim_node"), ("belief", "policy_node.belief_node"),
+                         ("policy", "policy_node.policy_node")):
+        if module in args:
+            return name
+    return None
+
+
+def finite_or_none(x: float) -> float | None:
+    """JSON has no NaN: a number that could not be measured is null."""
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+# -- ping-pong -----------------------------------------------------------------------------------------
+class Ponger(Node):
+    """Echoes every ping back as a pong."""
+
+    def __init__(self, **kw):
+        super().__init__("ponger", **kw)
+        self._pub = self.create_publisher(Float64MultiArray, "pong", qos("state"))
+        self.create_subscription(Float64MultiArray, "ping", self._on_ping, qos("state"))
+
+    def _on_ping(self, msg):
+        self._pub.publish(msg)
+
+
+class Pinger(Node):
+    """Sends a ping, times its pong, sends the next from the pong's callback; `done` after warm-up + n."""
+
+    def __init__(self, n: int, warmup: int, **kw):
+        super().__init__("pinger", **kw)
+        self._n, self._warmup = n, warmup
+        self._pub = self.create_publisher(Float64MultiArray, "ping", qos("state"))
+        self._sub = self.create_subscription(Float64MultiArray, "pong", self._on_pong, qos("state"))
+        self._msg = Float64MultiArray(data=array.array("d", bytes(8 * FLOATS)))
+        self._seq, self._sent = 0, -math.inf
+        self.rtt: list[float] = []
+        self.cpu0 = self.cpu_ms = 0.0
+        self.done = Future()
+        self._starter = self.create_timer(0.05, self._on_start)
+
+    def _on_start(self):
+        """Until the first pong: (re)send once both directions are matched. A ping sent before the
+        ponger's writer has matched our reader is answered into the void; the resend gets through."""
+        if self._pub.get_subscription_count() and self._sub.get_publisher_count() \
+                and time.perf_counter() - self._sent > 0.5:
+            self._send()
+
+    def _send(self):
+        self._seq += 1
+        self._msg.data[0] = float(self._seq)
+        self._sent = time.perf_counter()
+        self._pub.publish(self._msg)
+
+    def _on_pong(self, msg):
+        t = time.perf_counter()
+        if msg.data[0] != self._seq:
+            return  # the answer to a ping resent at start-up
+        if self._starter is not None:  # the first exchange: discovery is done, no timer from here on
+            self.destroy_timer(self._starter)
+            self._starter = None
+        else:
+            self.rtt.append(t - self._sent)
+        if len(self.rtt) == self._warmup:
+            self.cpu0 = time.process_time()
+        if len(self.rtt) >= self._warmup + self._n:
+            self.cpu_ms = (time.process_time() - self.cpu0) * 1e3 / self._n
+            self.done.set_result(True)
+        else:
+            self._send()
+
+
+def role_main(role: str, ns: str, n: int) -> None:
+    """The body of `--role ping|pong`; the pinger prints {"rtt_s": [...], "cpu_ms": ...} (warm-up dropped)."""
+    rclpy.init()
+    node = None
+    try:
+        if role == "pong":
+            node = Ponger(namespace=ns)
+            rclpy.spin(node)
+        else:
+            node = Pinger(n, WARMUP, namespace=ns)
+            rclpy.spin_until_future_complete(node, node.done, executor=SingleThreadedExecutor())
+            print(json.dumps({"rtt_s": node.rtt[WARMUP:], "cpu_ms": node.cpu_ms}), flush=True)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def ping_pong(n: int, domain: int, ns: str, timeout: float = 60.0) -> tuple[np.ndarray, float]:
+    """(round-trip times in s, pinger CPU ms per round trip) of n pings between two fresh processes."""
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
+    base = [sys.executable, str(Path(__file__).resolve()), "--ns", ns, "--pings", str(n)]
+    pong = subprocess.Popen(base + ["--role", "pong"], env=env, cwd=REPO, stdout=sys.stderr)
+    try:
+        ping = subprocess.run(base + ["--role", "ping"], env=env, cwd=REPO, stdout=subprocess.PIPE, text=True,
+                              timeout=timeout)
+    finally:
+        pong.send_signal(signal.SIGINT)
+        try:
+            pong.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pong.kill()
+            pong.wait()
+    if ping.returncode != 0 or not ping.stdout.strip():
+        raise RuntimeError(f"pinger exited with code {ping.returncode} and no result")
+    out = json.loads(ping.stdout.strip().splitlines()[-1])
+    return np.asarray(out["rtt_s"]), float(out["cpu_ms"])
+
+
+# -- the node stack ------------------------------------------------------------------------------------
+class Monitor:
+    """Reward stamps per episode and the last /diagnostics status per node of namespace `ns`, heard on
+    a context of its own and spun in a thread while `stack.up` runs in the main thread; it also samples
+    the CPU time of each node process (and of this one) against the rewards heard, which tells
+    per-message cost from waiting. The observer spins an EventsExecutor: it takes one message per
+    step, and on a small machine its CPU competes with the loop it measures (on 2 cores: 0.25 instead
+    of 0.58 ms per step with a SingleThreadedExecutor, and a loop period p50 about 15% lower)."""
+
+    def __init__(self, domain: int, ns: str):
+        self.ns = ns.rstrip("/")
+        self.stamps: dict[str, list[int]] = {}
+        self.status: dict[str, dict[str, str]] = {}
+        self.heard = 0
+        self.cpu_first: dict[str, tuple[int, float]] = {}
+        self.cpu_last: dict[str, tuple[int, float]] = {}
+        self._pids: dict[str, int] = {}
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("bench_loop_monitor", namespace=self.ns, context=self.ctx)
+        self.node.create_subscription(msg_type("reward"), "reward", self._on_reward, qos("reward"))
+        self.node.create_subscription(msg_type("/diagnostics"), "/diagnostics", self._on_diagnostics,
+                                      qos("/diagnostics"))
+        self.executor = EventsExecutor(context=self.ctx)  # one-argument callbacks only (see shared/README)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+
+    def _on_reward(self, msg):
+        self.stamps.setdefault(msg.header.frame_id, []).append(stamp_ns(msg.header))
+        self.heard += 1
+
+    def _on_diagnostics(self, msg):
+        for st in msg.status:
+            if st.name.startswith(f"{self.ns}/"):
+                self.status[st.hardware_id] = {kv.key: kv.value for kv in st.values}
+
+    def _spin(self):
+        next_sample = 0.0
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+            if self.heard and time.monotonic() >= next_sample:
+                self._sample_cpu()
+                next_sample = time.monotonic() + 0.1
+
+    def _sample_cpu(self):
+        """(rewards heard, CPU s) of each process at the first reward, then while rewards come in (the
+        flush and shutdown after the last step are no loop cost). All nodes are up once the sim steps."""
+        if not self._pids:
+            self._pids = {"bench": os.getpid(), **self._children()}
+        elif self.heard == self.cpu_last.get("bench", (-1, 0.0))[0]:
+            return
+        for name, pid in self._pids.items():
+            try:
+                cpu = proc_cpu_s(Path(f"/proc/{pid}/stat").read_text())
+            except (OSError, IndexError, ValueError):
+                continue  # exited
+            self.cpu_first.setdefault(name, (self.heard, cpu))
+            self.cpu_last[name] = (self.heard, cpu)
+
+    @staticmethod
+    def _children() -> dict[str, int]:
+        """node name -> pid of this process's children that run a stack node."""
+        out = {}
+        for d in Path("/proc").glob("[0-9]*"):
+            try:
+                if int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == os.getpid():
+                    name = node_of((d / "cmdline").read_text())
+                    if name:
+                        out[name] = int(d.name)
+            except (OSError, IndexError, ValueError):
+                continue  # gone meanwhile
+        return out
+
+    def cpu_ms_per_step(self) -> dict[str, float]:
+        """CPU ms per step heard between the first and the last sample of each process (NaN: too few)."""
+        out = {}
+        for name, (n0, c0) in self.cpu_first.items():
+            n1, c1 = self.cpu_last[name]
+            out[name] = (c1 - c0) * 1e3 / (n1 - n0) if n1 - n0 >= MIN_CPU_STEPS else math.nan
+        return out
+
+    def __enter__(self) -> "Monitor":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Child processes inherit fd 1: point it at stderr while the stack runs, so stdout stays the report."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def run_stack(checkpoint: str, steps: int, domain: int, ns: str) -> dict:
+    """Run the lockstep stack for about `steps` steps while a Monitor listens; the raw measurements."""
+    from cogol_ros import checkpoint as ckpt
+    from cogol_ros.stack import StackConfig, up
+
+    _, meta = ckpt.load(checkpoint, kind="policy")
+    episodes, length = episodes_for(steps, int(meta["episode_length"]))
+    env_kwargs = dict(meta.get("env_kwargs", {}))
+    if length != meta["episode_length"]:
+        env_kwargs["episode_length"] = length
+    cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="lockstep", namespace=ns,
+                      domain_id=domain, env_kwargs=env_kwargs, uses_belief=bool(meta.get("belief_dim", 0)))
+    with Monitor(domain, ns) as mon, stdout_to_stderr():
+        t0 = time.monotonic()
+        result = up(cfg, log=lambda s: print(s, file=sys.stderr), timeout=120 + 0.05 * episodes * length)
+        wall = time.monotonic() - t0
+        end = time.monotonic() + 3.0  # the last rewards in flight
+        while mon.heard < episodes * length and time.monotonic() < end:
+            time.sleep(0.05)
+    sim = mon.status.get("sim", {})
+    return {"env": meta["env"], "episodes": episodes, "steps": episodes * length, "rewards_heard": mon.heard,
+            "periods": step_periods(mon.stamps), "wall_s": wall, "returns": result["returns"],
+            "status": mon.status, "cpu_ms_per_step": mon.cpu_ms_per_step(),
+            "safe_actions": sum(int(e.get("safe_actions", 0)) for e in result["episodes"]),
+            "timeouts": int(sim.get("timeouts", -1))}
+
+
+def default_checkpoint(folder: Path) -> str:
+    """The shipped tracking checkpoint, else a tiny one trained now (a few seconds)."""
+    if ASSET.is_file():
+        return str(ASSET)
+    import torch
+
+    from cogol_ros.sac import SACConfig
+    from cogol_ros.trainer import TrainConfig, Trainer
+
+    torch.set_num_threads(1)
+    cfg = TrainConfig(env="tracking", algo="cogol", total_steps=800, num_envs=2, learning_starts=200,
+                      vae_pretrain_steps=20, vae_updates_per_episode=5, num_offline_per_z=4,
+                      sac=SACConfig(hidden=(128, 128), batch_size=32))
+    return str(Trainer(cfg, folder / "ckpt").run(progress=False, tensorboard=False))
+
+
+# -- report --------------------------------------------------------------------------------------------
+def summarise(pings: list[tuple[np.ndarray, float]], stack: dict, checkpoint: str, domain: int,
+              load: tuple[float, float]) -> dict:
+    """Every number of the run, JSON-ready (null where a number could not be measured)."""
+    rt = percentiles_ms(np.concatenate([r for r, _ in pings]))
+    loop = percentiles_ms(stack["periods"])
+    cpu = stack["cpu_ms_per_step"]
+    nodes = {k: {"latency_p50_ms": finite_or_none(float(v.get("latency_p50_ms", "nan"))),
+                 "latency_p99_ms": finite_or_none(float(v.get("latency_p99_ms", "nan"))),
+                 "cpu_ms_per_step": finite_or_none(cpu.get(k, math.nan))}
+             for k, v in sorted(stack["status"].items(), key=lambda kv: list(NODES).index(kv[0]))
+             if k in NODES}
+    return {"pingpong": {"n": sum(len(r) for r, _ in pings), "rtt_p50_ms": rt["p50_ms"], "rtt_p99_ms": rt["p99_ms"],
+                         "rtt_p50_before_ms": percentiles_ms(pings[0][0])["p50_ms"],
+                         "rtt_p50_after_ms": percentiles_ms(pings[-1][0])["p50_ms"],
+                         "pinger_cpu_ms_per_rtt": float(np.mean([c for _, c in pings]))},
+            "loop": {"env": stack["env"], "steps": stack["steps"], "episodes": stack["episodes"],
+                     "rewards_heard": stack["rewards_heard"], "periods": len(stack["periods"]),
+                     "period_p50_ms": loop["p50_ms"], "period_p99_ms": loop["p99_ms"],
+                     "steps_per_s": 1e3 / loop["mean_ms"], "safe_actions": stack["safe_actions"],
+                     "timeouts": stack["timeouts"], "wall_s": stack["wall_s"]},
+            "nodes": nodes, "bench_cpu_ms_per_step": finite_or_none(cpu.get("bench", math.nan)),
+            "ratio_period_to_rtt_p50": loop["p50_ms"] / rt["p50_ms"], "checkpoint": checkpoint, "domain": domain,
+            "cpus": os.cpu_count(), "load_avg_1min_before": round(load[0], 2), "load_avg_1min_after": round(load[1], 2)}
+
+
+def table(r: dict) -> str:
+    def f(x, width=8):
+        return f"{x:{width}.3f}" if x is not None else f"{'-':>{width}s}"
+
+    pp, lp = r["pingpong"], r["loop"]
+    lines = [f"{'':24s} {'p50 ms':>8s} {'p99 ms':>8s} {'CPU ms/step':>11s}",
+             f"{'ping-pong round trip':24s} {f(pp['rtt_p50_ms'])} {f(pp['rtt_p99_ms'])} "
+             f"{f(pp['pinger_cpu_ms_per_rtt'], 11)}   {pp['n']} round trips, {FLOATS} float64, reliable depth 10; "
+             f"p50 {pp['rtt_p50_before_ms']:.3f} before, {pp['rtt_p50_after_ms']:.3f} after the stack; CPU: pinger",
+             f"{'lockstep loop period':24s} {f(lp['period_p50_ms'])} {f(lp['period_p99_ms'])} {'':11s}   "
+             f"{lp['steps_per_s']:.0f} steps/s, {lp['steps']} steps of {lp['env']} in {lp['episodes']} episode(s), "
+             f"{lp['safe_actions']} safe actions"]
+    lines += [f"{'  ' + k + ' latency':24s} {f(v['latency_p50_ms'])} {f(v['latency_p99_ms'])} "
+              f"{f(v['cpu_ms_per_step'], 11)}   {NODES[k]}" for k, v in r["nodes"].items()]
+    lines.append(f"{'  this process':24s} {'':8s} {'':8s} {f(r['bench_cpu_ms_per_step'], 11)}   "
+                 "the monitor (reward, /diagnostics) and cogol up")
+    ratio = r["ratio_period_to_rtt_p50"]
+    lines.append(f"loop period / round trip (p50): {ratio:.2f} ({'within' if ratio <= 2 else 'above'} the aim of 2)")
+    busy = max(r["load_avg_1min_before"], r["load_avg_1min_after"]) > r["cpus"] - 0.5
+    lines.append(f"load average {r['load_avg_1min_before']:.2f} -> {r['load_avg_1min_after']:.2f} on {r['cpus']} CPUs"
+                 + (": other processes share the cores, the loop numbers are pessimistic" if busy else ""))
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=2000, help="lockstep steps of the node stack (about)")
+    ap.add_argument("--pings", type=int, default=2000, help="ping-pong round trips (half before, half after)")
+    ap.add_argument("--checkpoint", default=None, help="policy checkpoint (default: shipped or a tiny trained one)")
+    ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID, 0-101 (default: random)")
+    ap.add_argument("--role", choices=("ping", "pong"), help=argparse.SUPPRESS)
+    ap.add_argument("--ns", default=f"/bench_loop_{os.getpid()}", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    paths = [str(REPO), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
+    os.environ["PYTHONPATH"] = os.pathsep.join(paths)  # the nodes (and ping, pong) run this tree's code
+    if a.role:
+        return role_main(a.role, a.ns, a.pings)
+    if a.pings < 2:
+        ap.error(f"--pings must be at least 2, got {a.pings}")
+    if a.steps < 2:
+        ap.error(f"--steps must be at least 2, got {a.steps}")
+    domain = a.domain if a.domain is not None else random.SystemRandom().randint(1, 101)
+    if not 0 <= domain <= 101:
+        ap.error(f"--domain must be 0-101, got {domain}")
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
+        checkpoint = a.checkpoint or default_checkpoint(Path(tmp))
+        pings = [ping_pong(a.pings // 2, domain, f"{a.ns}_pingpong")]
+        stack = run_stack(checkpoint, a.steps, domain, a.ns)
+        pings.append(ping_pong(a.pings - a.pings // 2, domain, f"{a.ns}_pingpong"))
+    r = summarise(pings, stack, checkpoint, domain, (load0, os.getloadavg()[0]))
+    print(table(r))
+    print(json.dumps(r, allow_nan=False))
+
+
+if __name__ == "__main__":
+    main()
