@@ -52,9 +52,19 @@ def _train_and_eval(job: tuple[str, int, dict, str]) -> dict[str, Any]:
     overrides = dict(exp["train_overrides"])
     sac = SACConfig(**{"hidden": tuple(exp["hidden"]), **overrides.pop("sac", {})})
     cfg = TrainConfig(env="tracking", algo=algo, total_steps=exp["steps"], seed=seed, sac=sac, **overrides)
+    run_dir = Path(out) / f"{algo}_s{seed}"
     t0 = time.perf_counter()
-    path = Trainer(cfg, Path(out) / f"{algo}_s{seed}").run(progress=False, tensorboard=False)
-    wall = time.perf_counter() - t0
+    path, wall = run_dir / "policy.safetensors", None
+    finished = (run_dir / "train.json").exists() and path.exists()
+    if finished:  # an interrupted experiment re-run trains only what is missing
+        history = json.loads((run_dir / "train.json").read_text())
+        want = json.loads(json.dumps(cfg.to_dict(), default=str))
+        saved = {k: v for k, v in history["config"].items() if not (k == "vae" and want["vae"] is None)}
+        finished = saved == {k: v for k, v in want.items() if k in saved} and len(saved) >= len(want) - 1 \
+            and history["history"][-1]["step"] >= cfg.total_steps
+    if not finished:
+        path = Trainer(cfg, run_dir).run(progress=False, tensorboard=False)
+        wall = time.perf_counter() - t0
     spec = get_spec("tracking")
     policy = Policy.load(path)
     rows = {name: evaluate_policy(policy, "tracking", spec.z_set(name), episodes=exp["eval_episodes"],

@@ -23,3 +23,6 @@ def test_tracking_experiment_writes_json_and_plot(tmp_path):
     assert set(result["gain_extrapolation"]) == {"3", "3.5"}
     ref = saved["reference"]
     assert all(ref["pd-told-z"][z] > ref["pd-only-c"][z] for z in saved["test_z"])
+    again = run_tracking(tmp_path, exp)  # an interrupted experiment re-run trains only what is missing
+    assert [r["train_seconds"] for r in again["runs"]] == [None] * 4
+    assert [r["per_z"] for r in again["runs"]] == [r["per_z"] for r in result["runs"]]
