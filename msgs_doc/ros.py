@@ -110,3 +110,23 @@ class Diagnostics:
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.node.get_clock().now().to_msg()
         self._pub.publish(msg)
+
+
+def init_node_process(args=None) -> None:
+    """`rclpy.init` for a node's own process, with SIGINT and SIGTERM raising KeyboardInterrupt.
+
+    rclpy's own handlers shut the context down from inside the signal, which races the executor building
+    its wait set (RCLError "the given context is not valid") and leaves a traceback instead of a clean exit.
+    Raising KeyboardInterrupt lets the Jazzy main idiom's `except`/`finally` destroy the node and shut down.
+    """
+    import signal
+
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    def _interrupt(signum, frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)

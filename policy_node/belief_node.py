@@ -23,7 +23,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cogol_ros.contract import ContractError, belief_names
-from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, stamp_ns
+from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, stamp_ns
 from policy_node import load_policy
 from policy_node.pairing import Rejected, StampOrder, content_kind
 
@@ -101,7 +101,7 @@ class BeliefNode(Node):
 
 def main(args=None):
     torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
-    rclpy.init(args=args)
+    init_node_process(args)
     node = None
     try:
         try:

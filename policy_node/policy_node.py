@@ -22,7 +22,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cogol_ros.contract import ContractError, belief_names, by_name
-from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, stamp_ns
+from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, stamp_ns
 from policy_node import load_policy
 from policy_node.belief_node import doubles
 from policy_node.pairing import PairerConfig, Rejected, StampPairer, content_kind
@@ -141,7 +141,7 @@ class PolicyNode(Node):
 
 def main(args=None):
     torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
-    rclpy.init(args=args)
+    init_node_process(args)
     node = None
     try:
         try:

@@ -30,7 +30,7 @@ from rclpy.task import Future
 from std_msgs.msg import Header
 
 from cogol_ros.contract import episode_event
-from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, stamp_ns
+from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, stamp_ns
 from sim_node.loop import Rejected, SimConfig, SimLoop
 
 PARAMS = {"env": "tracking", "z": [], "z_set": "test", "seed": 0, "episodes": 0, "mode": "lockstep", "rate": 0.0,
@@ -237,7 +237,7 @@ class SimNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    init_node_process(args)
     node = None
     try:
         try:

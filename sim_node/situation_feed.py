@@ -31,7 +31,7 @@ from std_msgs.msg import Header
 
 from cogol_ros.contract import ContractError, parse_episode_event
 from cogol_ros.envs import get_spec, situation_process
-from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos
+from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos
 from sim_node.loop import SituationStream, episode_z_index, parse_json_object
 
 PARAMS = {"source": "process", "env": "tracking", "z": [], "z_set": "test", "seed": 0, "file": "", "sequence": 0,
@@ -203,7 +203,7 @@ class SituationFeed(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    init_node_process(args)
     node = None
     try:
         try:

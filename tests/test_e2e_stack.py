@@ -104,3 +104,31 @@ def test_feed_replaying_test_situations_equals_offline(checkpoint, tmp_path):
     offline = evaluate_on_sequence(Policy.load(checkpoint), "tracking", np.array([3.5]), d.sequences[0], seed=9)
     assert result["returns"][0] == pytest.approx(offline["return"], abs=1e-9)
     assert result["episodes"][0]["safe_actions"] == 0
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
+    """Stopping a node (Ctrl-C, or a supervisor's SIGTERM) ends it with code 0 and no traceback."""
+    import signal
+    import subprocess
+    import time
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain()))
+    cmds = {"belief_node": executable("policy_node", "belief_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
+            "policy_node": executable("policy_node", "policy_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
+            "sim_node": executable("sim_node", "sim_node") + ["--ros-args", "-p", "start_delay:=60.0"],
+            "situation_feed": executable("sim_node", "situation_feed") + ["--ros-args", "-p", "start_delay:=60.0"]}
+    procs = {n: subprocess.Popen(c, env=env, stderr=subprocess.PIPE, text=True) for n, c in cmds.items()}
+    try:
+        time.sleep(8)
+        for p in procs.values():
+            p.send_signal(getattr(signal, sig))
+        for name, p in procs.items():
+            _, err = p.communicate(timeout=30)
+            assert p.returncode == 0, (name, err[-2000:])
+            assert "Traceback" not in err, (name, err[-2000:])
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
