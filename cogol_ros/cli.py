@@ -139,6 +139,13 @@ def cmd_demo(a: argparse.Namespace) -> int:
 def cmd_reproduce(a: argparse.Namespace) -> int:
     from cogol_ros.reproduce import EXPERIMENTS, TrackingExperiment
 
+    if a.name == "belief":
+        result = EXPERIMENTS["belief"](a.out)
+        for z, speed in result["mean_reconstructed_speed"].items():
+            print(f"z = {z}: decoder's mean target speed {speed:.3f} rad/s, one-step angle RMSE "
+                  f"{result['step_rmse'][z]:.4f} rad")
+        print(f"wrote {Path(a.out) / 'belief.json'} and .png")
+        return 0
     exp = TrackingExperiment(seeds=tuple(int(s) for s in a.seeds.split(",")), steps=a.steps, workers=a.workers,
                              eval_episodes=a.eval_episodes)
     result = EXPERIMENTS[a.name](a.out, exp)
@@ -227,7 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("reproduce", help="run an experiment of docs/results.md (JSON + PNG)")
-    r.add_argument("name", choices=["tracking"])
+    r.add_argument("name", choices=["tracking", "belief"])
     r.add_argument("--out", default="out/reproduce")
     r.add_argument("--seeds", default="0,1,2,3,4")
     r.add_argument("--steps", type=int, default=40_000)

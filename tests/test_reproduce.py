@@ -26,3 +26,17 @@ def test_tracking_experiment_writes_json_and_plot(tmp_path):
     again = run_tracking(tmp_path, exp)  # an interrupted experiment re-run trains only what is missing
     assert [r["train_seconds"] for r in again["runs"]] == [None] * 4
     assert [r["per_z"] for r in again["runs"]] == [r["per_z"] for r in result["runs"]]
+
+
+def test_belief_figure(tmp_path):
+    from cogol_ros.reproduce import run_belief
+
+    result = run_belief(tmp_path, length=60)
+    assert (tmp_path / "belief.png").stat().st_size > 1000
+    mean = __import__("numpy").asarray(result["belief_mean"])
+    assert mean.shape == (4, 60, 2)
+    assert set(result["step_rmse"]) == {"0.5", "1.5", "2.5", "3.5"}
+    # the shipped checkpoint's decoder recovers the target speed of training-range z (0.15 rad/s covers
+    # the sample noise of 60 steps, ~0.03 rad/s, and the belief's error)
+    for z in ("0.5", "1.5", "2.5"):
+        assert abs(result["mean_reconstructed_speed"][z] - float(z)) < 0.15
