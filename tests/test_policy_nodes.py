@@ -15,8 +15,6 @@ import pytest
 import rclpy
 import torch
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -74,27 +72,6 @@ class Driver(Node):
     def belief(self, stamp, tag, values):
         self.pubs["belief"].publish(msg_type("belief")(header=header(stamp, tag), name=belief_names(len(values)),
                                                        position=[float(v) for v in values]))
-
-
-@pytest.fixture
-def ros():
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN)
-    ex = SingleThreadedExecutor(context=ctx)
-    nodes = []
-
-    def add(node):
-        nodes.append(node)
-        ex.add_node(node)
-        return node
-
-    try:
-        yield ctx, ex, add
-    finally:
-        ex.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        rclpy.shutdown(context=ctx)
 
 
 def params(**kw):

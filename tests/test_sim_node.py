@@ -15,8 +15,6 @@ import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -73,27 +71,6 @@ class Responder(Node):
                                 (msg.header, ["robot"], [0.1, 0.2]), (msg.header, [], []),
                                 (header(stamp + 1, tag), ["robot"], [0.1]), (header(stamp, "other"), ["robot"], [0.1])):
             self.pub.publish(action(header=h, name=name, effort=effort))
-
-
-@pytest.fixture
-def ros():
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN)
-    ex = SingleThreadedExecutor(context=ctx)
-    nodes = []
-
-    def add(node):
-        nodes.append(node)
-        ex.add_node(node)
-        return node
-
-    try:
-        yield ctx, ex, add
-    finally:
-        ex.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        rclpy.shutdown(context=ctx)
 
 
 def namespace(name: str) -> str:
