@@ -112,21 +112,42 @@ class Diagnostics:
         self._pub.publish(msg)
 
 
+_STOP = {"requested": False}
+
+
 def init_node_process(args=None) -> None:
-    """`rclpy.init` for a node's own process, with SIGINT and SIGTERM raising KeyboardInterrupt.
+    """`rclpy.init` for a node's own process, with SIGINT and SIGTERM asking `spin_node` to return.
 
     rclpy's own handlers shut the context down from inside the signal, which races the executor building
-    its wait set (RCLError "the given context is not valid") and leaves a traceback instead of a clean exit.
-    Raising KeyboardInterrupt lets the Jazzy main idiom's `except`/`finally` destroy the node and shut down.
+    its wait set (RCLError "the given context is not valid") and leaves a traceback instead of a clean exit;
+    raising from the handler can land inside rclpy's C++ calls. The handler only records the request: the
+    spin loop checks it between waits, so the node is destroyed and shut down in order.
     """
     import signal
 
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    def _interrupt(signum, frame):
-        raise KeyboardInterrupt(signal.Signals(signum).name)
+    def _request_stop(signum, frame):
+        _STOP["requested"] = True
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGINT, _request_stop)
+    signal.signal(signal.SIGTERM, _request_stop)
+
+
+def spin_node(node, until=None, poll: float = 0.1) -> bool:
+    """Spin `node` on a SingleThreadedExecutor until `until` (a Future) is done or a stop signal came;
+    returns True when the future completed. A wait returns as soon as work is ready, so `poll` only
+    bounds how long a signal waits to be seen."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while not _STOP["requested"] and (until is None or not until.done()):
+            executor.spin_once(timeout_sec=poll)
+        return until is not None and until.done()
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()

@@ -23,7 +23,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cogol_ros.contract import ContractError, belief_names
-from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, stamp_ns
+from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, spin_node, stamp_ns
 from policy_node import load_policy
 from policy_node.pairing import Rejected, StampOrder, content_kind
 
@@ -109,7 +109,7 @@ def main(args=None):
         except ValueError as e:
             rclpy.logging.get_logger("belief_node").fatal(f"cannot start: {e}")
             raise SystemExit(2) from None
-        rclpy.spin(node)
+        spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -22,7 +22,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cogol_ros.contract import ContractError, belief_names, by_name
-from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, stamp_ns
+from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, spin_node, stamp_ns
 from policy_node import load_policy
 from policy_node.belief_node import doubles
 from policy_node.pairing import PairerConfig, Rejected, StampPairer, content_kind
@@ -149,7 +149,7 @@ def main(args=None):
         except (ValueError, TypeError) as e:
             rclpy.logging.get_logger("policy_node").fatal(f"cannot start: {e}")
             raise SystemExit(2) from None
-        rclpy.spin(node)
+        spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

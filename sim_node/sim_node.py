@@ -30,7 +30,7 @@ from rclpy.task import Future
 from std_msgs.msg import Header
 
 from cogol_ros.contract import episode_event
-from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, stamp_ns
+from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, spin_node, stamp_ns
 from sim_node.loop import Rejected, SimConfig, SimLoop
 
 PARAMS = {"env": "tracking", "z": [], "z_set": "test", "seed": 0, "episodes": 0, "mode": "lockstep", "rate": 0.0,
@@ -247,10 +247,10 @@ def main(args=None):
             raise SystemExit(2) from None
         gc.freeze()  # the start-up heap (imports, env): full collections in the loop skip it (else 50-100 ms pauses)
         if node.cfg.episodes:
-            rclpy.spin_until_future_complete(node, node.finished)
-            node.flush()
+            if spin_node(node, node.finished):  # (not after a stop signal: nobody waits for the rest)
+                node.flush()
         else:
-            rclpy.spin(node)
+            spin_node(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -31,7 +31,7 @@ from std_msgs.msg import Header
 
 from cogol_ros.contract import ContractError, parse_episode_event
 from cogol_ros.envs import get_spec, situation_process
-from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos
+from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, spin_node
 from sim_node.loop import SituationStream, episode_z_index, parse_json_object
 
 PARAMS = {"source": "process", "env": "tracking", "z": [], "z_set": "test", "seed": 0, "file": "", "sequence": 0,
@@ -212,8 +212,8 @@ def main(args=None):
             rclpy.logging.get_logger("situation_feed").fatal(f"cannot start the feed: {e}")
             raise SystemExit(2) from None
         gc.freeze()  # the start-up heap (imports, env): full collections in the loop skip it (else 50-100 ms pauses)
-        rclpy.spin_until_future_complete(node, node.finished)
-        node.flush()
+        if spin_node(node, node.finished):  # (not after a stop signal)
+            node.flush()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
