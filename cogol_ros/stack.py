@@ -107,6 +107,7 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
                 "episode": 1 + rec + (feed_n if cfg.mode == "lockstep" else 0)}
     sim: dict[str, Any] = {"env": cfg.env, "z_set": cfg.z_set, "seed": cfg.seed, "episodes": cfg.episodes,
                            "wait_for": ",".join(f"{k}:{v}" for k, v in wait_for.items() if v), "start_delay": 20.0,
+                           "settle": 1.0 if cfg.record else 0.0,
                            "mode": cfg.mode, "action_timeout": float(cfg.action_timeout),
                            "situation_source": "external" if external else "internal", "env_kwargs": env_kwargs}
     if cfg.z:

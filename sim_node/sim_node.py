@@ -35,7 +35,7 @@ from sim_node.loop import Rejected, SimConfig, SimLoop
 
 PARAMS = {"env": "tracking", "z": [], "z_set": "test", "seed": 0, "episodes": 0, "mode": "lockstep", "rate": 0.0,
           "action_timeout": 0.5, "situation_source": "internal", "queue_size": 100, "start_delay": 5.0,
-          "env_kwargs": "", "wait_for": ""}
+          "env_kwargs": "", "wait_for": "", "settle": 0.0}
 
 
 def parse_wait_for(text: str) -> dict[str, int]:
@@ -60,6 +60,10 @@ class SimNode(Node):
         dynamic = ParameterDescriptor(dynamic_typing=True)  # rate:=50 and z:=[3] are ints on the command line
         params = {k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()}
         self._wait_for = parse_wait_for(params.pop("wait_for"))
+        # seconds to wait once ready: the agent's publishers (belief, action) appear only now, and a recorder
+        # needs a moment to match them before the first step
+        self._settle = float(params.pop("settle"))
+        self._ready_at: float | None = None
         self.cfg = SimConfig.from_params(params)
         self._diag = Diagnostics(self, "sim")
         self.loop = SimLoop(self.cfg, counts=self._diag.counters, run=f"{time.time_ns() // 1_000_000 % 36 ** 6:x}")
@@ -91,6 +95,10 @@ class SimNode(Node):
                  and all(self._pubs[t].get_subscription_count() >= n for t, n in self._wait_for.items()))
         if not ready and time.monotonic() - self._t0 < self.cfg.start_delay:
             return
+        if ready and self._settle > 0:
+            self._ready_at = self._ready_at or time.monotonic()
+            if time.monotonic() - self._ready_at < self._settle:
+                return
         self._starter.cancel()
         if not ready:
             self.get_logger().warning(f"no policy connected after {self.cfg.start_delay} s: running with safe actions")
