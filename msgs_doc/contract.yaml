@@ -12,14 +12,14 @@ topics:
     publisher: sim_node
     qos: control
     rate: one per step (lockstep) or the sim rate (realtime, default 1/dt)
-    stamp: the step stamp of s_t; header.frame_id is the episode tag
+    stamp: the step stamp of s_t; header.frame_id is the episode tag (ep<seed>.<run>)
     fields: per-env layout (layouts.<env>.state)
   situation:
     type: sensor_msgs/msg/JointState
     publisher: sim_node
     qos: control
     rate: one per step
-    stamp: the step stamp of c_t (same stamp as the state of that step); header.frame_id is the episode tag
+    stamp: the step stamp of c_t (same stamp as the state of that step); header.frame_id is the episode tag (ep<seed>.<run>)
     fields: name = situation channels, position = values
   belief:
     type: sensor_msgs/msg/JointState
@@ -33,7 +33,7 @@ topics:
     publisher: policy_node
     qos: control
     rate: one per step
-    stamp: the step stamp of the state it answers; header.frame_id is the episode tag
+    stamp: the step stamp of the state it answers; header.frame_id is the episode tag (ep<seed>.<run>)
     fields: name = actuated joints (layouts.<env>.action), effort = values in action units
   action_cmd:
     type: std_msgs/msg/Float64MultiArray
