@@ -151,3 +151,36 @@ def spin_node(node, until=None, poll: float = 0.1) -> bool:
     finally:
         executor.remove_node(node)
         executor.shutdown()
+
+
+def run_node(name: str, make_node, args=None, start_errors: tuple[type[Exception], ...] = (ValueError,),
+             finished=None, on_finished=None) -> None:
+    """The Jazzy main idiom, once for every node process.
+
+    Init with stop-flag signals; build the node (a `start_errors` exception is a fatal log and exit code 2,
+    not a traceback); freeze the start-up heap so full collections in the loop skip it (else 50-100 ms
+    pauses); spin until `finished(node)` (a Future, or None: forever) is done or a stop signal came, then
+    `on_finished(node)` if it completed; destroy the node and shut down in every case.
+    """
+    import gc
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    init_node_process(args)
+    node = None
+    try:
+        try:
+            node = make_node()
+        except start_errors as e:
+            rclpy.logging.get_logger(name).fatal(f"cannot start: {e}")
+            raise SystemExit(2) from None
+        gc.freeze()
+        if spin_node(node, finished(node) if finished else None) and on_finished is not None:
+            on_finished(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -17,13 +17,11 @@ import array
 import time
 
 import numpy as np
-import rclpy
 import torch
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cogol_ros.contract import ContractError, belief_names
-from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, spin_node, stamp_ns
+from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, run_node, stamp_ns
 from policy_node import load_policy
 from policy_node.pairing import Rejected, StampOrder, content_kind
 
@@ -101,21 +99,7 @@ class BeliefNode(Node):
 
 def main(args=None):
     torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
-    init_node_process(args)
-    node = None
-    try:
-        try:
-            node = BeliefNode()
-        except ValueError as e:
-            rclpy.logging.get_logger("belief_node").fatal(f"cannot start: {e}")
-            raise SystemExit(2) from None
-        spin_node(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node("belief_node", BeliefNode, args)
 
 
 if __name__ == "__main__":

@@ -15,14 +15,12 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from cogol_ros.contract import ContractError, belief_names, by_name
-from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, spin_node, stamp_ns
+from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, run_node, stamp_ns
 from policy_node import load_policy
 from policy_node.belief_node import doubles
 from policy_node.pairing import PairerConfig, Rejected, StampPairer, content_kind
@@ -141,21 +139,7 @@ class PolicyNode(Node):
 
 def main(args=None):
     torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
-    init_node_process(args)
-    node = None
-    try:
-        try:
-            node = PolicyNode()
-        except (ValueError, TypeError) as e:
-            rclpy.logging.get_logger("policy_node").fatal(f"cannot start: {e}")
-            raise SystemExit(2) from None
-        spin_node(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node("policy_node", PolicyNode, args, start_errors=(ValueError, TypeError))
 
 
 if __name__ == "__main__":

@@ -16,21 +16,18 @@ All decisions (seeding, pairing, the feed queue) live in `sim_node.loop`.
 """
 from __future__ import annotations
 
-import gc
 import time
 from collections import deque
 
-import rclpy
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Header
 
 from cogol_ros.contract import episode_event
-from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, spin_node, stamp_ns
+from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, run_node, stamp_ns
 from sim_node.loop import Rejected, SimConfig, SimLoop
 
 PARAMS = {"env": "tracking", "z": [], "z_set": "test", "seed": 0, "episodes": 0, "mode": "lockstep", "rate": 0.0,
@@ -245,26 +242,9 @@ class SimNode(Node):
 
 
 def main(args=None):
-    init_node_process(args)
-    node = None
-    try:
-        try:
-            node = SimNode()
-        except (ValueError, KeyError) as e:
-            rclpy.logging.get_logger("sim_node").fatal(f"bad parameters: {e}")
-            raise SystemExit(2) from None
-        gc.freeze()  # the start-up heap (imports, env): full collections in the loop skip it (else 50-100 ms pauses)
-        if node.cfg.episodes:
-            if spin_node(node, node.finished):  # (not after a stop signal: nobody waits for the rest)
-                node.flush()
-        else:
-            spin_node(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    # with episodes > 0 the node ends after them, once the last messages are acknowledged (flush)
+    run_node("sim_node", SimNode, args, start_errors=(ValueError, KeyError),
+             finished=lambda node: node.finished if node.cfg.episodes else None, on_finished=lambda node: node.flush())
 
 
 if __name__ == "__main__":

@@ -13,17 +13,14 @@ runs out.
 """
 from __future__ import annotations
 
-import gc
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.task import Future
@@ -31,7 +28,7 @@ from std_msgs.msg import Header
 
 from cogol_ros.contract import ContractError, parse_episode_event
 from cogol_ros.envs import get_spec, situation_process
-from msgs_doc.ros import Diagnostics, RateLimitedLog, init_node_process, msg_type, qos, spin_node
+from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, run_node
 from sim_node.loop import SituationStream, episode_z_index, parse_json_object
 
 PARAMS = {"source": "process", "env": "tracking", "z": [], "z_set": "test", "seed": 0, "file": "", "sequence": 0,
@@ -203,23 +200,8 @@ class SituationFeed(Node):
 
 
 def main(args=None):
-    init_node_process(args)
-    node = None
-    try:
-        try:
-            node = SituationFeed()
-        except (ValueError, KeyError, OSError, ImportError) as e:  # bad parameters, an unreadable file or bag
-            rclpy.logging.get_logger("situation_feed").fatal(f"cannot start the feed: {e}")
-            raise SystemExit(2) from None
-        gc.freeze()  # the start-up heap (imports, env): full collections in the loop skip it (else 50-100 ms pauses)
-        if spin_node(node, node.finished):  # (not after a stop signal)
-            node.flush()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node("situation_feed", SituationFeed, args, start_errors=(ValueError, KeyError, OSError, ImportError),
+             finished=lambda node: node.finished, on_finished=lambda node: node.flush())
 
 
 if __name__ == "__main__":
