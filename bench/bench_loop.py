@@ -332,13 +332,13 @@ def run_stack(checkpoint: str, steps: int, domain: int, ns: str) -> dict:
     if length != meta["episode_length"]:
         env_kwargs["episode_length"] = length
     cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="lockstep", namespace=ns,
-                      domain_id=domain, env_kwargs=env_kwargs, uses_belief=bool(meta.get("belief_dim", 0)))
+                      domain_id=domain, env_kwargs=env_kwargs, uses_belief=bool(meta.get("belief_dim", 0)), listeners={"reward": 1})
     with Monitor(domain, ns) as mon, stdout_to_stderr():
         t0 = time.monotonic()
         result = up(cfg, log=lambda s: print(s, file=sys.stderr), timeout=120 + 0.05 * episodes * length)
         wall = time.monotonic() - t0
-        end = time.monotonic() + 3.0  # the last rewards in flight
-        while mon.heard < episodes * length and time.monotonic() < end:
+        end = time.monotonic() + 3.0  # the last rewards and final statuses in flight
+        while (mon.heard < episodes * length or not set(NODES) <= set(mon.status)) and time.monotonic() < end:
             time.sleep(0.05)
     sim = mon.status.get("sim", {})
     return {"env": meta["env"], "episodes": episodes, "steps": episodes * length, "rewards_heard": mon.heard,

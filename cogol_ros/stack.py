@@ -45,6 +45,9 @@ class StackConfig:
     domain_id: int | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     uses_belief: bool = True
+    listeners: dict[str, int] = field(default_factory=dict)
+    """Subscribers outside the stack (a monitor, a dashboard) per sim topic, e.g. {"reward": 1}: the sim
+    waits for them too before its first step, so they hear the whole run."""
 
 
 def executable(pkg: str, exe: str) -> list[str]:
@@ -105,9 +108,14 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
     rec, bel, feed_n = int(bool(cfg.record)), int(cfg.uses_belief), int(external)
     wait_for = {"state": 1 + rec + feed_n, "situation": 1 + bel + rec, "reward": rec,
                 "episode": 1 + rec + (feed_n if cfg.mode == "lockstep" else 0)}
+    unknown = set(cfg.listeners) - set(wait_for)
+    if unknown:
+        raise ValueError(f"listeners: {sorted(unknown)} are not sim topics {sorted(wait_for)}")
+    for topic, n in cfg.listeners.items():
+        wait_for[topic] += int(n)
     sim: dict[str, Any] = {"env": cfg.env, "z_set": cfg.z_set, "seed": cfg.seed, "episodes": cfg.episodes,
                            "wait_for": ",".join(f"{k}:{v}" for k, v in wait_for.items() if v), "start_delay": 20.0,
-                           "settle": 1.0 if cfg.record else 0.0,
+                           "settle": 1.0 if cfg.record or cfg.listeners else 0.0,
                            "mode": cfg.mode, "action_timeout": float(cfg.action_timeout),
                            "situation_source": "external" if external else "internal", "env_kwargs": env_kwargs}
     if cfg.z:

@@ -94,6 +94,13 @@ class Diagnostics:
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
+    def wait_for_all_acked(self, timeout: float) -> bool:
+        """Block until every subscriber has the last status (reliable QoS): a node's final status is
+        not lost when its process exits right after publishing it."""
+        from rclpy.duration import Duration
+
+        return self._pub.wait_for_all_acked(Duration(seconds=timeout))
+
     def publish(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 

@@ -194,6 +194,7 @@ class SimNode(Node):
         for topic in ("reward", "episode"):
             self._pubs[topic].wait_for_all_acked(Duration(seconds=timeout))
         self._diag.publish()
+        self._diag.wait_for_all_acked(timeout)
 
     # -- messages in -----------------------------------------------------------------------------
     def _on_action(self, msg):

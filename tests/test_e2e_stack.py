@@ -49,6 +49,19 @@ def test_plan_starts_recorder_first_and_sim_last(checkpoint):
         plan(StackConfig(checkpoint, feed="udp"))
 
 
+def test_outside_listeners_are_waited_for(checkpoint):
+    """A monitor subscribed to reward must hear step 1: the sim waits for it and settles."""
+    def sim_params(cfg):
+        argv = dict(plan(cfg))["sim_node"]
+        return {a.split(":=")[0]: a.split(":=", 1)[1] for a in argv if ":=" in a and not a.startswith("__")}
+
+    base, watched = sim_params(StackConfig(checkpoint)), sim_params(StackConfig(checkpoint, listeners={"reward": 1}))
+    assert "reward" not in base["wait_for"] and base["settle"] == "0.0"
+    assert "reward:1" in watched["wait_for"].split(",") and float(watched["settle"]) > 0
+    with pytest.raises(ValueError, match="not sim topics"):
+        plan(StackConfig(checkpoint, listeners={"cmd_vel": 1}))
+
+
 @pytest.mark.timeout(180)
 def test_lockstep_through_ros_equals_offline_eval(checkpoint, tmp_path):
     from rosbags.highlevel import AnyReader
