@@ -19,7 +19,8 @@ from typing import Callable
 import numpy as np
 from scipy.stats import norm
 
-from cogol_ros.envs.inventory import InventoryConfig, InventoryVec, check_z, split_state, stationary_variance
+from cogol_ros.envs.inventory import (Z_TRAIN, InventoryConfig, InventoryVec, check_z, split_state,
+                                      stationary_variance)
 
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """A batched policy: state (N, ds), situation (N, dc) -> orders (N, k)."""
@@ -113,18 +114,36 @@ def _env(z: np.ndarray, num_episodes: int, env_kwargs: dict) -> tuple[InventoryV
     return InventoryVec(num_envs=len(z_rows), z=z_rows, autoreset=False, **env_kwargs), z_rows
 
 
-def _rollout(env: InventoryVec, policy: Policy, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One episode in every environment: returns, sales and demand summed over time and SKUs, (N,) each."""
-    obs, _ = env.reset(seed=seed)
+def _rollout(env: InventoryVec, policy: Policy, seed: int,
+             sequences: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One episode in every environment: returns, sales and demand summed over time and SKUs, (N,) each.
+    `sequences` (N, T, dc): situations replayed from a history in place of the env's demand process."""
+    obs, _ = env.reset(seed=seed, options=None if sequences is None else {"situation": sequences[:, 0]})
     ret = np.zeros(env.num_envs)
     sales = np.zeros(env.num_envs)
     demand = np.zeros(env.num_envs)
-    for _ in range(env.episode_length):
-        obs, reward, _, _, info = env.step(policy(obs["state"], obs["situation"]))
+    for t in range(env.episode_length):
+        nxt = None if sequences is None else sequences[:, min(t + 1, sequences.shape[1] - 1)]
+        obs, reward, _, _, info = env.step(policy(obs["state"], obs["situation"]), next_situation=nxt)
         ret += reward
         sales += info["sales"].sum(-1)
         demand += info["demand"].sum(-1)
     return ret, sales, demand
+
+
+def _history_env(sequences, env_kwargs: dict) -> tuple[InventoryVec, np.ndarray]:
+    """An env per recorded sequence (N, T, dc); its z only names the process the replay replaces."""
+    seqs = np.asarray(sequences, dtype=np.float64)
+    env = InventoryVec(num_envs=max(len(seqs), 1), z=np.array(Z_TRAIN[0]), autoreset=False, **env_kwargs)
+    if seqs.ndim != 3 or len(seqs) == 0 or seqs.shape[2] != len(env.spec_.situation_names):
+        raise ValueError(f"demand history: expected (N, T, {len(env.spec_.situation_names)}) sequences "
+                         f"({', '.join(env.spec_.situation_names)}), got shape {seqs.shape}")
+    if seqs.shape[1] < env.episode_length:
+        raise ValueError(f"demand history: sequences of {seqs.shape[1]} days are shorter than an episode "
+                         f"({env.episode_length} days)")
+    if not np.all(np.isfinite(seqs)):
+        raise ValueError("demand history: contains NaN or Inf")
+    return env, seqs
 
 
 def _summarise(ret, sales, demand, num_patterns: int) -> InventoryEvaluation:
@@ -156,12 +175,13 @@ def _search(z: np.ndarray, seed: int, search: BaseStockSearch, env_kwargs: dict)
     """argmax_S of the mean profit over the rows of z, all candidates on the same episodes."""
     z = check_z(z)
     env, _ = _env(z, search.num_episodes, env_kwargs)
-    lead_time, max_order = env.lead_time, env.max_order
+    upper = max(2.0 * float(newsvendor_level(z, env.lead_time, env.config).max()), 1.0)
+    return _argmax_level(lambda S: float(_rollout(env, base_stock_policy(S, env.lead_time, env.max_order), seed)[0].mean()),
+                         upper, search)
 
-    def profit(S: float) -> float:
-        return float(_rollout(env, base_stock_policy(S, lead_time, max_order), seed)[0].mean())
 
-    upper = max(2.0 * float(newsvendor_level(z, lead_time, env.config).max()), 1.0)
+def _argmax_level(profit: Callable[[float], float], upper: float, search: BaseStockSearch) -> float:
+    """Grid over [0, upper] (doubling upper while the best point sits on it), then golden section."""
     for _ in range(search.max_expansions + 1):
         grid = np.linspace(0.0, upper, search.grid_points)
         values = np.array([profit(S) for S in grid])
@@ -215,3 +235,22 @@ def tuned_base_stock_level(z_set, *, seed: int = 0, search: BaseStockSearch | No
                            **env_kwargs) -> float:
     """The single S that maximises the mean profit over the patterns z_set (M, 5), equally weighted."""
     return _search(check_z(z_set), seed, search or BaseStockSearch(), env_kwargs)
+
+
+def evaluate_on_history(policy: Policy, sequences, *, seed: int = 0, **env_kwargs) -> InventoryEvaluation:
+    """Profit and fill rate of `policy` with the demand of a recorded history (N, T, dc) replayed, one
+    episode per sequence, as one pattern. Demand does not depend on the orders, so replay is exact."""
+    env, seqs = _history_env(sequences, env_kwargs)
+    return _summarise(*_rollout(env, policy, seed, seqs), 1)
+
+
+def history_base_stock_level(sequences, *, seed: int = 0, search: BaseStockSearch | None = None,
+                             **env_kwargs) -> float:
+    """The S that maximises the mean profit on a recorded demand history (N, T, dc): the best level for a
+    pattern known only from its data (the initial stock is drawn by `seed`, the same for every S)."""
+    env, seqs = _history_env(sequences, env_kwargs)
+    k = env.num_skus
+    daily = seqs[:, :, :k]
+    upper = max(2.0 * (env.lead_time + 1) * float(daily.mean() + 2.0 * daily.std()), 1.0)
+    return _argmax_level(lambda S: float(_rollout(env, base_stock_policy(S, env.lead_time, env.max_order), seed,
+                                                  seqs)[0].mean()), upper, search or BaseStockSearch())

@@ -137,22 +137,33 @@ def cmd_demo(a: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(a: argparse.Namespace) -> int:
-    from cogol_ros.reproduce import EXPERIMENTS, TrackingExperiment
+    from cogol_ros import reproduce as rp
 
+    out = Path(a.out)
     if a.name == "belief":
-        result = EXPERIMENTS["belief"](a.out)
+        result = rp.run_belief(out, checkpoint=a.checkpoint)
         for z, speed in result["mean_reconstructed_speed"].items():
             print(f"z = {z}: decoder's mean target speed {speed:.3f} rad/s, one-step angle RMSE "
                   f"{result['step_rmse'][z]:.4f} rad")
-        print(f"wrote {Path(a.out) / 'belief.json'} and .png")
-        return 0
-    exp = TrackingExperiment(seeds=tuple(int(s) for s in a.seeds.split(",")), steps=a.steps, workers=a.workers,
-                             eval_episodes=a.eval_episodes)
-    result = EXPERIMENTS[a.name](a.out, exp)
-    for algo, row in result["table"].items():
-        lo, hi = row["test_pooled"]["ci95"]
-        print(f"{algo:>16}: test z pooled {row['test_pooled']['mean']:8.2f}  95% CI [{lo:.2f}, {hi:.2f}]")
-    print(f"wrote {Path(a.out) / (a.name + '.json')} and .png in {result['wall_seconds']:.0f} s")
+    elif a.name == "deploy":
+        result = rp.run_deploy(out, rp.DeployExperiment(**({"checkpoint": a.checkpoint} if a.checkpoint else {})))
+        print(f"{len(result['rows'])} test sequences through the node stack: max |ROS - offline| return "
+              f"{result['max_abs_diff']:.3g}")
+    else:
+        exp_cls, run = {"tracking": (rp.TrackingExperiment, rp.run_tracking),
+                        "cheetah": (rp.CheetahExperiment, rp.run_cheetah),
+                        "inventory": (rp.InventoryExperiment, rp.run_inventory)}[a.name]
+        given = {"workers": a.workers, "eval_episodes": a.eval_episodes, "steps": a.steps,
+                 "seeds": None if a.seeds is None else tuple(int(s) for s in a.seeds.split(","))}
+        result = run(out, exp_cls(**{k: v for k, v in given.items() if v is not None}))
+        if a.name == "inventory":
+            for method, profit in result["test_pooled_profit"].items():
+                print(f"{method:>18}: mean profit over the test patterns {profit:8.2f}")
+        else:
+            for algo, row in result["table"].items():
+                lo, hi = row["test_pooled"]["ci95"]
+                print(f"{algo:>16}: test z pooled {row['test_pooled']['mean']:8.2f}  95% CI [{lo:.2f}, {hi:.2f}]")
+    print(f"wrote {out / (a.name + '.json')} and .png in {result.get('wall_seconds', 0):.0f} s")
     return 0
 
 
@@ -234,12 +245,13 @@ def build_parser() -> argparse.ArgumentParser:
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("reproduce", help="run an experiment of docs/results.md (JSON + PNG)")
-    r.add_argument("name", choices=["tracking", "belief"])
+    r.add_argument("name", choices=["tracking", "belief", "cheetah", "inventory", "deploy"])
     r.add_argument("--out", default="out/reproduce")
-    r.add_argument("--seeds", default="0,1,2,3,4")
-    r.add_argument("--steps", type=int, default=40_000)
-    r.add_argument("--workers", type=int, default=2)
-    r.add_argument("--eval-episodes", type=int, default=10)
+    r.add_argument("--seeds", default=None, help="comma separated (default: the experiment's protocol)")
+    r.add_argument("--steps", type=int, default=None, help="training budget per run (default: the protocol's)")
+    r.add_argument("--workers", type=int, default=None, help="training runs in parallel (default 2)")
+    r.add_argument("--eval-episodes", type=int, default=None)
+    r.add_argument("--checkpoint", default=None, help="belief, deploy: default the shipped tracking COGOL policy")
     r.set_defaults(func=cmd_reproduce)
 
     d = sub.add_parser("demo", help="the main job: a short demonstration")

@@ -98,18 +98,19 @@ def format_table(result: dict[str, Any]) -> str:
 
 
 def evaluate_on_sequence(policy: Policy, env_name: str, z: np.ndarray, sequence: np.ndarray, seed: int,
-                         env_kwargs: dict | None = None) -> dict[str, float]:
-    """One episode whose situations come from `sequence` (T, dc) instead of the env's process: what the
+                         env_kwargs: dict | None = None) -> dict[str, Any]:
+    """One episode (its return and per-step rewards) whose situations come from `sequence` (T, dc) instead of the env's process: what the
     sim does with an external feed replaying it (c_1 = sequence[0], c_{t+1} = sequence[t+1], wrapping)."""
     sequence = np.asarray(sequence, dtype=np.float64)
     policy = Policy(policy.agent, policy.vae, policy.meta, num_streams=1)
     env = make_vec(env_name, num_envs=1, z=z, autoreset=False, **(env_kwargs or {}))
     obs, info = env.reset(seed=seed, options={"situation": sequence[:1]})
-    sums = {"return": 0.0}
+    rewards, total = [], 0.0  # summed in step order, as the sim sums its episode return
     for t in range(env.episode_length):
         action = policy.step(obs["state"], obs["situation"], z=info["z"])
         obs, reward, terminated, truncated, info = env.step(action, next_situation=sequence[(t + 1) % len(sequence)][None])
-        sums["return"] += float(reward[0])
+        rewards.append(float(reward[0]))
+        total += rewards[-1]
         if terminated[0] or truncated[0]:
             break
-    return sums
+    return {"return": total, "rewards": rewards}

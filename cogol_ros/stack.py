@@ -39,6 +39,8 @@ class StackConfig:
     feed: str | None = None
     """None: the sim's own situation process. "process": a situation_feed node generating from z.
     "file:PATH": a feed replaying a situation file (.npz/.csv)."""
+    feed_sequence: int = 0
+    """Which sequence of the file a "file:" feed replays (each episode from its start)."""
     record: str | None = None
     """Bag folder to record the control-loop topics into (must not exist)."""
     namespace: str = "/cogol"
@@ -99,7 +101,7 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
             if cfg.z:
                 feed["z"] = [float(v) for v in cfg.z]
         elif cfg.feed.startswith("file:"):
-            feed.update(source="file", file=cfg.feed[5:], loop=True)
+            feed.update(source="file", file=cfg.feed[5:], loop=True, sequence=int(cfg.feed_sequence))
         else:
             raise ValueError(f"feed must be 'process' or 'file:PATH', got {cfg.feed!r}")
         if cfg.rate:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node

@@ -126,3 +126,29 @@ def test_evaluate_policy_inventory_profit_and_fill_rate():
 def test_bad_search_config_is_rejected():
     with pytest.raises(ValueError, match="grid_points"):
         BaseStockSearch(grid_points=2)
+
+
+def test_a_demand_history_is_replayed_exactly_and_tunes_its_own_level():
+    """A pattern known only from data: the level tuned by replaying its history is near the level the
+    known model gives, and no other level does better on that history."""
+    from cogol_ros import data
+    from cogol_ros.base_stock import evaluate_on_history, history_base_stock_level
+
+    hist = data.generate("inventory", WEEKLY[None], 128, seed=11).sequences
+    search = BaseStockSearch(num_episodes=128)
+    S_hist = history_base_stock_level(hist, seed=2, search=search)
+    S_model = optimal_base_stock_level(WEEKLY, seed=2, search=search)
+    assert S_hist == pytest.approx(S_model, rel=0.1)
+
+    def profit(S):
+        return evaluate_on_history(base_stock_policy(S, 2, 100.0), hist, seed=2).mean_profit
+    assert all(profit(S_hist) >= profit(S) for S in (0.8 * S_hist, 0.95 * S_hist, 1.05 * S_hist, 1.25 * S_hist))
+
+
+@pytest.mark.parametrize("bad, match", [(np.zeros((2, 100, 2)), "expected"), (np.zeros((2, 50, 3)), "shorter"),
+                                        (np.full((2, 100, 3), np.nan), "NaN"), (np.zeros((0, 100, 3)), "expected")])
+def test_a_bad_demand_history_is_rejected(bad, match):
+    from cogol_ros.base_stock import evaluate_on_history
+
+    with pytest.raises(ValueError, match=match):
+        evaluate_on_history(base_stock_policy(10.0, 2, 100.0), bad)

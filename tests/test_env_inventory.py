@@ -276,6 +276,17 @@ def test_external_situation_feed():
         env.step(np.zeros((2, 1)), next_situation=np.zeros((2, 2)))
 
 
+def test_fed_situations_are_copied_not_aliased():
+    """A replayed history (often a read-only view) is never written by the env, nor read after the call."""
+    env = InventoryVec(num_envs=2, autoreset=False)
+    history = np.concatenate([np.full((2, 1), 7.0), calendar_channels(np.array([3, 4]))], axis=-1)
+    history.setflags(write=False)
+    env.reset(seed=0, options={"situation": history})
+    env.step(np.zeros((2, 1)), next_situation=history)
+    env.reset(seed=1)  # writes the env's situation in place
+    assert np.all(history[:, 0] == 7.0)
+
+
 @pytest.mark.filterwarnings("ignore:.*Box observation space (minimum|maximum) value is:UserWarning")
 @pytest.mark.filterwarnings("ignore:.*symmetric and normalized space:UserWarning")  # orders are in units
 def test_gymnasium_make_and_make_vec():

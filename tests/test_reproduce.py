@@ -40,3 +40,74 @@ def test_belief_figure(tmp_path):
     # the sample noise of 60 steps, ~0.03 rad/s, and the belief's error)
     for z in ("0.5", "1.5", "2.5"):
         assert abs(result["mean_reconstructed_speed"][z] - float(z)) < 0.15
+
+
+TINY = {"num_envs": 2, "learning_starts": 200, "vae_pretrain_steps": 5, "vae_updates_per_episode": 1,
+        "num_offline_per_z": 2, "sac": {"batch_size": 16}}
+
+
+@pytest.mark.timeout(300)
+def test_cheetah_experiment_writes_json_and_plot(tmp_path):
+    from cogol_ros.reproduce import CheetahExperiment, run_cheetah
+
+    exp = CheetahExperiment(seeds=(0, 1), steps=400, eval_episodes=2, workers=1, hidden=(16, 16), train_overrides=TINY)
+    result = run_cheetah(tmp_path, exp)
+    saved = json.loads((tmp_path / "cheetah.json").read_text())
+    assert (tmp_path / "cheetah.png").stat().st_size > 1000
+    assert set(saved["table"]) == {"situational", "cogol-no-offdyn", "cogol"}
+    assert saved["test_z"] == ["0.5,0.05", "1,0.03", "1.5,0.04", "2,0.02"]
+    # the patterns: training goals never rise, test goals never fall, and they do move
+    for name, sign in (("train", -1), ("test", 1)):
+        goals = __import__("numpy").asarray(saved["patterns"][name])
+        steps = sign * __import__("numpy").diff(goals, axis=1)
+        assert (steps >= 0).all() and (goals[:, -1] != goals[:, 0]).all()
+    for tr in result["traces"].values():
+        assert len(tr["x"]) == len(tr["goal"]) == 201
+    assert set(result["gain_test"]) == set(saved["test_z"])
+    assert all(len(r["curve"]) >= 1 for r in saved["runs"])
+
+
+@pytest.mark.timeout(300)
+def test_inventory_experiment_against_base_stock_with_a_csv_history(tmp_path):
+    from cogol_ros import data
+    from cogol_ros.reproduce import InventoryExperiment, run_inventory
+
+    exp = InventoryExperiment(seeds=(0,), steps=400, eval_episodes=4, workers=1, history_episodes=4, offline_per_z=2,
+                              base_stock_episodes=16, hidden=(16, 16), train_overrides=TINY)
+    result = run_inventory(tmp_path, exp)
+    assert (tmp_path / "inventory.png").stat().st_size > 1000
+    hist = data.load(tmp_path / "demand_history.csv")
+    assert hist.z is None and hist.num_sequences == 4  # the CSV carries no pattern parameters
+    offline = data.load(tmp_path / "offline_test_situations.npz")
+    assert offline.num_sequences == 5 * 2 + 2  # test patterns + the known half of the history
+    table = result["table"]
+    assert set(table) == {"base-stock tuned", "base-stock optimal", "situational", "cogol"}
+    assert result["test_patterns"][-1] == "history" and len(result["test_patterns"]) == 6
+    for method in ("base-stock optimal", "cogol"):
+        assert set(result["test_patterns"]) <= set(table[method])
+        for row in table[method].values():
+            assert 0.0 <= row["fill_rate"] <= 1.0 and row["profit_ci95"][0] <= row["profit"] <= row["profit_ci95"][1]
+    # per-pattern levels follow the demand: strong ice cream (level 30) above the level tuned on the
+    # training patterns (levels 10-20), the slow steady one (level 5) below it
+    levels = result["base_stock_levels"]
+    assert levels["30,0.8,364,0.8,0.4"] > levels["tuned"] > levels["5,0,7,0.1,0.05"]
+    cfg = json.loads((tmp_path / "runs" / "inventory" / "cogol_s0" / "train.json").read_text())["config"]
+    assert cfg["offline_situations"] == str(tmp_path / "offline_test_situations.npz")
+
+
+@pytest.mark.timeout(240)
+def test_deploy_experiment_equals_offline(tmp_path):
+    """The shipped policy through the node stack, a feed node replaying test situations: same returns."""
+    import os
+    import random
+
+    from cogol_ros.reproduce import DeployExperiment, run_deploy
+
+    domain = random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(101, 200)
+    result = run_deploy(tmp_path, DeployExperiment(z_set="test_extrap", domain_id=domain))
+    assert (tmp_path / "deploy.png").stat().st_size > 1000
+    assert [r["z"] for r in result["rows"]] == [[3.0], [3.5]]
+    for r in result["rows"]:
+        assert r["ros_return"] == pytest.approx(r["offline_return"], abs=1e-9) and r["safe_actions"] == 0
+    first = result["first_run_rewards"]
+    assert len(first["ros"]) == 200 and first["ros"] == pytest.approx(first["offline"], abs=1e-12)

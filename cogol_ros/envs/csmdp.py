@@ -182,7 +182,8 @@ class BatchedCSMDP(VectorEnv, ABC):
         self._reset_plant(idx, self._rng)
 
     def _check_situation(self, situation: Any, n: int) -> np.ndarray:
-        c = np.asarray(situation, dtype=np.float64).reshape(n, self.spec_.situation_dim) \
+        # a copy: the env writes into self.c at later resets, which must never reach the caller's array
+        c = np.array(situation, dtype=np.float64).reshape(n, self.spec_.situation_dim) \
             if np.size(situation) == n * self.spec_.situation_dim else None
         if c is None or not np.all(np.isfinite(c)):
             raise ValueError(f"{self.spec_.name}: situation must be {n}x{self.spec_.situation_dim} finite "

@@ -1,0 +1,19 @@
+"""`cogol reproduce NAME`: the experiments of docs/results.md, each writing NAME.json and NAME.png.
+
+| name      | what                                                                      | module      |
+|-----------|---------------------------------------------------------------------------|-------------|
+| tracking  | Figure 4: returns per z, 4 algos x 5 seeds                                | tracking.py |
+| belief    | Figure 3: belief mean/variance against t, decoder reconstruction          | belief.py   |
+| cheetah   | Figures 5-6: Cheetah-Goal train/test returns, situation patterns          | cheetah.py  |
+| inventory | profit and fill rate against base-stock, one test pattern from a CSV      | inventory.py|
+| deploy    | a policy through the node stack with a feed replaying test data vs offline | deploy.py   |
+"""
+from cogol_ros.reproduce.belief import run_belief
+from cogol_ros.reproduce.cheetah import CheetahExperiment, run_cheetah
+from cogol_ros.reproduce.deploy import DeployExperiment, run_deploy
+from cogol_ros.reproduce.inventory import InventoryExperiment, run_inventory
+from cogol_ros.reproduce.runs import Protocol
+from cogol_ros.reproduce.tracking import TrackingExperiment, run_tracking
+
+__all__ = ["CheetahExperiment", "DeployExperiment", "InventoryExperiment", "Protocol", "TrackingExperiment",
+           "run_belief", "run_cheetah", "run_deploy", "run_inventory", "run_tracking"]

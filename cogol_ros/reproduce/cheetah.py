@@ -1,0 +1,136 @@
+"""`cogol reproduce cheetah`: Figures 5 and 6 of the paper on Cheetah-Goal.
+
+The goal jumps backwards in every training pattern and forwards in every test pattern, so a policy has
+to run in a direction that training never rewarded; COGOL sees the test patterns only as offline goal
+sequences. Situational RL, COGOL without off-dynamics learning and COGOL train with one budget for 3
+seeds (the oracle is left out, as in the paper's cheetah figures); each is evaluated per z on the
+training and the test patterns. The figure shows the patterns (goal against t), the training curves,
+the returns per z, and one test episode of each algorithm (x against the goal).
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cogol_ros.reproduce.runs import Protocol, seed_table, train_runs, z_key
+
+
+@dataclass
+class CheetahExperiment(Protocol):
+    """3 algos x 3 seeds x 60k steps (256-unit networks): about 50 min on 2 cores here."""
+
+    env: str = "cheetah-goal"
+    seeds: tuple[int, ...] = (0, 1, 2)
+    algos: tuple[str, ...] = ("situational", "cogol-no-offdyn", "cogol")
+    steps: int = 60_000
+    hidden: tuple[int, ...] = (256, 256)
+
+
+def episode_trace(policy_path: str, z, seed: int) -> dict[str, list[float]]:
+    """x of the cheetah and the goal over one episode of `z` (the state's rootx and the situation)."""
+    from cogol_ros.envs import make_vec
+    from cogol_ros.policy import Policy
+
+    policy = Policy.load(policy_path)
+    env = make_vec("cheetah-goal", num_envs=1, z=np.asarray(z), autoreset=False)
+    obs, info = env.reset(seed=seed)
+    x, goal = [float(obs["state"][0, 0])], [float(obs["situation"][0, 0])]
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy.step(obs["state"], obs["situation"], z=info["z"]))
+        x.append(float(obs["state"][0, 0]))
+        goal.append(float(obs["situation"][0, 0]))
+        done = bool(terminated[0] or truncated[0])
+    return {"x": x, "goal": goal}
+
+
+def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> dict[str, Any]:
+    """Train and evaluate every (algo, seed); write cheetah.json and cheetah.png into out_dir."""
+    from cogol_ros import data
+    from cogol_ros.envs import get_spec
+    from cogol_ros.evaluate import bootstrap_ci, rollout
+
+    exp = exp or CheetahExperiment()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    runs = train_runs(exp, out)
+    spec = get_spec("cheetah-goal")
+    train_z = [z_key(z) for z in spec.z_set("train")]
+    test_z = [z_key(z) for z in spec.z_set("test")]
+    table = seed_table(runs, exp.algos, train_z + test_z, test_z)
+    for algo in exp.algos:
+        pooled = np.array([np.mean([r["per_z"][z] for z in train_z]) for r in runs if r["algo"] == algo])
+        table[algo]["train_pooled"] = {"mean": float(pooled.mean()), "ci95": bootstrap_ci(pooled)}
+    still = {z_key(z): float(rollout("cheetah-goal", lambda obs, info: np.zeros((exp.eval_episodes, 6)), z,
+                                     exp.eval_episodes, exp.eval_seed)["return"].mean())
+             for name in ("train", "test") for z in spec.z_set(name)}
+    show_z = spec.z_set("test")[1]
+    traces = {}
+    for algo in exp.algos:  # the median seed of each algo on the test patterns
+        mine = sorted((r for r in runs if r["algo"] == algo), key=lambda r: np.mean([r["per_z"][z] for z in test_z]))
+        traces[algo] = episode_trace(mine[len(mine) // 2]["policy"], show_z, exp.eval_seed)
+    patterns = {name: data.generate("cheetah-goal", name, 1, seed=exp.eval_seed).sequences[..., 0].tolist()
+                for name in ("train", "test")}
+    result = {"experiment": "cheetah", "protocol": asdict(exp), "train_z": train_z, "test_z": test_z,
+              "table": table, "runs": runs, "reference": {"zero-action": still},
+              "trace_z": z_key(show_z), "traces": traces, "patterns": patterns,
+              "wall_seconds": time.perf_counter() - t0, "machine": {"cpus": os.cpu_count()}}
+    if "cogol" in table and "situational" in table:
+        result["gain_test"] = {z: table["cogol"]["per_z"][z]["mean"] - table["situational"]["per_z"][z]["mean"]
+                               for z in test_z}
+    (out / "cheetah.json").write_text(json.dumps(result, indent=1))
+    plot_cheetah(result, out / "cheetah.png")
+    return result
+
+
+def plot_cheetah(result: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cogol_ros.reproduce.runs import mean_curve
+
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    ax = axes[0, 0]
+    for name, style in (("train", "-"), ("test", "--")):
+        for z, goal in zip(result[f"{name}_z"], result["patterns"][name]):
+            ax.step(np.arange(len(goal)), goal, style, where="post", label=f"{name} z=({z})")
+    ax.set(title="goal patterns: decreasing (train) and increasing (test)", xlabel="t", ylabel="goal x (m)")
+    ax.legend(fontsize=6, ncol=2)
+    ax = axes[0, 1]
+    for algo in result["table"]:
+        steps, ret = mean_curve(result["runs"], algo)
+        ax.plot(steps, ret, label=algo)
+    ax.set(title="training return (train patterns, mean over seeds)", xlabel="environment steps", ylabel="return")
+    ax.legend(fontsize=7)
+    ax = axes[1, 0]
+    zs = result["train_z"] + result["test_z"]
+    algos = list(result["table"])
+    width = 0.8 / len(algos)
+    x = np.arange(len(zs))
+    for i, algo in enumerate(algos):
+        m = np.array([result["table"][algo]["per_z"][z]["mean"] for z in zs])
+        ci = np.array([result["table"][algo]["per_z"][z]["ci95"] for z in zs])
+        ax.bar(x + (i - (len(algos) - 1) / 2) * width, m, width, yerr=np.abs(ci.T - m), capsize=2, label=algo)
+    ax.plot(x, [result["reference"]["zero-action"][z] for z in zs], "k:", label="zero action")
+    ax.set_xticks(x, [f"{z}\n({'test' if z in result['test_z'] else 'train'})" for z in zs], fontsize=6)
+    ax.set(title="return per pattern z = (jump size, jump prob), 95% CI over seeds", ylabel="return")
+    ax.legend(fontsize=7)
+    ax = axes[1, 1]
+    for algo, tr in result["traces"].items():
+        ax.plot(tr["x"], label=f"{algo}: x")
+    any_trace = next(iter(result["traces"].values()))
+    ax.step(np.arange(len(any_trace["goal"])), any_trace["goal"], "k--", where="post", label="goal")
+    ax.set(title=f"one test episode, z=({result['trace_z']}), median seed", xlabel="t", ylabel="x (m)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

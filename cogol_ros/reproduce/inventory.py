@@ -1,0 +1,202 @@
+"""`cogol reproduce inventory`: COGOL against Situational RL and base-stock on new demand patterns.
+
+Agents train on the four training demand patterns. They are tested on the five test patterns of the
+env and on one more warehouse known only from a CSV demand history: the command writes that history
+(from a pattern no learner is told) and then reads it back the way a user's file is read. Its first
+half is the history the methods may use: COGOL's off-dynamics data (with generated sequences of the
+five test patterns, as in Algorithm 1) and the data the per-pattern base-stock level is tuned on; its
+second half is held out and replayed to evaluate everyone (demand does not depend on the orders, so a
+replay is an exact evaluation). Base-stock: one level tuned on the training patterns (what a team
+would deploy without knowing the new pattern) and the level optimal for each test pattern (the
+pattern's own data or model: an upper reference, not a fair competitor). Profit is the episode return
+(revenue - ordering - holding - lost-sales goodwill); the fill rate is sales over demand.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cogol_ros.reproduce.runs import Protocol, train_runs, z_key
+
+HISTORY = "history"
+"""Table key of the pattern given as a CSV demand history."""
+
+
+@dataclass
+class InventoryExperiment(Protocol):
+    """2 algos x 3 seeds x 40k days on one SKU with a 2-day lead time; 64 evaluation episodes per pattern."""
+
+    env: str = "inventory"
+    seeds: tuple[int, ...] = (0, 1, 2)
+    algos: tuple[str, ...] = ("situational", "cogol")
+    steps: int = 40_000
+    eval_episodes: int = 64
+    eval_sets: tuple[str, ...] = ()
+    """Evaluated here instead, with profit and fill rate."""
+    history_z: tuple[float, ...] = (25.0, 0.6, 91.0, 0.6, 0.3)
+    """The pattern behind the CSV history: stronger season than any training pattern, written into the
+    CSV's data only (no z columns)."""
+    history_episodes: int = 32
+    """100-day windows in the CSV: the first half is known history, the second half is held out."""
+    history_seed: int = 20_261_213
+    offline_per_z: int = 16
+    """Generated offline sequences per test pattern for COGOL (besides the known history)."""
+    base_stock_episodes: int = 256
+    """Episodes per candidate level in the base-stock search."""
+
+
+def write_history(out: Path, exp: InventoryExperiment) -> Path:
+    """The CSV demand history (no z in it) of exp.history_z."""
+    from cogol_ros import data
+
+    gen = data.generate("inventory", np.array([exp.history_z]), exp.history_episodes, seed=exp.history_seed,
+                        **exp.env_kwargs)
+    path = out / "demand_history.csv"
+    data.save_csv(data.SituationData(gen.sequences, gen.channel_names, z=None, env="inventory"), path)
+    return path
+
+
+def split_history(path: Path, exp: InventoryExperiment):
+    """(known, held-out) halves of the CSV history, read as a user's file is read."""
+    from cogol_ros import data
+    from cogol_ros.envs import get_spec
+
+    hist = data.load(path, expected_channels=get_spec("inventory", **exp.env_kwargs).situation_names, env="inventory")
+    half = hist.num_sequences // 2
+    if half < 1:
+        raise ValueError(f"{path}: needs at least 2 episodes (known history and held-out), has {hist.num_sequences}")
+    known = data.SituationData(hist.sequences[:half], hist.channel_names, env="inventory")
+    return known, hist.sequences[half:]
+
+
+def write_offline(out: Path, exp: InventoryExperiment, known) -> Path:
+    """COGOL's off-dynamics data: generated test-pattern sequences plus the known history."""
+    from cogol_ros import data
+
+    gen = data.generate("inventory", "test", exp.offline_per_z, seed=exp.history_seed + 1, **exp.env_kwargs)
+    path = out / "offline_test_situations.npz"
+    data.save_npz(data.concat([gen, known]), path)
+    return path
+
+
+def _metrics(ev) -> dict[str, Any]:
+    from cogol_ros.evaluate import bootstrap_ci
+
+    return {"profit": float(ev.profit[0]), "profit_ci95": bootstrap_ci(ev.episode_profit[0]),
+            "fill_rate": float(ev.fill_rate[0])}
+
+
+def evaluate_all(act_for, patterns: dict[str, np.ndarray], held_out: np.ndarray, exp: InventoryExperiment) -> dict:
+    """Profit and fill rate of one method per pattern; `act_for(n)` gives a fresh batched policy for n
+    warehouses (a belief per warehouse, reset)."""
+    from cogol_ros import base_stock as bs
+
+    rows = {k: _metrics(bs.evaluate_policy_inventory(act_for(exp.eval_episodes), z, num_episodes=exp.eval_episodes,
+                                                     seed=exp.eval_seed, **exp.env_kwargs))
+            for k, z in patterns.items()}
+    rows[HISTORY] = _metrics(bs.evaluate_on_history(act_for(len(held_out)), held_out, seed=exp.eval_seed,
+                                                    **exp.env_kwargs))
+    return rows
+
+
+def _policy_act(path: str):
+    from cogol_ros.policy import Policy
+
+    def act_for(n: int):
+        p = Policy.load(path, num_streams=n)
+        return lambda s, c: p.step(s, c)
+    return act_for
+
+
+def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -> dict[str, Any]:
+    """Train the agents, tune the base-stock levels, evaluate all; write inventory.json and .png."""
+    from cogol_ros import base_stock as bs
+    from cogol_ros.envs import get_spec
+    from cogol_ros.evaluate import bootstrap_ci
+
+    exp = exp or InventoryExperiment()
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    csv_path = write_history(out, exp)
+    known, held_out = split_history(csv_path, exp)
+    exp.cogol_offline = str(write_offline(out, exp, known))
+    runs = train_runs(exp, out)
+
+    spec = get_spec("inventory", **exp.env_kwargs)
+    train = {z_key(z): z for z in spec.z_set("train")}
+    test = {z_key(z): z for z in spec.z_set("test")}
+    patterns = {**train, **test}
+    search = bs.BaseStockSearch(num_episodes=exp.base_stock_episodes)
+    lead, cap = int(exp.env_kwargs.get("lead_time", 2)), float(exp.env_kwargs.get("max_order", 100.0))
+    levels = {"tuned": bs.tuned_base_stock_level(spec.z_set("train"), seed=exp.eval_seed + 1, search=search,
+                                                 **exp.env_kwargs)}
+    levels.update({k: bs.optimal_base_stock_level(z, seed=exp.eval_seed + 1, search=search, **exp.env_kwargs)
+                   for k, z in test.items()})
+    levels[HISTORY] = bs.history_base_stock_level(known.sequences, seed=exp.eval_seed + 1, search=search,
+                                                  **exp.env_kwargs)
+
+    def fixed(S):
+        return lambda n: bs.base_stock_policy(S, lead, cap)
+
+    methods: dict[str, Any] = {"base-stock tuned": evaluate_all(fixed(levels["tuned"]), patterns, held_out, exp)}
+    optimal = {k: evaluate_all(fixed(levels[k]), {k: test[k]} if k in test else {}, held_out, exp)[k]
+               for k in [*test, HISTORY]}
+    methods["base-stock optimal"] = optimal
+    per_run = [{"algo": r["algo"], "seed": r["seed"], "train_seconds": r["train_seconds"],
+                "rows": evaluate_all(_policy_act(r["policy"]), patterns, held_out, exp)} for r in runs]
+    for algo in exp.algos:
+        mine = [r["rows"] for r in per_run if r["algo"] == algo]
+        methods[algo] = {k: {"profit": float(np.mean([m[k]["profit"] for m in mine])),
+                             "profit_ci95": bootstrap_ci(np.array([m[k]["profit"] for m in mine])),
+                             "fill_rate": float(np.mean([m[k]["fill_rate"] for m in mine])),
+                             "seeds": [m[k]["profit"] for m in mine]} for k in mine[0]}
+    test_keys = [*test, HISTORY]
+    pooled = {m: float(np.mean([rows[k]["profit"] for k in test_keys])) for m, rows in methods.items()}
+    result = {"experiment": "inventory", "protocol": asdict(exp), "train_patterns": list(train),
+              "test_patterns": test_keys, "history_csv": str(csv_path), "base_stock_levels": levels,
+              "table": methods, "test_pooled_profit": pooled, "runs": per_run,
+              "wall_seconds": time.perf_counter() - t0, "machine": {"cpus": os.cpu_count()}}
+    (out / "inventory.json").write_text(json.dumps(result, indent=1))
+    plot_inventory(result, known.sequences, out / "inventory.png")
+    return result
+
+
+def plot_inventory(result: dict[str, Any], history: np.ndarray, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = result["test_patterns"]
+    methods = [m for m in ("base-stock tuned", "base-stock optimal", *result["protocol"]["algos"])
+               if m in result["table"]]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4), gridspec_kw={"width_ratios": [2, 2, 1.3]})
+    width = 0.8 / len(methods)
+    x = np.arange(len(keys))
+    for i, m in enumerate(methods):
+        rows = result["table"][m]
+        profit = np.array([rows[k]["profit"] for k in keys])
+        ci = np.array([rows[k]["profit_ci95"] for k in keys])
+        off = (i - (len(methods) - 1) / 2) * width
+        axes[0].bar(x + off, profit, width, yerr=np.abs(ci.T - profit), capsize=2, label=m)
+        axes[1].bar(x + off, [rows[k]["fill_rate"] for k in keys], width, label=m)
+    labels = [k.replace(",", "\n") if k != HISTORY else "CSV\nhistory" for k in keys]
+    for ax, title in ((axes[0], "profit per 100-day episode (95% CI)"), (axes[1], "fill rate")):
+        ax.set_xticks(x, labels, fontsize=6)
+        ax.set_title(title)
+    axes[1].set_ylim(0, 1.05)
+    axes[0].legend(fontsize=7)
+    for seq in history[:4]:
+        axes[2].plot(seq[:, 0], lw=0.8)
+    axes[2].set(title=f"CSV demand history ({min(len(history), 4)} known windows)", xlabel="day", ylabel="units")
+    fig.suptitle("Inventory: test patterns (level, amplitude, period, rho, noise) and the CSV warehouse")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,130 @@
+"""Training runs of an experiment: every (algo, seed) under one protocol, trained in parallel processes,
+each evaluated per z with fixed evaluation seeds; an interrupted experiment re-run trains only what is
+missing (a finished run is one whose saved config equals the protocol's and whose history is complete)."""
+from __future__ import annotations
+
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class Protocol:
+    """What every training run of an experiment shares. Fixed before any result is seen."""
+
+    env: str = "tracking"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    algos: tuple[str, ...] = ("situational", "cogol-no-offdyn", "cogol", "oracle")
+    steps: int = 40_000
+    hidden: tuple[int, ...] = (128, 128)
+    eval_episodes: int = 10
+    eval_seed: int = 10_000
+    eval_sets: tuple[str, ...] = ("train", "test")
+    """z sets every trained policy is evaluated on (returns per z)."""
+    workers: int = 2
+    """Training runs in parallel (one torch thread each)."""
+    train_overrides: dict[str, Any] = field(default_factory=dict)
+    """Extra TrainConfig fields (tests use tiny budgets)."""
+    cogol_offline: str | None = None
+    """Offline test-situation file for `cogol` (None: generated from the env's test z set)."""
+
+
+def z_key(z) -> str:
+    """A z row as a table key: "1.5" or "0.5,0.05"."""
+    return ",".join(f"{float(v):g}" for v in np.atleast_1d(z))
+
+
+def train_config(algo: str, seed: int, exp: dict[str, Any]):
+    from cogol_ros.sac import SACConfig
+    from cogol_ros.trainer import TrainConfig
+
+    overrides = dict(exp["train_overrides"])
+    sac = SACConfig(**{"hidden": tuple(exp["hidden"]), **overrides.pop("sac", {})})
+    if exp.get("env_kwargs"):
+        overrides["env_kwargs"] = dict(exp["env_kwargs"])
+    if algo == "cogol" and exp.get("cogol_offline"):
+        overrides["offline_situations"] = exp["cogol_offline"]
+    return TrainConfig(env=exp["env"], algo=algo, total_steps=exp["steps"], seed=seed, sac=sac, **overrides)
+
+
+def _finished(cfg, run_dir: Path) -> bool:
+    if not ((run_dir / "train.json").exists() and (run_dir / "policy.safetensors").exists()):
+        return False
+    history = json.loads((run_dir / "train.json").read_text())
+    want = json.loads(json.dumps(cfg.to_dict(), default=str))
+    saved = {k: v for k, v in history["config"].items() if not (k == "vae" and want["vae"] is None)}
+    return (saved == {k: v for k, v in want.items() if k in saved} and len(saved) >= len(want) - 1
+            and history["history"][-1]["step"] >= cfg.total_steps)
+
+
+def train_and_eval(job: tuple[str, int, dict, str]) -> dict[str, Any]:
+    """Train (or reuse) one run and evaluate it per z of the protocol's eval sets."""
+    import torch
+
+    torch.set_num_threads(1)
+    from cogol_ros.envs import get_spec
+    from cogol_ros.evaluate import evaluate_policy
+    from cogol_ros.policy import Policy
+    from cogol_ros.trainer import Trainer
+
+    algo, seed, exp, out = job
+    cfg = train_config(algo, seed, exp)
+    run_dir = Path(out) / f"{algo}_s{seed}"
+    t0 = time.perf_counter()
+    path, wall = run_dir / "policy.safetensors", None
+    if not _finished(cfg, run_dir):
+        path = Trainer(cfg, run_dir).run(progress=False, tensorboard=False)
+        wall = time.perf_counter() - t0
+    spec = get_spec(exp["env"], **exp.get("env_kwargs", {}))
+    policy = Policy.load(path)
+    per_z = {}
+    for name in exp.get("eval_sets", ("train", "test")):
+        res = evaluate_policy(policy, exp["env"], spec.z_set(name), episodes=exp["eval_episodes"],
+                              seed=exp["eval_seed"], env_kwargs=exp.get("env_kwargs"))
+        per_z.update({z_key(r["z"]): r["mean"] for r in res["per_z"]})
+    history = json.loads((run_dir / "train.json").read_text())["history"]
+    return {"algo": algo, "seed": seed, "per_z": per_z, "train_seconds": wall, "policy": str(path),
+            "curve": [[h["step"], h["return"]] for h in history]}
+
+
+def train_runs(exp: Protocol, out: Path) -> list[dict[str, Any]]:
+    """Every (algo, seed) of the protocol, in that order; run folders under out/runs/<env>/."""
+    jobs = [(a, s, asdict(exp), str(out / "runs" / exp.env)) for a in exp.algos for s in exp.seeds]
+    if exp.workers > 1:
+        with ProcessPoolExecutor(max_workers=exp.workers) as pool:
+            return list(pool.map(train_and_eval, jobs))
+    return [train_and_eval(j) for j in jobs]
+
+
+def seed_table(runs: list[dict[str, Any]], algos, z_keys: list[str], pooled_keys: list[str]) -> dict[str, Any]:
+    """Per algo: per z the mean over seeds with its 95% bootstrap interval, and the pooled mean over
+    `pooled_keys` (each seed's value is its mean over those z)."""
+    from cogol_ros.evaluate import bootstrap_ci
+
+    table: dict[str, Any] = {}
+    for algo in algos:
+        mine = [r for r in runs if r["algo"] == algo]
+        per_z = {}
+        for z in z_keys:
+            v = np.array([r["per_z"][z] for r in mine])
+            per_z[z] = {"mean": float(v.mean()), "ci95": bootstrap_ci(v), "seeds": v.tolist()}
+        pooled = np.array([np.mean([r["per_z"][z] for z in pooled_keys]) for r in mine])
+        table[algo] = {"per_z": per_z, "test_pooled": {"mean": float(pooled.mean()), "ci95": bootstrap_ci(pooled)}}
+    return table
+
+
+def mean_curve(runs: list[dict[str, Any]], algo: str, bins: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """Training return against environment steps, binned and averaged over the seeds of `algo`."""
+    pts = np.array([p for r in runs if r["algo"] == algo for p in r["curve"]], dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.zeros(0), np.zeros(0)
+    edges = np.linspace(0, pts[:, 0].max() + 1, bins + 1)
+    idx = np.digitize(pts[:, 0], edges) - 1
+    keep = [i for i in range(bins) if np.any(idx == i)]
+    return (np.array([pts[idx == i, 0].mean() for i in keep]), np.array([pts[idx == i, 1].mean() for i in keep]))

@@ -1,0 +1,100 @@
+"""`cogol reproduce tracking`: Figure 4 of the paper on Tracking-1D. Every algorithm trains with the same budget on the
+training z (the oracle on the test z), for several seeds; each trained policy is evaluated per z on the
+training and the test z with fixed evaluation seeds. Reported: mean return per z with a 95% bootstrap
+interval over seeds (each seed's value is its mean over the evaluation episodes), pooled over the test
+z, and COGOL's gain over Situational RL on the extrapolation z. Reference rows: the PD controller told z
+and the same controller seeing only c. The protocol is fixed before any result is seen.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cogol_ros.reproduce.runs import Protocol, seed_table, train_runs, z_key
+
+ALGOS = ("situational", "cogol-no-offdyn", "cogol", "oracle")
+
+
+@dataclass
+class TrackingExperiment(Protocol):
+    """The tracking experiment's protocol: 4 algos x 5 seeds x 40k steps, 10 evaluation episodes per z."""
+
+    env: str = "tracking"
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    algos: tuple[str, ...] = ALGOS
+    steps: int = 40_000
+
+
+def pd_reference(z_values: np.ndarray, episodes: int, seed: int) -> dict[str, dict[str, float]]:
+    """Mean return per z of the PD tracker told z, and of the same tracker seeing only c."""
+    from cogol_ros.envs.tracking import pd_controller
+    from cogol_ros.evaluate import rollout
+
+    out: dict[str, dict[str, float]] = {"pd-told-z": {}, "pd-only-c": {}}
+    for z in z_values:
+        for name, told in (("pd-told-z", True), ("pd-only-c", False)):
+            def act(obs, info, told=told):
+                z_hat = info["z"][:, 0] if told else np.zeros(len(info["z"]))
+                return pd_controller(obs["state"], obs["situation"], z_hat)
+            out[name][f"{z:g}"] = float(rollout("tracking", act, np.array([z]), episodes, seed)["return"].mean())
+    return out
+
+
+def run_tracking(out_dir: str | Path, exp: TrackingExperiment | None = None) -> dict[str, Any]:
+    """Train and evaluate every (algo, seed); write tracking.json and tracking.png into out_dir."""
+    from cogol_ros.envs import get_spec
+
+    exp = exp or TrackingExperiment()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    runs = train_runs(exp, out)
+    spec = get_spec("tracking")
+    train_z = [z_key(z) for z in spec.z_set("train")]
+    test_z = [z_key(z) for z in spec.z_set("test")]
+    extrap = [z_key(z) for z in spec.z_set("test_extrap")]
+    table = seed_table(runs, exp.algos, train_z + test_z, test_z)
+    result = {"experiment": "tracking", "protocol": asdict(exp), "train_z": train_z, "test_z": test_z,
+              "extrapolation_z": extrap, "table": table, "runs": runs,
+              "reference": pd_reference(np.array([float(z) for z in train_z + test_z]), exp.eval_episodes, exp.eval_seed),
+              "wall_seconds": time.perf_counter() - t0, "machine": {"cpus": os.cpu_count()}}
+    if "cogol" in table and "situational" in table:
+        result["gain_extrapolation"] = {
+            z: table["cogol"]["per_z"][z]["mean"] - table["situational"]["per_z"][z]["mean"] for z in extrap}
+    (out / "tracking.json").write_text(json.dumps(result, indent=1))
+    plot_tracking(result, out / "tracking.png")
+    return result
+
+
+def plot_tracking(result: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    zs = result["train_z"] + result["test_z"]
+    order = sorted(zs, key=float)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    algos = list(result["table"])
+    width = 0.8 / max(len(algos), 1)
+    x = np.arange(len(order))
+    for i, algo in enumerate(algos):
+        m = np.array([result["table"][algo]["per_z"][z]["mean"] for z in order])
+        ci = np.array([result["table"][algo]["per_z"][z]["ci95"] for z in order])
+        ax.bar(x + (i - (len(algos) - 1) / 2) * width, m, width, yerr=np.abs(ci.T - m), capsize=2, label=algo)
+    for name, style in (("pd-told-z", "k--"), ("pd-only-c", "k:")):
+        ax.plot(x, [result["reference"][name][z] for z in order], style, label=name)
+    ax.set_xticks(x, [f"{z}\n({'test' if z in result['test_z'] else 'train'})" for z in order])
+    ax.set_xlabel("target speed z (rad/s)")
+    ax.set_ylabel("return (mean over seeds, 95% CI)")
+    ax.set_title("Tracking-1D: returns per z")
+    ax.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
