@@ -24,7 +24,8 @@ def test_tracking_experiment_writes_json_and_plot(tmp_path):
     ref = saved["reference"]
     assert all(ref["pd-told-z"][z] > ref["pd-only-c"][z] for z in saved["test_z"])
     again = run_tracking(tmp_path, exp)  # an interrupted experiment re-run trains only what is missing
-    assert [r["train_seconds"] for r in again["runs"]] == [None] * 4
+    assert [r["trained_now"] for r in again["runs"]] == [False] * 4 and again["runs_trained_now"] == 0
+    assert [r["train_seconds"] for r in again["runs"]] == [r["train_seconds"] for r in result["runs"]]
     assert [r["per_z"] for r in again["runs"]] == [r["per_z"] for r in result["runs"]]
 
 

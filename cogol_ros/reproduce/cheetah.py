@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from cogol_ros.reproduce.runs import Protocol, seed_table, train_runs, z_key
+from cogol_ros.reproduce.runs import Protocol, seed_table, timing, train_runs, z_key
 
 
 @dataclass
@@ -81,7 +81,7 @@ def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> di
     result = {"experiment": "cheetah", "protocol": asdict(exp), "train_z": train_z, "test_z": test_z,
               "table": table, "runs": runs, "reference": {"zero-action": still},
               "trace_z": z_key(show_z), "traces": traces, "patterns": patterns,
-              "wall_seconds": time.perf_counter() - t0, "machine": {"cpus": os.cpu_count()}}
+              **timing(runs, time.perf_counter() - t0), "machine": {"cpus": os.cpu_count()}}
     if "cogol" in table and "situational" in table:
         result["gain_test"] = {z: table["cogol"]["per_z"][z]["mean"] - table["situational"]["per_z"][z]["mean"]
                                for z in test_z}

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from cogol_ros.reproduce.runs import Protocol, train_runs, z_key
+from cogol_ros.reproduce.runs import Protocol, timing, train_runs, z_key
 
 HISTORY = "history"
 """Table key of the pattern given as a CSV demand history."""
@@ -150,7 +150,7 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
                for k in [*test, HISTORY]}
     methods["base-stock optimal"] = optimal
     per_run = [{"algo": r["algo"], "seed": r["seed"], "train_seconds": r["train_seconds"],
-                "rows": evaluate_all(_policy_act(r["policy"]), patterns, held_out, exp)} for r in runs]
+                "trained_now": r["trained_now"], "rows": evaluate_all(_policy_act(r["policy"]), patterns, held_out, exp)} for r in runs]
     for algo in exp.algos:
         mine = [r["rows"] for r in per_run if r["algo"] == algo]
         methods[algo] = {k: {"profit": float(np.mean([m[k]["profit"] for m in mine])),
@@ -162,7 +162,7 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
     result = {"experiment": "inventory", "protocol": asdict(exp), "train_patterns": list(train),
               "test_patterns": test_keys, "history_csv": str(csv_path), "base_stock_levels": levels,
               "table": methods, "test_pooled_profit": pooled, "runs": per_run,
-              "wall_seconds": time.perf_counter() - t0, "machine": {"cpus": os.cpu_count()}}
+              **timing(runs, time.perf_counter() - t0), "machine": {"cpus": os.cpu_count()}}
     (out / "inventory.json").write_text(json.dumps(result, indent=1))
     plot_inventory(result, known.sequences, out / "inventory.png")
     return result

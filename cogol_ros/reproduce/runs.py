@@ -78,9 +78,13 @@ def train_and_eval(job: tuple[str, int, dict, str]) -> dict[str, Any]:
     run_dir = Path(out) / f"{algo}_s{seed}"
     t0 = time.perf_counter()
     path, wall = run_dir / "policy.safetensors", None
-    if not _finished(cfg, run_dir):
+    reused = _finished(cfg, run_dir)
+    if not reused:
         path = Trainer(cfg, run_dir).run(progress=False, tensorboard=False)
         wall = time.perf_counter() - t0
+        (run_dir / "wall.json").write_text(json.dumps({"train_seconds": wall}))
+    elif (run_dir / "wall.json").exists():  # reused: the wall time measured when it was trained
+        wall = json.loads((run_dir / "wall.json").read_text())["train_seconds"]
     spec = get_spec(exp["env"], **exp.get("env_kwargs", {}))
     policy = Policy.load(path)
     per_z = {}
@@ -89,7 +93,8 @@ def train_and_eval(job: tuple[str, int, dict, str]) -> dict[str, Any]:
                               seed=exp["eval_seed"], env_kwargs=exp.get("env_kwargs"))
         per_z.update({z_key(r["z"]): r["mean"] for r in res["per_z"]})
     history = json.loads((run_dir / "train.json").read_text())["history"]
-    return {"algo": algo, "seed": seed, "per_z": per_z, "train_seconds": wall, "policy": str(path),
+    return {"algo": algo, "seed": seed, "per_z": per_z, "train_seconds": wall, "trained_now": not reused,
+            "policy": str(path),
             "curve": [[h["step"], h["return"]] for h in history]}
 
 
@@ -128,3 +133,10 @@ def mean_curve(runs: list[dict[str, Any]], algo: str, bins: int = 40) -> tuple[n
     idx = np.digitize(pts[:, 0], edges) - 1
     keep = [i for i in range(bins) if np.any(idx == i)]
     return (np.array([pts[idx == i, 0].mean() for i in keep]), np.array([pts[idx == i, 1].mean() for i in keep]))
+
+
+def timing(runs: list[dict[str, Any]], wall: float) -> dict[str, Any]:
+    """Wall time of this command and the training time of its runs (measured when each was trained)."""
+    trained = [r["train_seconds"] for r in runs if r["train_seconds"] is not None]
+    return {"wall_seconds": wall, "train_seconds_sum": float(sum(trained)),
+            "runs_trained_now": sum(bool(r["trained_now"]) for r in runs), "num_runs": len(runs)}

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from cogol_ros.reproduce.runs import Protocol, seed_table, train_runs, z_key
+from cogol_ros.reproduce.runs import Protocol, seed_table, timing, train_runs, z_key
 
 ALGOS = ("situational", "cogol-no-offdyn", "cogol", "oracle")
 
@@ -63,7 +63,7 @@ def run_tracking(out_dir: str | Path, exp: TrackingExperiment | None = None) -> 
     result = {"experiment": "tracking", "protocol": asdict(exp), "train_z": train_z, "test_z": test_z,
               "extrapolation_z": extrap, "table": table, "runs": runs,
               "reference": pd_reference(np.array([float(z) for z in train_z + test_z]), exp.eval_episodes, exp.eval_seed),
-              "wall_seconds": time.perf_counter() - t0, "machine": {"cpus": os.cpu_count()}}
+              **timing(runs, time.perf_counter() - t0), "machine": {"cpus": os.cpu_count()}}
     if "cogol" in table and "situational" in table:
         result["gain_extrapolation"] = {
             z: table["cogol"]["per_z"][z]["mean"] - table["situational"]["per_z"][z]["mean"] for z in extrap}
