@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from cogol_ros.reproduce.runs import Protocol, seed_table, timing, train_runs, z_key
+from cogol_ros.reproduce.runs import Protocol, returns_per_z, timing, z_key
 
 
 @dataclass
@@ -54,20 +54,13 @@ def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> di
     """Train and evaluate every (algo, seed); write cheetah.json and cheetah.png into out_dir."""
     from cogol_ros import data
     from cogol_ros.envs import get_spec
-    from cogol_ros.evaluate import bootstrap_ci, rollout
+    from cogol_ros.evaluate import rollout
 
     exp = exp or CheetahExperiment()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    runs = train_runs(exp, out)
+    res = returns_per_z(exp, out)
+    runs, train_z, test_z, table = res["runs"], res["train_z"], res["test_z"], res["table"]
     spec = get_spec("cheetah-goal")
-    train_z = [z_key(z) for z in spec.z_set("train")]
-    test_z = [z_key(z) for z in spec.z_set("test")]
-    table = seed_table(runs, exp.algos, train_z + test_z, test_z)
-    for algo in exp.algos:
-        pooled = np.array([np.mean([r["per_z"][z] for z in train_z]) for r in runs if r["algo"] == algo])
-        table[algo]["train_pooled"] = {"mean": float(pooled.mean()), "ci95": bootstrap_ci(pooled)}
     still = {z_key(z): float(rollout("cheetah-goal", lambda obs, info: np.zeros((exp.eval_episodes, 6)), z,
                                      exp.eval_episodes, exp.eval_seed)["return"].mean())
              for name in ("train", "test") for z in spec.z_set(name)}
@@ -81,7 +74,7 @@ def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> di
     result = {"experiment": "cheetah", "protocol": asdict(exp), "train_z": train_z, "test_z": test_z,
               "table": table, "runs": runs, "reference": {"zero-action": still},
               "trace_z": z_key(show_z), "traces": traces, "patterns": patterns,
-              **timing(runs, time.perf_counter() - t0), "machine": {"cpus": os.cpu_count()}}
+              **timing(runs, time.perf_counter() - res["t0"]), "machine": {"cpus": os.cpu_count()}}
     if "cogol" in table and "situational" in table:
         result["gain_test"] = {z: table["cogol"]["per_z"][z]["mean"] - table["situational"]["per_z"][z]["mean"]
                                for z in test_z}

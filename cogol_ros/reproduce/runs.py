@@ -140,3 +140,24 @@ def timing(runs: list[dict[str, Any]], wall: float) -> dict[str, Any]:
     trained = [r["train_seconds"] for r in runs if r["train_seconds"] is not None]
     return {"wall_seconds": wall, "train_seconds_sum": float(sum(trained)),
             "runs_trained_now": sum(bool(r["trained_now"]) for r in runs), "num_runs": len(runs)}
+
+
+def returns_per_z(exp: Protocol, out_dir: str | Path) -> dict[str, Any]:
+    """Train every run of `exp` under out_dir and tabulate its returns per training and test z: the
+    common part of the returns experiments (`train_z`, `test_z`, `table` with test and train pooled,
+    `runs`, and the time it started)."""
+    from cogol_ros.envs import get_spec
+    from cogol_ros.evaluate import bootstrap_ci
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    runs = train_runs(exp, out)
+    spec = get_spec(exp.env, **exp.env_kwargs)
+    train_z = [z_key(z) for z in spec.z_set("train")]
+    test_z = [z_key(z) for z in spec.z_set("test")]
+    table = seed_table(runs, exp.algos, train_z + test_z, test_z)
+    for algo in exp.algos:
+        pooled = np.array([np.mean([r["per_z"][z] for z in train_z]) for r in runs if r["algo"] == algo])
+        table[algo]["train_pooled"] = {"mean": float(pooled.mean()), "ci95": bootstrap_ci(pooled)}
+    return {"train_z": train_z, "test_z": test_z, "table": table, "runs": runs, "t0": t0}

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from cogol_ros.reproduce.runs import Protocol, seed_table, timing, train_runs, z_key
+from cogol_ros.reproduce.runs import Protocol, returns_per_z, timing, z_key
 
 ALGOS = ("situational", "cogol-no-offdyn", "cogol", "oracle")
 
@@ -52,18 +52,13 @@ def run_tracking(out_dir: str | Path, exp: TrackingExperiment | None = None) -> 
 
     exp = exp or TrackingExperiment()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    runs = train_runs(exp, out)
-    spec = get_spec("tracking")
-    train_z = [z_key(z) for z in spec.z_set("train")]
-    test_z = [z_key(z) for z in spec.z_set("test")]
-    extrap = [z_key(z) for z in spec.z_set("test_extrap")]
-    table = seed_table(runs, exp.algos, train_z + test_z, test_z)
+    res = returns_per_z(exp, out)
+    runs, train_z, test_z, table = res["runs"], res["train_z"], res["test_z"], res["table"]
+    extrap = [z_key(z) for z in get_spec("tracking").z_set("test_extrap")]
     result = {"experiment": "tracking", "protocol": asdict(exp), "train_z": train_z, "test_z": test_z,
               "extrapolation_z": extrap, "table": table, "runs": runs,
               "reference": pd_reference(np.array([float(z) for z in train_z + test_z]), exp.eval_episodes, exp.eval_seed),
-              **timing(runs, time.perf_counter() - t0), "machine": {"cpus": os.cpu_count()}}
+              **timing(runs, time.perf_counter() - res["t0"]), "machine": {"cpus": os.cpu_count()}}
     if "cogol" in table and "situational" in table:
         result["gain_extrapolation"] = {
             z: table["cogol"]["per_z"][z]["mean"] - table["situational"]["per_z"][z]["mean"] for z in extrap}
