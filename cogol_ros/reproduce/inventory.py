@@ -30,11 +30,13 @@ HISTORY = "history"
 
 @dataclass
 class InventoryExperiment(Protocol):
-    """2 algos x 3 seeds x 40k days on one SKU with a 2-day lead time; 64 evaluation episodes per pattern."""
+    """3 algos x 3 seeds x 40k days on one SKU with a 2-day lead time; 64 evaluation episodes per pattern."""
 
     env: str = "inventory"
     seeds: tuple[int, ...] = (0, 1, 2)
-    algos: tuple[str, ...] = ("situational", "cogol")
+    algos: tuple[str, ...] = ("situational", "cogol-no-offdyn", "cogol")
+    """cogol-no-offdyn was added after the first results (cogol below situational) to tell which part
+    of COGOL costs profit here; the other arms and every setting are as first run."""
     steps: int = 40_000
     eval_episodes: int = 64
     eval_sets: tuple[str, ...] = ()
