@@ -73,7 +73,7 @@ def test_inventory_experiment_against_base_stock_with_a_csv_history(tmp_path):
     from cogol_ros import data
     from cogol_ros.reproduce import InventoryExperiment, run_inventory
 
-    exp = InventoryExperiment(seeds=(0,), steps=400, eval_episodes=4, workers=1, history_episodes=4, offline_per_z=2,
+    exp = InventoryExperiment(seeds=(0,), algos=("situational", "cogol"), steps=400, eval_episodes=4, workers=1, history_episodes=4, offline_per_z=2,
                               base_stock_episodes=16, hidden=(16, 16), train_overrides=TINY)
     result = run_inventory(tmp_path, exp)
     assert (tmp_path / "inventory.png").stat().st_size > 1000
@@ -92,6 +92,8 @@ def test_inventory_experiment_against_base_stock_with_a_csv_history(tmp_path):
     # training patterns (levels 10-20), the slow steady one (level 5) below it
     levels = result["base_stock_levels"]
     assert levels["30,0.8,364,0.8,0.4"] > levels["tuned"] > levels["5,0,7,0.1,0.05"]
+    checks = {r["algo"]: r["decoder_check"] for r in result["runs"]}
+    assert checks["situational"] is None and checks["cogol"]["demand_rmse_last_value"] > 0
     cfg = json.loads((tmp_path / "runs" / "inventory" / "cogol_s0" / "train.json").read_text())["config"]
     assert cfg["offline_situations"] == str(tmp_path / "offline_test_situations.npz")
 

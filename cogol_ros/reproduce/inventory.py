@@ -107,6 +107,28 @@ def evaluate_all(act_for, patterns: dict[str, np.ndarray], held_out: np.ndarray,
     return rows
 
 
+def decoder_check(policy_path: str, sequences: np.ndarray, num_skus: int = 1) -> dict[str, float] | None:
+    """How much of a test pattern the imagined next demand carries: RMSE against the true next demand of
+    the decoder's mean given z = the full-sequence belief, and of the last value (no model); and the
+    imagined spread against that error. None for a policy without a VAE."""
+    import torch
+
+    from cogol_ros.policy import Policy
+
+    vae = Policy.load(policy_path).vae
+    if vae is None:
+        return None
+    with torch.no_grad():
+        c = torch.tensor(np.asarray(sequences), dtype=torch.float32)
+        z = vae.beliefs(c)[0][:, -1]
+        prev = c[:, :-1].reshape(-1, c.shape[-1])
+        mean, logvar = vae.decode(prev, z[:, None].expand(-1, c.shape[1] - 1, -1).reshape(len(prev), -1))
+    true = c[:, 1:].reshape(-1, c.shape[-1])[:, :num_skus].numpy()
+    return {"demand_rmse_decoder": float(np.sqrt(np.mean((mean[:, :num_skus].numpy() - true) ** 2))),
+            "demand_rmse_last_value": float(np.sqrt(np.mean((prev[:, :num_skus].numpy() - true) ** 2))),
+            "imagined_demand_std": float(np.exp(0.5 * logvar[:, :num_skus].numpy()).mean())}
+
+
 def _policy_act(path: str):
     from cogol_ros.policy import Policy
 
@@ -119,6 +141,7 @@ def _policy_act(path: str):
 def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -> dict[str, Any]:
     """Train the agents, tune the base-stock levels, evaluate all; write inventory.json and .png."""
     from cogol_ros import base_stock as bs
+    from cogol_ros import data
     from cogol_ros.envs import get_spec
     from cogol_ros.evaluate import bootstrap_ci
 
@@ -153,6 +176,9 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
     methods["base-stock optimal"] = optimal
     per_run = [{"algo": r["algo"], "seed": r["seed"], "train_seconds": r["train_seconds"],
                 "trained_now": r["trained_now"], "rows": evaluate_all(_policy_act(r["policy"]), patterns, held_out, exp)} for r in runs]
+    check_seqs = data.generate("inventory", "test", 8, seed=exp.eval_seed + 2, **exp.env_kwargs).sequences
+    for r, row in zip(runs, per_run):
+        row["decoder_check"] = decoder_check(r["policy"], check_seqs, spec.action_dim)
     for algo in exp.algos:
         mine = [r["rows"] for r in per_run if r["algo"] == algo]
         methods[algo] = {k: {"profit": float(np.mean([m[k]["profit"] for m in mine])),
