@@ -36,6 +36,10 @@ class StackConfig:
     rate: float = 0.0
     """Realtime step rate in Hz (0: 1/dt of the env)."""
     action_timeout: float = 0.5
+    """Seconds the sim waits for the action of a step before the safe action."""
+    input_timeout: float = 0.25
+    """Seconds the policy node waits for the situation and belief of a state before the safe action.
+    Runs that must equal an offline evaluation exactly set both long: in lockstep a late answer only waits."""
     feed: str | None = None
     """None: the sim's own situation process. "process": a situation_feed node generating from z.
     "file:PATH": a feed replaying a situation file (.npz/.csv)."""
@@ -91,7 +95,7 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
         procs.append(("belief_node", executable("policy_node", "belief_node")
                       + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint})))
     procs.append(("policy_node", executable("policy_node", "policy_node")
-                  + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint})))
+                  + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint, "input_timeout": float(cfg.input_timeout)})))
     external = cfg.feed is not None
     if external:
         feed: dict[str, Any] = {"env": cfg.env, "seed": cfg.seed, "form": "stamped", "start_delay": 60.0,

@@ -26,6 +26,11 @@ def checkpoint(tmp_path_factory):
     return str(Trainer(cfg, tmp_path_factory.mktemp("ckpt")).run(progress=False, tensorboard=False))
 
 
+PATIENT = {"action_timeout": 10.0, "input_timeout": 5.0}
+"""Runs that must equal offline exactly: on a loaded machine a late answer waits instead of becoming a safe
+action (the timeouts themselves are tested in test_sim_node and test_policy_nodes)."""
+
+
 def domain() -> int:
     return random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
 
@@ -68,7 +73,7 @@ def test_lockstep_through_ros_equals_offline_eval(checkpoint, tmp_path):
 
     bag = tmp_path / "bag"
     result = up(StackConfig(checkpoint, z=[3.0], seed=5, episodes=1, record=str(bag), domain_id=domain(),
-                            namespace="/e2e_lockstep"), log=print, timeout=150)
+                            namespace="/e2e_lockstep", **PATIENT), log=print, timeout=150)
     offline = evaluate_policy(Policy.load(checkpoint), "tracking", [[3.0]], episodes=1, seed=5)
     assert len(result["returns"]) == 1
     assert result["returns"][0] == pytest.approx(offline["per_z"][0]["mean"], abs=1e-9)
@@ -113,7 +118,7 @@ def test_feed_replaying_test_situations_equals_offline(checkpoint, tmp_path):
     path = tmp_path / "test_situations.csv"
     data.save(d, path)
     result = up(StackConfig(checkpoint, z=[3.5], seed=9, episodes=1, feed=f"file:{path}", domain_id=domain(),
-                            namespace="/e2e_feed"), log=print, timeout=150)
+                            namespace="/e2e_feed", **PATIENT), log=print, timeout=150)
     offline = evaluate_on_sequence(Policy.load(checkpoint), "tracking", np.array([3.5]), d.sequences[0], seed=9)
     assert result["returns"][0] == pytest.approx(offline["return"], abs=1e-9)
     assert result["episodes"][0]["safe_actions"] == 0

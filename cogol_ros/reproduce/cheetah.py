@@ -23,7 +23,7 @@ from cogol_ros.reproduce.runs import Protocol, returns_per_z, timing, z_key
 
 @dataclass
 class CheetahExperiment(Protocol):
-    """3 algos x 3 seeds x 60k steps (256-unit networks): about 50 min on 2 cores here."""
+    """3 algos x 3 seeds x 60k steps (256-unit networks): 2497 s on 2 cores here (beside the inventory runs)."""
 
     env: str = "cheetah-goal"
     seeds: tuple[int, ...] = (0, 1, 2)

@@ -35,6 +35,9 @@ class DeployExperiment:
     """ROS domain of the stack (None: ROS_DOMAIN_ID of the environment)."""
     timeout: float = 300.0
     """Seconds one stack run may take."""
+    action_timeout: float = 10.0
+    input_timeout: float = 5.0
+    """Long waits: a busy machine slows the loop (lockstep waits) instead of forcing safe actions."""
 
 
 def bag_rewards(bag: Path) -> list[float]:
@@ -72,6 +75,7 @@ def run_deploy(out_dir: str | Path, exp: DeployExperiment | None = None, log=pri
         cfg = StackConfig(exp.checkpoint, env=env, z=[float(v) for v in z], seed=seed, episodes=1,
                           feed=f"file:{csv}", feed_sequence=i, record=str(bag) if i == 0 else None,
                           namespace="/deploy", domain_id=exp.domain_id, env_kwargs=env_kwargs,
+                          action_timeout=exp.action_timeout, input_timeout=exp.input_timeout,
                           uses_belief=policy.uses_belief)
         ros = up(cfg, log=log, timeout=exp.timeout)
         offline = evaluate_on_sequence(policy, env, z, seq, seed=seed, env_kwargs=env_kwargs)
