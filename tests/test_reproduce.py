@@ -66,6 +66,10 @@ def test_cheetah_experiment_writes_json_and_plot(tmp_path):
         assert len(tr["x"]) == len(tr["goal"]) == 201
     assert set(result["gain_test"]) == set(saved["test_z"])
     assert all(len(r["curve"]) >= 1 for r in saved["runs"])
+    checks = {r["algo"]: r["decoder_check"] for r in saved["runs"]}
+    assert checks["situational"] is None
+    true = checks["cogol"]["test"]
+    assert true["true_mean_step"] > 0 and true["true_backward_jumps"] == 0 and true["true_forward_jumps"] > 0
 
 
 @pytest.mark.timeout(300)

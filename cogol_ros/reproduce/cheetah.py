@@ -50,6 +50,36 @@ def episode_trace(policy_path: str, z, seed: int) -> dict[str, list[float]]:
     return {"x": x, "goal": goal}
 
 
+def decoder_check(policy_path: str, seed: int, per_z: int = 8, jump: float = 0.2) -> dict[str, dict[str, float]] | None:
+    """What the relabelled goals look like: steps c~ - c imagined by the decoder with z = the full-sequence
+    belief of train and test sequences, against the true steps (mean, share of jumps forward and backward
+    larger than `jump` m). The goal process is a jump process; the decoder is a Gaussian. None: no VAE."""
+    import torch
+
+    from cogol_ros import data
+    from cogol_ros.policy import Policy
+
+    vae = Policy.load(policy_path).vae
+    if vae is None:
+        return None
+    gen = torch.Generator().manual_seed(seed)
+    out = {}
+    for name in ("train", "test"):
+        seqs = data.generate("cheetah-goal", name, per_z, seed=seed).sequences
+        with torch.no_grad():
+            c = torch.tensor(seqs, dtype=torch.float32)
+            z = vae.beliefs(c)[0][:, -1]
+            prev = c[:, :-1].reshape(-1, 1)
+            step = (vae.sample_next(prev, z[:, None].expand(-1, c.shape[1] - 1, -1).reshape(len(prev), -1),
+                                    generator=gen) - prev).numpy()[:, 0]
+        true = np.diff(seqs[..., 0], axis=1).ravel()
+        out[name] = {"imagined_mean_step": float(step.mean()), "true_mean_step": float(true.mean()),
+                     "imagined_forward_jumps": float(np.mean(step > jump)), "true_forward_jumps": float(np.mean(true > jump)),
+                     "imagined_backward_jumps": float(np.mean(step < -jump)),
+                     "true_backward_jumps": float(np.mean(true < -jump))}
+    return out
+
+
 def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> dict[str, Any]:
     """Train and evaluate every (algo, seed); write cheetah.json and cheetah.png into out_dir."""
     from cogol_ros import data
@@ -69,6 +99,8 @@ def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> di
     for algo in exp.algos:  # the median seed of each algo on the test patterns
         mine = sorted((r for r in runs if r["algo"] == algo), key=lambda r: np.mean([r["per_z"][z] for z in test_z]))
         traces[algo] = episode_trace(mine[len(mine) // 2]["policy"], show_z, exp.eval_seed)
+    for r in runs:
+        r["decoder_check"] = decoder_check(r["policy"], exp.eval_seed)
     patterns = {name: data.generate("cheetah-goal", name, 1, seed=exp.eval_seed).sequences[..., 0].tolist()
                 for name in ("train", "test")}
     result = {"experiment": "cheetah", "protocol": asdict(exp), "train_z": train_z, "test_z": test_z,
