@@ -3,7 +3,7 @@
 The goal jumps backwards in every training pattern and forwards in every test pattern, so a policy has
 to run in a direction that training never rewarded; COGOL sees the test patterns only as offline goal
 sequences. Situational RL, COGOL without off-dynamics learning and COGOL train with one budget for 3
-seeds (the oracle is left out, as in the paper's cheetah figures); each is evaluated per z on the
+seeds (no oracle: the protocol compares these three); each is evaluated per z on the
 training and the test patterns. The figure shows the patterns (goal against t), the training curves,
 the returns per z, and one test episode of each algorithm (x against the goal).
 """
