@@ -150,3 +150,17 @@ def _jsonable(o: Any) -> Any:
     if isinstance(o, (np.integer, np.floating)):
         return o.item()
     raise TypeError(type(o).__name__)
+
+
+def rejection_kind(values: Sequence[float], n: int, names: Sequence[str] | None = None,
+                   expected: Sequence[str] | None = None) -> str:
+    """Why the contract refused a vector, read off the message: empty, names, length, nonfinite (or
+    invalid: none of these). The kinds name the nodes' `rejected_<topic>_<kind>` diagnostics."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    if v.size == 0:
+        return "empty"
+    if names is not None and (len(names) != v.size or sorted(names) != sorted(expected or ())):
+        return "names"
+    if v.size != n:
+        return "length"
+    return "nonfinite" if not np.all(np.isfinite(v)) else "invalid"

@@ -20,10 +20,10 @@ import numpy as np
 import torch
 from rclpy.node import Node
 
-from cogol_ros.contract import ContractError, belief_names
+from cogol_ros.contract import ContractError, belief_names, rejection_kind
 from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, run_node, stamp_ns
 from policy_node import load_policy
-from policy_node.pairing import Rejected, StampOrder, content_kind
+from policy_node.pairing import Rejected, StampOrder
 
 
 def doubles(a: np.ndarray) -> array.array:
@@ -89,7 +89,7 @@ class BeliefNode(Node):
         try:
             return self.layout.situation_from(names, values)
         except ContractError as e:
-            kind = content_kind(values, len(self._situation_names), names, self._situation_names)
+            kind = rejection_kind(values, len(self._situation_names), names, self._situation_names)
             raise Rejected(kind, str(e)) from e
 
     def _reject(self, e: Rejected):

@@ -17,7 +17,7 @@ messages arrive in order (one reliable publisher), but the topics interleave fre
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -30,18 +30,6 @@ class Rejected(ContractError):
     def __init__(self, kind: str, message: str):
         super().__init__(message)
         self.kind = kind
-
-
-def content_kind(values: Sequence[float], n: int, names: Sequence[str], expected: Sequence[str]) -> str:
-    """Why the contract refused a named vector, read off the message: empty, names, length or nonfinite."""
-    v = np.asarray(values, dtype=np.float64).ravel()
-    if v.size == 0:
-        return "empty"
-    if len(names) != v.size or sorted(names) != sorted(expected):
-        return "names"
-    if v.size != n:
-        return "length"
-    return "invalid" if np.all(np.isfinite(v)) else "nonfinite"
 
 
 class StampOrder:

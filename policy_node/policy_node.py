@@ -18,11 +18,11 @@ import torch
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
-from cogol_ros.contract import ContractError, belief_names, by_name
+from cogol_ros.contract import ContractError, belief_names, by_name, rejection_kind
 from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, run_node, stamp_ns
 from policy_node import load_policy
 from policy_node.belief_node import doubles
-from policy_node.pairing import PairerConfig, Rejected, StampPairer, content_kind
+from policy_node.pairing import PairerConfig, Rejected, StampPairer
 
 PARAMS = {"checkpoint": "", "input_timeout": 0.25, "max_pending": 32}
 
@@ -70,9 +70,9 @@ class PolicyNode(Node):
         try:
             s = lay.joint_to_state(msg.name, msg.position, msg.velocity)
         except ContractError as e:
-            kind = content_kind(msg.position, len(lay.joints), msg.name, lay.joints)
+            kind = rejection_kind(msg.position, len(lay.joints), msg.name, lay.joints)
             if kind == "invalid" and lay.state_kind != "vector":
-                kind = content_kind(msg.velocity, len(lay.joints), msg.name, lay.joints)
+                kind = rejection_kind(msg.velocity, len(lay.joints), msg.name, lay.joints)
             return self._reject("state", Rejected(kind, str(e)))
         self._offer("state", msg.header, (s, msg.header), now)
 
@@ -88,7 +88,7 @@ class PolicyNode(Node):
         try:
             v = by_name(names, msg.name, msg.position, part)
         except ContractError as e:
-            return self._reject(part, Rejected(content_kind(msg.position, len(names), msg.name, names), str(e)))
+            return self._reject(part, Rejected(rejection_kind(msg.position, len(names), msg.name, names), str(e)))
         self._offer(part, msg.header, v, now)
 
     def _offer(self, part: str, header, value, now: float):

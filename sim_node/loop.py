@@ -21,7 +21,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from cogol_ros.contract import ContractError, layout
+from cogol_ros.contract import ContractError, layout, rejection_kind
 from cogol_ros.envs import SituationProcess, get_spec, make_vec
 
 MODES = ("lockstep", "realtime")
@@ -36,19 +36,6 @@ class Rejected(ContractError):
     def __init__(self, kind: str, message: str):
         super().__init__(message)
         self.kind = kind
-
-
-def rejection_kind(values: Sequence[float], n: int, names: Sequence[str] | None = None,
-                   expected: Sequence[str] | None = None) -> str:
-    """Why the contract refused a vector, read off the message: empty, names, length or nonfinite."""
-    v = np.asarray(values, dtype=np.float64).ravel()
-    if v.size == 0:
-        return "empty"
-    if names is not None and (len(names) != v.size or sorted(names) != sorted(expected or ())):
-        return "names"
-    if v.size != n:
-        return "length"
-    return "nonfinite" if not np.all(np.isfinite(v)) else "invalid"
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,8 @@ import itertools
 
 import pytest
 
-from policy_node.pairing import PairerConfig, Rejected, StampOrder, StampPairer, content_kind
+from cogol_ros.contract import rejection_kind
+from policy_node.pairing import PairerConfig, Rejected, StampOrder, StampPairer
 
 PARTS = ("state", "situation", "belief")
 
@@ -157,7 +158,7 @@ def test_stamp_order_reports_episode_changes():
     ([1.0, float("nan")], ["x", "y"], "nonfinite"), ([1.0, 2.0, 3.0], ["x", "y", "z"], "names"),
 ])
 def test_content_kind_names_the_reason(values, names, kind):
-    assert content_kind(values, 2, names, ["x", "y"]) == kind
+    assert rejection_kind(values, 2, names, ["x", "y"]) == kind
 
 
 @pytest.mark.parametrize("kw", [{"timeout": 0.0}, {"timeout": float("nan")}, {"max_pending": 0},

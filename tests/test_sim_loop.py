@@ -4,8 +4,9 @@ import pytest
 
 from cogol_ros.envs import get_spec, make_vec, situation_process
 from cogol_ros.evaluate import rollout
+from cogol_ros.contract import rejection_kind
 from sim_node.loop import (ActionGate, Rejected, SimConfig, SimLoop, SituationQueue, SituationStream,
-                           episode_z_index, rejection_kind)
+                           episode_z_index)
 
 SPEC = get_spec("tracking")
 
