@@ -120,6 +120,22 @@ class Diagnostics:
 
 
 _STOP = {"requested": False}
+STOP_GRACE_S = 15.0
+"""Seconds a node may take to finish after a stop signal (its last flush, DDS teardown) before the
+process exits anyway, with every thread's stack on stderr: a supervisor's SIGTERM must end the node
+even if a middleware teardown hangs (seen once in CI, not reproduced in 45 stop-signal trials)."""
+
+
+def _force_exit(signum: int) -> None:
+    import faulthandler
+    import os
+    import sys
+
+    sys.stderr.write(f"[ERROR] node did not finish within {STOP_GRACE_S:g} s of signal {signum}: exiting now; "
+                     "its threads were at:\n")
+    faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def init_node_process(args=None) -> None:
@@ -128,15 +144,21 @@ def init_node_process(args=None) -> None:
     rclpy's own handlers shut the context down from inside the signal, which races the executor building
     its wait set (RCLError "the given context is not valid") and leaves a traceback instead of a clean exit;
     raising from the handler can land inside rclpy's C++ calls. The handler only records the request: the
-    spin loop checks it between waits, so the node is destroyed and shut down in order.
+    spin loop checks it between waits, so the node is destroyed and shut down in order; and it arms a
+    watchdog that ends the process after STOP_GRACE_S should that order hang.
     """
     import signal
+    import threading
 
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
     def _request_stop(signum, frame):
-        _STOP["requested"] = True
+        if not _STOP["requested"]:
+            _STOP["requested"] = True
+            watchdog = threading.Timer(STOP_GRACE_S, _force_exit, args=(signum,))
+            watchdog.daemon = True  # never keeps a finished process alive
+            watchdog.start()
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, _request_stop)

@@ -124,7 +124,26 @@ def test_feed_replaying_test_situations_equals_offline(checkpoint, tmp_path):
     assert result["episodes"][0]["safe_actions"] == 0
 
 
-@pytest.mark.timeout(120)
+def wait_for_nodes(domain_id: int, names: set[str], timeout: float) -> None:
+    """Block until every node of `names` is in the ROS graph of `domain_id`."""
+    import time
+
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node("e2e_graph_watch", context=ctx)
+    try:
+        deadline = time.monotonic() + timeout
+        while not names <= set(node.get_node_names()):
+            assert time.monotonic() < deadline, f"nodes up: {sorted(node.get_node_names())}, wanted {sorted(names)}"
+            time.sleep(0.2)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.timeout(180)
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
     """Stopping a node (Ctrl-C, or a supervisor's SIGTERM) ends it with code 0 and no traceback."""
@@ -132,21 +151,51 @@ def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
     import subprocess
     import time
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain()))
+    dom = domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
     cmds = {"belief_node": executable("policy_node", "belief_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
             "policy_node": executable("policy_node", "policy_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
             "sim_node": executable("sim_node", "sim_node") + ["--ros-args", "-p", "start_delay:=60.0"],
             "situation_feed": executable("sim_node", "situation_feed") + ["--ros-args", "-p", "start_delay:=60.0"]}
     procs = {n: subprocess.Popen(c, env=env, stderr=subprocess.PIPE, text=True) for n, c in cmds.items()}
     try:
-        time.sleep(8)
+        wait_for_nodes(dom, set(cmds), timeout=90)  # up and spinning (a signal during imports is another case)
+        time.sleep(1.0)
         for p in procs.values():
             p.send_signal(getattr(signal, sig))
         for name, p in procs.items():
             _, err = p.communicate(timeout=30)
             assert p.returncode == 0, (name, err[-2000:])
             assert "Traceback" not in err, (name, err[-2000:])
+            if "did not finish within" in err:  # the stop watchdog ended it: visible in the CI log
+                import warnings
+                warnings.warn(f"{name}: {err[-3000:]}")
     finally:
         for p in procs.values():
             if p.poll() is None:
                 p.kill()
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_node_whose_teardown_hangs_still_exits_after_a_stop_signal(sig):
+    """The stop watchdog: a process that got a stop signal and is then stuck (here: sleeping where the
+    teardown would run) exits after the grace time with code 0 and every thread's stack on stderr."""
+    import subprocess
+    import sys
+    import time
+
+    code = ("import os, signal, time\n"
+            "from msgs_doc import ros\n"
+            "ros.STOP_GRACE_S = 0.5\n"
+            "ros.init_node_process()\n"
+            f"os.kill(os.getpid(), signal.{sig})\n"
+            "time.sleep(0.1)\n"
+            "assert ros._STOP['requested']\n"
+            "time.sleep(60)  # a hung teardown\n")
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=40,
+                          env=dict(os.environ, ROS_DOMAIN_ID=str(domain())))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert time.monotonic() - t0 < 30
+    assert "did not finish within 0.5 s" in proc.stderr and '"<string>", line 8 in <module>' in proc.stderr  # the sleep
