@@ -176,12 +176,16 @@ def _search(z: np.ndarray, seed: int, search: BaseStockSearch, env_kwargs: dict)
     z = check_z(z)
     env, _ = _env(z, search.num_episodes, env_kwargs)
     upper = max(2.0 * float(newsvendor_level(z, env.lead_time, env.config).max()), 1.0)
-    return _argmax_level(lambda S: float(_rollout(env, base_stock_policy(S, env.lead_time, env.max_order), seed)[0].mean()),
-                         upper, search)
+    return _argmax_level(env, seed, upper, search)
 
 
-def _argmax_level(profit: Callable[[float], float], upper: float, search: BaseStockSearch) -> float:
-    """Grid over [0, upper] (doubling upper while the best point sits on it), then golden section."""
+def _argmax_level(env: InventoryVec, seed: int, upper: float, search: BaseStockSearch,
+                  sequences: np.ndarray | None = None) -> float:
+    """The level of the best mean profit on env's episodes (`sequences`: replayed): a grid over [0, upper]
+    (doubling upper while the best point sits on it), then golden section."""
+    def profit(S: float) -> float:
+        return float(_rollout(env, base_stock_policy(S, env.lead_time, env.max_order), seed, sequences)[0].mean())
+
     for _ in range(search.max_expansions + 1):
         grid = np.linspace(0.0, upper, search.grid_points)
         values = np.array([profit(S) for S in grid])
@@ -252,5 +256,4 @@ def history_base_stock_level(sequences, *, seed: int = 0, search: BaseStockSearc
     k = env.num_skus
     daily = seqs[:, :, :k]
     upper = max(2.0 * (env.lead_time + 1) * float(daily.mean() + 2.0 * daily.std()), 1.0)
-    return _argmax_level(lambda S: float(_rollout(env, base_stock_policy(S, env.lead_time, env.max_order), seed,
-                                                  seqs)[0].mean()), upper, search or BaseStockSearch())
+    return _argmax_level(env, seed, upper, search or BaseStockSearch(), seqs)

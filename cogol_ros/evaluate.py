@@ -99,8 +99,9 @@ def format_table(result: dict[str, Any]) -> str:
 
 def evaluate_on_sequence(policy: Policy, env_name: str, z: np.ndarray, sequence: np.ndarray, seed: int,
                          env_kwargs: dict | None = None) -> dict[str, Any]:
-    """One episode (its return and per-step rewards) whose situations come from `sequence` (T, dc) instead of the env's process: what the
-    sim does with an external feed replaying it (c_1 = sequence[0], c_{t+1} = sequence[t+1], wrapping)."""
+    """One episode (its return and per-step rewards) whose situations come from `sequence` (T, dc) instead
+    of the env's process: what the sim does with an external feed replaying it (c_1 = sequence[0],
+    c_{t+1} = sequence[t+1], wrapping)."""
     sequence = np.asarray(sequence, dtype=np.float64)
     policy = Policy(policy.agent, policy.vae, policy.meta, num_streams=1)
     env = make_vec(env_name, num_envs=1, z=z, autoreset=False, **(env_kwargs or {}))

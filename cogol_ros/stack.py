@@ -95,7 +95,8 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
         procs.append(("belief_node", executable("policy_node", "belief_node")
                       + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint})))
     procs.append(("policy_node", executable("policy_node", "policy_node")
-                  + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint, "input_timeout": float(cfg.input_timeout)})))
+                  + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint,
+                                              "input_timeout": float(cfg.input_timeout)})))
     external = cfg.feed is not None
     if external:
         feed: dict[str, Any] = {"env": cfg.env, "seed": cfg.seed, "form": "stamped", "start_delay": 60.0,

@@ -77,7 +77,8 @@ def test_inventory_experiment_against_base_stock_with_a_csv_history(tmp_path):
     from cogol_ros import data
     from cogol_ros.reproduce import InventoryExperiment, run_inventory
 
-    exp = InventoryExperiment(seeds=(0,), algos=("situational", "cogol"), steps=400, eval_episodes=4, workers=1, history_episodes=4, offline_per_z=2,
+    exp = InventoryExperiment(seeds=(0,), algos=("situational", "cogol"), steps=400, eval_episodes=4, workers=1,
+                              history_episodes=4, offline_per_z=2,
                               base_stock_episodes=16, hidden=(16, 16), train_overrides=TINY)
     result = run_inventory(tmp_path, exp)
     assert (tmp_path / "inventory.png").stat().st_size > 1000

@@ -74,7 +74,8 @@ def decoder_check(policy_path: str, seed: int, per_z: int = 8, jump: float = 0.2
                                     generator=gen) - prev).numpy()[:, 0]
         true = np.diff(seqs[..., 0], axis=1).ravel()
         out[name] = {"imagined_mean_step": float(step.mean()), "true_mean_step": float(true.mean()),
-                     "imagined_forward_jumps": float(np.mean(step > jump)), "true_forward_jumps": float(np.mean(true > jump)),
+                     "imagined_forward_jumps": float(np.mean(step > jump)),
+                     "true_forward_jumps": float(np.mean(true > jump)),
                      "imagined_backward_jumps": float(np.mean(step < -jump)),
                      "true_backward_jumps": float(np.mean(true < -jump))}
     return out

@@ -94,16 +94,18 @@ def _metrics(ev) -> dict[str, Any]:
             "fill_rate": float(ev.fill_rate[0])}
 
 
-def evaluate_all(act_for, patterns: dict[str, np.ndarray], held_out: np.ndarray, exp: InventoryExperiment) -> dict:
-    """Profit and fill rate of one method per pattern; `act_for(n)` gives a fresh batched policy for n
-    warehouses (a belief per warehouse, reset)."""
+def evaluate_all(act_for, patterns: dict[str, np.ndarray], held_out: np.ndarray | None,
+                 exp: InventoryExperiment) -> dict:
+    """Profit and fill rate of one method per pattern, and on the held-out history (None: not); `act_for(n)`
+    gives a fresh batched policy for n warehouses (a belief per warehouse, reset)."""
     from cogol_ros import base_stock as bs
 
     rows = {k: _metrics(bs.evaluate_policy_inventory(act_for(exp.eval_episodes), z, num_episodes=exp.eval_episodes,
                                                      seed=exp.eval_seed, **exp.env_kwargs))
             for k, z in patterns.items()}
-    rows[HISTORY] = _metrics(bs.evaluate_on_history(act_for(len(held_out)), held_out, seed=exp.eval_seed,
-                                                    **exp.env_kwargs))
+    if held_out is not None:
+        rows[HISTORY] = _metrics(bs.evaluate_on_history(act_for(len(held_out)), held_out, seed=exp.eval_seed,
+                                                        **exp.env_kwargs))
     return rows
 
 
@@ -171,11 +173,12 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
         return lambda n: bs.base_stock_policy(S, lead, cap)
 
     methods: dict[str, Any] = {"base-stock tuned": evaluate_all(fixed(levels["tuned"]), patterns, held_out, exp)}
-    optimal = {k: evaluate_all(fixed(levels[k]), {k: test[k]} if k in test else {}, held_out, exp)[k]
-               for k in [*test, HISTORY]}
+    optimal = {k: evaluate_all(fixed(levels[k]), {k: z}, None, exp)[k] for k, z in test.items()}
+    optimal[HISTORY] = evaluate_all(fixed(levels[HISTORY]), {}, held_out, exp)[HISTORY]
     methods["base-stock optimal"] = optimal
     per_run = [{"algo": r["algo"], "seed": r["seed"], "train_seconds": r["train_seconds"],
-                "trained_now": r["trained_now"], "rows": evaluate_all(_policy_act(r["policy"]), patterns, held_out, exp)} for r in runs]
+                "trained_now": r["trained_now"],
+                "rows": evaluate_all(_policy_act(r["policy"]), patterns, held_out, exp)} for r in runs]
     check_seqs = data.generate("inventory", "test", 8, seed=exp.eval_seed + 2, **exp.env_kwargs).sequences
     for r, row in zip(runs, per_run):
         row["decoder_check"] = decoder_check(r["policy"], check_seqs, spec.action_dim)

@@ -107,9 +107,9 @@ def train_runs(exp: Protocol, out: Path) -> list[dict[str, Any]]:
     return [train_and_eval(j) for j in jobs]
 
 
-def seed_table(runs: list[dict[str, Any]], algos, z_keys: list[str], pooled_keys: list[str]) -> dict[str, Any]:
-    """Per algo: per z the mean over seeds with its 95% bootstrap interval, and the pooled mean over
-    `pooled_keys` (each seed's value is its mean over those z)."""
+def seed_table(runs: list[dict[str, Any]], algos, z_keys: list[str], pooled: dict[str, list[str]]) -> dict[str, Any]:
+    """Per algo: per z the mean over seeds with its 95% bootstrap interval, and for each named set of z in
+    `pooled` (e.g. "test_pooled": the test z) the pooled mean (each seed's value is its mean over them)."""
     from cogol_ros.evaluate import bootstrap_ci
 
     table: dict[str, Any] = {}
@@ -119,8 +119,10 @@ def seed_table(runs: list[dict[str, Any]], algos, z_keys: list[str], pooled_keys
         for z in z_keys:
             v = np.array([r["per_z"][z] for r in mine])
             per_z[z] = {"mean": float(v.mean()), "ci95": bootstrap_ci(v), "seeds": v.tolist()}
-        pooled = np.array([np.mean([r["per_z"][z] for z in pooled_keys]) for r in mine])
-        table[algo] = {"per_z": per_z, "test_pooled": {"mean": float(pooled.mean()), "ci95": bootstrap_ci(pooled)}}
+        table[algo] = {"per_z": per_z}
+        for name, keys in pooled.items():
+            v = np.array([np.mean([r["per_z"][z] for z in keys]) for r in mine])
+            table[algo][name] = {"mean": float(v.mean()), "ci95": bootstrap_ci(v)}
     return table
 
 
@@ -147,7 +149,6 @@ def returns_per_z(exp: Protocol, out_dir: str | Path) -> dict[str, Any]:
     common part of the returns experiments (`train_z`, `test_z`, `table` with test and train pooled,
     `runs`, and the time it started)."""
     from cogol_ros.envs import get_spec
-    from cogol_ros.evaluate import bootstrap_ci
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -156,8 +157,5 @@ def returns_per_z(exp: Protocol, out_dir: str | Path) -> dict[str, Any]:
     spec = get_spec(exp.env, **exp.env_kwargs)
     train_z = [z_key(z) for z in spec.z_set("train")]
     test_z = [z_key(z) for z in spec.z_set("test")]
-    table = seed_table(runs, exp.algos, train_z + test_z, test_z)
-    for algo in exp.algos:
-        pooled = np.array([np.mean([r["per_z"][z] for z in train_z]) for r in runs if r["algo"] == algo])
-        table[algo]["train_pooled"] = {"mean": float(pooled.mean()), "ci95": bootstrap_ci(pooled)}
+    table = seed_table(runs, exp.algos, train_z + test_z, {"test_pooled": test_z, "train_pooled": train_z})
     return {"train_z": train_z, "test_z": test_z, "table": table, "runs": runs, "t0": t0}
