@@ -123,7 +123,7 @@ _STOP = {"requested": False}
 STOP_GRACE_S = 15.0
 """Seconds a node may take to finish after a stop signal (its last flush, DDS teardown) before the
 process exits anyway, with every thread's stack on stderr: a supervisor's SIGTERM must end the node
-even if a middleware teardown hangs (seen once in CI, not reproduced in 45 stop-signal trials)."""
+even if a middleware teardown hangs (seen once in CI, not reproduced here)."""
 
 
 def _force_exit(signum: int) -> None:
