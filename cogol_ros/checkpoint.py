@@ -5,6 +5,10 @@ makes them usable (dimensions, layouts, config, versions) must not drift apart. 
 unpickles, so loading a file from elsewhere cannot execute code (unlike `torch.load`).
 Writes go to a temporary file in the same folder, are fsynced, then renamed: a crash mid-write leaves
 the previous checkpoint intact.
+
+Two kinds: a *policy* file holds only what acting needs (observation normaliser, actor, action bounds,
+VAE) and the agent's input layout (`cogol_ros.agent_input.AgentInput`) in its header; a *resume* file
+holds the whole training state (critics, optimiser moments, replay buffer, generators) in named groups.
 """
 from __future__ import annotations
 
@@ -92,6 +96,62 @@ def load(path: str | os.PathLike, kind: str) -> tuple[dict[str, torch.Tensor], d
         if t.is_floating_point() and not torch.isfinite(t).all():
             raise CheckpointError(f"{path}: tensor {name!r} holds NaN or Inf")
     return tensors, meta
+
+
+def save_groups(path: str | os.PathLike, groups: dict[str, dict[str, torch.Tensor]], meta: dict[str, Any],
+                kind: str) -> None:
+    """Save named groups of tensors ("sac", "buffer", ...) flattened as "group.key"."""
+    flat = {}
+    for group, tensors in groups.items():
+        if "." in group:
+            raise ValueError(f"group name {group!r} must not contain '.'")
+        flat.update({f"{group}.{k}": v for k, v in tensors.items()})
+    save(path, flat, dict(meta, groups=sorted(groups)), kind)
+
+
+def load_groups(path: str | os.PathLike, kind: str) -> tuple[dict[str, dict[str, torch.Tensor]], dict[str, Any]]:
+    """The groups `save_groups` wrote; a group the header names but the file lacks is a CheckpointError."""
+    tensors, meta = load(path, kind)
+    names = meta.get("groups")
+    if not isinstance(names, list):
+        raise CheckpointError(f"{path}: a {kind} checkpoint without its group list (written by an older cogol_ros?)")
+    groups: dict[str, dict[str, torch.Tensor]] = {g: {} for g in names}
+    for key, t in tensors.items():
+        group, _, rest = key.partition(".")
+        if group not in groups or not rest:
+            raise CheckpointError(f"{path}: tensor {key!r} belongs to no group of {names}")
+        groups[group][rest] = t
+    return groups, meta
+
+
+def save_resume(path: str | os.PathLike, groups: dict[str, dict[str, torch.Tensor]], meta: dict[str, Any]) -> None:
+    """The whole training state of a run (see `Trainer.save_resume`)."""
+    save_groups(path, groups, meta, kind="resume")
+
+
+def load_resume(path: str | os.PathLike) -> tuple[dict[str, dict[str, torch.Tensor]], dict[str, Any]]:
+    return load_groups(path, kind="resume")
+
+
+def adam_state(named_params: list[tuple[str, torch.Tensor]], optimizer: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    """Adam's per-parameter moments and step counts as flat tensors "optim.<name>.<field>" (resume files).
+
+    Parameters the optimiser has not stepped yet get zeros, so the key set never depends on progress."""
+    d: dict[str, torch.Tensor] = {}
+    for name, p in named_params:
+        st = optimizer.state.get(p, {})
+        d[f"optim.{name}.step"] = torch.as_tensor(st.get("step", torch.zeros(())), dtype=torch.float32)
+        d[f"optim.{name}.exp_avg"] = st.get("exp_avg", torch.zeros_like(p))
+        d[f"optim.{name}.exp_avg_sq"] = st.get("exp_avg_sq", torch.zeros_like(p))
+    return {k: v.detach().clone().contiguous() for k, v in d.items()}
+
+
+def load_adam_state(optimizer: torch.optim.Optimizer, named_params: list[tuple[str, torch.Tensor]],
+                    d: dict[str, torch.Tensor]) -> None:
+    """Restore what `adam_state` saved into an optimiser over the same parameters, in the same order."""
+    state = {i: {"step": d[f"optim.{name}.step"].clone(), "exp_avg": d[f"optim.{name}.exp_avg"].clone(),
+                 "exp_avg_sq": d[f"optim.{name}.exp_avg_sq"].clone()} for i, (name, _) in enumerate(named_params)}
+    optimizer.load_state_dict({"state": state, "param_groups": optimizer.state_dict()["param_groups"]})
 
 
 def _read_header(data: bytes) -> dict[str, str]:

@@ -9,7 +9,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from cogol_ros.envs import get_spec, make_vec
+from cogol_ros.envs import ReplaySource, get_spec, make_vec
 from cogol_ros.policy import Policy
 
 
@@ -52,7 +52,7 @@ def evaluate_policy(policy: Policy, env_name: str, z_rows: np.ndarray, episodes:
     results = []
     for z in z_rows:
         if policy.beliefs is None or policy.num_streams != episodes:
-            policy = Policy(policy.agent, policy.vae, policy.meta, num_streams=episodes)
+            policy = policy.with_streams(episodes)
 
         def act(obs, info):
             return policy.step(obs["state"], obs["situation"], z=info["z"])
@@ -103,13 +103,13 @@ def evaluate_on_sequence(policy: Policy, env_name: str, z: np.ndarray, sequence:
     of the env's process: what the sim does with an external feed replaying it (c_1 = sequence[0],
     c_{t+1} = sequence[t+1], wrapping)."""
     sequence = np.asarray(sequence, dtype=np.float64)
-    policy = Policy(policy.agent, policy.vae, policy.meta, num_streams=1)
+    policy = policy.with_streams(1)
     env = make_vec(env_name, num_envs=1, z=z, autoreset=False, **(env_kwargs or {}))
-    obs, info = env.reset(seed=seed, options={"situation": sequence[:1]})
+    obs, info = env.reset(seed=seed, options={"situation_source": ReplaySource(sequence, end="wrap")})
     rewards, total = [], 0.0  # summed in step order, as the sim sums its episode return
-    for t in range(env.episode_length):
+    for _ in range(env.episode_length):
         action = policy.step(obs["state"], obs["situation"], z=info["z"])
-        obs, reward, terminated, truncated, info = env.step(action, next_situation=sequence[(t + 1) % len(sequence)][None])
+        obs, reward, terminated, truncated, info = env.step(action)
         rewards.append(float(reward[0]))
         total += rewards[-1]
         if terminated[0] or truncated[0]:

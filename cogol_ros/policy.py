@@ -2,7 +2,9 @@
 
 This is the object the belief and policy nodes call and the one `cogol eval` uses, so a rollout through
 ROS and an offline evaluation of the same seed and checkpoint take the same actions. It loads from a
-checkpoint alone: no environment is built.
+checkpoint alone: no environment is built, and nothing of training either (no critic, no optimiser):
+the normaliser and actor (`sac.deploy_actor`) and the VAE whose encoder streams the belief. The
+checkpoint's `AgentInput` says which parts its input has; it is the authority, not the algorithm name.
 """
 from __future__ import annotations
 
@@ -13,58 +15,84 @@ import numpy as np
 import torch
 
 from cogol_ros import checkpoint
+from cogol_ros.agent_input import AgentInput
 from cogol_ros.belief import StreamingBelief
-from cogol_ros.sac import SAC, SACConfig
+from cogol_ros.sac import DEPLOY_PREFIXES, DeterministicActor, SACConfig, deploy_actor
 from cogol_ros.vae import ContextVAE, VAEConfig
+
+_TRAINING_ONLY = ("critic.", "critic_target.", "log_alpha", "num_updates", "optim.", "rng.")
+"""Entries of the SAC state that policy files written before `agent_input` existed still carry."""
+
+
+def save(path: str | Path, layout: AgentInput, actor: dict[str, torch.Tensor], vae: dict[str, torch.Tensor] | None,
+         meta: dict[str, Any]) -> None:
+    """A policy checkpoint: `SAC.deploy_state_dict()` tensors, the VAE's (if the input has a belief), and
+    the layout in the header."""
+    if layout.uses_belief != (vae is not None):
+        raise ValueError(f"{layout.algo}: a VAE is saved exactly when the input has a belief")
+    tensors = {f"actor.{k}": v for k, v in actor.items()}
+    tensors.update({f"vae.{k}": v for k, v in (vae or {}).items()})
+    checkpoint.save(path, tensors, dict(meta, agent_input=layout.to_dict()), kind="policy")
 
 
 class Policy:
-    """A trained agent with the layouts it was trained on (`meta`) and N belief streams."""
+    """A trained agent's actor with the layouts it was trained on (`meta`, `input`) and N belief streams."""
 
-    def __init__(self, agent: SAC, vae: ContextVAE | None, meta: dict[str, Any], num_streams: int = 1):
-        self.agent, self.vae, self.meta = agent, vae, meta
-        self.algo: str = meta["algo"]
-        self.state_dim = len(meta["state_names"])
-        self.situation_dim = len(meta["situation_names"])
+    def __init__(self, actor: DeterministicActor, vae: ContextVAE | None, meta: dict[str, Any], num_streams: int = 1):
+        self.actor, self.vae, self.meta = actor, vae, meta
+        self.input = AgentInput.from_meta(meta)
+        if self.input.uses_belief and vae is None:
+            raise ValueError(f"{self.input.algo}: the input has a belief but no VAE was given")
+        self.algo: str = self.input.algo
         self.action_dim = len(meta["action_names"])
-        self.z_dim = len(meta["z_names"])
-        self.belief_dim = int(meta.get("belief_dim", 0))
         self.safe_action = np.clip(np.zeros(self.action_dim), meta["action_low"], meta["action_high"])
-        self.beliefs = StreamingBelief(vae, num_streams) if vae is not None else None
+        self.beliefs = StreamingBelief(vae, num_streams) if self.input.uses_belief else None
         self.num_streams = num_streams
 
     @classmethod
     def load(cls, path: str | Path, num_streams: int = 1) -> "Policy":
         tensors, meta = checkpoint.load(path, kind="policy")
-        for key in ("algo", "obs_layout", "state_names", "situation_names", "action_names", "config"):
+        for key in ("algo", "state_names", "situation_names", "action_names", "action_low", "action_high", "config"):
             if key not in meta:
                 raise checkpoint.CheckpointError(f"{path}: metadata lacks {key!r}")
+        try:
+            layout = AgentInput.from_meta(meta)
+        except ValueError as e:
+            raise checkpoint.CheckpointError(f"{path}: {e}") from None
         cfg = meta["config"]
-        agent = SAC(len(meta["obs_layout"]), len(meta["action_names"]), np.asarray(meta["action_low"]),
-                    np.asarray(meta["action_high"]), SACConfig(**cfg["sac"]), seed=0)
-        sac_t = {k[4:]: v for k, v in tensors.items() if k.startswith("sac.")}
-        full = agent.state_dict()
-        checkpoint.check_shapes(path, sac_t, {k: v for k, v in full.items() if k in deploy_keys(full)})
-        agent.load_state_dict({**full, **sac_t})
+        actor_t = _actor_tensors(tensors, legacy="agent_input" not in meta)
+        try:
+            actor = deploy_actor(actor_t, layout.dim, len(meta["action_names"]), SACConfig(**cfg["sac"]), str(path))
+        except ValueError as e:
+            raise checkpoint.CheckpointError(str(e)) from None
         vae = None
-        if meta.get("belief_dim", 0):
+        if layout.uses_belief:
             vae = ContextVAE(VAEConfig(**cfg["vae"]))
             vae_t = {k[4:]: v for k, v in tensors.items() if k.startswith("vae.")}
             checkpoint.check_shapes(path, vae_t, vae.state_dict())
             vae.load_state_dict(vae_t)
             vae.eval()
-        return cls(agent, vae, meta, num_streams)
+        return cls(actor, vae, meta, num_streams)
+
+    def with_streams(self, num_streams: int) -> "Policy":
+        """The same networks with `num_streams` fresh belief streams (batched evaluation)."""
+        return Policy(self.actor, self.vae, self.meta, num_streams)
 
     @property
     def uses_belief(self) -> bool:
-        return self.beliefs is not None
+        return self.input.uses_belief
+
+    @property
+    def belief_dim(self) -> int:
+        return self.input.dim_of("belief")
 
     def reset(self, idx: np.ndarray | None = None) -> None:
         """A new episode on streams `idx` (all by default): the belief forgets its history."""
         if self.beliefs is not None:
             self.beliefs.reset(idx)
 
-    def _check(self, name: str, x: Any, dim: int, n: int | None = None) -> np.ndarray:
+    def _check(self, name: str, x: Any, n: int | None = None) -> np.ndarray:
+        dim = self.input.dim_of(name)
         a = np.asarray(x, dtype=np.float64)
         if a.ndim == 1:
             a = a[None]
@@ -76,24 +104,24 @@ class Policy:
         return a
 
     def update_belief(self, situation: Any, idx: np.ndarray | None = None) -> np.ndarray:
-        """Feed c_t of each stream; returns b_t (n, belief_dim). Empty for algos without a belief."""
-        c = self._check("situation", situation, self.situation_dim)
+        """Feed c_t of each stream; returns b_t (n, belief_dim). Empty for inputs without a belief."""
+        c = self._check("situation", situation)
         if self.beliefs is None:
             return np.zeros((len(c), 0))
         return self.beliefs.update(c, idx)
 
     def act_from(self, state: Any, situation: Any, belief: Any = None, z: Any = None) -> np.ndarray:
-        """The deterministic action for (s_t, c_t, b_t) (or (s_t, c_t, z) for the oracle), (n, action_dim)."""
-        s = self._check("state", state, self.state_dim)
-        c = self._check("situation", situation, self.situation_dim, len(s))
-        parts = [s, c]
-        if self.algo in ("cogol", "cogol-no-offdyn"):
-            parts.append(self._check("belief", belief, self.belief_dim, len(s)))
-        elif self.algo == "oracle":
-            if z is None:
-                raise ValueError("the oracle policy needs z")
-            parts.append(self._check("z", z, self.z_dim, len(s)))
-        action = self.agent.act(np.concatenate(parts, axis=1), deterministic=True)
+        """The deterministic action for the input's parts: (s_t, c_t, b_t), (s_t, c_t) or (s_t, c_t, z),
+        (n, action_dim)."""
+        s = self._check("state", state)
+        given = {"state": s, "situation": situation, "belief": belief, "z": z}
+        parts = {name: self._check(name, given[name], len(s)) if given[name] is not None else None
+                 for name in self.input.part_names}
+        x = self.input.assemble(parts).astype(np.float32)
+        if not np.all(np.isfinite(x)):
+            raise ValueError("the input is finite in float64 but not in the network's float32")
+        with torch.inference_mode():
+            action = self.actor(torch.from_numpy(x)).numpy()
         if not np.all(np.isfinite(action)):  # never hand a NaN to an actuator
             raise FloatingPointError("policy produced a non-finite action")
         return action
@@ -104,6 +132,10 @@ class Policy:
         return self.act_from(state, situation, belief, z)
 
 
-def deploy_keys(state: dict[str, torch.Tensor]) -> list[str]:
-    """The entries of a SAC state that acting needs (not optimiser moments nor generators)."""
-    return [k for k in state if not k.startswith(("optim.", "rng."))]
+def _actor_tensors(tensors: dict[str, torch.Tensor], legacy: bool) -> dict[str, torch.Tensor]:
+    """The actor's entries of a policy file. Files written before the layout was saved hold the whole
+    SAC state under "sac."; of it only the deploy entries are read (their critics are dropped unread)."""
+    if not legacy:
+        return {k[6:]: v for k, v in tensors.items() if k.startswith("actor.")}
+    sac = {k[4:]: v for k, v in tensors.items() if k.startswith("sac.")}
+    return {k: v for k, v in sac.items() if k.startswith(DEPLOY_PREFIXES) or not k.startswith(_TRAINING_ONLY)}

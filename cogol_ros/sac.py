@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from cogol_ros.checkpoint import adam_state, load_adam_state
 from cogol_ros.replay import ReplayBatch
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -384,6 +385,13 @@ class SAC:
         return out
 
     # -- checkpoints ----------------------------------------------------------------------------
+    def deploy_state_dict(self) -> dict[str, torch.Tensor]:
+        """What acting needs, no more: the normaliser, the actor and the action bounds (see `deploy_actor`)."""
+        d = {f"obs_norm.{k}": v for k, v in self.obs_norm.state_dict().items()}
+        d.update({f"actor.{k}": v for k, v in self.actor.state_dict().items()})
+        d["action.low"], d["action.high"] = self._low, self._high
+        return {k: v.detach().clone().contiguous() for k, v in d.items()}
+
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Everything needed to resume, as a flat dict of contiguous tensors (safetensors-ready):
         networks, target critics, log_alpha, normaliser, Adam moments and steps, generator states."""
@@ -392,11 +400,7 @@ class SAC:
                                ("obs_norm.", self.obs_norm)):
             d.update({prefix + k: v for k, v in module.state_dict().items()})
         d["log_alpha"] = self.log_alpha.detach()
-        for name, p in self._named_params:
-            st = self.optimizer.state.get(p, {})
-            d[f"optim.{name}.step"] = st.get("step", torch.zeros((), dtype=torch.float32))
-            d[f"optim.{name}.exp_avg"] = st.get("exp_avg", torch.zeros_like(p))
-            d[f"optim.{name}.exp_avg_sq"] = st.get("exp_avg_sq", torch.zeros_like(p))
+        d.update(adam_state(self._named_params, self.optimizer))
         d["rng.update"] = self._update_gen.get_state()
         d["rng.act"] = self._act_gen.get_state()
         d["action.low"], d["action.high"] = self._low, self._high
@@ -424,10 +428,40 @@ class SAC:
             self._center.copy_((self._high + self._low) / 2)
             self._half.copy_((self._high - self._low) / 2)
             self._inv_half.copy_(1.0 / self._half)
-        state = {i: {"step": d[f"optim.{name}.step"].clone(), "exp_avg": d[f"optim.{name}.exp_avg"].clone(),
-                     "exp_avg_sq": d[f"optim.{name}.exp_avg_sq"].clone()}
-                 for i, (name, _) in enumerate(self._named_params)}
-        self.optimizer.load_state_dict({"state": state, "param_groups": self.optimizer.state_dict()["param_groups"]})
+        load_adam_state(self.optimizer, self._named_params, d)
         self._update_gen.set_state(d["rng.update"].clone())
         self._act_gen.set_state(d["rng.act"].clone())
         self.num_updates = int(d["num_updates"])
+
+
+DEPLOY_PREFIXES = ("obs_norm.", "actor.", "action.")
+"""Entries of `SAC.deploy_state_dict`; everything else in `SAC.state_dict` belongs to training."""
+
+
+def deploy_actor(tensors: dict[str, torch.Tensor], obs_dim: int, action_dim: int, config: SACConfig,
+                 where: str = "checkpoint") -> DeterministicActor:
+    """The deterministic actor (normaliser, actor, bounds) from `SAC.deploy_state_dict()` tensors, without
+    building critics or an optimiser; a missing, unexpected or misshapen tensor is a ValueError naming it."""
+    norm = RunningNormalizer(obs_dim, config.obs_clip, config.norm_eps)
+    actor = Actor(obs_dim, action_dim, config.hidden, config.log_std_bounds, torch.Generator())
+    expected = {**{f"obs_norm.{k}": v for k, v in norm.state_dict().items()},
+                **{f"actor.{k}": v for k, v in actor.state_dict().items()},
+                "action.low": torch.zeros(action_dim), "action.high": torch.zeros(action_dim)}
+    missing, extra = sorted(set(expected) - set(tensors)), sorted(set(tensors) - set(expected))
+    if missing or extra:
+        raise ValueError(f"{where}: actor tensors do not match the model: missing {missing[:5]}, unexpected {extra[:5]}")
+    for k, v in expected.items():
+        if tuple(tensors[k].shape) != tuple(v.shape):
+            raise ValueError(f"{where}: tensor {k!r} has shape {tuple(tensors[k].shape)}, the model expects "
+                             f"{tuple(v.shape)}")
+    with torch.no_grad():
+        norm.load_state_dict({k[9:]: v for k, v in tensors.items() if k.startswith("obs_norm.")})
+        norm.refresh()
+        actor.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("actor.")})
+    low = tensors["action.low"].to(torch.float32)
+    high = tensors["action.high"].to(torch.float32)
+    if not bool(torch.all(high > low)):
+        raise ValueError(f"{where}: action bounds need high > low, got low={low.tolist()}, high={high.tolist()}")
+    module = DeterministicActor(norm if config.normalize_obs else nn.Identity(), actor, (high + low) / 2,
+                                (high - low) / 2, low, high)
+    return module.eval().requires_grad_(False)

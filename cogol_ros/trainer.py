@@ -1,11 +1,10 @@
 """The COGOL trainer and its variants under one loop and one budget.
 
-| algo              | agent input  | VAE trained on                              | relabelled tuples |
-|-------------------|--------------|---------------------------------------------|-------------------|
-| `cogol`           | (s, c, b)    | offline test sequences + training episodes  | yes (Algorithm 1) |
-| `cogol-no-offdyn` | (s, c, b)    | training-environment sequences only         | no                |
-| `situational`     | (s, c)       | -                                           | no                |
-| `oracle`          | (s, c, z)    | - (acts in the *test* environments, sees z) | no                |
+What each variant's agent sees and trains on is its entry in `cogol_ros.agent_input.ALGORITHMS`; the
+trainer reads it (input parts, VAE, offline data, relabelling, which z set it acts in) and never
+branches on an algorithm's name. The VAE of a variant with a belief trains on the offline test
+sequences plus the training episodes when it uses offline data (COGOL), else on training-environment
+sequences only.
 
 The loop reads top to bottom: reset N training environments at each episode boundary (a seed per
 episode, so that a resumed run replays exactly), stream the belief, act, step, store the tuple (and its
@@ -27,15 +26,16 @@ import numpy as np
 import torch
 
 from cogol_ros import checkpoint, data
+from cogol_ros import policy as policy_file
+from cogol_ros.agent_input import ALGORITHMS, AgentInput, Algorithm, algorithm
 from cogol_ros.belief import StreamingBelief
 from cogol_ros.envs import get_spec, make_vec
 from cogol_ros.offdyn import full_sequence_beliefs, relabel
-from cogol_ros.policy import deploy_keys
 from cogol_ros.replay import ReplayBuffer
 from cogol_ros.sac import SAC, SACConfig
 from cogol_ros.vae import ContextVAE, VAEConfig, VAETrainer
 
-ALGOS = ("cogol", "cogol-no-offdyn", "situational", "oracle")
+ALGOS = tuple(ALGORITHMS)
 
 
 @dataclass
@@ -45,7 +45,7 @@ class TrainConfig:
     env: str = "tracking"
     """Short environment name (tracking, cheetah-goal, inventory)."""
     algo: str = "cogol"
-    """One of ALGOS."""
+    """An entry of cogol_ros.agent_input.ALGORITHMS (cogol, cogol-no-offdyn, situational, oracle)."""
     total_steps: int = 40_000
     """Environment steps, summed over the parallel environments (the budget shared by all variants)."""
     num_envs: int = 8
@@ -76,8 +76,7 @@ class TrainConfig:
     """None: defaults for the env's situation dimension."""
 
     def __post_init__(self):
-        if self.algo not in ALGOS:
-            raise ValueError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
+        algorithm(self.algo)  # a clear error for an unknown name
         for name, low in (("total_steps", 1), ("num_envs", 1), ("learning_starts", 0), ("buffer_size", 1),
                           ("checkpoint_every_episodes", 1), ("vae_pretrain_steps", 0), ("vae_updates_per_episode", 0),
                           ("num_offline_per_z", 1)):
@@ -85,8 +84,9 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
         if self.updates_per_step < 0:
             raise ValueError(f"updates_per_step must be >= 0, got {self.updates_per_step}")
-        if self.offline_situations and self.algo != "cogol":
-            raise ValueError(f"offline situations are used by cogol only (off-dynamics learning); {self.algo} "
+        if self.offline_situations and not self.algorithm.offline_data:
+            users = ", ".join(a.name for a in ALGORITHMS.values() if a.offline_data)
+            raise ValueError(f"offline situations are used by {users} only (off-dynamics learning); {self.algo} "
                              "would ignore them")
         if isinstance(self.sac, dict):
             self.sac = SACConfig(**self.sac)
@@ -94,12 +94,8 @@ class TrainConfig:
             self.vae = VAEConfig(**self.vae)
 
     @property
-    def uses_belief(self) -> bool:
-        return self.algo in ("cogol", "cogol-no-offdyn")
-
-    @property
-    def off_dynamics(self) -> bool:
-        return self.algo == "cogol"
+    def algorithm(self) -> Algorithm:
+        return algorithm(self.algo)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -107,17 +103,6 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
         return cls(**d)
-
-
-def obs_layout(spec, algo: str, belief_dim: int) -> list[str]:
-    """Names of the agent's flat input vector, in order: state, situation, then belief or z."""
-    names = [f"s.{n}" for n in spec.state_names] + [f"c.{n}" for n in spec.situation_names]
-    if algo in ("cogol", "cogol-no-offdyn"):
-        half = belief_dim // 2
-        names += [f"b.mean{i}" for i in range(half)] + [f"b.var{i}" for i in range(half)]
-    elif algo == "oracle":
-        names += [f"z.{n}" for n in spec.z_names]
-    return names
 
 
 def offline_sequences(cfg: TrainConfig, spec) -> data.SituationData:
@@ -140,21 +125,21 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed)
-        z_set = "test" if cfg.algo == "oracle" else "train"
-        self.env = make_vec(cfg.env, num_envs=cfg.num_envs, z_set=z_set, autoreset=False, **cfg.env_kwargs)
+        algo = cfg.algorithm
+        self.env = make_vec(cfg.env, num_envs=cfg.num_envs, z_set=algo.z_set, autoreset=False, **cfg.env_kwargs)
         self.vae = self.vae_trainer = None
         belief_dim = 0
-        if cfg.uses_belief:
+        if algo.uses_vae:
             vcfg = cfg.vae or VAEConfig(situation_dim=self.spec.situation_dim, kl_weight=0.3)
             cfg.vae = vcfg
             self.vae = ContextVAE(vcfg, seed=cfg.seed)
             self.vae_trainer = VAETrainer(self.vae)
             belief_dim = self.vae.belief_dim
-        self.layout = obs_layout(self.spec, cfg.algo, belief_dim)
-        self.agent = SAC(len(self.layout), self.spec.action_dim, np.asarray(self.spec.action_low),
+        self.input = AgentInput.for_spec(cfg.algo, self.spec, belief_dim)
+        self.agent = SAC(self.input.dim, self.spec.action_dim, np.asarray(self.spec.action_low),
                          np.asarray(self.spec.action_high), cfg.sac, seed=cfg.seed)
-        self.buffer = ReplayBuffer(cfg.buffer_size, len(self.layout), self.spec.action_dim)
-        self.offline = offline_sequences(cfg, self.spec) if cfg.off_dynamics else None
+        self.buffer = ReplayBuffer(cfg.buffer_size, self.input.dim, self.spec.action_dim)
+        self.offline = offline_sequences(cfg, self.spec) if algo.offline_data else None
         self.train_sequences = np.zeros((0, self.spec.episode_length, self.spec.situation_dim))
         self.steps = 0
         self.episodes = 0
@@ -181,12 +166,8 @@ class Trainer:
 
     # -- one episode round ------------------------------------------------------------------------
     def _agent_input(self, obs: dict, belief: np.ndarray | None, z: np.ndarray) -> np.ndarray:
-        parts = [obs["state"], obs["situation"]]
-        if belief is not None:
-            parts.append(belief)
-        elif self.cfg.algo == "oracle":
-            parts.append(z)
-        return np.concatenate(parts, axis=1)
+        given = {"state": obs["state"], "situation": obs["situation"], "belief": belief, "z": z}
+        return self.input.assemble({name: given[name] for name in self.input.part_names})
 
     def _episode(self, bar=None) -> float:
         cfg, env = self.cfg, self.env
@@ -194,7 +175,7 @@ class Trainer:
         obs, info = env.reset(seed=cfg.seed * 1_000_003 + self.episodes)
         tracker = StreamingBelief(self.vae, n) if self.vae is not None else None
         belief = tracker.update(obs["situation"]) if tracker else None
-        test_beliefs = full_sequence_beliefs(self.vae, self.offline.sequences) if cfg.off_dynamics else None
+        test_beliefs = full_sequence_beliefs(self.vae, self.offline.sequences) if cfg.algorithm.relabel else None
         seq = np.empty((n, self.spec.episode_length, self.spec.situation_dim))
         seq[:, 0] = obs["situation"]
         x = self._agent_input(obs, belief, info["z"])
@@ -217,9 +198,8 @@ class Trainer:
             self.buffer.add(x, action, reward, x_next, terminated)
             if test_beliefs is not None:
                 b_tilde, c_tilde = relabel(self.vae, test_beliefs, obs["situation"], self.gen)
-                ds, dc = self.spec.state_dim, self.spec.situation_dim
-                x_rel = np.concatenate([x[:, :ds + dc], b_tilde], axis=1)
-                x_rel_next = np.concatenate([next_obs["state"], c_tilde, b_tilde], axis=1)
+                x_rel = self.input.replace(x, belief=b_tilde)
+                x_rel_next = self.input.replace(x_next, situation=c_tilde, belief=b_tilde)
                 self.buffer.add(x_rel, action, reward, x_rel_next, terminated)
             returns += reward
             self.steps += n
@@ -288,79 +268,49 @@ class Trainer:
     def policy_meta(self) -> dict[str, Any]:
         s = self.spec
         return {"env": self.cfg.env, "env_kwargs": self.cfg.env_kwargs, "algo": self.cfg.algo,
-                "obs_layout": self.layout, "state_names": s.state_names, "situation_names": s.situation_names,
+                "obs_layout": self.input.names, "state_names": s.state_names, "situation_names": s.situation_names,
                 "action_names": s.action_names, "z_names": s.z_names, "action_low": s.action_low,
                 "action_high": s.action_high, "episode_length": s.episode_length,
-                "belief_dim": self.vae.belief_dim if self.vae is not None else 0,
+                "belief_dim": self.input.dim_of("belief"),
                 "config": self.cfg.to_dict(), "steps": self.steps, "versions": checkpoint.package_versions()}
 
     def save_policy(self, path: Path) -> None:
-        tensors = {f"sac.{k}": v for k, v in deploy_state(self.agent).items()}
-        if self.vae is not None:
-            tensors.update({f"vae.{k}": v for k, v in self.vae.state_dict().items()})
-        checkpoint.save(path, tensors, self.policy_meta(), kind="policy")
+        """What deployment needs: the actor (not the critics or optimisers) and the VAE, with the layout."""
+        vae = self.vae.state_dict() if self.vae is not None else None
+        policy_file.save(path, self.input, self.agent.deploy_state_dict(), vae, self.policy_meta())
 
     def save_resume(self, path: Path) -> None:
-        tensors = {f"sac.{k}": v for k, v in self.agent.state_dict().items()}
-        tensors.update({f"buffer.{k}": torch.as_tensor(v) for k, v in self.buffer.state_dict().items()})
-        if self.vae is not None:
-            tensors.update({f"vae.{k}": v for k, v in vae_trainer_state(self.vae_trainer).items()})
-            tensors["train_sequences"] = torch.as_tensor(self.train_sequences)
-        tensors["torch_rng"] = torch.get_rng_state()
-        tensors["torch_gen"] = self.gen.get_state()
+        groups = {"sac": self.agent.state_dict(),
+                  "buffer": {k: torch.as_tensor(v) for k, v in self.buffer.state_dict().items()},
+                  "rng": {"torch": torch.get_rng_state(), "relabel": self.gen.get_state()}}
+        if self.vae_trainer is not None:
+            groups["vae"] = self.vae_trainer.state_dict()
+            groups["data"] = {"train_sequences": torch.as_tensor(self.train_sequences)}
         meta = {"config": self.cfg.to_dict(), "steps": self.steps, "episodes": self.episodes,
                 "updates_due": self.updates_due, "rng": self.rng.bit_generator.state, "history": self.history,
                 "versions": checkpoint.package_versions()}
-        checkpoint.save(path, tensors, meta, kind="resume")
+        checkpoint.save_resume(path, groups, meta)
 
     @classmethod
     def resume(cls, out_dir: str | Path) -> "Trainer":
         """Rebuild a run from `out_dir/resume.safetensors`, exactly where it was saved."""
         path = Path(out_dir) / "resume.safetensors"
-        tensors, meta = checkpoint.load(path, kind="resume")
+        groups, meta = checkpoint.load_resume(path)
         self = cls(TrainConfig.from_dict(meta["config"]), out_dir)
-        self.agent.load_state_dict(_prefixed(tensors, "sac."))
-        self.buffer.load_state_dict({k: v.numpy() for k, v in _prefixed(tensors, "buffer.").items()})
-        if self.vae is not None:
-            load_vae_trainer_state(self.vae_trainer, _prefixed(tensors, "vae."))
-            self.train_sequences = tensors["train_sequences"].numpy()
-        torch.set_rng_state(tensors["torch_rng"])
-        self.gen.set_state(tensors["torch_gen"])
+        need = {"sac", "buffer", "rng"} | ({"vae", "data"} if self.vae_trainer is not None else set())
+        if need - set(groups):
+            raise checkpoint.CheckpointError(f"{path}: resume file lacks {sorted(need - set(groups))}")
+        self.agent.load_state_dict(groups["sac"])
+        self.buffer.load_state_dict({k: v.numpy() for k, v in groups["buffer"].items()})
+        if self.vae_trainer is not None:
+            self.vae_trainer.load_state_dict(groups["vae"])
+            self.train_sequences = groups["data"]["train_sequences"].numpy()
+        torch.set_rng_state(groups["rng"]["torch"])
+        self.gen.set_state(groups["rng"]["relabel"])
         self.rng.bit_generator.state = meta["rng"]
         self.steps, self.episodes, self.updates_due = meta["steps"], meta["episodes"], meta["updates_due"]
         self.history = meta["history"]
         return self
-
-
-def deploy_state(agent: SAC) -> dict[str, torch.Tensor]:
-    """What acting needs of an agent: networks, normaliser, bounds; not the optimiser or generators."""
-    state = agent.state_dict()
-    return {k: state[k] for k in deploy_keys(state)}
-
-
-def vae_trainer_state(vt: VAETrainer) -> dict[str, torch.Tensor]:
-    """The VAE's weights and buffers plus its Adam moments, as flat tensors (for resume)."""
-    d = {f"model.{k}": v for k, v in vt.model.state_dict().items()}
-    for name, p in vt.model.named_parameters():
-        st = vt.optimizer.state.get(p, {})
-        d[f"optim.{name}.step"] = torch.as_tensor(st.get("step", torch.zeros(())), dtype=torch.float32)
-        d[f"optim.{name}.exp_avg"] = st.get("exp_avg", torch.zeros_like(p))
-        d[f"optim.{name}.exp_avg_sq"] = st.get("exp_avg_sq", torch.zeros_like(p))
-    d["num_updates"] = torch.tensor(vt.num_updates)
-    return {k: v.detach().clone().contiguous() for k, v in d.items()}
-
-
-def load_vae_trainer_state(vt: VAETrainer, d: dict[str, torch.Tensor]) -> None:
-    vt.model.load_state_dict(_prefixed(d, "model."))
-    names = [n for n, _ in vt.model.named_parameters()]
-    state = {i: {"step": d[f"optim.{n}.step"].clone(), "exp_avg": d[f"optim.{n}.exp_avg"].clone(),
-                 "exp_avg_sq": d[f"optim.{n}.exp_avg_sq"].clone()} for i, n in enumerate(names)}
-    vt.optimizer.load_state_dict({"state": state, "param_groups": vt.optimizer.state_dict()["param_groups"]})
-    vt.num_updates = int(d["num_updates"])
-
-
-def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
-    return {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
 
 
 def _summary_writer(path: Path):

@@ -28,6 +28,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from cogol_ros.checkpoint import adam_state, load_adam_state
+
 Generator = np.random.Generator | torch.Generator | None
 
 
@@ -309,3 +311,16 @@ class VAETrainer:
                 totals[k] += stats[k] / num_steps
         self.num_updates += num_steps
         return totals
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The model's weights and buffers ("model.*"), Adam's moments ("optim.*") and the update count:
+        what a resumed run needs to continue exactly."""
+        d = {f"model.{k}": v.detach().clone().contiguous() for k, v in self.model.state_dict().items()}
+        d.update(adam_state(list(self.model.named_parameters()), self.optimizer))
+        d["num_updates"] = torch.tensor(self.num_updates)
+        return d
+
+    def load_state_dict(self, d: dict[str, torch.Tensor]) -> None:
+        self.model.load_state_dict({k[6:]: v for k, v in d.items() if k.startswith("model.")})
+        load_adam_state(self.optimizer, list(self.model.named_parameters()), d)
+        self.num_updates = int(d["num_updates"])

@@ -14,7 +14,8 @@ from cogol_ros import checkpoint
 from cogol_ros.evaluate import evaluate_policy
 from cogol_ros.policy import Policy
 from cogol_ros.sac import SACConfig
-from cogol_ros.trainer import ALGOS, TrainConfig, Trainer, obs_layout
+from cogol_ros.agent_input import ALGORITHMS, AgentInput
+from cogol_ros.trainer import ALGOS, TrainConfig, Trainer
 
 
 def tiny(algo: str, **kw) -> TrainConfig:
@@ -31,8 +32,13 @@ def test_every_algo_trains_and_deploys(algo, tmp_path):
     path = trainer.run(progress=False, tensorboard=False)
     assert trainer.steps == 800 and trainer.episodes == 2
     policy = Policy.load(path)
-    assert policy.meta["obs_layout"] == trainer.layout
+    assert policy.input == trainer.input and policy.meta["obs_layout"] == trainer.input.names
+    assert policy.input.part_names == ALGORITHMS[algo].parts
     assert policy.uses_belief == (algo in ("cogol", "cogol-no-offdyn"))
+    # deployment holds the actor only: the policy file has no critic, target critic or optimiser state
+    tensors, _ = checkpoint.load(path, kind="policy")
+    assert not any(k.startswith(("actor.critic", "sac.", "optim")) or "critic" in k for k in tensors)
+    assert not hasattr(policy, "agent") and not any("critic" in n for n, _ in policy.actor.named_parameters())
     res = evaluate_policy(policy, "tracking", [[1.5]], episodes=2, seed=0)
     assert np.isfinite(res["pooled"]["mean"]) and len(res["per_z"][0]["returns"]) == 2
     assert (tmp_path / "train.json").exists()
@@ -45,7 +51,9 @@ def test_off_dynamics_stores_each_tuple_twice(tmp_path):
     plain.run(progress=False, tensorboard=False)
     assert len(cogol.buffer) == 2 * len(plain.buffer) == 800
     # the relabelled copies carry a test belief, the same one in obs and next obs, and the same action
-    ds, dc = cogol.spec.state_dim, cogol.spec.situation_dim
+    lay = cogol.input
+    ds, dc = lay.part("state").stop, lay.part("situation").dim
+    assert lay.part("situation").slice == slice(ds, ds + dc) and lay.part("belief").start == ds + dc
     buf = cogol.buffer.state_dict()
     # rows come in blocks of num_envs=2: collected, relabelled, collected, ...
     rows = np.arange(800).reshape(-1, 2, 2)
@@ -62,10 +70,23 @@ def test_layouts():
     from cogol_ros.envs import get_spec
 
     spec = get_spec("tracking")
-    assert obs_layout(spec, "situational", 0) == ["s.robot_cos", "s.robot_sin", "s.robot_vel", "c.target_cos", "c.target_sin"]
-    assert obs_layout(spec, "cogol", 4)[-4:] == ["b.mean0", "b.mean1", "b.var0", "b.var1"]
-    assert obs_layout(spec, "oracle", 0)[-1] == "z.target_speed"
-    with pytest.raises(ValueError, match="algo"):
+    situational = AgentInput.for_spec("situational", spec)
+    assert situational.names == ["s.robot_cos", "s.robot_sin", "s.robot_vel", "c.target_cos", "c.target_sin"]
+    cogol = AgentInput.for_spec("cogol", spec, 4)
+    assert cogol.names[-4:] == ["b.mean0", "b.mean1", "b.var0", "b.var1"] and cogol.part("belief").slice == slice(5, 9)
+    oracle = AgentInput.for_spec("oracle", spec)
+    assert oracle.names[-1] == "z.target_speed" and not oracle.deployable and oracle.topics == ("state", "situation")
+    assert AgentInput.from_dict(cogol.to_dict()) == cogol
+    x = cogol.assemble({"state": np.zeros((2, 3)), "situation": np.ones((2, 2)), "belief": np.full((2, 4), 2.0)})
+    np.testing.assert_array_equal(cogol.split(x)["situation"], np.ones((2, 2)))
+    np.testing.assert_array_equal(cogol.replace(x, belief=np.zeros((2, 4)))[:, 5:], np.zeros((2, 4)))
+    with pytest.raises(ValueError, match="belief"):
+        cogol.assemble({"state": np.zeros((2, 3)), "situation": np.ones((2, 2))})
+    with pytest.raises(ValueError, match="situation must have 2 channels"):
+        cogol.assemble({"state": np.zeros((2, 3)), "situation": np.ones((2, 3)), "belief": np.zeros((2, 4))})
+    with pytest.raises(ValueError, match="takes"):  # a saved layout must match its algorithm's table entry
+        AgentInput.from_dict(dict(situational.to_dict(), algo="cogol"))
+    with pytest.raises(ValueError, match="unknown algo 'ppo'"):
         TrainConfig(algo="ppo")
 
 
@@ -140,10 +161,15 @@ def test_checkpoint_rejections(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="resume"):
         checkpoint.load(tmp_path / "resume.safetensors", kind="policy")
     tensors, meta = checkpoint.load(path, kind="policy")
-    tensors["sac.actor.net.0.weight"] = torch.zeros(3, 3)
-    checkpoint.save(tmp_path / "shape.safetensors", tensors, meta, kind="policy")
-    with pytest.raises(checkpoint.CheckpointError, match="shape"):
-        Policy.load(tmp_path / "shape.safetensors")
+    extra = dict(tensors, **{"actor.actor.net.0.weight": torch.zeros(3, 3)})
+    checkpoint.save(tmp_path / "extra.safetensors", extra, meta, kind="policy")
+    with pytest.raises(checkpoint.CheckpointError, match="unexpected.*actor.net.0.weight"):
+        Policy.load(tmp_path / "extra.safetensors")
+    weight = next(k for k in tensors if k.startswith("actor.actor.") and k.endswith("weight"))
+    misshapen = dict(tensors, **{weight: torch.zeros(tensors[weight].shape[0] + 1, tensors[weight].shape[1])})
+    checkpoint.save(tmp_path / "misshapen.safetensors", misshapen, meta, kind="policy")
+    with pytest.raises(checkpoint.CheckpointError, match=f"tensor '{weight[6:]}' has shape"):
+        Policy.load(tmp_path / "misshapen.safetensors")
     tensors, meta = checkpoint.load(path, kind="policy")
     first = next(k for k, v in tensors.items() if v.is_floating_point())
     tensors[first] = tensors[first].clone().fill_(float("nan"))
@@ -182,3 +208,28 @@ def test_no_pickle_anywhere():
         for f in (root / pkg).rglob("*.py"):
             text = f.read_text()
             assert "torch.load(" not in text and "import pickle" not in text and "allow_pickle=True" not in text, f
+
+
+def test_deploy_actor_acts_as_the_training_agent_did(tmp_path):
+    """A policy file written before the layout was saved (the whole SAC state under "sac.") loads into the
+    deploy-only actor, its critics unread, and acts exactly as the full SAC agent restored from it."""
+    from cogol_ros.sac import SAC
+
+    asset = Path(__file__).resolve().parents[1] / "cogol_ros/assets/tracking_situational.safetensors"
+    tensors, meta = checkpoint.load(asset, kind="policy")
+    assert "agent_input" not in meta and any(k.startswith("sac.critic.") for k in tensors)
+    policy = Policy.load(asset)
+    agent = SAC(len(meta["obs_layout"]), len(meta["action_names"]), np.asarray(meta["action_low"]),
+                np.asarray(meta["action_high"]), SACConfig(**meta["config"]["sac"]))
+    full = agent.state_dict()
+    agent.load_state_dict({**full, **{k[4:]: v for k, v in tensors.items() if k.startswith("sac.")}})
+    x = np.random.default_rng(0).normal(size=(64, 5))
+    np.testing.assert_array_equal(policy.act_from(x[:, :3], x[:, 3:]), agent.act(x, deterministic=True))
+    # and the trainer's own agent equals the policy file it writes
+    trainer = Trainer(tiny("cogol", total_steps=400), tmp_path)
+    path = trainer.run(progress=False, tensorboard=False)
+    fresh = Policy.load(path, num_streams=8)
+    s, c = x[:8, :3], x[:8, 3:]
+    b = fresh.update_belief(c)
+    np.testing.assert_array_equal(fresh.act_from(s, c, b),
+                                  trainer.agent.act(np.concatenate([s, c, b], 1), deterministic=True))
