@@ -145,6 +145,14 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
         for z, speed in result["mean_reconstructed_speed"].items():
             print(f"z = {z}: decoder's mean target speed {speed:.3f} rad/s, one-step angle RMSE "
                   f"{result['step_rmse'][z]:.4f} rad")
+    elif a.name == "theory":
+        result = rp.run_theory(out, **({} if a.seeds is None else {"seeds": tuple(int(s) for s in a.seeds.split(","))}))
+        for case in result["cases"]:
+            print(f"{case['name']:>30}: transition coverage (paper) {str(case['transition_coverage']):5}  visitation "
+                  f"coverage {str(case['visitation_coverage']):5}  max relative error {case['error_relabel_max']:.3f}")
+        em = result["estimated_model"]
+        for steps, err in zip(em["offline_steps"], em["model_error_mean"]):
+            print(f"{steps:>30} offline situations: mean |Q*(P_hat) - Q*_test| {err:.4f}")
     elif a.name == "deploy":
         result = rp.run_deploy(out, rp.DeployExperiment(**({"checkpoint": a.checkpoint} if a.checkpoint else {})))
         print(f"{len(result['rows'])} test sequences through the node stack: max |ROS - offline| return "
@@ -245,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("reproduce", help="run an experiment of docs/results.md (JSON + PNG)")
-    r.add_argument("name", choices=["tracking", "belief", "cheetah", "inventory", "deploy"])
+    r.add_argument("name", choices=["tracking", "belief", "cheetah", "inventory", "deploy", "theory"])
     r.add_argument("--out", default="out/reproduce")
     r.add_argument("--seeds", default=None, help="comma separated (default: the experiment's protocol)")
     r.add_argument("--steps", type=int, default=None, help="training budget per run (default: the protocol's)")

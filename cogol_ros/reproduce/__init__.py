@@ -7,13 +7,15 @@
 | cheetah   | Figures 5-6: Cheetah-Goal train/test returns, situation patterns          | cheetah.py  |
 | inventory | profit and fill rate against base-stock, one test pattern from a CSV      | inventory.py|
 | deploy    | a policy through the node stack with a feed replaying test data vs offline | deploy.py   |
+| theory    | Theorem 3.1 on a finite CS-MDP: coverage conditions, estimated test model  | theory.py   |
 """
 from cogol_ros.reproduce.belief import run_belief
 from cogol_ros.reproduce.cheetah import CheetahExperiment, run_cheetah
 from cogol_ros.reproduce.deploy import DeployExperiment, run_deploy
 from cogol_ros.reproduce.inventory import InventoryExperiment, run_inventory
 from cogol_ros.reproduce.runs import Protocol
+from cogol_ros.reproduce.theory import run_theory
 from cogol_ros.reproduce.tracking import TrackingExperiment, run_tracking
 
 __all__ = ["CheetahExperiment", "DeployExperiment", "InventoryExperiment", "Protocol", "TrackingExperiment",
-           "run_belief", "run_cheetah", "run_deploy", "run_inventory", "run_tracking"]
+           "run_belief", "run_cheetah", "run_deploy", "run_inventory", "run_theory", "run_tracking"]

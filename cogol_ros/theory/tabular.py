@@ -17,16 +17,32 @@ drawn independently from P_test(.|c), so given (s, c, a) the target is an unbias
 *test* Bellman optimality operator. Which environment produced the tuple only decides how often each
 (s, c, a) is updated, never what the update converges to.
 
-Coverage condition (the precise form used here). Let D_test be the set of pairs (s, c) reachable
-under the test MDP from mu_s x mu_test with any actions (every (s, c) whose Q* the test MDP can ever
-need: it is closed under test successors, so Q* on D_test depends on nothing outside it). Let
-R_train be the union over the training environments of the pairs reachable from mu_s x mu_z under
-T_z with any actions. With an exploratory behaviour policy (every action has positive probability)
-and episode restarts, every pair of R_train, with every action, is updated infinitely often.
+Theorem 3.1 as the paper states it. Off-dynamics Q-learning converges to the test Q* if, for every
+test transition (c, c') with p_test(c'|c) > 0, some training matrix has p_train(c'|c) > 0. That is
+`transition_coverage` below, checked exactly as written (on the matrices, every entry, no initial
+distributions, no reachability).
 
-    covered  <=>  D_test is a subset of R_train.
+What this module finds (tests/test_theorem31.py, `cogol reproduce theory`). Read literally, the
+paper's condition is neither necessary nor sufficient for the update above:
 
-* Sufficient: if covered, Q restricted to D_test x A is asynchronous stochastic approximation of a
+* Not necessary: relabelling draws c~ from p_test itself, so the training transitions never enter the
+  target; a training chain that only moves *down* trains the Q* of a test chain that moves *up*, though
+  no test transition (c, c+1) has positive training probability (`coverage_cases()["shift-down-to-up"]`).
+* Not sufficient: the training matrices can hold every test transition while no training chain ever
+  visits some situation the test chain needs (the transition is in a row the chain never reaches);
+  Q there is never updated (`coverage_cases()["transitions-held-never-visited"]`).
+
+The condition relabelling does need is about visitation (sources of transitions, not transitions).
+Let D_test be the set of pairs (s, c) reachable under the test MDP from mu_s x mu_test with any
+actions (every (s, c) whose Q* the test MDP can ever need: it is closed under test successors, so Q*
+on D_test depends on nothing outside it). Let R_train be the union over the training environments of
+the pairs reachable from mu_s x mu_z under T_z with any actions. With an exploratory behaviour policy
+(every action has positive probability) and episode restarts, every pair of R_train, with every
+action, is updated infinitely often.
+
+    visitation coverage  <=>  D_test is a subset of R_train.
+
+* Sufficient: if it holds, Q restricted to D_test x A is asynchronous stochastic approximation of a
   gamma-contraction whose fixed point is Q*_test on D_test (its targets only read Q on D_test), so
   with per-entry step sizes n^-omega, omega in (0.5, 1], Q -> Q*_test on D_test x A almost surely.
 * Necessary: if some (s, c) in D_test is outside R_train, no tuple ever starts there, so Q(s, c, .)
@@ -37,8 +53,14 @@ The situation-level form: every situation the test chain can visit (equivalently
 test transition (c, c') that the test process can take) is visited by some training chain. It is
 necessary for the condition above, and sufficient when the state side does not restrict the pairs:
 mu_s has full support and from every (s, c) every s' is reachable in one step under some action
-(e.g. P_s > 0 everywhere, as `random_csmdp` draws it). `covered(..., mdp=None)` checks this form,
-`covered(..., mdp=mdp)` the exact one.
+(e.g. P_s > 0 everywhere, as `random_csmdp` draws it). `visitation_coverage(..., mdp=None)` checks
+this form, `visitation_coverage(..., mdp=mdp)` the exact one.
+
+An estimated model. In COGOL p_test is not known: it is learned from offline situation sequences of
+the test environments. Relabelling with c~ drawn from an estimate P_hat is the same update for the
+MDP whose situation chain is P_hat, so under visitation coverage it converges to Q*(P_hat), not to
+Q*_test; the error to Q*_test is ||Q*(P_hat) - Q*_test||, which shrinks as the offline data grows
+(`estimate_chain`, `off_dynamics_q_learning(..., relabel_chain=P_hat)`).
 """
 from __future__ import annotations
 
@@ -234,7 +256,31 @@ def _closure(start: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return seen
 
 
-def uncovered(train_chains: Sequence[SituationChain], test_chain: SituationChain,
+def uncovered_transitions(train_chains: Sequence[SituationChain | np.ndarray],
+                          test_chain: SituationChain | np.ndarray) -> np.ndarray:
+    """The test transitions (c, c') that the paper's condition finds uncovered, (C, C) bool:
+    p_test(c'|c) > 0 and p_train(c'|c) = 0 in every training matrix."""
+    mats = [ch.P if isinstance(ch, SituationChain) else _check_stochastic(ch, "training situation matrix")
+            for ch in train_chains]
+    test = test_chain.P if isinstance(test_chain, SituationChain) else _check_stochastic(test_chain, "test situation matrix")
+    if not mats:
+        raise ValueError("need at least one training situation chain")
+    shapes = {m.shape for m in mats + [test]}
+    if len(shapes) != 1 or test.ndim != 2 or test.shape[0] != test.shape[1]:
+        raise ValueError(f"all situation matrices must be square and the same size, got {sorted(shapes)}")
+    return (test > 0) & ~np.logical_or.reduce([m > 0 for m in mats])
+
+
+def transition_coverage(train_chains: Sequence[SituationChain | np.ndarray],
+                        test_chain: SituationChain | np.ndarray) -> bool:
+    """The coverage condition of Theorem 3.1 exactly as the paper writes it: every test transition
+    (c, c') with p_test(c'|c) > 0 has some training matrix with p_train(c'|c) > 0. On the matrices
+    alone (initial distributions and reachability play no part). Neither necessary nor sufficient
+    for convergence of eq. (5): see the module docstring and `coverage_cases`."""
+    return not bool(uncovered_transitions(train_chains, test_chain).any())
+
+
+def unvisited(train_chains: Sequence[SituationChain], test_chain: SituationChain,
               mdp: FiniteCSMDP | None = None) -> np.ndarray:
     """What the test MDP needs but no training environment visits: with mdp, the (S, C) bool mask of
     pairs in D_test minus R_train; without, the (C,) mask of such situations."""
@@ -246,12 +292,12 @@ def uncovered(train_chains: Sequence[SituationChain], test_chain: SituationChain
     return reachable_pairs(mdp, test_chain) & ~train
 
 
-def covered(train_chains: Sequence[SituationChain], test_chain: SituationChain,
-            mdp: FiniteCSMDP | None = None) -> bool:
-    """The coverage condition of Theorem 3.1 (see the module docstring): with mdp the exact pair
-    condition D_test within R_train, without it the situation-level one (every situation the test
-    chain can visit is visited by some training chain)."""
-    return not bool(uncovered(train_chains, test_chain, mdp).any())
+def visitation_coverage(train_chains: Sequence[SituationChain], test_chain: SituationChain,
+                        mdp: FiniteCSMDP | None = None) -> bool:
+    """The condition eq. (5) needs (not the paper's, see the module docstring): with mdp the exact
+    pair condition D_test within R_train, without it the situation-level one (every situation the
+    test chain can visit is visited by some training chain)."""
+    return not bool(unvisited(train_chains, test_chain, mdp).any())
 
 
 def _check_chains(train_chains: Sequence[SituationChain], test_chain: SituationChain,
@@ -266,6 +312,91 @@ def _check_chains(train_chains: Sequence[SituationChain], test_chain: SituationC
     if sizes != {n}:
         raise ValueError(f"all situation chains must have {n} situations, got sizes {sorted(sizes)}")
     return chains
+
+
+# -- an estimated test model -----------------------------------------------------------------------
+def sample_situations(chain: SituationChain, n_sequences: int, length: int, rng: np.random.Generator) -> np.ndarray:
+    """Offline situation data of one environment: n_sequences runs of `length` situations from its
+    initial distribution, (n_sequences, length) int."""
+    if n_sequences < 1 or length < 1:
+        raise ValueError(f"n_sequences and length must be >= 1, got {n_sequences}, {length}")
+    cdf = _cdf(chain.P)
+    seq = np.empty((n_sequences, length), dtype=np.int64)
+    seq[:, 0] = _sample(np.broadcast_to(_cdf(chain.init), (n_sequences, chain.n_situations)), rng)
+    for t in range(1, length):
+        seq[:, t] = _sample(cdf[seq[:, t - 1]], rng)
+    return seq
+
+
+def estimate_chain(sequences: np.ndarray, n_situations: int) -> SituationChain:
+    """The maximum-likelihood situation chain of offline sequences (K, T): P_hat(c'|c) = transition
+    counts c -> c' over the counts out of c; a situation never left in the data (no counts in its
+    row) gets the uniform row, the data saying nothing about it. init: the empirical distribution of
+    the first situations."""
+    seq = np.asarray(sequences)
+    if seq.ndim != 2 or seq.shape[1] < 1 or not np.issubdtype(seq.dtype, np.integer):
+        raise ValueError(f"sequences must be a (K, T) integer array, got shape {seq.shape} dtype {seq.dtype}")
+    if seq.min() < 0 or seq.max() >= n_situations:
+        raise ValueError(f"situations must be in [0, {n_situations}), got [{seq.min()}, {seq.max()}]")
+    counts = np.zeros((n_situations, n_situations))
+    np.add.at(counts, (seq[:, :-1].ravel(), seq[:, 1:].ravel()), 1.0)
+    rows = counts.sum(axis=1, keepdims=True)
+    p = np.where(rows > 0, counts / np.maximum(rows, 1.0), 1.0 / n_situations)
+    init = np.bincount(seq[:, 0], minlength=n_situations) / seq.shape[0]
+    return SituationChain(P=p, init=init)
+
+
+def relative_error(q: np.ndarray, q_ref: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """max |Q - Q_ref| over the (s, c) in mask (all if None) and every action, over max |Q_ref|."""
+    diff = np.abs(q - q_ref) if mask is None else np.abs(q - q_ref)[mask]
+    return float(diff.max() / np.abs(q_ref).max())
+
+
+# -- the cases of the coverage conditions ------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class CoverageCase:
+    """Training and test situation chains (4 situations) for one combination of the two conditions."""
+
+    name: str
+    train: tuple[SituationChain, ...]
+    test: SituationChain
+    what: str
+
+
+def example_csmdp(seed: int = 0, gamma: float = 0.9) -> FiniteCSMDP:
+    """3 states, 2 actions, 4 situations, dense random state transitions; situation 3 carries a reward
+    bonus of 2, so where c goes next matters (Q* differs between chains moving up and down)."""
+    base = random_csmdp(3, 2, 4, np.random.default_rng(seed), gamma=gamma)
+    reward = base.R.copy()
+    reward[:, :, 3] += 2.0
+    return FiniteCSMDP(P_s=base.P_s, R=reward, gamma=gamma)
+
+
+def coverage_cases(p_move: float = 0.9) -> dict[str, CoverageCase]:
+    """The four combinations of the paper's transition condition and the visitation condition on 4
+    situations. The test chain always moves up (c -> c+1 mod 4 with p_move, else stays), from uniform."""
+    n = 4
+    up = shift_chain(n, +1, p_move)
+    # A cycles 0 -> 1 -> 2 -> 0 (row 3, never reached, moves 3 -> 0); B swaps 0 <-> 1 (row 2, never
+    # reached, moves 2 -> 3). Together they hold every test transition; neither visits 3.
+    a = shift_chain(n, +1, p_move, support=[0, 1, 2]).P.copy()
+    a[3] = [p_move, 0.0, 0.0, 1.0 - p_move]
+    b = shift_chain(n, +1, p_move, support=[0, 1]).P.copy()
+    b[2] = [0.0, 0.0, 1.0 - p_move, p_move]
+    chain_a = SituationChain(P=a, init=[1 / 3, 1 / 3, 1 / 3, 0.0])
+    chain_b = SituationChain(P=b, init=[0.5, 0.5, 0.0, 0.0])
+    sub = [0, 1, 2]
+    cases = [
+        CoverageCase("both-hold", (shift_chain(n, +1, 0.5), shift_chain(n, -1, 0.5)), up,
+                     "training chains move up and down (prob. 0.5); every transition and situation appears"),
+        CoverageCase("shift-down-to-up", (shift_chain(n, -1, p_move),), up,
+                     "training moves down, test up: no test move c -> c+1 in training, every situation visited"),
+        CoverageCase("transitions-held-never-visited", (chain_a, chain_b), up,
+                     "every test transition is in some training matrix, but situation 3 is never visited"),
+        CoverageCase("neither-holds", (shift_chain(n, -1, p_move, support=sub), shift_chain(n, +1, p_move, support=sub)),
+                     up, "training stays in {0, 1, 2}: the test moves 2 -> 3 and 3 -> 0 are missing, 3 never visited"),
+    ]
+    return {c.name: c for c in cases}
 
 
 # -- off-dynamics Q-learning -------------------------------------------------------------------------
@@ -342,8 +473,13 @@ def _cdf(p: np.ndarray) -> np.ndarray:
 
 def off_dynamics_q_learning(mdp: FiniteCSMDP, train_chains: Sequence[SituationChain],
                             test_chain: SituationChain, rng: np.random.Generator,
-                            config: QLearningConfig = QLearningConfig()) -> QLearningResult:
+                            config: QLearningConfig = QLearningConfig(),
+                            relabel_chain: SituationChain | np.ndarray | None = None) -> QLearningResult:
     """Q-learning of eq. (5): collect in the training environments, relabel c~ from the test chain.
+
+    relabel_chain: the model c~ is drawn from (default: the test chain itself, p_test known exactly);
+    an estimate P_hat of p_test makes the update converge to Q*(P_hat). Errors are always measured
+    against the Q* of test_chain on D_test.
 
     Every batch steps `num_envs` training environments once with the behaviour policy, turns each
     tuple (s, c, a, r, s', c') into the target r + gamma max_a' Q(s', c~, a') with c~ ~ P_test(.|c)
@@ -359,7 +495,7 @@ def off_dynamics_q_learning(mdp: FiniteCSMDP, train_chains: Sequence[SituationCh
     cdf_s = _cdf(mdp.P_s)                                       # (S, A, C, S)
     cdf_train = np.stack([_cdf(ch.P) for ch in chains])         # (K, C, C)
     cdf_init = np.stack([_cdf(ch.init) for ch in chains])       # (K, C)
-    cdf_test = _cdf(test_chain.P)
+    cdf_test = _cdf(test_chain.P if relabel_chain is None else _matrix(relabel_chain, mdp))
     cdf_mu_s = np.broadcast_to(_cdf(mdp.mu_s), (config.num_envs, n_s))
 
     env_chain = np.arange(config.num_envs) % len(chains)
