@@ -27,6 +27,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from cogol_ros.contract import ContractError, by_name, episode_event, parse_episode_event
 from cogol_ros.data import SituationData, SituationDataError, save
+from cogol_ros.data.checks import check_values
 from cogol_ros.envs import get_spec
 
 PathLike = str | os.PathLike
@@ -238,7 +239,8 @@ def read_situations(bag_path: PathLike, topic: str = "situation", *, env: str | 
     have the same number of steps. Channels: `expected_channels`, else the spec of `env` (with
     `env_kwargs`), else the first message's names; every message must name exactly these, in any order.
     z comes from the begin events when every kept episode has one. Stamps must increase within an
-    episode; values must be finite. Raises `SituationDataError` naming the bag and the message.
+    episode; values must be finite and within the ranges the env declares (`cogol_ros.data.checks`: demand
+    >= 0, calendars on the unit circle and advancing). Raises `SituationDataError` naming the bag and the message.
     """
     if expected_channels is None and env is not None:
         expected_channels = get_spec(env, **(env_kwargs or {})).situation_names
@@ -305,9 +307,19 @@ def read_situations(bag_path: PathLike, topic: str = "situation", *, env: str | 
     if all(isinstance(v, list) and v for v in z) and len({len(v) for v in z}) == 1:
         z_arr = np.asarray(z, dtype=np.float64)
     try:
-        return SituationData(np.stack([np.stack(e.values) for e in episodes]), expected, z_arr, env)
+        data = SituationData(np.stack([np.stack(e.values) for e in episodes]), expected, z_arr, env)
     except ValueError as e:
         raise SituationDataError(str(e), bag_path) from None
+
+    def locate(i: int, t: int | None) -> tuple[None, str]:
+        e = episodes[i]
+        if t is None:
+            return None, f"{resolved} episode {e.tag!r} (messages {e.first}-{e.first + len(e.values) - 1})"
+        sec, nsec = divmod(e.stamps[t], NS)
+        return None, f"{resolved} message {e.first + t} (episode {e.tag!r}, stamp {sec}.{nsec:09d})"
+
+    check_values(data, bag_path, locate)  # the ranges the env declares (cogol_ros.data.checks)
+    return data
 
 
 def _require_topic_in(topics: Iterable[str], path: PathLike, topic: str) -> str:

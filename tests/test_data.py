@@ -160,10 +160,10 @@ def write(tmp_path, text, name="log.csv"):
 def test_csv_steps_may_start_anywhere_and_channels_in_any_order(tmp_path):
     path = write(tmp_path, "step,target_sin,episode,target_cos\n"
                            "10,0.0,7,1.0\n11,1.0,7,0.0\n"
-                           "-3,0.5,2,0.25\n-2,0.75,2,0.125\n\n\n")  # trailing blank lines are not data
+                           "-3,0.8,2,0.6\n-2,0.6,2,0.8\n\n\n")  # trailing blank lines are not data
     d = load_csv(path, env="tracking")
     assert d.channel_names == CHANNELS and d.env == "tracking" and d.z is None
-    np.testing.assert_array_equal(d.sequences, [[[1.0, 0.0], [0.0, 1.0]], [[0.25, 0.5], [0.125, 0.75]]])
+    np.testing.assert_array_equal(d.sequences, [[[1.0, 0.0], [0.0, 1.0]], [[0.6, 0.8], [0.8, 0.6]]])
 
 
 def test_csv_without_expected_channels_takes_the_file_order(tmp_path):

@@ -13,6 +13,9 @@ CSV layout, one row per step, header on line 1:
 
 Every episode must have the same number of steps. Anything else is a `SituationDataError` naming the file
 and the 1-based line; nothing is skipped or repaired, except blank lines at the very end of the file.
+
+Both formats then pass the value checks of `cogol_ros.data.checks` (the ranges the env declares: demand
+>= 0, a calendar on the unit circle that advances), so a finite but impossible value is refused too.
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ from typing import Sequence
 
 import numpy as np
 
+from cogol_ros.data.checks import check_values
 from cogol_ros.data.situations import (RESERVED_COLUMNS, Z_COLUMN, SituationData, SituationDataError,
                                        _check_channel_names)
 from cogol_ros.envs import get_spec
@@ -117,6 +121,7 @@ def load_npz(path: PathLike, expected_channels: Sequence[str] | None = None, env
         order = _channel_order(stored.channel_names, expected)
     except ValueError as e:
         raise SituationDataError(str(e), path) from None
+    check_values(stored, path)  # rows are "sequence i, step t": an .npz has no lines
     if order == list(range(stored.dim)):
         return stored
     return SituationData(stored.sequences[:, :, order], tuple(names[i] for i in order), stored.z, stored.env)
@@ -234,7 +239,8 @@ def load_csv(path: PathLike, expected_channels: Sequence[str] | None = None, env
                 raise SituationDataError(f"episode {ep} appears again after other episodes: the rows of an "
                                          "episode must be contiguous", path, line)
             seen.add(ep)
-            episodes.append({"id": ep, "first": line, "last": line, "values": [values], "z": z, "step": step})
+            episodes.append({"id": ep, "first": line, "last": line, "values": [values], "z": z, "step": step,
+                             "lines": [line], "steps": [step]})
             continue
         cur = episodes[-1]
         if step != cur["step"] + 1:
@@ -246,6 +252,8 @@ def load_csv(path: PathLike, expected_channels: Sequence[str] | None = None, env
             raise SituationDataError(f"z changes within episode {ep} ({cur['z']} -> {z}): z is one value per "
                                      "episode", path, line)
         cur["values"].append(values)
+        cur["lines"].append(line)
+        cur["steps"].append(step)
         cur["step"], cur["last"] = step, line
     first = episodes[0]
     for e in episodes[1:]:
@@ -255,9 +263,18 @@ def load_csv(path: PathLike, expected_channels: Sequence[str] | None = None, env
                                      "have the same length", path, e["first"])
     z_all = np.array([e["z"] for e in episodes]) if z_js else None
     try:
-        return SituationData(np.array([e["values"] for e in episodes]), names, z_all, env)
+        data = SituationData(np.array([e["values"] for e in episodes]), names, z_all, env)
     except ValueError as e:
         raise SituationDataError(str(e), path) from None
+
+    def locate(i: int, t: int | None) -> tuple[int, str]:
+        e = episodes[i]
+        if t is None:
+            return e["first"], f"episode {e['id']} (lines {e['first']}-{e['last']})"
+        return e["lines"][t], f"episode {e['id']}, step {e['steps'][t]}"
+
+    check_values(data, path, locate)
+    return data
 
 
 # -- by suffix -------------------------------------------------------------------------------------

@@ -107,6 +107,15 @@ def situation_names(num_skus: int) -> tuple[str, ...]:
     return tuple(f"demand_{i}" for i in range(num_skus)) + ("calendar_cos", "calendar_sin")
 
 
+# Valid situation values, checked on every loaded situation file (cogol_ros.data.checks).
+SITUATION_RANGES = {"demand_*": (0.0, np.inf)}
+"""Demand is never negative."""
+UNIT_CIRCLES = (("calendar_cos", "calendar_sin"),)
+"""The calendar is an angle on the unit circle."""
+ADVANCING_CIRCLES = UNIT_CIRCLES
+"""The calendar moves forward within every sequence (a day per step)."""
+
+
 def make_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_ORDER) -> CSMDPSpec:
     """The spec of an inventory with `num_skus` SKUs and `lead_time` days (its names depend on both)."""
     _check_sizes(num_skus, lead_time, max_order)

@@ -52,6 +52,9 @@ XML = f"""
 </mujoco>
 """
 
+UNIT_CIRCLES = (("target_cos", "target_sin"),)
+"""The target's position lies on the unit circle (checked on every loaded situation file, cogol_ros.data.checks)."""
+
 SPEC = CSMDPSpec(
     name="tracking",
     state_names=("robot_cos", "robot_sin", "robot_vel"),
