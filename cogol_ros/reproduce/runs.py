@@ -32,7 +32,8 @@ class Protocol:
     train_overrides: dict[str, Any] = field(default_factory=dict)
     """Extra TrainConfig fields (tests use tiny budgets)."""
     cogol_offline: str | None = None
-    """Offline test-situation file for `cogol` (None: generated from the env's test z set)."""
+    """Offline test-situation file for the algorithms that use offline data (`cogol`; None: generated
+    from the env's test z set)."""
 
 
 def z_key(z) -> str:
@@ -41,6 +42,7 @@ def z_key(z) -> str:
 
 
 def train_config(algo: str, seed: int, exp: dict[str, Any]):
+    from cogol_ros.agent_input import algorithm
     from cogol_ros.sac import SACConfig
     from cogol_ros.trainer import TrainConfig
 
@@ -48,7 +50,7 @@ def train_config(algo: str, seed: int, exp: dict[str, Any]):
     sac = SACConfig(**{"hidden": tuple(exp["hidden"]), **overrides.pop("sac", {})})
     if exp.get("env_kwargs"):
         overrides["env_kwargs"] = dict(exp["env_kwargs"])
-    if algo == "cogol" and exp.get("cogol_offline"):
+    if algorithm(algo).offline_data and exp.get("cogol_offline"):
         overrides["offline_situations"] = exp["cogol_offline"]
     return TrainConfig(env=exp["env"], algo=algo, total_steps=exp["steps"], seed=seed, sac=sac, **overrides)
 
