@@ -1,5 +1,9 @@
 """cogol-ros core: Contextual Situational MDPs, the context VAE, belief-conditioned SAC and
-off-dynamics learning (COGOL), free of ROS. Nodes in `sim_node` and `policy_node` adapt it."""
+off-dynamics learning (COGOL), free of ROS. Nodes in `sim_node` and `policy_node` adapt it.
+
+`import cogol_ros` registers the environments with gymnasium:
+`python -c "import gymnasium as gym, cogol_ros; gym.make('cogol/Tracking1D-v0')"`."""
 from cogol_ros import ament_env as _ament_env  # noqa: F401  (sets AMENT_PREFIX_PATH)
+from cogol_ros import envs as _envs  # noqa: F401  (registers the gymnasium ids; imports no env module)
 
 __version__ = "0.1.0"

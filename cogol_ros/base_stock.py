@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 from scipy.stats import norm
 
+from cogol_ros.envs.csmdp import ReplaySource
 from cogol_ros.envs.inventory import (Z_TRAIN, InventoryConfig, InventoryVec, check_z, split_state,
                                       stationary_variance)
 
@@ -118,13 +119,13 @@ def _rollout(env: InventoryVec, policy: Policy, seed: int,
              sequences: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One episode in every environment: returns, sales and demand summed over time and SKUs, (N,) each.
     `sequences` (N, T, dc): situations replayed from a history in place of the env's demand process."""
-    obs, _ = env.reset(seed=seed, options=None if sequences is None else {"situation": sequences[:, 0]})
+    source = None if sequences is None else ReplaySource(sequences, end="hold")
+    obs, _ = env.reset(seed=seed, options={"situation_source": source})
     ret = np.zeros(env.num_envs)
     sales = np.zeros(env.num_envs)
     demand = np.zeros(env.num_envs)
-    for t in range(env.episode_length):
-        nxt = None if sequences is None else sequences[:, min(t + 1, sequences.shape[1] - 1)]
-        obs, reward, _, _, info = env.step(policy(obs["state"], obs["situation"]), next_situation=nxt)
+    for _ in range(env.episode_length):
+        obs, reward, _, _, info = env.step(policy(obs["state"], obs["situation"]))
         ret += reward
         sales += info["sales"].sum(-1)
         demand += info["demand"].sum(-1)

@@ -17,12 +17,13 @@ from __future__ import annotations
 import json
 from collections import OrderedDict, deque
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, Sequence
 
 import numpy as np
 
 from cogol_ros.contract import ContractError, layout, rejection_kind
-from cogol_ros.envs import SituationProcess, get_spec, make_vec
+from cogol_ros.envs import FeedSource, SituationProcess, get_spec, make_vec
 
 MODES = ("lockstep", "realtime")
 SOURCES = ("internal", "external")
@@ -274,6 +275,8 @@ class SimLoop:
         self.external = cfg.situation_source == "external"
         self.realtime = cfg.mode == "realtime"
         self.feed = SituationQueue(cfg.queue_size, self.counts) if self.external else None
+        if self.feed is not None:
+            self.env.set_situation_source(FeedSource(partial(self.feed.take, latest=self.realtime)))
         self.gate = ActionGate(self.realtime, int(cfg.action_timeout * 1e9))
         self.next_index = 0
         self.episode: Episode | None = None
@@ -318,8 +321,7 @@ class SimLoop:
             raise RuntimeError("step() outside an episode; call begin() first")
         safe = action is None
         a = self.spec.safe_action() if safe else np.asarray(action, dtype=np.float64)
-        nxt = None if self.feed is None else self.feed.take(latest=self.realtime)
-        obs, reward, terminated, truncated, info = self.env.step(a[None], None if nxt is None else nxt[None])
+        obs, reward, terminated, truncated, info = self.env.step(a[None])
         self.state, self.situation = obs["state"][0], obs["situation"][0]
         ep = self.episode
         ep.steps += 1

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import cogol_ros.envs  # noqa: F401  (registers the gymnasium ids)
+from cogol_ros.envs import FeedSource, ReplaySource
 from cogol_ros.envs.cheetah_goal import (DT, SPEC, XML_PATH, CheetahGoalConfig, CheetahGoalEnv, CheetahGoalVec,
                                          GoalJumpProcess, load_model)
 
@@ -221,13 +222,16 @@ def test_external_situation_feed():
     env = CheetahGoalVec(num_envs=2)
     obs, _ = env.reset(seed=0, options={"situation": [[1.0], [-2.0]]})
     np.testing.assert_array_equal(obs["situation"], [[1.0], [-2.0]])
-    obs, _, _, _, info = env.step(np.zeros((2, 6)), next_situation=np.array([[3.0], [4.0]]))
+    fed = [np.array([[3.0], [4.0]]), np.array([[3.0], [4.0]]), [[np.nan], [0.0]]]
+    env.set_situation_source(FeedSource(lambda: fed.pop(0)))
+    obs, _, _, _, info = env.step(np.zeros((2, 6)))
     np.testing.assert_array_equal(obs["situation"], [[3.0], [4.0]])
-    _, _, _, _, info = env.step(np.zeros((2, 6)), next_situation=np.array([[3.0], [4.0]]))
+    _, _, _, _, info = env.step(np.zeros((2, 6)))
     np.testing.assert_allclose(info["distance"], np.abs(obs["state"][:, 0] - [3.0, 4.0]))
     with pytest.raises(ValueError, match="situation"):
-        env.step(np.zeros((2, 6)), next_situation=[[np.nan], [0.0]])
+        env.step(np.zeros((2, 6)))
     single = CheetahGoalEnv()
-    single.reset(seed=0)
-    obs, *_ = single.step(np.zeros(6), next_situation=[5.0])
+    obs, _ = single.reset(seed=0, options={"situation_source": ReplaySource([[1.0], [5.0]])})
+    np.testing.assert_array_equal(obs["situation"], [1.0])
+    obs, *_ = single.step(np.zeros(6))
     np.testing.assert_array_equal(obs["situation"], [5.0])

@@ -7,7 +7,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import cogol_ros.envs  # noqa: F401  (registers the gymnasium ids)
-from cogol_ros.envs import get_spec
+from cogol_ros.envs import FeedSource, ReplaySource, get_spec
 from cogol_ros.envs.inventory import (DAYS_PER_YEAR, SPEC, DemandProcess, InventoryConfig, InventoryEnv,
                                       InventoryVec, calendar_channels, calendar_day, check_z, make_spec,
                                       split_state)
@@ -265,15 +265,18 @@ def test_external_situation_feed():
     env = InventoryVec(num_envs=2, autoreset=False)
     obs, _ = env.reset(seed=0)
     feed = np.concatenate([np.array([[-3.0], [0.0]]), calendar_channels(np.array([10, 11]))], axis=-1)
-    obs, _, _, _, _ = env.step(np.zeros((2, 1)), next_situation=feed)
+    env.set_situation_source(FeedSource(lambda: feed))
+    obs, _, _, _, _ = env.step(np.zeros((2, 1)))
     assert np.array_equal(obs["situation"], feed)
     # Negative or zero demand from a feed sells nothing and the process goes on from it, finite.
+    env.set_situation_source(None)
     obs, _, _, _, info = env.step(np.zeros((2, 1)))
     assert np.array_equal(info["sales"], np.zeros((2, 1)))
     assert np.all(np.isfinite(obs["situation"])) and np.all(obs["situation"][:, 0] > 0)
     assert np.array_equal(calendar_day(obs["situation"]), [11, 12])
+    env.set_situation_source(FeedSource(lambda: np.zeros((2, 2))))  # 2 values where 3 are needed
     with pytest.raises(ValueError, match="situation"):
-        env.step(np.zeros((2, 1)), next_situation=np.zeros((2, 2)))
+        env.step(np.zeros((2, 1)))
 
 
 def test_fed_situations_are_copied_not_aliased():
@@ -281,10 +284,33 @@ def test_fed_situations_are_copied_not_aliased():
     env = InventoryVec(num_envs=2, autoreset=False)
     history = np.concatenate([np.full((2, 1), 7.0), calendar_channels(np.array([3, 4]))], axis=-1)
     history.setflags(write=False)
-    env.reset(seed=0, options={"situation": history})
-    env.step(np.zeros((2, 1)), next_situation=history)
-    env.reset(seed=1)  # writes the env's situation in place
+    env.reset(seed=0, options={"situation": history, "situation_source": FeedSource(lambda: history)})
+    env.step(np.zeros((2, 1)))
+    env.reset(seed=1, options={"situation_source": None})  # writes the env's situation in place
     assert np.all(history[:, 0] == 7.0)
+    replayed = np.stack([history, history], axis=1)  # (N, T, dc), read-only: a replayed recording
+    replayed.setflags(write=False)
+    env.reset(seed=0, options={"situation_source": ReplaySource(replayed, end="hold")})
+    env.step(np.zeros((2, 1)))
+    env.reset(seed=1, options={"situation_source": None})
+    assert np.all(replayed[..., 0] == 7.0)
+
+
+def test_replay_source_indexing_and_errors():
+    seqs = np.arange(2 * 3 * 3, dtype=float).reshape(2, 3, 3)
+    hold, wrap = ReplaySource(seqs, end="hold"), ReplaySource(seqs, end="wrap")
+    idx, t = np.array([0, 1, 1]), np.array([0, 2, 4])
+    np.testing.assert_array_equal(hold.situations(idx, t), seqs[[0, 1, 1], [0, 2, 2]])
+    np.testing.assert_array_equal(wrap.situations(idx, t), seqs[[0, 1, 1], [0, 2, 1]])
+    one = ReplaySource(seqs[1])  # (T, dc): every environment replays it
+    np.testing.assert_array_equal(one.situations(np.array([0, 5]), np.array([1, 1])), seqs[[1, 1], [1, 1]])
+    with pytest.raises(ValueError, match="2 sequences"):
+        hold.situations(np.array([2]), np.array([0]))
+    for bad in (np.zeros((0, 3, 3)), np.zeros((2, 0, 3)), np.zeros(3)):
+        with pytest.raises(ValueError, match="non-empty"):
+            ReplaySource(bad)
+    with pytest.raises(ValueError, match="end"):
+        ReplaySource(seqs, end="stop")
 
 
 @pytest.mark.filterwarnings("ignore:.*Box observation space (minimum|maximum) value is:UserWarning")

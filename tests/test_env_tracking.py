@@ -121,13 +121,64 @@ def test_bad_action_rejected(bad):
 
 def test_external_situation_and_bad_situation():
     env = envs.make_vec("tracking", num_envs=1, autoreset=False)
-    env.reset(seed=0, options={"situation": [[1.0, 0.0]]})
-    obs, *_ = env.step(np.zeros((1, 1)), next_situation=[[0.0, 1.0]])
+    fed = [np.array([0.0, 1.0]), np.array([np.nan, 1.0])]
+    env.reset(seed=0, options={"situation": [[1.0, 0.0]], "situation_source": envs.FeedSource(lambda: fed.pop(0))})
+    obs, *_ = env.step(np.zeros((1, 1)))
     np.testing.assert_array_equal(obs["situation"], [[0.0, 1.0]])
     with pytest.raises(ValueError, match="situation"):
-        env.step(np.zeros((1, 1)), next_situation=[[np.nan, 1.0]])
+        env.step(np.zeros((1, 1)))
+    with pytest.raises(RuntimeError, match="feed"):
+        envs.FeedSource(lambda: None).situations(np.arange(1), np.zeros(1, dtype=int))
+    with pytest.raises(TypeError, match="SituationSource"):
+        env.reset(options={"situation_source": [[0.0, 1.0]]})
     with pytest.raises(ValueError, match="z"):
         envs.make_vec("tracking", num_envs=2, z=[[1.0], [np.nan]])
+
+
+def test_replayed_situations_reach_the_env_through_gym_make_wrappers():
+    """A source given as a reset option drives c_t through every wrapper gym.make adds (and more)."""
+    seq = TargetOnCircle().sample(np.array([[3.0]]), 5, np.random.default_rng(11))[0]
+    env = gym.wrappers.RecordEpisodeStatistics(gym.make("cogol/Tracking1D-v0", z=[3.0], episode_length=7))
+    obs, _ = env.reset(seed=0, options={"situation_source": envs.ReplaySource(seq, end="wrap")})
+    seen = [obs["situation"]]
+    for _ in range(7):
+        obs, r, term, trunc, info = env.step(np.zeros(1))
+        seen.append(obs["situation"])
+    np.testing.assert_array_equal(np.array(seen), seq[np.arange(8) % 5])
+    assert trunc and not term and "episode" in info
+    # The source stays for later episodes until a reset replaces it; None restores the env's process.
+    obs, _ = env.reset(seed=1)
+    np.testing.assert_array_equal(obs["situation"], seq[0])
+    obs, _ = env.reset(seed=1, options={"situation_source": None})
+    assert not np.array_equal(obs["situation"], seq[0])
+    obs2, *_ = env.step(np.zeros(1))
+    ref = gym.make("cogol/Tracking1D-v0", z=[3.0])
+    ref_obs, _ = ref.reset(seed=1)
+    np.testing.assert_array_equal(ref_obs["situation"], obs["situation"])
+    np.testing.assert_array_equal(ref.step(np.zeros(1))[0]["situation"], obs2["situation"])
+
+
+def test_a_source_gives_the_same_episode_as_the_process_it_replays():
+    """Replaying the process's own situations reproduces the internal episode exactly (rewards and
+    states): a source takes nothing from the env's generator."""
+    z = np.array([[2.0], [1.0]])
+    ref = envs.make_vec("tracking", num_envs=2, z=z, autoreset=False, episode_length=30)
+    obs, _ = ref.reset(seed=3)
+    cs, rs, ss = [obs["situation"]], [], [obs["state"]]
+    for t in range(30):
+        obs, r, *_ = ref.step(np.full((2, 1), np.sin(t)))
+        cs.append(obs["situation"]), rs.append(r), ss.append(obs["state"])
+    # the internal process draws c_1 from the env's generator, so the replayed run draws it too:
+    # reset with the same seed first, then hand the recorded sequence in for c_2.. (the feed path of the sim)
+    env = envs.make_vec("tracking", num_envs=2, z=z, autoreset=False, episode_length=30)
+    obs, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(obs["situation"], cs[0])
+    env.set_situation_source(envs.ReplaySource(np.stack(cs, axis=1), end="hold"))
+    for t in range(30):
+        obs, r, *_ = env.step(np.full((2, 1), np.sin(t)))
+        np.testing.assert_array_equal(obs["situation"], cs[t + 1])
+        np.testing.assert_array_equal(obs["state"], ss[t + 1])
+        np.testing.assert_array_equal(r, rs[t])
 
 
 def test_gymnasium_registration():

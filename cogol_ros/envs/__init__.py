@@ -4,6 +4,12 @@ Short names (used by the CLI, checkpoints and nodes) map to gymnasium ids:
 `tracking` -> `cogol/Tracking1D-v0`, `cheetah-goal` -> `cogol/CheetahGoal-v0`,
 `inventory` -> `cogol/Inventory-v0`. `gymnasium.make(id)` gives one environment,
 `gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")` the batched one.
+`import cogol_ros` registers the ids (entry-point strings: no environment module, MuJoCo or torch is
+imported until an id is made), as plugin packages such as gymnasium_robotics do.
+
+Situations from outside (a ROS feed, a replayed recording) reach an environment through an injected
+`SituationSource` (`reset(options={"situation_source": ...})`), so `step(action)` keeps gymnasium's
+signature and the wrappers `gymnasium.make` adds work on that path too.
 """
 from __future__ import annotations
 
@@ -11,18 +17,25 @@ import importlib
 
 import gymnasium as gym
 
-from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, SituationProcess
+from cogol_ros.envs.csmdp import (BatchedCSMDP, CSMDPSpec, FeedSource, ReplaySource, SingleCSMDPEnv,
+                                  SituationProcess, SituationSource)
 
-# short name -> (gymnasium id, module, single class, batched class, spec attribute)
+# short name -> (gymnasium id, module, name of the single-env class, name of the batched class)
 ENVS = {
     "tracking": ("cogol/Tracking1D-v0", "cogol_ros.envs.tracking", "Tracking1DEnv", "Tracking1DVec"),
     "cheetah-goal": ("cogol/CheetahGoal-v0", "cogol_ros.envs.cheetah_goal", "CheetahGoalEnv", "CheetahGoalVec"),
     "inventory": ("cogol/Inventory-v0", "cogol_ros.envs.inventory", "InventoryEnv", "InventoryVec"),
 }
 
-for _name, (_id, _mod, _single, _vec) in ENVS.items():
-    if _id not in gym.registry:
-        gym.register(id=_id, entry_point=f"{_mod}:{_single}", vector_entry_point=f"{_mod}:{_vec}")
+
+def register() -> None:
+    """Register every id with gymnasium (idempotent: ids already registered are left as they are)."""
+    for gym_id, mod, single, vec in ENVS.values():
+        if gym_id not in gym.registry:
+            gym.register(id=gym_id, entry_point=f"{mod}:{single}", vector_entry_point=f"{mod}:{vec}")
+
+
+register()
 
 
 def _module(name: str):
@@ -52,5 +65,5 @@ def situation_process(name: str, **kwargs) -> SituationProcess:
     return make_vec(name, num_envs=1, **kwargs).process
 
 
-__all__ = ["ENVS", "BatchedCSMDP", "CSMDPSpec", "SingleCSMDPEnv", "SituationProcess",
-           "get_spec", "make", "make_vec", "situation_process"]
+__all__ = ["ENVS", "BatchedCSMDP", "CSMDPSpec", "FeedSource", "ReplaySource", "SingleCSMDPEnv",
+           "SituationProcess", "SituationSource", "get_spec", "make", "make_vec", "register", "situation_process"]

@@ -5,7 +5,9 @@ with its own Markov dynamics p_z(c'|c), parametrized by a latent super-context z
 share p and r differ only in z. The split is explicit here so that:
 
 * offline situation data can be generated from `SituationProcess` alone (no agent, no physics);
-* the situation can be driven from outside (a ROS feed) by passing `next_situation` to `step`;
+* the situation can be driven from outside (a ROS feed, a replayed recording) by an injected
+  `SituationSource` that the env asks for c_t in place of its process, so `step(action)` keeps the
+  plain gymnasium signature and works through every wrapper;
 * observations carry s and c separately and never z (z is in `info` for evaluation and the oracle).
 
 Everything is batched over N environments (numpy arrays with a leading N axis) so training is not
@@ -17,7 +19,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
@@ -104,11 +106,78 @@ class SituationProcess(ABC):
         return out
 
 
+class SituationSource(ABC):
+    """Where an environment takes its situations from in place of its own process p_z(c'|c): an external
+    feed (a ROS topic), a replayed recording, test data.
+
+    A source is injected with `reset(options={"situation_source": source})` (or, between steps,
+    `env.unwrapped.set_situation_source`). A reset option rather than a `step()` keyword, because reset
+    options pass unchanged through every gymnasium wrapper (`gym.make`'s OrderEnforcing and
+    PassiveEnvChecker, RecordEpisodeStatistics, ...) while an extra `step()` keyword passes through none;
+    and rather than a constructor argument, because what a source replays usually belongs to an episode
+    (one recorded sequence each), not to the env's construction. The source stays in use for later
+    episodes until a reset names another one (None: the env's own process again), as the "z" option does.
+
+    The env asks for c_t whenever it needs one: at t = 0 for the c_1 of an episode that starts (unless
+    reset's "situation" option gives it) and after every step for c_{t+1}. The env's generator is not used
+    for a situation that a source gives, so the env's other randomness is the same as without a source.
+    """
+
+    @abstractmethod
+    def situations(self, idx: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """c_t of environments `idx` (K,) at their steps `t` (K,) (0: an episode's c_1): (K, dc)."""
+
+
+class ReplaySource(SituationSource):
+    """Recorded sequences replayed: environment i gets `sequences[i, t]` at step t.
+
+    `sequences` is (N, T, dc), or (T, dc) or (1, T, dc) for one sequence that every environment replays.
+    Past the end, `end="wrap"` starts again from c_1 (index t mod T) and `end="hold"` keeps the last value.
+    """
+
+    ENDS = ("wrap", "hold")
+
+    def __init__(self, sequences: Any, end: str = "wrap"):
+        seqs = np.asarray(sequences, dtype=np.float64)
+        if seqs.ndim == 2:
+            seqs = seqs[None]
+        if seqs.ndim != 3 or seqs.shape[0] == 0 or seqs.shape[1] == 0:
+            raise ValueError(f"ReplaySource: sequences must be a non-empty (N, T, dc) or (T, dc) array, "
+                             f"got shape {np.shape(sequences)}")
+        if end not in self.ENDS:
+            raise ValueError(f"ReplaySource: end must be one of {self.ENDS}, got {end!r}")
+        self.sequences, self.end = seqs, end
+
+    def situations(self, idx: np.ndarray, t: np.ndarray) -> np.ndarray:
+        n, length = self.sequences.shape[:2]
+        idx, t = np.asarray(idx), np.asarray(t)
+        if n > 1 and np.any(idx >= n):
+            raise ValueError(f"ReplaySource: {n} sequences for environments up to {int(idx.max())}")
+        k = t % length if self.end == "wrap" else np.minimum(t, length - 1)
+        return self.sequences[0 if n == 1 else idx, k]
+
+
+class FeedSource(SituationSource):
+    """An external feed: every situation the env needs is `take()`'s next value (for one environment, or
+    (K, dc) for the K asked). A feed that has no value yet (`take()` returns None) is an error: the
+    caller starts an episode only once its feed has given a value."""
+
+    def __init__(self, take: Callable[[], Any]):
+        self.take = take
+
+    def situations(self, idx: np.ndarray, t: np.ndarray) -> np.ndarray:
+        c = self.take()
+        if c is None:
+            raise RuntimeError("the situation feed has no value for the env")
+        return np.asarray(c, dtype=np.float64)
+
+
 class BatchedCSMDP(VectorEnv, ABC):
     """N copies of one CS-MDP stepped together (gymnasium VectorEnv, same-step autoreset).
 
     Subclasses define the plant: `_reset_plant`, `_plant_state` and `_plant_step`. This class owns
-    the situation, z sampling, time limits, seeding and autoreset.
+    the situation (its process, or an injected `SituationSource`), z sampling, time limits, seeding
+    and autoreset.
 
     Observations are dicts {"state": (N, ds), "situation": (N, dc)}. `info` holds "z" (N, dz), "t",
     the reward terms of `_plant_step`, and at episode ends "final_obs" and "final_z".
@@ -144,6 +213,8 @@ class BatchedCSMDP(VectorEnv, ABC):
         self.z = np.zeros((num_envs, spec.z_dim))
         self.c = np.zeros((num_envs, spec.situation_dim))
         self.t = np.zeros(num_envs, dtype=np.int64)
+        self.situation_source: SituationSource | None = None
+        """Where c_t comes from in place of `process` (None: the process); see `SituationSource`."""
         self._needs_reset = True
 
     # -- plant (state dynamics and reward), defined by each environment --------------------------
@@ -176,6 +247,8 @@ class BatchedCSMDP(VectorEnv, ABC):
 
     def _start(self, idx: np.ndarray, situation: np.ndarray | None = None) -> None:
         self.z[idx] = self._draw_z(idx)
+        if situation is None and self.situation_source is not None:
+            situation = self.situation_source.situations(idx, np.zeros(len(idx), dtype=np.int64))
         self.c[idx] = self.process.initial(self.z[idx], self._rng) if situation is None \
             else self._check_situation(situation, len(idx))
         self.t[idx] = 0
@@ -193,21 +266,30 @@ class BatchedCSMDP(VectorEnv, ABC):
     def _obs(self) -> dict[str, np.ndarray]:
         return {"state": self._plant_state().copy(), "situation": self.c.copy()}
 
+    def set_situation_source(self, source: SituationSource | None) -> None:
+        """Take c_t from `source` from the next situation on (None: from the env's process)."""
+        if source is not None and not isinstance(source, SituationSource):
+            raise TypeError(f"{self.spec_.name}: a situation source must be a SituationSource, "
+                            f"got {type(source).__name__}")
+        self.situation_source = source
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Reset all environments. options: "z" fixes z for this and later episodes,
-        "situation" gives c_1 (for an external situation feed)."""
+        "situation_source" (a `SituationSource`, None for the env's process) gives the situations of this
+        and later episodes, "situation" gives c_1 (before any source)."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         options = options or {}
         if "z" in options:
             self._fixed_z = self._check_z(options["z"])
+        if "situation_source" in options:
+            self.set_situation_source(options["situation_source"])
         self._start(np.arange(self.num_envs), options.get("situation"))
         self._needs_reset = False
         return self._obs(), {"z": self.z.copy(), "t": self.t.copy()}
 
-    def step(self, actions, next_situation=None):
-        """Step all environments. `next_situation` (N, dc) replaces the internal situation process
-        for c_{t+1} (an external feed); otherwise c_{t+1} ~ p_z(. | c_t)."""
+    def step(self, actions):
+        """Step all environments: c_{t+1} ~ p_z(. | c_t), or c_{t+1} from the situation source if one is set."""
         if self._needs_reset:
             raise RuntimeError(f"{self.spec_.name}: call reset() before step() (and after an episode "
                                "ends when autoreset is off)")
@@ -218,8 +300,9 @@ class BatchedCSMDP(VectorEnv, ABC):
                              f"values ({', '.join(self.spec_.action_names)}), got {np.shape(actions)}")
         a = np.clip(a, self.single_action_space.low, self.single_action_space.high)
         reward, terminated, terms = self._plant_step(a, self.c)
-        self.c = self.process.step(self.c, self.z, self._rng) if next_situation is None \
-            else self._check_situation(next_situation, self.num_envs)
+        self.c = self.process.step(self.c, self.z, self._rng) if self.situation_source is None \
+            else self._check_situation(self.situation_source.situations(np.arange(self.num_envs), self.t + 1),
+                                       self.num_envs)
         self.t += 1
         truncated = (self.t >= self.episode_length) & ~terminated
         info: dict[str, Any] = {"z": self.z.copy(), "t": self.t.copy(), **terms}
@@ -256,9 +339,13 @@ class SingleCSMDPEnv(gym.Env):
         obs, info = self.batch.reset(seed=seed, options=options)
         return _first(obs), _first(info)
 
-    def step(self, action, next_situation=None):
-        obs, r, term, trunc, info = self.batch.step(np.asarray(action)[None],
-                                                    None if next_situation is None else np.asarray(next_situation)[None])
+    def set_situation_source(self, source: SituationSource | None) -> None:
+        """Take c_t from `source` from the next situation on (None: from the env's process); the
+        reset option "situation_source" does the same through any wrapper."""
+        self.batch.set_situation_source(source)
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.batch.step(np.asarray(action)[None])
         info = {k: v for k, v in info.items() if not k.startswith("_") and k != "final_obs"}
         return _first(obs), float(r[0]), bool(term[0]), bool(trunc[0]), _first(info)
 
