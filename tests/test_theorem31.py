@@ -274,6 +274,21 @@ def test_run_theory_ci_size(tmp_path):
     assert max(em["q_error_to_model_max"]) < 0.05
 
 
+@pytest.mark.slow
+def test_cogol_reproduce_theory_command(tmp_path, capsys):
+    """The CLI path: `cogol reproduce theory --seeds 0` at full size with one seed (about 10 s)."""
+    from cogol_ros.cli import main
+
+    assert main(["reproduce", "theory", "--out", str(tmp_path), "--seeds", "0"]) == 0
+    out = capsys.readouterr().out
+    saved = json.loads((tmp_path / "theory.json").read_text())
+    assert saved["seeds"] == [0] and (tmp_path / "theory.png").exists()
+    assert "transitions-held-never-visited: transition coverage (paper) True   visitation coverage False" in out
+    assert "shift-down-to-up: transition coverage (paper) False  visitation coverage True" in out
+    errors = saved["estimated_model"]["model_error_mean"]
+    assert len(errors) == 8 and errors[0] > 20 * errors[-1]
+
+
 # -- (5) exact dynamic programming ---------------------------------------------------------------
 def test_value_iteration_satisfies_bellman_optimality(mdp):
     chain = shift_chain(N_C, +1, 0.7)
