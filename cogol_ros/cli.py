@@ -83,6 +83,32 @@ def cmd_situations_from_bag(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_situations_from_history(a: argparse.Namespace) -> int:
+    from cogol_ros import data
+    from cogol_ros.data.history import HistoryConfig, from_history
+
+    if Path(a.out).suffix.lower() not in (".npz", ".csv"):
+        raise ValueError(f"--out {a.out}: expected a .npz or .csv file")
+    cfg = HistoryConfig(date_column=a.date_column, sku_column=a.sku_column, quantity_column=a.quantity_column,
+                        skus=tuple(a.sku) if a.sku else None, fill=a.fill, outlier_factor=a.outlier_factor,
+                        allow_outliers=a.allow_outliers, length=a.length, stride=a.stride)
+    h = from_history(a.file, env=a.env, env_kwargs=_parse_kv(a.env_arg), config=cfg)
+    data.save(h.data, a.out)
+    d = h.data
+    mapping = ", ".join(f"{sku} -> demand_{j}" for j, sku in enumerate(h.skus))
+    kwargs = " ".join(f"--env-arg {k}={json.dumps(v)}" for k, v in h.env_kwargs.items())
+    print(f"{a.file}: {mapping}; {h.days} shared days {h.first_day}..{h.last_day}")
+    if h.filled:
+        print(f"  filled ({a.fill}): " + ", ".join(f"{sku} {n} days" for sku, n in h.filled.items()))
+    if h.outliers_kept:
+        print(f"  kept {h.outliers_kept} quantities above {a.outlier_factor:g} x the SKU's median (--allow-outliers)")
+    tail = h.days - ((h.window_starts[-1] - h.first_day).days + d.length)
+    print(f"wrote {d.num_sequences} sequences x {d.length} days (windows from {h.window_starts[0]} to "
+          f"{h.window_starts[-1]}, every {(cfg.stride or d.length)} days; the last {tail} day(s) are in none) of "
+          f"{d.env} ({kwargs}) to {a.out}")
+    return 0
+
+
 def _stack_config(a: argparse.Namespace, checkpoint: str):
     from cogol_ros.checkpoint import load
     from cogol_ros.stack import StackConfig
@@ -246,6 +272,30 @@ def build_parser() -> argparse.ArgumentParser:
     fb.add_argument("--complete-only", action="store_true", help="drop episodes the recording cut off")
     fb.add_argument("--out", required=True, help=".npz or .csv")
     fb.set_defaults(func=cmd_situations_from_bag)
+
+    from cogol_ros.data.history import FILLS, HistoryConfig
+
+    hc = HistoryConfig()
+    fh = ssub.add_parser("from-history", help="turn a warehouse's demand export (date, sku, quantity rows) into "
+                                              "offline situation data")
+    fh.add_argument("file", help="CSV, one row per (date, SKU), ISO dates")
+    fh.add_argument("--env", default="inventory", choices=envs)
+    fh.add_argument("--env-arg", action="append", metavar="NAME=VALUE",
+                    help="environment keyword argument; num_skus, if given, must be the number of SKUs taken")
+    fh.add_argument("--sku", action="append", default=None, metavar="NAME",
+                    help="a SKU to take, repeated; SKU j is demand_j (default: all SKUs, sorted)")
+    fh.add_argument("--date-column", default=hc.date_column)
+    fh.add_argument("--sku-column", default=hc.sku_column)
+    fh.add_argument("--quantity-column", default=hc.quantity_column)
+    fh.add_argument("--fill", default=hc.fill, choices=FILLS,
+                    help="a day without a row for a SKU: an error, zero demand, or the day before's")
+    fh.add_argument("--length", type=int, default=hc.length, help="days per sequence (default: the episode length)")
+    fh.add_argument("--stride", type=int, default=hc.stride, help="days between window starts (default: the length)")
+    fh.add_argument("--outlier-factor", type=float, default=hc.outlier_factor,
+                    help="refuse quantities above this many times the SKU's median daily quantity")
+    fh.add_argument("--allow-outliers", action="store_true", help="keep quantities above the outlier bound")
+    fh.add_argument("--out", required=True, help=".npz or .csv")
+    fh.set_defaults(func=cmd_situations_from_history)
 
     u = sub.add_parser("up", help="start the node stack (sim, belief, policy, feed, recorder) as processes")
     _stack_args(u)

@@ -289,3 +289,103 @@ def test_npz_expected_channels_and_env(tmp_path, data):
         load_npz(path, expected_channels=CHANNELS, env="inventory")
     with pytest.raises(SituationDataError, match=r"missing \[demand\], unknown \[target_cos, target_sin\]"):
         load_npz(path, expected_channels=("demand",))
+
+
+# -- value checks: finite but impossible situations, refused at load (npz, CSV, bag) ---------------
+
+INVENTORY = generate("inventory", "test", num_per_z=1, length=5, seed=0)  # 5 sequences x 5 days
+
+
+def spoiled(kind: str) -> SituationData:
+    seq = INVENTORY.sequences.copy()
+    if kind == "negative demand":
+        seq[2, 3, 0] = -30.0
+    elif kind == "off the circle":
+        seq[1, 4, 1:] = (5.0, 7.0)
+    elif kind == "just off the circle":
+        seq[1, 4, 1:] *= 1.0011
+    elif kind == "frozen calendar":
+        seq[3, :, 1:] = seq[3, 0, 1:]
+    elif kind == "calendar backwards":
+        seq[3, :, 1:] = seq[3, ::-1, 1:]
+    return SituationData(seq, INVENTORY.channel_names, INVENTORY.z, "inventory")
+
+
+# kind: (sequence, step or None, message)
+SPOILED = {
+    "negative demand": (2, 3, r"demand_0 is -30\.0; valid values are >= 0"),
+    "off the circle": (1, 4, r"\(calendar_cos, calendar_sin\) = \(5\.0, 7\.0\) is off the unit circle: radius 8\.60233"),
+    "just off the circle": (1, 4, r"\(calendar_cos, calendar_sin\) = .* is off the unit circle: radius 1\.0011, "
+                                  r"allowed 1 \+- 0\.001"),
+    "frozen calendar": (3, None, r"the calendar \(calendar_cos, calendar_sin\) never advances over its 5 steps"),
+    "calendar backwards": (3, None, r"the calendar \(calendar_cos, calendar_sin\) never advances"),
+}
+
+
+@pytest.mark.parametrize("env", ["inventory", None])
+@pytest.mark.parametrize("kind", sorted(SPOILED))
+def test_csv_value_checks_name_the_row(tmp_path, kind, env):
+    i, t, match = SPOILED[kind]
+    path = tmp_path / "d.csv"
+    save_csv(spoiled(kind), path)  # the file names no env: without one, the channel names pick inventory's rules
+    row = 2 + i * INVENTORY.length + (0 if t is None else t)
+    where = f"episode {i}, step {t}" if t is not None else f"episode {i} \\(lines {row}-{row + 4}\\)"
+    with pytest.raises(SituationDataError, match=f"^{path}: line {row}: {where}: {match}") as e:
+        load(path, env=env)
+    assert e.value.path == str(path) and e.value.row == row
+
+
+@pytest.mark.parametrize("stored_env", ["inventory", None])
+@pytest.mark.parametrize("kind", sorted(SPOILED))
+def test_npz_value_checks_name_the_sequence_and_step(tmp_path, kind, stored_env):
+    i, t, match = SPOILED[kind]
+    d = spoiled(kind)
+    path = tmp_path / "d.npz"
+    save_npz(SituationData(d.sequences, d.channel_names, d.z, stored_env), path)
+    where = f"sequence {i}" + ("" if t is None else f", step {t}")
+    with pytest.raises(SituationDataError, match=f"^{path}: {where}: {match}") as e:
+        load(path)
+    assert e.value.path == str(path) and e.value.row is None
+
+
+@pytest.mark.parametrize("kind", ["negative demand", "frozen calendar"])
+def test_bag_value_checks_name_the_message(tmp_path, kind):
+    from cogol_ros.bag import read_situations, situations_from_bag, write_situations_bag
+
+    i, t, match = SPOILED[kind]
+    bag = tmp_path / "bag"
+    write_situations_bag(bag, spoiled(kind), "/situation")
+    n = INVENTORY.length
+    where = (f"/situation message {i * n + t} \\(episode 'ep{i}', stamp" if t is not None
+             else f"/situation episode 'ep{i}' \\(messages {i * n}-{i * n + n - 1}\\)")
+    with pytest.raises(SituationDataError, match=f"^{bag}: {where}.*{match}"):
+        read_situations(bag, "situation", env="inventory")
+    with pytest.raises(SituationDataError, match=match):
+        situations_from_bag(bag, "situation", out=tmp_path / "x.npz")  # no env given: the channel names pick it
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_value_checks_pass_good_data_and_rounded_logs(tmp_path):
+    path = tmp_path / "d.csv"
+    save_csv(INVENTORY, path)
+    assert load(path, env="inventory") == SituationData(INVENTORY.sequences, INVENTORY.channel_names, INVENTORY.z,
+                                                        "inventory")
+    rounded = SituationData(np.round(INVENTORY.sequences, 4), INVENTORY.channel_names, None, "inventory")
+    save_csv(rounded, path)  # a log that kept 4 decimals stays within the circle's tolerance
+    assert load(path, env="inventory") == rounded
+    one_step = SituationData(INVENTORY.sequences[:, :1], INVENTORY.channel_names, None, "inventory")
+    save_npz(one_step, tmp_path / "one.npz")  # one step: nothing to advance
+    assert load(tmp_path / "one.npz") == one_step
+
+
+def test_tracking_target_must_lie_on_the_circle(tmp_path, data):
+    seq = data.sequences.copy()
+    seq[1, 2] = (0.5, 0.5)
+    path = tmp_path / "t.csv"
+    save_csv(SituationData(seq, CHANNELS, data.z), path)
+    with pytest.raises(SituationDataError, match=r"line 10: episode 1, step 2: \(target_cos, target_sin\) = "
+                                                 r"\(0\.5, 0\.5\) is off the unit circle"):
+        load(path, env="tracking")
+    stopped = SituationData(np.repeat(data.sequences[:, :1], 6, axis=1), CHANNELS, data.z, "tracking")
+    save_npz(stopped, tmp_path / "s.npz")  # a target that stands still is a situation (z = 0), not an error
+    assert load(tmp_path / "s.npz") == stopped

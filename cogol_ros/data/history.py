@@ -203,11 +203,7 @@ def _env(env: str, env_kwargs: dict, skus: tuple[str, ...], path: PathLike):
                                  f"{env_kwargs['num_skus']}: select {env_kwargs['num_skus']} SKUs (--sku) or "
                                  f"set num_skus={k}", path)
     kwargs = {**env_kwargs, "num_skus": k}
-    try:
-        spec = get_spec(env, **kwargs)
-    except TypeError:
-        raise ValueError(f"env {env!r} takes no num_skus: a demand history needs an env with demand "
-                         "channels (inventory)") from None
+    spec = get_spec(env, **kwargs)
     want = tuple(f"demand_{j}" for j in range(k)) + CALENDAR
     if spec.situation_names != want:
         raise ValueError(f"env {env!r} has situation channels {', '.join(spec.situation_names)}; a demand "
@@ -296,9 +292,9 @@ def _outliers(q: np.ndarray, lines: np.ndarray, skus: tuple[str, ...], cfg: Hist
     if hits and not cfg.allow_outliers:
         line, s, day, value, median, bound = min(hits)
         raise SituationDataError(
-            f"SKU {s!r} on {day}: quantity {value:g} is above {cfg.outlier_factor:g} x its median daily quantity "
-            f"{median:g} (the median of its days with demand), = {bound:g}; {len(hits)} such row(s) in all. Fix "
-            "them or keep them (--allow-outliers)", path, line)
+            f"SKU {s!r} on {day}: quantity {value:g} is above the outlier bound {bound:g} = {cfg.outlier_factor:g} "
+            f"x its median daily quantity {median:g} (over its days with demand); {len(hits)} such row(s) in all: "
+            "fix them, or keep them (--allow-outliers)", path, line)
     return len(hits)
 
 
