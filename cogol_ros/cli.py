@@ -115,7 +115,7 @@ def _stack_config(a: argparse.Namespace, checkpoint: str):
 
     _, meta = load(checkpoint, kind="policy")
     return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=meta.get("env_kwargs", {}),
-                       uses_belief=bool(meta.get("belief_dim")), z=[float(v) for v in a.z.split(",")] if a.z else [],
+                       z=[float(v) for v in a.z.split(",")] if a.z else [],
                        z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
                        record=a.record, namespace=a.namespace, domain_id=a.domain_id)
 
@@ -214,8 +214,30 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain-id", type=int, default=None)
 
 
+def cmd_stats(a: argparse.Namespace) -> int:
+    from cogol_ros.stats import experiment_summary, format_paired
+
+    path = Path(a.result)
+    result = json.loads(path.read_text())
+    if "runs" not in result or "test_z" not in result:
+        raise ValueError(f"{path}: not a per-z experiment result (tracking, cheetah): no runs/test_z")
+    summary = experiment_summary(result)
+    print(f"{path}: {summary['seeds']} seeds; a claim holds where both 95% intervals exclude 0")
+    print(format_paired(summary))
+    for name, per_algo in summary["iqm"].items():
+        print(f"IQM over the {name} z: " + ", ".join(f"{k} {v['iqm']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"
+                                                  for k, v in per_algo.items()))
+    if a.write:
+        result["summary"] = summary
+        path.write_text(json.dumps(result, indent=1))
+        print(f"wrote the summary into {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from cogol_ros.agent_input import ALGORITHMS
     from cogol_ros.envs import ENVS
+    from cogol_ros.sac import SACConfig
     from cogol_ros.trainer import TrainConfig
 
     envs = sorted(ENVS)
@@ -223,20 +245,24 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train COGOL or a baseline, writing a self-describing checkpoint")
-    t.add_argument("--env", default="tracking", choices=envs)
-    t.add_argument("--algo", default="cogol", choices=["cogol", "cogol-no-offdyn", "situational", "oracle"])
-    t.add_argument("--offline-situations", default=None, help=".npz or .csv of test-environment situation sequences")
-    t.add_argument("--steps", type=int, default=40_000)
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--num-envs", type=int, default=8)
-    t.add_argument("--learning-starts", type=int, default=2_000)
+    d, dsac = TrainConfig(), SACConfig()  # the one source of every default
+    t.add_argument("--env", default=d.env, choices=envs)
+    t.add_argument("--algo", default=d.algo, choices=list(ALGORITHMS),
+                   help="; ".join(f"{a.name}: {a.summary}" for a in ALGORITHMS.values()))
+    t.add_argument("--offline-situations", default=d.offline_situations,
+                   help=".npz or .csv of test-environment situation sequences")
+    t.add_argument("--steps", type=int, default=d.total_steps, help="environment steps (the budget)")
+    t.add_argument("--seed", type=int, default=d.seed)
+    t.add_argument("--num-envs", type=int, default=d.num_envs)
+    t.add_argument("--learning-starts", type=int, default=d.learning_starts)
     t.add_argument("--env-arg", action="append", metavar="NAME=VALUE", help="environment keyword argument")
-    t.add_argument("--hidden", default="256,256", help="SAC hidden layer widths")
-    t.add_argument("--batch-size", type=int, default=256, help="SAC minibatch")
-    t.add_argument("--checkpoint-every", type=int, default=5, help="episode rounds between checkpoints")
-    t.add_argument("--vae-pretrain-steps", type=int, default=TrainConfig.vae_pretrain_steps,
+    t.add_argument("--hidden", default=",".join(map(str, dsac.hidden)), help="SAC hidden layer widths")
+    t.add_argument("--batch-size", type=int, default=dsac.batch_size, help="SAC minibatch")
+    t.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every_episodes,
+                   help="episode rounds between checkpoints")
+    t.add_argument("--vae-pretrain-steps", type=int, default=d.vae_pretrain_steps,
                    help="VAE updates on the offline sequences before training")
-    t.add_argument("--vae-updates-per-episode", type=int, default=TrainConfig.vae_updates_per_episode)
+    t.add_argument("--vae-updates-per-episode", type=int, default=d.vae_updates_per_episode)
     t.add_argument("--out", required=True)
     t.add_argument("--resume", action="store_true", help="continue from OUT/resume.safetensors if present")
     t.add_argument("--quiet", action="store_true")
@@ -311,6 +337,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--eval-episodes", type=int, default=None)
     r.add_argument("--checkpoint", default=None, help="belief, deploy: default the shipped tracking COGOL policy")
     r.set_defaults(func=cmd_reproduce)
+
+    st = sub.add_parser("stats", help="paired per-seed differences and IQM of an experiment's result JSON")
+    st.add_argument("result", help="e.g. docs/figures/tracking.json")
+    st.add_argument("--write", action="store_true", help="store the summary in the result file")
+    st.set_defaults(func=cmd_stats)
 
     d = sub.add_parser("demo", help="the main job: a short demonstration")
     d.add_argument("--out", default="out/demo")

@@ -1,6 +1,7 @@
 """A CI-sized run of `cogol reproduce tracking`: the same code path, tiny budgets."""
 import json
 
+import numpy as np
 import pytest
 
 from cogol_ros.reproduce import TrackingExperiment, run_tracking
@@ -21,6 +22,13 @@ def test_tracking_experiment_writes_json_and_plot(tmp_path):
         row = saved["table"][algo]["per_z"]["3.5"]
         assert len(row["seeds"]) == 2 and row["ci95"][0] <= row["mean"] <= row["ci95"][1]
     assert set(result["gain_extrapolation"]) == {"3", "3.5"}
+    summary = saved["summary"]  # per-seed paired differences and IQM (docs/results.md's rule for claims)
+    assert summary["seeds"] == 2 and set(summary["paired"]) == {"cogol-situational"}
+    gain = summary["paired"]["cogol-situational"]["3.5"]
+    seeds = {a: [r["per_z"]["3.5"] for r in sorted(saved["runs"], key=lambda r: r["seed"]) if r["algo"] == a]
+             for a in ("cogol", "situational")}
+    assert gain["diffs"] == pytest.approx(list(np.subtract(seeds["cogol"], seeds["situational"])))
+    assert set(summary["iqm"]["test"]) == {"cogol", "situational"}
     ref = saved["reference"]
     assert all(ref["pd-told-z"][z] > ref["pd-only-c"][z] for z in saved["test_z"])
     again = run_tracking(tmp_path, exp)  # an interrupted experiment re-run trains only what is missing

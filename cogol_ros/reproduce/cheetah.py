@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from cogol_ros.reproduce.runs import Protocol, returns_per_z, timing, z_key
+from cogol_ros.stats import experiment_summary
 
 
 @dataclass
@@ -111,6 +112,7 @@ def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> di
     if "cogol" in table and "situational" in table:
         result["gain_test"] = {z: table["cogol"]["per_z"][z]["mean"] - table["situational"]["per_z"][z]["mean"]
                                for z in test_z}
+    result["summary"] = experiment_summary(result)
     (out / "cheetah.json").write_text(json.dumps(result, indent=1))
     plot_cheetah(result, out / "cheetah.png")
     return result

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from cogol_ros.reproduce.runs import Protocol, returns_per_z, timing, z_key
+from cogol_ros.stats import experiment_summary
 
 ALGOS = ("situational", "cogol-no-offdyn", "cogol", "oracle")
 
@@ -62,6 +63,7 @@ def run_tracking(out_dir: str | Path, exp: TrackingExperiment | None = None) -> 
     if "cogol" in table and "situational" in table:
         result["gain_extrapolation"] = {
             z: table["cogol"]["per_z"][z]["mean"] - table["situational"]["per_z"][z]["mean"] for z in extrap}
+    result["summary"] = experiment_summary(result)
     (out / "tracking.json").write_text(json.dumps(result, indent=1))
     plot_tracking(result, out / "tracking.png")
     return result

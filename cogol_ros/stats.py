@@ -1,0 +1,129 @@
+"""Statistics of comparisons over seeds: per-seed paired differences and pooled IQM (rliable).
+
+The protocol's rule (docs/results.md): a claim "A beats B" holds only where the 95% interval of the
+per-seed paired differences A - B excludes zero. Two intervals are reported: Student's t (exact for
+normal differences) and a percentile bootstrap over seeds (no normality assumed); `holds` asks both to
+exclude zero, so neither assumption alone makes a claim. Seeds pair because both methods of a seed
+share its evaluation seeds and z (and nothing else: their training is independent).
+Pooled scores over tasks (z values or patterns) are the interquartile mean with stratified bootstrap
+intervals, as rliable computes them (Agarwal et al. 2021).
+"""
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from scipy import stats as sps
+
+
+def paired_difference(a: Sequence[float], b: Sequence[float], level: float = 0.95, reps: int = 10_000,
+                      seed: int = 0) -> dict[str, Any]:
+    """Mean of a_i - b_i over seeds i with its t and bootstrap intervals, the t-test p-value and
+    whether the claim "a > b" or "a < b" holds (both intervals exclude 0)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired values need equal 1-D shapes, got {a.shape} and {b.shape}")
+    if len(a) < 2:
+        raise ValueError(f"a paired interval needs >= 2 seeds, got {len(a)}")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("paired values must be finite")
+    d = a - b
+    n, mean = len(d), float(d.mean())
+    se = float(d.std(ddof=1) / np.sqrt(n))
+    if se > 0:
+        half = float(sps.t.ppf(0.5 + level / 2, n - 1) * se)
+        p = float(2 * sps.t.sf(abs(mean) / se, n - 1))
+    else:
+        half, p = 0.0, (1.0 if mean == 0 else 0.0)
+    rng = np.random.default_rng(seed)
+    boot = d[rng.integers(n, size=(reps, n))].mean(axis=1)
+    lo, hi = np.quantile(boot, [(1 - level) / 2, 1 - (1 - level) / 2])
+    t_lo, t_hi = mean - half, mean + half
+    above = t_lo > 0 and lo > 0
+    below = t_hi < 0 and hi < 0
+    return {"mean": mean, "ci95": [t_lo, t_hi], "ci95_bootstrap": [float(lo), float(hi)], "p": p, "n": n,
+            "diffs": d.tolist(), "holds": "above" if above else "below" if below else "no"}
+
+
+def iqm(scores: Mapping[str, np.ndarray], reps: int = 2000, seed: int = 0) -> dict[str, dict[str, Any]]:
+    """Interquartile mean over (seeds x tasks) per method, with rliable's stratified bootstrap 95% interval.
+
+    `scores[method]` is (num_seeds, num_tasks): one value per seed and task (z or pattern), on a scale
+    shared by the tasks (returns of one env here)."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    arrays = {}
+    for name, s in scores.items():
+        s = np.asarray(s, dtype=np.float64)
+        if s.ndim != 2 or s.shape[0] < 2 or not np.all(np.isfinite(s)):
+            raise ValueError(f"{name}: IQM needs finite (seeds >= 2, tasks) scores, got shape {s.shape}")
+        arrays[name] = s
+    np_state = np.random.get_state()
+    try:  # rliable's bootstrap draws from numpy's global generator: seed it, then restore it
+        np.random.seed(seed)
+        point, ci = rly.get_interval_estimates(arrays, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps)
+    finally:
+        np.random.set_state(np_state)
+    return {name: {"iqm": float(point[name][0]), "ci95": [float(ci[name][0, 0]), float(ci[name][1, 0])],
+                   "seeds": int(arrays[name].shape[0]), "tasks": int(arrays[name].shape[1])} for name in arrays}
+
+
+def per_seed(runs: Sequence[Mapping[str, Any]], algo: str, task_keys: Sequence[str],
+             value: str | None = None) -> tuple[list[int], np.ndarray]:
+    """(seeds, values (num_seeds, num_tasks)) of one algo from an experiment's run records
+    (`run["per_z"][task]`, or `run["per_z"][task][value]` where tasks hold several values), sorted by
+    seed so that two algos pair seed by seed."""
+    rows = sorted((r for r in runs if r["algo"] == algo), key=lambda r: r["seed"])
+    if not rows:
+        raise ValueError(f"no runs of {algo!r}")
+    pick = (lambda v: float(v)) if value is None else (lambda v: float(v[value]))
+    return [int(r["seed"]) for r in rows], np.array([[pick(r["per_z"][k]) for k in task_keys] for r in rows])
+
+
+def comparison_summary(runs: Sequence[Mapping[str, Any]], pairs: Sequence[tuple[str, str]], tasks: Sequence[str],
+                       iqm_sets: Mapping[str, Sequence[str]], value: str | None = None) -> dict[str, Any]:
+    """The `summary` block of a results JSON: seeds, per-task paired differences of each (a, b) pair
+    (key "a-b"), pooled ones over every task of each IQM set, and IQM per algo and set."""
+    algos = sorted({r["algo"] for r in runs})
+    out: dict[str, Any] = {"paired": {}, "paired_pooled": {}, "iqm": {}}
+    seeds_of = {a: per_seed(runs, a, tasks, value)[0] for a in algos}
+    for a, b in pairs:
+        if a not in seeds_of or b not in seeds_of:
+            continue
+        if seeds_of[a] != seeds_of[b]:
+            raise ValueError(f"{a} and {b} have different seeds ({seeds_of[a]} vs {seeds_of[b]}): cannot pair")
+        _, va = per_seed(runs, a, tasks, value)
+        _, vb = per_seed(runs, b, tasks, value)
+        out["paired"][f"{a}-{b}"] = {t: paired_difference(va[:, i], vb[:, i]) for i, t in enumerate(tasks)}
+        out["paired_pooled"][f"{a}-{b}"] = {
+            name: paired_difference(va[:, idx].mean(1), vb[:, idx].mean(1))
+            for name, keys in iqm_sets.items() for idx in [[tasks.index(k) for k in keys]]}
+    for name, keys in iqm_sets.items():
+        scores = {a: per_seed(runs, a, keys, value)[1] for a in algos}
+        out["iqm"][name] = iqm(scores)
+    out["seeds"] = min(len(s) for s in seeds_of.values())
+    return out
+
+
+def format_paired(summary: Mapping[str, Any]) -> str:
+    """A text table of a summary's paired differences: one line per pair and task."""
+    lines = [f"{'comparison':<28}{'task':>10}{'mean':>10}{'t 95% CI':>22}{'bootstrap 95% CI':>22}{'holds':>7}"]
+    for block in ("paired", "paired_pooled"):
+        for pair, per_task in summary.get(block, {}).items():
+            for task, r in per_task.items():
+                lines.append(f"{pair:<28}{task:>10}{r['mean']:10.2f}"
+                             f"{'[%.2f, %.2f]' % tuple(r['ci95']):>22}{'[%.2f, %.2f]' % tuple(r['ci95_bootstrap']):>22}"
+                             f"{r['holds']:>7}")
+    return "\n".join(lines)
+
+
+COMPARISONS = (("cogol", "situational"), ("cogol", "cogol-no-offdyn"), ("cogol", "oracle"))
+"""The paired comparisons every per-z experiment reports (where both algos ran)."""
+
+
+def experiment_summary(result: Mapping[str, Any]) -> dict[str, Any]:
+    """The summary of a per-z experiment's result (tracking, cheetah): paired differences per z and pooled
+    over the train and the test z, and IQM per algo over each set. Recomputable from the JSON alone."""
+    train, test = list(result["train_z"]), list(result["test_z"])
+    return comparison_summary(result["runs"], COMPARISONS, train + test, {"test": test, "train": train})
