@@ -314,7 +314,8 @@ def spoiled(kind: str) -> SituationData:
 # kind: (sequence, step or None, message)
 SPOILED = {
     "negative demand": (2, 3, r"demand_0 is -30\.0; valid values are >= 0"),
-    "off the circle": (1, 4, r"\(calendar_cos, calendar_sin\) = \(5\.0, 7\.0\) is off the unit circle: radius 8\.60233"),
+    "off the circle": (1, 4, r"\(calendar_cos, calendar_sin\) = \(5\.0, 7\.0\) is off the unit circle: "
+                             r"radius 8\.60233"),
     "just off the circle": (1, 4, r"\(calendar_cos, calendar_sin\) = .* is off the unit circle: radius 1\.0011, "
                                   r"allowed 1 \+- 0\.001"),
     "frozen calendar": (3, None, r"the calendar \(calendar_cos, calendar_sin\) never advances over its 5 steps"),

@@ -111,7 +111,8 @@ def test_calendar_reads_as_the_env_calendar_day(year, repeats):
 
 
 def test_shipped_example_is_what_its_script_makes_and_converts():
-    spec = importlib.util.spec_from_file_location("make_warehouse_history", ROOT / "scripts" / "make_warehouse_history.py")
+    spec = importlib.util.spec_from_file_location("make_warehouse_history",
+                                                  ROOT / "scripts" / "make_warehouse_history.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
     expected = "date,sku,quantity\n" + "".join(f"{d},{s},{q}\n" for d, s, q in script.rows())
@@ -152,8 +153,10 @@ BAD = {
     "unparseable date": (rows()[:3] + ["2024-02-30,b,3"] + rows()[4:], {}, 5,
                          r"unparseable date '2024-02-30' in column 'date': expected an ISO date YYYY-MM-DD"),
     "not ISO date": (["26/02/2024,a,3"] + rows()[1:], {}, 2, r"unparseable date '26/02/2024'"),
-    "negative": (rows(override={("a", 2): "-30"}), {}, line_of(2, 0), r"SKU 'a' on 2024-02-28: quantity -30 is negative"),
-    "nan": (rows(override={("b", 1): "nan"}), {}, line_of(1, 1), r"SKU 'b' on 2024-02-27: quantity 'nan' is not finite"),
+    "negative": (rows(override={("a", 2): "-30"}), {}, line_of(2, 0),
+                 r"SKU 'a' on 2024-02-28: quantity -30 is negative"),
+    "nan": (rows(override={("b", 1): "nan"}), {}, line_of(1, 1),
+            r"SKU 'b' on 2024-02-27: quantity 'nan' is not finite"),
     "inf": (rows(override={("b", 1): "inf"}), {}, line_of(1, 1), r"quantity 'inf' is not finite"),
     "non-numeric": (rows(override={("b", 1): "12 units"}), {}, line_of(1, 1), r"non-numeric quantity '12 units'"),
     "duplicate": (rows() + [f"{START + dt.timedelta(days=3)},a,99"], {}, line_of(8, 0),
@@ -163,7 +166,8 @@ BAD = {
     "fewer days than a window": (rows(n=4), {}, line_of(3, 0),
                                  r"share 4 days, 2024-02-26..2024-02-29 .*fewer than one window of 5 days"),
     "outlier": (rows(override={("a", 4): "1e12"}), {}, line_of(4, 0),
-                r"SKU 'a' on 2024-03-01: quantity 1e\+12 is above the outlier bound 700 = 50 x its median daily quantity 14 "),
+                r"SKU 'a' on 2024-03-01: quantity 1e\+12 is above the outlier bound 700 = 50 x its median daily "
+                r"quantity 14 "),
     "outlier factor": (rows(override={("a", 4): "100"}), {"outlier_factor": 5}, line_of(4, 0),
                        r"quantity 100 is above the outlier bound 70 = 5 x"),
     "too few cells": (rows()[:2] + ["2024-02-27,a"] + rows()[3:], {}, 4, "2 cells, the header has 3 columns"),

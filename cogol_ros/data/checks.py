@@ -12,8 +12,8 @@ its situation values may be (plain data, read here; an env without a declaration
   more steps (a calendar advances a day per step): at least one step whose angle change, wrapped to
   (-pi, pi], exceeds `ADVANCE_TOLERANCE`.
 
-Data tagged with an env gets that env's rules; data without an env gets the rules of every registered
-env whose channels it has (a CSV with demand_0, calendar_cos, calendar_sin is checked as inventory data).
+Data tagged with a registered env gets that env's rules; data without one gets the rules of every
+registered env whose channels it has (a CSV with demand_0, calendar_cos, calendar_sin is checked as inventory data).
 `check_values` raises `SituationDataError` naming the file and the row of the first bad value.
 """
 from __future__ import annotations
@@ -50,19 +50,19 @@ class ValueRules:
 
 
 def _declarations(env: str | None) -> list[object]:
-    names = [env] if env is not None else sorted(ENVS)
-    return [importlib.import_module(ENVS[n][1]) for n in names if n in ENVS]
+    names = [env] if env in ENVS else sorted(ENVS)
+    return [importlib.import_module(ENVS[n][1]) for n in names]
 
 
 def rules_for(channel_names: tuple[str, ...], env: str | None) -> ValueRules:
-    """The rules of `env` (None: of every registered env) for the channels present in `channel_names`."""
+    """The rules of `env` (None or an unregistered name: of every registered env) for the channels present."""
     index = {n: j for j, n in enumerate(channel_names)}
     ranges: dict[int, tuple[float, float]] = {}
     circles: list[tuple[int, int]] = []
     advancing: list[tuple[int, int]] = []
     for mod in _declarations(env):
         for pattern, (low, high) in getattr(mod, "SITUATION_RANGES", {}).items():
-            for name in fnmatch.filter(channel_names, pattern):
+            for name in (n for n in channel_names if fnmatch.fnmatchcase(n, pattern)):
                 ranges.setdefault(index[name], (float(low), float(high)))
         for attr, out in (("UNIT_CIRCLES", circles), ("ADVANCING_CIRCLES", advancing)):
             for cos, sin in getattr(mod, attr, ()):
@@ -101,8 +101,9 @@ def check_values(data: SituationData, path: object = None, locate: Locate | None
         radius = np.hypot(seq[:, :, jc], seq[:, :, js])
         hit = _first(~(np.abs(radius - 1.0) <= CIRCLE_TOLERANCE))
         if hit is not None:
-            found.append((hit, f"({names[jc]}, {names[js]}) = ({float(seq[hit][jc])!r}, {float(seq[hit][js])!r}) is off the "
-                               f"unit circle: radius {radius[hit]:.6g}, allowed 1 +- {CIRCLE_TOLERANCE:g}"))
+            c, s = float(seq[hit][jc]), float(seq[hit][js])
+            found.append((hit, f"({names[jc]}, {names[js]}) = ({c!r}, {s!r}) is off the unit circle: radius "
+                               f"{radius[hit]:.6g}, allowed 1 +- {CIRCLE_TOLERANCE:g}"))
     if found:
         (i, t), message = min(found, key=lambda f: f[0])
         row, where = locate(i, t)
