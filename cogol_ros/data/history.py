@@ -221,8 +221,8 @@ def _by_sku(rows: list[_Row], skus: tuple[str, ...], path: PathLike) -> dict[str
         if not math.isfinite(r.quantity):
             raise SituationDataError(f"SKU {r.sku!r} on {r.date}: quantity {r.cell!r} is not finite", path, r.line)
         if r.quantity < 0:
-            raise SituationDataError(f"SKU {r.sku!r} on {r.date}: quantity {r.cell} is negative; demand is units "
-                                     "demanded, >= 0 (net out returns before)", path, r.line)
+            raise SituationDataError(f"SKU {r.sku!r} on {r.date}: quantity {r.cell} is negative: demand counts "
+                                     "units demanded, >= 0 (take returns out of the export first)", path, r.line)
         if r.date in days:
             raise SituationDataError(f"a second row for SKU {r.sku!r} on {r.date} (the first is line "
                                      f"{days[r.date].line}): one row per (date, SKU)", path, r.line)
