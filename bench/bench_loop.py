@@ -332,8 +332,7 @@ def run_stack(checkpoint: str, steps: int, domain: int, ns: str) -> dict:
     if length != meta["episode_length"]:
         env_kwargs["episode_length"] = length
     cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="lockstep", namespace=ns,
-                      domain_id=domain, env_kwargs=env_kwargs, uses_belief=bool(meta.get("belief_dim", 0)),
-                      listeners={"reward": 1})
+                      domain_id=domain, env_kwargs=env_kwargs, listeners={"reward": 1})
     with Monitor(domain, ns) as mon, stdout_to_stderr():
         t0 = time.monotonic()
         result = up(cfg, log=lambda s: print(s, file=sys.stderr), timeout=120 + 0.05 * episodes * length)

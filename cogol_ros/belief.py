@@ -18,7 +18,6 @@ class StreamingBelief:
         self.vae = vae
         self.num_streams = num_streams
         self.hidden = vae.initial_hidden(num_streams)
-        self.started = np.zeros(num_streams, dtype=bool)
 
     @property
     def dim(self) -> int:
@@ -28,7 +27,6 @@ class StreamingBelief:
         """Forget the history of streams `idx` (all by default): a new episode begins."""
         idx = np.arange(self.num_streams) if idx is None else np.asarray(idx)
         self.hidden[torch.as_tensor(idx, dtype=torch.long)] = self.vae.initial_hidden(len(idx))
-        self.started[idx] = False
 
     @torch.inference_mode()
     def update(self, situation: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
@@ -37,5 +35,4 @@ class StreamingBelief:
         c = torch.as_tensor(np.asarray(situation), dtype=torch.float32)
         mean, logvar, h = self.vae.step(c, self.hidden[idx_t])
         self.hidden[idx_t] = h
-        self.started[slice(None) if idx is None else idx] = True
         return self.vae.belief_vector(mean, logvar).numpy().astype(np.float64)

@@ -23,6 +23,29 @@ class ContractError(ValueError):
     """A message that breaks the contract (names, lengths, values, order); the node rejects it."""
 
 
+class Rejected(ContractError):
+    """A message a node does not use, with the `kind` it is counted under on /diagnostics
+    (rejected_<topic>_<kind>, see `rejection_kind`)."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+NS_PER_S = 1_000_000_000
+
+
+def stamp_to_ns(sec: int, nanosec: int) -> int:
+    """A stamp (sec, nanosec) as one integer of nanoseconds: the exact pairing and ordering key."""
+    return int(sec) * NS_PER_S + int(nanosec)
+
+
+def ns_to_stamp(stamp: int) -> tuple[int, int]:
+    """Integer nanoseconds as the (sec, nanosec) of a header stamp or an episode event."""
+    sec, nanosec = divmod(int(stamp), NS_PER_S)
+    return sec, nanosec
+
+
 def load_contract() -> dict[str, Any]:
     """msgs_doc/contract.yaml as a dict (topic names, types, QoS, layouts)."""
     import yaml
@@ -102,9 +125,6 @@ class Layout:
         """The unstamped feed: Float64MultiArray.data in situation-channel order."""
         return finite_vector(data, len(self.situation_names), "situation_in_raw")
 
-    def action_to_joint(self, a: np.ndarray) -> tuple[list[str], list[float]]:
-        return list(self.action_joints), finite_vector(a, len(self.action_joints), "action").tolist()
-
     def action_from(self, names: Sequence[str], effort: Sequence[float]) -> np.ndarray:
         return by_name(self.action_joints, names, effort, "action")
 
@@ -137,11 +157,6 @@ def parse_episode_event(data: str) -> dict[str, Any]:
     if not isinstance(ev, dict) or ev.get("event") not in ("begin", "end") or "episode" not in ev:
         raise ContractError(f"episode: needs event begin|end and an episode tag, got {data[:80]!r}")
     return ev
-
-
-def stamp_key(sec: int, nanosec: int) -> int:
-    """A stamp as one integer (nanoseconds), for exact pairing and ordering."""
-    return int(sec) * 1_000_000_000 + int(nanosec)
 
 
 def _jsonable(o: Any) -> Any:

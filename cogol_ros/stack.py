@@ -16,8 +16,11 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
+
+from cogol_ros.agent_input import AgentInput
 
 
 @dataclass
@@ -25,7 +28,7 @@ class StackConfig:
     """One run of the node stack."""
 
     checkpoint: str
-    """Policy checkpoint (its env and layouts configure every node)."""
+    """Policy checkpoint (its env and layouts configure every node; its input layout says which nodes run)."""
     env: str = "tracking"
     z: list[float] = field(default_factory=list)
     """z of the sim (empty: drawn from `z_set` per episode)."""
@@ -50,10 +53,22 @@ class StackConfig:
     namespace: str = "/cogol"
     domain_id: int | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
-    uses_belief: bool = True
     listeners: dict[str, int] = field(default_factory=dict)
     """Subscribers outside the stack (a monitor, a dashboard) per sim topic, e.g. {"reward": 1}: the sim
     waits for them too before its first step, so they hear the whole run."""
+
+    @cached_property
+    def agent_input(self) -> AgentInput:
+        """The checkpoint's input layout (read from its header): a belief part means a belief node runs
+        and the belief is recorded."""
+        from cogol_ros import checkpoint
+
+        _, meta = checkpoint.load(self.checkpoint, kind="policy")
+        return AgentInput.from_meta(meta)
+
+    @property
+    def uses_belief(self) -> bool:
+        return self.agent_input.has("belief")
 
 
 def executable(pkg: str, exe: str) -> list[str]:
@@ -88,9 +103,9 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
     env_kwargs = json.dumps(cfg.env_kwargs) if cfg.env_kwargs else ""
     procs: list[tuple[str, list[str]]] = []
     if cfg.record:
-        topics = ["state", "situation", "belief", "action", "reward", "episode"]
+        topics = [*cfg.agent_input.topics, "action", "reward", "episode"]  # what the agent hears, then does
         procs.append(("recorder", executable("sim_node", "recorder") + _ros_args(cfg.namespace, {
-            "bag": cfg.record, "topics": topics if cfg.uses_belief else [t for t in topics if t != "belief"]})))
+            "bag": cfg.record, "topics": topics})))
     if cfg.uses_belief:
         procs.append(("belief_node", executable("policy_node", "belief_node")
                       + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint})))

@@ -13,22 +13,19 @@ The belief is advertised once a situation publisher is matched (see `_on_gate`).
 """
 from __future__ import annotations
 
-import array
 import time
 
 import numpy as np
 import torch
 from rclpy.node import Node
 
-from cogol_ros.contract import ContractError, belief_names, rejection_kind
-from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, run_node, stamp_ns
-from policy_node import load_policy
-from policy_node.pairing import Rejected, StampOrder
-
-
-def doubles(a: np.ndarray) -> array.array:
-    """A float vector as the array.array('d') a message's float64[] field holds (no per-element checks)."""
-    return array.array("d", np.ascontiguousarray(a, dtype=np.float64).tobytes())
+from cogol_ros.contract import ContractError, Rejected, belief_names, rejection_kind
+from msgs_doc.ros import msg_type, qos
+from node_runtime.diagnostics import LOG_THROTTLE_S, Diagnostics
+from node_runtime.messages import doubles, stamp_ns
+from node_runtime.process import run_node
+from policy_node import agent_input, load_policy
+from policy_node.pairing import StampOrder
 
 
 class BeliefNode(Node):
@@ -36,12 +33,12 @@ class BeliefNode(Node):
         super().__init__("belief_node", **node_kwargs)
         path = self.declare_parameter("checkpoint", "").value
         self.policy, self.layout = load_policy(path)
-        if not self.policy.uses_belief:
-            raise ValueError(f"{path}: a {self.policy.algo!r} policy has no belief; run policy_node alone")
+        self.input = agent_input(self.policy)
+        if not self.input.has("belief"):
+            raise ValueError(f"{path}: a {self.input.algo!r} policy has no belief; run policy_node alone")
         self._situation_names = list(self.layout.situation_names)
         self._order = StampOrder("situation")
         self._diag = Diagnostics(self, "belief")
-        self._log = RateLimitedLog(self.get_logger())
         self._out = msg_type("belief")(name=belief_names(self.policy.belief_dim))  # reused: publish copies it
         self._sub = self.create_subscription(msg_type("situation"), "situation", self._on_situation, qos("situation"))
         self._pub = None
@@ -51,7 +48,8 @@ class BeliefNode(Node):
         """Advertise the belief only once a situation publisher is matched: a policy node waits for this
         publisher and a sim for the policy, so the sim's first situation reaches this node in time."""
         if self._sub.get_publisher_count() == 0:
-            return self._log.warn("gate", "waiting for a situation publisher before advertising the belief")
+            return self.get_logger().warning("waiting for a situation publisher before advertising the belief",
+                                             throttle_duration_sec=LOG_THROTTLE_S)
         self._open()
 
     def _open(self):
@@ -69,12 +67,13 @@ class BeliefNode(Node):
                 self._diag.values["episode"] = h.frame_id
             b = self.policy.update_belief(c)[0]
         except Rejected as e:
-            return self._reject(e)
+            return self._diag.reject("situation", e)
         except ValueError as e:  # finite in float64, not in the encoder's float32: the belief is untouched
-            return self._reject(Rejected("range", f"situation: {e}"))
+            return self._diag.reject("situation", Rejected("range", f"situation: {e}"))
         if not np.all(np.isfinite(b)):  # only a broken checkpoint gets here; its history is poisoned
             self.policy.reset()
-            return self._reject(Rejected("nonfinite_belief", f"situation of stamp {stamp_ns(h)} ns gave belief {b}"))
+            return self._diag.reject("situation", Rejected("nonfinite_belief",
+                                                           f"situation of stamp {stamp_ns(h)} ns gave belief {b}"))
         self._diag.count("msgs_situation")
         if self._pub is None:  # a situation came before the gate saw its publisher
             self._open()
@@ -91,10 +90,6 @@ class BeliefNode(Node):
         except ContractError as e:
             kind = rejection_kind(values, len(self._situation_names), names, self._situation_names)
             raise Rejected(kind, str(e)) from e
-
-    def _reject(self, e: Rejected):
-        self._diag.count(f"rejected_situation_{e.kind}")
-        self._log.warn(f"situation.{e.kind}", f"rejected situation ({e.kind}): {e}")
 
 
 def main(args=None):

@@ -21,15 +21,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from cogol_ros.contract import ContractError
-
-
-class Rejected(ContractError):
-    """A message the node does not use, with the `kind` it is counted under (rejected_<topic>_<kind>)."""
-
-    def __init__(self, kind: str, message: str):
-        super().__init__(message)
-        self.kind = kind
+from cogol_ros.contract import Rejected
 
 
 class StampOrder:

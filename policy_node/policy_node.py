@@ -1,6 +1,7 @@
 """The policy node: the deterministic action for each step's (s_t, c_t, b_t), paired by exact stamp.
 
-It subscribes `state`, `situation` and (for a policy with a belief) `belief`; as soon as every part of a
+It subscribes the topics of the checkpoint's input parts (`AgentInput.topics`: `state`, `situation` and,
+for an input with a belief, `belief`); as soon as every part of a
 stamp is in (`policy_node.pairing`) it publishes `action` (JointState effort, header = the state's) and
 its mirror `action_cmd` (Float64MultiArray). A state that waits `input_timeout` seconds for its
 partners is answered with the checkpoint's safe action (counted as a timeout), and so is a step whose
@@ -18,11 +19,13 @@ import torch
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
-from cogol_ros.contract import ContractError, belief_names, by_name, rejection_kind
-from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, run_node, stamp_ns
-from policy_node import load_policy
-from policy_node.belief_node import doubles
-from policy_node.pairing import PairerConfig, Rejected, StampPairer
+from cogol_ros.contract import ContractError, Rejected, belief_names, by_name, rejection_kind
+from msgs_doc.ros import msg_type, qos
+from node_runtime.diagnostics import LOG_THROTTLE_S, Diagnostics
+from node_runtime.messages import doubles, stamp_ns
+from node_runtime.process import run_node
+from policy_node import agent_input, load_policy
+from policy_node.pairing import PairerConfig, StampPairer
 
 PARAMS = {"checkpoint": "", "input_timeout": 0.25, "max_pending": 32}
 
@@ -33,14 +36,16 @@ class PolicyNode(Node):
         dynamic = ParameterDescriptor(dynamic_typing=True)  # input_timeout:=1 is an int on the command line
         p = {k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()}
         self.policy, self.layout = load_policy(p["checkpoint"])
-        if self.policy.algo == "oracle":
-            raise ValueError(f"{p['checkpoint']}: an oracle policy acts on the true z, it is not deployable")
-        parts = ("state", "situation", "belief") if self.policy.uses_belief else ("state", "situation")
+        self.input = agent_input(self.policy)
+        if not self.input.deployable:
+            missing = [n for n in self.input.part_names if n not in self.input.topics]
+            raise ValueError(f"{p['checkpoint']}: a {self.input.algo!r} policy acts on {', '.join(missing)}, "
+                             "which no topic carries: it is not deployable")
+        parts = self.input.topics  # the state first: it times out, and the action copies its header
         self._diag = Diagnostics(self, "policy")
         self.pairer = StampPairer(PairerConfig(parts, float(p["input_timeout"]), p["max_pending"]),
                                   counts=self._diag.counters)
-        self._log = RateLimitedLog(self.get_logger())
-        self._belief_names = belief_names(self.policy.belief_dim)
+        self._belief_names = belief_names(self.input.dim_of("belief"))
         self._safe = doubles(self.policy.safe_action)
         self._action = msg_type("action")(name=list(self.layout.action_joints))  # reused: publish copies it
         self._cmd = msg_type("action_cmd")()
@@ -54,7 +59,8 @@ class PolicyNode(Node):
         shows itself only when its other inputs have publishers: no c_1 or b_1 goes out unheard."""
         waiting = [s.topic_name for s in self._subs if s.get_publisher_count() == 0]
         if waiting:
-            return self._log.warn("gate", f"waiting for publishers of {', '.join(waiting)} before acting")
+            return self.get_logger().warning(f"waiting for publishers of {', '.join(waiting)} before acting",
+                                             throttle_duration_sec=LOG_THROTTLE_S)
         self.destroy_timer(self._gate)
         self._open()
 
@@ -73,7 +79,7 @@ class PolicyNode(Node):
             kind = rejection_kind(msg.position, len(lay.joints), msg.name, lay.joints)
             if kind == "invalid" and lay.state_kind != "vector":
                 kind = rejection_kind(msg.velocity, len(lay.joints), msg.name, lay.joints)
-            return self._reject("state", Rejected(kind, str(e)))
+            return self._diag.reject("state", Rejected(kind, str(e)))
         self._offer("state", msg.header, (s, msg.header), now)
 
     def _on_situation(self, msg):
@@ -88,22 +94,23 @@ class PolicyNode(Node):
         try:
             v = by_name(names, msg.name, msg.position, part)
         except ContractError as e:
-            return self._reject(part, Rejected(rejection_kind(msg.position, len(names), msg.name, names), str(e)))
+            return self._diag.reject(part, Rejected(rejection_kind(msg.position, len(names), msg.name, names), str(e)))
         self._offer(part, msg.header, v, now)
 
     def _offer(self, part: str, header, value, now: float):
         try:
             answer = self.pairer.offer(part, stamp_ns(header), header.frame_id, value, now)
         except Rejected as e:
-            return self._reject(part, e)
+            return self._diag.reject(part, e)
         self._diag.count(f"msgs_{part}")
         if answer is not None:
             self._answer(answer)
 
     def _on_tick(self):
         for answer in self.pairer.expire(time.perf_counter()):
-            self._log.warn("timeout", f"no {', '.join(answer.missing)} for step {answer.stamp} ns of "
-                                      f"{answer.tag!r} within {self.pairer.cfg.timeout} s: safe action")
+            self.get_logger().warning(f"no {', '.join(answer.missing)} for step {answer.stamp} ns of {answer.tag!r} "
+                                      f"within {self.pairer.cfg.timeout} s: safe action",
+                                      throttle_duration_sec=LOG_THROTTLE_S)
             self._answer(answer)
 
     # -- the action ------------------------------------------------------------------------------
@@ -128,12 +135,7 @@ class PolicyNode(Node):
             self._diag.latency.add(time.perf_counter() - answer.state_time)
 
     def _unsafe(self, kind: str, e: Exception):
-        self._diag.count(f"safe_actions_{kind}")
-        self._log.warn(f"action.{kind}", f"safe action instead of the policy's ({kind}): {e}")
-
-    def _reject(self, topic: str, e: Rejected):
-        self._diag.count(f"rejected_{topic}_{e.kind}")
-        self._log.warn(f"{topic}.{e.kind}", f"rejected {topic} ({e.kind}): {e}")
+        self._diag.problem(f"safe_actions_{kind}", f"safe action instead of the policy's ({kind}): {e}")
 
 
 def main(args=None):

@@ -1,5 +1,6 @@
-"""The simulation node and the situation feed node of cogol-ros (an ament_python-style ROS package).
+"""The simulation, situation feed and recorder nodes of cogol-ros (an ament_python-style ROS package).
 
-`sim_node.loop` holds the ROS-free logic (episodes, seeding, action pairing, the feed queue);
-`sim_node.sim_node` and `sim_node.situation_feed` are the rclpy nodes over it.
+`sim_node.loop` holds the sim's ROS-free logic (episodes, seeding, action pairing, the feed queue) and
+`sim_node.feed` the feed's (its configuration and stream of values); `sim_node.sim_node`,
+`sim_node.situation_feed` and `sim_node.recorder` are the rclpy nodes, run by `node_runtime`.
 """

@@ -10,7 +10,8 @@ everything that decides what the sim does is unit-tested without rclpy:
   realtime takes the newest action for a recent step while it is fresh; otherwise the safe action.
 * `SituationQueue` is the external feed: a bounded queue (oldest dropped beyond the bound), taken
   oldest-first (lockstep) or latest (realtime), holding the last value through gaps.
-* `SituationStream` is what a feed node publishes: a replayed sequence or a situation process.
+
+What a feed node publishes into that queue is `sim_node.feed`.
 """
 from __future__ import annotations
 
@@ -22,21 +23,13 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from cogol_ros.contract import ContractError, layout, rejection_kind
-from cogol_ros.envs import FeedSource, SituationProcess, get_spec, make_vec
+from cogol_ros.contract import ContractError, Rejected, layout, rejection_kind
+from cogol_ros.envs import FeedSource, get_spec, make_vec
 
 MODES = ("lockstep", "realtime")
 SOURCES = ("internal", "external")
 Z_STREAM = 1
 """Second word of the seed of the generator that draws a sampled z, so it is independent of the env's."""
-
-
-class Rejected(ContractError):
-    """A message the sim does not use, with the `kind` it is counted under (rejected_<topic>_<kind>)."""
-
-    def __init__(self, kind: str, message: str):
-        super().__init__(message)
-        self.kind = kind
 
 
 @dataclass(frozen=True)
@@ -275,7 +268,7 @@ class SimLoop:
         self.external = cfg.situation_source == "external"
         self.realtime = cfg.mode == "realtime"
         self.feed = SituationQueue(cfg.queue_size, self.counts) if self.external else None
-        if self.feed is not None:
+        if self.feed is not None:  # the env takes every c_{t+1} from the feed instead of its process
             self.env.set_situation_source(FeedSource(partial(self.feed.take, latest=self.realtime)))
         self.gate = ActionGate(self.realtime, int(cfg.action_timeout * 1e9))
         self.next_index = 0
@@ -372,44 +365,6 @@ class SimLoop:
         if self.feed is None:
             raise RuntimeError("situation feed values given to a sim with situation_source=internal")
         return self.feed
-
-
-class SituationStream:
-    """The values a situation feed publishes, one `next()` at a time; `restart()` starts a new sequence.
-
-    From an array (a replayed sequence of a file or bag): c_1..c_T, then again from c_1 if `loop`, else
-    None. From a process: c_1 ~ initial(z), then c_{t+1} ~ p_z(. | c_t), forever, from `rng`.
-    """
-
-    def __init__(self, values: np.ndarray | None = None, loop: bool = False, process: SituationProcess | None = None,
-                 z: np.ndarray | None = None, rng: np.random.Generator | None = None):
-        if (values is None) == (process is None):
-            raise ValueError("a SituationStream needs exactly one of values or process")
-        if values is not None:
-            values = np.asarray(values, dtype=np.float64)
-            if values.ndim != 2 or values.shape[0] == 0 or not np.all(np.isfinite(values)):
-                raise ValueError(f"stream values must be a non-empty finite (T, dc) array, got shape {values.shape}")
-        if process is not None and (z is None or rng is None):
-            raise ValueError("a process stream needs z and a numpy Generator")
-        self.values, self.loop, self.process, self.rng = values, loop, process, rng
-        self.z = None if z is None else np.asarray(z, dtype=np.float64).reshape(1, -1)
-        self._t = 0
-        self._c: np.ndarray | None = None
-
-    def restart(self) -> None:
-        self._t, self._c = 0, None
-
-    def next(self) -> np.ndarray | None:
-        if self.process is not None:
-            self._c = self.process.initial(self.z, self.rng) if self._c is None \
-                else self.process.step(self._c, self.z, self.rng)
-            return self._c[0].copy()
-        if self._t >= len(self.values):
-            if not self.loop:
-                return None
-            self._t = 0
-        self._t += 1
-        return self.values[self._t - 1].copy()
 
 
 def _count(counts: dict[str, int], key: str, n: int = 1) -> None:

@@ -12,9 +12,11 @@
   when its first message arrives, as `ros2 bag record` does), under its fully qualified name.
 * Log time: the wall-clock receive time in nanoseconds (what `ros2 bag record` stores); the step stamp
   stays in each message's header, which is what `cogol_ros.bag.read_situations` reads.
-* Signals: rclpy's signal handlers are off. SIGINT and SIGTERM only set a flag that the spin loop checks
-  every 0.1 s, so a signal never lands inside a write (a KeyboardInterrupt there could leave the MCAP index
-  pointing at a record that was never written); then the writer is closed (summary, metadata.yaml).
+* Signals: the main idiom of every node (`node_runtime.process.run_node`). SIGINT and SIGTERM only set a
+  flag that the spin loop checks every 0.1 s, so a signal never lands inside a write (a KeyboardInterrupt
+  there could leave the MCAP index pointing at a record that was never written); destroying the node closes
+  the writer (summary, metadata.yaml). A close that hangs is ended by the stop watchdog, with a non-zero code.
+* Start errors (an existing bag path, a topic without a type) are a fatal log line and exit code 2.
 * Executor: rclpy's EventsExecutor with one-argument callbacks: measured here about 40k raw JointState
   msgs/s against 4.6k for SingleThreadedExecutor; the recorder runs no torch, so its caveats do not apply.
 * Diagnostics on /diagnostics: messages per topic (`msgs_<topic>`, slashes as "_", and their mean rates
@@ -23,22 +25,19 @@
 from __future__ import annotations
 
 import importlib
-import signal
-import sys
 import time
 from datetime import datetime
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from cogol_ros.bag import BagWriter, qos_profile, typestore
 from cogol_ros.contract import load_contract
-from msgs_doc.ros import Diagnostics, qos
+from msgs_doc.ros import qos
+from node_runtime.diagnostics import Diagnostics
+from node_runtime.process import run_node
 
 DEFAULT_TOPICS = ["state", "situation", "action", "belief", "reward", "episode"]
 
@@ -138,42 +137,14 @@ class Recorder(Node):
         counts = ", ".join(f"{self._names[t]}: {self._bag.count(self._names[t])}" for t in self._names)
         self.get_logger().info(f"closed {self._bag.path} ({counts})")
 
-
-class StopOnSignal:
-    """SIGINT and SIGTERM set `requested` instead of raising, so the loop stops between callbacks."""
-
-    def __init__(self):
-        self.requested = False
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._handle)
-
-    def _handle(self, signum, frame) -> None:
-        self.requested = True
+    def destroy_node(self) -> None:
+        """Close the bag whole, then leave the graph: however the node ends, its bag is readable."""
+        self.close()
+        super().destroy_node()
 
 
 def main(args=None):
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = StopOnSignal()
-    node = executor = None
-    try:
-        try:
-            node = Recorder()
-        except (ValueError, FileExistsError) as e:
-            print(f"recorder: {e}", file=sys.stderr)
-            raise SystemExit(2) from None
-        executor = EventsExecutor()
-        executor.add_node(node)
-        while not stop.requested and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except ExternalShutdownException:
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            if executor is not None:
-                executor.remove_node(node)
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node("recorder", Recorder, args, start_errors=(ValueError, FileExistsError), executor=EventsExecutor)
 
 
 if __name__ == "__main__":

@@ -19,16 +19,17 @@ from __future__ import annotations
 import time
 from collections import deque
 
-from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
-from std_msgs.msg import Header
 
-from cogol_ros.contract import episode_event
-from msgs_doc.ros import Diagnostics, RateLimitedLog, msg_type, qos, run_node, stamp_ns
-from sim_node.loop import Rejected, SimConfig, SimLoop
+from cogol_ros.contract import Rejected, episode_event, ns_to_stamp
+from msgs_doc.ros import msg_type, qos
+from node_runtime.diagnostics import LOG_THROTTLE_S, Diagnostics
+from node_runtime.messages import StampClock, header, stamp_ns
+from node_runtime.process import run_node
+from sim_node.loop import SimConfig, SimLoop
 
 PARAMS = {"env": "tracking", "z": [], "z_set": "test", "seed": 0, "episodes": 0, "mode": "lockstep", "rate": 0.0,
           "action_timeout": 0.5, "situation_source": "internal", "queue_size": 100, "start_delay": 5.0,
@@ -47,10 +48,6 @@ def parse_wait_for(text: str) -> dict[str, int]:
     return out
 
 
-def header(stamp: int, tag: str) -> Header:
-    return Header(stamp=Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000), frame_id=tag)
-
-
 class SimNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__("sim_node", **node_kwargs)
@@ -67,7 +64,6 @@ class SimNode(Node):
         reported = ["steps", "episodes", "safe_actions", "timeouts"]
         reported += ["feed_gaps", "queue_drops"] if self.loop.external else []
         self._diag.counters.update(dict.fromkeys(reported, 0))  # a monitor sees 0 from the start, not nothing
-        self._log = RateLimitedLog(self.get_logger())
         out = ("state", "situation", "reward", "episode")
         self._msg = {t: msg_type(t) for t in out}
         self._pubs = {t: self.create_publisher(self._msg[t], t, qos(t)) for t in out}
@@ -77,7 +73,7 @@ class SimNode(Node):
                 self.create_subscription(msg_type(topic), topic, cb, qos(topic))
         self.finished = Future()
         self._phase = "start"
-        self._stamp = 0
+        self._stamps = StampClock(self.get_clock())
         self._step_times: deque[float] = deque(maxlen=100)
         self._t0 = time.monotonic()
         self._deadline_ns = 0
@@ -109,7 +105,8 @@ class SimNode(Node):
         if self.loop.can_begin() and (forced or self.loop.realtime or self.loop.feed_ready()):
             self._begin()
         else:
-            self._log.warn("feed", "waiting for the situation feed (situation_in / situation_in_raw)")
+            self.get_logger().warning("waiting for the situation feed (situation_in / situation_in_raw)",
+                                      throttle_duration_sec=LOG_THROTTLE_S)
             if not self.loop.realtime:
                 self._arm_deadline()
 
@@ -142,7 +139,7 @@ class SimNode(Node):
             self._step(self.loop.gate.take(self._now()))
 
     def _begin(self):
-        ep = self.loop.begin(self._next_stamp())
+        ep = self.loop.begin(self._stamps.next())
         self._diag.values["episode"] = ep.tag
         self._publish_event("begin", ep.tag, ep.stamp, z=ep.z, seed=ep.seed)
         self._open_step(ep.stamp)
@@ -168,7 +165,7 @@ class SimNode(Node):
             self._diag.values["step_rate_hz"] = (len(self._step_times) - 1) / max(
                 self._step_times[-1] - self._step_times[0], 1e-9)
         if not result.done:
-            self._open_step(self._next_stamp())  # the next state first: it is on the loop's critical path
+            self._open_step(self._stamps.next())  # the next state first: it is on the loop's critical path
         self._pubs["reward"].publish(self._msg["reward"](header=header(stamp, tag), name=["reward", *result.terms],
                                                         position=[result.reward, *result.terms.values()]))
         if result.done:
@@ -203,7 +200,7 @@ class SimNode(Node):
             a = self.loop.read_action(msg.name, msg.effort)
             self.loop.gate.offer(stamp_ns(msg.header), msg.header.frame_id, a, now)
         except Rejected as e:
-            return self._reject("action", e)
+            return self._diag.reject("action", e)
         self._diag.count("msgs_action")
         self._diag.latency.add((now - stamp_ns(msg.header)) * 1e-9)
         if not self.loop.realtime:
@@ -219,26 +216,17 @@ class SimNode(Node):
         try:
             push()
         except Rejected as e:
-            return self._reject(topic, e)
+            return self._diag.reject(topic, e)
         self._diag.count(f"msgs_{topic}")
         if not self.loop.realtime:
             self._advance()
 
-    def _reject(self, topic: str, e: Rejected):
-        self._diag.count(f"rejected_{topic}_{e.kind}")
-        self._log.warn(f"{topic}.{e.kind}", f"rejected {topic} ({e.kind}): {e}")
-
     # -- helpers ---------------------------------------------------------------------------------
     def _now(self) -> int:
-        return self.get_clock().now().nanoseconds
-
-    def _next_stamp(self) -> int:
-        """The node clock now, strictly after the previous step's stamp (stamps pair messages exactly)."""
-        self._stamp = max(self._now(), self._stamp + 1)
-        return self._stamp
+        return self._stamps.now()
 
     def _publish_event(self, event: str, tag: str, stamp: int, **fields):
-        data = episode_event(event, tag, (stamp // 1_000_000_000, stamp % 1_000_000_000), **fields)
+        data = episode_event(event, tag, ns_to_stamp(stamp), **fields)
         self._pubs["episode"].publish(self._msg["episode"](data=data))
 
 

@@ -26,6 +26,14 @@ def checkpoint(tmp_path_factory):
     return str(Trainer(cfg, tmp_path_factory.mktemp("ckpt")).run(progress=False, tensorboard=False))
 
 
+@pytest.fixture(scope="module")
+def situational(tmp_path_factory):
+    """A checkpoint whose input has no belief part."""
+    cfg = TrainConfig(env="tracking", algo="situational", total_steps=300, num_envs=2, learning_starts=200,
+                      sac=SACConfig(hidden=(32, 32), batch_size=32))
+    return str(Trainer(cfg, tmp_path_factory.mktemp("situational")).run(progress=False, tensorboard=False))
+
+
 PATIENT = {"action_timeout": 10.0, "input_timeout": 5.0}
 """Runs that must equal offline exactly: on a loaded machine a late answer waits instead of becoming a safe
 action (the timeouts themselves are tested in test_sim_node and test_policy_nodes)."""
@@ -46,10 +54,13 @@ def test_ros_packages_are_where_ros2_run_looks():
     assert str(Path(os.sys.prefix)) in os.environ["AMENT_PREFIX_PATH"].split(os.pathsep)
 
 
-def test_plan_starts_recorder_first_and_sim_last(checkpoint):
+def test_plan_starts_recorder_first_and_sim_last(checkpoint, situational):
     names = [n for n, _ in plan(StackConfig(checkpoint, record="/tmp/x", feed="process"))]
     assert names == ["recorder", "belief_node", "policy_node", "situation_feed", "sim_node"]
-    assert [n for n, _ in plan(StackConfig(checkpoint, uses_belief=False))] == ["policy_node", "sim_node"]
+    # the checkpoint's input decides: no belief part, no belief node, no belief recorded
+    steps = dict(plan(StackConfig(situational, record="/tmp/x")))
+    assert list(steps) == ["recorder", "policy_node", "sim_node"]
+    assert "topics:=[\"state\", \"situation\", \"action\", \"reward\", \"episode\"]" in steps["recorder"]
     with pytest.raises(ValueError, match="feed"):
         plan(StackConfig(checkpoint, feed="udp"))
 
@@ -146,7 +157,8 @@ def wait_for_nodes(domain_id: int, names: set[str], timeout: float) -> None:
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
-    """Stopping a node (Ctrl-C, or a supervisor's SIGTERM) ends it with code 0 and no traceback."""
+    """Stopping a node (Ctrl-C, or a supervisor's SIGTERM) ends it with code 0 and no traceback, by
+    itself: a stop the watchdog had to force exits non-zero and fails this test."""
     import signal
     import subprocess
     import time
@@ -165,11 +177,9 @@ def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
             p.send_signal(getattr(signal, sig))
         for name, p in procs.items():
             _, err = p.communicate(timeout=30)
+            assert "did not finish within" not in err, (name, "the stop watchdog forced the exit", err[-3000:])
             assert p.returncode == 0, (name, err[-2000:])
             assert "Traceback" not in err, (name, err[-2000:])
-            if "did not finish within" in err:  # the stop watchdog ended it: visible in the CI log
-                import warnings
-                warnings.warn(f"{name}: {err[-3000:]}")
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -180,22 +190,24 @@ def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_a_node_whose_teardown_hangs_still_exits_after_a_stop_signal(sig):
     """The stop watchdog: a process that got a stop signal and is then stuck (here: sleeping where the
-    teardown would run) exits after the grace time with code 0 and every thread's stack on stderr."""
+    teardown would run) exits after the grace time with code 128 + the signal (not 0: a supervisor tells
+    it from a clean stop) and every thread's stack on stderr."""
+    import signal
     import subprocess
     import sys
     import time
 
     code = ("import os, signal, time\n"
-            "from msgs_doc import ros\n"
-            "ros.STOP_GRACE_S = 0.5\n"
-            "ros.init_node_process()\n"
+            "from node_runtime import process\n"
+            "process.STOP_GRACE_S = 0.5\n"
+            "process.init_node_process()\n"
             f"os.kill(os.getpid(), signal.{sig})\n"
             "time.sleep(0.1)\n"
-            "assert ros._STOP['requested']\n"
+            "assert process._STOP['requested']\n"
             "time.sleep(60)  # a hung teardown\n")
     t0 = time.monotonic()
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=40,
                           env=dict(os.environ, ROS_DOMAIN_ID=str(domain())))
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.returncode == 128 + getattr(signal, sig), (proc.returncode, proc.stderr[-2000:])
     assert time.monotonic() - t0 < 30
     assert "did not finish within 0.5 s" in proc.stderr and '"<string>", line 8 in <module>' in proc.stderr  # the sleep

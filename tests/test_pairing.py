@@ -3,8 +3,8 @@ import itertools
 
 import pytest
 
-from cogol_ros.contract import rejection_kind
-from policy_node.pairing import PairerConfig, Rejected, StampOrder, StampPairer
+from cogol_ros.contract import Rejected, rejection_kind
+from policy_node.pairing import PairerConfig, StampOrder, StampPairer
 
 PARTS = ("state", "situation", "belief")
 

@@ -22,10 +22,10 @@ from cogol_ros.contract import belief_names, layout
 from cogol_ros.policy import Policy
 from cogol_ros.sac import SACConfig
 from cogol_ros.trainer import TrainConfig, Trainer
-from msgs_doc.ros import msg_type, qos, stamp_ns
+from msgs_doc.ros import msg_type, qos
+from node_runtime.messages import header, stamp_ns
 from policy_node.belief_node import BeliefNode
 from policy_node.policy_node import PolicyNode
-from sim_node.sim_node import header
 
 DOMAIN = random.SystemRandom().randint(1, 101)
 LAYOUT = layout("tracking")
@@ -35,10 +35,11 @@ NAN = float("nan")
 
 @pytest.fixture(scope="module")
 def checkpoints(tmp_path_factory):
-    """A tiny COGOL checkpoint (with a belief) and a tiny situational one (without)."""
+    """A tiny COGOL checkpoint (with a belief), a tiny situational one (without) and an oracle one (told z)."""
     out = {}
     for algo, kw in (("cogol", dict(total_steps=800, vae_pretrain_steps=20, vae_updates_per_episode=5,
-                                    num_offline_per_z=4)), ("situational", dict(total_steps=300))):
+                                    num_offline_per_z=4)), ("situational", dict(total_steps=300)),
+                     ("oracle", dict(total_steps=300))):
         cfg = TrainConfig(env="tracking", algo=algo, num_envs=2, learning_starts=200,
                           sac=SACConfig(hidden=(32, 32), batch_size=32), **kw)
         out[algo] = str(Trainer(cfg, tmp_path_factory.mktemp(algo)).run(progress=False, tensorboard=False))
@@ -73,6 +74,23 @@ class Driver(Node):
         self.pubs["belief"].publish(msg_type("belief")(header=header(stamp, tag), name=belief_names(len(values)),
                                                        position=[float(v) for v in values]))
 
+    def status(self, node: str) -> dict[str, str]:
+        """The values of the latest /diagnostics status of `node` ("policy" or "belief"), {} before one came."""
+        for s in reversed(self.diags):
+            if s.hardware_id == node:
+                return {kv.key: kv.value for kv in s.values}
+        return {}
+
+    def level(self, node: str):
+        return next(s.level for s in reversed(self.diags) if s.hardware_id == node)
+
+
+def advertised(observer: Node, ns: str, node: str) -> set[str]:
+    """The topics `node` publishes, as the graph shows them to `observer` (what `ros2 node info` lists),
+    without the ones every node has."""
+    return {t for t, _ in observer.get_publisher_names_and_types_by_node(node, ns)
+            if t not in ("/diagnostics", "/rosout", "/parameter_events")}
+
 
 def params(**kw):
     return [Parameter(k, value=v) for k, v in kw.items()]
@@ -86,14 +104,17 @@ def spin_until(ex, cond, timeout: float = 5.0) -> bool:
 
 
 def connect(ex, driver, belief: BeliefNode | None, policy: PolicyNode):
-    """Spin until every publisher has found its subscribers."""
+    """Spin until every publisher has found its subscribers (the driver's and the nodes' ends of each topic)."""
+    subs = {s.topic_name.rsplit("/", 1)[-1]: s for s in driver.subscriptions}
+    policy_belief = [s for s in policy.subscriptions if s.topic_name.endswith("/belief")]
+
     def ready():
         ok = driver.pubs["state"].get_subscription_count() >= 1
         ok &= driver.pubs["situation"].get_subscription_count() >= (2 if belief else 1)
-        ok &= all(t in policy._pubs and policy._pubs[t].get_subscription_count() >= 1 for t in ("action", "action_cmd"))
-        if belief is not None:
-            return ok and belief._pub is not None and belief._pub.get_subscription_count() >= 2
-        return ok and (not policy.policy.uses_belief or driver.pubs["belief"].get_subscription_count() >= 1)
+        ok &= subs["action"].get_publisher_count() >= 1 and subs["action_cmd"].get_publisher_count() >= 1
+        if belief is not None:  # the driver's belief publisher and the belief node's
+            return ok and subs["belief"].get_publisher_count() >= 2 and policy_belief[0].get_publisher_count() >= 2
+        return ok and (not policy_belief or driver.pubs["belief"].get_subscription_count() >= 1)
     assert spin_until(ex, ready, 10.0), "nodes did not discover each other"
 
 
@@ -148,8 +169,11 @@ def test_belief_and_action_equal_the_policy_on_the_same_inputs(ros, checkpoints)
             np.testing.assert_allclose(effort, expected, rtol=0, atol=1e-12)
             np.testing.assert_array_equal(drv.cmds[k], effort)
             k += 1
-    assert pn._diag.counters["pairs_completed"] == 9 and bn._diag.counters["resets"] == 2
-    assert not [key for node in (bn, pn) for key in node._diag.counters if key.startswith(("rejected", "timeouts"))]
+    assert spin_until(ex, lambda: drv.status("policy").get("pairs_completed") == "9"
+                      and drv.status("belief").get("resets") == "2", 3.0), drv.diags[-2:]
+    assert not [key for node in ("belief", "policy") for key in drv.status(node)
+                if key.startswith(("rejected", "timeouts", "safe_actions"))]
+    assert drv.level("policy") == drv.level("belief") == DiagnosticStatus.OK
 
 
 @pytest.mark.timeout(60)
@@ -158,8 +182,11 @@ def test_a_missing_belief_gives_the_safe_action_after_the_timeout(ros, checkpoin
     ns = f"/pn_timeout_{os.getpid()}"
     pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
                                                                               input_timeout=0.3)))
+    watch = add(Node("watch", context=ctx, namespace=ns))
     spin_until(ex, lambda: False, 0.3)  # no input publishers yet: the policy does not show itself to a sim
-    assert pn._pubs == {} and [s.topic_name for s in pn.subscriptions] == [f"{ns}/situation", f"{ns}/belief"]
+    assert advertised(watch, ns, "policy_node") == set()
+    assert {t for t, _ in watch.get_subscriber_names_and_types_by_node("policy_node", ns)} == \
+        {f"{ns}/situation", f"{ns}/belief"}
     drv = add(Driver(ctx, ns))
     connect(ex, drv, None, pn)
     stamp = 7_000_000_000
@@ -172,7 +199,7 @@ def test_a_missing_belief_gives_the_safe_action_after_the_timeout(ros, checkpoin
     np.testing.assert_array_equal(effort, pn.policy.safe_action)
 
     drv.belief(stamp, "ep0", [0.0, 0.0, 1.0, 1.0])  # too late: rejected, no second action
-    assert spin_until(ex, lambda: pn._diag.counters.get("rejected_belief_late"), 3.0)
+    assert spin_until(ex, lambda: drv.status("policy").get("rejected_belief_late") == "1", 3.0), drv.diags[-1:]
     b = np.array([0.2, -0.1, 0.5, 0.7])  # the node keeps running: the next complete step is the policy's
     drv.state(stamp + 1, "ep0", 0.4, 0.0)
     drv.situation(stamp + 1, "ep0", (0.0, 1.0))
@@ -196,8 +223,9 @@ def test_bad_inputs_are_rejected_counted_and_no_nan_is_ever_published(ros, check
     bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"])))
     pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
                                                                               input_timeout=0.3)))
+    watch = add(Node("watch", context=ctx, namespace=ns))
     spin_until(ex, lambda: False, 0.3)  # nothing publishes situations yet: neither node shows its output
-    assert bn._pub is None and pn._pubs == {}
+    assert advertised(watch, ns, "belief_node") == set() and advertised(watch, ns, "policy_node") == set()
     drv = add(Driver(ctx, ns))
     connect(ex, drv, bn, pn)
     tag, s1, s2 = "ep0", 2_000_000_000, 2_020_000_000
@@ -211,11 +239,15 @@ def test_bad_inputs_are_rejected_counted_and_no_nan_is_ever_published(ros, check
         drv.state(s2, tag, angle, vel, name)
     drv.pubs["state"].publish(msg_type("state")(header=header(s2, tag)))  # empty
     kinds = ("nonfinite", "names", "empty", "duplicate", "order")
-    assert spin_until(ex, lambda: all(bn._diag.counters.get(f"rejected_situation_{k}") == 1 for k in kinds)
-                      and all(pn._diag.counters.get(f"rejected_situation_{k}") == 1 for k in kinds)
-                      and pn._diag.counters.get("rejected_state_nonfinite") == 2
-                      and all(pn._diag.counters.get(f"rejected_state_{k}") == 1 for k in ("names", "empty"))), \
-        (bn._diag.counters, pn._diag.counters)
+
+    def counted():
+        bs, ps = drv.status("belief"), drv.status("policy")
+        return (all(bs.get(f"rejected_situation_{k}") == "1" for k in kinds)
+                and all(ps.get(f"rejected_situation_{k}") == "1" for k in kinds)
+                and ps.get("rejected_state_nonfinite") == "2"
+                and all(ps.get(f"rejected_state_{k}") == "1" for k in ("names", "empty")))
+    assert spin_until(ex, counted, 5.0), (drv.status("belief"), drv.status("policy"))
+    assert drv.level("belief") == drv.level("policy") == DiagnosticStatus.WARN
 
     drv.situation(s2, tag, (0.0, 1.0))  # the nodes keep running and the bad messages left no trace
     drv.state(s2, tag, 1.0, -0.5)
@@ -232,13 +264,17 @@ def test_bad_inputs_are_rejected_counted_and_no_nan_is_ever_published(ros, check
     drv.situation(s3, tag, (1e300, 0.0))  # finite, but not in the encoder's float32: no belief, so a timeout
     drv.state(s3, tag, 0.0, 0.0)
     assert spin_until(ex, lambda: len(drv.actions) == 3)
-    assert bn._diag.counters["rejected_situation_range"] == 1 and pn._diag.counters["timeouts"] == 1
-    with torch.no_grad():  # a broken actor: the node answers with the safe action, not NaN
-        pn.policy.agent.actor.head.weight.fill_(NAN)
+    assert spin_until(ex, lambda: drv.status("belief").get("rejected_situation_range") == "1"
+                      and drv.status("policy").get("timeouts") == "1", 3.0), (drv.status("belief"), drv.status("policy"))
+    # a broken actor: the node answers with the safe action, not NaN (`agent.actor`: a Policy that held the agent)
+    broken = pn.policy.actor if hasattr(pn.policy, "actor") else pn.policy.agent.actor
+    with torch.no_grad():
+        for w in broken.parameters():
+            w.fill_(NAN)
     drv.situation(s4, tag, (0.0, -1.0))
     drv.state(s4, tag, 0.0, 0.0)
     assert spin_until(ex, lambda: len(drv.actions) == 4)
-    assert pn._diag.counters["safe_actions_nonfinite"] == 1
+    assert spin_until(ex, lambda: drv.status("policy").get("safe_actions_nonfinite") == "1", 3.0), drv.status("policy")
     assert [a[0] for a in drv.actions] == [s1, s2, s3, s4]
     for a in drv.actions[2:]:
         np.testing.assert_array_equal(a[3], pn.policy.safe_action)
@@ -270,7 +306,8 @@ def test_nodes_refuse_to_start_with_a_clear_error(checkpoints, tmp_path):
     runs = {what: subprocess.Popen([sys.executable, "-m", module, "--ros-args", "-p", f"checkpoint:={path}"],
                                    env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             for what, module, path in (("no belief", "policy_node.belief_node", checkpoints["situational"]),
-                                       ("missing", "policy_node.policy_node", tmp_path / "none.safetensors"))}
+                                       ("missing", "policy_node.policy_node", tmp_path / "none.safetensors"),
+                                       ("told z", "policy_node.policy_node", checkpoints["oracle"]))}
     try:
         out = {what: p.communicate(timeout=45)[0] for what, p in runs.items()}
     finally:
@@ -278,3 +315,4 @@ def test_nodes_refuse_to_start_with_a_clear_error(checkpoints, tmp_path):
             p.kill()
     assert runs["no belief"].returncode == 2 and "'situational' policy has no belief" in out["no belief"]
     assert runs["missing"].returncode == 2 and "no such checkpoint file" in out["missing"]
+    assert runs["told z"].returncode == 2 and "'oracle' policy acts on z, which no topic carries" in out["told z"]

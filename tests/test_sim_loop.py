@@ -4,9 +4,9 @@ import pytest
 
 from cogol_ros.envs import get_spec, make_vec, situation_process
 from cogol_ros.evaluate import rollout
-from cogol_ros.contract import rejection_kind
-from sim_node.loop import (ActionGate, Rejected, SimConfig, SimLoop, SituationQueue, SituationStream,
-                           episode_z_index)
+from cogol_ros.contract import Rejected, ns_to_stamp, rejection_kind, stamp_to_ns
+from sim_node.feed import FeedConfig, SituationStream, make_stream
+from sim_node.loop import ActionGate, SimConfig, SimLoop, SituationQueue, episode_z_index
 
 SPEC = get_spec("tracking")
 
@@ -268,7 +268,6 @@ def test_realtime_external_loop_takes_the_latest_value():
 def test_feed_streams_from_process_file_and_bag(tmp_path):
     from cogol_ros import data
     from cogol_ros.bag import write_situations_bag
-    from sim_node.situation_feed import FeedConfig, make_stream
 
     proc = make_stream(FeedConfig(source="process", z=(3.0,), seed=11))
     expected = situation_process("tracking").sample(np.array([[3.0]]), 4, np.random.default_rng(11))[0]
@@ -287,3 +286,21 @@ def test_feed_streams_from_process_file_and_bag(tmp_path):
                    {"rate": -1.0}):
         with pytest.raises(ValueError):
             FeedConfig(**kwargs)
+
+
+def test_stamps_are_integer_nanoseconds_and_step_stamps_strictly_increase():
+    from node_runtime.messages import StampClock, header, stamp_ns
+
+    assert stamp_to_ns(3, 999_999_999) == 3_999_999_999 and ns_to_stamp(3_999_999_999) == (3, 999_999_999)
+    h = header(7_000_000_001, "ep2.x")
+    assert (h.stamp.sec, h.stamp.nanosec, h.frame_id) == (7, 1, "ep2.x") and stamp_ns(h) == 7_000_000_001
+
+    class Clock:  # a node clock that stands still, then goes back
+        def __init__(self, times):
+            self.times = iter(times)
+
+        def now(self):
+            return type("T", (), {"nanoseconds": next(self.times)})()
+
+    clock = StampClock(Clock([5, 5, 3, 9]))
+    assert [clock.next() for _ in range(4)] == [5, 6, 7, 9]

@@ -20,11 +20,12 @@ from rclpy.parameter import Parameter
 
 from cogol_ros import data
 from cogol_ros.contract import parse_episode_event
-from cogol_ros.envs import get_spec, make_vec, situation_process
+from cogol_ros.envs import ReplaySource, get_spec, make_vec, situation_process
 from cogol_ros.evaluate import rollout
-from msgs_doc.ros import msg_type, qos, stamp_ns
-from sim_node.loop import SituationStream
-from sim_node.sim_node import SimNode, header
+from msgs_doc.ros import msg_type, qos
+from node_runtime.messages import header, stamp_ns
+from sim_node.feed import SituationStream
+from sim_node.sim_node import SimNode
 from sim_node.situation_feed import SituationFeed
 
 DOMAIN = random.SystemRandom().randint(1, 101)
@@ -49,7 +50,7 @@ class Responder(Node):
         super().__init__("responder", context=ctx, namespace=ns)
         self.bad = bad
         self.pub = self.create_publisher(msg_type("action"), "action", qos("action"))
-        self.states, self.situations, self.rewards, self.events = [], [], [], []
+        self.states, self.situations, self.rewards, self.events, self.statuses = [], [], [], [], []
         self._steps: dict[str, int] = {}
         self.create_subscription(msg_type("state"), "state", self._on_state, qos("state"))
         self.create_subscription(msg_type("situation"), "situation", lambda m: self.situations.append(
@@ -58,6 +59,12 @@ class Responder(Node):
             (stamp_ns(m.header), m.header.frame_id, list(m.name), list(m.position))), qos("reward"))
         self.create_subscription(msg_type("episode"), "episode",
                                  lambda m: self.events.append(parse_episode_event(m.data)), qos("episode"))
+        self.create_subscription(msg_type("/diagnostics"), "/diagnostics", lambda m: self.statuses.extend(
+            s for s in m.status if s.name == f"{ns}/sim_node: sim"), qos("/diagnostics"))
+
+    def status(self) -> dict[str, str]:
+        """The values of the sim's latest /diagnostics status ({} before the first)."""
+        return {kv.key: kv.value for kv in self.statuses[-1].values} if self.statuses else {}
 
     def _on_state(self, msg):
         tag = msg.header.frame_id
@@ -91,20 +98,19 @@ def spin_until(ex, cond, timeout: float) -> bool:
 def run_to_end(ex, sim: SimNode, resp: Responder, episodes: int, steps: int, timeout: float = 20.0):
     """Spin until the sim finished and the responder has every reward and event."""
     ex.spin_until_future_complete(sim.finished, timeout_sec=timeout)
-    assert sim.finished.done(), f"sim did not finish: {sim.loop.counts}"
+    assert sim.finished.done(), f"sim did not finish: {resp.status()}"
     assert spin_until(ex, lambda: len(resp.events) >= 2 * episodes and len(resp.rewards) >= episodes * steps, 5.0)
 
 
 def offline_rewards(seed: int, length: int, actions=None, situations=None) -> list[float]:
     """Per-step rewards of the tracking env with z = 1.5 and the scripted (or given) actions."""
     env = make_vec("tracking", num_envs=1, z=[1.5], autoreset=False, episode_length=length)
-    options = None if situations is None else {"situation": situations[0][None]}
+    options = None if situations is None else {"situation_source": ReplaySource(np.asarray(situations), end="hold")}
     env.reset(seed=seed, options=options)
     out = []
     for t in range(length):
         a = np.array([[scripted(t) if actions is None else actions[t]]])
-        nxt = None if situations is None else situations[t + 1][None]
-        out.append(float(env.step(a, nxt)[1][0]))
+        out.append(float(env.step(a)[1][0]))
     return out
 
 
@@ -135,17 +141,15 @@ def test_lockstep_pairs_stamps_and_reproduces_the_offline_rollout(ros):
         sums = rollout("tracking", lambda obs, info: np.array([[scripted(next(steps))]]), np.array([1.5]),
                        episodes=1, seed=5 + k, env_kwargs={"episode_length": 30})
         assert end["return"] == float(sums["return"][0])
-    assert sim.loop.counts["safe_actions"] == 0 and sim.loop.counts["msgs_action"] == 60
+    assert spin_until(ex, lambda: resp.status().get("msgs_action") == "60", 3.0), resp.status()
+    assert resp.status()["safe_actions"] == "0" and resp.status()["timeouts"] == "0"
+    assert resp.statuses[-1].level == DiagnosticStatus.OK
 
 
 def test_lockstep_timeout_applies_the_safe_action_and_bad_actions_are_counted(ros):
     ctx, ex, add = ros
     ns = namespace("timeout")
     resp = add(Responder(ctx, ns, bad=True))
-    statuses = []
-    diag = add(Node("diag_listener", context=ctx, namespace=ns))
-    diag.create_subscription(msg_type("/diagnostics"), "/diagnostics", lambda m: statuses.extend(
-        s for s in m.status if s.name == f"{ns}/sim_node: sim"), qos("/diagnostics"))
     sim = add(make_sim(ctx, ns, z=[1.5], episodes=1, action_timeout=0.05, env_kwargs=short(5)))
     t0 = time.monotonic()
     run_to_end(ex, sim, resp, episodes=1, steps=5)
@@ -153,15 +157,13 @@ def test_lockstep_timeout_applies_the_safe_action_and_bad_actions_are_counted(ro
     end = resp.events[1]
     assert end["steps"] == 5 and end["safe_actions"] == 5
     assert [r[3][0] for r in resp.rewards] == offline_rewards(0, 5, actions=[0.0] * 5)
-    def latest() -> dict[str, str]:
-        return {kv.key: kv.value for kv in statuses[-1].values} if statuses else {}
-
-    assert spin_until(ex, lambda: latest().get("timeouts") == "5" and latest().get("rejected_action_tag") == "5", 3.0)
-    values = latest()
+    assert spin_until(ex, lambda: resp.status().get("timeouts") == "5"
+                      and resp.status().get("rejected_action_tag") == "5", 3.0), resp.status()
+    values = resp.status()
     assert values["safe_actions"] == "5" and values["steps"] == "5"
     assert {k: values.get(f"rejected_action_{k}") for k in ("nonfinite", "names", "empty", "stamp", "tag")} == \
         {"nonfinite": "5", "names": "10", "empty": "5", "stamp": "5", "tag": "5"}
-    assert statuses[-1].level == DiagnosticStatus.WARN
+    assert resp.statuses[-1].level == DiagnosticStatus.WARN
 
 
 @pytest.mark.parametrize("form", ["stamped", "raw"])
@@ -199,10 +201,11 @@ def test_external_feed_relays_good_values_and_counts_bad_ones(ros, form):
     np.testing.assert_array_equal(relayed, good[:10])
     assert all(n == NAMES for _, _, n, _ in resp.situations)
     assert [r[3][0] for r in resp.rewards] == offline_rewards(0, 10, situations=good)
-    counts = sim.loop.counts
+    assert spin_until(ex, lambda: resp.status().get(f"msgs_{topic}") == "11", 3.0), resp.status()
+    counts = resp.status()
     prefix = f"rejected_{topic}_"
-    assert {k[len(prefix):]: v for k, v in counts.items() if k.startswith(prefix)} == expected
-    assert counts[f"msgs_{topic}"] == 11 and counts["feed_gaps"] == 0 and counts["timeouts"] == 0
+    assert {k[len(prefix):]: int(v) for k, v in counts.items() if k.startswith(prefix)} == expected
+    assert counts["feed_gaps"] == "0" and counts["timeouts"] == "0"
 
 
 def test_feed_node_on_demand_keeps_a_lockstep_sim_in_step(ros):
@@ -219,7 +222,8 @@ def test_feed_node_on_demand_keeps_a_lockstep_sim_in_step(ros):
         expected = [stream.next() for _ in range(16)]  # c_1..c_T published, c_{T+1} used by the last step
         stream.restart()
         np.testing.assert_array_equal([p for _, t, _, p in resp.situations if t == tag], expected[:15])
-    assert {k: sim.loop.counts[k] for k in ("feed_gaps", "timeouts", "queue_drops")} == \
+    assert spin_until(ex, lambda: resp.status().get("steps") == "30", 3.0), resp.status()  # a status after the end
+    assert {k: int(resp.status()[k]) for k in ("feed_gaps", "timeouts", "queue_drops")} == \
         {"feed_gaps": 0, "timeouts": 0, "queue_drops": 0}
 
 

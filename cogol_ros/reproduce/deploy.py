@@ -75,8 +75,7 @@ def run_deploy(out_dir: str | Path, exp: DeployExperiment | None = None, log=pri
         cfg = StackConfig(exp.checkpoint, env=env, z=[float(v) for v in z], seed=seed, episodes=1,
                           feed=f"file:{csv}", feed_sequence=i, record=str(bag) if i == 0 else None,
                           namespace="/deploy", domain_id=exp.domain_id, env_kwargs=env_kwargs,
-                          action_timeout=exp.action_timeout, input_timeout=exp.input_timeout,
-                          uses_belief=policy.uses_belief)
+                          action_timeout=exp.action_timeout, input_timeout=exp.input_timeout)
         ros = up(cfg, log=log, timeout=exp.timeout)
         offline = evaluate_on_sequence(policy, env, z, seq, seed=seed, env_kwargs=env_kwargs)
         rows.append({"z": z.tolist(), "seed": seed, "sequence": i, "ros_return": ros["returns"][0],

@@ -1,0 +1,94 @@
+"""A node's diagnostics: counters and values on /diagnostics at 1 Hz, refused messages counted and logged.
+
+Logging of rejections uses rclpy's own throttle (`throttle_duration_sec`), per counter: the exact number
+of every kind is the counter on /diagnostics, so the log only needs to show that it happens.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+
+from msgs_doc.ros import qos
+
+LOG_THROTTLE_S = 2.0
+"""Seconds between two log lines of one kind of refused message (or of one repeated warning)."""
+
+
+class LatencyWindow:
+    """The last N latencies (seconds), summarised as p50/p99 in milliseconds."""
+
+    def __init__(self, size: int = 1000):
+        self.samples: deque[float] = deque(maxlen=size)
+
+    def add(self, seconds: float) -> None:
+        self.samples.append(seconds)
+
+    def summary(self) -> dict[str, float]:
+        if not self.samples:
+            return {}
+        a = np.asarray(self.samples) * 1e3
+        return {"latency_p50_ms": float(np.percentile(a, 50)), "latency_p99_ms": float(np.percentile(a, 99))}
+
+
+class Diagnostics:
+    """Counters and values of one node, published as a DiagnosticArray on /diagnostics at 1 Hz.
+
+    Counters whose names start with rejected, timeouts or safe_actions are problems: a status with any
+    of them is WARN. Counters named msgs_* also get their mean rate (msgs_*_rate_hz)."""
+
+    def __init__(self, node, name: str, period: float = 1.0):
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.node, self.name = node, name
+        self.counters: dict[str, int] = {}
+        self.values: dict[str, float | str] = {}
+        self.latency = LatencyWindow()
+        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", qos("/diagnostics"))
+        self._t0 = time.monotonic()
+        self._timer = node.create_timer(period, self.publish)
+        self._loggers: dict = {}
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def problem(self, key: str, text: str) -> None:
+        """Count `key` and log `text` as a warning, at most once per LOG_THROTTLE_S per key."""
+        import rclpy
+
+        self.count(key)
+        # rclpy throttles per logger object and call site: one logger object per key throttles each on its own
+        logger = self._loggers.get(key)
+        if logger is None:
+            logger = self._loggers[key] = rclpy.logging.get_logger(self.node.get_logger().name)
+        logger.warning(text, throttle_duration_sec=LOG_THROTTLE_S)
+
+    def reject(self, topic: str, e) -> None:
+        """A refused message of `topic` (a `cogol_ros.contract.Rejected`): counted as
+        rejected_<topic>_<kind> and logged (throttled); the node goes on."""
+        self.problem(f"rejected_{topic}_{e.kind}", f"rejected {topic} ({e.kind}): {e}")
+
+    def wait_for_all_acked(self, timeout: float) -> bool:
+        """Block until every subscriber has the last status (reliable QoS): a node's final status is
+        not lost when its process exits right after publishing it."""
+        from rclpy.duration import Duration
+
+        return self._pub.wait_for_all_acked(Duration(seconds=timeout))
+
+    def publish(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        elapsed = max(time.monotonic() - self._t0, 1e-9)
+        kv = {**{k: str(v) for k, v in self.counters.items()},
+              **{f"{k}_rate_hz": f"{v / elapsed:.2f}" for k, v in self.counters.items() if k.startswith("msgs_")},
+              **{k: (f"{v:.4f}" if isinstance(v, float) else str(v)) for k, v in self.values.items()},
+              **{k: f"{v:.3f}" for k, v in self.latency.summary().items()}}
+        problems = sum(v for k, v in self.counters.items() if k.startswith(("rejected", "timeouts", "safe_actions")))
+        status = DiagnosticStatus(level=DiagnosticStatus.WARN if problems else DiagnosticStatus.OK,
+                                  name=f"{self.node.get_fully_qualified_name()}: {self.name}",
+                                  message=f"{problems} rejected/timeouts/safe actions" if problems else "ok",
+                                  hardware_id=self.name, values=[KeyValue(key=k, value=v) for k, v in sorted(kv.items())])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self._pub.publish(msg)
