@@ -54,7 +54,8 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.task import Future  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
-from msgs_doc.ros import msg_type, qos, stamp_ns  # noqa: E402
+from msgs_doc.ros import msg_type, qos  # noqa: E402
+from node_runtime.messages import stamp_ns  # noqa: E402
 
 ASSET = REPO / "cogol_ros" / "assets" / "tracking_cogol.safetensors"
 FLOATS = 64

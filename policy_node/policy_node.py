@@ -1,8 +1,8 @@
 """The policy node: the deterministic action for each step's (s_t, c_t, b_t), paired by exact stamp.
 
-It subscribes the topics of the checkpoint's input parts (`AgentInput.topics`: `state`, `situation` and,
-for an input with a belief, `belief`); as soon as every part of a
-stamp is in (`policy_node.pairing`) it publishes `action` (JointState effort, header = the state's) and
+It subscribes one topic per part of the checkpoint's input (`AgentInput.topics`: `state`, `situation`
+and, for an input with a belief, `belief`); as soon as every part of a stamp is in
+(`policy_node.pairing`) it publishes `action` (JointState effort, header = the state's) and
 its mirror `action_cmd` (Float64MultiArray). A state that waits `input_timeout` seconds for its
 partners is answered with the checkpoint's safe action (counted as a timeout), and so is a step whose
 action comes out non-finite: no NaN ever reaches an actuator. Latency is state arrival to publish
@@ -119,7 +119,8 @@ class PolicyNode(Node):
         effort = self._safe
         if not answer.timed_out:
             try:
-                effort = doubles(self.policy.act_from(s, answer.parts["situation"], answer.parts.get("belief"))[0])
+                others = {part: v for part, v in answer.parts.items() if part != "state"}  # by part name
+                effort = doubles(self.policy.act_from(s, **others)[0])
             except FloatingPointError as e:  # the policy's output is non-finite
                 self._unsafe("nonfinite", e)
             except ValueError as e:  # inputs finite in float64 but not in the network's float32
