@@ -316,3 +316,21 @@ def test_nodes_refuse_to_start_with_a_clear_error(checkpoints, tmp_path):
     assert runs["no belief"].returncode == 2 and "'situational' policy has no belief" in out["no belief"]
     assert runs["missing"].returncode == 2 and "no such checkpoint file" in out["missing"]
     assert runs["told z"].returncode == 2 and "'oracle' policy acts on z, which no topic carries" in out["told z"]
+
+
+def test_rejections_are_logged_once_per_kind_within_the_throttle(ros, capfd):
+    """A flood of one kind of bad message logs one line (rclpy's throttle) and does not hide another kind;
+    the exact numbers are the counters that /diagnostics carries."""
+    from cogol_ros.contract import Rejected
+    from node_runtime.diagnostics import Diagnostics
+
+    ctx, ex, add = ros
+    node = add(Node("log_probe", context=ctx, namespace=f"/pn_log_{os.getpid()}"))
+    diag = Diagnostics(node, "probe")
+    for _ in range(5):
+        diag.reject("situation", Rejected("nonfinite", "NaN or Inf"))
+    diag.reject("situation", Rejected("names", "names ['x']"))
+    err = capfd.readouterr().err
+    assert err.count("rejected situation (nonfinite): NaN or Inf") == 1, err
+    assert err.count("rejected situation (names): names ['x']") == 1, err
+    assert diag.counters == {"rejected_situation_nonfinite": 5, "rejected_situation_names": 1}
