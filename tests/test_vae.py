@@ -229,3 +229,38 @@ def test_bad_input_raises():
         VAEConfig(situation_dim=2, window=1)
     with pytest.raises(ValueError, match="latent_dim"):
         VAEConfig(situation_dim=2, latent_dim=0)
+
+
+def test_streaming_matches_batch_untrained():
+    """`step` over a stream equals `beliefs` on the whole sequence (fast: an untrained model with a
+    fitted, non-trivial normaliser), the first step with no previous situation included."""
+    model = ContextVAE(VAEConfig(situation_dim=2, hidden=8), seed=1)
+    seqs = np.random.default_rng(0).normal(size=(3, 12, 2)) * [3.0, 0.5] + [1.0, -2.0]
+    model.fit_normalizer(seqs)
+    with torch.no_grad():
+        mean, logvar = model.beliefs(seqs)
+        h = model.initial_hidden(3)
+        assert h.shape == (3, model.state_dim) and not h.any()
+        for t in range(seqs.shape[1]):
+            m_t, lv_t, h = model.step(seqs[:, t], h)
+            torch.testing.assert_close(m_t, mean[:, t], atol=1e-5, rtol=0)
+            torch.testing.assert_close(lv_t, logvar[:, t], atol=1e-5, rtol=0)
+            torch.testing.assert_close(h[:, 8:10], torch.as_tensor(seqs[:, t], dtype=torch.float32))
+            assert bool((h[:, 10] == 1.0).all())
+
+
+def test_fit_normalizer_is_the_pooled_mean_and_std_of_situations_and_steps():
+    seqs = np.random.default_rng(1).normal(size=(4, 6, 2)) * [2.0, 0.1] + [5.0, -1.0]
+    model = ContextVAE(VAEConfig(situation_dim=2))
+    assert not bool(model.normalizer_fitted)
+    model.fit_normalizer(seqs)
+    flat, steps = seqs.reshape(-1, 2), np.diff(seqs, axis=1).reshape(-1, 2)
+    for buf, x in ((model.c_mean, flat.mean(0)), (model.c_std, flat.std(0)),
+                   (model.delta_mean, steps.mean(0)), (model.delta_std, steps.std(0))):
+        np.testing.assert_allclose(buf.numpy(), x, rtol=1e-5)
+    assert bool(model.normalizer_fitted)
+    single = ContextVAE(VAEConfig(situation_dim=2))
+    single.fit_normalizer(seqs[0])  # one (T, dc) sequence
+    np.testing.assert_allclose(single.c_mean.numpy(), seqs[0].mean(0), rtol=1e-5)
+    with pytest.raises(ValueError, match="T >= 2"):
+        single.fit_normalizer(seqs[:, :1])
