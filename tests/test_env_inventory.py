@@ -9,8 +9,8 @@ from gymnasium.utils.env_checker import check_env
 import cogol_ros.envs  # noqa: F401  (registers the gymnasium ids)
 from cogol_ros.envs import FeedSource, ReplaySource, get_spec
 from cogol_ros.envs.inventory import (DAYS_PER_YEAR, SPEC, DemandProcess, InventoryConfig, InventoryEnv,
-                                      InventoryVec, calendar_channels, calendar_day, check_z, make_spec,
-                                      split_state)
+                                      InventoryVec, calendar_channels, calendar_day, check_z,
+                                      inventory_position, make_spec, split_state)
 
 ICE_CREAM = np.array([20.0, 0.5, 28.0, 0.6, 0.3])
 
@@ -39,11 +39,15 @@ def test_spaces_and_names_one_sku():
     assert env.spec_ == SPEC == make_spec()
     assert SPEC.state_names == ("onhand_0", "pipeline_0_0", "pipeline_0_1")
     assert SPEC.situation_names == ("demand_0", "calendar_cos", "calendar_sin")
-    assert SPEC.action_names == ("order_0",)
+    assert SPEC.action_names == ("order_up_to_0",)  # the default action: a target position
     assert SPEC.z_names == ("level", "amplitude", "period", "autocorrelation", "noise")
     assert SPEC.dt == 1.0 and SPEC.episode_length == 100
     assert env.single_action_space.shape == (1,)
-    assert env.single_action_space.low[0] == 0.0 and env.single_action_space.high[0] == 100.0
+    # targets up to (L + 1) max_order = 3 x 100; order quantities up to max_order
+    assert env.single_action_space.low[0] == 0.0 and env.single_action_space.high[0] == 300.0
+    orders = make_spec(action="order_quantity")
+    assert orders.action_names == ("order_0",) and orders.action_high == (100.0,)
+    assert InventoryVec(action="order_quantity").single_action_space.high[0] == 100.0
     obs, _ = env.reset(seed=0)
     assert obs["state"].shape == (2, 3) and obs["situation"].shape == (2, 3)
     assert env.observation_space.contains(obs)
@@ -57,7 +61,8 @@ def test_spaces_and_names_ten_skus():
     assert spec.state_names[:2] == ("onhand_0", "onhand_1") and spec.state_names[-1] == "pipeline_9_2"
     assert spec.state_names[10:13] == ("pipeline_0_0", "pipeline_0_1", "pipeline_0_2")
     assert spec.situation_names[9:] == ("demand_9", "calendar_cos", "calendar_sin")
-    assert spec.action_high == (50.0,) * 10
+    assert spec.action_high == (200.0,) * 10  # (3 + 1) x 50
+    assert spec.action_names[0] == "order_up_to_0"
     obs, _ = env.reset(seed=0)
     assert obs["state"].shape == (3, 40) and obs["situation"].shape == (3, 12)
     obs, r, term, trunc, info = env.step(np.full((3, 10), 5.0))
@@ -190,19 +195,24 @@ def test_bad_z_is_rejected(bad):
         env.reset(seed=0, options={"z": bad})
 
 
+@pytest.mark.parametrize("action", ["order_up_to", "order_quantity"])
 @pytest.mark.parametrize("num_skus,lead_time", [(1, 1), (3, 2), (2, 4)])
-def test_accounting_identities(num_skus, lead_time):
+def test_accounting_identities(num_skus, lead_time, action):
     cfg = InventoryConfig(price=2.0, unit_cost=1.1, holding_cost=0.07, lost_sales_cost=0.3)
     env = InventoryVec(num_envs=16, num_skus=num_skus, lead_time=lead_time, max_order=40.0, config=cfg,
-                       autoreset=False)
+                       autoreset=False, action=action)
+    top = 40.0 * (lead_time + 1) if action == "order_up_to" else 40.0
     rng = np.random.default_rng(0)
     obs, _ = env.reset(seed=1)
     for _ in range(40):
-        a = rng.uniform(-10, 60, size=(16, num_skus))  # some below 0 and above max_order
+        a = rng.uniform(-10, top + 20, size=(16, num_skus))  # some below 0 and above the bound
         onhand, pipeline = split_state(obs["state"], num_skus, lead_time)
         demand = obs["situation"][:, :num_skus]
         nxt, reward, term, trunc, info = env.step(a)
-        ordered = np.clip(a, 0, 40.0)
+        position = onhand + pipeline.sum(-1)
+        # the order placed: the action itself, or the gap from the position to the target (capped)
+        ordered = np.clip(a, 0, 40.0) if action == "order_quantity" else np.clip(np.clip(a, 0, top) - position, 0, 40.0)
+        assert np.allclose(info["position"], position + ordered)
         available = onhand + pipeline[:, :, 0]
         sales = np.minimum(available, demand)
         new_onhand, new_pipeline = split_state(nxt["state"], num_skus, lead_time)
@@ -223,7 +233,7 @@ def test_accounting_identities(num_skus, lead_time):
 
 
 def test_order_arrives_after_lead_time():
-    env = InventoryVec(num_envs=1, lead_time=3, autoreset=False,
+    env = InventoryVec(num_envs=1, lead_time=3, autoreset=False, action="order_quantity",
                        config=InventoryConfig(initial_onhand_max=0.0, initial_pipeline_max=0.0))
     env.reset(seed=0)
     arrived = []
@@ -231,6 +241,56 @@ def test_order_arrives_after_lead_time():
         _, _, _, _, info = env.step(np.array([[order]]))
         arrived.append(info["arrived"][0, 0])
     assert arrived == [0.0, 0.0, 0.0, 25.0, 0.0]  # placed on day 0, sold from on day 3
+
+
+def test_order_up_to_orders_the_gap_to_the_target():
+    """By hand, lead time 2, no demand: position 10 + 3 + 4 = 17; target 30 orders 13, target 5 nothing,
+    target 250 the cap 100."""
+    env = InventoryVec(num_envs=3, lead_time=2, autoreset=False, z=[10.0, 0.0, 7.0, 0.0, 0.0])
+    start = np.tile([10.0, 3.0, 4.0], (3, 1))
+    no_demand = np.concatenate([np.zeros((1, 1)), calendar_channels(np.array([0]))], axis=-1)
+    obs, _ = env.reset(seed=0, options={"initial_state": start,
+                                        "situation_source": ReplaySource(np.repeat(no_demand[None], 5, 1))})
+    assert np.array_equal(obs["state"], start)
+    obs, _, _, _, info = env.step(np.array([[30.0], [5.0], [250.0]]))
+    assert np.array_equal(info["ordered"][:, 0], [13.0, 0.0, 100.0])
+    assert np.array_equal(info["position"][:, 0], [30.0, 17.0, 117.0])
+    assert np.array_equal(obs["state"][:, -1], [13.0, 0.0, 100.0])  # the order enters the pipeline
+    # holding the target: with no sales the position stays at 30 and nothing more is ordered
+    _, _, _, _, info = env.step(np.array([[30.0], [5.0], [250.0]]))
+    assert np.array_equal(info["ordered"][:, 0], [0.0, 0.0, 100.0])
+
+
+def test_order_up_to_holds_the_position_at_the_target():
+    """After ordering up to S the position is S, so the next position is S minus the day's sales."""
+    env = InventoryVec(num_envs=32, num_skus=3, lead_time=2, z=ICE_CREAM, autoreset=False)
+    obs, _ = env.reset(seed=0)
+    held = 0
+    for _ in range(30):
+        before = inventory_position(obs["state"], 3, 2)
+        below = before <= 60.0  # the initial stock may start above the target: nothing is ordered
+        obs, _, _, _, info = env.step(np.full((32, 3), 60.0))
+        after = inventory_position(obs["state"], 3, 2)
+        assert np.allclose(after[below], 60.0 - info["sales"][below])
+        assert np.allclose(after[~below], before[~below] - info["sales"][~below])
+        held += below.sum()
+    assert held > 0.8 * 30 * 32 * 3
+
+
+def test_initial_state_option_keeps_the_random_stream():
+    """Setting s_1 leaves the env's other draws as they were: the demand is the same as without it."""
+    start = np.tile([1.0, 2.0, 3.0], (4, 1))
+    a, b = InventoryVec(num_envs=4, z=ICE_CREAM), InventoryVec(num_envs=4, z=ICE_CREAM)
+    obs_a, _ = a.reset(seed=3)
+    obs_b, _ = b.reset(seed=3, options={"initial_state": start})
+    assert np.array_equal(obs_b["state"], start) and not np.array_equal(obs_a["state"], start)
+    for _ in range(3):
+        obs_a, *_ = a.step(np.zeros((4, 1)))
+        obs_b, *_ = b.step(np.zeros((4, 1)))
+    assert np.array_equal(obs_a["situation"], obs_b["situation"])
+    for bad in (np.zeros((4, 2)), np.full((4, 3), -1.0), np.full((4, 3), np.nan)):
+        with pytest.raises(ValueError, match="initial_state"):
+            a.reset(seed=0, options={"initial_state": bad})
 
 
 def test_episode_ends_by_truncation():
@@ -250,7 +310,8 @@ def test_bad_actions_are_rejected(action):
 
 
 @pytest.mark.parametrize("kwargs", [dict(num_skus=0), dict(lead_time=0), dict(lead_time=1.5),
-                                    dict(max_order=-1.0), dict(max_order=np.inf), dict(config="cheap")])
+                                    dict(max_order=-1.0), dict(max_order=np.inf), dict(config="cheap"),
+                                    dict(action="days_of_cover")])
 def test_bad_constructor_arguments_are_rejected(kwargs):
     with pytest.raises(ValueError, match="inventory"):
         InventoryVec(num_envs=1, **kwargs)

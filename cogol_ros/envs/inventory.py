@@ -6,17 +6,27 @@ and sells what it can; unmet demand is lost (no backorders). The demand pattern 
 SKUs (one product category: "ice cream" is strongly seasonal and noisy, "daily necessities" flat and
 steady); each SKU draws its own noise.
 
+The action (constructor kwarg `action`) is by default an **order-up-to target** per SKU, in units of
+inventory position (on hand plus in transit) after ordering: the order placed is
+clip(target - position, 0, max_order), the quantity a warehouse system receives, in `info["ordered"]`.
+Targets lie in [0, (L + 1) max_order], the largest position the order cap can refill over the L + 1
+days an order covers. `action="order_quantity"` makes the action the order itself, in [0, max_order].
+Units, not days of cover: a target in days of cover needs a demand estimate that the state does not
+hold (the env would have to keep hidden memory), while units keep the env Markov in (s, c).
+
 | space       | channels                                              | notes                                    |
 |-------------|-------------------------------------------------------|------------------------------------------|
 | state s     | onhand_i (i < k), pipeline_i_j (i < k, j < L)         | units; pipeline_i_j arrives in j days    |
 | situation c | demand_i (i < k), calendar_cos, calendar_sin          | units/day; day of a 364-day year on S^1  |
-| action a    | order_i in [0, max_order]                             | units ordered today, arrive in L days    |
+| action a    | order_up_to_i in [0, (L + 1) max_order] (default)     | position after ordering, units           |
+|             | or order_i in [0, max_order] (order_quantity)         | units ordered today, arrive in L days    |
 | z           | level, amplitude, period, autocorrelation, noise      | sets below (train has a gap)             |
 
 Timing of day t: the shipment due today (pipeline_i_0) arrives, available = onhand + pipeline_i_0,
 sales = min(available, demand), lost = demand - sales, onhand' = available - sales; the order a_t
 enters the pipeline at j = L - 1 and is on the shelf for the sales of day t + L. So the inventory
-position onhand + sum_j pipeline_i_j plus the order covers the demand of days t .. t + L.
+position onhand + sum_j pipeline_i_j plus the order covers the demand of days t .. t + L (the
+position after ordering is `info["position"]`).
 
 Reward r(s, a, c) = sum over SKUs of price * sales - unit_cost * order - holding_cost * onhand'
 - lost_sales_cost * lost (revenue, ordering, holding, goodwill); all terms are in `info`.
@@ -39,6 +49,8 @@ from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, Situat
 DAYS_PER_YEAR = 364
 EPISODE_LENGTH = 100
 MAX_ORDER = 100.0
+ACTIONS = ("order_up_to", "order_quantity")
+"""What the action is: an order-up-to target (position after ordering, units) or the order quantity."""
 MIN_DEMAND_RATIO = 1e-6
 """Demand below this fraction of the seasonal mean (only from an external feed: the process itself
 never makes it) is read as this fraction, so log(d / m) stays finite."""
@@ -88,7 +100,9 @@ class InventoryConfig:
                 raise ValueError(f"InventoryConfig.{name} must be finite and >= 0, got {value}")
 
 
-def _check_sizes(num_skus: int, lead_time: int, max_order: float) -> None:
+def _check_sizes(num_skus: int, lead_time: int, max_order: float, action: str = ACTIONS[0]) -> None:
+    if action not in ACTIONS:
+        raise ValueError(f"inventory: action must be one of {', '.join(ACTIONS)}, got {action!r}")
     if int(num_skus) != num_skus or num_skus < 1:
         raise ValueError(f"inventory: num_skus must be an integer >= 1, got {num_skus}")
     if int(lead_time) != lead_time or lead_time < 1:
@@ -101,6 +115,21 @@ def state_names(num_skus: int, lead_time: int) -> tuple[str, ...]:
     """onhand_i, then pipeline_i_j SKU-major (the layout of `split_state`)."""
     return (tuple(f"onhand_{i}" for i in range(num_skus))
             + tuple(f"pipeline_{i}_{j}" for i in range(num_skus) for j in range(lead_time)))
+
+
+def order_names(num_skus: int) -> tuple[str, ...]:
+    """The orders placed, order_i: the action of `action="order_quantity"` and `info["ordered"]` always."""
+    return tuple(f"order_{i}" for i in range(num_skus))
+
+
+def action_names(num_skus: int, action: str = ACTIONS[0]) -> tuple[str, ...]:
+    """order_up_to_i (targets) or order_i (quantities)."""
+    return tuple(f"order_up_to_{i}" for i in range(num_skus)) if action == "order_up_to" else order_names(num_skus)
+
+
+def max_target(lead_time: int, max_order: float) -> float:
+    """The top of the order-up-to range: (L + 1) max_order, what the order cap refills in L + 1 days."""
+    return (lead_time + 1) * float(max_order)
 
 
 def situation_names(num_skus: int) -> tuple[str, ...]:
@@ -116,17 +145,20 @@ ADVANCING_CIRCLES = UNIT_CIRCLES
 """The calendar moves forward within every sequence (a day per step)."""
 
 
-def make_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_ORDER) -> CSMDPSpec:
-    """The spec of an inventory with `num_skus` SKUs and `lead_time` days (its names depend on both)."""
-    _check_sizes(num_skus, lead_time, max_order)
+def make_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_ORDER,
+              action: str = ACTIONS[0]) -> CSMDPSpec:
+    """The spec of an inventory with `num_skus` SKUs, `lead_time` days and an `action` of ACTIONS (its
+    names and action bounds depend on them)."""
+    _check_sizes(num_skus, lead_time, max_order, action)
+    high = max_target(lead_time, max_order) if action == "order_up_to" else float(max_order)
     return CSMDPSpec(
         name="inventory",
         state_names=state_names(num_skus, lead_time),
         situation_names=situation_names(num_skus),
-        action_names=tuple(f"order_{i}" for i in range(num_skus)),
+        action_names=action_names(num_skus, action),
         z_names=Z_NAMES,
         action_low=(0.0,) * num_skus,
-        action_high=(float(max_order),) * num_skus,
+        action_high=(high,) * num_skus,
         episode_length=EPISODE_LENGTH,
         z_sets={
             "train": Z_TRAIN,
@@ -148,6 +180,17 @@ def split_state(state: np.ndarray, num_skus: int, lead_time: int) -> tuple[np.nd
         raise ValueError(f"inventory: state must have {num_skus * (1 + lead_time)} channels for "
                          f"{num_skus} SKUs and lead time {lead_time}, got shape {state.shape}")
     return state[:, :num_skus], state[:, num_skus:].reshape(-1, num_skus, lead_time)
+
+
+def inventory_position(state: np.ndarray, num_skus: int, lead_time: int) -> np.ndarray:
+    """On hand plus everything in transit, per SKU: (N, k (1 + L)) -> (N, k)."""
+    onhand, pipeline = split_state(state, num_skus, lead_time)
+    return onhand + pipeline.sum(-1)
+
+
+def order_for_target(target: np.ndarray, position: np.ndarray, max_order: float) -> np.ndarray:
+    """The order placed for an order-up-to target: clip(target - position, 0, max_order), per SKU."""
+    return np.clip(np.asarray(target, dtype=np.float64) - position, 0.0, max_order)
 
 
 def check_z(z: np.ndarray) -> np.ndarray:
@@ -242,9 +285,11 @@ class InventoryVec(BatchedCSMDP):
 
     def __init__(self, num_envs: int = 1, z=None, z_set: str = "train", autoreset: bool = True,
                  episode_length: int | None = None, num_skus: int = 1, lead_time: int = 2,
-                 max_order: float = MAX_ORDER, config: InventoryConfig | None = None):
-        self.spec_ = make_spec(num_skus, lead_time, max_order)
+                 max_order: float = MAX_ORDER, config: InventoryConfig | None = None, action: str = ACTIONS[0]):
+        self.spec_ = make_spec(num_skus, lead_time, max_order, action)
         self.num_skus, self.lead_time, self.max_order = int(num_skus), int(lead_time), float(max_order)
+        self.action = action
+        """One of ACTIONS: the action is the position after ordering, or the order itself."""
         self.config = config or InventoryConfig()
         if not isinstance(self.config, InventoryConfig):
             raise ValueError(f"inventory: config must be an InventoryConfig, got {type(self.config).__name__}")
@@ -255,6 +300,20 @@ class InventoryVec(BatchedCSMDP):
 
     def _check_z(self, z):
         return check_z(super()._check_z(z))
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """As `BatchedCSMDP.reset`; the option "initial_state" (N, ds) sets s_1 in place of the random
+        draw (which is still made, so the env's later randomness is the same): episodes of several
+        policies that start alike (common random numbers, e.g. when tuning a rule)."""
+        obs, info = super().reset(seed=seed, options=options)
+        if options and options.get("initial_state") is not None:
+            s = np.array(options["initial_state"], dtype=np.float64)
+            if s.shape != (self.num_envs, self.spec_.state_dim) or not np.all(np.isfinite(s)) or np.any(s < 0):
+                raise ValueError(f"inventory: initial_state must be ({self.num_envs}, {self.spec_.state_dim}) "
+                                 f"finite values >= 0 ({', '.join(self.spec_.state_names)}), got shape {s.shape}")
+            self._onhand, self._pipeline = (a.copy() for a in split_state(s, self.num_skus, self.lead_time))
+            obs = self._obs()
+        return obs, info
 
     def _reset_plant(self, idx, rng):
         cfg = self.config
@@ -268,22 +327,25 @@ class InventoryVec(BatchedCSMDP):
     def _plant_step(self, action, situation):
         cfg = self.config
         demand = np.maximum(situation[:, :self.num_skus], 0.0)  # an external feed may send negatives
+        position = self._onhand + self._pipeline.sum(-1)
+        order = order_for_target(action, position, self.max_order) if self.action == "order_up_to" else action
         arrived = self._pipeline[:, :, 0].copy()
         available = self._onhand + arrived
         sales = np.minimum(available, demand)
         lost = demand - sales
         self._onhand = available - sales
-        self._pipeline = np.concatenate([self._pipeline[:, :, 1:], action[:, :, None]], axis=-1)
+        self._pipeline = np.concatenate([self._pipeline[:, :, 1:], order[:, :, None]], axis=-1)
         terms = {
             "revenue": cfg.price * sales.sum(-1),
-            "ordering_cost": cfg.unit_cost * action.sum(-1),
+            "ordering_cost": cfg.unit_cost * order.sum(-1),
             "holding_cost": cfg.holding_cost * self._onhand.sum(-1),
             "lost_sales_cost": cfg.lost_sales_cost * lost.sum(-1),
             "sales": sales,
             "demand": demand,
             "lost_units": lost,
             "arrived": arrived,
-            "ordered": action.copy(),
+            "ordered": order.copy(),
+            "position": position + order,
         }
         reward = terms["revenue"] - terms["ordering_cost"] - terms["holding_cost"] - terms["lost_sales_cost"]
         return reward, np.zeros(self.num_envs, dtype=bool), terms
