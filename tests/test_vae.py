@@ -264,3 +264,20 @@ def test_fit_normalizer_is_the_pooled_mean_and_std_of_situations_and_steps():
     np.testing.assert_allclose(single.c_mean.numpy(), seqs[0].mean(0), rtol=1e-5)
     with pytest.raises(ValueError, match="T >= 2"):
         single.fit_normalizer(seqs[:, :1])
+
+
+def test_trainer_state_dict_resumes_exactly():
+    """A trainer restored from `state_dict` (weights, normaliser, Adam moments, update count) continues
+    as the original would: the same losses and the same weights after more updates."""
+    seqs = np.random.default_rng(2).normal(size=(6, 8, 2)).cumsum(1)
+    a = VAETrainer(ContextVAE(VAEConfig(situation_dim=2, hidden=8, batch_size=4), seed=0))
+    a.update(seqs, 3, np.random.default_rng(0))
+    state = a.state_dict()
+    assert int(state["num_updates"]) == 3 and bool(state["model.normalizer_fitted"])
+    b = VAETrainer(ContextVAE(VAEConfig(situation_dim=2, hidden=8, batch_size=4), seed=5))
+    b.load_state_dict(state)
+    assert b.num_updates == 3 and bool(b.model.normalizer_fitted)
+    out_a, out_b = a.update(seqs, 2, np.random.default_rng(1)), b.update(seqs, 2, np.random.default_rng(1))
+    assert out_a == out_b and a.num_updates == b.num_updates == 5
+    for (k, pa), pb in zip(a.model.state_dict().items(), b.model.state_dict().values()):
+        assert torch.equal(pa, pb), k
