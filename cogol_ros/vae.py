@@ -2,7 +2,9 @@
 
 Encoder q_phi(z | c_1:t): a GRU over per-step features of the situation stream, giving a diagonal
 Gaussian belief (mean, log-variance) after every step. Decoder p_theta(c_t | c_t-1, z): a diagonal
-Gaussian over the residual c_t - c_t-1. Both work in normalised units (buffers fitted from data by
+Gaussian over the residual c_t - c_t-1 (`VAEConfig.decoder = "gaussian"`, the default), or a mixture
+of K diagonal Gaussians over the same residual (`"mixture"`, a mixture density network) for situation
+processes that jump or have heavy tails. Both work in normalised units (buffers fitted from data by
 `fit_normalizer`), so inventory demand in the hundreds and unit-circle positions train alike, while
 every public method takes and returns raw situations.
 
@@ -16,6 +18,15 @@ and batch inference agree to float rounding.
 Loss (paper eq. 2), per sequence: a belief step t ~ U{1..T} with z ~ q(z | c_1:t) reparametrised,
 one reconstruction step tau ~ U{2..T}, and -log p(c_tau | c_tau-1, z) + kl_weight * KL(q || N(0, I)).
 The likelihood is measured on the normalised residual, so its scale does not depend on the units.
+
+The mixture decoder, why over the whole residual vector with one component index shared by all
+channels (diagonal covariance inside a component) rather than an independent mixture per channel: a
+jump is one event of the situation (a 2-d goal jumps in x and y at once; a promotion lifts every SKU),
+and a shared index imagines it as one event, where per-channel mixtures would jump each coordinate on
+its own. With K = 1 it is the Gaussian decoder exactly (the weight is 1, `mixture_nll` is
+`gaussian_nll`), and independent channels stay representable (with more components). Its network
+outputs, per component k, a logit, a mean and a raw log-variance (soft-clamped like the Gaussian's)
+of the normalised residual given (c_t-1, z); the NLL is -logsumexp_k(log w_k + log N_k).
 """
 from __future__ import annotations
 
@@ -31,6 +42,7 @@ from torch.nn import functional as F
 from cogol_ros.checkpoint import adam_state, load_adam_state
 
 Generator = np.random.Generator | torch.Generator | None
+DECODERS = ("gaussian", "mixture")
 
 
 @dataclass
@@ -63,6 +75,11 @@ class VAEConfig:
     """If set, `VAETrainer` trains on random sub-sequences of this many steps (>= 2), else whole ones."""
     max_grad_norm: float | None = 10.0
     """Gradient-norm clip per optimiser step (None: no clipping)."""
+    decoder: str = "gaussian"
+    """p_theta(c_t | c_t-1, z): "gaussian" (one diagonal Gaussian over the residual) or "mixture"
+    (`mixture_components` diagonal Gaussians over the residual, with weights given (c_t-1, z))."""
+    mixture_components: int = 3
+    """K of the mixture decoder (read only when decoder == "mixture"; K = 1 is the Gaussian)."""
 
     def __post_init__(self):
         for name in ("situation_dim", "latent_dim", "hidden", "batch_size"):
@@ -74,6 +91,17 @@ class VAEConfig:
             raise ValueError("VAEConfig: lr must be > 0, kl_weight and free_bits >= 0")
         if self.window is not None and self.window < 2:
             raise ValueError(f"VAEConfig.window must be >= 2 (one transition), got {self.window}")
+        if self.decoder not in DECODERS:
+            raise ValueError(f"VAEConfig.decoder must be one of {DECODERS}, got {self.decoder!r}")
+        if int(self.mixture_components) < 1:
+            raise ValueError(f"VAEConfig.mixture_components must be >= 1, got {self.mixture_components}")
+
+    @property
+    def decoder_outputs(self) -> int:
+        """Width of the decoder network's last layer: (mean, raw log-variance) per channel for the
+        Gaussian; (logit, mean per channel, raw log-variance per channel) per component for the mixture."""
+        dc = self.situation_dim
+        return 2 * dc if self.decoder == "gaussian" else self.mixture_components * (1 + 2 * dc)
 
 
 def soft_clamp(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
@@ -86,6 +114,22 @@ def soft_clamp(x: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
 def gaussian_nll(x: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
     """-log N(x; mean, diag(exp(logvar))), summed over the last axis."""
     return 0.5 * (logvar + (x - mean) ** 2 * torch.exp(-logvar) + math.log(2 * math.pi)).sum(-1)
+
+
+def mixture_nll(x: torch.Tensor, log_weights: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """-log sum_k w_k N(x; mean_k, diag(exp(logvar_k))) for x (..., d), log-weights (..., K) (normalised:
+    logsumexp over K is 0) and component means and log-variances (..., K, d)."""
+    return -torch.logsumexp(log_weights - gaussian_nll(x.unsqueeze(-2), mean, logvar), dim=-1)
+
+
+def mixture_moments(log_weights: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and log-variance per channel of a diagonal mixture ((..., K), (..., K, d) -> (..., d) each):
+    sum_k w_k mu_k and log(sum_k w_k (var_k + mu_k^2) - mean^2), the variance written as
+    sum_k w_k var_k + sum_k w_k (mu_k - mean)^2 so it cannot go negative by cancellation."""
+    w = torch.exp(log_weights).unsqueeze(-1)
+    m = (w * mean).sum(-2)
+    var = (w * (torch.exp(logvar) + (mean - m.unsqueeze(-2)) ** 2)).sum(-2)
+    return m, torch.log(var)
 
 
 def kl_to_standard_normal(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -105,6 +149,13 @@ def _normal(shape: tuple[int, ...], generator: Generator, like: torch.Tensor) ->
     return torch.randn(shape, generator=generator, dtype=like.dtype, device=like.device)
 
 
+def _uniform(shape: tuple[int, ...], generator: Generator, like: torch.Tensor) -> torch.Tensor:
+    """U[0, 1) noise from a numpy or torch generator (None: torch's global generator)."""
+    if isinstance(generator, np.random.Generator):
+        return torch.as_tensor(generator.random(shape), dtype=like.dtype, device=like.device)
+    return torch.rand(shape, generator=generator, dtype=like.dtype, device=like.device)
+
+
 def _integers(low: int, high: int, size: int, generator: Generator) -> torch.Tensor:
     """Integers in [low, high) from a numpy or torch generator."""
     if isinstance(generator, np.random.Generator):
@@ -113,7 +164,7 @@ def _integers(low: int, high: int, size: int, generator: Generator) -> torch.Ten
 
 
 class ContextVAE(nn.Module):
-    """GRU encoder q_phi(z | c_1:t) and Gaussian residual decoder p_theta(c_t | c_t-1, z)."""
+    """GRU encoder q_phi(z | c_1:t) and a Gaussian or mixture residual decoder p_theta(c_t | c_t-1, z)."""
 
     def __init__(self, config: VAEConfig, seed: int = 0):
         super().__init__()
@@ -124,7 +175,7 @@ class ContextVAE(nn.Module):
             self.gru = nn.GRU(2 * dc + 1, h, batch_first=True)
             self.head = nn.Linear(h, 2 * dz)
             self.decoder = nn.Sequential(nn.Linear(dc + dz, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(),
-                                         nn.Linear(h, 2 * dc))
+                                         nn.Linear(h, config.decoder_outputs))
         ones, zeros = torch.ones(dc), torch.zeros(dc)
         self.register_buffer("c_mean", zeros.clone())
         self.register_buffer("c_std", ones.clone())
@@ -212,9 +263,21 @@ class ContextVAE(nn.Module):
 
     # -- decoder -----------------------------------------------------------------------------
     def _decode_normalised(self, c_prev: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean and log-variance of the normalised residual (c_t - c_t-1 - delta_mean) / delta_std."""
+        """Gaussian decoder: mean and log-variance of the normalised residual (c_t - c_t-1 - delta_mean) / delta_std."""
         mean, raw = self.decoder(torch.cat([(c_prev - self.c_mean) / self.c_std, z], dim=-1)).chunk(2, dim=-1)
         return mean, soft_clamp(raw, self.config.decoder_min_logvar, self.config.decoder_max_logvar)
+
+    def _mixture_normalised(self, c_prev: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The decoder as a mixture of the normalised residual: log-weights (B, K), component means and
+        log-variances (B, K, dc). The Gaussian decoder is the case K = 1 (log-weight 0)."""
+        if self.config.decoder == "gaussian":
+            mean, logvar = self._decode_normalised(c_prev, z)
+            return torch.zeros_like(mean[:, :1]), mean[:, None], logvar[:, None]
+        k, dc = self.config.mixture_components, self.config.situation_dim
+        out = self.decoder(torch.cat([(c_prev - self.c_mean) / self.c_std, z], dim=-1))
+        logits, mean, raw = out.split([k, k * dc, k * dc], dim=-1)
+        logvar = soft_clamp(raw, self.config.decoder_min_logvar, self.config.decoder_max_logvar)
+        return (torch.log_softmax(logits, dim=-1), mean.reshape(-1, k, dc), logvar.reshape(-1, k, dc))
 
     def _as_latent(self, z: Any, batch: int) -> torch.Tensor:
         t = torch.as_tensor(np.asarray(z) if not isinstance(z, torch.Tensor) else z)
@@ -225,15 +288,41 @@ class ContextVAE(nn.Module):
         return t
 
     def decode(self, c_prev: Any, z: Any) -> tuple[torch.Tensor, torch.Tensor]:
-        """p_theta(c_t | c_t-1, z) in raw units: mean and log-variance of c_t, each (B, dc)."""
+        """p_theta(c_t | c_t-1, z) in raw units: mean and log-variance of c_t, each (B, dc).
+
+        For the mixture decoder these are the mixture's own moments (its mean, and per channel its
+        variance: within- plus between-component); `decode_mixture` gives the components."""
         c = self._as_situations(c_prev, 2, "c_prev")
-        mean, logvar = self._decode_normalised(c, self._as_latent(z, c.shape[0]))
+        z = self._as_latent(z, c.shape[0])
+        if self.config.decoder == "gaussian":
+            mean, logvar = self._decode_normalised(c, z)
+        else:
+            mean, logvar = mixture_moments(*self._mixture_normalised(c, z))
         return c + self.delta_mean + self.delta_std * mean, logvar + 2.0 * torch.log(self.delta_std)
 
+    def decode_mixture(self, c_prev: Any, z: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """p_theta(c_t | c_t-1, z) in raw units as a mixture: log-weights (B, K) and the components' means
+        and log-variances of c_t (B, K, dc). K = 1 with log-weight 0 for the Gaussian decoder."""
+        c = self._as_situations(c_prev, 2, "c_prev")
+        log_w, mean, logvar = self._mixture_normalised(c, self._as_latent(z, c.shape[0]))
+        return (log_w, (c + self.delta_mean)[:, None] + self.delta_std * mean,
+                logvar + 2.0 * torch.log(self.delta_std))
+
     def sample_next(self, c: Any, z: Any, generator: Generator = None) -> torch.Tensor:
-        """c~ ~ p_theta(. | c, z) in raw units (B, dc); numpy or torch generator for the noise."""
-        mean, logvar = self.decode(c, z)
-        return mean + torch.exp(0.5 * logvar) * _normal(tuple(mean.shape), generator, mean)
+        """c~ ~ p_theta(. | c, z) in raw units (B, dc); numpy or torch generator for the noise.
+
+        Mixture: the Gaussian noise (B, dc) is drawn first, as for the Gaussian decoder, then one uniform
+        per row picks the component by its cumulative weight; the sample is that component's mean plus
+        its standard deviation times the noise. So K = 1 draws exactly what the Gaussian decoder draws."""
+        if self.config.decoder == "gaussian":
+            mean, logvar = self.decode(c, z)
+            return mean + torch.exp(0.5 * logvar) * _normal(tuple(mean.shape), generator, mean)
+        log_w, mean, logvar = self.decode_mixture(c, z)
+        eps = _normal((mean.shape[0], mean.shape[2]), generator, mean)
+        u = _uniform((mean.shape[0], 1), generator, mean)
+        k = (torch.cumsum(torch.exp(log_w), dim=-1)[:, :-1] <= u).sum(-1)  # first k with cumsum_k > u
+        rows = torch.arange(mean.shape[0], device=mean.device)
+        return mean[rows, k] + torch.exp(0.5 * logvar[rows, k]) * eps
 
     # -- training objective ------------------------------------------------------------------
     def loss(self, c_seq: Any, generator: Generator = None) -> tuple[torch.Tensor, dict[str, float]]:
@@ -249,7 +338,10 @@ class ContextVAE(nn.Module):
         mean, logvar = mean[rows, t], logvar[rows, t]
         z = mean + torch.exp(0.5 * logvar) * _normal(tuple(mean.shape), generator, mean)
         target = (c[rows, tau] - c[rows, tau - 1] - self.delta_mean) / self.delta_std
-        nll = gaussian_nll(target, *self._decode_normalised(c[rows, tau - 1], z))
+        if self.config.decoder == "gaussian":
+            nll = gaussian_nll(target, *self._decode_normalised(c[rows, tau - 1], z))
+        else:
+            nll = mixture_nll(target, *self._mixture_normalised(c[rows, tau - 1], z))
         kl = kl_to_standard_normal(mean, logvar)
         penalised = torch.clamp(kl, min=self.config.free_bits) if self.config.free_bits > 0 else kl
         total = (nll + self.config.kl_weight * penalised).mean()

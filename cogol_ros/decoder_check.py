@@ -1,0 +1,163 @@
+"""The decoder check: does p_theta(c' | c, z) imagine the situation process it was trained on?
+
+Off-dynamics relabelling replaces every next situation by c~ ~ p_theta(. | c, z~); what the critic learns
+about a test environment is only as right as those imagined steps. `decoder_check` measures them on
+sequences of the true process: for every transition c_t -> c_t+1 of each sequence, with z the
+full-sequence belief of that sequence (its mean, or a draw from it as relabelling does), it draws
+imagined steps c~ - c_t and compares them with the true steps c_t+1 - c_t on the chosen channels:
+
+- drift and spread: mean and std of the step;
+- jumps (when a threshold is given): the share of steps above +jump (forward) and below -jump
+  (backward), and their sum (the jump rate); a decoder that imagines a jump process as a Gaussian
+  shows backward jumps where the truth has none;
+- the whole step distribution: quantiles and the 1-Wasserstein distance between imagined and true steps;
+- one-step prediction: RMSE of the decoder's mean against the true next value, of the last value (no
+  model) against it, and the decoder's own standard deviation (calibrated when close to its RMSE);
+- the NLL of the true steps under the decoder (per transition and channel, raw units, the channel's
+  marginal; for the mixture decoder the marginal of channel j is the mixture of its 1-d components).
+
+Channels are pooled (e.g. the demand of every SKU), so the figures are per transition and channel.
+A pure function of the model and the sequences: no files, no env.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.stats import wasserstein_distance
+
+from cogol_ros.vae import ContextVAE, mixture_nll
+
+QUANTILES = (0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
+
+
+def _step_stats(step: np.ndarray, jump: float | None) -> dict[str, float]:
+    out = {"mean_step": float(step.mean()), "step_std": float(step.std())}
+    if jump is not None:
+        fwd, bwd = float(np.mean(step > jump)), float(np.mean(step < -jump))
+        out.update(forward_jumps=fwd, backward_jumps=bwd, jump_rate=fwd + bwd)
+    return out
+
+
+@torch.no_grad()
+def decoder_check(vae: ContextVAE, sequences: Any, channels: Sequence[int] = (0,), jump: float | None = None,
+                  seed: int = 0, samples: int = 1, sample_z: bool = False) -> dict[str, Any]:
+    """Imagined against true steps on raw sequences (M, T, dc), T >= 2; see the module docstring.
+
+    `channels`: the situation channels compared (pooled); `jump`: threshold in raw units of those
+    channels for the jump shares (None: none reported); `samples`: imagined steps per transition;
+    `sample_z`: z drawn from each sequence's full-sequence belief (as `offdyn.relabel`) instead of its mean.
+    Keys: `imagined_X` and `true_X` for X in mean_step, step_std (and forward_jumps, backward_jumps,
+    jump_rate with a threshold), `step_quantiles`, `step_wasserstein`, `rmse_decoder_mean`,
+    `rmse_last_value`, `imagined_std`, `nll`, and what was checked (decoder, components, sizes).
+    """
+    seqs = np.asarray(sequences, dtype=np.float32)
+    if seqs.ndim != 3 or seqs.shape[1] < 2 or seqs.shape[2] != vae.config.situation_dim:
+        raise ValueError(f"sequences must be (M, T >= 2, {vae.config.situation_dim}), got {seqs.shape}")
+    channels = [int(j) for j in channels]
+    if not channels or any(not 0 <= j < seqs.shape[2] for j in channels):
+        raise ValueError(f"channels must be indices in [0, {seqs.shape[2]}), got {channels}")
+    if samples < 1:
+        raise ValueError(f"samples must be >= 1, got {samples}")
+    if jump is not None and not jump > 0:
+        raise ValueError(f"jump must be > 0 (a threshold in raw units), got {jump}")
+    gen = torch.Generator().manual_seed(seed)
+    was_training = vae.training
+    vae.eval()
+    try:
+        c = torch.tensor(seqs)
+        m, t = c.shape[0], c.shape[1] - 1
+        mean, logvar = vae.beliefs(c)
+        z = mean[:, -1]
+        if sample_z:
+            z = z + torch.exp(0.5 * logvar[:, -1]) * torch.randn(z.shape, generator=gen)
+        prev = c[:, :-1].reshape(-1, c.shape[-1])
+        z_rows = z[:, None].expand(-1, t, -1).reshape(m * t, -1)
+        nxt = c[:, 1:].reshape(-1, c.shape[-1])
+        pred_mean, pred_logvar = vae.decode(prev, z_rows)
+        log_w, comp_mean, comp_logvar = vae.decode_mixture(prev, z_rows)
+        imagined = torch.stack([vae.sample_next(prev, z_rows, generator=gen) - prev for _ in range(samples)])
+    finally:
+        vae.train(was_training)
+    true_step = (nxt - prev)[:, channels].numpy().ravel()
+    im_step = imagined[..., channels].numpy().ravel()
+    nll = torch.stack([mixture_nll(nxt[:, j:j + 1], log_w, comp_mean[..., j:j + 1], comp_logvar[..., j:j + 1])
+                       for j in channels])
+    true_next = nxt[:, channels].numpy()
+    out: dict[str, Any] = {"decoder": vae.config.decoder,
+                           "components": vae.config.mixture_components if vae.config.decoder == "mixture" else 1,
+                           "channels": channels, "jump": jump, "num_sequences": int(m),
+                           "num_transitions": int(m * t), "samples": samples, "sample_z": sample_z}
+    for who, step in (("imagined", im_step), ("true", true_step)):
+        out.update({f"{who}_{k}": v for k, v in _step_stats(step, jump).items()})
+    out["step_quantiles"] = {f"{q:g}": {"imagined": float(np.quantile(im_step, q)), "true": float(np.quantile(true_step, q))}
+                             for q in QUANTILES}
+    out["step_wasserstein"] = float(wasserstein_distance(im_step, true_step))
+    out["rmse_decoder_mean"] = float(np.sqrt(np.mean((pred_mean[:, channels].numpy() - true_next) ** 2)))
+    out["rmse_last_value"] = float(np.sqrt(np.mean((prev[:, channels].numpy() - true_next) ** 2)))
+    out["imagined_std"] = float(np.exp(0.5 * pred_logvar[:, channels].numpy()).mean())
+    out["nll"] = float(nll.mean())
+    return out
+
+
+def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl_weight: float = 0.3,
+                    per_z: int = 16, pretrain_steps: int = 500, pool_steps: int = 1500, check_per_z: int = 8,
+                    jump: float | None = None, channels: Sequence[int] = (0,), seed: int = 0,
+                    **env_kwargs) -> dict[str, Any]:
+    """The VAE part of COGOL alone, then the decoder check on fresh train and test sequences.
+
+    As the trainer does: pretrain on the offline test sequences (`per_z` per test pattern), then train
+    on those together with the training patterns' sequences (`per_z` per training pattern; the trainer
+    adds them episode by episode); no RL. VAEConfig defaults except `decoder`, `components` and
+    `kl_weight` (the trainer's 0.3). Returns {"train": check, "test": check, "config", "losses"}.
+    """
+    from dataclasses import asdict
+
+    from cogol_ros import data
+    from cogol_ros.envs import get_spec
+    from cogol_ros.vae import VAEConfig, VAETrainer
+
+    spec = get_spec(env, **env_kwargs)
+    cfg = VAEConfig(situation_dim=spec.situation_dim, kl_weight=kl_weight, decoder=decoder,
+                    mixture_components=components)
+    vae = ContextVAE(cfg, seed=seed)
+    trainer, rng = VAETrainer(vae), np.random.default_rng(seed)
+    offline = data.generate(env, "test", per_z, seed=seed + 10_007, **env_kwargs).sequences
+    train = data.generate(env, "train", per_z, seed=seed + 20_011, **env_kwargs).sequences
+    losses = [trainer.update(offline, pretrain_steps, rng)]
+    losses.append(trainer.update(np.concatenate([offline, train]), pool_steps, rng))
+    out: dict[str, Any] = {"env": env, "config": asdict(cfg), "seed": seed, "losses": losses}
+    for k, name in enumerate(("train", "test")):
+        seqs = data.generate(env, name, check_per_z, seed=seed + 30_000 + k, **env_kwargs).sequences
+        out[name] = decoder_check(vae, seqs, channels=channels, jump=jump, seed=seed)
+    return out
+
+
+if __name__ == "__main__":
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(description="Train the COGOL VAE alone with each decoder and print the decoder check.")
+    p.add_argument("env")
+    p.add_argument("--decoders", default="gaussian,mixture")
+    p.add_argument("--components", type=int, default=3)
+    p.add_argument("--kl-weight", type=float, default=0.3)
+    p.add_argument("--jump", type=float, default=None)
+    p.add_argument("--channels", default="0")
+    p.add_argument("--pretrain-steps", type=int, default=500)
+    p.add_argument("--pool-steps", type=int, default=1500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", default=None)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    res = {d: train_and_check(a.env, d, a.components, a.kl_weight, pretrain_steps=a.pretrain_steps,
+                              pool_steps=a.pool_steps, jump=a.jump, seed=a.seed,
+                              channels=[int(x) for x in a.channels.split(",")])
+           for d in a.decoders.split(",")}
+    text = json.dumps(res, indent=1)
+    if a.json:
+        with open(a.json, "w") as f:
+            f.write(text)
+    print(text)
