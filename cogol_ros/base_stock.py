@@ -1,15 +1,20 @@
-"""The classical base-stock (order-up-to S) reference for the Inventory CS-MDP.
+"""Profit and fill rate of inventory policies, and the constant base-stock level found by simulation.
 
-Each day it orders what lifts the inventory position (on hand plus in transit) back to S. With lost
-sales and a lead time the best S has no closed form, so it is found by simulating the very
-environment the agents are trained on: every candidate S is scored on the same episodes (common
-random numbers: the demand draws do not depend on the actions, so one seed gives one set of demand
-paths for all S), first on a grid, then by golden-section search around the best grid point. The
-normal newsvendor critical fractile only sizes the first grid.
+`evaluate_policy_inventory` and `evaluate_on_history` score any batched policy (a callable: a rule of
+`cogol_ros.rules`, a `Policy`'s step; one with `reset()` is reset at the start of the episodes) per
+demand pattern or on a replayed history. The classical rules themselves, their tuning and the
+references that know the pattern are `cogol_ros.rules`.
 
-Two references come out of it: `optimal_base_stock_level(z)`, the best S for a known pattern (an
-oracle), and `tuned_base_stock_level(z_train)`, one S tuned on the training patterns (what an
-operations team would deploy without knowing the new pattern).
+The base-stock rule orders each day what lifts the inventory position (on hand plus in transit) back
+to S; with the env's default order-up-to action it simply acts S. With lost sales and a lead time the
+best S has no closed form, so it is found by simulating the very environment the agents are trained
+on: every candidate S is scored on the same episodes (common random numbers: the demand draws do not
+depend on the actions, so one seed gives one set of demand paths for all S), first on a grid, then by
+golden-section search around the best grid point. The normal newsvendor critical fractile only sizes
+the first grid. `optimal_base_stock_level(z)` is the best constant level for a known pattern (the
+`best-constant-level` reference of `cogol_ros.rules`, not an optimum over all policies: a forecast
+rule beats it where demand moves), `tuned_base_stock_level(z_train)` one S tuned on the training
+patterns (`base-stock-tuned`), `history_base_stock_level` the best constant level on a history.
 """
 from __future__ import annotations
 
@@ -20,11 +25,13 @@ import numpy as np
 from scipy.stats import norm
 
 from cogol_ros.envs.csmdp import ReplaySource
-from cogol_ros.envs.inventory import (Z_TRAIN, InventoryConfig, InventoryVec, check_z, split_state,
-                                      stationary_variance)
+from cogol_ros.envs.inventory import (Z_TRAIN, InventoryConfig, InventoryVec, check_z, inventory_position,
+                                      max_target, stationary_variance)
 
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
-"""A batched policy: state (N, ds), situation (N, dc) -> orders (N, k)."""
+"""A batched policy: state (N, ds), situation (N, dc) -> actions (N, k) in the env's action units
+(order-up-to targets by default, orders with `action="order_quantity"`). One with a `reset()` method
+(a rule with memory, a policy with a belief) is reset at the start of the episodes."""
 
 
 @dataclass(frozen=True)
@@ -68,14 +75,8 @@ class BaseStockSearch:
                 raise ValueError(f"BaseStockSearch.{name} must be >= {minimum}, got {getattr(self, name)}")
 
 
-def inventory_position(state: np.ndarray, num_skus: int, lead_time: int) -> np.ndarray:
-    """On hand plus everything in transit, per SKU: (N, k (1 + L)) -> (N, k)."""
-    onhand, pipeline = split_state(state, num_skus, lead_time)
-    return onhand + pipeline.sum(-1)
-
-
 def base_stock_action(state: np.ndarray, S, lead_time: int, max_order: float) -> np.ndarray:
-    """Order clip(S - inventory position, 0, max_order) per SKU: (N, k (1 + L)) -> (N, k).
+    """The order of base-stock: clip(S - inventory position, 0, max_order) per SKU: (N, k (1 + L)) -> (N, k).
 
     S is a scalar, one level per SKU (k,), or one per environment and SKU (N, k).
     """
@@ -121,6 +122,8 @@ def _rollout(env: InventoryVec, policy: Policy, seed: int,
     `sequences` (N, T, dc): situations replayed from a history in place of the env's demand process."""
     source = None if sequences is None else ReplaySource(sequences, end="hold")
     obs, _ = env.reset(seed=seed, options={"situation_source": source})
+    if callable(getattr(policy, "reset", None)):
+        policy.reset()
     ret = np.zeros(env.num_envs)
     sales = np.zeros(env.num_envs)
     demand = np.zeros(env.num_envs)
@@ -167,9 +170,17 @@ def evaluate_policy_inventory(policy: Policy, z, *, num_episodes: int = 32, seed
     return _summarise(*_rollout(env, policy, seed), len(z))
 
 
-def base_stock_policy(S, lead_time: int, max_order: float) -> Policy:
-    """The base-stock rule at level S as a `Policy`."""
-    return lambda state, situation: base_stock_action(state, S, lead_time, max_order)
+def base_stock_policy(S, lead_time: int, max_order: float, action: str = "order_up_to") -> Policy:
+    """The base-stock rule at level S as a `Policy` for an env whose action is `action`: the target S
+    (clipped to the action range) or the order `base_stock_action`."""
+    if action == "order_quantity":
+        return lambda state, situation: base_stock_action(state, S, lead_time, max_order)
+    top = max_target(lead_time, max_order)
+
+    def act(state, situation):
+        n, width = np.shape(np.atleast_2d(state))
+        return np.clip(np.broadcast_to(np.asarray(S, dtype=np.float64), (n, width // (1 + lead_time))), 0.0, top)
+    return act
 
 
 def _search(z: np.ndarray, seed: int, search: BaseStockSearch, env_kwargs: dict) -> float:
@@ -185,7 +196,8 @@ def _argmax_level(env: InventoryVec, seed: int, upper: float, search: BaseStockS
     """The level of the best mean profit on env's episodes (`sequences`: replayed): a grid over [0, upper]
     (doubling upper while the best point sits on it), then golden section."""
     def profit(S: float) -> float:
-        return float(_rollout(env, base_stock_policy(S, env.lead_time, env.max_order), seed, sequences)[0].mean())
+        policy = base_stock_policy(S, env.lead_time, env.max_order, env.action)
+        return float(_rollout(env, policy, seed, sequences)[0].mean())
 
     for _ in range(search.max_expansions + 1):
         grid = np.linspace(0.0, upper, search.grid_points)

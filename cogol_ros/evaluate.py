@@ -5,12 +5,26 @@ and the same z, so ROS rollouts can be checked against it.
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
 from cogol_ros.envs import ReplaySource, get_spec, make_vec
 from cogol_ros.policy import Policy
+
+
+class Acting(Protocol):
+    """What `evaluate_policy` needs of an agent: a learned `Policy`, or a classical rule of
+    `cogol_ros.rules` (batched, with per-stream memory in place of a belief)."""
+
+    algo: str
+    num_streams: int
+
+    def with_streams(self, num_streams: int) -> "Acting": ...
+
+    def reset(self, idx: np.ndarray | None = None) -> None: ...
+
+    def step(self, state: Any, situation: Any, z: Any = None) -> np.ndarray: ...
 
 
 def bootstrap_ci(values: np.ndarray, num_resamples: int = 2000, level: float = 0.95, seed: int = 0) -> tuple[float, float]:
@@ -45,13 +59,14 @@ def rollout(env_name: str, act: Callable[[dict, dict], np.ndarray], z: np.ndarra
             return sums
 
 
-def evaluate_policy(policy: Policy, env_name: str, z_rows: np.ndarray, episodes: int = 10, seed: int = 0,
+def evaluate_policy(policy: Policy | Acting, env_name: str, z_rows: np.ndarray, episodes: int = 10, seed: int = 0,
                     env_kwargs: dict | None = None) -> dict[str, Any]:
-    """Per-z evaluation of a policy (batched over episodes) with its streaming belief."""
+    """Per-z evaluation of a policy or a rule (batched over episodes) with its streaming belief or memory,
+    reset at the start of each z's episodes."""
     z_rows = np.atleast_2d(np.asarray(z_rows, dtype=np.float64))
     results = []
     for z in z_rows:
-        if policy.beliefs is None or policy.num_streams != episodes:
+        if policy.num_streams != episodes:
             policy = policy.with_streams(episodes)
 
         def act(obs, info):

@@ -29,16 +29,20 @@ def test_base_stock_action_orders_up_to_S():
         base_stock_action(state, np.nan, 2, 100.0)
 
 
-def test_base_stock_holds_the_position_at_S_in_the_env():
+@pytest.mark.parametrize("action", ["order_up_to", "order_quantity"])
+def test_base_stock_holds_the_position_at_S_in_the_env(action):
     """After ordering up to S the position is S, so the next position is S minus the day's sales."""
-    env = InventoryVec(num_envs=32, num_skus=3, lead_time=2, z=WEEKLY, autoreset=False)
+    env = InventoryVec(num_envs=32, num_skus=3, lead_time=2, z=WEEKLY, autoreset=False, action=action)
     obs, _ = env.reset(seed=0)
     S = 60.0
+    policy = base_stock_policy(S, 2, env.max_order, action)
     held = 0
     for _ in range(30):
         before = inventory_position(obs["state"], 3, 2)
         below = before <= S  # the initial stock may start above S: then nothing is ordered
-        obs, _, _, _, info = env.step(base_stock_action(obs["state"], S, 2, env.max_order))
+        a = policy(obs["state"], obs["situation"])
+        assert a.shape == (32, 3) and np.all(a == (S if action == "order_up_to" else base_stock_action(obs["state"], S, 2, 100.0)))
+        obs, _, _, _, info = env.step(a)
         after = inventory_position(obs["state"], 3, 2)
         assert np.allclose(after[below], S - info["sales"][below])
         assert np.allclose(after[~below], before[~below] - info["sales"][~below])
@@ -104,8 +108,9 @@ def test_evaluate_policy_inventory_profit_and_fill_rate():
     ev = evaluate_policy_inventory(base_stock_policy(45.0, 2, 100.0), z, num_episodes=8, seed=2,
                                    episode_length=30)
     assert ev.profit.shape == (2,) and ev.fill_rate.shape == (2,) and ev.episode_profit.shape == (2, 8)
-    # Against a hand-rolled episode on the same seed and patterns.
-    env = InventoryVec(num_envs=16, z=np.repeat(z, 8, axis=0), autoreset=False, episode_length=30)
+    # Against a hand-rolled episode on the same seed and patterns, placing the orders by hand.
+    env = InventoryVec(num_envs=16, z=np.repeat(z, 8, axis=0), autoreset=False, episode_length=30,
+                       action="order_quantity")
     obs, _ = env.reset(seed=2)
     ret, sales, demand = np.zeros(16), np.zeros(16), np.zeros(16)
     for _ in range(30):
