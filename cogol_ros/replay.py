@@ -87,14 +87,22 @@ class ReplayBuffer:
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> ReplayBatch:
         """Uniformly sample `batch_size` stored transitions (with replacement)."""
+        return self.columns(torch.from_numpy(self.sample_rows(batch_size, rng)))
+
+    def sample_rows(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+        """The gathered rows (batch_size, width) of a uniform sample (what `sample` splits into fields):
+        several buffers' rows stack into one block for a seed-batched update (`columns` splits it)."""
         if self.size == 0:
             raise ValueError("ReplayBuffer.sample: the buffer is empty")
         if batch_size < 1:
             raise ValueError(f"ReplayBuffer.sample: batch_size must be >= 1, got {batch_size}")
-        block = torch.from_numpy(self._data[rng.integers(0, self.size, size=batch_size)])
+        return self._data[rng.integers(0, self.size, size=batch_size)]
+
+    def columns(self, block: torch.Tensor) -> ReplayBatch:
+        """The fields of gathered rows (..., B, width) as views (any leading dimensions, any device)."""
         c = self._cols
-        return ReplayBatch(block[:, c["obs"]], block[:, c["action"]], block[:, c["reward"].start],
-                           block[:, c["next_obs"]], block[:, c["terminated"].start])
+        return ReplayBatch(block[..., c["obs"]], block[..., c["action"]], block[..., c["reward"].start],
+                           block[..., c["next_obs"]], block[..., c["terminated"].start])
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """The valid rows (oldest first) as numpy arrays, for resuming training."""

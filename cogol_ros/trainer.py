@@ -53,6 +53,9 @@ class TrainConfig:
     seed: int = 0
     learning_starts: int = 2_000
     """Environment steps of uniform random actions before SAC updates begin."""
+    normalizer_warmup: bool = True
+    """The random warm-up steps (steps < learning_starts) update the observation normaliser; False: only
+    the steps the agent acts in do (the normaliser then starts from the agent's own visitation)."""
     updates_per_step: float = 0.5
     """SAC gradient updates per environment step."""
     buffer_size: int = 200_000
@@ -170,6 +173,14 @@ class Trainer:
         return self.input.assemble({name: given[name] for name in self.input.part_names})
 
     def _episode(self, bar=None) -> float:
+        """One episode round of the N environments; returns the mean return."""
+        return drive_episode(self._episode_steps(bar), self.agent.act, self._learn)
+
+    def _episode_steps(self, bar=None):
+        """The episode round as a generator, so that several runs can advance in lockstep
+        (`cogol_ros.batched`): it yields ("act", x) and expects the agent's actions for inputs x sent back,
+        and yields ("learn", n) after each step of n new transitions (the driver runs the SAC updates due);
+        it returns the mean return. `drive_episode` runs it with one agent."""
         cfg, env = self.cfg, self.env
         n = cfg.num_envs
         obs, info = env.reset(seed=cfg.seed * 1_000_003 + self.episodes)
@@ -184,8 +195,9 @@ class Trainer:
             if self.steps < cfg.learning_starts:
                 action = self.rng.uniform(self.spec.action_low, self.spec.action_high, size=(n, self.spec.action_dim))
             else:
-                action = self.agent.act(x)
-            self.agent.observe(x)
+                action = yield "act", x
+            if cfg.normalizer_warmup or self.steps >= cfg.learning_starts:
+                self.agent.observe(x)
             next_obs, reward, terminated, truncated, info = env.step(action)
             done = terminated | truncated
             if done.any() and not done.all():
@@ -205,7 +217,7 @@ class Trainer:
             self.steps += n
             if t + 1 < self.spec.episode_length:
                 seq[:, t + 1] = next_obs["situation"]
-            self._learn(n)
+            yield "learn", n
             if bar is not None:
                 bar.update(n)
             obs, belief, x = next_obs, next_belief, x_next
@@ -311,6 +323,20 @@ class Trainer:
         self.steps, self.episodes, self.updates_due = meta["steps"], meta["episodes"], meta["updates_due"]
         self.history = meta["history"]
         return self
+
+
+def drive_episode(steps, act, learn) -> float:
+    """Run an `_episode_steps` generator: `act(x)` answers its "act" requests, `learn(n)` its "learn" ones."""
+    try:
+        kind, value = next(steps)
+        while True:
+            if kind == "act":
+                kind, value = steps.send(act(value))
+            else:
+                learn(value)
+                kind, value = steps.send(None)
+    except StopIteration as stop:
+        return stop.value
 
 
 def _summary_writer(path: Path):

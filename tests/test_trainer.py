@@ -204,7 +204,7 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path, monkeypatch):
 def test_no_pickle_anywhere():
     """torch.load / pickle of files would be a code-execution hole: the package never uses them."""
     root = Path(__file__).resolve().parents[1]
-    for pkg in ("cogol_ros", "sim_node", "policy_node", "msgs_doc"):
+    for pkg in ("cogol_ros", "sim_node", "policy_node", "msgs_doc", "node_runtime"):
         for f in (root / pkg).rglob("*.py"):
             text = f.read_text()
             assert "torch.load(" not in text and "import pickle" not in text and "allow_pickle=True" not in text, f
@@ -233,3 +233,19 @@ def test_deploy_actor_acts_as_the_training_agent_did(tmp_path):
     b = fresh.update_belief(c)
     np.testing.assert_array_equal(fresh.act_from(s, c, b),
                                   trainer.agent.act(np.concatenate([s, c, b], 1), deterministic=True))
+
+
+def test_normalizer_warmup_off_skips_the_random_steps(tmp_path):
+    """normalizer_warmup=False: the random warm-up steps leave the observation normaliser alone; the steps
+    the agent acts in update it. The default (True) counts every step's inputs."""
+    off = Trainer(tiny("situational", total_steps=800, learning_starts=400, normalizer_warmup=False), tmp_path / "off")
+    off.run(progress=False, tensorboard=False, stop_after_episodes=1)
+    assert off.steps == 400 and float(off.agent.obs_norm.count) == 0.0
+    off.run(progress=False, tensorboard=False)
+    assert float(off.agent.obs_norm.count) == 400.0  # the second episode's 200 steps x 2 envs
+    on = Trainer(tiny("situational", total_steps=800, learning_starts=400), tmp_path / "on")
+    on.run(progress=False, tensorboard=False)
+    assert float(on.agent.obs_norm.count) == 800.0
+    # the buffers agree on the warm-up (same random actions), and the normalisers differ
+    np.testing.assert_array_equal(off.buffer.state_dict()["obs"][:400], on.buffer.state_dict()["obs"][:400])
+    assert not torch.equal(off.agent.obs_norm.mean, on.agent.obs_norm.mean)
