@@ -25,7 +25,8 @@ from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLi
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from cogol_ros.contract import ContractError, by_name, episode_event, parse_episode_event
+from cogol_ros.contract import (NS_PER_S, ContractError, by_name, episode_event, ns_to_stamp, parse_episode_event,
+                                stamp_to_ns)
 from cogol_ros.data import SituationData, SituationDataError, save
 from cogol_ros.data.checks import check_values
 from cogol_ros.envs import get_spec
@@ -33,7 +34,7 @@ from cogol_ros.envs import get_spec
 PathLike = str | os.PathLike
 JOINT_STATE = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
-NS = 1_000_000_000
+NS = NS_PER_S
 
 
 @lru_cache(maxsize=1)
@@ -55,7 +56,7 @@ def qos_profile(reliability: str = "reliable", durability: str = "volatile", dep
             raise ValueError(f"unknown {cls.__name__} {name!r}; known: {[m.name.lower() for m in cls]}") from None
 
     def span(ns: int) -> QosTime:
-        sec, nsec = divmod(int(ns), NS)
+        sec, nsec = ns_to_stamp(ns)
         return QosTime(sec, nsec)
 
     return Qos(enum(QosHistory, history), int(depth), enum(QosReliability, reliability),
@@ -201,7 +202,7 @@ def _episode_events(path: PathLike, topic: str | None) -> dict[str, dict[str, di
                 raise ContractError(f"episode: stamp must be [sec, nanosec], got {stamp!r}")
         except ContractError as e:
             raise SituationDataError(f"{topic} message {i}: {e}", path) from None
-        ev["stamp_ns"] = stamp[0] * NS + stamp[1]
+        ev["stamp_ns"] = stamp_to_ns(stamp[0], stamp[1])
         kept = events.setdefault(str(ev["episode"]), {})
         if ev["event"] in kept and kept[ev["event"]] != ev:
             raise SituationDataError(f"{topic} message {i}: a second, different {ev['event']} event for episode "
@@ -265,7 +266,7 @@ def read_situations(bag_path: PathLike, topic: str = "situation", *, env: str | 
     seen: set[str] = set()
     for i, m in enumerate(iter_messages(bag_path, [resolved])):
         h = m.msg.header
-        tag, stamp = h.frame_id, int(h.stamp.sec) * NS + int(h.stamp.nanosec)
+        tag, stamp = h.frame_id, stamp_to_ns(h.stamp.sec, h.stamp.nanosec)
         where = f"{resolved} message {i} (episode {tag!r}, stamp {h.stamp.sec}.{h.stamp.nanosec:09d})"
         if episodes and bool(tag) != bool(episodes[0].tag):
             raise SituationDataError(f"{where}: some messages carry an episode tag in header.frame_id and some do "
@@ -315,7 +316,7 @@ def read_situations(bag_path: PathLike, topic: str = "situation", *, env: str | 
         e = episodes[i]
         if t is None:
             return None, f"{resolved} episode {e.tag!r} (messages {e.first}-{e.first + len(e.values) - 1})"
-        sec, nsec = divmod(e.stamps[t], NS)
+        sec, nsec = ns_to_stamp(e.stamps[t])
         return None, f"{resolved} message {e.first + t} (episode {e.tag!r}, stamp {sec}.{nsec:09d})"
 
     check_values(data, bag_path, locate)  # the ranges the env declares (cogol_ros.data.checks)
@@ -347,7 +348,7 @@ def joint_state_cdr(names: Sequence[str], position: Sequence[float], stamp_ns: i
     """CDR bytes of a sensor_msgs/msg/JointState with `name`, `position` and a header (no ROS needed)."""
     store = typestore()
     Header, Time = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
-    sec, nanosec = divmod(int(stamp_ns), NS)
+    sec, nanosec = ns_to_stamp(stamp_ns)
     msg = store.types[JOINT_STATE](header=Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame_id),
                                    name=list(names), position=np.asarray(position, dtype=np.float64),
                                    velocity=np.zeros(0), effort=np.zeros(0))
@@ -384,13 +385,13 @@ def write_situations_bag(path: PathLike, data: SituationData, topic: str = "/sit
             first, last = int(start_ns) + k * dt_ns, int(start_ns) + (k + len(seq) - 1) * dt_ns
             if episode_topic is not None:
                 z = {} if data.z is None else {"z": data.z[i].tolist()}
-                bag.write(episode_topic, first, string_cdr(episode_event("begin", tag, divmod(first, NS), **z)))
+                bag.write(episode_topic, first, string_cdr(episode_event("begin", tag, ns_to_stamp(first), **z)))
             for c in seq:
                 stamp = int(start_ns) + k * dt_ns
                 bag.write(topic, stamp, joint_state_cdr(data.channel_names, c, stamp, tag))
                 k += 1
             if episode_topic is not None:
-                bag.write(episode_topic, last, string_cdr(episode_event("end", tag, divmod(last, NS), steps=len(seq))))
+                bag.write(episode_topic, last, string_cdr(episode_event("end", tag, ns_to_stamp(last), steps=len(seq))))
 
 
 def situations_from_bag(bag: PathLike, topic: str = "situation", env: str | None = None,

@@ -43,8 +43,9 @@ class DeployExperiment:
 def bag_rewards(bag: Path) -> list[float]:
     """The reward values of a recorded run, in step order (the reward topic's first field)."""
     from cogol_ros.bag import iter_messages
+    from cogol_ros.contract import stamp_to_ns
 
-    msgs = [(m.msg.header.stamp.sec * 10**9 + m.msg.header.stamp.nanosec, float(m.msg.position[0]))
+    msgs = [(stamp_to_ns(m.msg.header.stamp.sec, m.msg.header.stamp.nanosec), float(m.msg.position[0]))
             for m in iter_messages(bag, ["reward"])]
     return [r for _, r in sorted(msgs)]
 
