@@ -81,13 +81,19 @@ def test_cheetah_experiment_writes_json_and_plot(tmp_path):
 
 
 @pytest.mark.timeout(300)
-def test_inventory_experiment_against_base_stock_with_a_csv_history(tmp_path):
+def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp_path):
     from cogol_ros import data
     from cogol_ros.reproduce import InventoryExperiment, run_inventory
+    from cogol_ros.reproduce.inventory import spec_reward_scale
+    from cogol_ros.rules import DEPLOYABLE, REFERENCES, load_rule
 
     exp = InventoryExperiment(seeds=(0,), algos=("situational", "cogol"), steps=400, eval_episodes=4, workers=1,
-                              history_episodes=4, offline_per_z=2,
-                              base_stock_episodes=16, hidden=(16, 16), train_overrides=TINY)
+                              history_episodes=4, offline_per_z=2, tuning_episodes=16, tuning_rounds=2,
+                              hidden=(16, 16), train_overrides=TINY)
+    # the learning set-up is folded into the runs' config; the tiny overrides keep theirs
+    assert exp.env_kwargs == {"action": "order_up_to"}
+    assert exp.train_overrides["normalizer_warmup"] is False and exp.train_overrides["sac"]["batch_size"] == 16
+    assert exp.train_overrides["sac"]["reward_scale"] == pytest.approx(1 / 15) == spec_reward_scale({})
     result = run_inventory(tmp_path, exp)
     assert (tmp_path / "inventory.png").stat().st_size > 1000
     hist = data.load(tmp_path / "demand_history.csv")
@@ -95,16 +101,22 @@ def test_inventory_experiment_against_base_stock_with_a_csv_history(tmp_path):
     offline = data.load(tmp_path / "offline_test_situations.npz")
     assert offline.num_sequences == 5 * 2 + 2  # test patterns + the known half of the history
     table = result["table"]
-    assert set(table) == {"base-stock tuned", "base-stock optimal", "situational", "cogol"}
+    assert set(table) == {*DEPLOYABLE, *REFERENCES, "situational", "cogol"}
     assert result["test_patterns"][-1] == "history" and len(result["test_patterns"]) == 6
-    for method in ("base-stock optimal", "cogol"):
+    for method in ("best-constant-level", "forecast-told-z", "ewma-order-up-to", "cogol"):
         assert set(result["test_patterns"]) <= set(table[method])
         for row in table[method].values():
             assert 0.0 <= row["fill_rate"] <= 1.0 and row["profit_ci95"][0] <= row["profit"] <= row["profit_ci95"][1]
-    # per-pattern levels follow the demand: strong ice cream (level 30) above the level tuned on the
-    # training patterns (levels 10-20), the slow steady one (level 5) below it
-    levels = result["base_stock_levels"]
-    assert levels["30,0.8,364,0.8,0.4"] > levels["tuned"] > levels["5,0,7,0.1,0.05"]
+    assert set(result["test_pooled"]) == set(table) and set(result["env_test_pooled"]) == set(table)
+    # per-pattern constant levels follow the demand: strong ice cream (level 30) above the level tuned on
+    # the training patterns (levels 10-20), the slow steady one (level 5) below it
+    levels = result["rules"]["best-constant-level"]
+    assert levels["30,0.8,364,0.8,0.4"]["S"] > result["rules"]["base-stock-tuned"]["S"] > levels["5,0,7,0.1,0.05"]["S"]
+    # every tuned rule is a rule file that loads back with its parameters
+    ewma = load_rule(tmp_path / "rules" / "ewma-order-up-to.json")
+    assert ewma.params == result["rules"]["ewma-order-up-to"] and ewma.info["tuned_on"] == "train"
+    told = load_rule(tmp_path / "rules" / "forecast-told-z_history.json")
+    assert told.z[0].tolist() == list(exp.history_z) and not told.input.deployable
     checks = {r["algo"]: r["decoder_check"] for r in result["runs"]}
     assert checks["situational"] is None and checks["cogol"]["demand_rmse_last_value"] > 0
     cfg = json.loads((tmp_path / "runs" / "inventory" / "cogol_s0" / "train.json").read_text())["config"]

@@ -1,22 +1,31 @@
-"""`cogol reproduce inventory`: COGOL against Situational RL and base-stock on new demand patterns.
+"""`cogol reproduce inventory`: COGOL against Situational RL and the classical rules on new demand patterns.
 
 Agents train on the four training demand patterns. They are tested on the five test patterns of the
 env and on one more warehouse known only from a CSV demand history: the command writes that history
 (from a pattern no learner is told) and then reads it back the way a user's file is read. Its first
 half is the history the methods may use: COGOL's off-dynamics data (with generated sequences of the
-five test patterns, as in Algorithm 1) and the data the per-pattern base-stock level is tuned on; its
+five test patterns, as in Algorithm 1) and the data the per-pattern references are tuned on; its
 second half is held out and replayed to evaluate everyone (demand does not depend on the orders, so a
-replay is an exact evaluation). Base-stock: one level tuned on the training patterns (what a team
-would deploy without knowing the new pattern) and the level optimal for each test pattern (the
-pattern's own data or model: an upper reference, not a fair competitor). Profit is the episode return
-(revenue - ordering - holding - lost-sales goodwill); the fill rate is sales over demand.
+replay is an exact evaluation).
+
+The classical rules (`cogol_ros.rules`) come in two kinds. Those a team would deploy without knowing
+the new pattern (constant base-stock, capped base-stock, EWMA and seasonal forecast order-up-to) are
+tuned on the training patterns' demand, as the agents are trained there, and never told z. The
+references know the pattern and are tuned on it: the best constant level per pattern and a forecast
+rule told z (its safety factor per pattern), the practical upper reference. Each tuned rule is saved
+as a rule file (`rules/*.json`) that `load_rule` reads. Profit is the episode return (revenue -
+ordering - holding - lost-sales goodwill); the fill rate is sales over demand.
+
+The agents' learning set-up (`InventoryLearning`) is fixed from the env spec before any result: the
+order-up-to action, a normaliser that the random warm-up does not feed, a reward scale from the
+spec's profit magnitude, deterministic evaluation.
 """
 from __future__ import annotations
 
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,8 +38,45 @@ HISTORY = "history"
 
 
 @dataclass
+class InventoryLearning:
+    """The agents' learning set-up, fixed a priori from the env spec (written before any result of it).
+
+    - action: an order-up-to target per SKU in [0, (L + 1) max_order] (the env's default). The order
+      placed is the gap to the inventory position, so every target in the range is a sane stock policy:
+      SAC's tanh mean sits inside the range where it matters (tens of units), not at its lower bound as
+      an order quantity near 0 does, and uniform warm-up targets keep the stock bounded by the range.
+    - normaliser: the observation normaliser is fitted on the steps the agent acts in only, never on the
+      uniform warm-up (`TrainConfig.normalizer_warmup = False`), so its scales are those of the agent's
+      own stock levels.
+    - reward scale: 1 / (price x mean training demand level x SKUs), the revenue of a typical day, so
+      that a day's profit is of order 1 in the TD target.
+    - evaluation: the deterministic action (tanh of the mean) of the deployable `Policy`, chosen before
+      any result; a stochastic evaluation is reported once beside it, never used for the table.
+    """
+
+    action: str = "order_up_to"
+    normalizer_warmup: bool = False
+    reward_scale: float | None = None
+    """None: `spec_reward_scale` of the env."""
+    evaluation: str = "deterministic"
+
+
+def spec_reward_scale(env_kwargs: dict[str, Any], config=None) -> float:
+    """1 / the revenue of a day at the mean demand level of the training patterns, all SKUs."""
+    from cogol_ros.envs import get_spec
+    from cogol_ros.envs.inventory import InventoryConfig
+
+    spec = get_spec("inventory", **{k: v for k, v in env_kwargs.items() if k != "config"})
+    cfg = config or env_kwargs.get("config") or InventoryConfig()
+    return 1.0 / (cfg.price * float(spec.z_set("train")[:, 0].mean()) * spec.action_dim)
+
+
+@dataclass
 class InventoryExperiment(Protocol):
-    """3 algos x 3 seeds x 40k days on one SKU with a 2-day lead time; 64 evaluation episodes per pattern."""
+    """3 algos x 3 seeds x 40k days on one SKU with a 2-day lead time; 64 evaluation episodes per pattern.
+
+    The learning set-up (`learning`) is folded into env_kwargs (the action) and train_overrides
+    (normalizer_warmup, sac.reward_scale); overrides given explicitly win."""
 
     env: str = "inventory"
     seeds: tuple[int, ...] = (0, 1, 2)
@@ -49,8 +95,19 @@ class InventoryExperiment(Protocol):
     history_seed: int = 20_261_213
     offline_per_z: int = 16
     """Generated offline sequences per test pattern for COGOL (besides the known history)."""
-    base_stock_episodes: int = 256
-    """Episodes per candidate level in the base-stock search."""
+    tuning_episodes: int = 256
+    """Demand paths per pattern that every rule is tuned on (the same paths for all its candidates)."""
+    tuning_grid_points: int = 17
+    tuning_rounds: int = 4
+    learning: InventoryLearning = field(default_factory=InventoryLearning)
+
+    def __post_init__(self):
+        if isinstance(self.learning, dict):
+            self.learning = InventoryLearning(**self.learning)
+        self.env_kwargs = {"action": self.learning.action, **self.env_kwargs}
+        scale = self.learning.reward_scale or spec_reward_scale(self.env_kwargs)
+        self.train_overrides = {"normalizer_warmup": self.learning.normalizer_warmup, **self.train_overrides,
+                                "sac": {"reward_scale": scale, **self.train_overrides.get("sac", {})}}
 
 
 def write_history(out: Path, exp: InventoryExperiment) -> Path:
@@ -131,6 +188,85 @@ def decoder_check(policy_path: str, sequences: np.ndarray, num_skus: int = 1) ->
             "imagined_demand_std": float(np.exp(0.5 * logvar[:, :num_skus].numpy()).mean())}
 
 
+def tune_rules(exp: InventoryExperiment, known, out: Path) -> tuple[dict, dict]:
+    """The classical rules: those a team deploys tuned on the training patterns (one rule each), the
+    references tuned on each test pattern and on the known history (told its pattern, history_z, for
+    the forecast rule). Returns ({name: rule}, {name: {pattern key: rule}}); every rule is saved under
+    out/rules."""
+    from cogol_ros import rules
+    from cogol_ros.envs import get_spec
+
+    spec = get_spec("inventory", **exp.env_kwargs)
+    search = rules.RuleSearch(exp.tuning_grid_points, exp.tuning_rounds)
+    seed = exp.eval_seed + 1
+    (out / "rules").mkdir(exist_ok=True)
+    train_paths = rules.demand_paths(spec.z_set("train"), exp.tuning_episodes, seed, **exp.env_kwargs)
+    deployable = {}
+    for name in rules.DEPLOYABLE:
+        deployable[name] = rules.tune(name, train_paths, exp.env_kwargs, search, {"tuned_on": "train"})
+        rules.save_rule(deployable[name], out / "rules" / f"{name}.json")
+    hist = rules.history_paths(known.sequences, seed, **exp.env_kwargs)
+    pattern_paths = {z_key(z): rules.demand_paths(z, exp.tuning_episodes, seed, **exp.env_kwargs)
+                     for z in spec.z_set("test")}
+    pattern_paths[HISTORY] = rules.DemandPaths(hist.sequences, hist.initial_states,
+                                               np.repeat(np.array([exp.history_z]), len(hist.sequences), 0))
+    references: dict[str, dict] = {}
+    for name in rules.REFERENCES:
+        references[name] = {}
+        for key, paths in pattern_paths.items():
+            rule = rules.tune(name, paths, exp.env_kwargs, search, {"tuned_on": key})
+            references[name][key] = rule
+            rules.save_rule(rule, out / "rules" / f"{name}_{key.replace(',', '_')}.json")
+    return deployable, references
+
+
+def rule_rows(exp: InventoryExperiment, out: Path, known, held_out) -> tuple[dict, dict]:
+    """Tune every rule (`tune_rules`) and evaluate it: the deployable ones on every pattern and the
+    held-out history, each reference on the pattern it was tuned for. Returns (table rows, parameters)."""
+    from cogol_ros.envs import get_spec
+
+    spec = get_spec("inventory", **exp.env_kwargs)
+    train = {z_key(z): z for z in spec.z_set("train")}
+    test = {z_key(z): z for z in spec.z_set("test")}
+    deployable, references = tune_rules(exp, known, out)
+    methods: dict[str, Any] = {name: evaluate_all(rule.with_streams, {**train, **test}, held_out, exp)
+                               for name, rule in deployable.items()}
+    for name, per_pattern in references.items():
+        rows = {k: evaluate_all(per_pattern[k].with_streams, {k: z}, None, exp)[k] for k, z in test.items()}
+        rows[HISTORY] = evaluate_all(per_pattern[HISTORY].with_streams, {}, held_out, exp)[HISTORY]
+        methods[name] = rows
+    params = {name: rule.params for name, rule in deployable.items()}
+    params.update({name: {k: r.params for k, r in per.items()} for name, per in references.items()})
+    return methods, params
+
+
+def pooled_over(methods: dict, keys: list[str]) -> dict[str, dict[str, float]]:
+    """Mean profit and fill rate of each method over the patterns `keys`."""
+    return {m: {"profit": float(np.mean([rows[k]["profit"] for k in keys])),
+                "fill_rate": float(np.mean([rows[k]["fill_rate"] for k in keys]))}
+            for m, rows in methods.items() if all(k in rows for k in keys)}
+
+
+def run_rules(out_dir: str | Path, exp: InventoryExperiment | None = None) -> dict[str, Any]:
+    """The classical rules alone (no agent is trained): tuned, evaluated on every pattern and the CSV
+    warehouse; writes inventory_rules.json and the rule files."""
+    from cogol_ros.envs import get_spec
+
+    exp = exp or InventoryExperiment()
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    known, held_out = split_history(write_history(out, exp), exp)
+    methods, params = rule_rows(exp, out, known, held_out)
+    test_keys = [z_key(z) for z in get_spec("inventory", **exp.env_kwargs).z_set("test")]
+    result = {"experiment": "inventory-rules", "protocol": asdict(exp), "rules": params, "table": methods,
+              "env_test_pooled": pooled_over(methods, test_keys),
+              "test_pooled": pooled_over(methods, [*test_keys, HISTORY]),
+              "wall_seconds": time.perf_counter() - t0, "machine": {"cpus": os.cpu_count()}}
+    (out / "inventory_rules.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
 def _policy_act(path: str):
     from cogol_ros.policy import Policy
 
@@ -141,8 +277,7 @@ def _policy_act(path: str):
 
 
 def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -> dict[str, Any]:
-    """Train the agents, tune the base-stock levels, evaluate all; write inventory.json and .png."""
-    from cogol_ros import base_stock as bs
+    """Train the agents, tune the classical rules, evaluate all; write inventory.json and .png."""
     from cogol_ros import data
     from cogol_ros.envs import get_spec
     from cogol_ros.evaluate import bootstrap_ci
@@ -160,22 +295,7 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
     train = {z_key(z): z for z in spec.z_set("train")}
     test = {z_key(z): z for z in spec.z_set("test")}
     patterns = {**train, **test}
-    search = bs.BaseStockSearch(num_episodes=exp.base_stock_episodes)
-    lead, cap = int(exp.env_kwargs.get("lead_time", 2)), float(exp.env_kwargs.get("max_order", 100.0))
-    levels = {"tuned": bs.tuned_base_stock_level(spec.z_set("train"), seed=exp.eval_seed + 1, search=search,
-                                                 **exp.env_kwargs)}
-    levels.update({k: bs.optimal_base_stock_level(z, seed=exp.eval_seed + 1, search=search, **exp.env_kwargs)
-                   for k, z in test.items()})
-    levels[HISTORY] = bs.history_base_stock_level(known.sequences, seed=exp.eval_seed + 1, search=search,
-                                                  **exp.env_kwargs)
-
-    def fixed(S):
-        return lambda n: bs.base_stock_policy(S, lead, cap)
-
-    methods: dict[str, Any] = {"base-stock tuned": evaluate_all(fixed(levels["tuned"]), patterns, held_out, exp)}
-    optimal = {k: evaluate_all(fixed(levels[k]), {k: z}, None, exp)[k] for k, z in test.items()}
-    optimal[HISTORY] = evaluate_all(fixed(levels[HISTORY]), {}, held_out, exp)[HISTORY]
-    methods["base-stock optimal"] = optimal
+    methods, rule_params = rule_rows(exp, out, known, held_out)
     per_run = [{"algo": r["algo"], "seed": r["seed"], "train_seconds": r["train_seconds"],
                 "trained_now": r["trained_now"],
                 "rows": evaluate_all(_policy_act(r["policy"]), patterns, held_out, exp)} for r in runs]
@@ -191,8 +311,9 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
     test_keys = [*test, HISTORY]
     pooled = {m: float(np.mean([rows[k]["profit"] for k in test_keys])) for m, rows in methods.items()}
     result = {"experiment": "inventory", "protocol": asdict(exp), "train_patterns": list(train),
-              "test_patterns": test_keys, "history_csv": str(csv_path), "base_stock_levels": levels,
-              "table": methods, "test_pooled_profit": pooled, "runs": per_run,
+              "test_patterns": test_keys, "history_csv": str(csv_path), "rules": rule_params,
+              "table": methods, "test_pooled_profit": pooled, "test_pooled": pooled_over(methods, test_keys),
+              "env_test_pooled": pooled_over(methods, list(test)), "runs": per_run,
               **timing(runs, time.perf_counter() - t0), "machine": {"cpus": os.cpu_count()}}
     (out / "inventory.json").write_text(json.dumps(result, indent=1))
     plot_inventory(result, known.sequences, out / "inventory.png")
@@ -206,8 +327,9 @@ def plot_inventory(result: dict[str, Any], history: np.ndarray, path: Path) -> N
     import matplotlib.pyplot as plt
 
     keys = result["test_patterns"]
-    methods = [m for m in ("base-stock tuned", "base-stock optimal", *result["protocol"]["algos"])
-               if m in result["table"]]
+    from cogol_ros.rules import DEPLOYABLE, REFERENCES
+
+    methods = [m for m in (*DEPLOYABLE, *REFERENCES, *result["protocol"]["algos"]) if m in result["table"]]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4), gridspec_kw={"width_ratios": [2, 2, 1.3]})
     width = 0.8 / len(methods)
     x = np.arange(len(keys))
