@@ -1,7 +1,8 @@
 """The context VAE on Tracking-1D situation sequences (z = target speed).
 
 One small VAE is trained once per module (a few hundred steps, about 10 s on one core) and the
-inference tests read it; determinism and unit tests build their own tiny models.
+inference tests read it (marked slow: the mutation run, scripts/mutation.sh, leaves them out);
+determinism and unit tests build their own tiny models.
 """
 from __future__ import annotations
 
@@ -54,6 +55,7 @@ def eval_beliefs(trained):
     return z, seqs, mean, logvar, int(np.argmax(np.abs(rho))), rho
 
 
+@pytest.mark.slow
 def test_streaming_matches_batch(trained):
     model, _ = trained
     seqs = PROCESS.sample(np.array([[0.5], [1.5], [3.5]]), 60, np.random.default_rng(5))
@@ -66,6 +68,7 @@ def test_streaming_matches_batch(trained):
             torch.testing.assert_close(lv_t, logvar[:, t], atol=1e-5, rtol=0)
 
 
+@pytest.mark.slow
 def test_belief_concentrates_and_settles(eval_beliefs):
     """Figure 3: the variance shrinks from near-prior and the mean settles as more of c_1:t is seen."""
     _, _, mean, logvar, d, _ = eval_beliefs
@@ -77,6 +80,7 @@ def test_belief_concentrates_and_settles(eval_beliefs):
     assert drift[49:90].max() < 0.25 * at[0], (at, drift[49:90].max())
 
 
+@pytest.mark.slow
 def test_beliefs_separate_and_order_z(eval_beliefs):
     z, _, mean, _, d, rho = eval_beliefs
     final = mean[:, -1, d]
@@ -89,6 +93,7 @@ def test_beliefs_separate_and_order_z(eval_beliefs):
     assert steps[-1] > -0.1, group_means        # and not folding back at the far extrapolation end
 
 
+@pytest.mark.slow
 def test_loss_decreases(trained):
     _, history = trained
     losses = [h["loss"] for h in history]
@@ -97,6 +102,7 @@ def test_loss_decreases(trained):
     assert history[-1]["kl"] > 0.1, history  # the belief carries information (no posterior collapse)
 
 
+@pytest.mark.slow
 def test_sample_next_moves_target_at_inferred_speed(trained):
     model, _ = trained
     noise = SPEC.dt ** 0.5 * 0.05
@@ -111,6 +117,7 @@ def test_sample_next_moves_target_at_inferred_speed(trained):
         assert np.allclose(np.hypot(nxt[:, 0], nxt[:, 1]), 1.0, atol=0.05)
 
 
+@pytest.mark.slow
 def test_sample_next_matches_decode(trained):
     model, _ = trained
     c, z = np.tile([[1.0, 0.0]], (4000, 1)), np.tile([[0.3, -1.0]], (4000, 1))
@@ -159,6 +166,7 @@ def test_windows_train():
     assert np.all(np.diff(batch[..., 0], axis=1) == 2.0)  # contiguous steps of a stored sequence
 
 
+@pytest.mark.slow
 def test_state_dict_roundtrip_through_safetensors(trained, tmp_path):
     model, _ = trained
     path = tmp_path / "vae.safetensors"
