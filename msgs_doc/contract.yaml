@@ -84,4 +84,5 @@ layouts:
   inventory:
     state: {joints: state channel names (onhand_*, pipeline_*), position: all, velocity: none}
     situation: demand channels then calendar channels (see cogol_ros.envs.inventory)
-    action: order channels (order_*)
+    action: order-up-to targets (order_up_to_*, inventory position after ordering, units) by default; order channels (order_*, units) with env_kwargs action=order_quantity
+    action_cmd: 'the order placed per SKU (order_*, units; clip(target - position, 0, max_order) for a target), published by sim_node, one per step: what a warehouse system receives'
