@@ -79,7 +79,8 @@ class Rule:
         self.env_kwargs = {k: v for k, v in (env_kwargs or {}).items()}
         unknown = set(self.env_kwargs) - set(SPEC_KWARGS)
         if unknown:
-            raise ValueError(f"{self.name}: a rule's env_kwargs are among {', '.join(SPEC_KWARGS)}; got {sorted(unknown)}")
+            raise ValueError(f"{self.name}: a rule's env_kwargs are among {', '.join(SPEC_KWARGS)}; "
+                             f"got {sorted(unknown)}")
         self.spec = make_spec(**self.env_kwargs)
         self.num_skus = self.spec.action_dim
         self.lead_time = self.spec.state_dim // self.num_skus - 1

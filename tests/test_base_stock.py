@@ -41,7 +41,8 @@ def test_base_stock_holds_the_position_at_S_in_the_env(action):
         before = inventory_position(obs["state"], 3, 2)
         below = before <= S  # the initial stock may start above S: then nothing is ordered
         a = policy(obs["state"], obs["situation"])
-        assert a.shape == (32, 3) and np.all(a == (S if action == "order_up_to" else base_stock_action(obs["state"], S, 2, 100.0)))
+        orders = base_stock_action(obs["state"], S, 2, 100.0)
+        assert a.shape == (32, 3) and np.all(a == (S if action == "order_up_to" else orders))
         obs, _, _, _, info = env.step(a)
         after = inventory_position(obs["state"], 3, 2)
         assert np.allclose(after[below], S - info["sales"][below])

@@ -85,7 +85,8 @@ def test_forecast_told_z_is_the_conditional_mean_of_the_protection_period():
     c2 = process.step(c1, np.repeat(z, n, 0), rng)
     total = c[0, 0] + c1[:, 0] + c2[:, 0]
     assert target == pytest.approx(total.mean(), abs=4 * total.std() / np.sqrt(n))
-    assert make_rule("forecast-told-z", {"factor": 1.5}, z=z).step(np.zeros((1, 3)), c)[0, 0] == pytest.approx(1.5 * target)
+    scaled = make_rule("forecast-told-z", {"factor": 1.5}, z=z).step(np.zeros((1, 3)), c)[0, 0]
+    assert scaled == pytest.approx(1.5 * target)
     with pytest.raises(ValueError, match="told z"):
         make_rule("forecast-told-z", {"factor": 1.0}).step(np.zeros((1, 3)), c)
 
@@ -166,7 +167,8 @@ def test_rule_file_round_trip(tmp_path):
         rule = make_rule(name, params, {"num_skus": 2, "lead_time": 3}, z=ICE_CREAM, info={"tuned_on": "train"})
         path = save_rule(rule, tmp_path / f"{name}.json")
         doc = json.loads(path.read_text())
-        assert doc["rule"] == name and doc["env"] == "inventory" and doc["env_kwargs"] == {"num_skus": 2, "lead_time": 3}
+        assert doc["rule"] == name and doc["env"] == "inventory"
+        assert doc["env_kwargs"] == {"num_skus": 2, "lead_time": 3}
         back = load_rule(path, num_streams=3)
         assert back.name == name and back.params == rule.params and back.num_streams == 3
         assert back.info["tuned_on"] == "train" and back.meta["action_names"] == list(rule.spec.action_names)
