@@ -36,8 +36,19 @@ def cmd_train(a: argparse.Namespace) -> int:
                       learning_starts=min(a.learning_starts, a.steps), checkpoint_every_episodes=a.checkpoint_every,
                       vae_pretrain_steps=a.vae_pretrain_steps, vae_updates_per_episode=a.vae_updates_per_episode,
                       sac=SACConfig(hidden=hidden, batch_size=a.batch_size))
-    path = train(cfg, a.out, resume=a.resume, progress=not a.quiet, tensorboard=not a.no_tensorboard)
-    print(f"policy checkpoint: {path}")
+    from cogol_ros.batched import parse_seeds, resolve_device, train_seeds
+
+    if a.seeds is None and resolve_device(a.device).type == "cpu":
+        path = train(cfg, a.out, resume=a.resume, progress=not a.quiet, tensorboard=not a.no_tensorboard)
+        print(f"policy checkpoint: {path}")
+        return 0
+    # several seeds (or another device): one batched model, each seed a solo run's folder OUT/s<seed>
+    seeds = parse_seeds(a.seeds) if a.seeds is not None else [a.seed]
+    dirs = [Path(a.out) / f"s{s}" for s in seeds] if a.seeds is not None else [Path(a.out)]
+    paths = train_seeds(cfg, seeds, dirs, resume=a.resume, progress=not a.quiet, tensorboard=not a.no_tensorboard,
+                        device=a.device)
+    for s, path in zip(seeds, paths):
+        print(f"policy checkpoint (seed {s}): {path}")
     return 0
 
 
@@ -159,7 +170,24 @@ def cmd_demo(a: argparse.Namespace) -> int:
         res = evaluate_policy(Policy.load(path), "tracking", np.asarray([z]), episodes=10, seed=1000)
         lo, hi = res["per_z"][0]["ci95"]
         print(f"  {Policy.load(path).algo:>12}: {res['per_z'][0]['mean']:8.2f}  95% CI [{lo:.2f}, {hi:.2f}]")
+    if a.checkpoint is None:
+        print(_selection_note(json.loads((ASSETS / "tracking_selection.json").read_text()), z[0]))
     return 0
+
+
+def _selection_note(sel: dict, z: float) -> str:
+    """Which seeds the shipped checkpoints are and what the multi-seed protocol says (docs/results.md)."""
+    lines = [f"the shipped checkpoints: {sel['rule']}:"]
+    for algo, s in sel["algos"].items():
+        lines.append(f"  {algo:>12}: seed {s['seed']}, rank {s['rank']}, pooled test return {s['pooled_test_return']:.1f}")
+    lines.append(f"one seed is one sample; the protocol's {sel['seeds']} seeds, cogol - situational per seed "
+                 f"(mean, paired t 95% interval; a claim holds where its t and bootstrap intervals both exclude 0):")
+    rows = dict(sel["paired"], **{"test pooled": sel["paired_pooled_test"]})
+    for key, r in rows.items():
+        verdict = {"above": "cogol better", "below": "situational better", "no": "not established"}[r["holds"]]
+        mark = "  <- this demo's z" if key != "test pooled" and abs(float(key) - z) < 1e-9 else ""
+        lines.append(f"  z = {key:>11}: {r['mean']:+8.1f} [{r['ci95'][0]:+.1f}, {r['ci95'][1]:+.1f}]  {verdict}{mark}")
+    return "\n".join(lines)
 
 
 def cmd_reproduce(a: argparse.Namespace) -> int:
@@ -253,6 +281,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=".npz or .csv of test-environment situation sequences")
     t.add_argument("--steps", type=int, default=d.total_steps, help="environment steps (the budget)")
     t.add_argument("--seed", type=int, default=d.seed)
+    t.add_argument("--seeds", default=None, metavar="0-4",
+                   help="train these seeds (a range or a list) as one batched model, one run folder OUT/s<seed> each")
+    t.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"],
+                   help="where SAC's networks, optimiser and minibatches live (auto: cuda if available)")
     t.add_argument("--num-envs", type=int, default=d.num_envs)
     t.add_argument("--learning-starts", type=int, default=d.learning_starts)
     t.add_argument("--env-arg", action="append", metavar="NAME=VALUE", help="environment keyword argument")

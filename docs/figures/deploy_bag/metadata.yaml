@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 1769971088
+    nanoseconds: 809562162
   files:
   - duration:
-      nanoseconds: 1769971088
+      nanoseconds: 809562162
     message_count: 1002
     path: deploy_bag.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797162121310812458
+      nanoseconds_since_epoch: 1797270480618856932
   message_count: 1002
   relative_file_paths:
   - deploy_bag.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797162121310812458
+    nanoseconds_since_epoch: 1797270480618856932
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 2
