@@ -51,35 +51,19 @@ def episode_trace(policy_path: str, z, seed: int) -> dict[str, list[float]]:
     return {"x": x, "goal": goal}
 
 
-def decoder_check(policy_path: str, seed: int, per_z: int = 8, jump: float = 0.2) -> dict[str, dict[str, float]] | None:
-    """What the relabelled goals look like: steps c~ - c imagined by the decoder with z = the full-sequence
-    belief of train and test sequences, against the true steps (mean, share of jumps forward and backward
-    larger than `jump` m). The goal process is a jump process; the decoder is a Gaussian. None: no VAE."""
-    import torch
-
+def decoder_check(policy_path: str, seed: int, per_z: int = 8, jump: float = 0.2) -> dict[str, dict[str, Any]] | None:
+    """What the relabelled goals look like: `cogol_ros.decoder_check` on train and test sequences (`per_z`
+    per pattern), z = their full-sequence belief: imagined steps c~ - c against the true ones (drift, share
+    of jumps forward and backward larger than `jump` m, quantiles, NLL). None: no VAE."""
     from cogol_ros import data
+    from cogol_ros.decoder_check import decoder_check as check
     from cogol_ros.policy import Policy
 
     vae = Policy.load(policy_path).vae
     if vae is None:
         return None
-    gen = torch.Generator().manual_seed(seed)
-    out = {}
-    for name in ("train", "test"):
-        seqs = data.generate("cheetah-goal", name, per_z, seed=seed).sequences
-        with torch.no_grad():
-            c = torch.tensor(seqs, dtype=torch.float32)
-            z = vae.beliefs(c)[0][:, -1]
-            prev = c[:, :-1].reshape(-1, 1)
-            step = (vae.sample_next(prev, z[:, None].expand(-1, c.shape[1] - 1, -1).reshape(len(prev), -1),
-                                    generator=gen) - prev).numpy()[:, 0]
-        true = np.diff(seqs[..., 0], axis=1).ravel()
-        out[name] = {"imagined_mean_step": float(step.mean()), "true_mean_step": float(true.mean()),
-                     "imagined_forward_jumps": float(np.mean(step > jump)),
-                     "true_forward_jumps": float(np.mean(true > jump)),
-                     "imagined_backward_jumps": float(np.mean(step < -jump)),
-                     "true_backward_jumps": float(np.mean(true < -jump))}
-    return out
+    return {name: check(vae, data.generate("cheetah-goal", name, per_z, seed=seed).sequences, jump=jump, seed=seed)
+            for name in ("train", "test")}
 
 
 def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> dict[str, Any]:

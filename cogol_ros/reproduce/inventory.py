@@ -166,26 +166,20 @@ def evaluate_all(act_for, patterns: dict[str, np.ndarray], held_out: np.ndarray 
     return rows
 
 
-def decoder_check(policy_path: str, sequences: np.ndarray, num_skus: int = 1) -> dict[str, float] | None:
-    """How much of a test pattern the imagined next demand carries: RMSE against the true next demand of
-    the decoder's mean given z = the full-sequence belief, and of the last value (no model); and the
-    imagined spread against that error. None for a policy without a VAE."""
-    import torch
-
+def decoder_check(policy_path: str, sequences: np.ndarray, num_skus: int = 1) -> dict[str, Any] | None:
+    """How much of a test pattern the imagined next demand carries (`cogol_ros.decoder_check` on the demand
+    channels, z = the full-sequence belief): RMSE against the true next demand of the decoder's mean and
+    of the last value (no model), the imagined spread against that error, and the imagined against the
+    true demand steps. None for a policy without a VAE."""
+    from cogol_ros.decoder_check import decoder_check as check
     from cogol_ros.policy import Policy
 
     vae = Policy.load(policy_path).vae
     if vae is None:
         return None
-    with torch.no_grad():
-        c = torch.tensor(np.asarray(sequences), dtype=torch.float32)
-        z = vae.beliefs(c)[0][:, -1]
-        prev = c[:, :-1].reshape(-1, c.shape[-1])
-        mean, logvar = vae.decode(prev, z[:, None].expand(-1, c.shape[1] - 1, -1).reshape(len(prev), -1))
-    true = c[:, 1:].reshape(-1, c.shape[-1])[:, :num_skus].numpy()
-    return {"demand_rmse_decoder": float(np.sqrt(np.mean((mean[:, :num_skus].numpy() - true) ** 2))),
-            "demand_rmse_last_value": float(np.sqrt(np.mean((prev[:, :num_skus].numpy() - true) ** 2))),
-            "imagined_demand_std": float(np.exp(0.5 * logvar[:, :num_skus].numpy()).mean())}
+    r = check(vae, sequences, channels=range(num_skus))
+    return {"demand_rmse_decoder": r["rmse_decoder_mean"], "demand_rmse_last_value": r["rmse_last_value"],
+            "imagined_demand_std": r["imagined_std"], **r}
 
 
 def tune_rules(exp: InventoryExperiment, known, out: Path) -> tuple[dict, dict]:
