@@ -94,11 +94,11 @@ def _once(a, b) -> float:
     return time.perf_counter() - t
 
 
-def fill(env: gym.Env, n: int, seed: int):
+def fill(env: gym.Env, n: int, seed: int, hidden: tuple[int, ...] = (256, 256)):
     """An SB3 SAC whose buffer holds n random-action transitions, and our buffer with the same rows."""
     from stable_baselines3 import SAC as SB3SAC
     model = SB3SAC("MlpPolicy", env, buffer_size=n, learning_starts=n, batch_size=256, seed=seed, device="cpu",
-                   policy_kwargs=dict(net_arch=[256, 256]), verbose=0)
+                   policy_kwargs=dict(net_arch=list(hidden)), verbose=0)
     model.learn(total_timesteps=n)  # learning_starts = n: collects n transitions, trains none
     rb = model.replay_buffer
     low, high = env.action_space.low, env.action_space.high

@@ -1,6 +1,10 @@
 """Training runs of an experiment: every (algo, seed) under one protocol, trained in parallel processes,
 each evaluated per z with fixed evaluation seeds; an interrupted experiment re-run trains only what is
-missing (a finished run is one whose saved config equals the protocol's and whose history is complete)."""
+missing (a finished run is one whose saved config equals the protocol's and whose history is complete).
+
+With `Protocol.batch_seeds` (the default) the seeds of one algorithm are one job, trained as one batched
+model (`cogol_ros.batched.SeedTrainer`: several times a solo run's SAC updates per second at the
+protocols' sizes, bench/bench_seeds.py); each seed still writes its own run folder, as a solo run does."""
 from __future__ import annotations
 
 import json
@@ -28,7 +32,11 @@ class Protocol:
     eval_sets: tuple[str, ...] = ("train", "test")
     """z sets every trained policy is evaluated on (returns per z)."""
     workers: int = 2
-    """Training runs in parallel (one torch thread each)."""
+    """Training jobs in parallel (one torch thread each)."""
+    batch_seeds: bool = True
+    """Train the seeds of an algorithm as one batched model, one job per algorithm (False: one solo job
+    per (algo, seed); each seed's run equals its solo run within float rounding, which training then
+    amplifies, so per-seed results differ from the solo path's like a re-run on another BLAS would)."""
     train_overrides: dict[str, Any] = field(default_factory=dict)
     """Extra TrainConfig fields (tests use tiny budgets)."""
     cogol_offline: str | None = None
@@ -61,31 +69,50 @@ def _finished(cfg, run_dir: Path) -> bool:
     history = json.loads((run_dir / "train.json").read_text())
     want = json.loads(json.dumps(cfg.to_dict(), default=str))
     saved = {k: v for k, v in history["config"].items() if not (k == "vae" and want["vae"] is None)}
-    return (saved == {k: v for k, v in want.items() if k in saved} and len(saved) >= len(want) - 1
+    # a field the saved config lacks (written before the field existed) must hold its default here
+    defaults = json.loads(json.dumps(type(cfg)().to_dict(), default=str))
+    absent_ok = all(k == "vae" or want[k] == defaults.get(k) for k in set(want) - set(saved))
+    return (saved == {k: v for k, v in want.items() if k in saved} and absent_ok
             and history["history"][-1]["step"] >= cfg.total_steps)
 
 
 def train_and_eval(job: tuple[str, int, dict, str]) -> dict[str, Any]:
     """Train (or reuse) one run and evaluate it per z of the protocol's eval sets."""
+    algo, seed, exp, out = job
+    return train_and_eval_group((algo, (seed,), exp, out))[0]
+
+
+def train_and_eval_group(job: tuple[str, tuple[int, ...], dict, str]) -> list[dict[str, Any]]:
+    """Train (or reuse) the runs of one algorithm's seeds, the unfinished ones as one batched model when
+    there are several, and evaluate each per z of the protocol's eval sets."""
     import torch
 
     torch.set_num_threads(1)
+    from cogol_ros.batched import SeedTrainer
+    from cogol_ros.trainer import Trainer
+
+    algo, seeds, exp, out = job
+    cfgs = {s: train_config(algo, s, exp) for s in seeds}
+    dirs = {s: Path(out) / f"{algo}_s{s}" for s in seeds}
+    todo = [s for s in seeds if not _finished(cfgs[s], dirs[s])]
+    t0 = time.perf_counter()
+    if len(todo) == 1:
+        Trainer(cfgs[todo[0]], dirs[todo[0]]).run(progress=False, tensorboard=False)
+    elif todo:
+        SeedTrainer([Trainer(cfgs[s], dirs[s]) for s in todo]).run(progress=False, tensorboard=False)
+    wall = (time.perf_counter() - t0) / max(len(todo), 1)  # a batched group's time, shared by its seeds
+    for s in todo:
+        (dirs[s] / "wall.json").write_text(json.dumps({"train_seconds": wall, "trained_with_seeds": todo}))
+    return [_evaluate(algo, s, exp, dirs[s], wall if s in todo else None, s in todo) for s in seeds]
+
+
+def _evaluate(algo: str, seed: int, exp: dict, run_dir: Path, wall: float | None, trained_now: bool) -> dict[str, Any]:
     from cogol_ros.envs import get_spec
     from cogol_ros.evaluate import evaluate_policy
     from cogol_ros.policy import Policy
-    from cogol_ros.trainer import Trainer
 
-    algo, seed, exp, out = job
-    cfg = train_config(algo, seed, exp)
-    run_dir = Path(out) / f"{algo}_s{seed}"
-    t0 = time.perf_counter()
-    path, wall = run_dir / "policy.safetensors", None
-    reused = _finished(cfg, run_dir)
-    if not reused:
-        path = Trainer(cfg, run_dir).run(progress=False, tensorboard=False)
-        wall = time.perf_counter() - t0
-        (run_dir / "wall.json").write_text(json.dumps({"train_seconds": wall}))
-    elif (run_dir / "wall.json").exists():  # reused: the wall time measured when it was trained
+    path = run_dir / "policy.safetensors"
+    if not trained_now and (run_dir / "wall.json").exists():  # reused: the wall time measured when it was trained
         wall = json.loads((run_dir / "wall.json").read_text())["train_seconds"]
     spec = get_spec(exp["env"], **exp.get("env_kwargs", {}))
     policy = Policy.load(path)
@@ -95,18 +122,20 @@ def train_and_eval(job: tuple[str, int, dict, str]) -> dict[str, Any]:
                               seed=exp["eval_seed"], env_kwargs=exp.get("env_kwargs"))
         per_z.update({z_key(r["z"]): r["mean"] for r in res["per_z"]})
     history = json.loads((run_dir / "train.json").read_text())["history"]
-    return {"algo": algo, "seed": seed, "per_z": per_z, "train_seconds": wall, "trained_now": not reused,
+    return {"algo": algo, "seed": seed, "per_z": per_z, "train_seconds": wall, "trained_now": trained_now,
             "policy": str(path),
             "curve": [[h["step"], h["return"]] for h in history]}
 
 
 def train_runs(exp: Protocol, out: Path) -> list[dict[str, Any]]:
-    """Every (algo, seed) of the protocol, in that order; run folders under out/runs/<env>/."""
-    jobs = [(a, s, asdict(exp), str(out / "runs" / exp.env)) for a in exp.algos for s in exp.seeds]
-    if exp.workers > 1:
+    """Every (algo, seed) of the protocol, in that order; run folders under out/runs/<env>/. One job per
+    algorithm (its seeds batched) with `exp.batch_seeds`, else one per (algo, seed)."""
+    groups = [tuple(exp.seeds)] if exp.batch_seeds else [(s,) for s in exp.seeds]
+    jobs = [(a, g, asdict(exp), str(out / "runs" / exp.env)) for a in exp.algos for g in groups]
+    if exp.workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=exp.workers) as pool:
-            return list(pool.map(train_and_eval, jobs))
-    return [train_and_eval(j) for j in jobs]
+            return [r for rs in pool.map(train_and_eval_group, jobs) for r in rs]
+    return [r for j in jobs for r in train_and_eval_group(j)]
 
 
 def seed_table(runs: list[dict[str, Any]], algos, z_keys: list[str], pooled: dict[str, list[str]]) -> dict[str, Any]:
