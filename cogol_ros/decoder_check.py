@@ -92,8 +92,8 @@ def decoder_check(vae: ContextVAE, sequences: Any, channels: Sequence[int] = (0,
                            "num_transitions": int(m * t), "samples": samples, "sample_z": sample_z}
     for who, step in (("imagined", im_step), ("true", true_step)):
         out.update({f"{who}_{k}": v for k, v in _step_stats(step, jump).items()})
-    out["step_quantiles"] = {f"{q:g}": {"imagined": float(np.quantile(im_step, q)), "true": float(np.quantile(true_step, q))}
-                             for q in QUANTILES}
+    out["step_quantiles"] = {f"{q:g}": {"imagined": float(np.quantile(im_step, q)),
+                                        "true": float(np.quantile(true_step, q))} for q in QUANTILES}
     out["step_wasserstein"] = float(wasserstein_distance(im_step, true_step))
     out["rmse_decoder_mean"] = float(np.sqrt(np.mean((pred_mean[:, channels].numpy() - true_next) ** 2)))
     out["rmse_last_value"] = float(np.sqrt(np.mean((prev[:, channels].numpy() - true_next) ** 2)))
@@ -103,15 +103,16 @@ def decoder_check(vae: ContextVAE, sequences: Any, channels: Sequence[int] = (0,
 
 
 def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl_weight: float = 0.3,
-                    per_z: int = 16, pretrain_steps: int = 500, pool_steps: int = 1500, check_per_z: int = 8,
+                    free_bits: float = 0.0, per_z: int = 16, pretrain_steps: int = 500, pool_steps: int = 1500,
+                    check_per_z: int = 8,
                     jump: float | None = None, channels: Sequence[int] = (0,), seed: int = 0,
                     **env_kwargs) -> dict[str, Any]:
     """The VAE part of COGOL alone, then the decoder check on fresh train and test sequences.
 
     As the trainer does: pretrain on the offline test sequences (`per_z` per test pattern), then train
     on those together with the training patterns' sequences (`per_z` per training pattern; the trainer
-    adds them episode by episode); no RL. VAEConfig defaults except `decoder`, `components` and
-    `kl_weight` (the trainer's 0.3). Returns {"train": check, "test": check, "config", "losses"}.
+    adds them episode by episode); no RL. VAEConfig defaults except `decoder`, `components`,
+    `kl_weight` (the trainer's 0.3) and `free_bits`. Returns {"train": check, "test": check, "config", "losses"}.
     """
     from dataclasses import asdict
 
@@ -120,8 +121,8 @@ def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl
     from cogol_ros.vae import VAEConfig, VAETrainer
 
     spec = get_spec(env, **env_kwargs)
-    cfg = VAEConfig(situation_dim=spec.situation_dim, kl_weight=kl_weight, decoder=decoder,
-                    mixture_components=components)
+    cfg = VAEConfig(situation_dim=spec.situation_dim, kl_weight=kl_weight, free_bits=free_bits,
+                    decoder=decoder, mixture_components=components)
     vae = ContextVAE(cfg, seed=seed)
     trainer, rng = VAETrainer(vae), np.random.default_rng(seed)
     offline = data.generate(env, "test", per_z, seed=seed + 10_007, **env_kwargs).sequences
@@ -144,6 +145,7 @@ if __name__ == "__main__":
     p.add_argument("--decoders", default="gaussian,mixture")
     p.add_argument("--components", type=int, default=3)
     p.add_argument("--kl-weight", type=float, default=0.3)
+    p.add_argument("--free-bits", type=float, default=0.0)
     p.add_argument("--jump", type=float, default=None)
     p.add_argument("--channels", default="0")
     p.add_argument("--pretrain-steps", type=int, default=500)
@@ -152,7 +154,7 @@ if __name__ == "__main__":
     p.add_argument("--json", default=None)
     a = p.parse_args()
     torch.set_num_threads(1)
-    res = {d: train_and_check(a.env, d, a.components, a.kl_weight, pretrain_steps=a.pretrain_steps,
+    res = {d: train_and_check(a.env, d, a.components, a.kl_weight, a.free_bits, pretrain_steps=a.pretrain_steps,
                               pool_steps=a.pool_steps, jump=a.jump, seed=a.seed,
                               channels=[int(x) for x in a.channels.split(",")])
            for d in a.decoders.split(",")}

@@ -122,7 +122,8 @@ def mixture_nll(x: torch.Tensor, log_weights: torch.Tensor, mean: torch.Tensor, 
     return -torch.logsumexp(log_weights - gaussian_nll(x.unsqueeze(-2), mean, logvar), dim=-1)
 
 
-def mixture_moments(log_weights: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def mixture_moments(log_weights: torch.Tensor, mean: torch.Tensor,
+                    logvar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean and log-variance per channel of a diagonal mixture ((..., K), (..., K, d) -> (..., d) each):
     sum_k w_k mu_k and log(sum_k w_k (var_k + mu_k^2) - mean^2), the variance written as
     sum_k w_k var_k + sum_k w_k (mu_k - mean)^2 so it cannot go negative by cancellation."""
@@ -267,7 +268,8 @@ class ContextVAE(nn.Module):
         mean, raw = self.decoder(torch.cat([(c_prev - self.c_mean) / self.c_std, z], dim=-1)).chunk(2, dim=-1)
         return mean, soft_clamp(raw, self.config.decoder_min_logvar, self.config.decoder_max_logvar)
 
-    def _mixture_normalised(self, c_prev: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _mixture_normalised(self, c_prev: torch.Tensor,
+                            z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The decoder as a mixture of the normalised residual: log-weights (B, K), component means and
         log-variances (B, K, dc). The Gaussian decoder is the case K = 1 (log-weight 0)."""
         if self.config.decoder == "gaussian":

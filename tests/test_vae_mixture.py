@@ -80,7 +80,8 @@ def test_one_component_mixture_is_the_gaussian_decoder():
     gauss, mix, seqs = _pair()
     lg, sg = gauss.loss(seqs, torch.Generator().manual_seed(5))
     lm, sm = mix.loss(seqs, torch.Generator().manual_seed(5))
-    assert float(lm.detach()) == pytest.approx(float(lg.detach()), abs=1e-5) and sm["nll"] == pytest.approx(sg["nll"], abs=1e-5)
+    assert float(lm.detach()) == pytest.approx(float(lg.detach()), abs=1e-5)
+    assert sm["nll"] == pytest.approx(sg["nll"], abs=1e-5)
     c, z = torch.tensor(seqs[:, 3], dtype=torch.float32), torch.randn(6, 2, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         for a, b in zip(gauss.decode(c, z), mix.decode(c, z)):
