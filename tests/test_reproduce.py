@@ -119,8 +119,25 @@ def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp
     assert told.z[0].tolist() == list(exp.history_z) and not told.input.deployable
     checks = {r["algo"]: r["decoder_check"] for r in result["runs"]}
     assert checks["situational"] is None and checks["cogol"]["demand_rmse_last_value"] > 0
+    # the stochastic evaluation is reported beside the deterministic one the table uses
+    modes = result["evaluation"]["test_pooled_profit_by_mode"]
+    assert result["evaluation"]["used"] == "deterministic" and set(modes) == {"situational", "cogol"}
+    assert modes["cogol"]["deterministic"] == pytest.approx(result["test_pooled_profit"]["cogol"])
+    assert modes["cogol"]["stochastic"] != modes["cogol"]["deterministic"]
+    # ... drawn as SAC draws its actions: the same noise gives the trained agent's own stochastic action
+    from cogol_ros.policy import Policy
+    from cogol_ros.reproduce.inventory import sample_action
+    from cogol_ros.trainer import Trainer
+    run_dir = tmp_path / "runs" / "inventory" / "situational_s0"
+    x = np.random.default_rng(0).uniform(0, 40, size=(5, 6))
+    agent = Trainer.resume(run_dir).agent
+    drawn = sample_action(Policy.load(run_dir / "policy.safetensors").actor, x, np.random.default_rng(3))
+    np.testing.assert_allclose(drawn, agent.act(x, generator=np.random.default_rng(3)), rtol=1e-6)
+    assert not np.allclose(drawn, agent.act(x, deterministic=True))
     cfg = json.loads((tmp_path / "runs" / "inventory" / "cogol_s0" / "train.json").read_text())["config"]
     assert cfg["offline_situations"] == str(tmp_path / "offline_test_situations.npz")
+    assert cfg["env_kwargs"] == {"action": "order_up_to"} and cfg["normalizer_warmup"] is False
+    assert cfg["sac"]["reward_scale"] == pytest.approx(1 / 15)
 
 
 @pytest.mark.timeout(240)

@@ -261,12 +261,36 @@ def run_rules(out_dir: str | Path, exp: InventoryExperiment | None = None) -> di
     return result
 
 
-def _policy_act(path: str):
+def sample_action(actor, x: np.ndarray, generator: np.random.Generator) -> np.ndarray:
+    """SAC's stochastic action clip(center + half tanh(mean + std eps)) in env units, from the modules of a
+    policy file's deterministic actor (the same networks `Policy` runs), eps drawn as `SAC.act` draws it
+    from a numpy generator: (n, input dim) -> (n, action_dim)."""
+    import torch
+
+    with torch.inference_mode():
+        mean, log_std = actor.actor(actor.normalizer(torch.as_tensor(np.asarray(x), dtype=torch.float32)))
+        eps = torch.from_numpy(generator.standard_normal(mean.shape, dtype=np.float32))
+        u = torch.addcmul(mean, log_std.exp(), eps)
+        a = torch.clamp(torch.addcmul(actor.a_center, torch.tanh(u), actor.a_half), actor.a_low, actor.a_high)
+    return a.numpy()
+
+
+def _policy_act(path: str, stochastic: bool = False, seed: int = 0):
+    """`act_for(n)` of a policy file: its deterministic action (the protocol's), or SAC's stochastic one."""
     from cogol_ros.policy import Policy
 
     def act_for(n: int):
         p = Policy.load(path, num_streams=n)
-        return lambda s, c: p.step(s, c)
+        if not stochastic:
+            return lambda s, c: p.step(s, c)
+        gen = np.random.default_rng(seed)
+
+        def act(s, c):
+            parts = {"state": s, "situation": c}
+            if p.uses_belief:
+                parts["belief"] = p.update_belief(c)
+            return sample_action(p.actor, p.input.assemble(parts), gen)
+        return act
     return act_for
 
 
@@ -292,7 +316,9 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
     methods, rule_params = rule_rows(exp, out, known, held_out)
     per_run = [{"algo": r["algo"], "seed": r["seed"], "train_seconds": r["train_seconds"],
                 "trained_now": r["trained_now"],
-                "rows": evaluate_all(_policy_act(r["policy"]), patterns, held_out, exp)} for r in runs]
+                "rows": evaluate_all(_policy_act(r["policy"]), patterns, held_out, exp),
+                "rows_stochastic": evaluate_all(_policy_act(r["policy"], True, exp.eval_seed), patterns, held_out, exp)}
+               for r in runs]
     check_seqs = data.generate("inventory", "test", 8, seed=exp.eval_seed + 2, **exp.env_kwargs).sequences
     for r, row in zip(runs, per_run):
         row["decoder_check"] = decoder_check(r["policy"], check_seqs, spec.action_dim)
@@ -304,10 +330,15 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
                              "seeds": [m[k]["profit"] for m in mine]} for k in mine[0]}
     test_keys = [*test, HISTORY]
     pooled = {m: float(np.mean([rows[k]["profit"] for k in test_keys])) for m, rows in methods.items()}
+    stochastic = {algo: {mode: float(np.mean([np.mean([r[rows][k]["profit"] for k in test_keys])
+                                              for r in per_run if r["algo"] == algo]))
+                         for mode, rows in (("deterministic", "rows"), ("stochastic", "rows_stochastic"))}
+                  for algo in exp.algos}
     result = {"experiment": "inventory", "protocol": asdict(exp), "train_patterns": list(train),
               "test_patterns": test_keys, "history_csv": str(csv_path), "rules": rule_params,
               "table": methods, "test_pooled_profit": pooled, "test_pooled": pooled_over(methods, test_keys),
               "env_test_pooled": pooled_over(methods, list(test)), "runs": per_run,
+              "evaluation": {"used": exp.learning.evaluation, "test_pooled_profit_by_mode": stochastic},
               **timing(runs, time.perf_counter() - t0), "machine": {"cpus": os.cpu_count()}}
     (out / "inventory.json").write_text(json.dumps(result, indent=1))
     plot_inventory(result, known.sequences, out / "inventory.png")
