@@ -184,3 +184,26 @@ def test_seed_lists_and_devices():
             resolve_device("cuda")
     with pytest.raises(ValueError, match="share"):
         SeedBatchedSAC([SAC(3, 1, -1, 1, SACConfig(hidden=(8,))), SAC(4, 1, -1, 1, SACConfig(hidden=(8,)))])
+
+
+def test_cli_trains_seeds_into_one_folder_each(tmp_path):
+    from cogol_ros import cli
+
+    args = ["train", "--env", "tracking", "--algo", "situational", "--steps", "400", "--num-envs", "2",
+            "--learning-starts", "200", "--hidden", "8,8", "--batch-size", "8", "--quiet", "--no-tensorboard",
+            "--seeds", "2-3", "--out", str(tmp_path)]
+    assert cli.main(args) == 0
+    for s in (2, 3):
+        saved = json.loads((tmp_path / f"s{s}/train.json").read_text())
+        assert saved["config"]["seed"] == s and saved["history"][-1]["step"] == 400
+        assert Policy.load(tmp_path / f"s{s}/policy.safetensors").meta["config"]["seed"] == s
+    assert cli.main(args[:-4] + ["--seeds", "1,1", "--out", str(tmp_path / "x")]) == 2  # a clear error
+
+
+def test_reproduce_jobs_group_an_algorithms_seeds():
+    from cogol_ros.reproduce.runs import Protocol, seed_groups
+
+    assert seed_groups(Protocol()) == [(0, 1, 2, 3, 4)]  # 4 algos keep 2 workers busy
+    assert seed_groups(Protocol(algos=("cogol",), workers=2)) == [(0, 1), (2, 3, 4)]
+    assert seed_groups(Protocol(algos=("cogol",), workers=8)) == [(0,), (1,), (2,), (3,), (4,)]
+    assert seed_groups(Protocol(batch_seeds=False, seeds=(3, 4))) == [(3,), (4,)]

@@ -127,11 +127,22 @@ def _evaluate(algo: str, seed: int, exp: dict, run_dir: Path, wall: float | None
             "curve": [[h["step"], h["return"]] for h in history]}
 
 
+def seed_groups(exp: Protocol) -> list[tuple[int, ...]]:
+    """The seed groups each algorithm's jobs train: all its seeds in one batched job with
+    `exp.batch_seeds` (split into contiguous groups where there are fewer algorithms than workers, so
+    that every worker has a job), else one job per seed."""
+    seeds = tuple(exp.seeds)
+    if not exp.batch_seeds:
+        return [(s,) for s in seeds]
+    k = min(len(seeds), max(1, -(-exp.workers // len(exp.algos))))
+    bounds = [len(seeds) * i // k for i in range(k + 1)]
+    return [seeds[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
+
+
 def train_runs(exp: Protocol, out: Path) -> list[dict[str, Any]]:
-    """Every (algo, seed) of the protocol, in that order; run folders under out/runs/<env>/. One job per
-    algorithm (its seeds batched) with `exp.batch_seeds`, else one per (algo, seed)."""
-    groups = [tuple(exp.seeds)] if exp.batch_seeds else [(s,) for s in exp.seeds]
-    jobs = [(a, g, asdict(exp), str(out / "runs" / exp.env)) for a in exp.algos for g in groups]
+    """Every (algo, seed) of the protocol, in that order; run folders under out/runs/<env>/; one job per
+    (algo, seed group of `seed_groups`)."""
+    jobs = [(a, g, asdict(exp), str(out / "runs" / exp.env)) for a in exp.algos for g in seed_groups(exp)]
     if exp.workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=exp.workers) as pool:
             return [r for rs in pool.map(train_and_eval_group, jobs) for r in rs]
