@@ -206,3 +206,14 @@ def test_evaluate_policy_takes_a_rule():
         ev = evaluate_policy_inventory(make_rule("forecast-told-z", {"factor": 1.2}, num_streams=6, z=zi), zi,
                                        num_episodes=6, seed=2)
         assert np.allclose(row["returns"], ev.episode_profit[0])
+
+
+def test_both_action_modes_place_the_same_orders():
+    """A rule acting in targets and the same rule acting in orders run the same episodes: the env places
+    clip(target - position, 0, max_order) either way, so tuning finds the same parameters and profit."""
+    search = RuleSearch(grid_points=5, rounds=2)
+    kw = {"action": "order_quantity"}
+    a = tune("ewma-order-up-to", demand_paths(SPEC.z_set("train"), 8, 0), {}, search)
+    b = tune("ewma-order-up-to", demand_paths(SPEC.z_set("train"), 8, 0, **kw), kw, search)
+    assert a.params == b.params and a.info["tuning_profit"] == pytest.approx(b.info["tuning_profit"])
+    assert a.spec.action_names == ("order_up_to_0",) and b.spec.action_names == ("order_0",)
