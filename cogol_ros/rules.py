@@ -76,7 +76,7 @@ class Rule:
         if missing or extra:
             raise ValueError(f"{self.name}: parameters are {', '.join(self.param_names)}; "
                              f"missing {sorted(missing)}, unknown {sorted(extra)}")
-        self.env_kwargs = {k: v for k, v in (env_kwargs or {}).items()}
+        self.env_kwargs = dict(env_kwargs or {})
         unknown = set(self.env_kwargs) - set(SPEC_KWARGS)
         if unknown:
             raise ValueError(f"{self.name}: a rule's env_kwargs are among {', '.join(SPEC_KWARGS)}; "
