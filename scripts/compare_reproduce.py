@@ -10,7 +10,7 @@ r = run_tracking(out / "t", TrackingExperiment(seeds=(0, 1), algos=("situational
 res["tracking"] = [x["per_z"] for x in r["runs"]]
 r = run_cheetah(out / "c", CheetahExperiment(seeds=(0,), steps=400, eval_episodes=2, workers=1, hidden=(16, 16), train_overrides=TINY))
 res["cheetah"] = [x.get("per_z") for x in r["runs"]]
-r = run_inventory(out / "i", InventoryExperiment(seeds=(0,), algos=("situational", "cogol"), steps=400, eval_episodes=4, workers=1, history_episodes=4, offline_per_z=2, base_stock_episodes=16, hidden=(16, 16), train_overrides=TINY))
+r = run_inventory(out / "i", InventoryExperiment(seeds=(0,), algos=("situational", "cogol"), steps=400, eval_episodes=4, workers=1, history_episodes=4, offline_per_z=2, tuning_episodes=16, hidden=(16, 16), train_overrides=TINY))
 res["inventory"] = r["table"]
 (out / "summary.json").write_text(json.dumps(res, indent=1, sort_keys=True, default=str))
 print("done")
