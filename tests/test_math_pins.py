@@ -18,7 +18,7 @@ from torch import nn
 from cogol_ros import offdyn
 from cogol_ros.offdyn import full_sequence_beliefs, relabel
 from cogol_ros.sac import soft_td_target
-from cogol_ros.vae import ContextVAE, VAEConfig
+from cogol_ros.vae import ContextVAE, VAEConfig, gaussian_nll, kl_to_standard_normal
 
 torch.set_num_threads(1)
 
@@ -320,3 +320,50 @@ def test_soft_td_target_on_hand_numbers():
     torch.testing.assert_close(soft_td_target(r, d, nq, nlp, 0.2, 0.5), torch.tensor([2.6, -2.0, -0.05]))
     torch.testing.assert_close(soft_td_target(r, d, nq, nlp, 0.2, 0.0, 3.0), 3.0 * r)
     torch.testing.assert_close(soft_td_target(r, d, nq, nlp, 0.0, 1.0), torch.tensor([4.0, -2.0, -0.5]))
+
+
+# -- the densities and the encoder's input -----------------------------------------------------------
+
+
+def test_gaussian_nll_and_kl_sum_over_the_last_axis_only():
+    rng = np.random.default_rng(0)
+    x, mean, logvar = (rng.normal(size=(2, 3, 4)) for _ in range(3))
+    nll = 0.5 * (logvar + (x - mean) ** 2 * np.exp(-logvar) + math.log(2 * math.pi)).sum(-1)
+    kl = 0.5 * (np.exp(logvar) + mean ** 2 - 1.0 - logvar).sum(-1)
+    t = [torch.tensor(a) for a in (x, mean, logvar)]
+    np.testing.assert_allclose(gaussian_nll(*t).numpy(), nll, rtol=1e-12)
+    np.testing.assert_allclose(kl_to_standard_normal(*t[1:]).numpy(), kl, rtol=1e-12)
+
+
+def test_elbo_free_bits_below_one_nat_clamp_a_smaller_kl():
+    """Constant belief N(0.3, e^soft_clamp(-0.5)): KL = 0.098 nats < free_bits = 0.5, so the KL term is
+    kl_weight * 0.5 while the reported kl stays the true one."""
+    model = hand_model(head_bias=(0.3, -0.5), kl_weight=0.7, free_bits=0.5)
+    logvar = float(_soft_clamp(-0.5, model.config.min_logvar, model.config.max_logvar))
+    kl = 0.5 * (math.exp(logvar) + 0.09 - 1.0 - logvar)
+    assert kl < 0.5
+    with torch.no_grad():
+        loss, stats = model.loss(SEQS[:, :, None], np.random.default_rng(3))
+    assert stats["kl"] == pytest.approx(kl, rel=1e-5)
+    assert float(loss) == pytest.approx(stats["nll"] + 0.7 * 0.5, rel=1e-6)
+
+
+def test_encoder_input_is_normalised_situation_normalised_step_and_flag():
+    """What the GRU reads at step t: (c_t - c_mean) / c_std, (c_t - c_t-1 - delta_mean) / delta_std
+    (0 at t = 0, which has no previous situation) and the has-previous flag, by `beliefs` and `step`."""
+    model = hand_model()
+    seen = []
+    model.gru.register_forward_pre_hook(lambda module, args: seen.append(args[0].detach().numpy().copy()))
+    c = SEQS[:2]
+    with torch.no_grad():
+        model.beliefs(c[:, :, None])
+        h = model.initial_hidden(2)
+        for t in range(c.shape[1]):
+            _, _, h = model.step(c[:, t, None], h)
+    step = np.concatenate([np.zeros((2, 1)), np.diff(c, axis=1)], 1)
+    flag = np.ones_like(c)
+    flag[:, 0] = 0.0
+    expected = np.stack([(c - C_MEAN) / C_STD, (step - D_MEAN) / D_STD * flag, flag], -1)
+    np.testing.assert_allclose(seen[0], expected, rtol=1e-6, atol=1e-6)
+    streamed = np.concatenate(seen[1:], axis=1)
+    np.testing.assert_allclose(streamed, expected, rtol=1e-6, atol=1e-6)

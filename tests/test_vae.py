@@ -289,3 +289,91 @@ def test_trainer_state_dict_resumes_exactly():
     assert out_a == out_b and a.num_updates == b.num_updates == 5
     for (k, pa), pb in zip(a.model.state_dict().items(), b.model.state_dict().values()):
         assert torch.equal(pa, pb), k
+
+
+def test_config_accepts_the_edges_and_rejects_each_bad_value_alone():
+    for ok in (dict(window=2), dict(mixture_components=1), dict(lr=1e-9, kl_weight=0.0, free_bits=0.0)):
+        VAEConfig(situation_dim=1, **ok)
+    for bad in (dict(min_logvar=1.0, max_logvar=1.0), dict(decoder_min_logvar=0.5, decoder_max_logvar=0.5),
+                dict(lr=0.0), dict(kl_weight=-0.1), dict(free_bits=-0.1), dict(window=1),
+                dict(mixture_components=0), dict(hidden=0)):
+        with pytest.raises(ValueError):
+            VAEConfig(situation_dim=1, **bad)
+
+
+def test_defaults_seed_dtype_and_learning_rate():
+    cfg = VAEConfig(situation_dim=2, hidden=8, lr=0.02)
+    for a, b in zip(ContextVAE(cfg).state_dict().values(), ContextVAE(cfg, seed=0).state_dict().values()):
+        assert torch.equal(a, b)  # the default seed is 0
+    model = ContextVAE(cfg)
+    assert model.normalizer_fitted.dtype == torch.bool
+    assert VAETrainer(model).optimizer.param_groups[0]["lr"] == 0.02
+    assert model.initial_hidden(1).shape == (1, model.state_dim)
+    with pytest.raises(ValueError, match="batch"):
+        model.initial_hidden(0)
+
+
+def test_safe_std_threshold_is_relative_to_each_channels_own_mean():
+    """std below 1e-6 (1 + |mean|) of its own channel counts as constant (scale 1): channel 0 (mean 1000,
+    std 5e-4 < 1.001e-3) does; channel 1 (mean 0, std 2e-4 > 1e-6) does not."""
+    ramp = np.linspace(-1.0, 1.0, 40) / np.linspace(-1.0, 1.0, 40).std()
+    seqs = np.stack([1000.0 + 5e-4 * ramp, 2e-4 * ramp], -1)[None]
+    model = ContextVAE(VAEConfig(situation_dim=2))
+    model.fit_normalizer(seqs)
+    assert float(model.c_std[0]) == 1.0
+    assert float(model.c_std[1]) == pytest.approx(2e-4, rel=1e-3)
+    model.fit_normalizer(seqs[:, :2])  # T = 2 (one transition) is enough
+
+
+def _trainer(seed=0, **cfg):
+    return VAETrainer(ContextVAE(VAEConfig(**{**dict(situation_dim=2, hidden=8, batch_size=3), **cfg}), seed=seed))
+
+
+SEQS6 = np.random.default_rng(3).normal(size=(6, 7, 2)).cumsum(1)
+
+
+def test_update_reports_the_mean_over_its_steps_and_keeps_the_first_normaliser():
+    """update(n steps) reports the mean of what n single-step updates on the same random stream report;
+    the normaliser is fitted on the first data only."""
+    a, b = _trainer(), _trainer()
+    out = a.update(SEQS6, 3, np.random.default_rng(5))
+    rng = np.random.default_rng(5)
+    singles = [b.update(SEQS6, 1, rng) for _ in range(3)]
+    for k in ("loss", "nll", "kl"):
+        assert out[k] == pytest.approx(np.mean([s[k] for s in singles]), rel=1e-5), k
+    assert out["loss"] == pytest.approx(out["nll"] + out["kl"], rel=1e-5)  # kl_weight 1, no free bits
+    assert a.num_updates == b.num_updates == 3
+    mean_before = a.model.c_mean.clone()
+    a.update(SEQS6 * 10.0 + 5.0, 1, np.random.default_rng(6))
+    assert torch.equal(a.model.c_mean, mean_before)
+
+
+def test_update_rejects_bad_sequences_and_step_counts():
+    trainer = _trainer()
+    for bad in (np.zeros((0, 5, 2)), np.zeros((2, 1, 2)), np.zeros((2, 5, 3)), np.zeros((5, 2))):
+        with pytest.raises(ValueError, match="sequences must be"):
+            trainer.update(bad, 1, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="num_steps"):
+        trainer.update(SEQS6, 0, np.random.default_rng(0))
+    trainer.update(SEQS6[:1, :2], 1, np.random.default_rng(0))  # one sequence of one transition
+
+
+def test_minibatch_without_replacement_and_windows_from_every_start():
+    trainer = _trainer(batch_size=6)
+    batch = trainer._minibatch(SEQS6, np.random.default_rng(0))
+    assert sorted(batch[:, 0, 0].tolist()) == sorted(SEQS6[:, 0, 0].tolist())  # M == batch_size: each once
+    windowed = _trainer(batch_size=6, window=3)
+    seqs = np.broadcast_to(np.arange(7.0)[None, :, None], (6, 7, 2))
+    rng = np.random.default_rng(1)
+    starts = {int(s) for _ in range(30) for s in windowed._minibatch(seqs, rng)[:, 0, 0]}
+    assert starts == set(range(5))  # 0 .. T - window
+
+
+def test_update_clips_the_gradient_norm_to_max_grad_norm(monkeypatch):
+    calls = []
+    real = torch.nn.utils.clip_grad_norm_
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", lambda p, max_norm: calls.append(max_norm) or real(p, max_norm))
+    _trainer(max_grad_norm=0.5).update(SEQS6, 2, np.random.default_rng(0))
+    assert calls == [0.5, 0.5]
+    _trainer(max_grad_norm=None).update(SEQS6, 2, np.random.default_rng(0))
+    assert calls == [0.5, 0.5]
