@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Sequence
@@ -256,6 +257,41 @@ class SeedBatchedSAC:
         return out
 
 
+NEXT_RESUME = "resume.next.safetensors"
+"""A seed's resume file of the checkpoint being written (renamed to resume.safetensors once all are written)."""
+
+
+def consistent_resume_files(out_dirs: Sequence[str | Path]) -> int:
+    """Leave every run's resume.safetensors at one common step after a kill during `save_checkpoints`:
+    the latest step that every run has a file for (its resume file or a complete NEXT_RESUME); returns it."""
+    from cogol_ros import checkpoint
+
+    steps: list[dict[int, Path]] = []
+    for d in map(Path, out_dirs):
+        have = {}
+        for path in (d / "resume.safetensors", d / NEXT_RESUME):
+            if path.exists():
+                try:
+                    have[int(checkpoint.load_resume(path)[1]["steps"])] = path
+                except checkpoint.CheckpointError:
+                    if path.name != NEXT_RESUME:  # a torn NEXT_RESUME is the one being written; skip it
+                        raise
+        if not have:
+            raise FileNotFoundError(f"{d}: no resume file to continue from")
+        steps.append(have)
+    common = set.intersection(*(set(h) for h in steps))
+    if not common:
+        raise ValueError(f"resume: the runs in {[str(d) for d in out_dirs]} have no checkpoint at a common step "
+                         f"({[sorted(h) for h in steps]})")
+    step = max(common)
+    for d, have in zip(map(Path, out_dirs), steps):
+        if have[step].name == NEXT_RESUME:
+            os.replace(have[step], d / "resume.safetensors")
+        elif (d / NEXT_RESUME).exists():
+            (d / NEXT_RESUME).unlink()
+    return step
+
+
 def seed_configs(cfg: TrainConfig, seeds: Sequence[int]) -> list[TrainConfig]:
     """One independent copy of `cfg` per seed."""
     return [TrainConfig.from_dict({**json.loads(json.dumps(cfg.to_dict(), default=list)), "seed": int(s)})
@@ -287,6 +323,8 @@ class SeedTrainer:
 
     @classmethod
     def resume(cls, out_dirs: Sequence[str | Path], device: str | torch.device = "cpu") -> "SeedTrainer":
+        """Continue the runs in `out_dirs` from their resume files (made consistent first)."""
+        consistent_resume_files(out_dirs)
         return cls([Trainer.resume(d) for d in out_dirs], device)
 
     @property
@@ -335,6 +373,19 @@ class SeedTrainer:
                 t.last_losses = st
                 t.updates_due -= 1.0
 
+    # -- checkpoints ------------------------------------------------------------------------------
+    def save_checkpoints(self) -> None:
+        """Every seed's policy and resume file, as a solo run writes them. The resume files are a set (the
+        seeds must resume at one step): all are written as NEXT_RESUME first, then renamed, so a kill at
+        any moment leaves every seed a file at one common step (`consistent_resume_files`)."""
+        self.model.sync_to_agents()
+        for t in self.trainers:
+            t.save_policy(t.out / "policy.safetensors")
+        for t in self.trainers:
+            t.save_resume(t.out / NEXT_RESUME)
+        for t in self.trainers:
+            os.replace(t.out / NEXT_RESUME, t.out / "resume.safetensors")
+
     # -- the run ----------------------------------------------------------------------------------
     def run(self, progress: bool = True, tensorboard: bool = True,
             stop_after_episodes: int | None = None) -> list[Path]:
@@ -367,10 +418,7 @@ class SeedTrainer:
             done_here += 1
             finished = self.steps >= cfg.total_steps
             if finished or ts[0].episodes % cfg.checkpoint_every_episodes == 0:
-                self.model.sync_to_agents()
-                for t in ts:
-                    t.save_policy(t.out / "policy.safetensors")
-                    t.save_resume(t.out / "resume.safetensors")
+                self.save_checkpoints()
             if stop_after_episodes is not None and done_here >= stop_after_episodes and not finished:
                 break
         bar.close()
@@ -386,7 +434,11 @@ def train_seeds(cfg: TrainConfig, seeds: Sequence[int], out_dirs: Sequence[str |
                 progress: bool = True, tensorboard: bool = True, device: str | torch.device = "cpu") -> list[Path]:
     """Train the seeds of `cfg` as one batched run (each out_dir a solo run's folder); with resume=True,
     continue from the runs' resume files where every one has one."""
-    if resume and all((Path(d) / "resume.safetensors").exists() for d in out_dirs):
+    present = [(Path(d) / "resume.safetensors").exists() or (Path(d) / NEXT_RESUME).exists() for d in out_dirs]
+    if resume and any(present) and not all(present):
+        raise ValueError(f"resume: only some of {[str(d) for d in out_dirs]} have a resume file; resume those "
+                         "runs alone, or start the others anew")
+    if resume and all(present):
         st = SeedTrainer.resume(out_dirs, device)
         if [t.cfg.seed for t in st.trainers] != [int(s) for s in seeds]:
             raise ValueError(f"resume: the runs in {list(map(str, out_dirs))} are not seeds {list(seeds)}")

@@ -156,19 +156,42 @@ def test_training_equals_solo_runs_within_tolerance(tmp_path):
 
 
 def test_batched_run_killed_and_resumed_continues_exactly(tmp_path):
+    """A batched run resumed from its checkpoints ends exactly where the uninterrupted run does, also after
+    a kill inside the checkpoint writing: the seeds' resume files are made consistent (one common step)."""
+    import shutil
+
+    from cogol_ros.batched import NEXT_RESUME, consistent_resume_files
+
     cfg = tiny("cogol", total_steps=1200)
     seeds = [0, 1]
-    whole = SeedTrainer.create(cfg, seeds, [tmp_path / f"w{s}" for s in seeds])
-    whole.run(progress=False, tensorboard=False)
-    part = SeedTrainer.create(cfg, seeds, [tmp_path / f"p{s}" for s in seeds])
-    part.run(progress=False, tensorboard=False, stop_after_episodes=2)
-    assert part.steps == 800
-    train_seeds(cfg, seeds, [tmp_path / f"p{s}" for s in seeds], resume=True, progress=False, tensorboard=False)
-    for s in seeds:
-        a, _ = checkpoint.load(tmp_path / f"w{s}/policy.safetensors", kind="policy")
-        b, _ = checkpoint.load(tmp_path / f"p{s}/policy.safetensors", kind="policy")
-        for key in a:
-            torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+    dirs = lambda name: [tmp_path / f"{name}{s}" for s in seeds]
+    SeedTrainer.create(cfg, seeds, dirs("w")).run(progress=False, tensorboard=False)
+    SeedTrainer.create(cfg, seeds, dirs("p")).run(progress=False, tensorboard=False, stop_after_episodes=1)
+    for src, dst in zip(dirs("p"), dirs("q")):
+        shutil.copytree(src, dst)  # the checkpoints at step 400
+    for src, dst in zip(dirs("p"), dirs("r")):
+        shutil.copytree(src, dst)
+    SeedTrainer.resume(dirs("p")).run(progress=False, tensorboard=False, stop_after_episodes=1)  # step 800
+    p0, p1 = dirs("p")
+    q0, q1 = dirs("q")
+    r0, r1 = dirs("r")
+    # killed while renaming: seed 0 renamed its step-800 file, seed 1 still has it as NEXT_RESUME
+    shutil.copy(p0 / "resume.safetensors", q0 / "resume.safetensors")
+    shutil.copy(p1 / "resume.safetensors", q1 / NEXT_RESUME)
+    # killed while writing: seed 0's step-800 file is written, seed 1's is not
+    shutil.copy(p0 / "resume.safetensors", r0 / NEXT_RESUME)
+    assert consistent_resume_files(dirs("q")) == 800 and not (q1 / NEXT_RESUME).exists()
+    assert consistent_resume_files(dirs("r")) == 400 and not (r0 / NEXT_RESUME).exists()
+    for name in ("p", "q", "r"):
+        train_seeds(cfg, seeds, dirs(name), resume=True, progress=False, tensorboard=False)
+        for w, d in zip(dirs("w"), dirs(name)):
+            a, _ = checkpoint.load(w / "policy.safetensors", kind="policy")
+            b, _ = checkpoint.load(d / "policy.safetensors", kind="policy")
+            for key in a:
+                torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=f"{d.name} {key}")
+    (tmp_path / "r1" / "resume.safetensors").unlink()
+    with pytest.raises(ValueError, match="only some"):
+        train_seeds(cfg, seeds, dirs("r"), resume=True, progress=False, tensorboard=False)
 
 
 def test_seed_lists_and_devices():
