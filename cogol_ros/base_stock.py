@@ -27,6 +27,7 @@ from scipy.stats import norm
 from cogol_ros.envs.csmdp import ReplaySource
 from cogol_ros.envs.inventory import (Z_TRAIN, InventoryConfig, InventoryVec, check_z, inventory_position,
                                       max_target, stationary_variance)
+from cogol_ros.kpi import InventoryKPI
 
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """A batched policy: state (N, ds), situation (N, dc) -> actions (N, k) in the env's action units
@@ -44,6 +45,9 @@ class InventoryEvaluation:
     """(M,) total sales / total demand per pattern, pooled over its episodes."""
     episode_profit: np.ndarray
     """(M, num_episodes) the return of every episode."""
+    kpis: tuple[dict[str, float], ...] = ()
+    """Per pattern, the warehouse KPIs of `cogol_ros.kpi` (cycle service level, on-hand, days of cover,
+    the cost split; fill_rate as above, pooled over the episodes)."""
 
     @property
     def mean_profit(self) -> float:
@@ -127,12 +131,14 @@ def _rollout(env: InventoryVec, policy: Policy, seed: int,
     ret = np.zeros(env.num_envs)
     sales = np.zeros(env.num_envs)
     demand = np.zeros(env.num_envs)
+    kpi = InventoryKPI(env.num_envs, env.num_skus)
     for _ in range(env.episode_length):
         obs, reward, _, _, info = env.step(policy(obs["state"], obs["situation"]))
         ret += reward
         sales += info["sales"].sum(-1)
         demand += info["demand"].sum(-1)
-    return ret, sales, demand
+        kpi.add(info, obs["state"][:, :env.num_skus])
+    return ret, sales, demand, kpi
 
 
 def _history_env(sequences, env_kwargs: dict) -> tuple[InventoryVec, np.ndarray]:
@@ -150,11 +156,14 @@ def _history_env(sequences, env_kwargs: dict) -> tuple[InventoryVec, np.ndarray]
     return env, seqs
 
 
-def _summarise(ret, sales, demand, num_patterns: int) -> InventoryEvaluation:
+def _summarise(ret, sales, demand, kpi: InventoryKPI, num_patterns: int) -> InventoryEvaluation:
     ret, sales, demand = (np.reshape(a, (num_patterns, -1)) for a in (ret, sales, demand))
     total_sales, total_demand = sales.sum(-1), demand.sum(-1)
     fill = np.divide(total_sales, total_demand, out=np.ones(num_patterns), where=total_demand > 0)
-    return InventoryEvaluation(profit=ret.mean(-1), fill_rate=fill, episode_profit=ret)
+    per_stream = {k: np.reshape(v, (num_patterns, -1)) for k, v in kpi.per_stream().items()}
+    kpis = tuple({**{k: float(v[m].mean()) for k, v in per_stream.items()}, "fill_rate": float(fill[m])}
+                 for m in range(num_patterns))
+    return InventoryEvaluation(profit=ret.mean(-1), fill_rate=fill, episode_profit=ret, kpis=kpis)
 
 
 def evaluate_policy_inventory(policy: Policy, z, *, num_episodes: int = 32, seed: int = 0,

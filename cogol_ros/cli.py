@@ -54,19 +54,53 @@ def cmd_train(a: argparse.Namespace) -> int:
 
 def cmd_eval(a: argparse.Namespace) -> int:
     from cogol_ros.evaluate import evaluate_policy, format_table, z_rows_for
-    from cogol_ros.policy import Policy
 
-    policy = Policy.load(a.checkpoint)
+    policy = _load_acting(a.checkpoint)
     env = a.env or policy.meta["env"]
     env_kwargs = policy.meta.get("env_kwargs", {}) if env == policy.meta["env"] else {}
-    result = evaluate_policy(policy, env, z_rows_for(env, a.z, env_kwargs), episodes=a.episodes, seed=a.seed,
-                             env_kwargs=env_kwargs)
-    print(format_table(result))
+    z_rows = z_rows_for(env, a.z, env_kwargs)
+    if env == "inventory":
+        result = _eval_inventory(policy, z_rows, a.episodes, a.seed, env_kwargs)
+    else:
+        result = evaluate_policy(policy, env, z_rows, episodes=a.episodes, seed=a.seed, env_kwargs=env_kwargs)
+        print(format_table(result))
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(result, indent=1))
         print(f"wrote {a.json}")
     return 0
+
+
+def _load_acting(path: str):
+    """A policy checkpoint (.safetensors) or a classical rule's file (.json, `cogol_ros.rules`)."""
+    if str(path).endswith(".json"):
+        from cogol_ros.rules import load_rule
+
+        return load_rule(path)
+    from cogol_ros.policy import Policy
+
+    return Policy.load(path)
+
+
+def _eval_inventory(policy, z_rows, episodes: int, seed: int, env_kwargs: dict) -> dict:
+    """Per demand pattern the warehouse KPIs (cogol_ros.kpi) of a checkpoint or rule, printed as a table."""
+    from cogol_ros.base_stock import evaluate_policy_inventory
+    from cogol_ros.kpi import KPI_NAMES
+
+    streams = policy.with_streams(len(z_rows) * episodes)  # one stream per (pattern, episode)
+    ev = evaluate_policy_inventory(streams, z_rows, num_episodes=episodes, seed=seed,
+                                   **env_kwargs)
+    keys = [",".join(f"{v:g}" for v in z) for z in z_rows]
+    head = ("profit", "fill_rate", "cycle_service_level", "mean_on_hand", "days_of_cover", "revenue",
+            "ordering_cost", "holding_cost", "goodwill_cost")
+    short = ("profit", "fill", "CSL", "on-hand", "cover d", "revenue", "ordering", "holding", "goodwill")
+    print(f"{'pattern':>22}" + "".join(f"{h:>10}" for h in short))
+    for key, k in zip(keys, ev.kpis):
+        print(f"{key:>22}" + "".join(f"{k[h]:10.3f}" if h in ("fill_rate", "cycle_service_level") else f"{k[h]:10.1f}"
+                                     for h in head))
+    return {"env": "inventory", "algo": policy.algo, "seed": seed, "episodes": episodes, "kpi_names": list(KPI_NAMES),
+            "per_z": [{"z": np.asarray(z).tolist(), "kpis": k, "episode_profit": ev.episode_profit[i].tolist()}
+                      for i, (z, k) in enumerate(zip(z_rows, ev.kpis))]}
 
 
 def cmd_situations_generate(a: argparse.Namespace) -> int:
@@ -125,10 +159,14 @@ def _stack_config(a: argparse.Namespace, checkpoint: str):
     from cogol_ros.stack import StackConfig
 
     _, meta = load(checkpoint, kind="policy")
-    return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=meta.get("env_kwargs", {}),
-                       z=[float(v) for v in a.z.split(",")] if a.z else [],
+    try:
+        z = [float(v) for v in a.z.split(",")] if a.z else []
+    except ValueError:
+        raise ValueError(f"--z {a.z!r}: expected numbers separated by commas, e.g. --z 3.0") from None
+    return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=meta.get("env_kwargs", {}), z=z,
                        z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
-                       record=a.record, namespace=a.namespace, domain_id=a.domain_id)
+                       record=a.record, namespace=a.namespace, domain_id=a.domain_id,
+                       action_timeout=a.action_timeout, input_timeout=a.input_timeout)
 
 
 def cmd_up(a: argparse.Namespace) -> int:
@@ -230,6 +268,8 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
 
 
 def _stack_args(p: argparse.ArgumentParser) -> None:
+    from cogol_ros.stack import StackConfig
+
     p.add_argument("--z", default=None, help="z of the sim, comma separated (default: drawn from --z-set)")
     p.add_argument("--z-set", default="test")
     p.add_argument("--seed", type=int, default=0, help="episode k uses env seed SEED + k")
@@ -238,8 +278,12 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=0.0, help="realtime steps per second (0: 1/dt)")
     p.add_argument("--feed", default=None, help="'process' or 'file:PATH': an external situation feed node")
     p.add_argument("--record", default=None, help="bag folder to record the loop topics into")
-    p.add_argument("--namespace", default="/cogol")
-    p.add_argument("--domain-id", type=int, default=None)
+    p.add_argument("--namespace", default="/cogol", help="ROS namespace of every node (hd means /hd)")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID: 0..101 or 215..232")
+    p.add_argument("--action-timeout", type=float, default=StackConfig.action_timeout,
+                   help="seconds the sim waits for an action")
+    p.add_argument("--input-timeout", type=float, default=StackConfig.input_timeout,
+                   help="seconds the policy node waits for a state's situation and belief")
 
 
 def cmd_stats(a: argparse.Namespace) -> int:
@@ -301,8 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-tensorboard", action="store_true")
     t.set_defaults(func=cmd_train)
 
-    e = sub.add_parser("eval", help="per-z returns of a checkpoint (table and JSON)")
-    e.add_argument("checkpoint")
+    e = sub.add_parser("eval", help="per-z returns of a checkpoint or rule file (inventory: warehouse KPIs)")
+    e.add_argument("checkpoint", help="a policy .safetensors, or an inventory rule .json (cogol_ros.rules)")
     e.add_argument("--env", default=None, choices=envs, help="default: the checkpoint's env")
     e.add_argument("--z", default=None, help="z-set name (test, train, ...) or rows '1.5;3.0'")
     e.add_argument("--episodes", type=int, default=10)

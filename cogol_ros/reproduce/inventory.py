@@ -148,7 +148,7 @@ def _metrics(ev) -> dict[str, Any]:
     from cogol_ros.evaluate import bootstrap_ci
 
     return {"profit": float(ev.profit[0]), "profit_ci95": bootstrap_ci(ev.episode_profit[0]),
-            "fill_rate": float(ev.fill_rate[0])}
+            "fill_rate": float(ev.fill_rate[0]), "kpis": ev.kpis[0]}
 
 
 def evaluate_all(act_for, patterns: dict[str, np.ndarray], held_out: np.ndarray | None,
@@ -334,7 +334,8 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
                                               for r in per_run if r["algo"] == algo]))
                          for mode, rows in (("deterministic", "rows"), ("stochastic", "rows_stochastic"))}
                   for algo in exp.algos}
-    result = {"experiment": "inventory", "protocol": asdict(exp), "train_patterns": list(train),
+    summary = inventory_summary(methods, per_run, test_keys, exp.algos)
+    result = {"experiment": "inventory", "protocol": asdict(exp), "summary": summary, "train_patterns": list(train),
               "test_patterns": test_keys, "history_csv": str(csv_path), "rules": rule_params,
               "table": methods, "test_pooled_profit": pooled, "test_pooled": pooled_over(methods, test_keys),
               "env_test_pooled": pooled_over(methods, list(test)), "runs": per_run,
@@ -343,6 +344,48 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
     (out / "inventory.json").write_text(json.dumps(result, indent=1))
     plot_inventory(result, known.sequences, out / "inventory.png")
     return result
+
+
+PAIRS = (("cogol", "situational"), ("cogol", "cogol-no-offdyn"))
+
+
+def inventory_summary(methods: dict, per_run: list[dict], test_keys: list[str], algos) -> dict[str, Any]:
+    """The result's `summary`: seeds, pooled test profit per method, per-seed paired differences of the
+    agents (pooled over the test patterns and per pattern), fill rate per method and pattern, and the
+    issue's aims evaluated (COGOL >= the EWMA rule, >= 95% of the rule told z, above situational)."""
+    from cogol_ros.stats import paired_difference
+
+    def seeds_of(algo):
+        rows = sorted((r for r in per_run if r["algo"] == algo), key=lambda r: r["seed"])
+        return [r["seed"] for r in rows], rows
+
+    pooled = {m: float(np.mean([rows[k]["profit"] for k in test_keys]))
+              for m, rows in methods.items() if all(k in rows for k in test_keys)}
+    paired: dict[str, Any] = {}
+    for a, b in PAIRS:
+        if a not in algos or b not in algos:
+            continue
+        (sa, ra), (sb, rb) = seeds_of(a), seeds_of(b)
+        if sa != sb or len(sa) < 2:
+            continue
+        va = np.array([[r["rows"][k]["profit"] for k in test_keys] for r in ra])
+        vb = np.array([[r["rows"][k]["profit"] for k in test_keys] for r in rb])
+        paired[f"{a}-{b}"] = {**paired_difference(va.mean(1), vb.mean(1)),
+                              "per_pattern": {k: paired_difference(va[:, i], vb[:, i]) for i, k in enumerate(test_keys)}}
+    seeds = min((len(seeds_of(a)[0]) for a in algos), default=0)
+    out = {"seeds": seeds, "pooled_test_profit": pooled, "paired": paired,
+           "fill_rate": {m: {k: rows[k]["fill_rate"] for k in test_keys if k in rows} for m, rows in methods.items()}}
+    if "cogol" in pooled:
+        aims = {}
+        if "ewma-order-up-to" in pooled:
+            aims["cogol_at_or_above_ewma"] = pooled["cogol"] >= pooled["ewma-order-up-to"]
+        if "forecast-told-z" in pooled:
+            aims["cogol_share_of_told_z"] = pooled["cogol"] / pooled["forecast-told-z"]
+            aims["cogol_at_least_95pct_of_told_z"] = aims["cogol_share_of_told_z"] >= 0.95
+        if "cogol-situational" in paired:
+            aims["cogol_above_situational"] = paired["cogol-situational"]["holds"] == "above"
+        out["aims"] = aims
+    return out
 
 
 def plot_inventory(result: dict[str, Any], history: np.ndarray, path: Path) -> None:
