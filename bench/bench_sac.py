@@ -118,6 +118,9 @@ def main() -> None:
     p.add_argument("--budget", type=float, default=40.0, help="seconds of timed rounds after which no new round starts")
     p.add_argument("--transitions", type=int, default=5000, help="transitions in the buffers")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--profile", action="store_true",
+                   help="also profile 30 of our updates (torch profiler): self time per op and input shape, "
+                        "against the same matmul timed alone in a loop")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     cfg = SACConfig()
@@ -191,7 +194,38 @@ def main() -> None:
           f"{ceiling / sb3_ups:.2f}x sb3")
     res["ours_matmul_ceiling_updates_per_s"] = round(ceiling, 1)
     res["mm_gflops"] = round(mm_gflops, 1)
+    if args.profile:
+        res["profile"] = profile_update(ours, batch, hidden)
     print(json.dumps(res))
+
+
+def profile_update(ours, batch: int, hidden: tuple[int, ...], updates: int = 30, top: int = 12) -> list[dict]:
+    """Where one of our updates spends its time: the ops with the most self time per update, by input
+    shape; the biggest bmm's time per call is printed beside the same call timed alone (hot cache)."""
+    from torch.profiler import profile
+
+    with profile(record_shapes=True) as prof:
+        ours(updates)
+    rows = sorted(prof.key_averages(group_by_input_shape=True), key=lambda e: -e.self_cpu_time_total)[:top]
+    total = sum(e.self_cpu_time_total for e in prof.key_averages()) / updates / 1e3
+    print(f"profile: {total:.2f} ms of self time per update; the ops with the most:")
+    out = []
+    for e in rows:
+        ms, calls = e.self_cpu_time_total / updates / 1e3, e.count / updates
+        print(f"  {e.key:28s} {ms:6.2f} ms/update  {calls:4.1f} calls/update  {str(e.input_shapes)[:80]}")
+        out.append({"op": e.key, "ms_per_update": round(ms, 3), "calls_per_update": calls,
+                    "shapes": str(e.input_shapes)})
+    n = 2  # the critic ensemble's bmm of its hidden layer
+    a, b = torch.randn(n, batch, hidden[0]), torch.randn(n, hidden[0], hidden[-1])
+    for _ in range(10):
+        torch.bmm(a, b)
+    t = time.perf_counter()
+    for _ in range(100):
+        torch.bmm(a, b)
+    alone = (time.perf_counter() - t) / 100 * 1e3
+    print(f"  the same bmm ({n}x{batch}x{hidden[0]}x{hidden[-1]}) alone in a loop: {alone:.2f} ms per call")
+    out.append({"op": "bmm alone", "ms_per_call": round(alone, 3)})
+    return out
 
 
 if __name__ == "__main__":
