@@ -279,7 +279,7 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--feed", default=None, help="'process' or 'file:PATH': an external situation feed node")
     p.add_argument("--record", default=None, help="bag folder to record the loop topics into")
     p.add_argument("--namespace", default="/cogol", help="ROS namespace of every node (hd means /hd)")
-    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID: 0..101 or 215..232")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID, 0..232")
     p.add_argument("--action-timeout", type=float, default=StackConfig.action_timeout,
                    help="seconds the sim waits for an action")
     p.add_argument("--input-timeout", type=float, default=StackConfig.input_timeout,

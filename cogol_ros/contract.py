@@ -34,6 +34,23 @@ class Rejected(ContractError):
 
 NS_PER_S = 1_000_000_000
 
+SAFE_MARK = "|safe:"
+"""A safe action the policy node publishes carries header.frame_id = '<episode tag>|safe:<reason>'."""
+SAFE_REASONS = ("timeout", "nonfinite", "invalid")
+
+
+def safe_tag(tag: str, reason: str) -> str:
+    """The frame_id of a safe action the policy node publishes for a step of episode `tag`."""
+    if reason not in SAFE_REASONS:
+        raise ValueError(f"safe action reason must be one of {SAFE_REASONS}, got {reason!r}")
+    return f"{tag}{SAFE_MARK}{reason}"
+
+
+def split_tag(frame_id: str) -> tuple[str, str | None]:
+    """(episode tag, safe-action reason or None) of an action's frame_id."""
+    tag, mark, reason = frame_id.partition(SAFE_MARK)
+    return (tag, reason) if mark else (frame_id, None)
+
 
 def stamp_to_ns(sec: int, nanosec: int) -> int:
     """A stamp (sec, nanosec) as one integer of nanoseconds: the exact pairing and ordering key."""
@@ -97,6 +114,13 @@ class Layout:
     """JointState names of the action message (actuated joints, or order channels)."""
     state_kind: str
     """"angle" (tracking: one revolute joint seen as cos, sin, velocity), "qpos_qvel" (cheetah), "vector"."""
+    situation_ranges: tuple[tuple[int, float, float], ...] = ()
+    """(channel index, low, high) the env declares for its situation channels (`SITUATION_RANGES`)."""
+    situation_circles: tuple[tuple[int, int], ...] = ()
+    """(cos index, sin index) pairs that must lie on the unit circle (`UNIT_CIRCLES`), within
+    `circle_tolerance`."""
+    circle_tolerance: float = 1e-3
+    """Largest |radius - 1| of a unit-circle pair (`cogol_ros.data.checks.CIRCLE_TOLERANCE`)."""
 
     def state_to_joint(self, s: np.ndarray) -> tuple[list[str], list[float], list[float]]:
         """s_t -> (name, position, velocity) of a JointState."""
@@ -118,28 +142,57 @@ class Layout:
             return np.array([np.cos(pos[0]), np.sin(pos[0]), vel[0]])
         return np.concatenate([pos, vel])
 
-    def situation_from(self, names: Sequence[str], values: Sequence[float]) -> np.ndarray:
-        return by_name(self.situation_names, names, values, "situation")
+    def situation_from(self, names: Sequence[str], values: Sequence[float], what: str = "situation") -> np.ndarray:
+        """Named situation values in channel order; Rejected "range" for a value outside its declared range."""
+        return self.check_situation(by_name(self.situation_names, names, values, what), what)
 
     def situation_from_raw(self, data: Sequence[float]) -> np.ndarray:
         """The unstamped feed: Float64MultiArray.data in situation-channel order."""
-        return finite_vector(data, len(self.situation_names), "situation_in_raw")
+        return self.check_situation(finite_vector(data, len(self.situation_names), "situation_in_raw"),
+                                    "situation_in_raw")
+
+    def check_situation(self, c: np.ndarray, what: str = "situation") -> np.ndarray:
+        """`c` if every channel is within the range its env declares (the rules `cogol_ros.data.checks`
+        applies to situation files), else Rejected "range"."""
+        for j, low, high in self.situation_ranges:
+            if not low <= c[j] <= high:
+                raise Rejected("range", f"{what}: {self.situation_names[j]} = {c[j]!r} is outside [{low:g}, {high:g}]")
+        for jc, js in self.situation_circles:
+            radius = float(np.hypot(c[jc], c[js]))
+            if not abs(radius - 1.0) <= self.circle_tolerance:
+                raise Rejected("range", f"{what}: ({self.situation_names[jc]}, {self.situation_names[js]}) = "
+                                        f"({c[jc]!r}, {c[js]!r}) is off the unit circle (radius {radius:.6g})")
+        return c
 
     def action_from(self, names: Sequence[str], effort: Sequence[float]) -> np.ndarray:
         return by_name(self.action_joints, names, effort, "action")
 
 
 def layout(env: str, **env_kwargs) -> Layout:
-    """The message layout of an environment (for inventory it depends on num_skus and lead_time)."""
+    """The message layout of an environment (for inventory it depends on num_skus and lead_time), with the
+    value ranges its situation channels declare."""
+    from cogol_ros.data.checks import CIRCLE_TOLERANCE, rules_for
+
     spec = get_spec(env, **env_kwargs)
+    rules = rules_for(tuple(spec.situation_names), env)
+    checks = {"situation_ranges": rules.ranges, "situation_circles": rules.circles, "circle_tolerance": CIRCLE_TOLERANCE}
     if env == "tracking":
-        return Layout(env, spec.state_names, spec.situation_names, spec.action_names, ("robot",), ("robot",), "angle")
+        return Layout(env, spec.state_names, spec.situation_names, spec.action_names, ("robot",), ("robot",), "angle",
+                      **checks)
     if env == "cheetah-goal":
         joints = spec.state_names[: len(spec.state_names) // 2]
         return Layout(env, spec.state_names, spec.situation_names, spec.action_names, joints, spec.action_names,
-                      "qpos_qvel")
+                      "qpos_qvel", **checks)
     return Layout(env, spec.state_names, spec.situation_names, spec.action_names, spec.state_names,
-                  spec.action_names, "vector")
+                  spec.action_names, "vector", **checks)
+
+
+def situation_checks(env: str, **env_kwargs) -> dict[str, list[str]]:
+    """The declared value rules of an env's situation channels in words (what contract.yaml lists)."""
+    lay = layout(env, **env_kwargs)
+    names = lay.situation_names
+    return {"ranges": [f"{names[j]} in [{lo:g}, {hi:g}]" for j, lo, hi in lay.situation_ranges],
+            "unit_circles": [f"({names[a]}, {names[b]})" for a, b in lay.situation_circles]}
 
 
 def episode_event(event: str, tag: str, stamp: tuple[int, int], **fields: Any) -> str:

@@ -1,41 +1,70 @@
-"""`cogol up`: the node stack as separate processes, started as `ros2 run` would start them.
+"""`cogol up` and `ros2 launch sim_node cogol.launch.py`: the node stack, from one description.
 
-The process plan (`plan`) is a pure function, so what gets started is testable without ROS. `up` runs
-the plan: recorder first (it must see everything), then the belief and policy nodes and the feed, the sim
-last; it listens to the `episode` topic, waits for the sim to finish its episodes, and stops the rest with
-SIGINT (the recorder closes its bag cleanly on it). Each executable is looked up through the ament index
-(`<prefix>/lib/<pkg>/<exe>`, what `ros2 run <pkg> <exe>` runs); without an installed layout it falls back
-to `python -m <pkg>.<module>`.
+`processes(cfg)` is the one description of the stack: which nodes run (a pure function of a `StackConfig`
+and the checkpoint's input layout), from which package and executable, with which parameters. `plan`
+turns it into the argv lists `cogol up` starts (what `ros2 run <pkg> <exe> --ros-args ...` runs: each
+executable is looked up through the ament index, `<prefix>/lib/<pkg>/<exe>`, else `python -m`), and the
+launch file `sim_node/launch/cogol.launch.py` into launch_ros `Node` actions (`launch_config` reads its
+launch arguments, the same names as StackConfig's fields). Neither needs a start order or a delay: the
+sim steps only once an active policy and every listener the description names are there
+(`wait_for`), and the recorder subscribes the sim's topics only once it hears the agent's outputs
+(`after`). `up` starts the processes, waits for the sim to finish its episodes, and stops the rest with
+SIGINT (the recorder closes its bag cleanly on it); the launch file shuts down when the sim exits.
 """
 from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
 
 from cogol_ros.agent_input import AgentInput
 
+_NS_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def check_namespace(ns: str) -> str:
+    """A ROS namespace as the nodes get it: absolute ("hd" means "/hd", as launch_ros reads it), tokens of
+    letters, digits and underscores not starting with a digit, no empty token; ValueError saying what is wrong."""
+    if not isinstance(ns, str) or not ns.strip():
+        raise ValueError(f"namespace must be a non-empty name like /cogol, got {ns!r}")
+    full = ns if ns.startswith("/") else "/" + ns
+    if full == "/":
+        return full
+    tokens = full[1:].rstrip("/").split("/") if not full.endswith("//") else [""]
+    bad = [t for t in tokens if not _NS_TOKEN.fullmatch(t)]
+    if bad or full.endswith("/"):
+        raise ValueError(f"namespace {ns!r} is not a valid ROS namespace: each part between slashes must be "
+                         f"letters, digits or underscores, not starting with a digit, e.g. /cogol or /site_2/hd"
+                         + (f" (bad part: {bad[0]!r})" if bad else " (no trailing slash)"))
+    return full
+
 
 @dataclass
 class StackConfig:
-    """One run of the node stack."""
+    """One run of the node stack (the launch file's arguments have the same names)."""
 
     checkpoint: str
     """Policy checkpoint (its env and layouts configure every node; its input layout says which nodes run)."""
     env: str = "tracking"
+    """The env of the sim (the checkpoint's)."""
     z: list[float] = field(default_factory=list)
     """z of the sim (empty: drawn from `z_set` per episode)."""
     z_set: str = "test"
+    """The env's z set that an empty z draws from."""
     seed: int = 0
+    """Episode k resets the env with seed + k."""
     episodes: int = 1
+    """Episodes the sim runs before the stack stops."""
     mode: str = "lockstep"
+    """lockstep (wait for each action) or realtime (step at rate)."""
     rate: float = 0.0
     """Realtime step rate in Hz (0: 1/dt of the env)."""
     action_timeout: float = 0.5
@@ -51,11 +80,38 @@ class StackConfig:
     record: str | None = None
     """Bag folder to record the control-loop topics into (must not exist)."""
     namespace: str = "/cogol"
+    """ROS namespace of every node ("hd" is taken as "/hd")."""
     domain_id: int | None = None
+    """ROS_DOMAIN_ID of the processes (None: the environment's)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Constructor arguments of the env (the checkpoint's)."""
     listeners: dict[str, int] = field(default_factory=dict)
     """Subscribers outside the stack (a monitor, a dashboard) per sim topic, e.g. {"reward": 1}: the sim
     waits for them too before its first step, so they hear the whole run."""
+
+    def __post_init__(self):
+        self.namespace = check_namespace(self.namespace)
+        if self.mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode must be lockstep or realtime, got {self.mode!r}")
+        for name, low in (("seed", 0), ("episodes", 1), ("feed_sequence", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+        for name in ("rate", "action_timeout", "input_timeout"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v >= 0 and v < float("inf")) \
+                    or (name != "rate" and v == 0):
+                raise ValueError(f"{name} must be a finite number {'>= 0' if name == 'rate' else '> 0'}, got {v!r}")
+        if self.domain_id is not None and (isinstance(self.domain_id, bool) or not isinstance(self.domain_id, int)
+                                           or not 0 <= self.domain_id <= 232):
+            raise ValueError(f"domain_id must be an integer in 0..232 (the ports DDS derives from it; 0..101 "
+                             f"never meet the OS's ephemeral ports), got {self.domain_id!r}")
+        if self.feed is not None and self.feed != "process" and not str(self.feed).startswith("file:"):
+            raise ValueError(f"feed must be 'process' or 'file:PATH', got {self.feed!r}")
+        if self.record is not None and Path(self.record).exists():
+            raise ValueError(f"record: {self.record} exists; a bag is written into a new folder")
+        if not Path(self.checkpoint).is_file():
+            raise ValueError(f"checkpoint {self.checkpoint} is not a file")
 
     @cached_property
     def agent_input(self) -> AgentInput:
@@ -71,6 +127,62 @@ class StackConfig:
         return self.agent_input.has("belief")
 
 
+@dataclass(frozen=True)
+class Process:
+    """One node of the stack: what `ros2 run package executable --ros-args -r __ns:=namespace -p ...` starts."""
+
+    name: str
+    package: str
+    executable: str
+    parameters: dict[str, Any]
+
+
+def processes(cfg: StackConfig) -> list[Process]:
+    """The stack's nodes and their parameters (recorder, belief, policy, feed, sim: any start order works)."""
+    env_kwargs = json.dumps(cfg.env_kwargs) if cfg.env_kwargs else ""
+    out: list[Process] = []
+    external = cfg.feed is not None
+    agent_out = (["belief"] if cfg.uses_belief else []) + ["action"]
+    if cfg.record:
+        topics = [*cfg.agent_input.topics, "action", "reward", "episode"]  # what the agent hears, then does
+        out.append(Process("recorder", "sim_node", "recorder", {"bag": cfg.record, "topics": topics,
+                                                                 "after": agent_out}))
+    if cfg.uses_belief:
+        out.append(Process("belief_node", "policy_node", "belief_node", {"checkpoint": cfg.checkpoint}))
+    out.append(Process("policy_node", "policy_node", "policy_node",
+                       {"checkpoint": cfg.checkpoint, "input_timeout": float(cfg.input_timeout)}))
+    if external:
+        feed: dict[str, Any] = {"env": cfg.env, "seed": cfg.seed, "form": "stamped",
+                                "pace": "state" if cfg.mode == "lockstep" else "rate", "env_kwargs": env_kwargs}
+        if cfg.feed == "process":
+            feed.update(source="process", z_set=cfg.z_set)
+            if cfg.z:
+                feed["z"] = [float(v) for v in cfg.z]
+        else:
+            feed.update(source="file", file=cfg.feed[5:], loop=True, sequence=int(cfg.feed_sequence))
+        if cfg.rate:
+            feed["rate"] = float(cfg.rate)
+        out.append(Process("situation_feed", "sim_node", "situation_feed", feed))
+    rec, bel, feed_n = int(bool(cfg.record)), int(cfg.uses_belief), int(external)
+    wait_for = {"state": 1 + rec + feed_n, "situation": 1 + bel + rec, "reward": rec,
+                "episode": 1 + rec + (feed_n if cfg.mode == "lockstep" else 0)}
+    unknown = set(cfg.listeners) - set(wait_for)
+    if unknown:
+        raise ValueError(f"listeners: {sorted(unknown)} are not sim topics {sorted(wait_for)}")
+    for topic, n in cfg.listeners.items():
+        wait_for[topic] += int(n)
+    sim: dict[str, Any] = {"env": cfg.env, "z_set": cfg.z_set, "seed": cfg.seed, "episodes": cfg.episodes,
+                           "wait_for": ",".join(f"{k}:{v}" for k, v in wait_for.items() if v),
+                           "mode": cfg.mode, "action_timeout": float(cfg.action_timeout),
+                           "situation_source": "external" if external else "internal", "env_kwargs": env_kwargs}
+    if cfg.z:
+        sim["z"] = [float(v) for v in cfg.z]
+    if cfg.rate:
+        sim["rate"] = float(cfg.rate)
+    out.append(Process("sim_node", "sim_node", "sim_node", sim))
+    return out
+
+
 def executable(pkg: str, exe: str) -> list[str]:
     """The command `ros2 run pkg exe` runs: the ament prefix's lib/<pkg>/<exe>, else `python -m`."""
     try:
@@ -84,7 +196,8 @@ def executable(pkg: str, exe: str) -> list[str]:
     return [sys.executable, "-m", f"{pkg}.{exe}"]
 
 
-def _ros_args(ns: str, params: dict[str, Any]) -> list[str]:
+def ros_args(ns: str, params: dict[str, Any]) -> list[str]:
+    """`--ros-args -r __ns:=ns -p k:=v ...` with values as the command line's YAML reads them back."""
     args = ["--ros-args", "-r", f"__ns:={ns}"]
     for k, v in params.items():
         if isinstance(v, (list, dict)) or k == "env_kwargs":
@@ -97,75 +210,42 @@ def _ros_args(ns: str, params: dict[str, Any]) -> list[str]:
 
 
 def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
-    """(name, argv) of every process, in start order."""
-    if cfg.mode not in ("lockstep", "realtime"):
-        raise ValueError(f"mode must be lockstep or realtime, got {cfg.mode!r}")
-    env_kwargs = json.dumps(cfg.env_kwargs) if cfg.env_kwargs else ""
-    procs: list[tuple[str, list[str]]] = []
-    if cfg.record:
-        topics = [*cfg.agent_input.topics, "action", "reward", "episode"]  # what the agent hears, then does
-        procs.append(("recorder", executable("sim_node", "recorder") + _ros_args(cfg.namespace, {
-            "bag": cfg.record, "topics": topics})))
-    if cfg.uses_belief:
-        procs.append(("belief_node", executable("policy_node", "belief_node")
-                      + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint})))
-    procs.append(("policy_node", executable("policy_node", "policy_node")
-                  + _ros_args(cfg.namespace, {"checkpoint": cfg.checkpoint,
-                                              "input_timeout": float(cfg.input_timeout)})))
-    external = cfg.feed is not None
-    if external:
-        feed: dict[str, Any] = {"env": cfg.env, "seed": cfg.seed, "form": "stamped", "start_delay": 60.0,
-                                "pace": "state" if cfg.mode == "lockstep" else "rate", "env_kwargs": env_kwargs}
-        if cfg.feed == "process":
-            feed.update(source="process", z_set=cfg.z_set)
-            if cfg.z:
-                feed["z"] = [float(v) for v in cfg.z]
-        elif cfg.feed.startswith("file:"):
-            feed.update(source="file", file=cfg.feed[5:], loop=True, sequence=int(cfg.feed_sequence))
-        else:
-            raise ValueError(f"feed must be 'process' or 'file:PATH', got {cfg.feed!r}")
-        if cfg.rate:
-            feed["rate"] = float(cfg.rate)
-        procs.append(("situation_feed", executable("sim_node", "situation_feed") + _ros_args(cfg.namespace, feed)))
-    rec, bel, feed_n = int(bool(cfg.record)), int(cfg.uses_belief), int(external)
-    wait_for = {"state": 1 + rec + feed_n, "situation": 1 + bel + rec, "reward": rec,
-                "episode": 1 + rec + (feed_n if cfg.mode == "lockstep" else 0)}
-    unknown = set(cfg.listeners) - set(wait_for)
-    if unknown:
-        raise ValueError(f"listeners: {sorted(unknown)} are not sim topics {sorted(wait_for)}")
-    for topic, n in cfg.listeners.items():
-        wait_for[topic] += int(n)
-    sim: dict[str, Any] = {"env": cfg.env, "z_set": cfg.z_set, "seed": cfg.seed, "episodes": cfg.episodes,
-                           "wait_for": ",".join(f"{k}:{v}" for k, v in wait_for.items() if v), "start_delay": 20.0,
-                           "settle": 1.0 if cfg.record or cfg.listeners else 0.0,
-                           "mode": cfg.mode, "action_timeout": float(cfg.action_timeout),
-                           "situation_source": "external" if external else "internal", "env_kwargs": env_kwargs}
-    if cfg.z:
-        sim["z"] = [float(v) for v in cfg.z]
-    if cfg.rate:
-        sim["rate"] = float(cfg.rate)
-    procs.append(("sim_node", executable("sim_node", "sim_node") + _ros_args(cfg.namespace, sim)))
-    return procs
+    """(name, argv) of every process of `processes(cfg)`, in its order."""
+    return [(p.name, executable(p.package, p.executable) + ros_args(cfg.namespace, p.parameters))
+            for p in processes(cfg)]
 
 
-def _wait_ready(node, executor, cfg: StackConfig, procs: dict, deadline: float) -> None:
-    """Start the sim only once the agent side is listening: with the sim's first messages lost, a
-    realtime run would begin on safe actions."""
-    ns = cfg.namespace.rstrip("/")
-    need_situation = int(cfg.uses_belief) + 1  # belief node and policy node
-    while time.monotonic() < deadline:
-        for name, p in procs.items():
-            if p.poll() is not None:
-                raise RuntimeError(f"{name} exited with code {p.returncode} before the sim started")
-        # The policy node advertises `action` only once its inputs have publishers, i.e. after the sim
-        # starts; the sim itself waits for it (and for `wait_for`). Here: everyone who listens to the
-        # sim's first messages is subscribed.
-        ready = (node.count_subscribers(f"{ns}/situation") >= need_situation + int(bool(cfg.record))
-                 and (not cfg.record or node.count_subscribers(f"{ns}/reward") >= 1))
-        if ready:
-            return
-        executor.spin_once(timeout_sec=0.1)
-    raise TimeoutError("the belief and policy nodes did not come up")
+LAUNCH_ONLY = ("domain_id", "listeners")
+"""StackConfig fields that are no launch arguments (the launch's environment sets ROS_DOMAIN_ID)."""
+
+
+def launch_config(args: dict[str, str]) -> StackConfig:
+    """A StackConfig from launch arguments (all strings, as `ros2 launch ... name:=value` gives them):
+    z "[3.0]" or "3.0,1.0" or "" ; record "" or "false" for none; feed "" for none; env and env_kwargs
+    default to the checkpoint's."""
+    from cogol_ros import checkpoint as ckpt
+
+    a = {k: v for k, v in args.items() if v is not None}
+    if not a.get("checkpoint"):
+        raise ValueError("launch argument checkpoint:=PATH is required")
+    _, meta = ckpt.load(a["checkpoint"], kind="policy")
+    z_text = a.get("z", "").strip().strip("[]")
+    kw: dict[str, Any] = {"checkpoint": a["checkpoint"], "env": a.get("env") or meta["env"],
+                          "z": [float(v) for v in z_text.split(",") if v.strip()],
+                          "env_kwargs": json.loads(a["env_kwargs"]) if a.get("env_kwargs") else
+                          dict(meta.get("env_kwargs", {}))}
+    for name, conv in (("z_set", str), ("seed", int), ("episodes", int), ("mode", str), ("rate", float),
+                       ("action_timeout", float), ("input_timeout", float), ("feed_sequence", int),
+                       ("namespace", str)):
+        if a.get(name, "") != "":
+            try:
+                kw[name] = conv(a[name])
+            except ValueError:
+                raise ValueError(f"launch argument {name}:={a[name]!r} is not a {conv.__name__}") from None
+    for name in ("feed", "record"):
+        v = a.get(name, "")
+        kw[name] = None if v.lower() in ("", "false", "none") else v
+    return StackConfig(**kw)
 
 
 def up(cfg: StackConfig, log: Callable[[str], None] = print, timeout: float = 600.0) -> dict[str, Any]:
@@ -193,7 +273,7 @@ def up(cfg: StackConfig, log: Callable[[str], None] = print, timeout: float = 60
             seen.add(ev["episode"])
             events.append(ev)
             log(f"episode {ev['episode']}: return {ev.get('return', float('nan')):.2f} over {ev.get('steps')} steps, "
-                f"{ev.get('safe_actions', 0)} safe actions")
+                f"{ev.get('safe_actions', 0)} safe actions {ev.get('safe_actions_by', {})}")
 
     node.create_subscription(String, "episode", on_episode, qos("episode"))
     executor = SingleThreadedExecutor(context=ctx)
@@ -201,14 +281,13 @@ def up(cfg: StackConfig, log: Callable[[str], None] = print, timeout: float = 60
     procs: dict[str, subprocess.Popen] = {}
     try:
         deadline = time.monotonic() + timeout
-        steps = plan(cfg)
-        for name, argv in steps[:-1]:
+        for name, argv in plan(cfg):  # no order needed: the sim waits for the others (see `processes`)
             procs[name] = subprocess.Popen(argv, env=env)
-        _wait_ready(node, executor, cfg, procs, deadline)
-        name, argv = steps[-1]
-        procs[name] = subprocess.Popen(argv, env=env)
         sim = procs["sim_node"]
         while sim.poll() is None and time.monotonic() < deadline:
+            for name, p in procs.items():
+                if name != "sim_node" and p.poll() is not None and p.returncode != 0:
+                    raise RuntimeError(f"{name} exited with code {p.returncode} before the sim finished")
             executor.spin_once(timeout_sec=0.1)
         end = time.monotonic() + 3.0
         while len(events) < cfg.episodes and time.monotonic() < end:

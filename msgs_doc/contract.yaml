@@ -3,8 +3,15 @@
 version: 1
 qos:
   control:   {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+  # agent: what the belief and policy nodes publish. transient_local, so a recorder whose subscription the
+  # publisher matched a moment after the reader side did (discovery is not symmetric) still gets the first
+  # messages; the stack's own subscribers (the policy, the sim) subscribe volatile and get no history.
+  agent:     {reliability: reliable, durability: transient_local, history: keep_last, depth: 100, subscriber_durability: volatile}
   events:    {reliability: reliable, durability: transient_local, history: keep_last, depth: 10}
-  feed:      {reliability: reliable, durability: volatile, history: keep_last, depth: 100}
+  # feed: publishers keep the last 1000 unacknowledged messages; the sim's subscriptions keep all. A burst of up
+  # to 1000 messages ahead of the sim is queued whole; beyond that the publisher's history drops the oldest,
+  # which the sim's reader is told (message-lost event) and counts as lost_<topic> on /diagnostics.
+  feed:      {reliability: reliable, durability: volatile, history: keep_last, depth: 1000, subscriber_history: keep_all, burst: 1000}
   diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
 topics:
   state:
@@ -24,16 +31,16 @@ topics:
   belief:
     type: sensor_msgs/msg/JointState
     publisher: belief_node
-    qos: control
+    qos: agent
     rate: one per situation message
     stamp: the header of the situation it was computed from (stamp and episode tag)
     fields: name = b.mean0..b.mean{d-1}, b.var0..b.var{d-1}; position = values
   action:
     type: sensor_msgs/msg/JointState
     publisher: policy_node
-    qos: control
+    qos: agent
     rate: one per step
-    stamp: the step stamp of the state it answers; header.frame_id is the episode tag (ep<seed>.<run>)
+    stamp: the step stamp of the state it answers; header.frame_id is the episode tag (ep<seed>.<run>), with '|safe:<reason>' appended (timeout, nonfinite, invalid) when the policy node sends the safe action
     fields: name = actuated joints (layouts.<env>.action), effort = values in action units
   action_cmd:
     type: std_msgs/msg/Float64MultiArray
@@ -53,19 +60,19 @@ topics:
     publisher: sim_node
     qos: events
     rate: two per episode
-    fields: 'data = JSON {"event": "begin"|"end", "episode": tag, "stamp": [sec, nanosec] of the first/last step, "z": [...], "seed": int, "return": float (end), "steps": int (end), "safe_actions": int (end)}'
+    fields: 'data = JSON {"event": "begin"|"end", "episode": tag, "stamp": [sec, nanosec] of the first/last step, "z": [...], "seed": int, "return": float (end), "steps": int (end), "safe_actions": int (end, every safe action applied), "safe_actions_by": {"sim": int, "policy": int} (end, who produced them)}'
   situation_in:
     type: sensor_msgs/msg/JointState
     publisher: external feed (situation_feed node or the user's)
     subscriber: sim_node with situation_source:=external
     qos: feed
-    fields: name = situation channels (any order, all present), position = values; header.stamp must increase
+    fields: name = situation channels (any order, all present), position = values within the declared ranges (layouts.<env>.situation_ranges); header.stamp must increase and be at most max_stamp_ahead (default 1 s) ahead of the sim's clock
   situation_in_raw:
     type: std_msgs/msg/Float64MultiArray
     publisher: external feed, unstamped
     subscriber: sim_node with situation_source:=external
     qos: feed
-    fields: data = values in the situation channel order; taken in arrival order
+    fields: data = values in the situation channel order, within the declared ranges; taken in arrival order
   /diagnostics:
     type: diagnostic_msgs/msg/DiagnosticArray
     publisher: every node
@@ -76,13 +83,16 @@ layouts:
   tracking:
     state: {joints: [robot], position: [robot], velocity: [robot], maps_to: ['robot_cos = cos(position)', 'robot_sin = sin(position)', 'robot_vel = velocity']}
     situation: [target_cos, target_sin]
+    situation_ranges: {unit_circles: [[target_cos, target_sin]]}
     action: [robot]
   cheetah-goal:
     state: {joints: [rootx, rootz, rooty, bthigh, bshin, bfoot, fthigh, fshin, ffoot], position: all, velocity: all}
     situation: [goal_x]
+    situation_ranges: {}
     action: [bthigh, bshin, bfoot, fthigh, fshin, ffoot]
   inventory:
     state: {joints: state channel names (onhand_*, pipeline_*), position: all, velocity: none}
     situation: demand channels then calendar channels (see cogol_ros.envs.inventory)
+    situation_ranges: {ranges: {'demand_*': [0, .inf]}, unit_circles: [[calendar_cos, calendar_sin]]}
     action: order-up-to targets (order_up_to_*, inventory position after ordering, units) by default; order channels (order_*, units) with env_kwargs action=order_quantity
     action_cmd: 'the order placed per SKU (order_*, units; clip(target - position, 0, max_order) for a target), published by sim_node, one per step: what a warehouse system receives'

@@ -32,6 +32,21 @@ def qos(topic: str) -> QoSProfile:
                       history=HistoryPolicy.KEEP_LAST, depth=int(p["depth"]))
 
 
+def subscriber_qos(topic: str) -> QoSProfile:
+    """The QoS of the stack's own subscriptions to `topic`: the contract's profile, with its
+    `subscriber_history` (the feed: keep_all, so a burst waits in the reader instead of being overwritten
+    there, and what a publisher's history drops is reported to the reader as lost) and
+    `subscriber_durability` (the agent's outputs: volatile, no history for the sim and the policy)."""
+    c = _contract()
+    p = c["qos"][c["topics"][topic]["qos"]]
+    profile = qos(topic)
+    if p.get("subscriber_history") == "keep_all":
+        profile.history = HistoryPolicy.KEEP_ALL
+    if "subscriber_durability" in p:
+        profile.durability = _DURABILITY[p["subscriber_durability"]]
+    return profile
+
+
 def msg_type(topic: str):
     """The message class of `topic`, imported from its `pkg/msg/Name` string."""
     pkg, _, name = _contract()["topics"][topic]["type"].split("/")

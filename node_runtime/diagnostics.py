@@ -15,6 +15,9 @@ from msgs_doc.ros import qos
 LOG_THROTTLE_S = 2.0
 """Seconds between two log lines of one kind of refused message (or of one repeated warning)."""
 
+PROBLEMS = ("rejected", "timeouts", "safe_actions", "lost", "queue_drops")
+"""Counter name prefixes that make a node's status WARN."""
+
 
 class LatencyWindow:
     """The last N latencies (seconds), summarised as p50/p99 in milliseconds."""
@@ -35,7 +38,7 @@ class LatencyWindow:
 class Diagnostics:
     """Counters and values of one node, published as a DiagnosticArray on /diagnostics at 1 Hz.
 
-    Counters whose names start with rejected, timeouts or safe_actions are problems: a status with any
+    Counters whose names start with rejected, timeouts, safe_actions, lost or queue_drops are problems: a status with any
     of them is WARN. Counters named msgs_* also get their mean rate (msgs_*_rate_hz)."""
 
     def __init__(self, node, name: str, period: float = 1.0):
@@ -53,11 +56,11 @@ class Diagnostics:
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
-    def problem(self, key: str, text: str) -> None:
-        """Count `key` and log `text` as a warning, at most once per LOG_THROTTLE_S per key."""
+    def problem(self, key: str, text: str, n: int = 1) -> None:
+        """Count `key` (by n) and log `text` as a warning, at most once per LOG_THROTTLE_S per key."""
         import rclpy
 
-        self.count(key)
+        self.count(key, n)
         # rclpy throttles per logger object and call site: one logger object per key throttles each on its own
         logger = self._loggers.get(key)
         if logger is None:
@@ -68,6 +71,20 @@ class Diagnostics:
         """A refused message of `topic` (a `cogol_ros.contract.Rejected`): counted as
         rejected_<topic>_<kind> and logged (throttled); the node goes on."""
         self.problem(f"rejected_{topic}_{e.kind}", f"rejected {topic} ({e.kind}): {e}")
+
+    def lost_events(self, topic: str):
+        """Event callbacks for a subscription of `topic`: messages DDS reports lost (the message-lost QoS
+        event: a reliable writer dropped them from its history before this reader had them) are counted
+        as lost_<topic> and logged (throttled)."""
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        key = "lost_" + topic.strip("/").replace("/", "_")
+
+        def on_lost(status) -> None:
+            if status.total_count_change > 0:
+                self.problem(key, f"{status.total_count_change} {topic} messages lost in DDS "
+                                  f"(total {status.total_count})", n=status.total_count_change)
+        return SubscriptionEventCallbacks(message_lost=on_lost)
 
     def wait_for_all_acked(self, timeout: float) -> bool:
         """Block until every subscriber has the last status (reliable QoS): a node's final status is
@@ -84,10 +101,10 @@ class Diagnostics:
               **{f"{k}_rate_hz": f"{v / elapsed:.2f}" for k, v in self.counters.items() if k.startswith("msgs_")},
               **{k: (f"{v:.4f}" if isinstance(v, float) else str(v)) for k, v in self.values.items()},
               **{k: f"{v:.3f}" for k, v in self.latency.summary().items()}}
-        problems = sum(v for k, v in self.counters.items() if k.startswith(("rejected", "timeouts", "safe_actions")))
+        problems = sum(v for k, v in self.counters.items() if k.startswith(PROBLEMS))
         status = DiagnosticStatus(level=DiagnosticStatus.WARN if problems else DiagnosticStatus.OK,
                                   name=f"{self.node.get_fully_qualified_name()}: {self.name}",
-                                  message=f"{problems} rejected/timeouts/safe actions" if problems else "ok",
+                                  message=f"{problems} rejected/timeouts/safe actions/lost" if problems else "ok",
                                   hardware_id=self.name, values=[KeyValue(key=k, value=v) for k, v in sorted(kv.items())])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.node.get_clock().now().to_msg()

@@ -1,27 +1,98 @@
 """The belief node and the policy node of cogol-ros (an ament_python-style ROS package).
 
 `policy_node.pairing` holds the ROS-free stamp pairing; `policy_node.belief_node` and
-`policy_node.policy_node` are thin rclpy adapters over `cogol_ros.policy.Policy`, run by `node_runtime`.
-Which topics a node pairs follows the checkpoint's `AgentInput` (its parts), never the algorithm's name.
+`policy_node.policy_node` are thin rclpy lifecycle adapters over `cogol_ros.policy.Policy` (or a classical
+rule of `cogol_ros.rules`), run by `node_runtime`. Which topics a node pairs follows the agent's
+`AgentInput` (its parts), never the algorithm's name. The nodes' parameters are the fields of
+`PolicyNodeConfig` and `BeliefNodeConfig` (defaults, descriptions, ranges: one source).
 """
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PolicyNodeConfig:
+    """The policy node's parameters."""
+
+    checkpoint: str = ""
+    """Policy checkpoint (.safetensors) loaded at configure."""
+    rule: str = ""
+    """A classical rule file (JSON of cogol_ros.rules.save_rule) to act with instead of a checkpoint."""
+    input_timeout: float = 0.25
+    """Seconds a state waits for its situation (and belief) before it is answered with the safe action."""
+    max_pending: int = 32
+    """Most incomplete steps held at once; the oldest is evicted beyond it."""
+    autostart: bool = True
+    """Configure and activate at start (true), or wait unconfigured for `ros2 lifecycle set` (false)."""
+
+    RANGES = {"input_timeout": (0.001, 3600.0), "max_pending": (1, 1_000_000)}
+
+    def __post_init__(self):
+        if not isinstance(self.input_timeout, (int, float)) or not math.isfinite(self.input_timeout) \
+                or not 0 < self.input_timeout:
+            raise ValueError(f"input_timeout must be finite and > 0, got {self.input_timeout!r}")
+        if isinstance(self.max_pending, bool) or not isinstance(self.max_pending, int) or self.max_pending < 1:
+            raise ValueError(f"max_pending must be an integer >= 1, got {self.max_pending!r}")
+        if self.checkpoint and self.rule:
+            raise ValueError("give either checkpoint or rule, not both")
+
+    @classmethod
+    def from_params(cls, p: dict) -> "PolicyNodeConfig":
+        p = dict(p)
+        if isinstance(p.get("input_timeout"), int) and not isinstance(p["input_timeout"], bool):
+            p["input_timeout"] = float(p["input_timeout"])
+        return cls(**p)
+
+
+@dataclass(frozen=True)
+class BeliefNodeConfig:
+    """The belief node's parameters."""
+
+    checkpoint: str = ""
+    """Policy checkpoint (.safetensors) whose context encoder runs, loaded at configure."""
+    autostart: bool = True
+    """Configure and activate at start (true), or wait unconfigured for `ros2 lifecycle set` (false)."""
+
+    @classmethod
+    def from_params(cls, p: dict) -> "BeliefNodeConfig":
+        return cls(**p)
+
+
+def _check_layout(path: str, meta: dict):
+    from cogol_ros.contract import layout
+
+    lay = layout(meta["env"], **meta.get("env_kwargs", {}))
+    for what, names in (("state", lay.state_names), ("situation", lay.situation_names), ("action", lay.action_names)):
+        if tuple(meta[f"{what}_names"]) != tuple(names):
+            raise ValueError(f"{path}: {what} channels {meta[f'{what}_names']} differ from the "
+                             f"{meta['env']} layout {list(names)}")
+    return lay
 
 
 def load_policy(path: str):
     """The checkpoint's `Policy` and the message `Layout` of its env, or ValueError when they disagree
     (a checkpoint of an env whose channels changed since it was trained)."""
-    from cogol_ros.contract import layout
     from cogol_ros.policy import Policy
 
     if not path:
         raise ValueError("parameter checkpoint is required: --ros-args -p checkpoint:=/path/policy.safetensors")
     policy = Policy.load(path)
-    lay = layout(policy.meta["env"], **policy.meta.get("env_kwargs", {}))
-    for what, names in (("state", lay.state_names), ("situation", lay.situation_names), ("action", lay.action_names)):
-        if tuple(policy.meta[f"{what}_names"]) != tuple(names):
-            raise ValueError(f"{path}: {what} channels {policy.meta[f'{what}_names']} differ from the "
-                             f"{policy.meta['env']} layout {list(names)}")
-    return policy, lay
+    return policy, _check_layout(path, policy.meta)
+
+
+def load_agent(checkpoint: str, rule: str):
+    """What the policy node acts with: a checkpoint's `Policy` or a rule file's rule (cogol_ros.rules), and
+    its message `Layout`."""
+    if rule:
+        from cogol_ros.rules import load_rule
+
+        agent = load_rule(rule)
+        return agent, _check_layout(rule, agent.meta)
+    if not checkpoint:
+        raise ValueError("parameter checkpoint (or rule) is required: --ros-args -p checkpoint:=/path/policy.safetensors")
+    return load_policy(checkpoint)
 
 
 def agent_input(policy):

@@ -1,15 +1,19 @@
 """The belief node: the context encoder run on the situation stream, one GRU step per message.
 
+A managed (lifecycle) node: configure loads the checkpoint, activate subscribes `situation` and, once a
+situation publisher is matched, advertises `belief` (see `_on_gate`); deactivate and cleanup undo that.
+With `autostart` (default) it comes up active by itself.
+
 Each accepted `situation` c_t yields `belief` b_t = q(z | c_1:t) (names b.mean*, b.var*, position =
 values) with the situation's header (stamp and episode tag), so the policy node pairs it with s_t and
 c_t exactly. The belief forgets its history when the episode tag (header.frame_id) changes. Bad
-messages (NaN, wrong names or length, empty, a repeated or older stamp within an episode) are
-rejected before they touch the belief: counted, logged at a limited rate, the node keeps running.
+messages (NaN, wrong names or length, empty, values outside the channels' declared ranges, a repeated
+or older stamp within an episode) are rejected before they touch the belief: counted, logged at a
+limited rate, the node keeps running.
 
     python -m policy_node.belief_node --ros-args -p checkpoint:=/path/policy.safetensors
 
-A checkpoint without a belief (situational, oracle) is refused at start: its policy node runs alone.
-The belief is advertised once a situation publisher is matched (see `_on_gate`).
+A checkpoint without a belief (situational, oracle) is refused at configure: its policy node runs alone.
 """
 from __future__ import annotations
 
@@ -17,32 +21,61 @@ import time
 
 import numpy as np
 import torch
-from rclpy.node import Node
 
 from cogol_ros.contract import ContractError, Rejected, belief_names, rejection_kind
-from msgs_doc.ros import msg_type, qos
+from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import LOG_THROTTLE_S, Diagnostics
+from node_runtime.managed import ManagedNode
 from node_runtime.messages import doubles, stamp_ns
+from node_runtime.params import declare_config
 from node_runtime.process import run_node
-from policy_node import agent_input, load_policy
+from policy_node import BeliefNodeConfig, agent_input, load_policy
 from policy_node.pairing import StampOrder
 
 
-class BeliefNode(Node):
+class BeliefNode(ManagedNode):
     def __init__(self, **node_kwargs):
         super().__init__("belief_node", **node_kwargs)
-        path = self.declare_parameter("checkpoint", "").value
+        self.cfg = declare_config(self, BeliefNodeConfig, live={"checkpoint": "at the next configure"},
+                                  apply=self._apply)
+        self._diag = Diagnostics(self, "belief")
+        self._diag.values["lifecycle"] = "unconfigured"
+        self.policy = None
+        self._sub = self._pub = self._gate = None
+        self.autostart()
+
+    def _apply(self, cfg: BeliefNodeConfig):
+        self.cfg = cfg
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def _configure(self):
+        path = self.cfg.checkpoint
         self.policy, self.layout = load_policy(path)
         self.input = agent_input(self.policy)
         if not self.input.has("belief"):
             raise ValueError(f"{path}: a {self.input.algo!r} policy has no belief; run policy_node alone")
         self._situation_names = list(self.layout.situation_names)
-        self._order = StampOrder("situation")
-        self._diag = Diagnostics(self, "belief")
         self._out = msg_type("belief")(name=belief_names(self.policy.belief_dim))  # reused: publish copies it
-        self._sub = self.create_subscription(msg_type("situation"), "situation", self._on_situation, qos("situation"))
-        self._pub = None
+
+    def _activate(self):
+        self._order = StampOrder("situation")  # a fresh belief on the first situation after activation
+        self._sub = self.create_subscription(msg_type("situation"), "situation", self._on_situation,
+                                             subscriber_qos("situation"),
+                                             event_callbacks=self._diag.lost_events("situation"))
         self._gate = self.create_timer(0.05, self._on_gate)
+
+    def _deactivate(self):
+        for destroy, entity in ((self.destroy_timer, self._gate), (self.destroy_subscription, self._sub),
+                                (self.destroy_publisher, self._pub)):
+            if entity is not None:
+                destroy(entity)
+        self._sub = self._pub = self._gate = None
+
+    def _cleanup(self):
+        self.policy = None
+
+    def _lifecycle_changed(self, label: str):
+        self._diag.values["lifecycle"] = label
 
     def _on_gate(self):
         """Advertise the belief only once a situation publisher is matched: a policy node waits for this
@@ -53,9 +86,12 @@ class BeliefNode(Node):
         self._open()
 
     def _open(self):
-        self.destroy_timer(self._gate)
+        if self._gate is not None:
+            self.destroy_timer(self._gate)
+            self._gate = None
         self._pub = self.create_publisher(msg_type("belief"), "belief", qos("belief"))
 
+    # -- messages in -----------------------------------------------------------------------------
     def _on_situation(self, msg):
         t0 = time.perf_counter()
         h = msg.header
@@ -87,6 +123,8 @@ class BeliefNode(Node):
     def _read(self, names, values) -> np.ndarray:
         try:
             return self.layout.situation_from(names, values)
+        except Rejected:
+            raise
         except ContractError as e:
             kind = rejection_kind(values, len(self._situation_names), names, self._situation_names)
             raise Rejected(kind, str(e)) from e
@@ -94,7 +132,7 @@ class BeliefNode(Node):
 
 def main(args=None):
     torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
-    run_node("belief_node", BeliefNode, args)
+    run_node("belief_node", BeliefNode, args, start_errors=(ValueError, TypeError, OSError))
 
 
 if __name__ == "__main__":

@@ -1,58 +1,101 @@
 """The policy node: the deterministic action for each step's (s_t, c_t, b_t), paired by exact stamp.
 
-It subscribes one topic per part of the checkpoint's input (`AgentInput.topics`: `state`, `situation`
-and, for an input with a belief, `belief`); as soon as every part of a stamp is in
-(`policy_node.pairing`) it publishes `action` (JointState effort, header = the state's) and
-its mirror `action_cmd` (Float64MultiArray). A state that waits `input_timeout` seconds for its
-partners is answered with the checkpoint's safe action (counted as a timeout), and so is a step whose
-action comes out non-finite: no NaN ever reaches an actuator. Latency is state arrival to publish
-(of the actions the policy computed). The node subscribes `state` and advertises `action` only once its
-other inputs have publishers (see `_on_gate`).
+A managed (lifecycle) node. Configure loads the checkpoint (or, with `rule:=FILE`, a classical rule of
+`cogol_ros.rules`); activate subscribes one topic per part of its input (`AgentInput.topics`: `situation`
+and, for an input with a belief, `belief`) and, once those have publishers (see `_on_gate`), advertises
+`action`/`action_cmd` and subscribes `state`: a sim waiting for a state subscriber and an action publisher
+waits for an *active* policy. Deactivate and cleanup undo that. With `autostart` (default) it comes up
+active by itself.
+
+As soon as every part of a stamp is in (`policy_node.pairing`) it publishes `action` (JointState effort,
+header = the state's) and its mirror `action_cmd` (Float64MultiArray). A state that waits `input_timeout`
+seconds for its partners is answered with the safe action, and so is a step whose action comes out
+non-finite or invalid: no NaN ever reaches an actuator. A safe action's frame_id is the episode tag with
+`|safe:<reason>` (timeout, nonfinite, invalid), so the sim counts it as the policy's safe action.
 
     python -m policy_node.policy_node --ros-args -p checkpoint:=/path/policy.safetensors -p input_timeout:=0.25
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import torch
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 
-from cogol_ros.contract import ContractError, Rejected, belief_names, by_name, rejection_kind
-from msgs_doc.ros import msg_type, qos
+from cogol_ros.contract import ContractError, Rejected, belief_names, by_name, rejection_kind, safe_tag
+from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import LOG_THROTTLE_S, Diagnostics
+from node_runtime.managed import ManagedNode
 from node_runtime.messages import doubles, stamp_ns
+from node_runtime.params import declare_config
 from node_runtime.process import run_node
-from policy_node import agent_input, load_policy
+from policy_node import PolicyNodeConfig, agent_input, load_agent
 from policy_node.pairing import PairerConfig, StampPairer
 
-PARAMS = {"checkpoint": "", "input_timeout": 0.25, "max_pending": 32}
+LIVE = {"input_timeout": "at once (the next state that waits)",
+        "checkpoint": "at the next configure", "rule": "at the next configure"}
 
 
-class PolicyNode(Node):
+class PolicyNode(ManagedNode):
     def __init__(self, **node_kwargs):
         super().__init__("policy_node", **node_kwargs)
-        dynamic = ParameterDescriptor(dynamic_typing=True)  # input_timeout:=1 is an int on the command line
-        p = {k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()}
-        self.policy, self.layout = load_policy(p["checkpoint"])
+        self.cfg = declare_config(self, PolicyNodeConfig, live=LIVE, apply=self._apply)
+        self._diag = Diagnostics(self, "policy")
+        self._diag.values["lifecycle"] = "unconfigured"
+        self.policy = self.layout = self.input = self.pairer = None
+        self._subs, self._pubs, self._gate, self._timer = [], {}, None, None
+        self.autostart()
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def _configure(self):
+        cfg = self.cfg
+        self.policy, self.layout = load_agent(cfg.checkpoint, cfg.rule)
         self.input = agent_input(self.policy)
         if not self.input.deployable:
             missing = [n for n in self.input.part_names if n not in self.input.topics]
-            raise ValueError(f"{p['checkpoint']}: a {self.input.algo!r} policy acts on {', '.join(missing)}, "
-                             "which no topic carries: it is not deployable")
-        parts = self.input.topics  # the state first: it times out, and the action copies its header
-        self._diag = Diagnostics(self, "policy")
-        self.pairer = StampPairer(PairerConfig(parts, float(p["input_timeout"]), p["max_pending"]),
+            raise ValueError(f"{cfg.rule or cfg.checkpoint}: a {self.input.algo!r} policy acts on "
+                             f"{', '.join(missing)}, which no topic carries: it is not deployable")
+        self._is_rule = bool(cfg.rule)
+        self._rule_tag = None
+        self.pairer = StampPairer(PairerConfig(self.input.topics, cfg.input_timeout, cfg.max_pending),
                                   counts=self._diag.counters)
-        self._belief_names = belief_names(self.input.dim_of("belief"))
+        self._belief_names = belief_names(self.input.dim_of("belief")) if self.input.has("belief") else []
         self._safe = doubles(self.policy.safe_action)
         self._action = msg_type("action")(name=list(self.layout.action_joints))  # reused: publish copies it
         self._cmd = msg_type("action_cmd")()
-        self._pubs: dict = {}
-        self._subs = [self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), qos(t)) for t in parts[1:]]
+
+    def _activate(self):
+        parts = self.input.topics  # the state first: it times out, and the action copies its header
+        self._subs = [self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), subscriber_qos(t),
+                                               event_callbacks=self._diag.lost_events(t)) for t in parts[1:]]
         self._timer = self.create_timer(self.pairer.cfg.timeout / 4, self._on_tick)
         self._gate = self.create_timer(0.05, self._on_gate)
+
+    def _deactivate(self):
+        for timer in (self._gate, self._timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        for pub in self._pubs.values():
+            self.destroy_publisher(pub)
+        self._subs, self._pubs, self._gate, self._timer = [], {}, None, None
+        self.pairer = StampPairer(self.pairer.cfg, counts=self._diag.counters)  # a later activate starts afresh
+
+    def _cleanup(self):
+        self.policy = self.layout = self.input = self.pairer = None
+
+    def _lifecycle_changed(self, label: str):
+        self._diag.values["lifecycle"] = label
+
+    def _apply(self, cfg: PolicyNodeConfig):
+        timeout_changed = cfg.input_timeout != self.cfg.input_timeout
+        self.cfg = cfg
+        if timeout_changed and self.pairer is not None:
+            self.pairer.cfg = dataclasses.replace(self.pairer.cfg, timeout=cfg.input_timeout)
+            if self._timer is not None:
+                self.destroy_timer(self._timer)
+                self._timer = self.create_timer(cfg.input_timeout / 4, self._on_tick)
 
     def _on_gate(self):
         """A sim starts once it sees a policy (a state subscriber, an action publisher), so the policy
@@ -62,12 +105,10 @@ class PolicyNode(Node):
             return self.get_logger().warning(f"waiting for publishers of {', '.join(waiting)} before acting",
                                              throttle_duration_sec=LOG_THROTTLE_S)
         self.destroy_timer(self._gate)
-        self._open()
-
-    def _open(self):
-        """Advertise the action and take states: from now on the sim may count on this policy."""
+        self._gate = None
         self._pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in ("action", "action_cmd")}
-        self.create_subscription(msg_type("state"), "state", self._on_state, qos("state"))
+        self._subs.append(self.create_subscription(msg_type("state"), "state", self._on_state, subscriber_qos("state"),
+                                                   event_callbacks=self._diag.lost_events("state")))
 
     # -- messages in -----------------------------------------------------------------------------
     def _on_state(self, msg):
@@ -83,19 +124,26 @@ class PolicyNode(Node):
         self._offer("state", msg.header, (s, msg.header), now)
 
     def _on_situation(self, msg):
-        self._on_named("situation", msg, self.layout.situation_names)
+        now = time.perf_counter()
+        names = self.layout.situation_names
+        try:
+            v = self.layout.situation_from(msg.name, msg.position)
+        except Rejected as e:
+            return self._diag.reject("situation", e)
+        except ContractError as e:
+            return self._diag.reject("situation", Rejected(rejection_kind(msg.position, len(names), msg.name, names),
+                                                           str(e)))
+        self._offer("situation", msg.header, v, now)
 
     def _on_belief(self, msg):
-        self._on_named("belief", msg, self._belief_names)
-
-    def _on_named(self, part: str, msg, names):
-        """A situation or belief: JointState position by name, in the order the policy reads it."""
         now = time.perf_counter()
+        names = self._belief_names
         try:
-            v = by_name(names, msg.name, msg.position, part)
+            v = by_name(names, msg.name, msg.position, "belief")
         except ContractError as e:
-            return self._diag.reject(part, Rejected(rejection_kind(msg.position, len(names), msg.name, names), str(e)))
-        self._offer(part, msg.header, v, now)
+            return self._diag.reject("belief", Rejected(rejection_kind(msg.position, len(names), msg.name, names),
+                                                        str(e)))
+        self._offer("belief", msg.header, v, now)
 
     def _offer(self, part: str, header, value, now: float):
         try:
@@ -114,19 +162,32 @@ class PolicyNode(Node):
             self._answer(answer)
 
     # -- the action ------------------------------------------------------------------------------
+    def _act(self, answer):
+        """The policy's action for a complete step (a rule keeps memory: reset on a new episode tag)."""
+        s, _ = answer.parts["state"]
+        others = {part: v for part, v in answer.parts.items() if part != "state"}  # by part name
+        if self._is_rule:
+            if answer.tag != self._rule_tag:
+                self.policy.reset()
+                self._rule_tag = answer.tag
+            return self.policy.step(s, **others)[0]
+        return self.policy.act_from(s, **others)[0]
+
     def _answer(self, answer):
-        s, header = answer.parts["state"]
-        effort = self._safe
+        _, header = answer.parts["state"]
+        effort, reason = self._safe, "timeout" if answer.timed_out else None
         if not answer.timed_out:
             try:
-                others = {part: v for part, v in answer.parts.items() if part != "state"}  # by part name
-                effort = doubles(self.policy.act_from(s, **others)[0])
+                effort = doubles(self._act(answer))
             except FloatingPointError as e:  # the policy's output is non-finite
-                self._unsafe("nonfinite", e)
+                effort, reason = self._safe, self._unsafe("nonfinite", e)
             except ValueError as e:  # inputs finite in float64 but not in the network's float32
-                self._unsafe("invalid", e)
+                effort, reason = self._safe, self._unsafe("invalid", e)
         action, cmd = self._action, self._cmd
         action.header = header
+        if reason is not None:  # the sim counts the policy's safe actions by this mark
+            action.header = type(header)(stamp=header.stamp, frame_id=safe_tag(header.frame_id, reason))
+            self._diag.count("safe_actions")
         action.effort = effort
         cmd.data = effort
         self._pubs["action"].publish(action)
@@ -135,13 +196,14 @@ class PolicyNode(Node):
         if not answer.timed_out:  # a timeout's wait is no inference latency
             self._diag.latency.add(time.perf_counter() - answer.state_time)
 
-    def _unsafe(self, kind: str, e: Exception):
+    def _unsafe(self, kind: str, e: Exception) -> str:
         self._diag.problem(f"safe_actions_{kind}", f"safe action instead of the policy's ({kind}): {e}")
+        return kind
 
 
 def main(args=None):
     torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
-    run_node("policy_node", PolicyNode, args, start_errors=(ValueError, TypeError))
+    run_node("policy_node", PolicyNode, args, start_errors=(ValueError, TypeError, OSError))
 
 
 if __name__ == "__main__":

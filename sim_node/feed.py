@@ -58,20 +58,24 @@ class SituationStream:
 
 @dataclass(frozen=True)
 class FeedConfig:
-    """What the feed publishes and when; the node's parameters of the same names."""
+    """What the feed publishes and when; the node's parameters of the same names (descriptions: these docstrings)."""
 
     source: str = "process"
     """"process" (the env's situation process), "file" (.npz/.csv via cogol_ros.data) or "bag"."""
     env: str = "tracking"
+    """Short environment name (cogol_ros.envs.ENVS)."""
     z: tuple[float, ...] = ()
     """z of the process; empty: row `episode_z_index(M, seed)` of `z_set`."""
     z_set: str = "test"
+    """The env's z set that an empty `z` draws from."""
     seed: int = 0
     """Seed of the process's generator."""
     file: str = ""
+    """Situation file (.npz or .csv) to replay with source "file"."""
     sequence: int = 0
     """Which sequence of the file or bag to replay."""
     bag: str = ""
+    """rosbag2 folder to replay with source "bag"."""
     topic: str = "situation"
     """Topic of the bag whose situations are replayed (one sequence per recorded episode)."""
     complete_only: bool = False
@@ -84,9 +88,13 @@ class FeedConfig:
     """Replay again from c_1 when the sequence ends (otherwise the feed exits)."""
     pace: str = "rate"
     """"rate" (a timer) or "state" (on demand: one value per sim state, a fresh sequence per episode)."""
-    start_delay: float = 5.0
-    """Seconds to wait for the sim to subscribe before publishing anyway."""
+    start_timeout: float = 0.0
+    """Seconds to wait for the sim to subscribe before publishing anyway; 0 waits for ever (a value
+    published before the sim listens would be lost)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Constructor arguments of the env, a JSON object."""
+
+    RANGES = {"seed": (0, 2**62), "sequence": (0, 2**62), "rate": (0.0, 1e6), "start_timeout": (0.0, 1e9)}
 
     def __post_init__(self):
         for name, allowed in (("source", ("process", "file", "bag")), ("form", ("stamped", "raw")),
@@ -97,8 +105,9 @@ class FeedConfig:
             raise ValueError("source:=file needs file:=<path.npz|path.csv>")
         if self.source == "bag" and not self.bag:
             raise ValueError("source:=bag needs bag:=<rosbag2 folder>")
-        if self.seed < 0 or self.sequence < 0 or not np.isfinite(self.rate) or self.rate < 0 or self.start_delay < 0:
-            raise ValueError("seed and sequence must be >= 0, rate and start_delay finite and >= 0")
+        if self.seed < 0 or self.sequence < 0 or not np.isfinite(self.rate) or self.rate < 0 \
+                or not np.isfinite(self.start_timeout) or self.start_timeout < 0:
+            raise ValueError("seed and sequence must be >= 0, rate and start_timeout finite and >= 0")
         object.__setattr__(self, "z", tuple(float(v) for v in self.z))
 
     @classmethod
@@ -107,7 +116,7 @@ class FeedConfig:
         p["env_kwargs"] = parse_json_object(p.get("env_kwargs"), "env_kwargs")
         z = p.get("z")
         p["z"] = () if z is None else tuple(z) if isinstance(z, (list, tuple)) else (z,)
-        for name in ("rate", "start_delay"):
+        for name in ("rate", "start_timeout"):
             if name in p:
                 p[name] = float(p[name])
         return cls(**p)

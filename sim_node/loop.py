@@ -23,7 +23,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from cogol_ros.contract import ContractError, Rejected, layout, rejection_kind
+from cogol_ros.contract import ContractError, Rejected, layout, rejection_kind, split_tag
 from cogol_ros.envs import FeedSource, get_spec, make_vec
 
 MODES = ("lockstep", "realtime")
@@ -34,7 +34,7 @@ Z_STREAM = 1
 
 @dataclass(frozen=True)
 class SimConfig:
-    """What one sim run does; the node's parameters of the same names."""
+    """What one sim run does; the node's parameters of the same names (descriptions: these docstrings)."""
 
     env: str = "tracking"
     """Short environment name (cogol_ros.envs.ENVS)."""
@@ -54,12 +54,18 @@ class SimConfig:
     """Seconds: lockstep waits this long for an action (and a feed value); realtime actions older are stale."""
     situation_source: str = "internal"
     """"internal" (the env's situation process) or "external" (situation_in / situation_in_raw)."""
-    queue_size: int = 100
-    """Bound of the external feed queue; the oldest value is dropped beyond it."""
-    start_delay: float = 5.0
-    """Seconds to wait at start for a policy (state subscriber and action publisher) before running anyway."""
+    queue_size: int = 1000
+    """Bound of the external feed queue; the oldest value is dropped beyond it (counted as queue_drops)."""
+    max_stamp_ahead: float = 1.0
+    """Seconds a situation_in stamp may be ahead of the sim's clock; a later stamp is rejected ("future")."""
+    start_timeout: float = 0.0
+    """Seconds to wait at start for a policy and the listeners (`wait_for`, and every subscriber already on
+    the graph) before running anyway with safe actions; 0 waits for ever (logging what it waits for)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Constructor arguments of the env (e.g. {"num_skus": 2} for inventory)."""
+    """Constructor arguments of the env, a JSON object (e.g. {"num_skus": 2} for inventory)."""
+
+    RANGES = {"seed": (0, 2**62), "episodes": (0, 2**62), "rate": (0.0, 1e6), "action_timeout": (1e-6, 3600.0),
+              "queue_size": (1, 10**7), "max_stamp_ahead": (0.0, 1e9), "start_timeout": (0.0, 1e9)}
 
     def __post_init__(self):
         spec = get_spec(self.env, **self.env_kwargs)
@@ -76,7 +82,7 @@ class SimConfig:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.situation_source not in SOURCES:
             raise ValueError(f"situation_source must be one of {SOURCES}, got {self.situation_source!r}")
-        for name in ("rate", "action_timeout", "start_delay"):
+        for name in ("rate", "action_timeout", "start_timeout", "max_stamp_ahead"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0 or (name == "action_timeout" and value == 0):
                 raise ValueError(f"{name} must be finite and {'> 0' if name == 'action_timeout' else '>= 0'}, "
@@ -96,10 +102,13 @@ class SimConfig:
         if "z" in p:
             z = p["z"]
             p["z"] = () if z is None else tuple(z) if isinstance(z, (list, tuple)) else (z,)
-        for name in ("rate", "action_timeout", "start_delay"):
-            if name in p:
+        for name in ("rate", "action_timeout", "start_timeout", "max_stamp_ahead"):
+            if name in p and isinstance(p[name], (int, float)) and not isinstance(p[name], bool):
                 p[name] = float(p[name])
-        return cls(**p)
+        try:
+            return cls(**p)
+        except TypeError as e:  # a string where a number belongs
+            raise ValueError(str(e)) from None
 
 
 def parse_json_object(text: str | dict | None, what: str) -> dict[str, Any]:
@@ -125,8 +134,8 @@ def episode_z_index(num_rows: int, episode_seed: int) -> int:
 class SituationQueue:
     """The external feed: bounded FIFO of situation values, the last value held through gaps."""
 
-    def __init__(self, maxlen: int, counts: dict[str, int]):
-        self.maxlen, self.counts = maxlen, counts
+    def __init__(self, maxlen: int, counts: dict[str, int], max_ahead_ns: int | None = None):
+        self.maxlen, self.counts, self.max_ahead_ns = maxlen, counts, max_ahead_ns
         self._queue: deque[np.ndarray] = deque()
         self._last_stamp: int | None = None
         self.last: np.ndarray | None = None
@@ -135,9 +144,14 @@ class SituationQueue:
     def __len__(self) -> int:
         return len(self._queue)
 
-    def push(self, c: np.ndarray, stamp_ns: int | None = None) -> None:
-        """Queue a checked value; stamped values must have increasing stamps (Rejected "order"/"duplicate")."""
+    def push(self, c: np.ndarray, stamp_ns: int | None = None, now_ns: int | None = None) -> None:
+        """Queue a checked value; stamped values must have increasing stamps (Rejected "order"/"duplicate")
+        no further than `max_ahead_ns` ahead of `now_ns` (Rejected "future", which leaves the order as it
+        was: one stamp far ahead never blocks the valid ones after it)."""
         if stamp_ns is not None:
+            if now_ns is not None and self.max_ahead_ns is not None and stamp_ns > now_ns + self.max_ahead_ns:
+                raise Rejected("future", f"situation_in: stamp {stamp_ns} ns is {(stamp_ns - now_ns) * 1e-9:.3g} s "
+                                         f"ahead of the sim's clock (at most {self.max_ahead_ns * 1e-9:g} s)")
             if self._last_stamp is not None and stamp_ns <= self._last_stamp:
                 kind = "duplicate" if stamp_ns == self._last_stamp else "order"
                 raise Rejected(kind, f"situation_in: stamp {stamp_ns} ns is not after the last one "
@@ -185,6 +199,10 @@ class ActionGate:
         self._action: np.ndarray | None = None
         self._action_stamp: int | None = None
         self._action_tag: str | None = None
+        self._action_reason: str | None = None
+        self.taken_reason: str | None = None
+        """Why the action `take` last returned is a safe one its sender marked (frame_id '<tag>|safe:<reason>',
+        the policy node's timeout, nonfinite or invalid), or None."""
 
     def open(self, stamp_ns: int, tag: str) -> None:
         """A new step was published with this stamp and episode tag."""
@@ -195,7 +213,9 @@ class ActionGate:
         if not self.realtime:
             self._action, self._action_stamp = None, None
 
-    def offer(self, stamp_ns: int, tag: str, action: np.ndarray, now_ns: int) -> None:
+    def offer(self, stamp_ns: int, frame_id: str, action: np.ndarray, now_ns: int) -> None:
+        """An action stamped `stamp_ns` with header.frame_id `frame_id` (the episode tag, maybe marked safe)."""
+        tag, reason = split_tag(frame_id)
         if stamp_ns not in self._recent:
             raise Rejected("stamp", f"action: stamp {stamp_ns} ns answers no recent step")
         if self._recent[stamp_ns] != tag:
@@ -210,15 +230,18 @@ class ActionGate:
         elif stamp_ns != self.awaited:
             raise Rejected("stale", f"action: stamp {stamp_ns} ns answers an earlier step, not {self.awaited} ns")
         self._action, self._action_stamp, self._action_tag = np.array(action, dtype=np.float64), stamp_ns, tag
+        self._action_reason = reason
 
     def take(self, now_ns: int) -> np.ndarray | None:
         """The action to apply now, or None (apply the safe action). Realtime never carries an action
         over into another episode."""
+        self.taken_reason = None
         if self._action is None:
             return None
         if self.realtime and (now_ns - self._action_stamp > self.timeout_ns
                               or self._action_tag != self._recent.get(self.awaited)):
             return None
+        self.taken_reason = self._action_reason
         return self._action.copy()
 
 
@@ -233,10 +256,17 @@ class Episode:
     """Stamp (ns) of the first step."""
     steps: int = 0
     ret: float = 0.0
-    safe_actions: int = 0
+    safe_by: dict[str, int] = field(default_factory=lambda: {"sim": 0, "policy": 0})
+    """Safe actions applied, by who produced them: the sim (no valid action in time) or the policy node
+    (an action marked '|safe:<reason>')."""
     run: str = ""
     """Run id of the sim process: a restarted sim with the same seed gets new tags, so a belief node
     that outlives it still starts a fresh belief."""
+
+    @property
+    def safe_actions(self) -> int:
+        """Every safe action of the episode, whichever node produced it."""
+        return sum(self.safe_by.values())
 
     @property
     def tag(self) -> str:
@@ -251,7 +281,7 @@ class StepResult:
     """Reward terms of the env's info (name -> value), as `evaluate.rollout` sums them."""
     done: bool
     safe: bool
-    """Whether the safe action was applied."""
+    """Whether a safe action was applied (the sim's, or one the policy marked safe)."""
 
 
 class SimLoop:
@@ -267,7 +297,8 @@ class SimLoop:
         self.env = make_vec(cfg.env, num_envs=1, z=self._z_pool[0], autoreset=False, **cfg.env_kwargs)
         self.external = cfg.situation_source == "external"
         self.realtime = cfg.mode == "realtime"
-        self.feed = SituationQueue(cfg.queue_size, self.counts) if self.external else None
+        self.feed = SituationQueue(cfg.queue_size, self.counts, int(cfg.max_stamp_ahead * 1e9)) \
+            if self.external else None
         if self.feed is not None:  # the env takes every c_{t+1} from the feed instead of its process
             self.env.set_situation_source(FeedSource(partial(self.feed.take, latest=self.realtime)))
         self.gate = ActionGate(self.realtime, int(cfg.action_timeout * 1e9))
@@ -275,6 +306,18 @@ class SimLoop:
         self.episode: Episode | None = None
         self.state = np.zeros(self.spec.state_dim)
         self.situation = np.zeros(self.spec.situation_dim)
+
+    def reconfigure(self, cfg: SimConfig) -> None:
+        """Take the settable parameters of `cfg` (z and z_set from the next episode, action_timeout and
+        max_stamp_ahead from now); the others must be unchanged."""
+        fixed = ("env", "mode", "situation_source", "queue_size", "env_kwargs")
+        changed = [k for k in fixed if getattr(cfg, k) != getattr(self.cfg, k)]
+        if changed:
+            raise ValueError(f"{', '.join(changed)} cannot change while the sim runs")
+        self.cfg = cfg
+        self.gate.timeout_ns = int(cfg.action_timeout * 1e9)
+        if self.feed is not None:
+            self.feed.max_ahead_ns = int(cfg.max_stamp_ahead * 1e9)
 
     @property
     def finished(self) -> bool:
@@ -294,6 +337,7 @@ class SimLoop:
         if self.episode is not None or self.finished:
             raise RuntimeError("begin() while an episode runs or after the last one")
         seed = self.cfg.seed + self.next_index
+        self._z_pool = np.asarray([self.cfg.z]) if self.cfg.z else self.spec.z_set(self.cfg.z_set)
         z = self._z_pool[0 if self.cfg.z else episode_z_index(len(self._z_pool), seed)]
         options: dict[str, Any] = {"z": z}
         if self.feed is not None:
@@ -308,21 +352,24 @@ class SimLoop:
         _count(self.counts, "episodes")
         return self.episode
 
-    def step(self, action: np.ndarray | None) -> StepResult:
-        """Apply `action` (None: the safe action, counted) under the current situation."""
+    def step(self, action: np.ndarray | None, safe_reason: str | None = None) -> StepResult:
+        """Apply `action` (None: the sim's safe action) under the current situation; `safe_reason` says the
+        action is a safe one the policy node sent (counted as the policy's)."""
         if self.episode is None:
             raise RuntimeError("step() outside an episode; call begin() first")
-        safe = action is None
-        a = self.spec.safe_action() if safe else np.asarray(action, dtype=np.float64)
+        source = "sim" if action is None else "policy" if safe_reason is not None else None
+        safe = source is not None
+        a = self.spec.safe_action() if action is None else np.asarray(action, dtype=np.float64)
         obs, reward, terminated, truncated, info = self.env.step(a[None])
         self.state, self.situation = obs["state"][0], obs["situation"][0]
         ep = self.episode
         ep.steps += 1
         ep.ret += float(reward[0])
-        ep.safe_actions += int(safe)
         _count(self.counts, "steps")
         if safe:
+            ep.safe_by[source] += 1
             _count(self.counts, "safe_actions")
+            _count(self.counts, f"safe_actions_{source}")
         terms = {k: float(v[0]) for k, v in info.items()
                  if isinstance(v, np.ndarray) and v.shape == (1,) and v.dtype.kind == "f"}
         done = bool(terminated[0] or truncated[0])
@@ -344,19 +391,25 @@ class SimLoop:
             kind = rejection_kind(effort, self.spec.action_dim, names, self.layout.action_joints)
             raise Rejected(kind, str(e)) from e
 
-    def push_situation(self, names: Sequence[str], position: Sequence[float], stamp_ns: int) -> None:
-        """Queue a stamped feed value (situation_in)."""
+    def push_situation(self, names: Sequence[str], position: Sequence[float], stamp_ns: int,
+                       now_ns: int | None = None) -> None:
+        """Queue a stamped feed value (situation_in); with `now_ns`, a stamp more than `max_stamp_ahead` ahead
+        of it is Rejected "future"."""
         try:
-            c = self.layout.situation_from(names, position)
+            c = self.layout.situation_from(names, position, "situation_in")
+        except Rejected:
+            raise
         except ContractError as e:
             raise Rejected(rejection_kind(position, self.spec.situation_dim, names, self.layout.situation_names),
                            str(e)) from e
-        self._require_feed().push(c, stamp_ns)
+        self._require_feed().push(c, stamp_ns, now_ns)
 
     def push_situation_raw(self, data: Sequence[float]) -> None:
         """Queue an unstamped feed value (situation_in_raw, channel order)."""
         try:
             c = self.layout.situation_from_raw(data)
+        except Rejected:
+            raise
         except ContractError as e:
             raise Rejected(rejection_kind(data, self.spec.situation_dim), str(e)) from e
         self._require_feed().push(c)

@@ -16,6 +16,11 @@
   flag that the spin loop checks every 0.1 s, so a signal never lands inside a write (a KeyboardInterrupt
   there could leave the MCAP index pointing at a record that was never written); destroying the node closes
   the writer (summary, metadata.yaml). A close that hangs is ended by the stop watchdog, with a non-zero code.
+* Start order: `after:="[belief, action]"` subscribes those topics first and the others only once each of
+  them has a matched publisher. A sim waits for the recorder's subscriptions to its own topics before its
+  first step (`wait_for`, or any subscriber on the graph), so with `after` naming the agent's outputs the
+  recorder hears the first belief and action too, whichever process started first (what `cogol up` does).
+* Losses: every subscription counts messages DDS reports lost (message-lost event) as `lost_<topic>`.
 * Start errors (an existing bag path, a topic without a type) are a fatal log line and exit code 2.
 * Executor: rclpy's EventsExecutor with one-argument callbacks: measured here about 40k raw JointState
   msgs/s against 4.6k for SingleThreadedExecutor; the recorder runs no torch, so its caveats do not apply.
@@ -100,16 +105,40 @@ class Recorder(Node):
         extra = parse_types(self.declare_parameter("types", Parameter.Type.STRING_ARRAY).value or [])
         bag = self.declare_parameter("bag", "").value or datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
         depth = int(self.declare_parameter("depth", 1000).value)
+        after = list(self.declare_parameter("after", Parameter.Type.STRING_ARRAY).value or [])
         plan = subscription_plan(topics, extra, depth)
+        if set(after) - set(plan):
+            raise ValueError(f"after: {sorted(set(after) - set(plan))} are not among the recorded topics {topics}")
         self._bag = BagWriter(bag)  # refuses an existing path before subscribing to anything
         self._diag = Diagnostics(self, "recorder")
         self._diag.values["bag"] = str(self._bag.path)
         self._types, self._conns, self._names, self._keys = {}, {}, {}, {}
-        for t, (msgtype, profile) in plan.items():
-            sub = self.create_subscription(message_class(msgtype), t, lambda data, t=t: self._on_message(t, data),
-                                           profile, raw=True)
-            self._types[t], self._names[t] = msgtype, sub.topic_name
-            self._keys[t] = "msgs_" + t.strip("/").replace("/", "_")
+        self._plan, self._first = plan, {}
+        for t in after:
+            self._first[t] = self._subscribe(t)
+        self._gate = None
+        if self._first:
+            self._gate = self.create_timer(0.02, self._on_gate)
+        else:
+            self._subscribe_rest()
+
+    def _subscribe(self, t: str):
+        msgtype, profile = self._plan[t]
+        sub = self.create_subscription(message_class(msgtype), t, lambda data, t=t: self._on_message(t, data),
+                                       profile, raw=True, event_callbacks=self._diag.lost_events(t))
+        self._types[t], self._names[t] = msgtype, sub.topic_name
+        self._keys[t] = "msgs_" + t.strip("/").replace("/", "_")
+        return sub
+
+    def _on_gate(self):
+        if all(sub.get_publisher_count() > 0 for sub in self._first.values()):
+            self.destroy_timer(self._gate)
+            self._subscribe_rest()
+
+    def _subscribe_rest(self):
+        for t in self._plan:
+            if t not in self._first:
+                self._subscribe(t)
         self.get_logger().info(f"recording {', '.join(self._names.values())} to {self._bag.path}")
 
     def _on_message(self, topic: str, data: bytes) -> None:
@@ -130,7 +159,10 @@ class Recorder(Node):
         """Close the bag (topics that never had a message are listed with a count of 0)."""
         if self._bag.closed:
             return
-        for topic in self._names:
+        for topic in self._plan:
+            if topic not in self._names:
+                self._names[topic] = self.resolve_topic_name(topic)
+                self._types[topic] = self._plan[topic][0]
             if topic not in self._conns:
                 self._connect(topic)
         self._bag.close()

@@ -1,15 +1,23 @@
 """The simulation node: publishes s_t and c_t of one CS-MDP, applies the action that answers them.
 
 Lockstep (default): publish c_t and s_t with one stamp (the node clock; header.frame_id the episode tag
-"ep<seed + k>"), wait for the action stamped with it (and, with an external feed, for the next feed
+"ep<seed + k>.<run>"), wait for the action stamped with it (and, with an external feed, for the next feed
 value), step, publish the reward of step t with the stamp of step t. The step runs inside the callback
 that brings the last missing input, so the loop adds no polling delay; a one-shot timer applies the
-safe action (counted) after `action_timeout`, and holds the last feed value (a counted gap). Realtime:
-a timer at `rate` steps with the newest fresh action or the safe action. The state after an episode's
-last action is not published (nothing acts on it). With `episodes` > 0 the node exits (code 0) after
-the last episode's end event has been acknowledged; with 0 it runs until shut down.
+safe action (counted as the sim's) after `action_timeout`, and holds the last feed value (a counted gap).
+An action marked safe by the policy node (frame_id '<tag>|safe:<reason>') is applied and counted as the
+policy's. Realtime: a timer at `rate` steps with the newest fresh action or the safe action. The state
+after an episode's last action is not published (nothing acts on it). With `episodes` > 0 the node exits
+(code 0) after the last episode's end event has been acknowledged; with 0 it runs until shut down.
 
-Parameters: see `PARAMS` and `sim_node.loop.SimConfig`, e.g.
+Start: the first step waits for an active policy (a `state` subscriber and an `action` publisher: the
+policy node shows both only while active), for the `wait_for` subscriber counts, and for every subscriber
+already on the graph of its topics (a recorder started before the sim) to be matched; `start_timeout` > 0
+runs anyway after that many seconds (with safe actions), 0 waits for ever, saying what it waits for.
+
+Parameters: the fields of `sim_node.loop.SimConfig` (descriptions, ranges, read-only flags: `ros2 param
+describe`), `wait_for`; z, z_set (next episode), action_timeout, rate (next step), max_stamp_ahead and
+start_timeout (at once) can be set while it runs; the rest are read-only.
     python -m sim_node.sim_node --ros-args -p z:=[1.5] -p seed:=7 -p episodes:=3 \
         -p env_kwargs:="'{\"episode_length\": 50}'"     # a JSON object, as a YAML string
 All decisions (seeding, pairing, the feed queue) live in `sim_node.loop`.
@@ -19,26 +27,32 @@ from __future__ import annotations
 import time
 from collections import deque
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 
 from cogol_ros.contract import Rejected, episode_event, ns_to_stamp
-from msgs_doc.ros import msg_type, qos
+from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import LOG_THROTTLE_S, Diagnostics
 from node_runtime.messages import StampClock, header, stamp_ns
+from node_runtime.params import declare_config
 from node_runtime.process import run_node
 from sim_node.loop import SimConfig, SimLoop
 
-PARAMS = {"env": "tracking", "z": [], "z_set": "test", "seed": 0, "episodes": 0, "mode": "lockstep", "rate": 0.0,
-          "action_timeout": 0.5, "situation_source": "internal", "queue_size": 100, "start_delay": 5.0,
-          "env_kwargs": "", "wait_for": "", "settle": 0.0}
+LIVE = {"z": "at the next episode", "z_set": "at the next episode", "action_timeout": "from the next step",
+        "rate": "from the next step", "max_stamp_ahead": "at once", "start_timeout": "at once"}
+WAIT_FOR_DOC = ("Subscriber counts to wait for before the first step, e.g. 'state:2,situation:3,reward:1' "
+                "(a recorder or a second consumer that must hear every step).")
+MATCH_GRACE_S = 3.0
+"""Seconds the start waits for a subscriber the graph shows but this node has not matched yet (a QoS
+mismatch never matches: the sim then starts, with a warning naming the topic)."""
+WAIT_LOG_S = 10.0
+"""Seconds between two 'still waiting' lines at start."""
 
 
 def parse_wait_for(text: str) -> dict[str, int]:
     """`wait_for:="state:2,situation:3,reward:1"`: start only once each topic has that many subscribers
-    matched (within start_delay), so a recorder or a second consumer misses none of the first steps."""
+    matched, so a recorder or a second consumer misses none of the first steps."""
     out = {}
     for item in filter(None, (x.strip() for x in str(text).split(","))):
         topic, _, n = item.partition(":")
@@ -51,26 +65,25 @@ def parse_wait_for(text: str) -> dict[str, int]:
 class SimNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__("sim_node", **node_kwargs)
-        dynamic = ParameterDescriptor(dynamic_typing=True)  # rate:=50 and z:=[3] are ints on the command line
-        params = {k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()}
-        self._wait_for = parse_wait_for(params.pop("wait_for"))
-        # seconds to wait once ready: the agent's publishers (belief, action) appear only now, and a recorder
-        # needs a moment to match them before the first step
-        self._settle = float(params.pop("settle"))
-        self._ready_at: float | None = None
-        self.cfg = SimConfig.from_params(params)
+        self.cfg = declare_config(self, SimConfig, live=LIVE, apply=self._apply,
+                                  extra={"wait_for": ("", WAIT_FOR_DOC)})
+        self._wait_for = parse_wait_for(self.get_parameter("wait_for").value)
         self._diag = Diagnostics(self, "sim")
         self.loop = SimLoop(self.cfg, counts=self._diag.counters, run=f"{time.time_ns() // 1_000_000 % 36 ** 6:x}")
-        reported = ["steps", "episodes", "safe_actions", "timeouts"]
-        reported += ["feed_gaps", "queue_drops"] if self.loop.external else []
+        reported = ["steps", "episodes", "safe_actions", "safe_actions_sim", "safe_actions_policy", "timeouts"]
+        reported += ["feed_gaps", "queue_drops", "lost_situation_in", "lost_situation_in_raw"] \
+            if self.loop.external else []
         self._diag.counters.update(dict.fromkeys(reported, 0))  # a monitor sees 0 from the start, not nothing
         out = ("state", "situation", "reward", "episode")
         self._msg = {t: msg_type(t) for t in out}
         self._pubs = {t: self.create_publisher(self._msg[t], t, qos(t)) for t in out}
-        self._action_sub = self.create_subscription(msg_type("action"), "action", self._on_action, qos("action"))
+        self._action_sub = self.create_subscription(msg_type("action"), "action", self._on_action,
+                                                    subscriber_qos("action"),
+                                                    event_callbacks=self._diag.lost_events("action"))
         if self.loop.external:
             for topic, cb in (("situation_in", self._on_situation_in), ("situation_in_raw", self._on_situation_raw)):
-                self.create_subscription(msg_type(topic), topic, cb, qos(topic))
+                self.create_subscription(msg_type(topic), topic, cb, subscriber_qos(topic),
+                                         event_callbacks=self._diag.lost_events(topic))
         self.finished = Future()
         self._phase = "start"
         self._stamps = StampClock(self.get_clock())
@@ -78,23 +91,58 @@ class SimNode(Node):
         self._t0 = time.monotonic()
         self._deadline_ns = 0
         self._deadline = self.create_timer(self.cfg.action_timeout, self._on_deadline, autostart=False)
+        self._new_deadline_period = False
         self._ticker = self.create_timer(1.0 / self.cfg.step_rate, self._on_tick, autostart=False) \
             if self.loop.realtime else None
+        self._ready_at: float | None = None
+        self._logged_at = self._t0
         self._starter = self.create_timer(0.02, self._on_start)
 
-    # -- start: wait for a policy to connect (at most start_delay) -------------------------------
+    def _apply(self, cfg: SimConfig):
+        """A settable parameter changed (checked by SimConfig): z and z_set apply at the next episode's
+        begin, action_timeout at the next step's deadline, rate at the next tick."""
+        old, self.cfg = self.cfg, cfg
+        self.loop.reconfigure(cfg)
+        self._new_deadline_period |= cfg.action_timeout != old.action_timeout
+        if self._ticker is not None and cfg.step_rate != old.step_rate:
+            running = not self._ticker.is_canceled()
+            self.destroy_timer(self._ticker)
+            self._ticker = self.create_timer(1.0 / cfg.step_rate, self._on_tick, autostart=running)
+
+    # -- start: wait for an active policy and every listener ------------------------------------
+    def waiting_for(self) -> tuple[list[str], list[str]]:
+        """(what the first step still needs, graph subscribers of the sim's topics not matched yet)."""
+        need = []
+        if self._pubs["state"].get_subscription_count() == 0 or self._action_sub.get_publisher_count() == 0:
+            need.append("an active policy (a state subscriber and an action publisher)")
+        for t, n in self._wait_for.items():
+            have = self._pubs[t].get_subscription_count()
+            if have < n:
+                need.append(f"{n} subscribers of {self._pubs[t].topic_name} (wait_for; {have} so far)")
+        unmatched = [f"{pub.topic_name} ({graph - pub.get_subscription_count()} on the graph not matched)"
+                     for pub in self._pubs.values()
+                     if (graph := self.count_subscribers(pub.topic_name)) > pub.get_subscription_count()]
+        return need, unmatched
+
     def _on_start(self):
-        ready = (self._pubs["state"].get_subscription_count() > 0 and self._action_sub.get_publisher_count() > 0
-                 and all(self._pubs[t].get_subscription_count() >= n for t, n in self._wait_for.items()))
-        if not ready and time.monotonic() - self._t0 < self.cfg.start_delay:
+        need, unmatched = self.waiting_for()
+        now = time.monotonic()
+        timed_out = self.cfg.start_timeout > 0 and now - self._t0 >= self.cfg.start_timeout
+        if need and not timed_out:
+            if now - self._logged_at >= WAIT_LOG_S:
+                self._logged_at = now
+                self.get_logger().warning(f"waited {now - self._t0:.0f} s; not stepping before: {'; '.join(need)}")
             return
-        if ready and self._settle > 0:
-            self._ready_at = self._ready_at or time.monotonic()
-            if time.monotonic() - self._ready_at < self._settle:
-                return
+        self._ready_at = self._ready_at or now
+        if unmatched and now - self._ready_at < MATCH_GRACE_S:
+            return
         self._starter.cancel()
-        if not ready:
-            self.get_logger().warning(f"no policy connected after {self.cfg.start_delay} s: running with safe actions")
+        if need:
+            self.get_logger().warning(f"start_timeout ({self.cfg.start_timeout} s) passed without "
+                                      f"{'; '.join(need)}: running with safe actions")
+        if unmatched:
+            self.get_logger().warning(f"starting although not matched after {MATCH_GRACE_S} s (QoS mismatch?): "
+                                      f"{', '.join(unmatched)}")
         self._phase = "begin"
         if self._ticker is not None:
             self._ticker.reset()
@@ -111,6 +159,10 @@ class SimNode(Node):
                 self._arm_deadline()
 
     def _arm_deadline(self):
+        if self._new_deadline_period:  # action_timeout was set: the timer's period changes from this step
+            self._new_deadline_period = False
+            self.destroy_timer(self._deadline)
+            self._deadline = self.create_timer(self.cfg.action_timeout, self._on_deadline, autostart=False)
         self._deadline_ns = self._now() + int(self.cfg.action_timeout * 1e9)
         self._deadline.reset()
 
@@ -124,7 +176,7 @@ class SimNode(Node):
                 return
             if action is None:
                 self._diag.count("timeouts")
-            self._step(action)
+            self._step(action, self.loop.gate.taken_reason)
 
     def _on_deadline(self):
         if self._now() < self._deadline_ns:
@@ -136,7 +188,8 @@ class SimNode(Node):
         if self._phase == "begin":
             self._try_begin(forced=False)
         elif self._phase == "step":
-            self._step(self.loop.gate.take(self._now()))
+            action = self.loop.gate.take(self._now())
+            self._step(action, self.loop.gate.taken_reason)
 
     def _begin(self):
         ep = self.loop.begin(self._stamps.next())
@@ -156,10 +209,10 @@ class SimNode(Node):
         if not self.loop.realtime:
             self._arm_deadline()
 
-    def _step(self, action):
+    def _step(self, action, safe_reason=None):
         self._deadline.cancel()
         stamp, tag = self.loop.gate.awaited, self.loop.episode.tag
-        result = self.loop.step(action)
+        result = self.loop.step(action, safe_reason)
         self._step_times.append(time.monotonic())
         if len(self._step_times) > 1:
             self._diag.values["step_rate_hz"] = (len(self._step_times) - 1) / max(
@@ -170,7 +223,8 @@ class SimNode(Node):
                                                         position=[result.reward, *result.terms.values()]))
         if result.done:
             ep = self.loop.end()
-            self._publish_event("end", tag, stamp, steps=ep.steps, safe_actions=ep.safe_actions, **{"return": ep.ret})
+            self._publish_event("end", tag, stamp, steps=ep.steps, safe_actions=ep.safe_actions,
+                                safe_actions_by=dict(ep.safe_by), **{"return": ep.ret})
             if self.loop.finished:
                 self._finish()
             else:
@@ -207,7 +261,8 @@ class SimNode(Node):
             self._advance()
 
     def _on_situation_in(self, msg):
-        self._on_feed("situation_in", lambda: self.loop.push_situation(msg.name, msg.position, stamp_ns(msg.header)))
+        self._on_feed("situation_in", lambda: self.loop.push_situation(msg.name, msg.position, stamp_ns(msg.header),
+                                                                       self._now()))
 
     def _on_situation_raw(self, msg):
         self._on_feed("situation_in_raw", lambda: self.loop.push_situation_raw(msg.data))

@@ -4,8 +4,8 @@
 which keeps a lockstep sim and the feed in step exactly: c_1 at start, the next value each time a
 `state` arrives (so c_{t+1} is on its way while the policy answers s_t) and, after each episode's end
 event, c_1 again (`restart`: a process draws a new c_1, a replay starts over from its first value).
-The feed waits for the sim to subscribe (at most `start_delay` s) and exits when a non-looping replay
-runs out. What it publishes (configuration, replay, process) is decided in `sim_node.feed`, without ROS.
+The feed waits for the sim to subscribe (for ever, or `start_timeout` s) and exits when a non-looping
+replay runs out. Its parameters are the fields of `FeedConfig` (all read-only: a stream is set up at start). What it publishes (configuration, replay, process) is decided in `sim_node.feed`, without ROS.
 
     python -m sim_node.situation_feed --ros-args -p source:=process -p z:=[3.0] -p pace:=state
     python -m sim_node.situation_feed --ros-args -p source:=file -p file:=demand.csv -p form:=raw -p rate:=1.0
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
@@ -26,19 +25,15 @@ from cogol_ros.envs import get_spec
 from msgs_doc.ros import msg_type, qos
 from node_runtime.diagnostics import Diagnostics
 from node_runtime.messages import StampClock, header
+from node_runtime.params import declare_config
 from node_runtime.process import run_node
 from sim_node.feed import FeedConfig, make_stream
-
-PARAMS = {"source": "process", "env": "tracking", "z": [], "z_set": "test", "seed": 0, "file": "", "sequence": 0,
-          "bag": "", "topic": "situation", "complete_only": False, "rate": 0.0, "form": "stamped", "loop": False,
-          "pace": "rate", "start_delay": 5.0, "env_kwargs": ""}
 
 
 class SituationFeed(Node):
     def __init__(self, **node_kwargs):
         super().__init__("situation_feed", **node_kwargs)
-        dynamic = ParameterDescriptor(dynamic_typing=True)
-        self.cfg = FeedConfig.from_params({k: self.declare_parameter(k, v, dynamic).value for k, v in PARAMS.items()})
+        self.cfg = declare_config(self, FeedConfig)
         self.stream = make_stream(self.cfg)
         self._names = list(get_spec(self.cfg.env, **self.cfg.env_kwargs).situation_names)
         self._topic = "situation_in" if self.cfg.form == "stamped" else "situation_in_raw"
@@ -60,8 +55,10 @@ class SituationFeed(Node):
     def _on_start(self):
         ready = self._pub.get_subscription_count() > 0 and (
             self._state_sub is None or self._state_sub.get_publisher_count() > 0)
-        if not ready and time.monotonic() - self._t0 < self.cfg.start_delay:
-            return
+        waited = time.monotonic() - self._t0
+        if not ready and (self.cfg.start_timeout == 0 or waited < self.cfg.start_timeout):
+            return self.get_logger().info("waiting for the sim to subscribe to " + self._pub.topic_name,
+                                          throttle_duration_sec=10.0)
         self._starter.cancel()
         if self.cfg.pace == "rate":
             self._ticker.reset()

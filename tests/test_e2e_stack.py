@@ -66,14 +66,14 @@ def test_plan_starts_recorder_first_and_sim_last(checkpoint, situational):
 
 
 def test_outside_listeners_are_waited_for(checkpoint):
-    """A monitor subscribed to reward must hear step 1: the sim waits for it and settles."""
+    """A monitor subscribed to reward must hear step 1: the sim waits for it (no fixed delay anywhere)."""
     def sim_params(cfg):
         argv = dict(plan(cfg))["sim_node"]
         return {a.split(":=")[0]: a.split(":=", 1)[1] for a in argv if ":=" in a and not a.startswith("__")}
 
     base, watched = sim_params(StackConfig(checkpoint)), sim_params(StackConfig(checkpoint, listeners={"reward": 1}))
-    assert "reward" not in base["wait_for"] and base["settle"] == "0.0"
-    assert "reward:1" in watched["wait_for"].split(",") and float(watched["settle"]) > 0
+    assert "reward" not in base["wait_for"] and "reward:1" in watched["wait_for"].split(",")
+    assert not {"settle", "start_delay", "start_timeout"} & set(base)
     with pytest.raises(ValueError, match="not sim topics"):
         plan(StackConfig(checkpoint, listeners={"cmd_vel": 1}))
 
@@ -89,6 +89,7 @@ def test_lockstep_through_ros_equals_offline_eval(checkpoint, tmp_path):
     assert len(result["returns"]) == 1
     assert result["returns"][0] == pytest.approx(offline["per_z"][0]["mean"], abs=1e-9)
     assert result["episodes"][0]["safe_actions"] == 0
+    assert result["episodes"][0]["safe_actions_by"] == {"sim": 0, "policy": 0}
     with AnyReader([bag]) as reader:
         counts = {}
         for conn in reader.connections:
@@ -167,8 +168,8 @@ def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
     cmds = {"belief_node": executable("policy_node", "belief_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
             "policy_node": executable("policy_node", "policy_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
-            "sim_node": executable("sim_node", "sim_node") + ["--ros-args", "-p", "start_delay:=60.0"],
-            "situation_feed": executable("sim_node", "situation_feed") + ["--ros-args", "-p", "start_delay:=60.0"]}
+            "sim_node": executable("sim_node", "sim_node"),  # both wait for ever for their partners
+            "situation_feed": executable("sim_node", "situation_feed")}
     procs = {n: subprocess.Popen(c, env=env, stderr=subprocess.PIPE, text=True) for n, c in cmds.items()}
     try:
         wait_for_nodes(dom, set(cmds), timeout=90)  # up and spinning (a signal during imports is another case)

@@ -87,9 +87,9 @@ class Driver(Node):
 
 def advertised(observer: Node, ns: str, node: str) -> set[str]:
     """The topics `node` publishes, as the graph shows them to `observer` (what `ros2 node info` lists),
-    without the ones every node has."""
+    without the ones every (lifecycle) node has."""
     return {t for t, _ in observer.get_publisher_names_and_types_by_node(node, ns)
-            if t not in ("/diagnostics", "/rosout", "/parameter_events")}
+            if t not in ("/diagnostics", "/rosout", "/parameter_events") and not t.endswith("/transition_event")}
 
 
 def params(**kw):
@@ -195,7 +195,7 @@ def test_a_missing_belief_gives_the_safe_action_after_the_timeout(ros, checkpoin
     drv.state(stamp, "ep0", 0.5, 0.1)
     assert spin_until(ex, lambda: drv.actions)
     a_stamp, a_tag, _, effort, received = drv.actions[0]
-    assert (a_stamp, a_tag) == (stamp, "ep0") and received - sent >= 0.3
+    assert (a_stamp, a_tag) == (stamp, "ep0|safe:timeout") and received - sent >= 0.3  # marked: the sim counts it
     np.testing.assert_array_equal(effort, pn.policy.safe_action)
 
     drv.belief(stamp, "ep0", [0.0, 0.0, 1.0, 1.0])  # too late: rejected, no second action
@@ -276,6 +276,7 @@ def test_bad_inputs_are_rejected_counted_and_no_nan_is_ever_published(ros, check
     assert spin_until(ex, lambda: len(drv.actions) == 4)
     assert spin_until(ex, lambda: drv.status("policy").get("safe_actions_nonfinite") == "1", 3.0), drv.status("policy")
     assert [a[0] for a in drv.actions] == [s1, s2, s3, s4]
+    assert [a[1] for a in drv.actions] == [tag, tag, f"{tag}|safe:timeout", f"{tag}|safe:nonfinite"]
     for a in drv.actions[2:]:
         np.testing.assert_array_equal(a[3], pn.policy.safe_action)
     assert all(np.all(np.isfinite(a[3])) for a in drv.actions) and all(np.all(np.isfinite(c)) for c in drv.cmds)

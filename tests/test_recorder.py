@@ -171,9 +171,9 @@ def test_records_the_sim_into_situation_data(tmp_path):
     rec = start_recorder(bag, ns, "[situation, reward, episode]")
     try:
         assert "recording" in rec.stderr.readline()
-        # start_delay: the sim publishes without waiting for subscribers, so give discovery time to match
+        # no policy: after start_timeout the sim runs on safe actions (the recorder is matched by then)
         sim = subprocess.run([sys.executable, "-m", "sim_node.sim_node", "--ros-args", "-p", "mode:=realtime",
-                              "-p", "rate:=100.0", "-p", "episodes:=2", "-p", "seed:=4", "-p", "start_delay:=4.0",
+                              "-p", "rate:=100.0", "-p", "episodes:=2", "-p", "seed:=4", "-p", "start_timeout:=4.0",
                               "-p", "env_kwargs:='{\"episode_length\": 10}'", "-r", f"__ns:={ns}"],
                              cwd=REPO, env=env, capture_output=True, text=True, timeout=40)
         assert sim.returncode == 0, sim.stderr
