@@ -121,3 +121,43 @@ def test_the_contract_file_names_every_layout():
     contract = load_contract()
     assert {"version", "topics", "layouts"} <= set(contract)
     assert {"tracking", "cheetah-goal", "inventory"} <= set(contract["layouts"])
+
+
+def test_safe_action_tags_round_trip():
+    from cogol_ros.contract import safe_tag, split_tag
+
+    assert safe_tag("ep3.ab12", "timeout") == "ep3.ab12|safe:timeout"
+    assert split_tag("ep3.ab12|safe:nonfinite") == ("ep3.ab12", "nonfinite")
+    assert split_tag("ep3.ab12") == ("ep3.ab12", None)
+    with pytest.raises(ValueError, match="reason"):
+        safe_tag("ep0", "tired")
+
+
+def test_the_contract_names_each_envs_declared_situation_ranges():
+    """contract.yaml lists the ranges the env modules declare (UNIT_CIRCLES, SITUATION_RANGES), and the
+    layouts check exactly those (the rules cogol_ros.data.checks applies to situation files)."""
+    import fnmatch
+    import importlib
+
+    from cogol_ros.contract import load_contract
+    from cogol_ros.data.checks import CIRCLE_TOLERANCE
+    from cogol_ros.envs import ENVS
+
+    declared = load_contract()["layouts"]
+    for env, entry in ENVS.items():
+        mod = importlib.import_module(entry[1])
+        ranges = declared[env]["situation_ranges"]
+        assert [tuple(p) for p in ranges.get("unit_circles", [])] == list(getattr(mod, "UNIT_CIRCLES", ()))
+        assert {k: tuple(v) for k, v in ranges.get("ranges", {}).items()} == \
+            {k: tuple(float(x) for x in v) for k, v in getattr(mod, "SITUATION_RANGES", {}).items()}
+        lay = layout(env)
+        names = lay.situation_names
+        assert lay.circle_tolerance == CIRCLE_TOLERANCE
+        assert [(names[a], names[b]) for a, b in lay.situation_circles] == list(getattr(mod, "UNIT_CIRCLES", ()))
+        for j, low, high in lay.situation_ranges:
+            assert any(fnmatch.fnmatchcase(names[j], pat) and (low, high) == tuple(v)
+                       for pat, v in getattr(mod, "SITUATION_RANGES", {}).items())
+    lay = layout("tracking")
+    np.testing.assert_array_equal(lay.situation_from(["target_cos", "target_sin"], [1.0, 0.0]), [1.0, 0.0])
+    with pytest.raises(ContractError, match="off the unit circle"):
+        lay.situation_from(["target_cos", "target_sin"], [5.0, -7.0])

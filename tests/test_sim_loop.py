@@ -304,3 +304,73 @@ def test_stamps_are_integer_nanoseconds_and_step_stamps_strictly_increase():
 
     clock = StampClock(Clock([5, 5, 3, 9]))
     assert [clock.next() for _ in range(4)] == [5, 6, 7, 9]
+
+
+def test_safe_actions_are_counted_by_who_produced_them():
+    """The sim's own (no valid action in time) and the policy's (an action marked '<tag>|safe:<reason>')."""
+    counts = {}
+    loop = SimLoop(SimConfig(z=(1.5,), seed=3), counts=counts)
+    ep = loop.begin(10)
+    gate = loop.gate
+    for t, (frame_id, action) in enumerate([(ep.tag, 0.3), (f"{ep.tag}|safe:timeout", 0.0), (None, None),
+                                            (f"{ep.tag}|safe:nonfinite", 0.0), (ep.tag, -0.2)]):
+        gate.open(100 + t, ep.tag)
+        if frame_id is not None:
+            gate.offer(100 + t, frame_id, np.array([action]), 100 + t)
+        a = gate.take(100 + t)
+        res = loop.step(a, gate.taken_reason)
+        assert res.safe == (frame_id is None or "|safe:" in frame_id)
+    end = loop.end()
+    assert end.safe_by == {"sim": 1, "policy": 2} and end.safe_actions == 3 and end.steps == 5
+    assert counts["safe_actions"] == 3 and counts["safe_actions_sim"] == 1 and counts["safe_actions_policy"] == 2
+    with pytest.raises(Rejected) as e:  # the mark does not hide a wrong episode tag
+        gate.open(200, ep.tag)
+        gate.offer(200, "ep9|safe:timeout", np.zeros(1), 200)
+    assert e.value.kind == "tag"
+
+
+def test_a_stamp_far_ahead_is_rejected_and_never_blocks_later_values():
+    counts = {}
+    q = SituationQueue(maxlen=10, counts=counts, max_ahead_ns=10**9)
+    now = 50 * 10**9
+    q.push(np.zeros(2), stamp_ns=now - 5, now_ns=now)
+    with pytest.raises(Rejected) as e:
+        q.push(np.ones(2), stamp_ns=now + 10**15, now_ns=now)  # 10^6 s ahead
+    assert e.value.kind == "future"
+    q.push(np.full(2, 2.0), stamp_ns=now + 1, now_ns=now)  # the next valid value is taken
+    q.push(np.full(2, 3.0), stamp_ns=now + 10**9, now_ns=now)  # exactly at the bound: accepted
+    assert len(q) == 3 and [q.take(latest=False)[0] for _ in range(3)] == [0.0, 2.0, 3.0]
+
+
+def test_feed_values_off_their_declared_range_are_rejected():
+    loop = SimLoop(SimConfig(situation_source="external"))
+    with pytest.raises(Rejected) as e:
+        loop.push_situation(["target_cos", "target_sin"], [5.0, -7.0], 1, now_ns=2)
+    assert e.value.kind == "range" and "unit circle" in str(e.value)
+    with pytest.raises(Rejected) as e:
+        loop.push_situation_raw([0.6, 0.6])
+    assert e.value.kind == "range"
+    loop.push_situation(["target_sin", "target_cos"], [0.6, 0.8], 1, now_ns=2)
+    assert len(loop.feed) == 1
+    inv = SimLoop(SimConfig(env="inventory", situation_source="external"))
+    names = list(inv.layout.situation_names)
+    good = np.array([3.0] * (len(names) - 2) + [1.0, 0.0])
+    bad = good.copy()
+    bad[0] = -30.0
+    with pytest.raises(Rejected) as e:
+        inv.push_situation(names, bad, 1)
+    assert e.value.kind == "range" and names[0] in str(e.value)
+    inv.push_situation(names, good, 1)
+
+
+def test_reconfigure_changes_z_at_the_next_episode_and_refuses_fixed_fields():
+    import dataclasses
+
+    loop = SimLoop(SimConfig(z=(3.0,), seed=1))
+    loop.begin(1)
+    loop.reconfigure(dataclasses.replace(loop.cfg, z=(1.0,), action_timeout=2.0))
+    assert loop.episode.z.tolist() == [3.0] and loop.gate.timeout_ns == 2 * 10**9  # the running episode keeps z
+    loop.end()
+    assert loop.begin(2).z.tolist() == [1.0]
+    with pytest.raises(ValueError, match="mode cannot change"):
+        loop.reconfigure(dataclasses.replace(loop.cfg, mode="realtime"))
