@@ -43,17 +43,20 @@ def _step_stats(step: np.ndarray, jump: float | None) -> dict[str, float]:
 
 @torch.no_grad()
 def decoder_check(vae: ContextVAE, sequences: Any, channels: Sequence[int] = (0,), jump: float | None = None,
-                  seed: int = 0, samples: int = 1, sample_z: bool = False) -> dict[str, Any]:
+                  seed: int = 0, samples: int = 1, sample_z: bool = False,
+                  generator: torch.Generator | None = None) -> dict[str, Any]:
     """Imagined against true steps on raw sequences (M, T, dc), T >= 2; see the module docstring.
 
     `channels`: the situation channels compared (pooled); `jump`: threshold in raw units of those
     channels for the jump shares (None: none reported); `samples`: imagined steps per transition;
-    `sample_z`: z drawn from each sequence's full-sequence belief (as `offdyn.relabel`) instead of its mean.
+    `sample_z`: z drawn from each sequence's full-sequence belief (as `offdyn.relabel`) instead of its mean;
+    `generator`: the noise's torch generator (to continue one stream over several calls), else one of `seed`.
     Keys: `imagined_X` and `true_X` for X in mean_step, step_std (and forward_jumps, backward_jumps,
     jump_rate with a threshold), `step_quantiles`, `step_wasserstein`, `rmse_decoder_mean`,
     `rmse_last_value`, `imagined_std`, `nll`, and what was checked (decoder, components, sizes).
     """
-    seqs = np.asarray(sequences, dtype=np.float32)
+    raw = np.asarray(sequences, dtype=np.float64)
+    seqs = raw.astype(np.float32)
     if seqs.ndim != 3 or seqs.shape[1] < 2 or seqs.shape[2] != vae.config.situation_dim:
         raise ValueError(f"sequences must be (M, T >= 2, {vae.config.situation_dim}), got {seqs.shape}")
     channels = [int(j) for j in channels]
@@ -63,7 +66,7 @@ def decoder_check(vae: ContextVAE, sequences: Any, channels: Sequence[int] = (0,
         raise ValueError(f"samples must be >= 1, got {samples}")
     if jump is not None and not jump > 0:
         raise ValueError(f"jump must be > 0 (a threshold in raw units), got {jump}")
-    gen = torch.Generator().manual_seed(seed)
+    gen = generator if generator is not None else torch.Generator().manual_seed(seed)
     was_training = vae.training
     vae.eval()
     try:
@@ -81,7 +84,7 @@ def decoder_check(vae: ContextVAE, sequences: Any, channels: Sequence[int] = (0,
         imagined = torch.stack([vae.sample_next(prev, z_rows, generator=gen) - prev for _ in range(samples)])
     finally:
         vae.train(was_training)
-    true_step = (nxt - prev)[:, channels].numpy().ravel()
+    true_step = np.diff(raw[..., channels], axis=1).ravel()  # in the data's own precision
     im_step = imagined[..., channels].numpy().ravel()
     nll = torch.stack([mixture_nll(nxt[:, j:j + 1], log_w, comp_mean[..., j:j + 1], comp_logvar[..., j:j + 1])
                        for j in channels])

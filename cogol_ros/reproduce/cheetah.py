@@ -55,6 +55,8 @@ def decoder_check(policy_path: str, seed: int, per_z: int = 8, jump: float = 0.2
     """What the relabelled goals look like: `cogol_ros.decoder_check` on train and test sequences (`per_z`
     per pattern), z = their full-sequence belief: imagined steps c~ - c against the true ones (drift, share
     of jumps forward and backward larger than `jump` m, quantiles, NLL). None: no VAE."""
+    import torch
+
     from cogol_ros import data
     from cogol_ros.decoder_check import decoder_check as check
     from cogol_ros.policy import Policy
@@ -62,7 +64,8 @@ def decoder_check(policy_path: str, seed: int, per_z: int = 8, jump: float = 0.2
     vae = Policy.load(policy_path).vae
     if vae is None:
         return None
-    return {name: check(vae, data.generate("cheetah-goal", name, per_z, seed=seed).sequences, jump=jump, seed=seed)
+    gen = torch.Generator().manual_seed(seed)
+    return {name: check(vae, data.generate("cheetah-goal", name, per_z, seed=seed).sequences, jump=jump, generator=gen)
             for name in ("train", "test")}
 
 
