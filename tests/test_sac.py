@@ -1,6 +1,8 @@
 """SAC and its replay buffer: bounds, determinism, targets, tuning, checkpoints, and a learning check."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -8,7 +10,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from cogol_ros.replay import ReplayBatch, ReplayBuffer
-from cogol_ros.sac import SAC, SACConfig, soft_td_target
+from cogol_ros.sac import SAC, EnsembleMLP, RunningNormalizer, SACConfig, soft_td_target
 
 torch.set_num_threads(1)
 SMALL = dict(hidden=(32, 32), batch_size=64)
@@ -286,3 +288,80 @@ def test_learns_a_contextual_bandit_with_large_observations():
     q_opt = agent.q_values(200.0 + 100.0 * test_u, test_u).mean()
     q_off = agent.q_values(200.0 + 100.0 * test_u, -test_u).mean()
     assert q_opt > q_off + 0.3  # the critic ranks the optimal action above a wrong one
+
+
+# -- the update's numbers, recomputed from its parts ---------------------------------------------
+
+
+def test_update_td_target_losses_and_reports_match_a_hand_computation():
+    """One update replayed from the agent's parts and its update generator: the soft TD target
+    y = scale r + gamma (1 - d) (min_i Q'_i(s', a') - alpha log pi(a'|s')), a' from eps[0]; the critic
+    losses mean (Q_i - y)^2; the policy sample from eps[1] gives the entropy, the actor and alpha losses."""
+    agent = make_agent(gamma=0.9, reward_scale=3.0, init_alpha=0.5, target_entropy=-1.5)
+    rng = np.random.default_rng(4)
+    n = 32
+    obs, nxt = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    agent.observe(np.concatenate([obs, nxt]))
+    action, reward = rng.uniform([-2, 0], [2, 10], size=(n, 2)), rng.normal(size=n)
+    done = (np.arange(n) % 3 == 0).astype(float)
+    q = agent.q_values(obs, action)
+    gen = torch.Generator()
+    gen.set_state(agent._update_gen.get_state())
+    eps = torch.randn((2, n, 2), generator=gen)
+    with torch.no_grad():
+        obs_n = agent._normalize(torch.as_tensor(obs, dtype=torch.float32))
+        nxt_n = agent._normalize(torch.as_tensor(nxt, dtype=torch.float32))
+        a_next, logp_next = agent.actor.sample(nxt_n, eps[0])
+        q_next = agent.critic_target(torch.cat([nxt_n, a_next], -1))[..., 0].amin(0).numpy()
+        pi, logp = agent.actor.sample(obs_n, eps[1])
+        q_pi = agent.critic(torch.cat([obs_n, pi], -1))[..., 0].amin(0).numpy()
+    logp_next, logp = logp_next.numpy().astype(np.float64), logp.numpy().astype(np.float64)
+    y = 3.0 * reward + 0.9 * (1.0 - done) * (q_next - 0.5 * logp_next)
+    out = agent.update(batch_of(obs=obs, action=action, reward=reward, next_obs=nxt, terminated=done))
+    for i in range(2):
+        assert out[f"losses/qf{i + 1}"] == pytest.approx(np.mean((q[i] - y) ** 2), rel=1e-4)
+        assert out[f"charts/qf{i + 1}_values"] == pytest.approx(q[i].mean(), rel=1e-4, abs=1e-6)
+    assert out["charts/alpha"] == pytest.approx(0.5)
+    assert out["charts/entropy"] == pytest.approx(-logp.mean(), rel=1e-5)
+    assert out["losses/actor"] == pytest.approx(np.mean(0.5 * logp - q_pi), rel=1e-4)
+    assert out["losses/alpha"] == pytest.approx(-math.log(0.5) * (logp.mean() - 1.5), rel=1e-4)
+    assert agent.num_updates == 1
+    agent.update(batch_of(obs=obs, action=action, reward=reward, next_obs=nxt, terminated=done))
+    assert agent.num_updates == 2
+
+
+def test_ensemble_mlp_is_relu_between_layers_and_linear_at_the_end():
+    mlp = EnsembleMLP(2, 3, (4, 5), 2, torch.Generator().manual_seed(0))
+    x = torch.randn(6, 3, generator=torch.Generator().manual_seed(1))
+    w = [p.detach().numpy().astype(np.float64) for p in mlp.weights]
+    b = [p.detach().numpy().astype(np.float64) for p in mlp.biases]
+    for member in range(2):
+        h = x.numpy().astype(np.float64)
+        for layer in range(3):
+            h = h @ w[layer][member] + b[layer][member]
+            if layer < 2:
+                h = np.maximum(h, 0.0)
+        np.testing.assert_allclose(mlp(x)[member].detach().numpy(), h, rtol=1e-5, atol=1e-6)
+    assert float(mlp(x).detach().min()) < 0  # the output layer is not rectified
+
+
+def test_actor_sample_sums_over_the_action_axis_for_any_leading_dims():
+    agent = make_agent()
+    obs = torch.randn(2, 5, 3, generator=torch.Generator().manual_seed(0))
+    eps = torch.randn(2, 5, 2, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        a, logp = agent.actor.sample(obs, eps)
+        for s in range(2):
+            a_s, logp_s = agent.actor.sample(obs[s], eps[s])
+            torch.testing.assert_close(a[s], a_s)
+            torch.testing.assert_close(logp[s], logp_s)
+    assert logp.shape == (2, 5)
+
+
+def test_running_normaliser_rejects_bad_batches():
+    norm = RunningNormalizer(3)
+    for bad in (np.zeros(3), np.zeros((4, 2)), np.zeros((0, 3))):
+        with pytest.raises(ValueError, match="non-empty"):
+            norm.update(bad)
+    with pytest.raises(ValueError, match="finite"):
+        norm.update(np.full((2, 3), np.inf))
