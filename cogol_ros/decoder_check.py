@@ -105,6 +105,33 @@ def decoder_check(vae: ContextVAE, sequences: Any, channels: Sequence[int] = (0,
     return out
 
 
+@torch.no_grad()
+def belief_separation(vae: ContextVAE, sequences: Any, labels: Any) -> dict[str, float]:
+    """How well the full-sequence beliefs tell the patterns apart: the ratio of between-pattern to
+    within-pattern variance of the belief means (summed over the latent dims; 0 when the belief ignores
+    the pattern), the leave-one-out accuracy of the nearest pattern centroid (chance: 1 / patterns), and
+    the mean KL of the belief to the prior N(0, I) in nats. `labels`: one pattern id (or z row) per sequence."""
+    from cogol_ros.vae import kl_to_standard_normal
+
+    mean, logvar = vae.beliefs(torch.tensor(np.asarray(sequences, dtype=np.float32)))
+    mu, lv = mean[:, -1].numpy().astype(np.float64), logvar[:, -1]
+    labels = np.asarray(labels).reshape(len(mu), -1)
+    groups = [np.flatnonzero((labels == row).all(1)) for row in np.unique(labels, axis=0)]
+    if len(groups) < 2 or min(len(g) for g in groups) < 2:
+        raise ValueError("belief_separation needs >= 2 patterns with >= 2 sequences each")
+    centroids = np.stack([mu[g].mean(0) for g in groups])
+    within = np.mean([((mu[g] - centroids[i]) ** 2).sum(1).mean() for i, g in enumerate(groups)])
+    between = ((centroids - mu.mean(0)) ** 2).sum(1).mean()
+    hits = 0
+    for i, g in enumerate(groups):
+        for n in g:
+            loo = centroids.copy()
+            loo[i] = (mu[g].sum(0) - mu[n]) / (len(g) - 1)
+            hits += int(np.argmin(((loo - mu[n]) ** 2).sum(1)) == i)
+    return {"between_over_within": float(between / max(within, 1e-12)), "nearest_centroid_accuracy": hits / len(mu),
+            "chance": 1.0 / len(groups), "belief_kl": float(kl_to_standard_normal(mean[:, -1], lv).mean())}
+
+
 def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl_weight: float = 0.3,
                     free_bits: float = 0.0, per_z: int = 16, pretrain_steps: int = 500, pool_steps: int = 1500,
                     check_per_z: int = 8,
@@ -115,7 +142,8 @@ def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl
     As the trainer does: pretrain on the offline test sequences (`per_z` per test pattern), then train
     on those together with the training patterns' sequences (`per_z` per training pattern; the trainer
     adds them episode by episode); no RL. VAEConfig defaults except `decoder`, `components`,
-    `kl_weight` (the trainer's 0.3) and `free_bits`. Returns {"train": check, "test": check, "config", "losses"}.
+    `kl_weight` (the trainer's 0.3) and `free_bits`. Returns {"train": check, "test": check, "config", "losses"},
+    each check with the `belief_separation` of its patterns.
     """
     from dataclasses import asdict
 
@@ -134,8 +162,9 @@ def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl
     losses.append(trainer.update(np.concatenate([offline, train]), pool_steps, rng))
     out: dict[str, Any] = {"env": env, "config": asdict(cfg), "seed": seed, "losses": losses}
     for k, name in enumerate(("train", "test")):
-        seqs = data.generate(env, name, check_per_z, seed=seed + 30_000 + k, **env_kwargs).sequences
-        out[name] = decoder_check(vae, seqs, channels=channels, jump=jump, seed=seed)
+        d = data.generate(env, name, check_per_z, seed=seed + 30_000 + k, **env_kwargs)
+        out[name] = decoder_check(vae, d.sequences, channels=channels, jump=jump, seed=seed)
+        out[name]["belief_separation"] = belief_separation(vae, d.sequences, d.z)
     return out
 
 

@@ -232,3 +232,32 @@ def test_decoder_check_on_a_known_decoder():
     assert r["nll"] == pytest.approx(nll0, rel=1e-4)
     with pytest.raises(ValueError, match="channels"):
         decoder_check(model, seqs, channels=(1,))
+
+
+class _FixedBeliefs:
+    """Stands in for a VAE whose full-sequence belief means are given (log-variance 0)."""
+
+    def __init__(self, final_means: np.ndarray):
+        self.final = torch.tensor(final_means, dtype=torch.float32)
+
+    def beliefs(self, c):
+        mean = self.final[:, None].expand(-1, c.shape[1], -1)
+        return mean, torch.zeros_like(mean)
+
+
+def test_belief_separation_on_known_beliefs():
+    """Two patterns, belief means at (-1, 0) and (+1, 0) with within-pattern std 0.1 per dim: between
+    variance 1, within 2 * 0.01, so the ratio is about 50 and the nearest centroid always right; the same
+    beliefs for both patterns: ratio near 0, accuracy near chance. KL at mean m, variance 1: |m|^2 / 2."""
+    from cogol_ros.decoder_check import belief_separation
+
+    rng = np.random.default_rng(0)
+    labels = np.repeat([[1.0, 0.1], [-1.0, 0.1]], 200, axis=0)
+    centres = np.repeat([[-1.0, 0.0], [1.0, 0.0]], 200, axis=0)
+    noise = 0.1 * rng.standard_normal((400, 2))
+    seqs = np.zeros((400, 3, 1))
+    r = belief_separation(_FixedBeliefs(centres + noise), seqs, labels)
+    assert 40 < r["between_over_within"] < 60 and r["nearest_centroid_accuracy"] == 1.0 and r["chance"] == 0.5
+    assert r["belief_kl"] == pytest.approx(0.5 * np.mean(((centres + noise) ** 2).sum(1)), rel=1e-4)
+    same = belief_separation(_FixedBeliefs(noise), seqs, labels)
+    assert same["between_over_within"] < 0.05 and abs(same["nearest_centroid_accuracy"] - 0.5) < 0.1
