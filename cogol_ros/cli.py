@@ -254,7 +254,8 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
                         "cheetah": (rp.CheetahExperiment, rp.run_cheetah),
                         "inventory": (rp.InventoryExperiment, rp.run_inventory)}[a.name]
         given = {"workers": a.workers, "eval_episodes": a.eval_episodes, "steps": a.steps,
-                 "seeds": None if a.seeds is None else tuple(int(s) for s in a.seeds.split(","))}
+                 "seeds": None if a.seeds is None else tuple(int(s) for s in a.seeds.split(",")),
+                 "ray_address": a.ray}
         result = run(out, exp_cls(**{k: v for k, v in given.items() if v is not None}))
         if a.name == "inventory":
             for method, profit in result["test_pooled_profit"].items():
@@ -410,6 +411,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seeds", default=None, help="comma separated (default: the experiment's protocol)")
     r.add_argument("--steps", type=int, default=None, help="training budget per run (default: the protocol's)")
     r.add_argument("--workers", type=int, default=None, help="training runs in parallel (default 2)")
+    r.add_argument("--ray", default=None, metavar="ADDRESS|auto",
+                   help="run the training jobs as Ray tasks on this cluster (pip install 'cogol-ros[ray]')")
     r.add_argument("--eval-episodes", type=int, default=None)
     r.add_argument("--checkpoint", default=None, help="belief, deploy: default the shipped tracking COGOL policy")
     r.set_defaults(func=cmd_reproduce)

@@ -33,6 +33,9 @@ class Protocol:
     """z sets every trained policy is evaluated on (returns per z)."""
     workers: int = 2
     """Training jobs in parallel (one torch thread each)."""
+    ray_address: str | None = None
+    """Run the jobs as Ray tasks on this cluster ("auto", or HOST:PORT of a head) instead of a local process
+    pool; results are the same (each job is the same function on the same inputs)."""
     batch_seeds: bool = True
     """Train the seeds of an algorithm as one batched model, one job per algorithm (False: one solo job
     per (algo, seed); each seed's run equals its solo run within float rounding, which training then
@@ -63,17 +66,39 @@ def train_config(algo: str, seed: int, exp: dict[str, Any]):
     return TrainConfig(env=exp["env"], algo=algo, total_steps=exp["steps"], seed=seed, sac=sac, **overrides)
 
 
+def _same_config(cfg, saved_config: dict[str, Any]) -> bool:
+    """A saved run's config is the protocol's (its VAE config aside where the protocol leaves it to the
+    trainer; a field the saved config lacks, written before the field existed, must hold its default)."""
+    want = json.loads(json.dumps(cfg.to_dict(), default=str))
+    saved = {k: v for k, v in saved_config.items() if not (k == "vae" and want["vae"] is None)}
+    defaults = json.loads(json.dumps(type(cfg)().to_dict(), default=str))
+    absent_ok = all(k == "vae" or want[k] == defaults.get(k) for k in set(want) - set(saved))
+    return saved == {k: v for k, v in want.items() if k in saved} and absent_ok
+
+
 def _finished(cfg, run_dir: Path) -> bool:
     if not ((run_dir / "train.json").exists() and (run_dir / "policy.safetensors").exists()):
         return False
     history = json.loads((run_dir / "train.json").read_text())
-    want = json.loads(json.dumps(cfg.to_dict(), default=str))
-    saved = {k: v for k, v in history["config"].items() if not (k == "vae" and want["vae"] is None)}
-    # a field the saved config lacks (written before the field existed) must hold its default here
-    defaults = json.loads(json.dumps(type(cfg)().to_dict(), default=str))
-    absent_ok = all(k == "vae" or want[k] == defaults.get(k) for k in set(want) - set(saved))
-    return (saved == {k: v for k, v in want.items() if k in saved} and absent_ok
-            and history["history"][-1]["step"] >= cfg.total_steps)
+    return _same_config(cfg, history["config"]) and history["history"][-1]["step"] >= cfg.total_steps
+
+
+def _resume_steps(cfg, run_dir: Path) -> set[int]:
+    """Steps of the run's checkpoints (its resume file and a batched run's next one) that can continue the
+    protocol's run."""
+    from cogol_ros import checkpoint
+    from cogol_ros.batched import NEXT_RESUME
+
+    steps = set()
+    for name in ("resume.safetensors", NEXT_RESUME):
+        if (run_dir / name).exists():
+            try:
+                meta = checkpoint.load_resume(run_dir / name)[1]
+            except checkpoint.CheckpointError:
+                continue
+            if _same_config(cfg, meta["config"]):
+                steps.add(int(meta["steps"]))
+    return steps
 
 
 def train_and_eval(job: tuple[str, int, dict, str]) -> dict[str, Any]:
@@ -88,21 +113,31 @@ def train_and_eval_group(job: tuple[str, tuple[int, ...], dict, str]) -> list[di
     import torch
 
     torch.set_num_threads(1)
-    from cogol_ros.batched import SeedTrainer
+    from cogol_ros.batched import SeedTrainer, consistent_resume_files
     from cogol_ros.trainer import Trainer
 
     algo, seeds, exp, out = job
     cfgs = {s: train_config(algo, s, exp) for s in seeds}
     dirs = {s: Path(out) / f"{algo}_s{s}" for s in seeds}
     todo = [s for s in seeds if not _finished(cfgs[s], dirs[s])]
+    # an interrupted job (a killed process, a retried Ray task) continues from its runs' last checkpoints
+    common = set.intersection(*(_resume_steps(cfgs[s], dirs[s]) for s in todo)) if todo else set()
+    resume, resumed_from = bool(common), max(common, default=0)
     t0 = time.perf_counter()
     if len(todo) == 1:
-        Trainer(cfgs[todo[0]], dirs[todo[0]]).run(progress=False, tensorboard=False)
+        s = todo[0]
+        if resume:
+            consistent_resume_files([dirs[s]])
+        trainer = Trainer.resume(dirs[s]) if resume else Trainer(cfgs[s], dirs[s])
+        trainer.run(progress=False, tensorboard=False)
     elif todo:
-        SeedTrainer([Trainer(cfgs[s], dirs[s]) for s in todo]).run(progress=False, tensorboard=False)
+        group = (SeedTrainer.resume([dirs[s] for s in todo]) if resume
+                 else SeedTrainer([Trainer(cfgs[s], dirs[s]) for s in todo]))
+        group.run(progress=False, tensorboard=False)
     wall = (time.perf_counter() - t0) / max(len(todo), 1)  # a batched group's time, shared by its seeds
     for s in todo:
-        (dirs[s] / "wall.json").write_text(json.dumps({"train_seconds": wall, "trained_with_seeds": todo}))
+        (dirs[s] / "wall.json").write_text(json.dumps({"train_seconds": wall, "trained_with_seeds": todo,
+                                                        "resumed_from_step": resumed_from}))
     return [_evaluate(algo, s, exp, dirs[s], wall if s in todo else None, s in todo) for s in seeds]
 
 
@@ -141,12 +176,35 @@ def seed_groups(exp: Protocol) -> list[tuple[int, ...]]:
 
 def train_runs(exp: Protocol, out: Path) -> list[dict[str, Any]]:
     """Every (algo, seed) of the protocol, in that order; run folders under out/runs/<env>/; one job per
-    (algo, seed group of `seed_groups`)."""
+    (algo, seed group of `seed_groups`), in a local process pool or, with `exp.ray_address`, as Ray tasks."""
     jobs = [(a, g, asdict(exp), str(out / "runs" / exp.env)) for a in exp.algos for g in seed_groups(exp)]
+    if exp.ray_address:
+        return [r for rs in ray_map(exp.ray_address, jobs) for r in rs]
     if exp.workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=exp.workers) as pool:
             return [r for rs in pool.map(train_and_eval_group, jobs) for r in rs]
     return [r for j in jobs for r in train_and_eval_group(j)]
+
+
+RAY_MAX_RETRIES = 3
+"""Times Ray reruns a job whose worker died (the rerun continues from the runs' last checkpoints)."""
+
+
+def ray_map(address: str, jobs: list[tuple]) -> list[list[dict[str, Any]]]:
+    """Run `train_and_eval_group` on each job as a Ray task (one CPU each) on the cluster at `address`
+    ("auto": the one this machine belongs to); results in job order. The nodes need this package: a local
+    cluster gets the driver's copy on its PYTHONPATH; run folders are made absolute, so they must be on a
+    filesystem every node sees."""
+    import ray
+
+    import cogol_ros
+
+    root = str(Path(cogol_ros.__file__).resolve().parents[1])
+    if not ray.is_initialized():
+        ray.init(address=address, runtime_env={"env_vars": {"PYTHONPATH": root}}, log_to_driver=False)
+    task = ray.remote(num_cpus=1, max_retries=RAY_MAX_RETRIES)(train_and_eval_group)
+    jobs = [(a, g, exp, str(Path(out).resolve())) for a, g, exp, out in jobs]
+    return ray.get([task.remote(j) for j in jobs])
 
 
 def seed_table(runs: list[dict[str, Any]], algos, z_keys: list[str], pooled: dict[str, list[str]]) -> dict[str, Any]:
