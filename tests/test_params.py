@@ -1,0 +1,156 @@
+"""Node parameters through the parameter services from an rclpy client (`<node>/describe_parameters`,
+`<node>/set_parameters`: what `ros2 param describe/set` calls): described from the config dataclasses,
+read-only ones refused, settable ones checked, applied at their stated point and logged."""
+import json
+import os
+import random
+import time
+
+import pytest
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.srv import DescribeParameters, SetParameters
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from cogol_ros.contract import parse_episode_event
+from cogol_ros.sac import SACConfig
+from cogol_ros.trainer import TrainConfig, Trainer
+from msgs_doc.ros import msg_type, qos
+from node_runtime.messages import header
+from policy_node.policy_node import PolicyNode
+from sim_node.sim_node import SimNode
+
+DOMAIN = random.SystemRandom().randint(1, 101)
+pytestmark = pytest.mark.timeout(90)
+
+
+def spin_until(ex, cond, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)
+    return cond()
+
+
+class ParamClient(Node):
+    """`ros2 param` in a node: describe and set the parameters of another node by its services."""
+
+    def __init__(self, ctx, ns):
+        super().__init__("param_client", context=ctx, namespace=ns)
+        self.ns = ns
+
+    def _call(self, ex, node, srv, name, request):
+        client = self.create_client(srv, f"{self.ns}/{node}/{name}")
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(request)
+        ex.spin_until_future_complete(future, timeout_sec=10.0)
+        assert future.done()
+        self.destroy_client(client)
+        return future.result()
+
+    def describe(self, ex, node, names):
+        res = self._call(ex, node, DescribeParameters, "describe_parameters", DescribeParameters.Request(names=names))
+        return {d.name: d for d in res.descriptors}
+
+    def set(self, ex, node, **values):
+        msgs = [ParameterMsg(name=k, value=Parameter(k, value=v).get_parameter_value()) for k, v in values.items()]
+        return self._call(ex, node, SetParameters, "set_parameters", SetParameters.Request(parameters=msgs)).results
+
+
+class Responder(Node):
+    """Answers every state with a zero action; records the episode events."""
+
+    def __init__(self, ctx, ns):
+        super().__init__("responder", context=ctx, namespace=ns)
+        self.pub = self.create_publisher(msg_type("action"), "action", qos("action"))
+        self.events = []
+        self.create_subscription(msg_type("state"), "state", lambda m: self.pub.publish(
+            msg_type("action")(header=m.header, name=["robot"], effort=[0.0])), qos("state"))
+        self.create_subscription(msg_type("episode"), "episode",
+                                 lambda m: self.events.append(parse_episode_event(m.data)), qos("episode"))
+
+
+def test_sim_parameters_are_described_from_simconfig(ros):
+    ctx, ex, add = ros
+    ns = f"/par_describe_{os.getpid()}"
+    add(SimNode(context=ctx, namespace=ns))
+    cli = add(ParamClient(ctx, ns))
+    d = cli.describe(ex, "sim_node", ["z", "env", "action_timeout", "queue_size", "start_timeout", "wait_for"])
+    assert d["z"].description.startswith("z of every episode") and "takes effect at the next episode" in d["z"].description
+    assert not d["z"].read_only and d["env"].read_only and d["queue_size"].read_only and d["wait_for"].read_only
+    assert d["env"].description == "Short environment name (cogol_ros.envs.ENVS)."
+    assert d["action_timeout"].floating_point_range[0].from_value == pytest.approx(1e-6)
+    assert "from the next step" in d["action_timeout"].description
+    assert d["queue_size"].integer_range[0].from_value == 1
+    assert "waits for ever" in d["start_timeout"].description
+
+
+def test_read_only_parameters_are_refused_and_settable_ones_checked(ros, capfd):
+    ctx, ex, add = ros
+    ns = f"/par_set_{os.getpid()}"
+    sim = add(SimNode(context=ctx, namespace=ns))
+    cli = add(ParamClient(ctx, ns))
+    [env] = cli.set(ex, "sim_node", env="cheetah-goal")
+    assert not env.successful and "read-only" in env.reason
+    [bad] = cli.set(ex, "sim_node", action_timeout=-1.0)
+    assert not bad.successful and "action_timeout" in bad.reason
+    [short] = cli.set(ex, "sim_node", z=[1.0, 2.0])
+    assert not short.successful and "z must be 1 finite values" in short.reason
+    assert sim.get_parameter("z").value == [] and sim.get_parameter("action_timeout").value == 0.5
+    [ok] = cli.set(ex, "sim_node", action_timeout=2)  # an integer, as `ros2 param set ... 2` sends it
+    assert ok.successful and sim.cfg.action_timeout == 2.0
+    assert "parameter action_timeout set to 2: takes effect from the next step" in capfd.readouterr().err
+
+
+def test_z_set_while_the_sim_runs_applies_from_the_next_episode(ros):
+    ctx, ex, add = ros
+    ns = f"/par_z_{os.getpid()}"
+    resp = add(Responder(ctx, ns))
+    add(SimNode(context=ctx, namespace=ns, parameter_overrides=[
+        Parameter("z", value=[3.0]), Parameter("episodes", value=3),
+        Parameter("env_kwargs", value=json.dumps({"episode_length": 60}))]))
+    cli = add(ParamClient(ctx, ns))
+    assert spin_until(ex, lambda: resp.events, 20.0)
+    [ok] = cli.set(ex, "sim_node", z=[1.0])
+    assert ok.successful
+    assert spin_until(ex, lambda: len(resp.events) >= 6, 30.0), resp.events
+    begins = [e for e in resp.events if e["event"] == "begin"]
+    assert begins[0]["z"] == [3.0] and begins[-1]["z"] == [1.0]  # the episode running at the set kept its z
+    first_new = next(i for i, e in enumerate(begins) if e["z"] == [1.0])
+    assert all(e["z"] == [1.0] for e in begins[first_new:])
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    cfg = TrainConfig(env="tracking", algo="cogol", total_steps=300, num_envs=2, learning_starts=200,
+                      vae_pretrain_steps=5, vae_updates_per_episode=2, num_offline_per_z=2,
+                      sac=SACConfig(hidden=(16, 16), batch_size=16))
+    return str(Trainer(cfg, tmp_path_factory.mktemp("ckpt")).run(progress=False, tensorboard=False))
+
+
+def test_policy_input_timeout_set_at_runtime_takes_effect(ros, checkpoint):
+    ctx, ex, add = ros
+    ns = f"/par_policy_{os.getpid()}"
+    add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=[Parameter("checkpoint", value=checkpoint)]))
+    cli = add(ParamClient(ctx, ns))
+    d = cli.describe(ex, "policy_node", ["input_timeout", "max_pending", "checkpoint", "autostart"])
+    assert not d["input_timeout"].read_only and d["max_pending"].read_only and d["autostart"].read_only
+    assert "at the next configure" in d["checkpoint"].description
+    [ro] = cli.set(ex, "policy_node", max_pending=4)
+    assert not ro.successful and "read-only" in ro.reason
+    [bad] = cli.set(ex, "policy_node", input_timeout=0.0)
+    assert not bad.successful and "input_timeout" in bad.reason
+    [ok] = cli.set(ex, "policy_node", input_timeout=1.5)
+    assert ok.successful
+    drv = add(Node("driver", context=ctx, namespace=ns))
+    pubs = {t: drv.create_publisher(msg_type(t), t, qos(t)) for t in ("state", "situation", "belief")}
+    actions = []
+    drv.create_subscription(msg_type("action"), "action", lambda m: actions.append((m.header.frame_id, time.monotonic())),
+                            qos("action"))
+    assert spin_until(ex, lambda: pubs["state"].get_subscription_count() > 0, 15.0)
+    spin_until(ex, lambda: False, 0.3)
+    sent = time.monotonic()
+    pubs["situation"].publish(msg_type("situation")(header=header(10**9, "ep0"), name=["target_cos", "target_sin"],
+                                                    position=[1.0, 0.0]))
+    pubs["state"].publish(msg_type("state")(header=header(10**9, "ep0"), name=["robot"], position=[0.0], velocity=[0.0]))
+    assert spin_until(ex, lambda: actions, 10.0)
+    assert actions[0][0] == "ep0|safe:timeout" and actions[0][1] - sent >= 1.5  # the new timeout, not 0.25 s
