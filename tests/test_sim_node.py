@@ -188,12 +188,14 @@ def test_external_feed_relays_good_values_and_counts_bad_ones(ros, form):
                          js(header=header(10**9 * (k + 1), ""), name=NAMES, position=[1.0, 0.0]),  # duplicate
                          js(header=header(10**9 * (k + 9), ""), name=NAMES, position=[np.nan, 0.0]),
                          js(header=header(10**9 * (k + 9), ""), name=NAMES[:1], position=[1.0]),
-                         js(header=header(10**9 * (k + 9), ""), name=["x", "y"], position=[1.0, 0.0])]
-        expected = {"order": 1, "duplicate": 1, "nonfinite": 1, "names": 2}
+                         js(header=header(10**9 * (k + 9), ""), name=["x", "y"], position=[1.0, 0.0]),
+                         js(header=header(time.time_ns() + 10**15, ""), name=NAMES, position=[1.0, 0.0]),  # 10^6 s ahead
+                         js(header=header(10**9 * k + 7, ""), name=NAMES, position=[5.0, -7.0])]  # off the circle
+        expected = {"order": 1, "duplicate": 1, "nonfinite": 1, "names": 2, "future": 1, "range": 1}
     else:
         msgs = [msg_type(topic)(data=c.tolist()) for c in good]
-        msgs[4:4] = [msg_type(topic)(data=d) for d in ([np.nan, 0.0], [1.0, 0.0, 0.0], [], [np.inf, 1.0])]
-        expected = {"nonfinite": 2, "length": 1, "empty": 1}
+        msgs[4:4] = [msg_type(topic)(data=d) for d in ([np.nan, 0.0], [1.0, 0.0, 0.0], [], [np.inf, 1.0], [5.0, -7.0])]
+        expected = {"nonfinite": 2, "length": 1, "empty": 1, "range": 1}
     for m in msgs:
         pub.publish(m)
     run_to_end(ex, sim, resp, episodes=1, steps=10)
@@ -271,3 +273,50 @@ def test_launcher_runs_a_realtime_sim_that_holds_its_rate_and_exits_after_its_ep
     period = (stamps[-1] - stamps[0]) / (len(stamps) - 1)
     assert period == pytest.approx(1 / 50, rel=0.1), np.diff(stamps).round(3).tolist()
     assert sum(e["safe_actions"] for e in resp.events[1::2]) <= 4  # a first step may miss its action
+
+
+BURSTS = """
+import sys, time, rclpy
+from msgs_doc.ros import msg_type, qos
+from node_runtime.messages import header
+rclpy.init()
+node = rclpy.create_node("burster", namespace=sys.argv[1])
+pub = node.create_publisher(msg_type("situation_in"), "situation_in", qos("situation_in"))
+while pub.get_subscription_count() == 0:
+    time.sleep(0.01)
+time.sleep(0.5)
+js = msg_type("situation_in")
+for burst in range(3):
+    for k in range(5000):
+        pub.publish(js(header=header(time.time_ns(), ""), name=["target_cos", "target_sin"], position=[1.0, 0.0]))
+    time.sleep(1.0)
+pub.wait_for_all_acked()
+time.sleep(1.0)
+"""
+
+
+def test_every_message_of_a_burst_is_either_queued_or_counted_lost(ros):
+    """Three bursts of 5000 situation_in messages from another process into a sim that is not stepping (no
+    policy yet): each message is received (msgs_, of which beyond queue_size dropped as queue_drops) or
+    reported lost by DDS (lost_situation_in, the message-lost event): none vanishes uncounted."""
+    ctx, ex, add = ros
+    ns = namespace("burst")
+    watch = add(Responder(ctx, ns, bad=True))  # listens to /diagnostics; answers no state (none comes)
+    watch.destroy_publisher(watch.pub)
+    add(make_sim(ctx, ns, situation_source="external", queue_size=1000))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN))
+    proc = subprocess.Popen([sys.executable, "-c", BURSTS, ns], env=env, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        def counted():
+            st = watch.status()
+            return int(st.get("msgs_situation_in", 0)) + int(st.get("lost_situation_in", 0))
+        assert spin_until(ex, lambda: proc.poll() is not None and counted() >= 15000, 90.0), (watch.status(), proc.poll())
+        st = watch.status()
+        received, lost, dropped = (int(st[k]) for k in ("msgs_situation_in", "lost_situation_in", "queue_drops"))
+        print(f"received {received}, lost in DDS {lost}, dropped from the queue {dropped}")
+        assert received + lost == 15000, st
+        assert dropped == received - 1000  # the sim's queue holds queue_size values, drops the oldest beyond
+        assert proc.returncode == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
