@@ -212,3 +212,117 @@ def test_a_node_whose_teardown_hangs_still_exits_after_a_stop_signal(sig):
     assert proc.returncode == 128 + getattr(signal, sig), (proc.returncode, proc.stderr[-2000:])
     assert time.monotonic() - t0 < 30
     assert "did not finish within 0.5 s" in proc.stderr and '"<string>", line 8 in <module>' in proc.stderr  # the sleep
+
+
+class Listener:
+    """A node of the test in its own context, spun in a thread: the sim's rewards, the actions and the
+    episode events of one namespace, and the sim's /diagnostics values."""
+
+    def __init__(self, domain_id: int, ns: str):
+        import threading
+
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from cogol_ros.contract import parse_episode_event
+        from msgs_doc.ros import msg_type, qos
+        from node_runtime.messages import stamp_ns
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.node = rclpy.create_node("e2e_listener", namespace=ns, context=self.ctx)
+        self.rewards, self.actions, self.events, self.sim_status = [], [], [], {}
+        n = self.node
+        n.create_subscription(msg_type("reward"), "reward", lambda m: self.rewards.append(stamp_ns(m.header)),
+                              qos("reward"))
+        n.create_subscription(msg_type("action"), "action", lambda m: self.actions.append(
+            (stamp_ns(m.header), m.header.frame_id)), qos("action"))  # transient local: as a recorder
+        n.create_subscription(msg_type("episode"), "episode", lambda m: self.events.append(parse_episode_event(m.data)),
+                              qos("episode"))
+        n.create_subscription(msg_type("/diagnostics"), "/diagnostics", lambda m: self.sim_status.update(
+            {kv.key: kv.value for s in m.status if s.name == f"{ns}/sim_node: sim" for kv in s.values}),
+            qos("/diagnostics"))
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(n)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        while not self._stop:
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def close(self):
+        import rclpy
+
+        self._stop = True
+        self.thread.join(timeout=5)
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def wait(cond, timeout: float, what: str, procs=None) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if procs:
+            dead = {n: p.returncode for n, p in procs.items() if p.poll() is not None and p.returncode != 0}
+            assert not dead, f"exited while waiting for {what}: {dead}"
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("victim", ["belief_node", "policy_node", "situation_feed"])
+def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_are_true(checkpoint, victim):
+    """kill -9 of the belief, policy or feed node in the middle of a lockstep episode, then the same
+    command again: the episode runs to its end, and its end event counts every safe action by who produced
+    it: the policy's (marked '|safe:' on the action topic) and the sim's (steps no action answered)."""
+    import signal
+    import subprocess
+
+    dom, ns, length = domain(), f"/e2e_kill_{victim}", 300
+    cfg = StackConfig(checkpoint, z=[3.0], seed=2, episodes=1, feed="process", namespace=ns, domain_id=dom,
+                      env_kwargs={"episode_length": length}, action_timeout=1.0, input_timeout=0.3)
+    argv = dict(plan(cfg))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
+    listen = Listener(dom, ns)
+    procs = {}
+    try:
+        procs = {name: subprocess.Popen(a, env=env) for name, a in argv.items()}
+        wait(lambda: len(listen.rewards) >= 20, 120, "the first steps", procs)
+        procs[victim].send_signal(signal.SIGKILL)
+        procs[victim].wait(timeout=10)
+        killed_at = len(listen.rewards)
+        procs[victim] = subprocess.Popen(argv[victim], env=env)
+        wait(lambda: any(e["event"] == "end" for e in listen.events), 240, "the end of the episode", procs)
+        wait(lambda: procs["sim_node"].poll() is not None, 30, "the sim to exit")
+        assert procs["sim_node"].returncode == 0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        listen.close()
+    end = next(e for e in listen.events if e["event"] == "end")
+    assert end["steps"] == length and len(set(listen.rewards)) == length and killed_at < length
+    by = end["safe_actions_by"]
+    assert end["safe_actions"] == by["sim"] + by["policy"]
+    tag = end["episode"]
+    stamps = set(listen.rewards)
+    answered = {s for s, f in listen.actions if s in stamps and f.split("|")[0] == tag}
+    marked = {s for s, f in listen.actions if s in stamps and f == f"{tag}|safe:timeout"}
+    assert by["policy"] == len(marked), (by, len(marked))
+    assert by["sim"] == length - len(answered), (by, length - len(answered))
+    if victim == "belief_node":  # while it was away the policy answered with marked safe actions
+        assert by["policy"] > 0
+    if victim == "policy_node":  # while it was away nothing answered: the sim's own safe actions
+        assert by["sim"] > 0
+    if victim == "situation_feed":
+        assert int(listen.sim_status.get("feed_gaps", 0)) > 0  # the sim held the last value meanwhile
