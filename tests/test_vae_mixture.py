@@ -261,3 +261,18 @@ def test_belief_separation_on_known_beliefs():
     assert r["belief_kl"] == pytest.approx(0.5 * np.mean(((centres + noise) ** 2).sum(1)), rel=1e-4)
     same = belief_separation(_FixedBeliefs(noise), seqs, labels)
     assert same["between_over_within"] < 0.05 and abs(same["nearest_centroid_accuracy"] - 0.5) < 0.1
+
+
+def test_relabel_draws_from_the_mixture():
+    """Off-dynamics relabelling with the hand mixture: c~ - c falls on the components -10, 0, +10 with
+    their weights (4 binomial standard errors over 20000 tuples), whatever the test belief."""
+    from cogol_ros.offdyn import TestBeliefs, relabel
+
+    model, n = _hand_mixture(), 20_000
+    beliefs = TestBeliefs(torch.tensor([[0.5], [-1.0]]), torch.tensor([[-2.0], [-2.0]]))
+    c = np.linspace(-3.0, 3.0, n)[:, None]
+    b, c_next = relabel(model, beliefs, c, torch.Generator().manual_seed(0))
+    assert b.shape == (n, 2) and c_next.shape == (n, 1)
+    which = np.digitize((c_next - c)[:, 0], [-5.0, 5.0])
+    for k, w in enumerate(WEIGHTS):
+        assert abs(np.mean(which == k) - w) < 4 * math.sqrt(w * (1 - w) / n)
