@@ -38,6 +38,12 @@ def cmd_train(a: argparse.Namespace) -> int:
                       sac=SACConfig(hidden=hidden, batch_size=a.batch_size))
     from cogol_ros.batched import parse_seeds, resolve_device, train_seeds
 
+    if a.threads is not None:
+        import torch
+
+        if a.threads < 1:
+            raise ValueError(f"--threads must be >= 1, got {a.threads}")
+        torch.set_num_threads(a.threads)
     if a.seeds is None and resolve_device(a.device).type == "cpu":
         path = train(cfg, a.out, resume=a.resume, progress=not a.quiet, tensorboard=not a.no_tensorboard)
         print(f"policy checkpoint: {path}")
@@ -330,6 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train these seeds (a range or a list) as one batched model, one run folder OUT/s<seed> each")
     t.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"],
                    help="where SAC's networks, optimiser and minibatches live (auto: cuda if available)")
+    t.add_argument("--threads", type=int, default=None,
+                   help="torch intra-op threads (default torch's; 1 is fastest on a loaded machine, docs/benchmarks.md)")
     t.add_argument("--num-envs", type=int, default=d.num_envs)
     t.add_argument("--learning-starts", type=int, default=d.learning_starts)
     t.add_argument("--env-arg", action="append", metavar="NAME=VALUE", help="environment keyword argument")

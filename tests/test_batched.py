@@ -214,7 +214,7 @@ def test_cli_trains_seeds_into_one_folder_each(tmp_path):
 
     args = ["train", "--env", "tracking", "--algo", "situational", "--steps", "400", "--num-envs", "2",
             "--learning-starts", "200", "--hidden", "8,8", "--batch-size", "8", "--quiet", "--no-tensorboard",
-            "--seeds", "2-3", "--out", str(tmp_path)]
+            "--threads", "1", "--seeds", "2-3", "--out", str(tmp_path)]
     assert cli.main(args) == 0
     for s in (2, 3):
         saved = json.loads((tmp_path / f"s{s}/train.json").read_text())

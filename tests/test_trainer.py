@@ -215,7 +215,13 @@ def test_deploy_actor_acts_as_the_training_agent_did(tmp_path):
     deploy-only actor, its critics unread, and acts exactly as the full SAC agent restored from it."""
     from cogol_ros.sac import SAC
 
-    asset = Path(__file__).resolve().parents[1] / "cogol_ros/assets/tracking_situational.safetensors"
+    # the legacy layout (the shipped checkpoints had it until they were retrained): the whole SAC state
+    # under "sac.", the metadata without the agent_input layout
+    old = Trainer(tiny("situational", total_steps=400), tmp_path / "old")
+    old.run(progress=False, tensorboard=False)
+    asset = tmp_path / "legacy.safetensors"
+    checkpoint.save(asset, {f"sac.{k}": v for k, v in old.agent.state_dict().items()}, old.policy_meta(),
+                    kind="policy")
     tensors, meta = checkpoint.load(asset, kind="policy")
     assert "agent_input" not in meta and any(k.startswith("sac.critic.") for k in tensors)
     policy = Policy.load(asset)
@@ -226,7 +232,7 @@ def test_deploy_actor_acts_as_the_training_agent_did(tmp_path):
     x = np.random.default_rng(0).normal(size=(64, 5))
     np.testing.assert_array_equal(policy.act_from(x[:, :3], x[:, 3:]), agent.act(x, deterministic=True))
     # and the trainer's own agent equals the policy file it writes
-    trainer = Trainer(tiny("cogol", total_steps=400), tmp_path)
+    trainer = Trainer(tiny("cogol", total_steps=400), tmp_path / "new")
     path = trainer.run(progress=False, tensorboard=False)
     fresh = Policy.load(path, num_streams=8)
     s, c = x[:8, :3], x[:8, 3:]
