@@ -365,3 +365,75 @@ def test_running_normaliser_rejects_bad_batches():
             norm.update(bad)
     with pytest.raises(ValueError, match="finite"):
         norm.update(np.full((2, 3), np.inf))
+
+
+def test_config_accepts_the_edges_and_rejects_each_bad_value_alone():
+    for ok in (dict(hidden=(1,)), dict(gamma=0.0), dict(gamma=1.0), dict(tau=1.0), dict(batch_size=1),
+               dict(num_critics=1), dict(lr=1e-9, init_alpha=1e-9, reward_scale=1e-9, obs_clip=1e-3)):
+        SACConfig(**ok)
+    for bad in (dict(hidden=()), dict(hidden=(0,)), dict(lr=0.0), dict(gamma=-0.1), dict(gamma=1.1),
+                dict(tau=0.0), dict(tau=1.5), dict(batch_size=0), dict(init_alpha=0.0), dict(reward_scale=0.0),
+                dict(obs_clip=0.0), dict(norm_eps=0.0), dict(log_std_bounds=(1.0, 1.0)),
+                dict(log_std_bounds=(-1.0, 0.0, 1.0)), dict(num_critics=0)):
+        with pytest.raises(ValueError, match="SACConfig"):
+            SACConfig(**bad)
+    with pytest.raises(ValueError, match="obs_dim and action_dim"):
+        SAC(0, 1, [-1.0], [1.0])
+    with pytest.raises(ValueError, match="obs_dim and action_dim"):
+        SAC(3, 0, [-1.0], [1.0])
+
+
+def test_running_normaliser_is_identity_before_data_then_clipped_standardisation():
+    norm = RunningNormalizer(2, clip=1.5, eps=0.5)
+    x = torch.tensor([[3.5, -4.0], [0.2, 2.3]])
+    torch.testing.assert_close(norm(x), x.clamp(-1.5, 1.5))  # identity (then the clip) before data
+    data = np.array([[1.0, 2.0], [3.0, 2.0], [5.0, 2.0]])
+    norm.update(data)
+    assert norm.count.dtype == torch.float64 and float(norm.count) == 3.0
+    expected = np.clip((x.numpy() - data.mean(0)) / np.sqrt(data.var(0) + 0.5), -1.5, 1.5)
+    np.testing.assert_allclose(norm(x).numpy(), expected, rtol=1e-6, atol=1e-6)
+    assert set(norm.state_dict()) == {"mean", "var", "count"}  # the float32 forms are derived, not saved
+
+
+def test_actor_and_critic_layers_init_and_log_std_range():
+    agent = make_agent(hidden=(4, 5), log_std_bounds=(-3.0, 1.0))
+    shapes = [tuple(p.shape) for p in agent.actor.parameters()]
+    assert shapes == [(4, 3), (4,), (5, 4), (5,), (4, 5), (4,)]  # trunk 3-4-5, head to mean and log-std
+    assert [tuple(w.shape) for w in agent.critic.weights] == [(2, 5, 4), (2, 4, 5), (2, 5, 1)]
+    for p in (*agent.actor.parameters(), *agent.critic.parameters()):
+        assert float(p.detach().min()) < 0 < float(p.detach().max())  # uniform in (-bound, bound)
+    for layer in agent.actor.trunk:
+        if isinstance(layer, torch.nn.Linear):
+            bound = 1.0 / math.sqrt(layer.in_features)
+            assert float(layer.weight.detach().abs().max()) <= bound and float(layer.bias.detach().abs().max()) <= bound
+    for w, b in zip(agent.critic.weights, agent.critic.biases):
+        bound = 1.0 / math.sqrt(w.shape[1])
+        assert float(w.detach().abs().max()) <= bound and float(b.detach().abs().max()) <= bound and b.shape[1] == 1
+    assert not any(p.requires_grad for p in agent.critic_target.parameters())
+    with torch.no_grad():
+        agent.actor.head.weight.zero_()
+        agent.actor.head.bias.copy_(torch.tensor([0.3, -0.2, 0.7, -5.0]))
+        mean, log_std = agent.actor(torch.zeros(1, 3))
+    torch.testing.assert_close(mean, torch.tensor([[0.3, -0.2]]))
+    torch.testing.assert_close(log_std, torch.tanh(torch.tensor([[0.7, -5.0]])) * 2.0 - 1.0)  # in (-3, 1)
+
+
+def test_agent_defaults_and_optimiser_keys():
+    agent, again = make_agent(lr=0.01), make_agent(lr=0.01, seed=0)
+    assert all(torch.equal(a, b) for a, b in zip(agent.actor.parameters(), again.actor.parameters()))
+    assert SAC(3, 2, [-1, -1], [1, 1], SACConfig(hidden=(8,)), seed=0).target_entropy == -2.0
+    assert agent.optimizer.param_groups[0]["lr"] == 0.01
+    assert make_agent(norm_eps=0.25).obs_norm.eps == 0.25
+    keys = agent.state_dict()
+    assert "optim.actor.trunk.0.weight.exp_avg" in keys and "optim.critic.weights.0.exp_avg" in keys
+    assert "optim.log_alpha.step" in keys and keys["num_updates"].dtype == torch.int64
+
+
+def test_update_rejects_a_batch_of_the_wrong_shape():
+    agent = make_agent()
+    good = dict(obs=np.zeros((4, 3)), action=np.zeros((4, 2)), reward=np.zeros(4), next_obs=np.zeros((4, 3)),
+                terminated=np.zeros(4))
+    for field, shape in (("obs", (4, 2)), ("next_obs", (4, 2)), ("action", (4, 1)), ("reward", (3,)),
+                         ("terminated", (3,))):
+        with pytest.raises(ValueError, match="batch shapes"):
+            agent.update(batch_of(**{**good, field: np.zeros(shape)}))
