@@ -261,7 +261,7 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
                         "inventory": (rp.InventoryExperiment, rp.run_inventory)}[a.name]
         given = {"workers": a.workers, "eval_episodes": a.eval_episodes, "steps": a.steps,
                  "seeds": None if a.seeds is None else tuple(int(s) for s in a.seeds.split(",")),
-                 "ray_address": a.ray}
+                 "ray_address": a.ray, "env_kwargs": _parse_kv(a.env_arg) or None}
         result = run(out, exp_cls(**{k: v for k, v in given.items() if v is not None}))
         if a.name == "inventory":
             for method, profit in result["test_pooled_profit"].items():
@@ -422,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--ray", default=None, metavar="ADDRESS|auto",
                    help="run the training jobs as Ray tasks on this cluster (pip install 'cogol-ros[ray]')")
     r.add_argument("--eval-episodes", type=int, default=None)
+    r.add_argument("--env-arg", action="append", metavar="NAME=VALUE",
+                   help="tracking, cheetah, inventory: an environment keyword argument (e.g. num_skus=3)")
     r.add_argument("--checkpoint", default=None, help="belief, deploy: default the shipped tracking COGOL policy")
     r.set_defaults(func=cmd_reproduce)
 

@@ -73,13 +73,14 @@ def spec_reward_scale(env_kwargs: dict[str, Any], config=None) -> float:
 
 @dataclass
 class InventoryExperiment(Protocol):
-    """3 algos x 3 seeds x 40k days on one SKU with a 2-day lead time; 64 evaluation episodes per pattern.
+    """3 algos x 5 seeds x 40k days on one SKU with a 2-day lead time; 64 evaluation episodes per pattern
+    (`--env-arg num_skus=3` for the k = 3 run of the same comparison).
 
     The learning set-up (`learning`) is folded into env_kwargs (the action) and train_overrides
     (normalizer_warmup, sac.reward_scale); overrides given explicitly win."""
 
     env: str = "inventory"
-    seeds: tuple[int, ...] = (0, 1, 2)
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     algos: tuple[str, ...] = ("situational", "cogol-no-offdyn", "cogol")
     """cogol-no-offdyn was added after the first results (cogol below situational) to tell which part
     of COGOL costs profit here; the other arms and every setting are as first run."""
