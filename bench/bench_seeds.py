@@ -6,7 +6,10 @@ protocol's seeds (default 5) trained each of these ways, all concurrently timed 
 
   pool-PxT     P processes of T threads, each updating its share of the seeds one solo `SAC` after another
                (what `cogol reproduce` did before seed batching: a pool of one-thread processes);
-  batched-PxT  P processes of T threads, each updating its share of the seeds as one `SeedBatchedSAC`.
+  batched-PxT  P processes of T threads, each updating its share of the seeds as one `SeedBatchedSAC`;
+  a trailing "p" (batched-1x2p) starts the processes with OMP_WAIT_POLICY=PASSIVE: OpenMP threads that wait
+  for work sleep instead of spinning, which on a machine whose cores are shared keeps a thread from burning
+  the time slice its sibling needs.
 
 Every configuration's worker processes are started once (spawned, warmed up) and wait; each round then
 times the SB3 process and every configuration in turn for `--seconds` each, so load from other work on
@@ -17,7 +20,7 @@ project's best way of running the seeds on this machine (`best`); the last line 
 (best aggregate over SB3).
 
     python bench/bench_seeds.py [--seeds 5] [--hidden 128,128] [--env tracking] [--rounds 3] [--seconds 4]
-        [--configs pool-2x1,batched-1x1,batched-1x2,batched-2x1]
+        [--configs pool-2x1,batched-1x1,batched-1x2,batched-1x2p,batched-2x1]
 """
 from __future__ import annotations
 
@@ -41,16 +44,18 @@ TRANSITIONS = 5000
 BATCH = 256
 
 
-def parse_config(name: str) -> tuple[str, int, int]:
-    """'batched-2x1' -> ('batched', 2 processes, 1 thread)."""
+def parse_config(name: str) -> tuple[str, int, int, bool]:
+    """'batched-2x1' -> ('batched', 2 processes, 1 thread, False); 'batched-1x2p' -> (..., True: passive
+    OpenMP waiting)."""
     kind, _, shape = name.partition("-")
+    passive = shape.endswith("p")
     try:
-        procs, threads = (int(v) for v in shape.split("x"))
+        procs, threads = (int(v) for v in shape.rstrip("p").split("x"))
     except ValueError:
-        raise ValueError(f"config {name!r}: expected KIND-PxT, e.g. batched-2x1") from None
+        raise ValueError(f"config {name!r}: expected KIND-PxT[p], e.g. batched-2x1") from None
     if kind not in ("pool", "batched") or procs < 1 or threads < 1:
         raise ValueError(f"config {name!r}: KIND is pool or batched, P and T >= 1")
-    return kind, procs, threads
+    return kind, procs, threads, passive
 
 
 def split_seeds(seeds: int, procs: int) -> list[int]:
@@ -78,9 +83,12 @@ def rollout(env_name: str, n: int, seed: int) -> dict[str, np.ndarray]:
     return out
 
 
-def worker(kind: str, threads: int, seeds: list[int], hidden: tuple[int, ...], env_name: str, data, cmd, res):
+def worker(kind: str, threads: int, passive: bool, seeds: list[int], hidden: tuple[int, ...], env_name: str, data,
+           cmd, res):
     """One timed process: SB3 (kind 'sb3') or our agents for `seeds`; answers each duration sent on `cmd`
     with (seed updates, seconds) on `res`."""
+    if passive:  # read by the OpenMP runtime when torch loads it
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
     import torch
 
     torch.set_num_threads(threads)
@@ -131,14 +139,15 @@ def worker(kind: str, threads: int, seeds: list[int], hidden: tuple[int, ...], e
 class Group:
     """The worker processes of one configuration."""
 
-    def __init__(self, ctx, name: str, kind: str, procs: int, threads: int, seeds: int, hidden, env_name, data):
+    def __init__(self, ctx, name: str, kind: str, procs: int, threads: int, passive: bool, seeds: int, hidden,
+                 env_name, data):
         self.name, self.procs = name, []
         counts = [1] if kind == "sb3" else split_seeds(seeds, procs)
         first = 0
         for c in counts:
             cmd, res = ctx.Queue(), ctx.Queue()
-            p = ctx.Process(target=worker, args=(kind, threads, list(range(first, first + c)), hidden, env_name,
-                                                 data, cmd, res), daemon=True)
+            p = ctx.Process(target=worker, args=(kind, threads, passive, list(range(first, first + c)), hidden,
+                                                 env_name, data, cmd, res), daemon=True)
             p.start()
             self.procs.append((p, cmd, res))
             first += c
@@ -168,14 +177,14 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--env", default="tracking", help="gymnasium id, or 'tracking' (flattened CS-MDP)")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--seconds", type=float, default=4.0, help="timed seconds per configuration per round")
-    p.add_argument("--configs", default="pool-2x1,batched-1x1,batched-1x2,batched-2x1")
+    p.add_argument("--configs", default="pool-2x1,batched-1x1,batched-1x2,batched-1x2p,batched-2x1")
     args = p.parse_args(argv)
     hidden = tuple(int(h) for h in args.hidden.split(","))
     configs = {name: parse_config(name) for name in args.configs.split(",")}
     load_start = os.getloadavg()[0]
     data = rollout(args.env, TRANSITIONS, 0)
     ctx = mp.get_context("spawn")
-    groups = {"sb3": Group(ctx, "sb3", "sb3", 1, 1, 1, hidden, args.env, data)}
+    groups = {"sb3": Group(ctx, "sb3", "sb3", 1, 1, False, 1, hidden, args.env, data)}
     groups.update({name: Group(ctx, name, *spec, args.seeds, hidden, args.env, data) for name, spec in configs.items()})
     try:
         for g in groups.values():
@@ -193,7 +202,8 @@ def main(argv: list[str] | None = None) -> dict:
     best = max(ratios, key=ratios.get)
     load_end = os.getloadavg()[0]
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {args.env}, hidden {hidden}, "
-          f"batch {BATCH}, {args.seeds} seeds; load average {load_start:.2f} at the start, {load_end:.2f} at the end")
+          f"batch {BATCH}, {args.seeds} seeds; load average {load_start:.2f} at the start, {load_end:.2f} at the end; "
+          f"OMP_WAIT_POLICY {os.environ.get('OMP_WAIT_POLICY', 'unset')} (but PASSIVE in the 'p' configurations)")
     print(f"sb3, 1 process x 1 thread: {statistics.median(sb3):8.1f} updates/s (rounds: "
           f"{', '.join(f'{x:.0f}' for x in sb3)})")
     for name, v in rates.items():
@@ -202,6 +212,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"best: {best}, {ratios[best]:.2f}x sb3")
     res = {"env": args.env, "hidden": list(hidden), "batch": BATCH, "seeds": args.seeds, "cpus": os.cpu_count(),
            "load_avg_start": round(load_start, 2), "load_avg_end": round(load_end, 2),
+           "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
            "sb3_updates_per_s": round(statistics.median(sb3), 1),
            "aggregate_updates_per_s": {k: round(statistics.median(v), 1) for k, v in rates.items()},
            "ratios": {k: round(v, 2) for k, v in ratios.items()}, "best": best, "ratio": round(ratios[best], 2)}
