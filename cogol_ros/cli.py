@@ -337,7 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"],
                    help="where SAC's networks, optimiser and minibatches live (auto: cuda if available)")
     t.add_argument("--threads", type=int, default=None,
-                   help="torch intra-op threads (default torch's; 1 is fastest on a loaded machine, docs/benchmarks.md)")
+                   help="torch intra-op threads (default torch's); on a shared machine use 1, or run with "
+                        "OMP_WAIT_POLICY=PASSIVE in the environment (docs/benchmarks.md)")
     t.add_argument("--num-envs", type=int, default=d.num_envs)
     t.add_argument("--learning-starts", type=int, default=d.learning_starts)
     t.add_argument("--env-arg", action="append", metavar="NAME=VALUE", help="environment keyword argument")
