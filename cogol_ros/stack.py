@@ -13,6 +13,7 @@ SIGINT (the recorder closes its bag cleanly on it); the launch file shuts down w
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -165,7 +166,7 @@ def processes(cfg: StackConfig) -> list[Process]:
         out.append(Process("situation_feed", "sim_node", "situation_feed", feed))
     rec, bel, feed_n = int(bool(cfg.record)), int(cfg.uses_belief), int(external)
     wait_for = {"state": 1 + rec + feed_n, "situation": 1 + bel + rec, "reward": rec,
-                "episode": 1 + rec + (feed_n if cfg.mode == "lockstep" else 0)}
+                "episode": rec + (feed_n if cfg.mode == "lockstep" else 0)}
     unknown = set(cfg.listeners) - set(wait_for)
     if unknown:
         raise ValueError(f"listeners: {sorted(unknown)} are not sim topics {sorted(wait_for)}")
@@ -257,6 +258,8 @@ def up(cfg: StackConfig, log: Callable[[str], None] = print, timeout: float = 60
     from cogol_ros.contract import parse_episode_event
     from msgs_doc.ros import qos
 
+    # this process listens to the episode events too: the sim waits for it like for any listener
+    cfg = dataclasses.replace(cfg, listeners={**cfg.listeners, "episode": cfg.listeners.get("episode", 0) + 1})
     env = dict(os.environ)
     if cfg.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(cfg.domain_id)

@@ -2,11 +2,11 @@
 # tests check the running nodes against this file (topic names, types, QoS, publishers).
 version: 1
 qos:
-  control:   {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
-  # agent: what the belief and policy nodes publish. transient_local, so a recorder whose subscription the
-  # publisher matched a moment after the reader side did (discovery is not symmetric) still gets the first
-  # messages; the stack's own subscribers (the policy, the sim) subscribe volatile and get no history.
-  agent:     {reliability: reliable, durability: transient_local, history: keep_last, depth: 100, subscriber_durability: volatile}
+  # control: publishers keep the last 100 messages for late-matching transient_local subscribers (a recorder:
+  # discovery is not symmetric, so a subscription the publisher matched may not yet have matched the publisher
+  # when the first message goes out); the stack's own subscribers (sim, belief, policy, feed) subscribe volatile
+  # and get no history. Lockstep must not lose a message.
+  control:   {reliability: reliable, durability: transient_local, history: keep_last, depth: 100, subscriber_durability: volatile}
   events:    {reliability: reliable, durability: transient_local, history: keep_last, depth: 10}
   # feed: publishers keep the last 1000 unacknowledged messages; the sim's subscriptions keep all. A burst of up
   # to 1000 messages ahead of the sim is queued whole; beyond that the publisher's history drops the oldest,
@@ -31,14 +31,14 @@ topics:
   belief:
     type: sensor_msgs/msg/JointState
     publisher: belief_node
-    qos: agent
+    qos: control
     rate: one per situation message
     stamp: the header of the situation it was computed from (stamp and episode tag)
     fields: name = b.mean0..b.mean{d-1}, b.var0..b.var{d-1}; position = values
   action:
     type: sensor_msgs/msg/JointState
     publisher: policy_node
-    qos: agent
+    qos: control
     rate: one per step
     stamp: the step stamp of the state it answers; header.frame_id is the episode tag (ep<seed>.<run>), with '|safe:<reason>' appended (timeout, nonfinite, invalid) when the policy node sends the safe action
     fields: name = actuated joints (layouts.<env>.action), effort = values in action units

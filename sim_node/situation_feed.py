@@ -22,7 +22,7 @@ from rclpy.task import Future
 
 from cogol_ros.contract import ContractError, parse_episode_event
 from cogol_ros.envs import get_spec
-from msgs_doc.ros import msg_type, qos
+from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import Diagnostics
 from node_runtime.messages import StampClock, header
 from node_runtime.params import declare_config
@@ -43,7 +43,8 @@ class SituationFeed(Node):
         self.finished = Future()
         self._state_sub = None
         if self.cfg.pace == "state":
-            self._state_sub = self.create_subscription(msg_type("state"), "state", self._on_state, qos("state"))
+            self._state_sub = self.create_subscription(msg_type("state"), "state", self._on_state,
+                                                     subscriber_qos("state"))
             events = qos("episode")
             events.durability = DurabilityPolicy.VOLATILE  # only ends that happen from now on restart the feed
             self.create_subscription(msg_type("episode"), "episode", self._on_episode, events)

@@ -1,0 +1,85 @@
+"""Any start order of the node processes (what `ros2 run` in a user's shells does) gives a first episode
+without safe actions and a bag with every message: the sim waits for an active policy and its listeners,
+the recorder for the agent's outputs; nothing waits a fixed time."""
+import json
+import os
+import random
+import signal
+import subprocess
+import time
+
+import pytest
+
+from cogol_ros.bag import bag_topics, iter_messages
+from cogol_ros.sac import SACConfig
+from cogol_ros.stack import StackConfig, plan
+from cogol_ros.trainer import TrainConfig, Trainer
+
+LENGTH = 60
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    cfg = TrainConfig(env="tracking", algo="cogol", total_steps=300, num_envs=2, learning_starts=200,
+                      vae_pretrain_steps=5, vae_updates_per_episode=2, num_offline_per_z=2,
+                      sac=SACConfig(hidden=(16, 16), batch_size=16))
+    return str(Trainer(cfg, tmp_path_factory.mktemp("ckpt")).run(progress=False, tensorboard=False))
+
+
+def node_names(domain_id: int) -> set[str]:
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node("order_watch", context=ctx)
+    try:
+        time.sleep(0.3)
+        return set(node.get_node_names())
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("order", [["sim_node", "recorder", "policy_node", "belief_node"],
+                                   ["belief_node", "policy_node", "sim_node", "recorder"]],
+                         ids=["sim_first", "recorder_last"])
+def test_any_start_order_gives_a_clean_first_episode_and_a_whole_bag(checkpoint, tmp_path, order):
+    dom = random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
+    bag = tmp_path / "bag"
+    cfg = StackConfig(checkpoint, z=[3.0], seed=1, episodes=1, record=str(bag), namespace=f"/order_{order[0]}",
+                      domain_id=dom, env_kwargs={"episode_length": LENGTH}, action_timeout=10.0, input_timeout=5.0)
+    argv = dict(plan(cfg))
+    assert sorted(argv) == sorted(order)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
+    procs, logs = {}, {name: tmp_path / f"{name}.log" for name in order}
+    try:
+        for name in order:  # each one up (on the graph) before the next starts: the slowest case for each
+            procs[name] = subprocess.Popen(argv[name], env=env, stderr=logs[name].open("w"))
+            deadline = time.monotonic() + 90
+            while name not in node_names(dom):
+                assert procs[name].poll() is None, logs[name].read_text()[-2000:]
+                assert time.monotonic() < deadline, f"{name} did not come up"
+        try:
+            procs["sim_node"].wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            raise AssertionError("the sim did not finish: " + " | ".join(
+                f"{n}: {logs[n].read_text()[-800:]}" for n in order)) from None
+        assert procs["sim_node"].returncode == 0
+        procs["recorder"].send_signal(signal.SIGINT)
+        assert procs["recorder"].wait(timeout=30) == 0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    counts = {t.rsplit("/", 1)[-1]: n for t, (_, n) in bag_topics(bag).items()}
+    assert counts == {"state": LENGTH, "situation": LENGTH, "belief": LENGTH, "action": LENGTH, "reward": LENGTH,
+                      "episode": 2}
+    end = [json.loads(m.msg.data) for m in iter_messages(bag, ["episode"])][-1]
+    assert end["event"] == "end" and end["steps"] == LENGTH
+    assert end["safe_actions"] == 0 and end["safe_actions_by"] == {"sim": 0, "policy": 0}
