@@ -88,6 +88,10 @@ def comparison_summary(runs: Sequence[Mapping[str, Any]], pairs: Sequence[tuple[
     algos = sorted({r["algo"] for r in runs})
     out: dict[str, Any] = {"paired": {}, "paired_pooled": {}, "iqm": {}}
     seeds_of = {a: per_seed(runs, a, tasks, value)[0] for a in algos}
+    out["seeds"] = min((len(s) for s in seeds_of.values()), default=0)
+    if out["seeds"] < 2:  # a one-seed run (a smoke test) has no interval over seeds
+        out["note"] = "fewer than 2 seeds per algorithm: no paired intervals or IQM"
+        return out
     for a, b in pairs:
         if a not in seeds_of or b not in seeds_of:
             continue
@@ -102,7 +106,6 @@ def comparison_summary(runs: Sequence[Mapping[str, Any]], pairs: Sequence[tuple[
     for name, keys in iqm_sets.items():
         scores = {a: per_seed(runs, a, keys, value)[1] for a in algos}
         out["iqm"][name] = iqm(scores)
-    out["seeds"] = min(len(s) for s in seeds_of.values())
     return out
 
 

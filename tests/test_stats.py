@@ -62,3 +62,9 @@ def test_summary_pairs_by_seed_not_by_order():
     runs.append({"algo": "situational", "seed": 7, "per_z": {"1": 0.0, "2": 0.0}})
     with pytest.raises(ValueError, match="different seeds"):
         comparison_summary(runs, [("cogol", "situational")], ["1", "2"], {"test": ["2"]})
+
+
+def test_one_seed_gives_no_intervals():
+    runs = [{"algo": a, "seed": 0, "per_z": {"1": 1.0}} for a in ("cogol", "situational")]
+    out = comparison_summary(runs, [("cogol", "situational")], ["1"], {"test": ["1"]})
+    assert out["seeds"] == 1 and out["paired"] == {} and out["iqm"] == {} and "fewer than 2" in out["note"]

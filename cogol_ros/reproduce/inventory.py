@@ -52,6 +52,10 @@ class InventoryLearning:
       that a day's profit is of order 1 in the TD target.
     - evaluation: the deterministic action (tanh of the mean) of the deployable `Policy`, chosen before
       any result; a stochastic evaluation is reported once beside it, never used for the table.
+    - the VAE (fixed before the 5-seed run): the Gaussian decoder, because daily demand is a continuous
+      seasonal process with Gaussian noise, not a jump process (the mixture decoder is for jumps: cheetah's
+      goals); the paper's KL weight 1, since no comparison fixed in advance has shown the trainer's
+      default 0.3 to be better.
     """
 
     action: str = "order_up_to"
@@ -59,6 +63,8 @@ class InventoryLearning:
     reward_scale: float | None = None
     """None: `spec_reward_scale` of the env."""
     evaluation: str = "deterministic"
+    decoder: str = "gaussian"
+    kl_weight: float = 1.0
 
 
 def spec_reward_scale(env_kwargs: dict[str, Any], config=None) -> float:
@@ -106,9 +112,14 @@ class InventoryExperiment(Protocol):
         if isinstance(self.learning, dict):
             self.learning = InventoryLearning(**self.learning)
         self.env_kwargs = {"action": self.learning.action, **self.env_kwargs}
+        from cogol_ros.envs import get_spec
+
         scale = self.learning.reward_scale or spec_reward_scale(self.env_kwargs)
+        dc = get_spec("inventory", **{k: v for k, v in self.env_kwargs.items() if k != "config"}).situation_dim
+        vae = {"situation_dim": dc, "decoder": self.learning.decoder, "kl_weight": self.learning.kl_weight}
         self.train_overrides = {"normalizer_warmup": self.learning.normalizer_warmup, **self.train_overrides,
-                                "sac": {"reward_scale": scale, **self.train_overrides.get("sac", {})}}
+                                "sac": {"reward_scale": scale, **self.train_overrides.get("sac", {})},
+                                "vae": {**vae, **self.train_overrides.get("vae", {})}}
 
 
 def write_history(out: Path, exp: InventoryExperiment) -> Path:
