@@ -335,3 +335,43 @@ def test_rejections_are_logged_once_per_kind_within_the_throttle(ros, capfd):
     assert err.count("rejected situation (nonfinite): NaN or Inf") == 1, err
     assert err.count("rejected situation (names): names ['x']") == 1, err
     assert diag.counters == {"rejected_situation_nonfinite": 5, "rejected_situation_names": 1}
+
+
+@pytest.mark.timeout(60)
+def test_a_policy_node_runs_a_classical_rule_file(ros, tmp_path):
+    """`-p rule:=FILE` instead of a checkpoint: the node acts with the rule (memory reset per episode tag),
+    equal to the rule stepped offline on the same inputs."""
+    from cogol_ros.rules import load_rule, make_rule, save_rule
+
+    ctx, ex, add = ros
+    ns = f"/pn_rule_{os.getpid()}"
+    path = save_rule(make_rule("ewma-order-up-to", {"alpha": 0.3, "theta": 1.5}), tmp_path / "rule.json")
+    add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(rule=str(path), input_timeout=5.0)))
+    lay = layout("inventory")
+    drv = add(Node("rule_driver", context=ctx, namespace=ns))
+    pubs = {t: drv.create_publisher(msg_type(t), t, qos(t)) for t in ("state", "situation")}
+    actions = []
+    drv.create_subscription(msg_type("action"), "action", lambda m: actions.append(
+        (m.header.frame_id, list(m.name), np.array(m.effort))), qos("action"))
+    assert spin_until(ex, lambda: pubs["state"].get_subscription_count() > 0, 10.0)
+    spin_until(ex, lambda: False, 0.3)
+    rng = np.random.default_rng(0)
+    ref = load_rule(path)
+    steps = []
+    for tag in ("ep0", "ep1"):
+        ref.reset()
+        for t in range(4):
+            s = rng.uniform(0, 20, len(lay.state_names))
+            day = 2 * math.pi * t / 364
+            c = np.array([rng.uniform(0, 10), math.cos(day), math.sin(day)])
+            stamp = 1_000_000 * (t + 1) + (0 if tag == "ep0" else 10**9)
+            n = len(actions)
+            pubs["situation"].publish(msg_type("situation")(header=header(stamp, tag), name=list(lay.situation_names),
+                                                            position=c.tolist()))
+            pubs["state"].publish(msg_type("state")(header=header(stamp, tag), name=list(lay.joints), position=s.tolist()))
+            assert spin_until(ex, lambda: len(actions) > n), f"no action for {tag} step {t}"
+            steps.append((tag, ref.step(s, c)[0]))
+    assert [a[0] for a in actions] == [tag for tag, _ in steps]
+    assert all(a[1] == list(lay.action_joints) for a in actions)
+    for (_, _, effort), (_, expected) in zip(actions, steps):
+        np.testing.assert_allclose(effort, expected, rtol=0, atol=1e-12)
