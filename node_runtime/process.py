@@ -57,14 +57,28 @@ def init_node_process(args=None) -> None:
     signal.signal(signal.SIGTERM, _request_stop)
 
 
+def default_executor():
+    """The executor class the nodes spin on: rclpy's EventsExecutor (its C++ event queue wakes once per
+    event instead of rebuilding the wait set in Python on every wake: the lockstep loop measured 2.7 ms
+    against 3.7 ms per step, and 3.2 against 5.0 ms of CPU per step over the three nodes, docs/benchmarks.md).
+    The nodes' callbacks take one argument, as it needs. `COGOL_EXECUTOR=single` selects rclpy's
+    SingleThreadedExecutor instead (to compare)."""
+    import os
+
+    if os.environ.get("COGOL_EXECUTOR", "events") == "single":
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor
+
+
 def spin_node(node, until=None, poll: float = 0.1, executor=None) -> bool:
     """Spin `node` until `until` (a Future) is done or a stop signal came; returns True when the future
-    completed. `executor(context=...)` builds the executor (default SingleThreadedExecutor: the nodes
-    that run torch). A wait returns as soon as work is ready, so `poll` only bounds how long a signal
+    completed. `executor(context=...)` builds the executor (default `default_executor()`). A wait returns as soon as work is ready, so `poll` only bounds how long a signal
     waits to be seen."""
-    from rclpy.executors import SingleThreadedExecutor
-
-    ex = (executor or SingleThreadedExecutor)(context=node.context)
+    ex = (executor or default_executor())(context=node.context)
     ex.add_node(node)
     try:
         while not _STOP["requested"] and (until is None or not until.done()):

@@ -130,6 +130,7 @@ class BeliefNode(ManagedNode):
             raise Rejected(kind, str(e)) from e
 
 
+
 def main(args=None):
     torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
     run_node("belief_node", BeliefNode, args, start_errors=(ValueError, TypeError, OSError))

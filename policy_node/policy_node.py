@@ -201,6 +201,7 @@ class PolicyNode(ManagedNode):
         return kind
 
 
+
 def main(args=None):
     torch.set_num_threads(1)  # one small network per message: more threads only contend with the other nodes
     run_node("policy_node", PolicyNode, args, start_errors=(ValueError, TypeError, OSError))

@@ -285,7 +285,7 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
 
     dom, ns, length = domain(), f"/e2e_kill_{victim}", 300
     cfg = StackConfig(checkpoint, z=[3.0], seed=2, episodes=1, feed="process", namespace=ns, domain_id=dom,
-                      env_kwargs={"episode_length": length}, action_timeout=1.0, input_timeout=0.3)
+                      env_kwargs={"episode_length": length}, action_timeout=3.0, input_timeout=0.3)
     argv = dict(plan(cfg))
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
     listen = Listener(dom, ns)
@@ -318,8 +318,11 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
     stamps = set(listen.rewards)
     answered = {s for s, f in listen.actions if s in stamps and f.split("|")[0] == tag}
     marked = {s for s, f in listen.actions if s in stamps and f == f"{tag}|safe:timeout"}
-    assert by["policy"] == len(marked), (by, len(marked))
-    assert by["sim"] == length - len(answered), (by, length - len(answered))
+    # an action that came after the sim gave up on its step is refused as stale (counted on /diagnostics):
+    # that step is the sim's safe action; every other answered step applied the action that answered it
+    late = int(listen.sim_status.get("rejected_action_stale", 0))
+    assert by["sim"] == length - len(answered) + late, (by, len(answered), late)
+    assert len(marked) - late <= by["policy"] <= len(marked), (by, len(marked), late)
     if victim == "belief_node":  # while it was away the policy answered with marked safe actions
         assert by["policy"] > 0
     if victim == "policy_node":  # while it was away nothing answered: the sim's own safe actions

@@ -118,3 +118,32 @@ def test_nodes_started_with_nothing_else_come_up_active(ros, checkpoint):
     assert spin_until(ex, lambda: mgr.topics("belief_node") == (set(), set()))
     assert mgr.change(ex, "belief_node", Transition.TRANSITION_ACTIVATE)
     assert spin_until(ex, lambda: mgr.topics("belief_node") == ({f"{ns}/belief"}, {f"{ns}/situation"}))
+
+
+def test_ros2_lifecycle_set_on_a_node_process(ros, checkpoint):
+    """The installed executable (`ros2 run policy_node policy_node`), on the executor the nodes spin on,
+    with autostart:=false: configured and activated through its services, then stopped with SIGINT."""
+    import signal
+    import subprocess
+
+    from cogol_ros.stack import executable
+
+    ctx, ex, add = ros
+    ns = f"/lc_proc_{os.getpid()}"
+    mgr = add(Manager(ctx, ns))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN))
+    proc = subprocess.Popen(executable("policy_node", "policy_node") + [
+        "--ros-args", "-r", f"__ns:={ns}", "-p", f"checkpoint:={checkpoint}", "-p", "autostart:=false"],
+        env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        assert mgr.state(ex, "policy_node") == "unconfigured"
+        assert mgr.change(ex, "policy_node", Transition.TRANSITION_CONFIGURE)
+        assert mgr.change(ex, "policy_node", Transition.TRANSITION_ACTIVATE)
+        assert mgr.state(ex, "policy_node") == "active"
+        assert spin_until(ex, lambda: {f"{ns}/situation", f"{ns}/belief"} <= mgr.topics("policy_node")[1])
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0 and "Traceback" not in err, err[-2000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
