@@ -293,6 +293,29 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
                    help="seconds the policy node waits for a state's situation and belief")
 
 
+def cmd_report(a: argparse.Namespace) -> int:
+    from cogol_ros.report import write_report
+
+    r = write_report(a.bag, a.out, plot_episodes=a.plot_episodes)
+    print(f"{r['bag']}: {r['env']}, {len(r['episodes'])} episodes" + (f"; missing topics: {', '.join(r['missing'])}"
+                                                                     if r["missing"] else ""))
+    for e in r["episodes"]:
+        ret = "n/a" if e["return"] is None else f"{e['return']:.3f}"
+        lat = e["latency_ms"]
+        line = (f"  {e['tag'] or '<untagged>'}: {e['steps']} steps, return {ret}, safe actions "
+                f"{e['safe_actions'] if e['safe_actions_by'] is None else e['safe_actions_by']}, latency "
+                + ("n/a" if lat["p50"] is None else f"p50 {lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms"))
+        k = e.get("kpis")
+        if k:
+            line += (f"; fill rate {k['fill_rate']:.3f}, cycle service {k['cycle_service_level']:.3f}, profit "
+                     f"{k['profit']:.2f}, mean on hand {k['mean_on_hand']:.1f}, days of cover {k['days_of_cover']:.2f}")
+        print(line)
+    for n in r["notes"]:
+        print(f"  note: {n}")
+    print(f"wrote {Path(a.out) / 'report.json'} and {r['figure']}")
+    return 0
+
+
 def cmd_stats(a: argparse.Namespace) -> int:
     from cogol_ros.stats import experiment_summary, format_paired
 
@@ -432,6 +455,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("result", help="e.g. docs/figures/tracking.json")
     st.add_argument("--write", action="store_true", help="store the summary in the result file")
     st.set_defaults(func=cmd_stats)
+
+    rp = sub.add_parser("report", help="a recorded run's returns, safe actions, latencies (inventory: stock, orders, "
+                                       "demand, KPIs; tracking: angles, belief) from its bag: JSON + PNG")
+    rp.add_argument("bag", help="a rosbag2 folder recorded by the stack (cogol up --record, the recorder node)")
+    rp.add_argument("--out", required=True, help="folder for report.json and report.png")
+    rp.add_argument("--plot-episodes", type=int, default=3, help="episodes drawn in detail in the figure")
+    rp.set_defaults(func=cmd_report)
 
     d = sub.add_parser("demo", help="the main job: a short demonstration")
     d.add_argument("--out", default="out/demo")
