@@ -85,10 +85,8 @@ def read_bag(path: PathLike) -> tuple[dict[str, str | None], list[_Episode], lis
     """({contract topic: bag topic or None}, episodes in order of appearance, action_cmd data in log order)."""
     try:
         available = bag_topics(path)
-    except FileNotFoundError:
-        raise
-    except Exception as e:  # rosbags' own errors: not a bag, no metadata
-        raise ReportError(f"{path}: not a readable rosbag2 bag: {e}") from None
+    except Exception as e:  # rosbags' own errors: no such bag, no metadata, not rosbag2
+        raise ReportError(f"not a readable rosbag2 bag ({e})") from None
     try:
         resolved = {t: resolve_topic(available, t) for t in TOPICS}
     except ValueError as e:
@@ -365,6 +363,11 @@ def _tracking_series(ep: _Episode, steps: list[int], belief_names_: tuple[str, .
     if sit:
         c = _vectors(ep, "situation", lay.situation_names, "position", sit)
         series["target_angle"] = np.unwrap(np.arctan2(c[:, 1], c[:, 0]))
+    if "robot_angle" in series and "target_angle" in series and len(series["robot_angle"]) == len(series["target_angle"]):
+        # unwrapped separately, the two may start a lap apart: move the target by the whole laps that bring it
+        # nearest the robot on average, so a robot on the target draws on it
+        laps = np.round(np.mean(series["robot_angle"] - series["target_angle"]) / (2 * np.pi))
+        series["target_angle"] = series["target_angle"] + 2 * np.pi * laps
     bel = sorted(ep.topics["belief"])
     if bel and belief_names_:
         series["belief"] = _vectors(ep, "belief", belief_names_, "position", bel)
@@ -477,6 +480,9 @@ def plot_report(report: dict[str, Any], series: list[dict[str, np.ndarray]], pat
     else:
         _omitted(ax, "safe actions: no end events in the bag")
     if sources or any(e["safe_actions"] is not None for e in eps):
+        for xi, e in zip(x, eps):
+            ax.text(xi, (e["safe_actions"] or 0), "n/a" if e["safe_actions"] is None else str(e["safe_actions"]),
+                    ha="center", va="bottom", fontsize=7)
         ax.set(title="safe actions per episode (end events)", xticks=x)
         ax.set_xticklabels(labels, rotation=30, fontsize=6)
     ax = axes[0, 2]
@@ -501,7 +507,7 @@ def plot_report(report: dict[str, Any], series: list[dict[str, np.ndarray]], pat
             if s.get("target_angle") is None and s.get("robot_angle") is None:
                 _omitted(a0, "angles: the bag has no state or situation topic")
             else:
-                a0.set(title=f"{tag}: angles (unwrapped)", xlabel="t (s, sim)", ylabel="rad")
+                a0.set(title=f"{tag}: target and robot angle (unwrapped)", xlabel="t (s, sim)", ylabel="rad")
                 a0.legend(fontsize=7)
             if "belief" in s:
                 names, b = report["belief_names"], s["belief"]

@@ -119,6 +119,8 @@ def test_bag_without_contract_topics_is_a_clear_error(tmp_path):
     from cogol_ros import cli
 
     assert cli.main(["report", str(bag), "--out", str(tmp_path / "o")]) == 2
+    with pytest.raises(ReportError, match="not a readable rosbag2 bag"):
+        build_report(tmp_path / "no_such_bag")
 
 
 # -- inventory: offline rollouts written as the sim would record them ------------------------------------
@@ -156,7 +158,9 @@ def _rollout(seed: int, config: InventoryConfig):
 
 
 def _write_inventory_bag(path, episodes, *, config: dict | None = None, action_cmd: bool = False, drop=(),
-                         safe_as_int: bool = False):
+                         safe_form: str = "by"):
+    """The sim's messages of `episodes` under /wh; `safe_form` is how the end event counts the 2 safe actions:
+    "int" (the old form), "by" (an int and safe_actions_by) or "dict" (counts by source in safe_actions)."""
     lay = layout("inventory", num_skus=K, lead_time=L)
     topics = [t for t in ("state", "situation", "action", "reward", "episode") if t not in drop]
     if action_cmd:
@@ -189,7 +193,8 @@ def _write_inventory_bag(path, episodes, *, config: dict | None = None, action_c
                     bag.write("/wh/reward", stamp + 8 * MS, joint_cdr(["reward", *st["terms"]], stamp, tag,
                                                                     [st["reward"], *st["terms"].values()]))
             if "episode" in topics:
-                safe = {"safe_actions": 2} if safe_as_int else {"safe_actions": 2, "safe_actions_by": {"sim": 1, "policy": 1}}
+                safe = {"int": {"safe_actions": 2}, "dict": {"safe_actions": {"sim": 1, "policy": 1}},
+                        "by": {"safe_actions": 2, "safe_actions_by": {"sim": 1, "policy": 1}}}[safe_form]
                 bag.write("/wh/episode", clock + 9 * MS, string_cdr(episode_event(
                     "end", tag, ns_to_stamp(clock), steps=len(steps), **{"return": sum(s["reward"] for s in steps)},
                     **safe)))
@@ -205,7 +210,7 @@ def rollouts():
 def test_inventory_kpis_equal_the_offline_kpis_of_the_same_rollout(tmp_path, rollouts):
     bag = tmp_path / "inv"
     cfg = {k: getattr(CONFIG, k) for k in CONFIG.__dataclass_fields__}
-    _write_inventory_bag(bag, [(seed, steps) for seed, steps, _, _ in rollouts], config=cfg, safe_as_int=True)
+    _write_inventory_bag(bag, [(seed, steps) for seed, steps, _, _ in rollouts], config=cfg, safe_form="int")
     report = write_report(bag, tmp_path / "out")
     assert report["env"] == "inventory" and report["config_source"] == "episode event"
     assert report["env_kwargs"] == {"num_skus": K, "lead_time": L, "action": "order_up_to"}
@@ -271,11 +276,13 @@ def test_cli_report_writes_json_and_png(tmp_path, rollouts, capsys):
     from cogol_ros import cli
 
     bag = tmp_path / "inv"
-    _write_inventory_bag(bag, [(seed, steps) for seed, steps, _, _ in rollouts])
+    _write_inventory_bag(bag, [(seed, steps) for seed, steps, _, _ in rollouts], safe_form="dict")
     assert cli.main(["report", str(bag), "--out", str(tmp_path / "r"), "--plot-episodes", "1"]) == 0
     written = json.loads((tmp_path / "r" / "report.json").read_text())
     assert [e["tag"] for e in written["episodes"]] == ["ep3.abc", "ep4.abc"]
     assert written["plotted_episodes"] == ["ep3.abc"]
+    assert [(e["safe_actions"], e["safe_actions_by"]) for e in written["episodes"]] == [(2, {"sim": 1, "policy": 1})] * 2
+    assert any("details 1 of 2 episodes" in n for n in written["notes"])
     assert (tmp_path / "r" / "report.png").stat().st_size > 10_000
     out = capsys.readouterr().out
     assert "ep3.abc" in out and "fill rate" in out
