@@ -14,12 +14,14 @@ namespace works). Per episode (one tag) the report gives:
 * inventory: the days rebuilt by the env itself (`InventoryVec`, one environment per day, started from the
   recorded state s_t with the recorded demand c_t and stepped with the order placed): on-hand, orders and demand
   per SKU, and the warehouse KPIs of `cogol_ros.kpi.InventoryKPI`. The order placed is `action_cmd` when the bag
-  holds one per step, else the order the sim's rule gives for the recorded action and state
+  holds one per step (and it is not the policy node's mirror of its targets, which equals the action's
+  effort), else the order the sim's rule gives for the recorded action paired by stamp with its state
   (`order_for_target` of the action clipped into its bounds and `inventory_position`; the safe action, order
   nothing, where no action answers a state). Prices: the begin event's `config` (InventoryConfig fields) when it
   carries one, else `InventoryConfig` defaults; sizes from the topic names (and the event's `env_kwargs`). The
   rebuilt days' rewards are compared with the recorded ones (`reward_check`): a mismatch says the prices or the
-  orders are not the sim's, and is written into the report's notes;
+  orders are not the sim's (in realtime mode the sim may apply an older step's action, which only the sim's own
+  `action_cmd` records), and is written into the report's notes;
 * tracking: the target angle (from the situation's cos/sin) and the robot angle (the state's joint position)
   against time, and the belief's mean/variance channels.
 
@@ -283,7 +285,8 @@ def inventory_days(state: np.ndarray, situation: np.ndarray, orders: np.ndarray,
 
 
 def _inventory_episode(ep: _Episode, steps: list[int], env_kwargs: dict, config, config_source: str,
-                       cmd_orders: np.ndarray | None, notes: list[str]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
+                       cmd_orders: np.ndarray | None,
+                       notes: list[str]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
     """(KPIs and checks or None, series for the figure) of one inventory episode."""
     from cogol_ros.contract import layout
     from cogol_ros.envs.inventory import MAX_ORDER, inventory_position, order_for_target
@@ -316,6 +319,13 @@ def _inventory_episode(ep: _Episode, steps: list[int], env_kwargs: dict, config,
             else:
                 rows.append(a)
         computed = np.asarray(rows).reshape(len(steps), k)
+    if cmd_orders is not None and computed is not None and not np.allclose(cmd_orders, computed, rtol=0, atol=1e-9):
+        sent = [(t, s) for t, s in enumerate(steps) if s in ep.topics["action"]]
+        effort = _vectors(ep, "action", lay.action_joints, "effort", [s for _, s in sent]) if sent else np.zeros((0, k))
+        if sent and np.array_equal(cmd_orders[[t for t, _ in sent]], effort):
+            notes.append(f"episode {ep.tag!r}: action_cmd carries the action's own values (the policy node's mirror "
+                         "of its targets), not the orders placed: the orders are computed from the action and state")
+            cmd_orders = None
     orders, source = (cmd_orders, "action_cmd") if cmd_orders is not None else (computed, "computed from action and state")
     if orders is not None:
         series["orders"] = orders

@@ -157,10 +157,12 @@ def _rollout(seed: int, config: InventoryConfig):
     return steps, {n: float(v[0]) for n, v in kpi.per_stream().items()}, kpi.per_sku()
 
 
-def _write_inventory_bag(path, episodes, *, config: dict | None = None, action_cmd: bool = False, drop=(),
+def _write_inventory_bag(path, episodes, *, config: dict | None = None, action_cmd: str | None = None, drop=(),
                          safe_form: str = "by"):
     """The sim's messages of `episodes` under /wh; `safe_form` is how the end event counts the 2 safe actions:
-    "int" (the old form), "by" (an int and safe_actions_by) or "dict" (counts by source in safe_actions)."""
+    "int" (the old form), "by" (an int and safe_actions_by) or "dict" (counts by source in safe_actions).
+    `action_cmd`: "ordered" (the order placed, one per step) or "mirror" (the action's values, the safe action's
+    where none was sent)."""
     lay = layout("inventory", num_skus=K, lead_time=L)
     topics = [t for t in ("state", "situation", "action", "reward", "episode") if t not in drop]
     if action_cmd:
@@ -188,7 +190,8 @@ def _write_inventory_bag(path, episodes, *, config: dict | None = None, action_c
                     bag.write("/wh/action", stamp + (3 + t % 4) * MS, joint_cdr(lay.action_joints, stamp, frame,
                                                                             effort=st["action"]))
                 if action_cmd:
-                    bag.write("/wh/action_cmd", stamp + 7 * MS, float_array_cdr(st["ordered"]))
+                    cmd = st["ordered"] if action_cmd == "ordered" else np.zeros(K) if st["action"] is None else st["action"]
+                    bag.write("/wh/action_cmd", stamp + 7 * MS, float_array_cdr(cmd))
                 if "reward" in topics:
                     bag.write("/wh/reward", stamp + 8 * MS, joint_cdr(["reward", *st["terms"]], stamp, tag,
                                                                     [st["reward"], *st["terms"].values()]))
@@ -239,7 +242,7 @@ def test_inventory_kpis_equal_the_offline_kpis_of_the_same_rollout(tmp_path, rol
 def test_inventory_action_cmd_is_the_order_placed_and_counts_by_source(tmp_path, rollouts):
     bag = tmp_path / "inv_cmd"
     cfg = {k: getattr(CONFIG, k) for k in CONFIG.__dataclass_fields__}
-    _write_inventory_bag(bag, [(seed, steps) for seed, steps, _, _ in rollouts], config=cfg, action_cmd=True)
+    _write_inventory_bag(bag, [(seed, steps) for seed, steps, _, _ in rollouts], config=cfg, action_cmd="ordered")
     report, _ = build_report(bag)
     assert report["notes"] == []
     for ep, (_, _, kpis, _) in zip(report["episodes"], rollouts):
@@ -247,6 +250,17 @@ def test_inventory_action_cmd_is_the_order_placed_and_counts_by_source(tmp_path,
         assert ep["orders_check"]["max_abs_diff_action_cmd_vs_computed"] < 1e-12
         assert ep["kpis"] == pytest.approx(kpis, rel=1e-12)
         assert ep["safe_actions"] == 2 and ep["safe_actions_by"] == {"sim": 1, "policy": 1}
+
+
+def test_inventory_action_cmd_mirroring_the_targets_is_not_taken_for_the_orders(tmp_path, rollouts):
+    bag = tmp_path / "inv_mirror"
+    cfg = {k: getattr(CONFIG, k) for k in CONFIG.__dataclass_fields__}
+    _write_inventory_bag(bag, [(seed, steps) for seed, steps, _, _ in rollouts[:1]], config=cfg, action_cmd="mirror")
+    report, _ = build_report(bag)
+    (ep,) = report["episodes"]
+    assert ep["orders_source"] == "computed from action and state"
+    assert ep["kpis"] == pytest.approx(rollouts[0][2], rel=1e-12)
+    assert len(report["notes"]) == 1 and "mirror" in report["notes"][0]
 
 
 def test_inventory_without_the_run_prices_says_the_kpis_are_not_the_runs(tmp_path, rollouts):
