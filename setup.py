@@ -10,7 +10,7 @@ from setuptools import setup
 
 ROS_PACKAGES = {
     "sim_node": ["sim_node", "situation_feed", "recorder"],
-    "policy_node": ["belief_node", "policy_node"],
+    "policy_node": ["belief_node", "policy_node", "agent"],
 }
 
 

@@ -172,7 +172,7 @@ def _stack_config(a: argparse.Namespace, checkpoint: str):
     return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=meta.get("env_kwargs", {}), z=z,
                        z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
                        record=a.record, namespace=a.namespace, domain_id=a.domain_id,
-                       action_timeout=a.action_timeout, input_timeout=a.input_timeout)
+                       action_timeout=a.action_timeout, input_timeout=a.input_timeout, compose=a.compose)
 
 
 def cmd_up(a: argparse.Namespace) -> int:
@@ -289,6 +289,8 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID, 0..232")
     p.add_argument("--action-timeout", type=float, default=StackConfig.action_timeout,
                    help="seconds the sim waits for an action")
+    p.add_argument("--compose", action="store_true",
+                   help="belief and policy nodes in one process (policy_node agent): one DDS hop fewer per step")
     p.add_argument("--input-timeout", type=float, default=StackConfig.input_timeout,
                    help="seconds the policy node waits for a state's situation and belief")
 

@@ -86,6 +86,9 @@ class StackConfig:
     """ROS_DOMAIN_ID of the processes (None: the environment's)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Constructor arguments of the env (the checkpoint's)."""
+    compose: bool = False
+    """Run the belief and policy nodes in one process (`policy_node agent`): the belief goes to the policy
+    without a DDS hop (a checkpoint without a belief runs the policy node alone either way)."""
     listeners: dict[str, int] = field(default_factory=dict)
     """Subscribers outside the stack (a monitor, a dashboard) per sim topic, e.g. {"reward": 1}: the sim
     waits for them too before its first step, so they hear the whole run."""
@@ -148,10 +151,13 @@ def processes(cfg: StackConfig) -> list[Process]:
         topics = [*cfg.agent_input.topics, "action", "reward", "episode"]  # what the agent hears, then does
         out.append(Process("recorder", "sim_node", "recorder", {"bag": cfg.record, "topics": topics,
                                                                  "after": agent_out}))
-    if cfg.uses_belief:
-        out.append(Process("belief_node", "policy_node", "belief_node", {"checkpoint": cfg.checkpoint}))
-    out.append(Process("policy_node", "policy_node", "policy_node",
-                       {"checkpoint": cfg.checkpoint, "input_timeout": float(cfg.input_timeout)}))
+    policy = {"checkpoint": cfg.checkpoint, "input_timeout": float(cfg.input_timeout)}
+    if cfg.uses_belief and cfg.compose:
+        out.append(Process("agent", "policy_node", "agent", policy))  # belief_node and policy_node, one process
+    else:
+        if cfg.uses_belief:
+            out.append(Process("belief_node", "policy_node", "belief_node", {"checkpoint": cfg.checkpoint}))
+        out.append(Process("policy_node", "policy_node", "policy_node", policy))
     if external:
         feed: dict[str, Any] = {"env": cfg.env, "seed": cfg.seed, "form": "stamped",
                                 "pace": "state" if cfg.mode == "lockstep" else "rate", "env_kwargs": env_kwargs}
@@ -246,6 +252,10 @@ def launch_config(args: dict[str, str]) -> StackConfig:
     for name in ("feed", "record"):
         v = a.get(name, "")
         kw[name] = None if v.lower() in ("", "false", "none") else v
+    compose = a.get("compose", "").lower()
+    if compose not in ("", "true", "false"):
+        raise ValueError(f"launch argument compose:={a['compose']!r} is not true or false")
+    kw["compose"] = compose == "true"
     return StackConfig(**kw)
 
 

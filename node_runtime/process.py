@@ -74,18 +74,26 @@ def default_executor():
     return EventsExecutor
 
 
+def _nodes(node) -> list:
+    return list(node) if isinstance(node, (list, tuple)) else [node]
+
+
 def spin_node(node, until=None, poll: float = 0.1, executor=None) -> bool:
-    """Spin `node` until `until` (a Future) is done or a stop signal came; returns True when the future
-    completed. `executor(context=...)` builds the executor (default `default_executor()`). A wait returns as soon as work is ready, so `poll` only bounds how long a signal
-    waits to be seen."""
-    ex = (executor or default_executor())(context=node.context)
-    ex.add_node(node)
+    """Spin `node` (or a list of nodes of one process, on one executor) until `until` (a Future) is done or
+    a stop signal came; returns True when the future completed. `executor(context=...)` builds the executor
+    (default `default_executor()`). A wait returns as soon as work is ready, so `poll` only bounds how long
+    a signal waits to be seen."""
+    nodes = _nodes(node)
+    ex = (executor or default_executor())(context=nodes[0].context)
+    for n in nodes:
+        ex.add_node(n)
     try:
         while not _STOP["requested"] and (until is None or not until.done()):
             ex.spin_once(timeout_sec=poll)
         return until is not None and until.done()
     finally:
-        ex.remove_node(node)
+        for n in nodes:
+            ex.remove_node(n)
         ex.shutdown()
 
 
@@ -97,7 +105,8 @@ def run_node(name: str, make_node, args=None, start_errors: tuple[type[Exception
     not a traceback); freeze the start-up heap so full collections in the loop skip it (else 50-100 ms
     pauses); spin (on `executor`, see `spin_node`) until `finished(node)` (a Future, or None: forever) is
     done or a stop signal came, then `on_finished(node)` if it completed; destroy the node and shut down
-    in every case (a node that must close something, a bag, does it in `destroy_node`).
+    in every case (a node that must close something, a bag, does it in `destroy_node`). `make_node` may
+    return a list of nodes: they share the process and its executor.
     """
     import gc
 
@@ -118,6 +127,6 @@ def run_node(name: str, make_node, args=None, start_errors: tuple[type[Exception
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
-            node.destroy_node()
+        for n in _nodes(node) if node is not None else []:
+            n.destroy_node()
         rclpy.try_shutdown()

@@ -42,6 +42,9 @@ class BeliefNode(ManagedNode):
         self._diag.values["lifecycle"] = "unconfigured"
         self.policy = None
         self._sub = self._pub = self._gate = None
+        self.on_belief = None
+        """Called with (header, b_t) for each belief, before it is published: a policy node in this
+        process (`policy_node.agent`) takes it without a DDS hop."""
         self.autostart()
 
     def _apply(self, cfg: BeliefNodeConfig):
@@ -111,6 +114,8 @@ class BeliefNode(ManagedNode):
             return self._diag.reject("situation", Rejected("nonfinite_belief",
                                                            f"situation of stamp {stamp_ns(h)} ns gave belief {b}"))
         self._diag.count("msgs_situation")
+        if self.on_belief is not None:  # the action first: it is the loop's critical path
+            self.on_belief(h, b)
         if self._pub is None:  # a situation came before the gate saw its publisher
             self._open()
         out = self._out

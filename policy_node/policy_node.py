@@ -37,8 +37,11 @@ LIVE = {"input_timeout": "at once (the next state that waits)",
 
 
 class PolicyNode(ManagedNode):
-    def __init__(self, **node_kwargs):
+    def __init__(self, local_belief: bool = False, **node_kwargs):
+        """`local_belief`: the belief comes from a belief node in this process (`offer_belief`, see
+        `policy_node.agent`) instead of the `belief` topic."""
         super().__init__("policy_node", **node_kwargs)
+        self.local_belief = local_belief
         self.cfg = declare_config(self, PolicyNodeConfig, live=LIVE, apply=self._apply)
         self._diag = Diagnostics(self, "policy")
         self._diag.values["lifecycle"] = "unconfigured"
@@ -66,8 +69,9 @@ class PolicyNode(ManagedNode):
 
     def _activate(self):
         parts = self.input.topics  # the state first: it times out, and the action copies its header
+        topics = [t for t in parts[1:] if not (t == "belief" and self.local_belief)]
         self._subs = [self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), subscriber_qos(t),
-                                               event_callbacks=self._diag.lost_events(t)) for t in parts[1:]]
+                                               event_callbacks=self._diag.lost_events(t)) for t in topics]
         self._timer = self.create_timer(self.pairer.cfg.timeout / 4, self._on_tick)
         self._gate = self.create_timer(0.05, self._on_gate)
 
@@ -144,6 +148,11 @@ class PolicyNode(ManagedNode):
             return self._diag.reject("belief", Rejected(rejection_kind(msg.position, len(names), msg.name, names),
                                                         str(e)))
         self._offer("belief", msg.header, v, now)
+
+    def offer_belief(self, header, b) -> None:
+        """A belief computed in this process (by a belief node beside it) for the situation of `header`."""
+        if self.active and self.pairer is not None:
+            self._offer("belief", header, b, time.perf_counter())
 
     def _offer(self, part: str, header, value, now: float):
         try:

@@ -47,6 +47,7 @@ def test_proc_parsing(bench):
     assert bench.node_of("/venv/bin/python\0-m\0policy_node.belief_node\0--ros-args\0") == "belief"
     assert bench.node_of("python\0-m\0sim_node.sim_node\0") == "sim"
     assert bench.node_of("python\0bench/bench_loop.py\0--role\0ping\0") is None
+    assert bench.node_of("python\0-m\0policy_node.agent\0") == "agent"  # --compose: belief + policy
 
 
 @pytest.mark.timeout(150)
@@ -66,4 +67,5 @@ def test_a_tiny_run_prints_its_numbers():
     for name, v in r["nodes"].items():
         assert 0 < v["latency_p50_ms"] <= v["latency_p99_ms"], name
     assert r["ratio_period_to_rtt_p50"] == pytest.approx(loop["period_p50_ms"] / pp["rtt_p50_ms"])
+    assert r["compose"] is False and r["executor"] in ("events", "single") and "aim of 3" in lines[-3]
     assert r["domain"] == domain

@@ -45,7 +45,7 @@ def domain() -> int:
 
 def test_ros_packages_are_where_ros2_run_looks():
     for pkg, exes in {"sim_node": ["sim_node", "situation_feed", "recorder"],
-                      "policy_node": ["belief_node", "policy_node"]}.items():
+                      "policy_node": ["belief_node", "policy_node", "agent"]}.items():
         prefix = Path(get_package_prefix(pkg))
         assert (Path(get_package_share_directory(pkg)) / "package.xml").is_file()
         listed = sorted(p.name for p in (prefix / "lib" / pkg).iterdir() if os.access(p, os.X_OK))
@@ -79,12 +79,17 @@ def test_outside_listeners_are_waited_for(checkpoint):
 
 
 @pytest.mark.timeout(180)
-def test_lockstep_through_ros_equals_offline_eval(checkpoint, tmp_path):
+@pytest.mark.parametrize("compose", [False, True], ids=["separate", "agent"])
+def test_lockstep_through_ros_equals_offline_eval(checkpoint, tmp_path, compose):
+    """Belief and policy nodes as two processes, or as one (`policy_node agent`, the belief handed over in
+    the process): the same return as offline, the same bag."""
     from rosbags.highlevel import AnyReader
 
     bag = tmp_path / "bag"
-    result = up(StackConfig(checkpoint, z=[3.0], seed=5, episodes=1, record=str(bag), domain_id=domain(),
-                            namespace="/e2e_lockstep", **PATIENT), log=print, timeout=150)
+    cfg = StackConfig(checkpoint, z=[3.0], seed=5, episodes=1, record=str(bag), domain_id=domain(),
+                      namespace=f"/e2e_lockstep_{int(compose)}", compose=compose, **PATIENT)
+    assert ("agent" in dict(plan(cfg))) == compose
+    result = up(cfg, log=print, timeout=150)
     offline = evaluate_policy(Policy.load(checkpoint), "tracking", [[3.0]], episodes=1, seed=5)
     assert len(result["returns"]) == 1
     assert result["returns"][0] == pytest.approx(offline["per_z"][0]["mean"], abs=1e-9)
