@@ -33,3 +33,4 @@ done
 echo "wall time: $(( $(date +%s) - start )) s" >&2
 "$root/.venv/bin/mutmut" results --all true > results.txt || true
 "$root/.venv/bin/python" "$root/scripts/mutation_summary.py" results.txt
+"$root/.venv/bin/python" "$root/scripts/mutation_survivors.py" > survivors.txt  # changed lines of each survivor
