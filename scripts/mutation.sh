@@ -24,8 +24,11 @@ start=$(date +%s)
 # Module by module, in this order, so a run cut short has finished the first ones.
 modules=(${MUTATION_MODULES:-cogol_ros.offdyn cogol_ros.vae cogol_ros.sac cogol_ros.replay policy_node.pairing
          cogol_ros.contract sim_node.loop})
-if [[ $# -gt 0 ]]; then targets=("$@"); else targets=("${modules[@]/%/.*}"); fi
-for target in "${targets[@]}"; do
+if [[ $# -gt 0 ]]; then  # named mutants or globs: one mutmut run over all of them
+  nice -n 15 "$root/.venv/bin/mutmut" run --max-children "${MUTATION_CHILDREN:-1}" "$@" > run-named.log 2>&1 || true
+  modules=()
+fi
+for target in "${modules[@]/%/.*}"; do
   t0=$(date +%s)
   nice -n 15 "$root/.venv/bin/mutmut" run --max-children "${MUTATION_CHILDREN:-1}" "$target" > "run-${target//[^A-Za-z0-9_.]/_}.log" 2>&1 || true
   echo "$target: $(( $(date +%s) - t0 )) s" >&2
