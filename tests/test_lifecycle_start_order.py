@@ -42,8 +42,9 @@ def node_names(domain_id: int) -> set[str]:
 
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("order", [["sim_node", "recorder", "policy_node", "belief_node"],
-                                   ["belief_node", "policy_node", "sim_node", "recorder"]],
-                         ids=["sim_first", "recorder_last"])
+                                   ["belief_node", "policy_node", "sim_node", "recorder"],
+                                   ["recorder", "belief_node", "policy_node", "sim_node"]],
+                         ids=["sim_first", "recorder_last", "sim_last"])
 def test_any_start_order_gives_a_clean_first_episode_and_a_whole_bag(checkpoint, tmp_path, order):
     dom = random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
     bag = tmp_path / "bag"
