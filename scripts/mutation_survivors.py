@@ -29,7 +29,7 @@ def main(codes: set[str]) -> None:
             diff = difflib.unified_diff(orig, funcs.get(short, "").splitlines(), lineterm="", n=0)
             print(f"{key} [{'survived' if str(code) == '0' else 'no tests' if str(code) == '33' else code}]")
             for line in diff:
-                if line[:1] in "+-" and line[:3] not in ("+++", "---") and " def " not in line:
+                if line[:1] in "+-" and line[:3] not in ("+++", "---") and not line[1:].strip().startswith("def "):
                     print("    " + line[0] + " " + line[1:].strip())
 
 
