@@ -31,17 +31,18 @@ from __future__ import annotations
 
 import importlib
 import time
+from dataclasses import dataclass
 from datetime import datetime
 
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from cogol_ros.bag import BagWriter, qos_profile, typestore
 from cogol_ros.contract import load_contract
 from msgs_doc.ros import qos
 from node_runtime.diagnostics import Diagnostics
+from node_runtime.params import declare_config
 from node_runtime.process import run_node
 
 DEFAULT_TOPICS = ["state", "situation", "action", "belief", "reward", "episode"]
@@ -96,16 +97,42 @@ def offered_qos(infos) -> list:
             for q in (i.qos_profile for i in infos)]
 
 
+@dataclass(frozen=True)
+class RecorderConfig:
+    """The recorder's parameters (all read-only: the bag and its subscriptions are set up at start)."""
+
+    topics: tuple[str, ...] = tuple(DEFAULT_TOPICS)
+    """Topics to record (contract topics by name or last name segment, others with a type in `types`)."""
+    types: tuple[str, ...] = ()
+    """topic=pkg/msg/Name entries: the type of a topic outside the contract (or one to override)."""
+    bag: str = ""
+    """The bag folder to write (must not exist); empty: rosbag2_<date>-<time> in the working directory."""
+    depth: int = 1000
+    """Keep-last depth of each subscription: a burst waits for the writer instead of being overwritten."""
+    after: tuple[str, ...] = ()
+    """Topics whose publishers must be matched before the other topics are subscribed (the agent's outputs)."""
+
+    RANGES = {"depth": (1, 10**7)}
+
+    @classmethod
+    def from_params(cls, p: dict) -> "RecorderConfig":
+        p = dict(p)
+        for name in ("topics", "types", "after"):
+            p[name] = tuple(p.get(name) or ())
+        if isinstance(p.get("depth"), bool) or not isinstance(p.get("depth"), int):
+            raise ValueError(f"depth must be an integer, got {p.get('depth')!r}")
+        return cls(**p)
+
+
 class Recorder(Node):
     """Subscribes raw to the chosen topics and appends every message to one bag."""
 
     def __init__(self):
         super().__init__("recorder")
-        topics = list(self.declare_parameter("topics", DEFAULT_TOPICS).value)
-        extra = parse_types(self.declare_parameter("types", Parameter.Type.STRING_ARRAY).value or [])
-        bag = self.declare_parameter("bag", "").value or datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
-        depth = int(self.declare_parameter("depth", 1000).value)
-        after = list(self.declare_parameter("after", Parameter.Type.STRING_ARRAY).value or [])
+        cfg = declare_config(self, RecorderConfig)
+        topics, after, depth = list(cfg.topics), list(cfg.after), cfg.depth
+        extra = parse_types(list(cfg.types))
+        bag = cfg.bag or datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
         plan = subscription_plan(topics, extra, depth)
         if set(after) - set(plan):
             raise ValueError(f"after: {sorted(set(after) - set(plan))} are not among the recorded topics {topics}")
