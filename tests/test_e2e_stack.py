@@ -332,5 +332,6 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
         assert by["policy"] > 0
     if victim == "policy_node":  # while it was away nothing answered: the sim's own safe actions
         assert by["sim"] > 0
-    if victim == "situation_feed":
-        assert int(listen.sim_status.get("feed_gaps", 0)) > 0  # the sim held the last value meanwhile
+    if victim == "situation_feed":  # the sim waited for the feed's next value (or held the last one, a gap)
+        gaps = np.diff(sorted(stamps)) * 1e-9
+        assert gaps.max() > 0.5 or int(listen.sim_status.get("feed_gaps", 0)) > 0, gaps.max()

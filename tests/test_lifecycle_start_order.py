@@ -59,7 +59,9 @@ def test_any_start_order_gives_a_clean_first_episode_and_a_whole_bag(checkpoint,
             procs[name] = subprocess.Popen(argv[name], env=env, stderr=logs[name].open("w"))
             deadline = time.monotonic() + 90
             while name not in node_names(dom):
-                assert procs[name].poll() is None, logs[name].read_text()[-2000:]
+                if procs[name].poll() is not None:  # only the sim may be done already: it was the last one needed
+                    assert name == "sim_node" and procs[name].returncode == 0, logs[name].read_text()[-2000:]
+                    break
                 assert time.monotonic() < deadline, f"{name} did not come up"
         try:
             procs["sim_node"].wait(timeout=120)
