@@ -388,7 +388,8 @@ def summarise(pings: list[tuple[np.ndarray, float]], stack: dict, checkpoint: st
     if "agent" in cpu:
         nodes["agent"] = {"latency_p50_ms": None, "latency_p99_ms": None,
                           "cpu_ms_per_step": finite_or_none(cpu["agent"])}
-    return {"compose": "agent" in cpu, "executor": os.environ.get("COGOL_EXECUTOR", "events"), "pingpong": {"n": sum(len(r) for r, _ in pings), "rtt_p50_ms": rt["p50_ms"], "rtt_p99_ms": rt["p99_ms"],
+    return {"compose": "agent" in cpu, "executor": os.environ.get("COGOL_EXECUTOR", "events"),
+            "pingpong": {"n": sum(len(r) for r, _ in pings), "rtt_p50_ms": rt["p50_ms"], "rtt_p99_ms": rt["p99_ms"],
                          "rtt_p50_before_ms": percentiles_ms(pings[0][0])["p50_ms"],
                          "rtt_p50_after_ms": percentiles_ms(pings[-1][0])["p50_ms"],
                          "pinger_cpu_ms_per_rtt": float(np.mean([c for _, c in pings]))},
@@ -419,8 +420,9 @@ def table(r: dict) -> str:
     lines.append(f"{'  this process':24s} {'':8s} {'':8s} {f(r['bench_cpu_ms_per_step'], 11)}   "
                  "the monitor (reward, /diagnostics) and cogol up")
     ratio = r["ratio_period_to_rtt_p50"]
+    how = f"nodes on the {r['executor']} executor" + (", belief and policy in one process" if r["compose"] else "")
     lines.append(f"loop period / round trip (p50): {ratio:.2f} ({'within' if ratio <= 3 else 'above'} the aim of 3; "
-                 f"nodes on the {r['executor']} executor{', belief and policy in one process' if r['compose'] else ''})")
+                 f"{how})")
     busy = max(r["load_avg_1min_before"], r["load_avg_1min_after"]) > r["cpus"] - 0.5
     lines.append(f"load average {r['load_avg_1min_before']:.2f} -> {r['load_avg_1min_after']:.2f} on {r['cpus']} CPUs"
                  + (": other processes share the cores, the loop numbers are pessimistic" if busy else ""))

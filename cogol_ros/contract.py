@@ -175,7 +175,8 @@ def layout(env: str, **env_kwargs) -> Layout:
 
     spec = get_spec(env, **env_kwargs)
     rules = rules_for(tuple(spec.situation_names), env)
-    checks = {"situation_ranges": rules.ranges, "situation_circles": rules.circles, "circle_tolerance": CIRCLE_TOLERANCE}
+    checks = {"situation_ranges": rules.ranges, "situation_circles": rules.circles,
+              "circle_tolerance": CIRCLE_TOLERANCE}
     if env == "tracking":
         return Layout(env, spec.state_names, spec.situation_names, spec.action_names, ("robot",), ("robot",), "angle",
                       **checks)

@@ -38,7 +38,7 @@ class LatencyWindow:
 class Diagnostics:
     """Counters and values of one node, published as a DiagnosticArray on /diagnostics at 1 Hz.
 
-    Counters whose names start with rejected, timeouts, safe_actions, lost or queue_drops are problems: a status with any
+    Counters whose names start with `PROBLEMS` (rejected, timeouts, safe_actions, lost, queue_drops): a status with any
     of them is WARN. Counters named msgs_* also get their mean rate (msgs_*_rate_hz)."""
 
     def __init__(self, node, name: str, period: float = 1.0):

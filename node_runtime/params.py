@@ -95,7 +95,8 @@ def declare_config(node, cls: type, live: dict[str, str] | None = None, skip: tu
             doc = f"{doc} Settable at runtime: takes effect {live[f.name]}."
         default = _default(f)
         integer = isinstance(default, int) and not isinstance(default, bool)
-        node.declare_parameter(f.name, default, descriptor(f.name, doc, f.name not in live, ranges.get(f.name), integer))
+        node.declare_parameter(f.name, default,
+                               descriptor(f.name, doc, f.name not in live, ranges.get(f.name), integer))
         names.append(f.name)
     for name, (default, doc) in (extra or {}).items():
         node.declare_parameter(name, default, descriptor(name, doc, read_only=name not in live))

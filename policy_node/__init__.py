@@ -91,7 +91,8 @@ def load_agent(checkpoint: str, rule: str):
         agent = load_rule(rule)
         return agent, _check_layout(rule, agent.meta)
     if not checkpoint:
-        raise ValueError("parameter checkpoint (or rule) is required: --ros-args -p checkpoint:=/path/policy.safetensors")
+        raise ValueError("parameter checkpoint (or rule) is required: "
+                         "--ros-args -p checkpoint:=/path/policy.safetensors")
     return load_policy(checkpoint)
 
 

@@ -115,7 +115,7 @@ class FeedConfig:
         p = dict(params)
         p["env_kwargs"] = parse_json_object(p.get("env_kwargs"), "env_kwargs")
         z = p.get("z")
-        p["z"] = () if z is None else (z,) if isinstance(z, (int, float, str)) else tuple(z)  # list, tuple, array("d")
+        p["z"] = () if z is None else (z,) if isinstance(z, (int, float, str)) else tuple(z)  # list, array("d")
         for name in ("rate", "start_timeout"):
             if name in p:
                 p[name] = float(p[name])

@@ -101,7 +101,8 @@ class SimConfig:
             p["env_kwargs"] = parse_json_object(p["env_kwargs"], "env_kwargs")
         if "z" in p:
             z = p["z"]
-            p["z"] = () if z is None else (z,) if isinstance(z, (int, float, str)) else tuple(z)  # list, tuple, array("d")
+            # a list (command line), a tuple, an array("d") (set_parameters), or one number
+            p["z"] = () if z is None else (z,) if isinstance(z, (int, float, str)) else tuple(z)
         for name in ("rate", "action_timeout", "start_timeout", "max_stamp_ahead"):
             if name in p and isinstance(p[name], (int, float)) and not isinstance(p[name], bool):
                 p[name] = float(p[name])

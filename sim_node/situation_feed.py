@@ -5,7 +5,8 @@ which keeps a lockstep sim and the feed in step exactly: c_1 at start, the next 
 `state` arrives (so c_{t+1} is on its way while the policy answers s_t) and, after each episode's end
 event, c_1 again (`restart`: a process draws a new c_1, a replay starts over from its first value).
 The feed waits for the sim to subscribe (for ever, or `start_timeout` s) and exits when a non-looping
-replay runs out. Its parameters are the fields of `FeedConfig` (all read-only: a stream is set up at start). What it publishes (configuration, replay, process) is decided in `sim_node.feed`, without ROS.
+replay runs out. Its parameters are the fields of `FeedConfig` (all read-only: a stream is set up at
+start). What it publishes (configuration, replay, process) is decided in `sim_node.feed`, without ROS.
 
     python -m sim_node.situation_feed --ros-args -p source:=process -p z:=[3.0] -p pace:=state
     python -m sim_node.situation_feed --ros-args -p source:=file -p file:=demand.csv -p form:=raw -p rate:=1.0

@@ -75,7 +75,8 @@ def test_sim_parameters_are_described_from_simconfig(ros):
     add(SimNode(context=ctx, namespace=ns))
     cli = add(ParamClient(ctx, ns))
     d = cli.describe(ex, "sim_node", ["z", "env", "action_timeout", "queue_size", "start_timeout", "wait_for"])
-    assert d["z"].description.startswith("z of every episode") and "takes effect at the next episode" in d["z"].description
+    assert d["z"].description.startswith("z of every episode")
+    assert "takes effect at the next episode" in d["z"].description
     assert not d["z"].read_only and d["env"].read_only and d["queue_size"].read_only and d["wait_for"].read_only
     assert d["env"].description == "Short environment name (cogol_ros.envs.ENVS)."
     assert d["action_timeout"].floating_point_range[0].from_value == pytest.approx(1e-6)
@@ -144,13 +145,14 @@ def test_policy_input_timeout_set_at_runtime_takes_effect(ros, checkpoint):
     drv = add(Node("driver", context=ctx, namespace=ns))
     pubs = {t: drv.create_publisher(msg_type(t), t, qos(t)) for t in ("state", "situation", "belief")}
     actions = []
-    drv.create_subscription(msg_type("action"), "action", lambda m: actions.append((m.header.frame_id, time.monotonic())),
-                            qos("action"))
+    drv.create_subscription(msg_type("action"), "action",
+                            lambda m: actions.append((m.header.frame_id, time.monotonic())), qos("action"))
     assert spin_until(ex, lambda: pubs["state"].get_subscription_count() > 0, 15.0)
     spin_until(ex, lambda: False, 0.3)
     sent = time.monotonic()
     pubs["situation"].publish(msg_type("situation")(header=header(10**9, "ep0"), name=["target_cos", "target_sin"],
                                                     position=[1.0, 0.0]))
-    pubs["state"].publish(msg_type("state")(header=header(10**9, "ep0"), name=["robot"], position=[0.0], velocity=[0.0]))
+    pubs["state"].publish(msg_type("state")(header=header(10**9, "ep0"), name=["robot"], position=[0.0],
+                                            velocity=[0.0]))
     assert spin_until(ex, lambda: actions, 10.0)
     assert actions[0][0] == "ep0|safe:timeout" and actions[0][1] - sent >= 1.5  # the new timeout, not 0.25 s

@@ -368,7 +368,8 @@ def test_a_policy_node_runs_a_classical_rule_file(ros, tmp_path):
             n = len(actions)
             pubs["situation"].publish(msg_type("situation")(header=header(stamp, tag), name=list(lay.situation_names),
                                                             position=c.tolist()))
-            pubs["state"].publish(msg_type("state")(header=header(stamp, tag), name=list(lay.joints), position=s.tolist()))
+            pubs["state"].publish(msg_type("state")(header=header(stamp, tag), name=list(lay.joints),
+                                                    position=s.tolist()))
             assert spin_until(ex, lambda: len(actions) > n), f"no action for {tag} step {t}"
             steps.append((tag, ref.step(s, c)[0]))
     assert [a[0] for a in actions] == [tag for tag, _ in steps]

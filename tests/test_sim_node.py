@@ -189,7 +189,8 @@ def test_external_feed_relays_good_values_and_counts_bad_ones(ros, form):
                          js(header=header(10**9 * (k + 9), ""), name=NAMES, position=[np.nan, 0.0]),
                          js(header=header(10**9 * (k + 9), ""), name=NAMES[:1], position=[1.0]),
                          js(header=header(10**9 * (k + 9), ""), name=["x", "y"], position=[1.0, 0.0]),
-                         js(header=header(time.time_ns() + 10**15, ""), name=NAMES, position=[1.0, 0.0]),  # 10^6 s ahead
+                         # 10^6 s ahead of the sim's clock: refused, and the next valid value still taken
+                         js(header=header(time.time_ns() + 10**15, ""), name=NAMES, position=[1.0, 0.0]),
                          js(header=header(10**9 * k + 7, ""), name=NAMES, position=[5.0, -7.0])]  # off the circle
         expected = {"order": 1, "duplicate": 1, "nonfinite": 1, "names": 2, "future": 1, "range": 1}
     else:
@@ -310,7 +311,8 @@ def test_every_message_of_a_burst_is_either_queued_or_counted_lost(ros):
         def counted():
             st = watch.status()
             return int(st.get("msgs_situation_in", 0)) + int(st.get("lost_situation_in", 0))
-        assert spin_until(ex, lambda: proc.poll() is not None and counted() >= 15000, 90.0), (watch.status(), proc.poll())
+        assert spin_until(ex, lambda: proc.poll() is not None and counted() >= 15000, 90.0), \
+            (watch.status(), proc.poll())
         st = watch.status()
         received, lost, dropped = (int(st[k]) for k in ("msgs_situation_in", "lost_situation_in", "queue_drops"))
         print(f"received {received}, lost in DDS {lost}, dropped from the queue {dropped}")

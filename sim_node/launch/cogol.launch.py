@@ -56,5 +56,6 @@ def generate_launch_description():
         raise RuntimeError("the ROS 2 launch package is not installed: use `cogol up CHECKPOINT ...`, which "
                            "starts the same processes (cogol_ros.stack.processes)")
     args = [DeclareLaunchArgument(name, description=doc) if default is None else
-            DeclareLaunchArgument(name, default_value=default, description=doc) for name, default, doc in launch_arguments()]
+            DeclareLaunchArgument(name, default_value=default, description=doc)
+            for name, default, doc in launch_arguments()]
     return LaunchDescription(args + [OpaqueFunction(function=_nodes)])
