@@ -44,7 +44,8 @@ def _nodes(context):
     from cogol_ros.stack import launch_config, processes
 
     cfg = launch_config({name: context.launch_configurations.get(name) for name, _, _ in launch_arguments()})
-    nodes = [Node(package=p.package, executable=p.executable, name=p.name, namespace=cfg.namespace,
+    # no `name`: it would rename every node of a process (the agent runs two); each executable names its own
+    nodes = [Node(package=p.package, executable=p.executable, namespace=cfg.namespace,
                   parameters=[p.parameters], output="screen") for p in processes(cfg)]
     sim = nodes[-1]  # the description lists the sim last; the run ends with it
     return nodes + [RegisterEventHandler(OnProcessExit(target_action=sim, on_exit=[
