@@ -335,3 +335,18 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
     if victim == "situation_feed":  # the sim waited for the feed's next value (or held the last one, a gap)
         gaps = np.diff(sorted(stamps)) * 1e-9
         assert gaps.max() > 0.5 or int(listen.sim_status.get("feed_gaps", 0)) > 0, gaps.max()
+
+
+@pytest.mark.timeout(180)
+def test_cogol_up_takes_a_namespace_without_its_slash(situational, tmp_path):
+    """`cogol up --namespace hd` once crashed the recorder with a raw RCLError: now "hd" is "/hd" for every
+    node, and the run and its bag are whole."""
+    from cogol_ros.bag import bag_topics
+
+    ns = f"hd_{os.getpid()}"
+    bag = tmp_path / "bag"
+    result = up(StackConfig(situational, z=[1.5], episodes=1, record=str(bag), namespace=ns, domain_id=domain(),
+                            env_kwargs={"episode_length": 30}, **PATIENT), log=print, timeout=150)
+    assert result["exit_codes"] == {"recorder": 0, "policy_node": 0, "sim_node": 0}
+    assert {t: n for t, (_, n) in bag_topics(bag).items()} == {
+        f"/{ns}/{t}": 30 for t in ("state", "situation", "action", "reward")} | {f"/{ns}/episode": 2}
