@@ -6,6 +6,7 @@ import os
 import random
 import time
 
+import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import DescribeParameters, SetParameters
@@ -156,3 +157,23 @@ def test_policy_input_timeout_set_at_runtime_takes_effect(ros, checkpoint):
                                             velocity=[0.0]))
     assert spin_until(ex, lambda: actions, 10.0)
     assert actions[0][0] == "ep0|safe:timeout" and actions[0][1] - sent >= 1.5  # the new timeout, not 0.25 s
+
+
+def test_a_realtime_rate_set_while_running_changes_the_step_period(ros):
+    ctx, ex, add = ros
+    ns = f"/par_rate_{os.getpid()}"
+    resp = add(Responder(ctx, ns))
+    stamps = []
+    resp.create_subscription(msg_type("reward"), "reward", lambda m: stamps.append(
+        (m.header.frame_id, m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)), qos("reward"))
+    add(SimNode(context=ctx, namespace=ns, parameter_overrides=[
+        Parameter("mode", value="realtime"), Parameter("rate", value=20.0), Parameter("episodes", value=1),
+        Parameter("env_kwargs", value=json.dumps({"episode_length": 80}))]))
+    cli = add(ParamClient(ctx, ns))
+    assert spin_until(ex, lambda: len(stamps) >= 10, 20.0)
+    [ok] = cli.set(ex, "sim_node", rate=100)
+    assert ok.successful
+    n = len(stamps)
+    assert spin_until(ex, lambda: len(stamps) >= 80, 20.0)
+    before, after = np.diff([t for _, t in stamps[:n]]), np.diff([t for _, t in stamps[n + 2:]])
+    assert np.median(before) == pytest.approx(0.05, rel=0.2) and np.median(after) == pytest.approx(0.01, rel=0.3)
