@@ -9,7 +9,7 @@ from pathlib import Path
 from setuptools import setup
 
 ROS_PACKAGES = {
-    "sim_node": ["sim_node", "situation_feed", "recorder"],
+    "sim_node": ["sim_node", "situation_feed", "recorder", "kpi_node"],
     "policy_node": ["belief_node", "policy_node", "agent"],
 }
 

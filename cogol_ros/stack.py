@@ -53,7 +53,8 @@ class StackConfig:
     """One run of the node stack (the launch file's arguments have the same names)."""
 
     checkpoint: str
-    """Policy checkpoint (its env and layouts configure every node; its input layout says which nodes run)."""
+    """Policy checkpoint (its env and layouts configure every node; its input layout says which nodes run),
+    or an inventory rule file (.json, `cogol_ros.rules`: the policy node runs it with `rule:=FILE`)."""
     env: str = "tracking"
     """The env of the sim (the checkpoint's)."""
     z: list[float] = field(default_factory=list)
@@ -123,8 +124,17 @@ class StackConfig:
         and the belief is recorded."""
         from cogol_ros import checkpoint
 
+        if self.is_rule:
+            from cogol_ros.rules import load_rule
+
+            return AgentInput.from_meta(load_rule(self.checkpoint).meta)
         _, meta = checkpoint.load(self.checkpoint, kind="policy")
         return AgentInput.from_meta(meta)
+
+    @property
+    def is_rule(self) -> bool:
+        """The agent is a classical rule file (.json), not a policy checkpoint."""
+        return str(self.checkpoint).endswith(".json")
 
     @property
     def uses_belief(self) -> bool:
@@ -149,9 +159,11 @@ def processes(cfg: StackConfig) -> list[Process]:
     agent_out = (["belief"] if cfg.uses_belief else []) + ["action"]
     if cfg.record:
         topics = [*cfg.agent_input.topics, "action", "reward", "episode"]  # what the agent hears, then does
+        if cfg.env == "inventory":
+            topics += ["action_cmd", "warehouse"]  # the orders placed (the sim's) and the day's per-SKU terms
         out.append(Process("recorder", "sim_node", "recorder", {"bag": cfg.record, "topics": topics,
                                                                  "after": agent_out}))
-    policy = {"checkpoint": cfg.checkpoint, "input_timeout": float(cfg.input_timeout)}
+    policy = {"rule" if cfg.is_rule else "checkpoint": cfg.checkpoint, "input_timeout": float(cfg.input_timeout)}
     if cfg.uses_belief and cfg.compose:
         out.append(Process("agent", "policy_node", "agent", policy))  # belief_node and policy_node, one process
     else:
@@ -170,9 +182,14 @@ def processes(cfg: StackConfig) -> list[Process]:
         if cfg.rate:
             feed["rate"] = float(cfg.rate)
         out.append(Process("situation_feed", "sim_node", "situation_feed", feed))
+    if cfg.env == "inventory":  # live KPIs from the sim's warehouse and reward topics
+        out.append(Process("kpi_node", "sim_node", "kpi_node", {"env_kwargs": env_kwargs}))
     rec, bel, feed_n = int(bool(cfg.record)), int(cfg.uses_belief), int(external)
-    wait_for = {"state": 1 + rec + feed_n, "situation": 1 + bel + rec, "reward": rec,
+    kpi = int(cfg.env == "inventory")
+    wait_for = {"state": 1 + rec + feed_n, "situation": 1 + bel + rec, "reward": rec + kpi,
                 "episode": rec + (feed_n if cfg.mode == "lockstep" else 0)}
+    if kpi:
+        wait_for.update(warehouse=rec + kpi, action_cmd=rec)
     unknown = set(cfg.listeners) - set(wait_for)
     if unknown:
         raise ValueError(f"listeners: {sorted(unknown)} are not sim topics {sorted(wait_for)}")

@@ -44,10 +44,10 @@ topics:
     fields: name = actuated joints (layouts.<env>.action), effort = values in action units
   action_cmd:
     type: std_msgs/msg/Float64MultiArray
-    publisher: policy_node
+    publisher: policy_node (tracking, cheetah-goal); sim_node (inventory, where the policy node publishes none)
     qos: control
-    rate: one per action
-    fields: data = the same values as action.effort, in layouts.<env>.action order (ros2_control forward_command_controller)
+    rate: one per action (policy_node); one per step, after the step (sim_node, inventory)
+    fields: data = the same values as action.effort, in layouts.<env>.action order (ros2_control forward_command_controller); inventory = layouts.inventory.action_cmd (the order placed per SKU)
   reward:
     type: sensor_msgs/msg/JointState
     publisher: sim_node
@@ -55,6 +55,21 @@ topics:
     rate: one per step
     stamp: the step stamp of (s_t, a_t, c_t) it rewards
     fields: name = [reward, <reward terms>], position = values
+  warehouse:
+    type: sensor_msgs/msg/JointState
+    publisher: sim_node (inventory only)
+    subscriber: kpi_node, recorder, a warehouse dashboard
+    qos: control
+    rate: one per step, after the step
+    stamp: the step stamp of (s_t, a_t, c_t), as the reward of that day; header.frame_id is the episode tag
+    fields: name = <term>.sku<i> term-major (layouts.inventory.warehouse), position = units of that day
+  kpi:
+    type: sensor_msgs/msg/JointState
+    publisher: kpi_node (inventory only)
+    qos: control
+    rate: one per step (once the warehouse and reward messages of the day are both in)
+    stamp: the step stamp of the day it includes; header.frame_id is the episode tag
+    fields: name = layouts.inventory.kpi, position = the episode's KPIs so far (cogol_ros.kpi.InventoryKPI, reset per episode tag)
   episode:
     type: std_msgs/msg/String
     publisher: sim_node
@@ -96,3 +111,5 @@ layouts:
     situation_ranges: {ranges: {'demand_*': [0, .inf]}, unit_circles: [[calendar_cos, calendar_sin]]}
     action: order-up-to targets (order_up_to_*, inventory position after ordering, units) by default; order channels (order_*, units) with env_kwargs action=order_quantity
     action_cmd: 'the order placed per SKU (order_*, units; clip(target - position, 0, max_order) for a target), published by sim_node, one per step: what a warehouse system receives'
+    warehouse: '[sales.sku<i>, demand.sku<i>, lost_units.sku<i>, arrived.sku<i>, ordered.sku<i>, on_hand.sku<i>] (each term for every SKU i < k, then the next term; units of the day, on_hand after it; sim_node.kpis.warehouse_names)'
+    kpi: '[fill_rate.sku<i>, cycle_service_level.sku<i>, profit, fill_rate, cycle_service_level, mean_on_hand, days] (per SKU, then pooled over the SKUs; episode to date; sim_node.kpis.kpi_names)'

@@ -8,10 +8,12 @@ waits for an *active* policy. Deactivate and cleanup undo that. With `autostart`
 active by itself.
 
 As soon as every part of a stamp is in (`policy_node.pairing`) it publishes `action` (JointState effort,
-header = the state's) and its mirror `action_cmd` (Float64MultiArray). A state that waits `input_timeout`
-seconds for its partners is answered with the safe action, and so is a step whose action comes out
-non-finite or invalid: no NaN ever reaches an actuator. A safe action's frame_id is the episode tag with
-`|safe:<reason>` (timeout, nonfinite, invalid), so the sim counts it as the policy's safe action.
+header = the state's) and its mirror `action_cmd` (Float64MultiArray; not for inventory, where the sim
+publishes the order it placed on `action_cmd`: a warehouse system receives orders, not targets). A state
+that waits `input_timeout` seconds for its partners is answered with the safe action, and so is a step
+whose action comes out non-finite or invalid: no NaN ever reaches an actuator. A safe action's frame_id
+is the episode tag with `|safe:<reason>` (timeout, nonfinite, invalid), so the sim counts it as the
+policy's safe action.
 
     python -m policy_node.policy_node --ros-args -p checkpoint:=/path/policy.safetensors -p input_timeout:=0.25
 """
@@ -110,7 +112,8 @@ class PolicyNode(ManagedNode):
                                              throttle_duration_sec=LOG_THROTTLE_S)
         self.destroy_timer(self._gate)
         self._gate = None
-        self._pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in ("action", "action_cmd")}
+        outputs = ("action",) if self.layout.env == "inventory" else ("action", "action_cmd")  # inventory: the sim's
+        self._pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in outputs}
         self._subs.append(self.create_subscription(msg_type("state"), "state", self._on_state, subscriber_qos("state"),
                                                    event_callbacks=self._diag.lost_events("state")))
 
@@ -200,7 +203,8 @@ class PolicyNode(ManagedNode):
         action.effort = effort
         cmd.data = effort
         self._pubs["action"].publish(action)
-        self._pubs["action_cmd"].publish(cmd)
+        if "action_cmd" in self._pubs:
+            self._pubs["action_cmd"].publish(cmd)
         self._diag.count("msgs_action")
         if not answer.timed_out:  # a timeout's wait is no inference latency
             self._diag.latency.add(time.perf_counter() - answer.state_time)

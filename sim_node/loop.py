@@ -25,6 +25,7 @@ import numpy as np
 
 from cogol_ros.contract import ContractError, Rejected, layout, rejection_kind, split_tag
 from cogol_ros.envs import FeedSource, get_spec, make_vec
+from sim_node.kpis import WAREHOUSE_TERMS
 
 MODES = ("lockstep", "realtime")
 SOURCES = ("internal", "external")
@@ -283,6 +284,10 @@ class StepResult:
     done: bool
     safe: bool
     """Whether a safe action was applied (the sim's, or one the policy marked safe)."""
+    per_sku: dict[str, np.ndarray] = field(default_factory=dict)
+    """Inventory: the day's per-SKU terms (`sim_node.kpis.WAREHOUSE_TERMS`: sales, demand, lost_units,
+    arrived, ordered of the env's info, then on_hand after the day; units, (k,) each); empty for other
+    envs. What the sim publishes on `warehouse` (and `ordered` on `action_cmd`)."""
 
 
 class SimLoop:
@@ -374,7 +379,11 @@ class SimLoop:
         terms = {k: float(v[0]) for k, v in info.items()
                  if isinstance(v, np.ndarray) and v.shape == (1,) and v.dtype.kind == "f"}
         done = bool(terminated[0] or truncated[0])
-        return StepResult(float(reward[0]), terms, done, safe)
+        per_sku = {}
+        if self.cfg.env == "inventory":
+            per_sku = {k: np.asarray(info[k][0], dtype=np.float64).copy() for k in WAREHOUSE_TERMS if k != "on_hand"}
+            per_sku["on_hand"] = self.state[:len(per_sku["sales"])].copy()  # onhand_i lead the state
+        return StepResult(float(reward[0]), terms, done, safe, per_sku)
 
     def end(self) -> Episode:
         """Close the running episode; returns its final bookkeeping."""

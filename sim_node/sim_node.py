@@ -2,9 +2,11 @@
 
 Lockstep (default): publish c_t and s_t with one stamp (the node clock; header.frame_id the episode tag
 "ep<seed + k>.<run>"), wait for the action stamped with it (and, with an external feed, for the next feed
-value), step, publish the reward of step t with the stamp of step t. The step runs inside the callback
-that brings the last missing input, so the loop adds no polling delay; a one-shot timer applies the
-safe action (counted as the sim's) after `action_timeout`, and holds the last feed value (a counted gap).
+value), step, publish the reward of step t with the stamp of step t (inventory: then the order placed per
+SKU on `action_cmd`, what a warehouse system receives, and the day's per-SKU terms on `warehouse`). The
+step runs inside the callback that brings the last missing input, so the loop adds no polling delay; a
+one-shot timer applies the safe action (counted as the sim's) after `action_timeout`, and holds the last
+feed value (a counted gap).
 An action marked safe by the policy node (frame_id '<tag>|safe:<reason>') is applied and counted as the
 policy's. Realtime: a timer at `rate` steps with the newest fresh action or the safe action. The state
 after an episode's last action is not published (nothing acts on it). With `episodes` > 0 the node exits
@@ -37,6 +39,7 @@ from node_runtime.diagnostics import LOG_THROTTLE_S, Diagnostics
 from node_runtime.messages import StampClock, header, stamp_ns
 from node_runtime.params import declare_config
 from node_runtime.process import run_node
+from sim_node.kpis import WAREHOUSE_TERMS, warehouse_names
 from sim_node.loop import SimConfig, SimLoop
 
 LIVE = {"z": "at the next episode", "z_set": "at the next episode", "action_timeout": "from the next step",
@@ -50,14 +53,18 @@ WAIT_LOG_S = 10.0
 """Seconds between two 'still waiting' lines at start."""
 
 
+WAIT_TOPICS = ("state", "situation", "reward", "episode", "warehouse", "action_cmd")
+"""The sim's topics `wait_for` can name (warehouse and action_cmd: inventory only)."""
+
+
 def parse_wait_for(text: str) -> dict[str, int]:
     """`wait_for:="state:2,situation:3,reward:1"`: start only once each topic has that many subscribers
     matched, so a recorder or a second consumer misses none of the first steps."""
     out = {}
     for item in filter(None, (x.strip() for x in str(text).split(","))):
         topic, _, n = item.partition(":")
-        if topic not in ("state", "situation", "reward", "episode") or not n.isdigit():
-            raise ValueError(f"wait_for: {item!r} is not <state|situation|reward|episode>:<count>")
+        if topic not in WAIT_TOPICS or not n.isdigit():
+            raise ValueError(f"wait_for: {item!r} is not <{'|'.join(WAIT_TOPICS)}>:<count>")
         out[topic] = int(n)
     return out
 
@@ -75,6 +82,12 @@ class SimNode(Node):
             if self.loop.external else []
         self._diag.counters.update(dict.fromkeys(reported, 0))  # a monitor sees 0 from the start, not nothing
         out = ("state", "situation", "reward", "episode")
+        if self.cfg.env == "inventory":  # the order placed (what a warehouse system receives) and the day's terms
+            out += ("action_cmd", "warehouse")
+            self._warehouse_names = warehouse_names(self.loop.spec.action_dim)
+        unknown = [t for t in self._wait_for if t not in out]
+        if unknown:
+            raise ValueError(f"wait_for: {', '.join(unknown)} is not published by a {self.cfg.env} sim")
         self._msg = {t: msg_type(t) for t in out}
         self._pubs = {t: self.create_publisher(self._msg[t], t, qos(t)) for t in out}
         self._action_sub = self.create_subscription(msg_type("action"), "action", self._on_action,
@@ -221,6 +234,11 @@ class SimNode(Node):
             self._open_step(self._stamps.next())  # the next state first: it is on the loop's critical path
         self._pubs["reward"].publish(self._msg["reward"](header=header(stamp, tag), name=["reward", *result.terms],
                                                         position=[result.reward, *result.terms.values()]))
+        if result.per_sku:  # inventory: the order placed per SKU, and the day's per-SKU terms
+            self._pubs["action_cmd"].publish(self._msg["action_cmd"](data=result.per_sku["ordered"].tolist()))
+            self._pubs["warehouse"].publish(self._msg["warehouse"](
+                header=header(stamp, tag), name=self._warehouse_names,
+                position=[float(v) for t in WAREHOUSE_TERMS for v in result.per_sku[t]]))
         if result.done:
             ep = self.loop.end()
             self._publish_event("end", tag, stamp, steps=ep.steps, safe_actions=ep.safe_actions,
@@ -242,8 +260,9 @@ class SimNode(Node):
     def flush(self, timeout: float = 3.5):
         """Wait until subscribers have the last rewards and events, and publish the final diagnostics.
         (Fast DDS readers acknowledge on the writer's heartbeat, every 3 s by default: exiting takes up to that.)"""
-        for topic in ("reward", "episode"):
-            self._pubs[topic].wait_for_all_acked(Duration(seconds=timeout))
+        for topic in ("reward", "episode", "action_cmd", "warehouse"):
+            if topic in self._pubs:
+                self._pubs[topic].wait_for_all_acked(Duration(seconds=timeout))
         self._diag.publish()
         self._diag.wait_for_all_acked(timeout)
 

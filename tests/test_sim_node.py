@@ -322,3 +322,144 @@ def test_every_message_of_a_burst_is_either_queued_or_counted_lost(ros):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+# -- inventory: the orders placed on action_cmd, the day's per-SKU terms, the live KPIs ------------------------
+INV_Z = [30.0, 0.8, 364.0, 0.8, 0.4]  # "ice cream, strong": a test pattern
+INV_KW = {"num_skus": 2}
+INV_T = 100  # the inventory episode (days)
+
+
+def inv_target(t: int, i: int) -> float:
+    """A scripted order-up-to target of SKU i on day t: sometimes below the position (order nothing),
+    sometimes far above it (the order is capped at max_order)."""
+    return float(max(0.0, 60.0 + 55.0 * np.sin(0.7 * t + 1.3 * i)) + (250.0 if t % 9 == 4 else 0.0))
+
+
+class InventoryResponder(Node):
+    """Answers each inventory state with `inv_target`; records action_cmd, warehouse, kpi and the sim's episode
+    events, and the kpi node's /diagnostics."""
+
+    def __init__(self, ctx, ns: str, k: int):
+        super().__init__("inv_responder", context=ctx, namespace=ns)
+        from cogol_ros.contract import layout
+
+        self.lay = layout("inventory", **INV_KW)
+        self.k = k
+        self.pub = self.create_publisher(msg_type("action"), "action", qos("action"))
+        self._steps: dict[str, int] = {}
+        self.cmds, self.warehouse, self.kpis, self.events, self.kpi_status = [], [], [], [], []
+        self.create_subscription(msg_type("state"), "state", self._on_state, qos("state"))
+        self.create_subscription(msg_type("action_cmd"), "action_cmd", lambda m: self.cmds.append(list(m.data)),
+                                 qos("action_cmd"))
+        self.create_subscription(msg_type("warehouse"), "warehouse", lambda m: self.warehouse.append(
+            (stamp_ns(m.header), m.header.frame_id, list(m.name), list(m.position))), qos("warehouse"))
+        self.create_subscription(msg_type("kpi"), "kpi", lambda m: self.kpis.append(
+            (stamp_ns(m.header), m.header.frame_id, dict(zip(m.name, m.position)))), qos("kpi"))
+        self.create_subscription(msg_type("episode"), "episode",
+                                 lambda m: self.events.append(parse_episode_event(m.data)), qos("episode"))
+        self.create_subscription(msg_type("/diagnostics"), "/diagnostics", lambda m: self.kpi_status.extend(
+            {kv.key: kv.value for kv in s.values} for s in m.status if s.name == f"{ns}/kpi_node: kpi"),
+            qos("/diagnostics"))
+
+    def _on_state(self, msg):
+        t = self._steps[msg.header.frame_id] = self._steps.get(msg.header.frame_id, -1) + 1
+        self.pub.publish(msg_type("action")(header=msg.header, name=list(self.lay.action_joints),
+                                            effort=[inv_target(t, i) for i in range(self.k)]))
+
+
+def offline_inventory(seed: int) -> tuple[list[dict], list[np.ndarray]]:
+    """The day-by-day info and on-hand stock of the scripted targets, stepped offline."""
+    env = make_vec("inventory", num_envs=1, z=INV_Z, autoreset=False, **INV_KW)
+    env.reset(seed=seed)
+    infos, on_hand = [], []
+    for t in range(INV_T):
+        obs, _, _, _, info = env.step(np.array([[inv_target(t, i) for i in range(INV_KW["num_skus"])]]))
+        infos.append(info)
+        on_hand.append(obs["state"][0, :INV_KW["num_skus"]].copy())
+    return infos, on_hand
+
+
+def test_inventory_sim_publishes_the_orders_it_placed_and_the_days_terms(ros):
+    """action_cmd of an inventory sim is the order placed per SKU (info["ordered"] of the offline rollout with the
+    same targets, not the targets), one per step; warehouse carries the day's per-SKU terms by name."""
+    from sim_node.kpis import warehouse_names
+
+    ctx, ex, add = ros
+    ns = namespace("inv_orders")
+    k, T = INV_KW["num_skus"], INV_T
+    resp = add(InventoryResponder(ctx, ns, k))
+    sim = add(make_sim(ctx, ns, env="inventory", z=INV_Z, seed=11, episodes=2, env_kwargs=json.dumps(INV_KW),
+                       wait_for="action_cmd:1,warehouse:1"))
+    ex.spin_until_future_complete(sim.finished, timeout_sec=30.0)
+    assert sim.finished.done()
+    assert spin_until(ex, lambda: len(resp.cmds) >= 2 * T and len(resp.warehouse) >= 2 * T
+                      and len(resp.events) >= 4, 5.0)
+    assert len(resp.cmds) == 2 * T and len(resp.warehouse) == 2 * T
+    ends = [e for e in resp.events if e["event"] == "end"]
+    assert [e["safe_actions"] for e in ends] == [0, 0]
+    for ep in range(2):
+        infos, on_hand = offline_inventory(11 + ep)
+        ordered = np.array([info["ordered"][0] for info in infos])
+        assert (ordered == 0).any() and (ordered == 100.0).any()  # both clip bounds are exercised
+        np.testing.assert_array_equal(np.array(resp.cmds[ep * T:(ep + 1) * T]), ordered)
+        targets = np.array([[inv_target(t, i) for i in range(k)] for t in range(T)])
+        assert np.abs(np.array(resp.cmds[ep * T:(ep + 1) * T]) - targets).max() > 1.0  # orders, not the targets
+        rows = resp.warehouse[ep * T:(ep + 1) * T]
+        assert all(r[2] == warehouse_names(k) for r in rows)
+        assert all(r[1] == f"ep{11 + ep}.{sim.loop.run}" for r in rows)
+        for t, (_, _, names, pos) in enumerate(rows):
+            got = dict(zip(names, pos))
+            for term in ("sales", "demand", "lost_units", "arrived", "ordered"):
+                assert [got[f"{term}.sku{i}"] for i in range(k)] == infos[t][term][0].tolist(), (term, t)
+            assert [got[f"on_hand.sku{i}"] for i in range(k)] == on_hand[t].tolist()
+    # the warehouse stamps are the steps' (the reward's)
+    assert sorted({s for s, *_ in resp.warehouse}) == [s for s, *_ in resp.warehouse]
+
+
+def test_kpi_node_publishes_the_offline_kpis_of_the_same_rollout_per_sku_and_episode(ros):
+    """kpi_node's `kpi` messages after each day equal cogol_ros.kpi.InventoryKPI fed the offline rollout of the same
+    seed and targets up to that day (fresh per episode), and /diagnostics shows the last values."""
+    from cogol_ros.kpi import InventoryKPI
+    from sim_node.kpi_node import KPINode
+    from sim_node.kpis import kpi_names
+
+    ctx, ex, add = ros
+    ns = namespace("inv_kpi")
+    k, T = INV_KW["num_skus"], INV_T
+    resp = add(InventoryResponder(ctx, ns, k))
+    add(KPINode(context=ctx, namespace=ns, parameter_overrides=[Parameter("env_kwargs", value=json.dumps(INV_KW))]))
+    sim = add(make_sim(ctx, ns, env="inventory", z=INV_Z, seed=4, episodes=2, env_kwargs=json.dumps(INV_KW),
+                       wait_for="warehouse:2,reward:1"))
+    ex.spin_until_future_complete(sim.finished, timeout_sec=30.0)
+    assert sim.finished.done()
+    assert spin_until(ex, lambda: len(resp.kpis) >= 2 * T and len(resp.events) >= 4, 5.0), len(resp.kpis)
+    assert len(resp.kpis) == 2 * T
+    assert all(list(m) == kpi_names(k) for *_, m in resp.kpis)
+    assert [s for s, *_ in resp.kpis] == [s for s, *_ in resp.warehouse]  # stamped with the day's step stamp
+    for ep in range(2):
+        infos, on_hand = offline_inventory(4 + ep)
+        ref = InventoryKPI(1, k)
+        live = resp.kpis[ep * T:(ep + 1) * T]
+        assert {tag for _, tag, _ in live} == {f"ep{4 + ep}.{sim.loop.run}"}
+        for t in range(T):
+            ref.add(infos[t], on_hand[t][None])
+            per_sku, pooled = ref.per_sku(), ref.per_stream()
+            got = live[t][2]
+            for name in ("fill_rate", "cycle_service_level"):
+                for i in range(k):
+                    assert got[f"{name}.sku{i}"] == pytest.approx(per_sku[name][0, i], abs=1e-12), (name, i, t)
+            for name in ("profit", "fill_rate", "cycle_service_level", "mean_on_hand"):
+                assert got[name] == pytest.approx(pooled[name][0], abs=1e-9), (name, t)
+            assert got["days"] == t + 1
+        final = live[-1][2]
+        assert final["cycle_service_level.sku0"] < 1.0 or final["cycle_service_level.sku1"] < 1.0  # losses happened
+        assert final["profit"] == pytest.approx([e for e in resp.events if e["event"] == "end"][ep]["return"], abs=1e-6)
+    last = live[-1][2]
+    assert spin_until(ex, lambda: resp.kpi_status and resp.kpi_status[-1].get("days_total") == str(2 * T), 3.0)
+    status = resp.kpi_status[-1]
+    assert status["episode"] == f"ep5.{sim.loop.run}"
+    for i in range(k):
+        assert float(status[f"fill_rate.sku{i}"]) == pytest.approx(last[f"fill_rate.sku{i}"], abs=1e-4)
+        assert float(status[f"cycle_service_level.sku{i}"]) == pytest.approx(last[f"cycle_service_level.sku{i}"],
+                                                                            abs=1e-4)
