@@ -189,7 +189,17 @@ ASSETS = Path(__file__).resolve().parent / "assets"
 
 
 def cmd_demo(a: argparse.Namespace) -> int:
-    """The node stack on tracking with an unseen test z: sim + situation feed + belief + policy + recorder."""
+    """The node stack on tracking with an unseen test z: sim + situation feed + belief + policy + recorder;
+    then the warehouse: the inventory stack replaying a demand history, with the COGOL checkpoint and with
+    the EWMA order-up-to rule."""
+    if not a.skip_tracking:
+        _demo_tracking(a)
+    if not a.skip_inventory:
+        _demo_inventory(a)
+    return 0
+
+
+def _demo_tracking(a: argparse.Namespace) -> None:
     import time
 
     from cogol_ros.bag import bag_topics
@@ -216,7 +226,96 @@ def cmd_demo(a: argparse.Namespace) -> int:
         print(f"  {Policy.load(path).algo:>12}: {res['per_z'][0]['mean']:8.2f}  95% CI [{lo:.2f}, {hi:.2f}]")
     if a.checkpoint is None:
         print(_selection_note(json.loads((ASSETS / "tracking_selection.json").read_text()), z[0]))
-    return 0
+
+
+DEMO_SKU = "ice-cone"
+"""The SKU of docs/figures/warehouse_history.csv the warehouse demo replays (the shipped inventory checkpoint
+has one SKU; the first SKU in sorted order, fixed before any run)."""
+DEMO_WINDOW = -1
+"""Which 100-day window of the converted history the demo replays: the most recent (fixed before any run)."""
+
+
+def _demo_inventory(a: argparse.Namespace) -> None:
+    """The inventory stack (sim + feed replaying a converted demand history + agent + kpi node + recorder), once
+    with the COGOL checkpoint and once with the EWMA rule; reports of both bags and their KPIs side by side."""
+    import time
+
+    from cogol_ros import data
+    from cogol_ros.data.history import HistoryConfig, from_history
+    from cogol_ros.report import write_report
+    from cogol_ros.rules import load_rule
+    from cogol_ros.stack import StackConfig, up
+
+    checkpoint = a.inventory_checkpoint or str(ASSETS / "inventory_cogol.safetensors")
+    rule = a.inventory_rule or str(ASSETS / "inventory_ewma.json")
+    for path, what in ((checkpoint, "--inventory-checkpoint"), (rule, "--inventory-rule")):
+        if not Path(path).is_file():
+            raise ValueError(f"{path} is missing: ship it (python scripts/ship_checkpoints.py --inventory) or give "
+                             f"{what}")
+    from cogol_ros.policy import Policy
+
+    policy = Policy.load(checkpoint)
+    env_kwargs = dict(policy.meta.get("env_kwargs", {}))
+    if dict(load_rule(rule).env_kwargs) != env_kwargs:
+        raise ValueError(f"{rule}: env_kwargs {load_rule(rule).env_kwargs} differ from the checkpoint's {env_kwargs}")
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    history = Path(a.inventory_history)
+    all_skus = from_history(history, env="inventory").skus  # what the converter makes of the whole file
+    h = from_history(history, env="inventory", env_kwargs=env_kwargs, config=HistoryConfig(skus=(a.inventory_sku,)))
+    situations = out / f"warehouse_history_{a.inventory_sku}.npz"
+    data.save(h.data, situations)
+    sequence = DEMO_WINDOW % h.data.num_sequences
+    start = h.window_starts[sequence]
+    print(f"\ncogol demo, warehouse: {history} has SKUs {', '.join(all_skus)} (num_skus={len(all_skus)}); the "
+          f"checkpoint has {len(h.skus)} SKU, so {a.inventory_sku} -> demand_0 (cogol situations from-history --sku "
+          f"{a.inventory_sku}): {h.data.num_sequences} windows of {h.data.length} days in {situations}; replaying "
+          f"window {sequence} (from {start}, the most recent) by a feed node, {a.inventory_episodes} lockstep "
+          f"episode(s) each (initial stock drawn by seed {a.seed} + k)")
+    stamp = time.strftime("%Y%m%d_%H%M%S")
+    rows = {}
+    for name, agent in ((policy.algo, checkpoint), (load_rule(rule).name, rule)):
+        bag = out / f"bag_inventory_{name}_{stamp}"
+        print(f"  {name}: {agent}, recording {bag}")
+        up(StackConfig(checkpoint=agent, env="inventory", env_kwargs=env_kwargs, seed=a.seed,
+                       episodes=a.inventory_episodes, feed=f"file:{situations}", feed_sequence=sequence,
+                       record=str(bag), namespace="/cogol_demo_inv"), log=lambda line: print(f"    {line}"))
+        report_dir = out / f"report_inventory_{name}_{stamp}"
+        rows[name] = (write_report(bag, report_dir), report_dir)
+        sources = {ep.get("orders_source") for ep in rows[name][0]["episodes"]}
+        if sources != {"action_cmd"}:
+            raise RuntimeError(f"{bag}: the orders placed are not the sim's action_cmd ({sources})")
+    print(f"  {'':>18}  {'profit':>8}  {'fill rate':>9}  {'cycle service':>13}   (per episode, from the bag's report)")
+    for name, (rep, _) in rows.items():
+        for ep in rep["episodes"]:
+            k = ep["kpis"]
+            print(f"  {name:>18}  {k['profit']:8.2f}  {k['fill_rate']:9.3f}  {k['cycle_service_level']:13.3f}   "
+                  f"{ep['tag']}")
+    for name, (rep, report_dir) in rows.items():
+        print(f"  report of {name}: {report_dir / 'report.json'} and {rep['figure']}")
+    selection = ASSETS / "inventory_selection.json"
+    if a.inventory_checkpoint is None and selection.is_file():
+        print(_inventory_selection_note(json.loads(selection.read_text())))
+    else:
+        print(f"  note: {checkpoint} is not a shipped checkpoint chosen by the rule of docs/checkpoints.md (given, or "
+              f"no {selection.name} yet): one run, no conclusion; docs/results.md has the multi-seed comparison")
+
+
+def _inventory_selection_note(sel: dict) -> str:
+    """Which seed the shipped inventory checkpoint is and what the 5-seed protocol says (docs/results.md)."""
+    lines = [f"  the shipped inventory checkpoint: {sel['rule']}: seed {sel['seed']}, rank {sel['rank']}, pooled "
+             f"test profit {sel['pooled_test_profit']:.2f}",
+             f"  one seed and one replayed window are one sample; the protocol's {sel['seeds']} seeds, per-seed paired "
+             "differences of pooled test profit (mean, paired t 95% interval; a claim holds where its t and bootstrap "
+             "intervals both exclude 0):"]
+    for pair, r in sel["paired"].items():
+        a_name, b_name = pair.split("-", 1) if not pair.startswith("cogol-cogol") else ("cogol", pair[6:])
+        verdict = {"above": f"{a_name} better", "below": f"{b_name} better", "no": "not established"}[r["holds"]]
+        lines.append(f"    {pair:>22}: {r['mean']:+8.2f} [{r['ci95'][0]:+.2f}, {r['ci95'][1]:+.2f}]  {verdict}")
+    pooled = sel["pooled_test_profit_by_method"]
+    lines.append("  pooled test profit (mean over seeds and test patterns): " + ", ".join(
+        f"{m} {pooled[m]:.2f}" for m in ("cogol", "situational", "cogol-no-offdyn", "ewma-order-up-to") if m in pooled))
+    return "\n".join(lines)
 
 
 def _selection_note(sel: dict, z: float) -> str:
@@ -471,6 +570,15 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--z", default="3.0", help="target speed (rad/s); training z are 0.5, 1, 2, 2.5")
     d.add_argument("--episodes", type=int, default=3)
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--skip-tracking", action="store_true", help="only the warehouse part")
+    d.add_argument("--skip-inventory", action="store_true", help="only the tracking part")
+    d.add_argument("--inventory-checkpoint", default=None, help="default: the shipped inventory COGOL checkpoint")
+    d.add_argument("--inventory-rule", default=None, help="default: the shipped EWMA order-up-to rule file")
+    d.add_argument("--inventory-history", default="docs/figures/warehouse_history.csv",
+                   help="a warehouse's long-format demand export (date, sku, quantity), converted by from-history")
+    d.add_argument("--inventory-sku", default=DEMO_SKU,
+                   help="the SKU of docs/figures/warehouse_history.csv to replay (the checkpoint has one SKU)")
+    d.add_argument("--inventory-episodes", type=int, default=1, help="episodes per agent, each the same window")
     d.set_defaults(func=cmd_demo)
     return p
 

@@ -127,7 +127,7 @@ class StackConfig:
         if self.is_rule:
             from cogol_ros.rules import load_rule
 
-            return AgentInput.from_meta(load_rule(self.checkpoint).meta)
+            return load_rule(self.checkpoint).input  # a rule acts on (state, situation)
         _, meta = checkpoint.load(self.checkpoint, kind="policy")
         return AgentInput.from_meta(meta)
 

@@ -7,6 +7,16 @@ equal the protocol's recorded per-seed returns exactly, and it is copied to cogo
 tracking_selection.json: the rule, the ranking and the multi-seed paired comparison the demo prints.
 
     python scripts/ship_checkpoints.py [--runs runs/ship]
+
+Inventory (`--inventory`), the rule fixed before the 5-seed result was looked at: the COGOL run of
+`cogol reproduce inventory` with the median pooled test profit (mean over the result's `test_patterns`,
+the 3rd of 5, worst first) in docs/figures/inventory.json. Its docs/figures/runs/inventory/cogol_s<seed>/
+policy.safetensors (the run the result evaluated, not a retrain) is copied to
+cogol_ros/assets/inventory_cogol.safetensors, the protocol's tuned EWMA order-up-to rule
+(docs/figures/rules/ewma-order-up-to.json) to cogol_ros/assets/inventory_ewma.json, and
+inventory_selection.json gets the rule, seed, rank, ranking and the summary's paired comparisons.
+
+    python scripts/ship_checkpoints.py --inventory [--result docs/figures/inventory.json]
 """
 from __future__ import annotations
 
@@ -29,6 +39,73 @@ def ranking(result: dict, algo: str) -> list[tuple[int, float]]:
     return sorted(rows, key=lambda sr: sr[1])
 
 
+def inventory_ranking(result: dict, algo: str = "cogol") -> list[tuple[int, float]]:
+    """(seed, pooled test profit: the mean over the result's test patterns) of `algo`'s runs, worst first."""
+    keys = result["test_patterns"]
+    rows = [(r["seed"], float(np.mean([r["rows"][k]["profit"] for k in keys]))) for r in result["runs"]
+            if r["algo"] == algo]
+    return sorted(rows, key=lambda sr: sr[1])
+
+
+INVENTORY_RULE = ("median seed of the inventory protocol's cogol runs by pooled test profit (the mean over the "
+                  "result's test patterns; rank 3 of 5, worst first)")
+
+
+def select_inventory(result: dict, figures: Path) -> tuple[dict, Path, Path]:
+    """The selection record (`inventory_selection.json`), the chosen run's policy file and the EWMA rule file.
+    SystemExit when the result is not the 5-seed protocol's (no summary, too few seeds, missing files)."""
+    from cogol_ros.policy import Policy
+    from cogol_ros.rules import load_rule
+
+    summary = result.get("summary")
+    if result.get("experiment") != "inventory" or not summary or "paired" not in summary:
+        raise SystemExit("the inventory result has no summary (not the 5-seed protocol's inventory.json)")
+    ranked = inventory_ranking(result)
+    if len(ranked) < 3:
+        raise SystemExit(f"the inventory result has {len(ranked)} cogol runs; the rule needs the protocol's 5")
+    pos = len(ranked) // 2
+    seed, profit = ranked[pos]
+    policy = figures / "runs" / "inventory" / f"cogol_s{seed}" / "policy.safetensors"
+    rule = figures / "rules" / "ewma-order-up-to.json"
+    for path in (policy, rule):
+        if not path.is_file():
+            raise SystemExit(f"{path} is missing")
+    loaded = Policy.load(policy)
+    want = dict(result["protocol"]["env_kwargs"])
+    if loaded.algo != "cogol" or dict(loaded.meta.get("env_kwargs", {})) != want:
+        raise SystemExit(f"{policy}: a {loaded.algo!r} policy with env_kwargs {loaded.meta.get('env_kwargs')}, "
+                         f"not the protocol's cogol with {want}")
+    ewma = load_rule(rule)
+    if dict(ewma.env_kwargs) != want:
+        raise SystemExit(f"{rule}: env_kwargs {ewma.env_kwargs} are not the protocol's {want}")
+    pooled = summary["pooled_test_profit"]
+    selection = {
+        "rule": INVENTORY_RULE, "result": "docs/figures/inventory.json", "test_patterns": result["test_patterns"],
+        "env_kwargs": want, "seed": seed, "rank": f"{pos + 1} of {len(ranked)} (worst first)",
+        "pooled_test_profit": profit, "ranking": [{"seed": s, "pooled_test_profit": v} for s, v in ranked],
+        "seeds": summary["seeds"], "pooled_test_profit_by_method": pooled,
+        "paired": {name: {k: v for k, v in pair.items() if k != "per_pattern"}
+                   for name, pair in summary["paired"].items()},
+        "aims": summary.get("aims", {}),
+        "ewma_rule": {"file": "docs/figures/rules/ewma-order-up-to.json", "params": ewma.meta["params"],
+                      "info": ewma.meta["info"]},
+    }
+    return selection, policy, rule
+
+
+def ship_inventory(result_path: Path) -> int:
+    result = json.loads(result_path.read_text())
+    selection, policy, rule = select_inventory(result, result_path.parent)
+    assets = ROOT / "cogol_ros/assets"
+    shutil.copyfile(policy, assets / "inventory_cogol.safetensors")
+    shutil.copyfile(rule, assets / "inventory_ewma.json")
+    (assets / "inventory_selection.json").write_text(json.dumps(selection, indent=1))
+    print(f"cogol: seed {selection['seed']} (rank {selection['rank']}), pooled test profit "
+          f"{selection['pooled_test_profit']:.2f}; wrote cogol_ros/assets/inventory_cogol.safetensors, "
+          "inventory_ewma.json and inventory_selection.json")
+    return 0
+
+
 def main() -> int:
     from cogol_ros.envs import get_spec
     from cogol_ros.evaluate import evaluate_policy
@@ -39,8 +116,14 @@ def main() -> int:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", default="runs/ship")
-    p.add_argument("--result", default=str(ROOT / "docs/figures/tracking.json"))
+    p.add_argument("--result", default=None,
+                   help="the protocol's result (default docs/figures/tracking.json, or inventory.json with --inventory)")
+    p.add_argument("--inventory", action="store_true",
+                   help="ship the inventory COGOL checkpoint and EWMA rule by the inventory rule (no training)")
     a = p.parse_args()
+    if a.inventory:
+        return ship_inventory(Path(a.result or ROOT / "docs/figures/inventory.json"))
+    a.result = a.result or str(ROOT / "docs/figures/tracking.json")
     result = json.loads(Path(a.result).read_text())
     exp = TrackingExperiment(**{k: tuple(v) if isinstance(v, list) else v for k, v in result["protocol"].items()})
     selection = {"rule": "median seed of the tracking protocol by pooled test return (rank 3 of 5, worst first)",

@@ -463,3 +463,75 @@ def test_kpi_node_publishes_the_offline_kpis_of_the_same_rollout_per_sku_and_epi
         assert float(status[f"fill_rate.sku{i}"]) == pytest.approx(last[f"fill_rate.sku{i}"], abs=1e-4)
         assert float(status[f"cycle_service_level.sku{i}"]) == pytest.approx(last[f"cycle_service_level.sku{i}"],
                                                                             abs=1e-4)
+
+
+def _demo_agents() -> tuple[str, str, bool]:
+    """(checkpoint, rule file, shipped): the shipped inventory assets, or, before they are shipped, a run of the
+    running 5-seed experiment and a tuned rule of a rules-only run (the demo then says they are not shipped)."""
+    assets = ROOT / "cogol_ros/assets"
+    if (assets / "inventory_cogol.safetensors").is_file() and (assets / "inventory_ewma.json").is_file():
+        return str(assets / "inventory_cogol.safetensors"), str(assets / "inventory_ewma.json"), True
+    runs = sorted((ROOT / "docs/figures/runs/inventory").glob("cogol*_s*/policy.safetensors"))
+    rules = sorted(ROOT.glob("out/*/rules/ewma-order-up-to.json")) + sorted(ROOT.glob("docs/figures/rules/ewma-*.json"))
+    if not runs or not rules:
+        pytest.fail("no inventory checkpoint: ship one (python scripts/ship_checkpoints.py --inventory)")
+    return str(runs[0]), str(rules[0]), False
+
+
+@pytest.mark.timeout(420)
+def test_the_warehouse_demo_runs_both_agents_on_the_replayed_history_and_prints_their_report_kpis(tmp_path):
+    """`cogol demo --skip-tracking`: the inventory stack (feed replaying the converted warehouse history, kpi node,
+    recorder) once with the checkpoint and once with the EWMA rule as a node; the printed KPIs are the reports',
+    the orders are the sim's action_cmd, and the rule's profit equals the rule stepped offline on the same window."""
+    from cogol_ros.data.history import HistoryConfig, from_history
+    from cogol_ros.policy import Policy
+    from cogol_ros.rules import load_rule
+
+    checkpoint, rule, shipped = _demo_agents()
+    out = tmp_path / "demo"
+    argv = [str(ROOT / ".venv/bin/cogol"), "demo", "--skip-tracking", "--out", str(out)]
+    if not shipped:
+        argv += ["--inventory-checkpoint", checkpoint, "--inventory-rule", rule]
+    env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)}
+    t0 = time.monotonic()
+    proc = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=400)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    wall = time.monotonic() - t0
+    text = proc.stdout
+    algo, rule_name = Policy.load(checkpoint).algo, load_rule(rule).name
+    assert "has SKUs ice-cone, ice-stick, ice-tub (num_skus=3)" in text and "ice-cone -> demand_0" in text
+    reports = {}
+    for name in (algo, rule_name):
+        paths = sorted(out.glob(f"report_inventory_{name}_*/report.json"))
+        assert len(paths) == 1, sorted(p.name for p in out.iterdir())
+        rep = json.loads(paths[0].read_text())
+        reports[name] = rep
+        assert f"report of {name}: {paths[0]}" in text
+        (ep,) = rep["episodes"]
+        assert ep["steps"] == 100 and ep["orders_source"] == "action_cmd" and ep["safe_actions"] == 0
+        k = ep["kpis"]
+        row = f"{name:>18}  {k['profit']:8.2f}  {k['fill_rate']:9.3f}  {k['cycle_service_level']:13.3f}"
+        assert row in text, (row, text)
+        assert k["profit"] == pytest.approx(ep["return"], abs=1e-6)
+    if shipped:
+        sel = json.loads((ROOT / "cogol_ros/assets/inventory_selection.json").read_text())
+        assert f"seed {sel['seed']}, rank {sel['rank']}" in text  # which seed, beside the multi-seed comparison
+        assert all(f"{pair:>22}: {r['mean']:+8.2f}" in text for pair, r in sel["paired"].items())
+    else:
+        assert "is not a shipped checkpoint chosen by the rule" in text
+    # the rule's run equals the rule stepped offline on the same replayed window with the same seed
+    env_kwargs = dict(Policy.load(checkpoint).meta.get("env_kwargs", {}))
+    h = from_history(ROOT / "docs/figures/warehouse_history.csv", env="inventory", env_kwargs=env_kwargs,
+                     config=HistoryConfig(skus=("ice-cone",)))
+    seq = h.data.sequences[-1]
+    agent = load_rule(rule)
+    sim_env = make_vec("inventory", num_envs=1, z=get_spec("inventory").z_set("test")[0], autoreset=False,
+                       **env_kwargs)
+    obs, _ = sim_env.reset(seed=0, options={"situation_source": ReplaySource(seq[None], end="hold")})
+    agent.reset()
+    profit = 0.0
+    for _ in range(100):
+        obs, reward, *_ = sim_env.step(agent.step(obs["state"], obs["situation"]))
+        profit += float(reward[0])
+    assert reports[rule_name]["episodes"][0]["kpis"]["profit"] == pytest.approx(profit, abs=1e-6)
+    print(f"warehouse demo: {wall:.0f} s")
