@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Set up (or reuse) .venv and run the main job: the demo of the node stack on the embedded default.
+# Set up (or reuse) .venv and run the main job: the demo of the node stack (tracking, then the warehouse:
+# the inventory stack with the shipped COGOL checkpoint and with the EWMA rule on a replayed demand history).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$root/scripts/venv.sh"
