@@ -465,17 +465,23 @@ def test_kpi_node_publishes_the_offline_kpis_of_the_same_rollout_per_sku_and_epi
                                                                             abs=1e-4)
 
 
-def _demo_agents() -> tuple[str, str, bool]:
-    """(checkpoint, rule file, shipped): the shipped inventory assets, or, before they are shipped, a run of the
-    running 5-seed experiment and a tuned rule of a rules-only run (the demo then says they are not shipped)."""
+def _demo_agents(tmp_path) -> tuple[str, str, bool]:
+    """(checkpoint, rule file, shipped): the shipped inventory assets, or, where they are not shipped, a tiny
+    COGOL checkpoint trained here and an EWMA rule file (the demo then says they are not the shipped ones)."""
+    from cogol_ros.rules import make_rule, save_rule
+    from cogol_ros.sac import SACConfig
+    from cogol_ros.trainer import TrainConfig, Trainer
+
     assets = ROOT / "cogol_ros/assets"
     if (assets / "inventory_cogol.safetensors").is_file() and (assets / "inventory_ewma.json").is_file():
         return str(assets / "inventory_cogol.safetensors"), str(assets / "inventory_ewma.json"), True
-    runs = sorted((ROOT / "docs/figures/runs/inventory").glob("cogol*_s*/policy.safetensors"))
-    rules = sorted(ROOT.glob("out/*/rules/ewma-order-up-to.json")) + sorted(ROOT.glob("docs/figures/rules/ewma-*.json"))
-    if not runs or not rules:
-        pytest.fail("no inventory checkpoint: ship one (python scripts/ship_checkpoints.py --inventory)")
-    return str(runs[0]), str(rules[0]), False
+    kw = {"action": "order_up_to"}
+    cfg = TrainConfig(env="inventory", algo="cogol", total_steps=300, num_envs=2, learning_starts=200,
+                      vae_pretrain_steps=5, vae_updates_per_episode=2, num_offline_per_z=2, env_kwargs=kw,
+                      sac=SACConfig(hidden=(16, 16), batch_size=16))
+    checkpoint = str(Trainer(cfg, tmp_path / "ckpt").run(progress=False, tensorboard=False))
+    rule = save_rule(make_rule("ewma-order-up-to", {"alpha": 0.4, "theta": 1.1}, kw), tmp_path / "ewma.json")
+    return checkpoint, str(rule), False
 
 
 @pytest.mark.timeout(420)
@@ -487,7 +493,7 @@ def test_the_warehouse_demo_runs_both_agents_on_the_replayed_history_and_prints_
     from cogol_ros.policy import Policy
     from cogol_ros.rules import load_rule
 
-    checkpoint, rule, shipped = _demo_agents()
+    checkpoint, rule, shipped = _demo_agents(tmp_path)
     out = tmp_path / "demo"
     argv = [str(ROOT / ".venv/bin/cogol"), "demo", "--skip-tracking", "--out", str(out)]
     if not shipped:
