@@ -248,6 +248,10 @@ def _demo_inventory(a: argparse.Namespace) -> None:
 
     checkpoint = a.inventory_checkpoint or str(ASSETS / "inventory_cogol.safetensors")
     rule = a.inventory_rule or str(ASSETS / "inventory_ewma.json")
+    if a.inventory_checkpoint is None and not Path(checkpoint).is_file():
+        print(f"\ncogol demo, warehouse: not run: {checkpoint} is not shipped yet (cogol reproduce inventory --out "
+              "docs/figures, then python scripts/ship_checkpoints.py --inventory; or give --inventory-checkpoint)")
+        return
     for path, what in ((checkpoint, "--inventory-checkpoint"), (rule, "--inventory-rule")):
         if not Path(path).is_file():
             raise ValueError(f"{path} is missing: ship it (python scripts/ship_checkpoints.py --inventory) or give "
