@@ -319,6 +319,13 @@ def _inventory_selection_note(sel: dict) -> str:
     pooled = sel["pooled_test_profit_by_method"]
     lines.append("  pooled test profit (mean over seeds and test patterns): " + ", ".join(
         f"{m} {pooled[m]:.2f}" for m in ("cogol", "situational", "cogol-no-offdyn", "ewma-order-up-to") if m in pooled))
+    aims = sel.get("aims", {})
+    if aims:
+        yes = {True: "yes", False: "no"}
+        lines.append(f"  the protocol's aims: cogol >= the EWMA rule: {yes[aims['cogol_at_or_above_ewma']]}; >= 95% of "
+                     f"the rule told z: {yes[aims['cogol_at_least_95pct_of_told_z']]} "
+                     f"({aims['cogol_share_of_told_z']:.0%}); above situational: {yes[aims['cogol_above_situational']]}"
+                     " (docs/results.md)")
     return "\n".join(lines)
 
 
