@@ -2,11 +2,11 @@
 # tests check the running nodes against this file (topic names, types, QoS, publishers).
 version: 1
 qos:
-  # control: publishers keep the last 100 messages for late-matching transient_local subscribers (a recorder:
+  # control: publishers keep the last 1000 messages for late-matching transient_local subscribers (a recorder:
   # discovery is not symmetric, so a subscription the publisher matched may not yet have matched the publisher
   # when the first message goes out); the stack's own subscribers (sim, belief, policy, feed) subscribe volatile
   # and get no history. Lockstep must not lose a message.
-  control:   {reliability: reliable, durability: transient_local, history: keep_last, depth: 100, subscriber_durability: volatile}
+  control:   {reliability: reliable, durability: transient_local, history: keep_last, depth: 1000, subscriber_durability: volatile}
   events:    {reliability: reliable, durability: transient_local, history: keep_last, depth: 10}
   # feed: publishers keep the last 1000 unacknowledged messages; the sim's subscriptions keep all. A burst of up
   # to 1000 messages ahead of the sim is queued whole; beyond that the publisher's history drops the oldest,

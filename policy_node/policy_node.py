@@ -72,10 +72,18 @@ class PolicyNode(ManagedNode):
     def _activate(self):
         parts = self.input.topics  # the state first: it times out, and the action copies its header
         topics = [t for t in parts[1:] if not (t == "belief" and self.local_belief)]
-        self._subs = [self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), subscriber_qos(t),
+        self._subs = [self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), self._input_qos(t),
                                                event_callbacks=self._diag.lost_events(t)) for t in topics]
         self._timer = self.create_timer(self.pairer.cfg.timeout / 4, self._on_tick)
         self._gate = self.create_timer(0.05, self._on_gate)
+
+    @staticmethod
+    def _input_qos(topic: str):
+        """State and belief: transient local, so the first state and belief of a run are not lost when this
+        subscription and its publisher match one another a moment apart (discovery is not symmetric: the
+        sim starts once its side has matched). After a restart that history (old steps, never complete:
+        the situation subscription is volatile) times out into one safe action the sim refuses as stale."""
+        return qos(topic) if topic in ("state", "belief") else subscriber_qos(topic)
 
     def _deactivate(self):
         for timer in (self._gate, self._timer):
@@ -114,7 +122,7 @@ class PolicyNode(ManagedNode):
         self._gate = None
         outputs = ("action",) if self.layout.env == "inventory" else ("action", "action_cmd")  # inventory: the sim's
         self._pubs = {t: self.create_publisher(msg_type(t), t, qos(t)) for t in outputs}
-        self._subs.append(self.create_subscription(msg_type("state"), "state", self._on_state, subscriber_qos("state"),
+        self._subs.append(self.create_subscription(msg_type("state"), "state", self._on_state, self._input_qos("state"),
                                                    event_callbacks=self._diag.lost_events("state")))
 
     # -- messages in -----------------------------------------------------------------------------

@@ -43,9 +43,20 @@ def domain() -> int:
     return random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
 
 
+def declared_executables() -> dict[str, list[str]]:
+    """setup.py's ROS_PACKAGES: the executables each package installs under lib/<pkg>/."""
+    import ast
+
+    tree = ast.parse((Path(__file__).resolve().parents[1] / "setup.py").read_text())
+    node = next(n for n in tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "ROS_PACKAGES")
+    return ast.literal_eval(node.value)
+
+
 def test_ros_packages_are_where_ros2_run_looks():
-    for pkg, exes in {"sim_node": ["sim_node", "situation_feed", "recorder"],
-                      "policy_node": ["belief_node", "policy_node", "agent"]}.items():
+    declared = declared_executables()
+    assert {"sim_node", "situation_feed", "recorder"} <= set(declared["sim_node"])
+    assert {"belief_node", "policy_node", "agent"} <= set(declared["policy_node"])
+    for pkg, exes in declared.items():
         prefix = Path(get_package_prefix(pkg))
         assert (Path(get_package_share_directory(pkg)) / "package.xml").is_file()
         listed = sorted(p.name for p in (prefix / "lib" / pkg).iterdir() if os.access(p, os.X_OK))

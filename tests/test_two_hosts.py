@@ -116,7 +116,7 @@ def test_a_lockstep_episode_across_two_hosts_equals_offline(hosts, checkpoint, t
     end = [json.loads(m.msg.data) for m in iter_messages(bag, ["episode"])][-1]
     offline = evaluate_policy(Policy.load(checkpoint), "tracking", [[3.0]], episodes=1, seed=5,
                               env_kwargs={"episode_length": length})
-    assert end["event"] == "end" and end["steps"] == length and end["safe_actions"] == 0
+    assert end["event"] == "end" and end["steps"] == length and end["safe_actions"] == 0, (end["safe_actions_by"], end["return"])
     assert end["return"] == pytest.approx(offline["per_z"][0]["mean"], abs=1e-9)
     # 100 states, situations, beliefs and actions crossed the link (a JointState is > 100 bytes on the wire)
     assert crossed > 4 * length * 100, crossed
