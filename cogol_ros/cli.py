@@ -296,6 +296,11 @@ def _demo_inventory(a: argparse.Namespace) -> None:
             print(f"  {name:>18}  {k['profit']:8.2f}  {k['fill_rate']:9.3f}  {k['cycle_service_level']:13.3f}   "
                   f"{ep['tag']}")
     for name, (rep, report_dir) in rows.items():
+        live = _last_live_kpi(rep["bag"])
+        if live:
+            print(f"  {name:>18}  live on the kpi topic (kpi_node), day {live['days']:.0f}: profit {live['profit']:.2f}, "
+                  f"fill rate {live['fill_rate']:.3f}, cycle service {live['cycle_service_level']:.3f}")
+    for name, (rep, report_dir) in rows.items():
         print(f"  report of {name}: {report_dir / 'report.json'} and {rep['figure']}")
     selection = ASSETS / "inventory_selection.json"
     if a.inventory_checkpoint is None and selection.is_file():
@@ -303,6 +308,18 @@ def _demo_inventory(a: argparse.Namespace) -> None:
     else:
         print(f"  note: {checkpoint} is not a shipped checkpoint chosen by the rule of docs/checkpoints.md (given, or "
               f"no {selection.name} yet): one run, no conclusion; docs/results.md has the multi-seed comparison")
+
+
+def _last_live_kpi(bag) -> dict[str, float]:
+    """The last `kpi` message recorded in `bag` (name -> value), {} if none was."""
+    from cogol_ros.bag import bag_topics, iter_messages
+
+    if not any(t.rsplit("/", 1)[-1] == "kpi" for t in bag_topics(bag)):
+        return {}
+    last = None
+    for m in iter_messages(bag, ["kpi"]):
+        last = m.msg
+    return {} if last is None else dict(zip(last.name, (float(v) for v in last.position)))
 
 
 def _inventory_selection_note(sel: dict) -> str:

@@ -160,7 +160,7 @@ def processes(cfg: StackConfig) -> list[Process]:
     if cfg.record:
         topics = [*cfg.agent_input.topics, "action", "reward", "episode"]  # what the agent hears, then does
         if cfg.env == "inventory":
-            topics += ["action_cmd", "warehouse"]  # the orders placed (the sim's) and the day's per-SKU terms
+            topics += ["action_cmd", "warehouse", "kpi"]  # the orders placed (the sim's), the day's terms, live KPIs
         out.append(Process("recorder", "sim_node", "recorder", {"bag": cfg.record, "topics": topics,
                                                                  "after": agent_out}))
     policy = {"rule" if cfg.is_rule else "checkpoint": cfg.checkpoint, "input_timeout": float(cfg.input_timeout)}

@@ -489,7 +489,9 @@ def test_the_warehouse_demo_runs_both_agents_on_the_replayed_history_and_prints_
     """`cogol demo --skip-tracking`: the inventory stack (feed replaying the converted warehouse history, kpi node,
     recorder) once with the checkpoint and once with the EWMA rule as a node; the printed KPIs are the reports',
     the orders are the sim's action_cmd, and the rule's profit equals the rule stepped offline on the same window."""
+    from cogol_ros.bag import iter_messages
     from cogol_ros.data.history import HistoryConfig, from_history
+    from cogol_ros.kpi import InventoryKPI
     from cogol_ros.policy import Policy
     from cogol_ros.rules import load_rule
 
@@ -535,9 +537,23 @@ def test_the_warehouse_demo_runs_both_agents_on_the_replayed_history_and_prints_
                        **env_kwargs)
     obs, _ = sim_env.reset(seed=0, options={"situation_source": ReplaySource(seq[None], end="hold")})
     agent.reset()
-    profit = 0.0
+    profit, kpi, per_day = 0.0, InventoryKPI(1, 1), []
     for _ in range(100):
-        obs, reward, *_ = sim_env.step(agent.step(obs["state"], obs["situation"]))
+        obs, reward, _, _, info = sim_env.step(agent.step(obs["state"], obs["situation"]))
         profit += float(reward[0])
+        kpi.add(info, obs["state"][:, :1])
+        per_day.append({**{f"{k}.sku0": float(v[0, 0]) for k, v in kpi.per_sku().items()},
+                        **{k: float(v[0]) for k, v in kpi.per_stream().items()}})
     assert reports[rule_name]["episodes"][0]["kpis"]["profit"] == pytest.approx(profit, abs=1e-6)
+    # the kpi_node process of the stack: its kpi messages (recorded in the bag) are InventoryKPI of the days so far
+    live = [dict(zip(m.msg.name, m.msg.position)) for m in iter_messages(reports[rule_name]["bag"], ["kpi"])]
+    assert len(live) >= 90 and [d["days"] for d in live] == list(range(1, len(live) + 1))
+    for got in live:
+        want = per_day[int(got["days"]) - 1]
+        for name in ("fill_rate.sku0", "cycle_service_level.sku0", "profit", "fill_rate", "cycle_service_level",
+                     "mean_on_hand"):
+            assert got[name] == pytest.approx(want[name], abs=1e-9), (name, got["days"])
+    last = live[-1]
+    assert (f"live on the kpi topic (kpi_node), day {last['days']:.0f}: profit {last['profit']:.2f}, fill rate "
+            f"{last['fill_rate']:.3f}, cycle service {last['cycle_service_level']:.3f}") in text
     print(f"warehouse demo: {wall:.0f} s")
