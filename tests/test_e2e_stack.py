@@ -299,7 +299,7 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
     import signal
     import subprocess
 
-    dom, ns, length = domain(), f"/e2e_kill_{victim}", 300
+    dom, ns, length = domain(), f"/e2e_kill_{victim}", 1500  # long enough to outlast discovery and a restart
     cfg = StackConfig(checkpoint, z=[3.0], seed=2, episodes=1, feed="process", namespace=ns, domain_id=dom,
                       env_kwargs={"episode_length": length}, action_timeout=3.0, input_timeout=0.3)
     argv = dict(plan(cfg))
@@ -308,7 +308,9 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
     procs = {}
     try:
         procs = {name: subprocess.Popen(a, env=env) for name, a in argv.items()}
-        wait(lambda: len(listen.rewards) >= 20, 120, "the first steps", procs)
+        # the listener has matched the policy's action publisher (its history then brings every earlier action):
+        # a publisher killed before that takes its unheard actions with it
+        wait(lambda: len(listen.rewards) >= 20 and len(listen.actions) >= 20, 120, "the first steps", procs)
         procs[victim].send_signal(signal.SIGKILL)
         procs[victim].wait(timeout=10)
         killed_at = len(listen.rewards)
@@ -341,8 +343,9 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
     assert len(marked) - late <= by["policy"] <= len(marked), (by, len(marked), late)
     if victim == "belief_node":  # while it was away the policy answered with marked safe actions
         assert by["policy"] > 0
-    if victim == "policy_node":  # while it was away nothing answered: the sim's own safe actions
-        assert by["sim"] > 0
+    if victim == "policy_node":  # the step in flight was answered by a safe action: the sim's after its timeout,
+        assert end["safe_actions"] > 0  # or the restarted policy's (that state came in its history, timed out)
+        assert (np.diff(sorted(stamps)) * 1e-9).max() > 0.5  # the sim waited meanwhile
     if victim == "situation_feed":  # the sim waited for the feed's next value (or held the last one, a gap)
         gaps = np.diff(sorted(stamps)) * 1e-9
         assert gaps.max() > 0.5 or int(listen.sim_status.get("feed_gaps", 0)) > 0, gaps.max()
