@@ -161,10 +161,9 @@ def cmd_situations_from_history(a: argparse.Namespace) -> int:
 
 
 def _stack_config(a: argparse.Namespace, checkpoint: str):
-    from cogol_ros.checkpoint import load
     from cogol_ros.stack import StackConfig
 
-    _, meta = load(checkpoint, kind="policy")
+    meta = _load_acting(checkpoint).meta  # a policy checkpoint or an inventory rule file
     try:
         z = [float(v) for v in a.z.split(",")] if a.z else []
     except ValueError:
@@ -563,7 +562,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     u = sub.add_parser("up", help="start the node stack (sim, belief, policy, feed, recorder) as processes")
     _stack_args(u)
-    u.add_argument("checkpoint")
+    u.add_argument("checkpoint", help="a policy .safetensors, or an inventory rule .json (the policy node runs it)")
     u.set_defaults(func=cmd_up)
 
     r = sub.add_parser("reproduce", help="run an experiment of docs/results.md (JSON + PNG)")
