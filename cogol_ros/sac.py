@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from cogol_ros.checkpoint import adam_state, load_adam_state
+from cogol_ros.checkpoint import adam_state, check_shapes, load_adam_state
 from cogol_ros.replay import ReplayBatch
 
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -447,13 +447,7 @@ def deploy_actor(tensors: dict[str, torch.Tensor], obs_dim: int, action_dim: int
     expected = {**{f"obs_norm.{k}": v for k, v in norm.state_dict().items()},
                 **{f"actor.{k}": v for k, v in actor.state_dict().items()},
                 "action.low": torch.zeros(action_dim), "action.high": torch.zeros(action_dim)}
-    missing, extra = sorted(set(expected) - set(tensors)), sorted(set(tensors) - set(expected))
-    if missing or extra:
-        raise ValueError(f"{where}: actor tensors do not match the model: missing {missing[:5]}, unexpected {extra[:5]}")
-    for k, v in expected.items():
-        if tuple(tensors[k].shape) != tuple(v.shape):
-            raise ValueError(f"{where}: tensor {k!r} has shape {tuple(tensors[k].shape)}, the model expects "
-                             f"{tuple(v.shape)}")
+    check_shapes(where, tensors, expected)
     with torch.no_grad():
         norm.load_state_dict({k[9:]: v for k, v in tensors.items() if k.startswith("obs_norm.")})
         norm.refresh()
