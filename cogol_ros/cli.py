@@ -187,6 +187,11 @@ def cmd_up(a: argparse.Namespace) -> int:
 ASSETS = Path(__file__).resolve().parent / "assets"
 
 
+DEMO_TIMEOUTS = {"action_timeout": 10.0, "input_timeout": 5.0}
+"""The demo runs lockstep episodes to show what the policy does: on a busy machine a late answer should slow the
+loop, not turn into a safe action (the default timeouts, 0.5 / 0.25 s, are for a robot; `cogol up` keeps them)."""
+
+
 def cmd_demo(a: argparse.Namespace) -> int:
     """The node stack on tracking with an unseen test z: sim + situation feed + belief + policy + recorder;
     then the warehouse: the inventory stack replaying a demand history, with the COGOL checkpoint and with
@@ -212,7 +217,7 @@ def _demo_tracking(a: argparse.Namespace) -> None:
     print(f"cogol demo: {checkpoint}\n  tracking, target speed z = {z[0]} rad/s (not a training z), {a.episodes} "
           f"lockstep episodes, situation from a feed node, recording {bag}")
     result = up(StackConfig(checkpoint=checkpoint, env="tracking", z=z, seed=a.seed, episodes=a.episodes,
-                            feed="process", record=str(bag), namespace="/cogol_demo"))
+                            feed="process", record=str(bag), namespace="/cogol_demo", **DEMO_TIMEOUTS))
     returns = np.asarray(result["returns"], dtype=float)
     print(f"node stack: mean return {returns.mean():.2f} over {len(returns)} episodes")
     counts = ", ".join(f"{t.rsplit('/', 1)[-1]} {n}" for t, (_, n) in sorted(bag_topics(bag).items()))
@@ -282,7 +287,7 @@ def _demo_inventory(a: argparse.Namespace) -> None:
         print(f"  {name}: {agent}, recording {bag}")
         up(StackConfig(checkpoint=agent, env="inventory", env_kwargs=env_kwargs, seed=a.seed,
                        episodes=a.inventory_episodes, feed=f"file:{situations}", feed_sequence=sequence,
-                       record=str(bag), namespace="/cogol_demo_inv"), log=lambda line: print(f"    {line}"))
+                       record=str(bag), namespace="/cogol_demo_inv", **DEMO_TIMEOUTS), log=lambda line: print(f"    {line}"))
         report_dir = out / f"report_inventory_{name}_{stamp}"
         rows[name] = (write_report(bag, report_dir), report_dir)
         sources = {ep.get("orders_source") for ep in rows[name][0]["episodes"]}
