@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 
+from helpers import stop_processes
 from cogol_ros.evaluate import evaluate_policy
 from cogol_ros.policy import Policy
 from cogol_ros.sac import SACConfig
@@ -319,14 +320,7 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
         wait(lambda: procs["sim_node"].poll() is not None, 30, "the sim to exit")
         assert procs["sim_node"].returncode == 0
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
         listen.close()
     end = next(e for e in listen.events if e["event"] == "end")
     assert end["steps"] == length and len(set(listen.rewards)) == length and killed_at < length

@@ -2,7 +2,6 @@
 rclpy client (`<node>/get_state`, `<node>/change_state`: what `ros2 lifecycle get/set` calls)."""
 import os
 import random
-import time
 
 import pytest
 from lifecycle_msgs.msg import Transition
@@ -10,6 +9,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from helpers import spin_until
 from cogol_ros.sac import SACConfig
 from cogol_ros.trainer import TrainConfig, Trainer
 from msgs_doc.ros import msg_type, qos
@@ -26,13 +26,6 @@ def checkpoint(tmp_path_factory):
                       vae_pretrain_steps=5, vae_updates_per_episode=2, num_offline_per_z=2,
                       sac=SACConfig(hidden=(16, 16), batch_size=16))
     return str(Trainer(cfg, tmp_path_factory.mktemp("ckpt")).run(progress=False, tensorboard=False))
-
-
-def spin_until(ex, cond, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not cond() and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.02)
-    return cond()
 
 
 class Manager(Node):

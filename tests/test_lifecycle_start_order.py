@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from helpers import stop_processes
 from cogol_ros.bag import bag_topics, iter_messages
 from cogol_ros.sac import SACConfig
 from cogol_ros.stack import StackConfig, plan
@@ -72,14 +73,7 @@ def test_any_start_order_gives_a_clean_first_episode_and_a_whole_bag(checkpoint,
         procs["recorder"].send_signal(signal.SIGINT)
         assert procs["recorder"].wait(timeout=30) == 0
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
     counts = {t.rsplit("/", 1)[-1]: n for t, (_, n) in bag_topics(bag).items()}
     assert counts == {"state": LENGTH, "situation": LENGTH, "belief": LENGTH, "action": LENGTH, "reward": LENGTH,
                       "episode": 2}

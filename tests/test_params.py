@@ -13,6 +13,7 @@ from rcl_interfaces.srv import DescribeParameters, SetParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from helpers import spin_until
 from cogol_ros.contract import parse_episode_event
 from cogol_ros.sac import SACConfig
 from cogol_ros.trainer import TrainConfig, Trainer
@@ -23,13 +24,6 @@ from sim_node.sim_node import SimNode
 
 DOMAIN = random.SystemRandom().randint(1, 101)
 pytestmark = pytest.mark.timeout(90)
-
-
-def spin_until(ex, cond, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not cond() and time.monotonic() < deadline:
-        ex.spin_once(timeout_sec=0.01)
-    return cond()
 
 
 class ParamClient(Node):

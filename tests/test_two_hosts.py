@@ -13,6 +13,7 @@ import subprocess
 
 import pytest
 
+from helpers import stop_processes
 from cogol_ros.bag import iter_messages
 from cogol_ros.evaluate import evaluate_policy
 from cogol_ros.policy import Policy
@@ -104,14 +105,7 @@ def test_a_lockstep_episode_across_two_hosts_equals_offline(hosts, checkpoint, t
         procs["recorder"].send_signal(signal.SIGINT)
         assert procs["recorder"].wait(timeout=30) == 0
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs.values():
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
     crossed = link_bytes(hosts["a"], hosts["va"]) - before
     end = [json.loads(m.msg.data) for m in iter_messages(bag, ["episode"])][-1]
     offline = evaluate_policy(Policy.load(checkpoint), "tracking", [[3.0]], episodes=1, seed=5,
