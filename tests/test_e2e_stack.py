@@ -333,7 +333,11 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
     # an action that came after the sim gave up on its step is refused as stale (counted on /diagnostics):
     # that step is the sim's safe action; every other answered step applied the action that answered it
     late = int(listen.sim_status.get("rejected_action_stale", 0))
-    assert by["sim"] == length - len(answered) + late, (by, len(answered), late)
+    # the policy killed by SIGKILL may have delivered its last action to the sim and not yet to this listener
+    # (a lockstep policy has one action in flight): that one step is applied but unheard here
+    unheard = length - len(answered)
+    lost = 1 if victim == "policy_node" else 0
+    assert unheard + late - lost <= by["sim"] <= unheard + late, (by, len(answered), late)
     assert len(marked) - late <= by["policy"] <= len(marked), (by, len(marked), late)
     if victim == "belief_node":  # while it was away the policy answered with marked safe actions
         assert by["policy"] > 0
