@@ -16,7 +16,7 @@ namespace works). Per episode (one tag) the report gives:
   per SKU, and the warehouse KPIs of `cogol_ros.kpi.InventoryKPI`. The order placed is `action_cmd` when the bag
   holds one per step (and it is not the policy node's mirror of its targets, which equals the action's
   effort), else the order the sim's rule gives for the recorded action paired by stamp with its state
-  (`order_for_target` of the action clipped into its bounds and `inventory_position`; the safe action, order
+  (`order_for_action` of the action clipped into its bounds and the state; the safe action, order
   nothing, where no action answers a state). Prices: the begin event's `config` (InventoryConfig fields) when it
   carries one, else `InventoryConfig` defaults; sizes from the topic names (and the event's `env_kwargs`). The
   rebuilt days' rewards are compared with the recorded ones (`reward_check`): a mismatch says the prices or the
@@ -182,7 +182,8 @@ def detect_env(episodes: list[_Episode]) -> tuple[str, dict]:
         if state is not None:
             sizes["lead_time"] = sum(n.startswith("pipeline_0_") for n in state)
         if action is not None:
-            sizes["action"] = "order_up_to" if all(n.startswith("order_up_to_") for n in action) else "order_quantity"
+            sizes["action"] = ("order_up_to" if all(n.startswith("order_up_to_") for n in action) else
+                               "days_of_cover" if all(n.startswith("cover_") for n in action) else "order_quantity")
         for k, v in sizes.items():
             if k in kwargs and kwargs[k] != v:
                 raise ReportError(f"the episode event's env_kwargs say {k}={kwargs[k]!r} but the topic names "
@@ -289,7 +290,7 @@ def _inventory_episode(ep: _Episode, steps: list[int], env_kwargs: dict, config,
                        notes: list[str]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
     """(KPIs and checks or None, series for the figure) of one inventory episode."""
     from cogol_ros.contract import layout
-    from cogol_ros.envs.inventory import MAX_ORDER, inventory_position, order_for_target
+    from cogol_ros.envs.inventory import FORECAST_ALPHA, MAX_ORDER, order_for_action
     from cogol_ros.kpi import InventoryKPI
 
     lay = layout("inventory", **env_kwargs)
@@ -307,18 +308,23 @@ def _inventory_episode(ep: _Episode, steps: list[int], env_kwargs: dict, config,
     computed = None
     if state is not None and ep.topics["action"]:
         actions = ep.topics["action"]
-        rows = []
+        mode = env_kwargs.get("action", "order_up_to")
+        at = {stamp: i for i, stamp in enumerate(sit_stamps)}
+        rows: list | None = []
         for t, s in enumerate(steps):
             if s not in actions:  # the sim applied its safe action: order nothing
                 rows.append(np.zeros(k))
                 continue
             a = np.clip(_vectors(ep, "action", lay.action_joints, "effort", [s])[0], spec.action_low, spec.action_high)
-            if env_kwargs.get("action", "order_up_to") == "order_up_to":
-                pos = inventory_position(state[t:t + 1], k, lead)[0]
-                rows.append(order_for_target(a, pos, float(env_kwargs.get("max_order", MAX_ORDER))))
-            else:
-                rows.append(a)
-        computed = np.asarray(rows).reshape(len(steps), k)
+            if mode == "days_of_cover" and s not in at:  # the cover's forecast needs that day's demand
+                rows = None
+                notes.append(f"episode {ep.tag!r}: no situation at step {s}: the orders of a days-of-cover action "
+                             "cannot be computed from the bag")
+                break
+            rows.append(order_for_action(a, state[t:t + 1], situation[at[s]:at[s] + 1] if s in at else None, k,
+                                         lead, float(env_kwargs.get("max_order", MAX_ORDER)), mode,
+                                         float(env_kwargs.get("forecast_alpha", FORECAST_ALPHA)))[0])
+        computed = None if rows is None else np.asarray(rows).reshape(len(steps), k)
     if cmd_orders is not None and computed is not None and not np.allclose(cmd_orders, computed, rtol=0, atol=1e-9):
         sent = [(t, s) for t, s in enumerate(steps) if s in ep.topics["action"]]
         effort = _vectors(ep, "action", lay.action_joints, "effort", [s for _, s in sent]) if sent else np.zeros((0, k))

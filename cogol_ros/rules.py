@@ -2,7 +2,8 @@
 
 Every rule sets an order-up-to target per SKU (inventory position after ordering, units) from what an
 agent sees, and acts in the env's action units: the target itself (`action="order_up_to"`, the env's
-default) or the order clip(target - position, 0, max_order) (`action="order_quantity"`). The rules that
+default), the order clip(target - position, 0, max_order) (`action="order_quantity"`) or the target in
+days of the env's forecast (`action="days_of_cover"`, capped at the action's top). The rules that
 a team would deploy see (s, c) only and are tuned on the training patterns' demand, never told z:
 
 | rule                   | target S_t per SKU                                          | parameters                   |
@@ -48,11 +49,11 @@ import numpy as np
 
 from cogol_ros.agent_input import AgentInput
 from cogol_ros.envs.csmdp import ReplaySource, SituationSource
-from cogol_ros.envs.inventory import (DAYS_PER_YEAR, MAX_ORDER, DemandProcess, InventoryVec, calendar_day, check_z,
-                                      inventory_position, make_spec, max_target, order_for_target,
-                                      seasonal_mean, stationary_variance)
+from cogol_ros.envs.inventory import (DAYS_PER_YEAR, FORECAST_ALPHA, MAX_ORDER, DemandProcess, InventoryVec,
+                                      calendar_day, check_z, cover_base, inventory_position, make_spec, max_target,
+                                      order_for_target, seasonal_mean, stationary_variance)
 
-SPEC_KWARGS = ("num_skus", "lead_time", "max_order", "action")
+SPEC_KWARGS = ("num_skus", "lead_time", "max_order", "action", "forecast_alpha")
 """The env_kwargs that shape what a rule sees and does (its file keeps these)."""
 FILE_FORMAT = "cogol-rule"
 FILE_VERSION = 1
@@ -83,9 +84,10 @@ class Rule:
                              f"got {sorted(unknown)}")
         self.spec = make_spec(**self.env_kwargs)
         self.num_skus = self.spec.action_dim
-        self.lead_time = self.spec.state_dim // self.num_skus - 1
+        self.lead_time = sum(n.startswith("pipeline_0_") for n in self.spec.state_names)
         self.max_order = float(self.env_kwargs.get("max_order", MAX_ORDER))
         self.action = self.env_kwargs.get("action", "order_up_to")
+        self.forecast_alpha = float(self.env_kwargs.get("forecast_alpha", FORECAST_ALPHA))
         self.num_streams = int(num_streams)
         if self.num_streams < 1:
             raise ValueError(f"{self.name}: num_streams must be >= 1, got {num_streams}")
@@ -184,6 +186,10 @@ class Rule:
         target = np.maximum(self._target(s, c, memory, z), 0.0)
         if self.action == "order_up_to":
             return np.minimum(target, max_target(self.lead_time, self.max_order))
+        if self.action == "days_of_cover":  # the same target in days of the env's forecast (none: no stock)
+            base = cover_base(s, c, self.num_skus, self.lead_time, self.forecast_alpha)
+            cover = np.divide(target, base, out=np.zeros_like(target), where=base > 0)
+            return np.minimum(cover, self.spec.action_high[0])
         return order_for_target(target, inventory_position(s, self.num_skus, self.lead_time), self.max_order)
 
     # -- what a rule is ------------------------------------------------------------------------------

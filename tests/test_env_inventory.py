@@ -277,6 +277,66 @@ def test_order_up_to_holds_the_position_at_the_target():
     assert held > 0.8 * 30 * 32 * 3
 
 
+def test_days_of_cover_by_hand():
+    """Lead time 2, alpha 0.5: f_1 = d_1 = 10 (the state's forecast); on day 1 f+ = 0.5 x 10 + 0.5 x 10 = 10,
+    so a cover of 3 days is a target of 30 and orders 30 - 17 = 13; the state's forecast becomes 10; on day 2
+    the demand is 20, f+ = 15, a cover of 3 is a target of 45."""
+    env = InventoryVec(num_envs=1, lead_time=2, autoreset=False, action="days_of_cover", forecast_alpha=0.5)
+    assert env.spec_.state_names[-1] == "forecast_0" and env.spec_.action_names == ("cover_0",)
+    assert env.spec_.action_high == (9.0,)  # three protection periods of L + 1 = 3 days
+    day = calendar_channels(np.arange(3))
+    seq = np.concatenate([np.array([[10.0], [20.0], [20.0]]), day], axis=-1)[None]
+    obs, _ = env.reset(seed=0, options={"situation_source": ReplaySource(seq)})
+    assert obs["state"][0, -1] == 10.0  # f_1 = d_1
+    env.reset(seed=0, options={"initial_state": [[10.0, 3.0, 4.0, 10.0]]})
+    obs, _, _, _, info = env.step(np.array([[3.0]]))
+    assert info["ordered"][0, 0] == pytest.approx(13.0) and obs["state"][0, -1] == pytest.approx(10.0)
+    # on hand 10 + 3 - 10 sold = 3, pipeline (4, 13): position 20; target 3 x 15 = 45 orders 25
+    obs, _, _, _, info = env.step(np.array([[3.0]]))
+    assert info["position"][0, 0] == pytest.approx(45.0) and info["ordered"][0, 0] == pytest.approx(25.0)
+    assert obs["state"][0, -1] == pytest.approx(15.0)  # the forecast through day 2
+
+
+@pytest.mark.parametrize("num_skus,lead_time", [(1, 2), (3, 1)])
+def test_days_of_cover_is_markov_in_s_and_c(num_skus, lead_time):
+    """The forecast lives in the state: an env restarted from any (s_t, c_t) of another one, on the same
+    demand, places the same orders from then on (no hidden memory)."""
+    a_env = InventoryVec(num_envs=4, num_skus=num_skus, lead_time=lead_time, z=ICE_CREAM, autoreset=False,
+                         action="days_of_cover")
+    obs, _ = a_env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    covers = rng.uniform(0, 9, size=(30, 4, num_skus))
+    states, sits, orders = [], [], []
+    for t in range(30):
+        states.append(obs["state"]), sits.append(obs["situation"])
+        obs, _, _, _, info = a_env.step(covers[t])
+        orders.append(info["ordered"])
+    seqs = np.stack(sits, 1)[:, 10:]
+    b_env = InventoryVec(num_envs=4, num_skus=num_skus, lead_time=lead_time, z=ICE_CREAM, autoreset=False,
+                         action="days_of_cover")
+    b_env.reset(seed=9, options={"initial_state": states[10], "situation_source": ReplaySource(seqs)})
+    for t in range(10, 30):
+        assert np.allclose(b_env.step(covers[t])[4]["ordered"], orders[t])
+
+
+def test_a_rule_earns_the_same_in_units_and_in_days_of_cover():
+    """The demand and initial stock do not depend on how the action is written: the EWMA rule (its target
+    within the cover's cap) earns the same profit on both actions, episode by episode."""
+    from cogol_ros import rules
+
+    profits = []
+    for action in ("order_up_to", "days_of_cover"):
+        rule = rules.make_rule("ewma-order-up-to", {"alpha": 0.4, "theta": 1.1}, {"action": action}, num_streams=16)
+        env = InventoryVec(num_envs=16, z=ICE_CREAM, autoreset=False, action=action)
+        obs, _ = env.reset(seed=5)
+        total = np.zeros(16)
+        for _ in range(100):
+            obs, r, _, _, _ = env.step(rule.step(obs["state"], obs["situation"]))
+            total += r
+        profits.append(total)
+    assert np.allclose(profits[0], profits[1])
+
+
 def test_initial_state_option_keeps_the_random_stream():
     """Setting s_1 leaves the env's other draws as they were: the demand is the same as without it."""
     start = np.tile([1.0, 2.0, 3.0], (4, 1))
@@ -311,7 +371,7 @@ def test_bad_actions_are_rejected(action):
 
 @pytest.mark.parametrize("kwargs", [dict(num_skus=0), dict(lead_time=0), dict(lead_time=1.5),
                                     dict(max_order=-1.0), dict(max_order=np.inf), dict(config="cheap"),
-                                    dict(action="days_of_cover")])
+                                    dict(action="days_of_supply"), dict(forecast_alpha=0.0), dict(forecast_alpha=1.5)])
 def test_bad_constructor_arguments_are_rejected(kwargs):
     with pytest.raises(ValueError, match="inventory"):
         InventoryVec(num_envs=1, **kwargs)

@@ -91,7 +91,7 @@ def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp
                               history_episodes=4, offline_per_z=2, tuning_episodes=16, tuning_rounds=2,
                               hidden=(16, 16), train_overrides=TINY)
     # the learning set-up is folded into the runs' config; the tiny overrides keep theirs
-    assert exp.env_kwargs == {"action": "order_up_to"}
+    assert exp.env_kwargs == {"action": "days_of_cover"}  # the agents' action: protocol 3
     assert exp.train_overrides["normalizer_warmup"] is False and exp.train_overrides["sac"]["batch_size"] == 16
     assert exp.train_overrides["sac"]["reward_scale"] == pytest.approx(1 / 15) == spec_reward_scale({})
     result = run_inventory(tmp_path, exp)
@@ -115,6 +115,7 @@ def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp
     # every tuned rule is a rule file that loads back with its parameters
     ewma = load_rule(tmp_path / "rules" / "ewma-order-up-to.json")
     assert ewma.params == result["rules"]["ewma-order-up-to"] and ewma.info["tuned_on"] == "train"
+    assert ewma.action == "order_up_to"  # the rules act in units, the agents in days of cover
     told = load_rule(tmp_path / "rules" / "forecast-told-z_history.json")
     assert told.z[0].tolist() == list(exp.history_z) and not told.input.deployable
     checks = {r["algo"]: r["decoder_check"] for r in result["runs"]}
@@ -129,14 +130,14 @@ def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp
     from cogol_ros.reproduce.inventory import sample_action
     from cogol_ros.trainer import Trainer
     run_dir = tmp_path / "runs" / "inventory" / "situational_s0"
-    x = np.random.default_rng(0).uniform(0, 40, size=(5, 6))
+    x = np.random.default_rng(0).uniform(0, 40, size=(5, 7))  # s (on hand, pipeline x 2, forecast), c (3)
     agent = Trainer.resume(run_dir).agent
     drawn = sample_action(Policy.load(run_dir / "policy.safetensors").actor, x, np.random.default_rng(3))
     np.testing.assert_allclose(drawn, agent.act(x, generator=np.random.default_rng(3)), rtol=1e-6)
     assert not np.allclose(drawn, agent.act(x, deterministic=True))
     cfg = json.loads((tmp_path / "runs" / "inventory" / "cogol_s0" / "train.json").read_text())["config"]
     assert cfg["offline_situations"] == str(tmp_path / "offline_test_situations.npz")
-    assert cfg["env_kwargs"] == {"action": "order_up_to"} and cfg["normalizer_warmup"] is False
+    assert cfg["env_kwargs"] == {"action": "days_of_cover"} and cfg["normalizer_warmup"] is False
     assert cfg["sac"]["reward_scale"] == pytest.approx(1 / 15)
 
 

@@ -11,8 +11,12 @@ inventory position (on hand plus in transit) after ordering: the order placed is
 clip(target - position, 0, max_order), the quantity a warehouse system receives, in `info["ordered"]`.
 Targets lie in [0, (L + 1) max_order], the largest position the order cap can refill over the L + 1
 days an order covers. `action="order_quantity"` makes the action the order itself, in [0, max_order].
-Units, not days of cover: a target in days of cover needs a demand estimate that the state does not
-hold (the env would have to keep hidden memory), while units keep the env Markov in (s, c).
+`action="days_of_cover"` makes it the target in **days of cover** of a demand forecast: target_i =
+cover_i x f+_i with cover_i in [0, 3 (L + 1)] days, f+_i = alpha d_i,t + (1 - alpha) f_i,t the
+exponentially weighted mean demand through today (alpha = `forecast_alpha`, 0.3). The forecast f_i,t
+(through yesterday; f_1 = d_1) is then part of the state (`forecast_i`), so the env stays Markov in
+(s, c): s' is a function of s, a and c. A cover is scale-free, as a practitioner states stock: the same
+number of days is right for a slow SKU and a fast one.
 
 | space       | channels                                              | notes                                    |
 |-------------|-------------------------------------------------------|------------------------------------------|
@@ -20,6 +24,8 @@ hold (the env would have to keep hidden memory), while units keep the env Markov
 | situation c | demand_i (i < k), calendar_cos, calendar_sin          | units/day; day of a 364-day year on S^1  |
 | action a    | order_up_to_i in [0, (L + 1) max_order] (default)     | position after ordering, units           |
 |             | or order_i in [0, max_order] (order_quantity)         | units ordered today, arrive in L days    |
+|             | or cover_i in [0, 3 (L + 1)] (days_of_cover)          | position after ordering, days of f+_i    |
+| (cover)     | state also has forecast_i (days_of_cover only)        | EWMA of demand through yesterday         |
 | z           | level, amplitude, period, autocorrelation, noise      | sets below (train has a gap)             |
 
 Timing of day t: the shipment due today (pipeline_i_0) arrives, available = onhand + pipeline_i_0,
@@ -49,8 +55,14 @@ from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, Situat
 DAYS_PER_YEAR = 364
 EPISODE_LENGTH = 100
 MAX_ORDER = 100.0
-ACTIONS = ("order_up_to", "order_quantity")
-"""What the action is: an order-up-to target (position after ordering, units) or the order quantity."""
+ACTIONS = ("order_up_to", "order_quantity", "days_of_cover")
+"""What the action is: an order-up-to target (position after ordering, units), the order quantity, or
+the target in days of cover of the state's demand forecast."""
+FORECAST_ALPHA = 0.3
+"""Smoothing of the days-of-cover forecast: fixed a priori at the fast end of the usual 0.1-0.3, since
+the agent has the calendar and its belief for the slower structure."""
+COVER_PERIODS = 3
+"""The days-of-cover range is [0, COVER_PERIODS (L + 1)] days: three protection periods."""
 MIN_DEMAND_RATIO = 1e-6
 """Demand below this fraction of the seasonal mean (only from an external feed: the process itself
 never makes it) is read as this fraction, so log(d / m) stays finite."""
@@ -100,7 +112,10 @@ class InventoryConfig:
                 raise ValueError(f"InventoryConfig.{name} must be finite and >= 0, got {value}")
 
 
-def _check_sizes(num_skus: int, lead_time: int, max_order: float, action: str = ACTIONS[0]) -> None:
+def _check_sizes(num_skus: int, lead_time: int, max_order: float, action: str = ACTIONS[0],
+                 forecast_alpha: float = FORECAST_ALPHA) -> None:
+    if not (np.isfinite(forecast_alpha) and 0.0 < forecast_alpha <= 1.0):
+        raise ValueError(f"inventory: forecast_alpha must be in (0, 1], got {forecast_alpha}")
     if action not in ACTIONS:
         raise ValueError(f"inventory: action must be one of {', '.join(ACTIONS)}, got {action!r}")
     if int(num_skus) != num_skus or num_skus < 1:
@@ -111,10 +126,12 @@ def _check_sizes(num_skus: int, lead_time: int, max_order: float, action: str = 
         raise ValueError(f"inventory: max_order must be finite and > 0, got {max_order}")
 
 
-def state_names(num_skus: int, lead_time: int) -> tuple[str, ...]:
-    """onhand_i, then pipeline_i_j SKU-major (the layout of `split_state`)."""
+def state_names(num_skus: int, lead_time: int, action: str = ACTIONS[0]) -> tuple[str, ...]:
+    """onhand_i, then pipeline_i_j SKU-major (the layout of `split_state`), then forecast_i for the
+    days-of-cover action."""
     return (tuple(f"onhand_{i}" for i in range(num_skus))
-            + tuple(f"pipeline_{i}_{j}" for i in range(num_skus) for j in range(lead_time)))
+            + tuple(f"pipeline_{i}_{j}" for i in range(num_skus) for j in range(lead_time))
+            + (tuple(f"forecast_{i}" for i in range(num_skus)) if action == "days_of_cover" else ()))
 
 
 def order_names(num_skus: int) -> tuple[str, ...]:
@@ -123,8 +140,17 @@ def order_names(num_skus: int) -> tuple[str, ...]:
 
 
 def action_names(num_skus: int, action: str = ACTIONS[0]) -> tuple[str, ...]:
-    """order_up_to_i (targets) or order_i (quantities)."""
+    """order_up_to_i (targets), order_i (quantities) or cover_i (days of cover)."""
+    if action == "days_of_cover":
+        return tuple(f"cover_{i}" for i in range(num_skus))
     return tuple(f"order_up_to_{i}" for i in range(num_skus)) if action == "order_up_to" else order_names(num_skus)
+
+
+def action_high(lead_time: int, max_order: float, action: str = ACTIONS[0]) -> float:
+    """The top of the action range (the bottom is 0): (L + 1) max_order units, max_order, or
+    COVER_PERIODS (L + 1) days."""
+    return {"order_up_to": max_target(lead_time, max_order), "order_quantity": float(max_order),
+            "days_of_cover": float(COVER_PERIODS * (lead_time + 1))}[action]
 
 
 def max_target(lead_time: int, max_order: float) -> float:
@@ -146,14 +172,14 @@ ADVANCING_CIRCLES = UNIT_CIRCLES
 
 
 def make_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_ORDER,
-              action: str = ACTIONS[0]) -> CSMDPSpec:
+              action: str = ACTIONS[0], forecast_alpha: float = FORECAST_ALPHA) -> CSMDPSpec:
     """The spec of an inventory with `num_skus` SKUs, `lead_time` days and an `action` of ACTIONS (its
     names and action bounds depend on them)."""
-    _check_sizes(num_skus, lead_time, max_order, action)
-    high = max_target(lead_time, max_order) if action == "order_up_to" else float(max_order)
+    _check_sizes(num_skus, lead_time, max_order, action, forecast_alpha)
+    high = action_high(lead_time, max_order, action)
     return CSMDPSpec(
         name="inventory",
-        state_names=state_names(num_skus, lead_time),
+        state_names=state_names(num_skus, lead_time, action),
         situation_names=situation_names(num_skus),
         action_names=action_names(num_skus, action),
         z_names=Z_NAMES,
@@ -174,12 +200,42 @@ SPEC = make_spec()
 
 
 def split_state(state: np.ndarray, num_skus: int, lead_time: int) -> tuple[np.ndarray, np.ndarray]:
-    """(N, k (1 + L)) state -> on-hand (N, k) and pipeline (N, k, L), pipeline[..., j] due in j days."""
+    """(N, k (1 + L)) state -> on-hand (N, k) and pipeline (N, k, L), pipeline[..., j] due in j days.
+    A days-of-cover state (k (2 + L) channels) has its forecast last; it is left out here (`forecast`)."""
     state = np.atleast_2d(np.asarray(state, dtype=np.float64))
-    if state.shape[1] != num_skus * (1 + lead_time):
-        raise ValueError(f"inventory: state must have {num_skus * (1 + lead_time)} channels for "
+    if state.shape[1] not in (num_skus * (1 + lead_time), num_skus * (2 + lead_time)):
+        raise ValueError(f"inventory: state must have {num_skus * (1 + lead_time)} channels (or "
+                         f"{num_skus * (2 + lead_time)} with the days-of-cover forecast) for "
                          f"{num_skus} SKUs and lead time {lead_time}, got shape {state.shape}")
-    return state[:, :num_skus], state[:, num_skus:].reshape(-1, num_skus, lead_time)
+    end = num_skus * (1 + lead_time)
+    return state[:, :num_skus], state[:, num_skus:end].reshape(-1, num_skus, lead_time)
+
+
+def forecast(state: np.ndarray, num_skus: int, lead_time: int) -> np.ndarray:
+    """The forecast channels (N, k) of a days-of-cover state: the EWMA demand through yesterday."""
+    state = np.atleast_2d(np.asarray(state, dtype=np.float64))
+    if state.shape[1] != num_skus * (2 + lead_time):
+        raise ValueError(f"inventory: a days-of-cover state has {num_skus * (2 + lead_time)} channels for "
+                         f"{num_skus} SKUs and lead time {lead_time}, got shape {state.shape}")
+    return state[:, -num_skus:]
+
+
+def cover_base(state: np.ndarray, demand: np.ndarray, num_skus: int, lead_time: int,
+               alpha: float = FORECAST_ALPHA) -> np.ndarray:
+    """f+ = alpha d_t + (1 - alpha) f_t, the forecast through today that a cover is counted in (N, k)."""
+    d = np.maximum(np.atleast_2d(np.asarray(demand, dtype=np.float64))[:, :num_skus], 0.0)
+    return alpha * d + (1.0 - alpha) * forecast(state, num_skus, lead_time)
+
+
+def order_for_action(action: np.ndarray, state: np.ndarray, situation: np.ndarray, num_skus: int, lead_time: int,
+                     max_order: float, mode: str = ACTIONS[0], alpha: float = FORECAST_ALPHA) -> np.ndarray:
+    """The order placed (N, k) for an action of `mode` in (s_t, c_t): the one place the three actions
+    become orders (the env, the bag report)."""
+    a = np.atleast_2d(np.asarray(action, dtype=np.float64))
+    if mode == "order_quantity":
+        return np.clip(a, 0.0, max_order)
+    target = a * cover_base(state, situation, num_skus, lead_time, alpha) if mode == "days_of_cover" else a
+    return order_for_target(target, inventory_position(state, num_skus, lead_time), max_order)
 
 
 def inventory_position(state: np.ndarray, num_skus: int, lead_time: int) -> np.ndarray:
@@ -285,11 +341,13 @@ class InventoryVec(BatchedCSMDP):
 
     def __init__(self, num_envs: int = 1, z=None, z_set: str = "train", autoreset: bool = True,
                  episode_length: int | None = None, num_skus: int = 1, lead_time: int = 2,
-                 max_order: float = MAX_ORDER, config: InventoryConfig | None = None, action: str = ACTIONS[0]):
-        self.spec_ = make_spec(num_skus, lead_time, max_order, action)
+                 max_order: float = MAX_ORDER, config: InventoryConfig | None = None, action: str = ACTIONS[0],
+                 forecast_alpha: float = FORECAST_ALPHA):
+        self.spec_ = make_spec(num_skus, lead_time, max_order, action, forecast_alpha)
         self.num_skus, self.lead_time, self.max_order = int(num_skus), int(lead_time), float(max_order)
         self.action = action
-        """One of ACTIONS: the action is the position after ordering, or the order itself."""
+        """One of ACTIONS: the position after ordering (units or days of cover), or the order itself."""
+        self.forecast_alpha = float(forecast_alpha)
         self.config = config or InventoryConfig()
         if not isinstance(self.config, InventoryConfig):
             raise ValueError(f"inventory: config must be an InventoryConfig, got {type(self.config).__name__}")
@@ -297,6 +355,7 @@ class InventoryVec(BatchedCSMDP):
         super().__init__(num_envs, z, z_set, autoreset, episode_length)
         self._onhand = np.zeros((num_envs, self.num_skus))
         self._pipeline = np.zeros((num_envs, self.num_skus, self.lead_time))
+        self._forecast = np.zeros((num_envs, self.num_skus if action == "days_of_cover" else 0))
 
     def _check_z(self, z):
         return check_z(super()._check_z(z))
@@ -312,6 +371,8 @@ class InventoryVec(BatchedCSMDP):
                 raise ValueError(f"inventory: initial_state must be ({self.num_envs}, {self.spec_.state_dim}) "
                                  f"finite values >= 0 ({', '.join(self.spec_.state_names)}), got shape {s.shape}")
             self._onhand, self._pipeline = (a.copy() for a in split_state(s, self.num_skus, self.lead_time))
+            if self.action == "days_of_cover":
+                self._forecast = forecast(s, self.num_skus, self.lead_time).copy()
             obs = self._obs()
         return obs, info
 
@@ -320,15 +381,21 @@ class InventoryVec(BatchedCSMDP):
         self._onhand[idx] = rng.uniform(0.0, cfg.initial_onhand_max, size=(len(idx), self.num_skus))
         self._pipeline[idx] = rng.uniform(0.0, cfg.initial_pipeline_max,
                                           size=(len(idx), self.num_skus, self.lead_time))
+        if self.action == "days_of_cover":  # f_1 = d_1: no demand seen before the first day (c is set first)
+            self._forecast[idx] = np.maximum(self.c[idx, :self.num_skus], 0.0)
 
     def _plant_state(self):
-        return np.concatenate([self._onhand, self._pipeline.reshape(self.num_envs, -1)], axis=-1)
+        return np.concatenate([self._onhand, self._pipeline.reshape(self.num_envs, -1), self._forecast], axis=-1)
 
     def _plant_step(self, action, situation):
         cfg = self.config
         demand = np.maximum(situation[:, :self.num_skus], 0.0)  # an external feed may send negatives
+        state = self._plant_state()
         position = self._onhand + self._pipeline.sum(-1)
-        order = order_for_target(action, position, self.max_order) if self.action == "order_up_to" else action
+        order = order_for_action(action, state, situation, self.num_skus, self.lead_time, self.max_order,
+                                 self.action, self.forecast_alpha)
+        if self.action == "days_of_cover":
+            self._forecast = cover_base(state, situation, self.num_skus, self.lead_time, self.forecast_alpha)
         arrived = self._pipeline[:, :, 0].copy()
         available = self._onhand + arrived
         sales = np.minimum(available, demand)

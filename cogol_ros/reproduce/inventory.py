@@ -41,10 +41,17 @@ HISTORY = "history"
 class InventoryLearning:
     """The agents' learning set-up, fixed a priori from the env spec (written before any result of it).
 
-    - action: an order-up-to target per SKU in [0, (L + 1) max_order] (the env's default). The order
-      placed is the gap to the inventory position, so every target in the range is a sane stock policy:
-      SAC's tanh mean sits inside the range where it matters (tens of units), not at its lower bound as
-      an order quantity near 0 does, and uniform warm-up targets keep the stock bounded by the range.
+    - action (protocol 3, written before any of its results): the order-up-to target in **days of cover**
+      of the env's EWMA demand forecast (`action="days_of_cover"`: target = cover x f+, cover in
+      [0, 3 (L + 1)] days, forecast smoothing 0.3, the forecast in the state). Why, from protocol 2's
+      results on the *training* patterns (no test result is used): the agents lost to the EWMA rule
+      already where they trained (282 against 389 on the flat level-10 pattern), and a target in units
+      must be learnt again for every demand level (5 to 30 units a day across the patterns), where a cover
+      in days is the same number for a slow and a fast SKU, as practitioners state stock. A constant cover
+      is the EWMA rule itself, so the agent has to learn only where to deviate from it (season, belief).
+      Protocol 2: `action="order_up_to"` (units in [0, (L + 1) max_order]); the order placed is the gap
+      to the inventory position either way, and uniform warm-up actions keep the stock bounded by the
+      range.
     - normaliser: the observation normaliser is fitted on the steps the agent acts in only, never on the
       uniform warm-up (`TrainConfig.normalizer_warmup = False`), so its scales are those of the agent's
       own stock levels.
@@ -58,7 +65,7 @@ class InventoryLearning:
       default 0.3 to be better.
     """
 
-    action: str = "order_up_to"
+    action: str = "days_of_cover"
     normalizer_warmup: bool = False
     reward_scale: float | None = None
     """None: `spec_reward_scale` of the env."""
@@ -164,18 +171,26 @@ def _metrics(ev) -> dict[str, Any]:
 
 
 def evaluate_all(act_for, patterns: dict[str, np.ndarray], held_out: np.ndarray | None,
-                 exp: InventoryExperiment) -> dict:
+                 exp: InventoryExperiment, env_kwargs: dict | None = None) -> dict:
     """Profit and fill rate of one method per pattern, and on the held-out history (None: not); `act_for(n)`
-    gives a fresh batched policy for n warehouses (a belief per warehouse, reset)."""
+    gives a fresh batched policy for n warehouses (a belief per warehouse, reset). `env_kwargs`: the env the
+    method acts in (default the agents', exp.env_kwargs); demand and initial stock do not depend on it."""
     from cogol_ros import base_stock as bs
 
+    kw = exp.env_kwargs if env_kwargs is None else env_kwargs
     rows = {k: _metrics(bs.evaluate_policy_inventory(act_for(exp.eval_episodes), z, num_episodes=exp.eval_episodes,
-                                                     seed=exp.eval_seed, **exp.env_kwargs))
+                                                     seed=exp.eval_seed, **kw))
             for k, z in patterns.items()}
     if held_out is not None:
-        rows[HISTORY] = _metrics(bs.evaluate_on_history(act_for(len(held_out)), held_out, seed=exp.eval_seed,
-                                                        **exp.env_kwargs))
+        rows[HISTORY] = _metrics(bs.evaluate_on_history(act_for(len(held_out)), held_out, seed=exp.eval_seed, **kw))
     return rows
+
+
+def rule_env_kwargs(exp: InventoryExperiment) -> dict[str, Any]:
+    """The env the classical rules act in: the agents' with the action in units (`order_up_to`). A rule's
+    target is in units, and the profit does not depend on how the action is written (the same demand and
+    initial stock), while a constant level in days of cover would meet the cover's cap on slow patterns."""
+    return {**exp.env_kwargs, "action": "order_up_to"}
 
 
 def decoder_check(policy_path: str, sequences: np.ndarray, num_skus: int = 1) -> dict[str, Any] | None:
@@ -202,17 +217,18 @@ def tune_rules(exp: InventoryExperiment, known, out: Path) -> tuple[dict, dict]:
     from cogol_ros import rules
     from cogol_ros.envs import get_spec
 
-    spec = get_spec("inventory", **exp.env_kwargs)
+    kw = rule_env_kwargs(exp)
+    spec = get_spec("inventory", **kw)
     search = rules.RuleSearch(exp.tuning_grid_points, exp.tuning_rounds)
     seed = exp.eval_seed + 1
     (out / "rules").mkdir(exist_ok=True)
-    train_paths = rules.demand_paths(spec.z_set("train"), exp.tuning_episodes, seed, **exp.env_kwargs)
+    train_paths = rules.demand_paths(spec.z_set("train"), exp.tuning_episodes, seed, **kw)
     deployable = {}
     for name in rules.DEPLOYABLE:
-        deployable[name] = rules.tune(name, train_paths, exp.env_kwargs, search, {"tuned_on": "train"})
+        deployable[name] = rules.tune(name, train_paths, kw, search, {"tuned_on": "train"})
         rules.save_rule(deployable[name], out / "rules" / f"{name}.json")
-    hist = rules.history_paths(known.sequences, seed, **exp.env_kwargs)
-    pattern_paths = {z_key(z): rules.demand_paths(z, exp.tuning_episodes, seed, **exp.env_kwargs)
+    hist = rules.history_paths(known.sequences, seed, **kw)
+    pattern_paths = {z_key(z): rules.demand_paths(z, exp.tuning_episodes, seed, **kw)
                      for z in spec.z_set("test")}
     pattern_paths[HISTORY] = rules.DemandPaths(hist.sequences, hist.initial_states,
                                                np.repeat(np.array([exp.history_z]), len(hist.sequences), 0))
@@ -220,7 +236,7 @@ def tune_rules(exp: InventoryExperiment, known, out: Path) -> tuple[dict, dict]:
     for name in rules.REFERENCES:
         references[name] = {}
         for key, paths in pattern_paths.items():
-            rule = rules.tune(name, paths, exp.env_kwargs, search, {"tuned_on": key})
+            rule = rules.tune(name, paths, kw, search, {"tuned_on": key})
             references[name][key] = rule
             rules.save_rule(rule, out / "rules" / f"{name}_{key.replace(',', '_')}.json")
     return deployable, references
@@ -235,11 +251,12 @@ def rule_rows(exp: InventoryExperiment, out: Path, known, held_out) -> tuple[dic
     train = {z_key(z): z for z in spec.z_set("train")}
     test = {z_key(z): z for z in spec.z_set("test")}
     deployable, references = tune_rules(exp, known, out)
-    methods: dict[str, Any] = {name: evaluate_all(rule.with_streams, {**train, **test}, held_out, exp)
+    kw = rule_env_kwargs(exp)
+    methods: dict[str, Any] = {name: evaluate_all(rule.with_streams, {**train, **test}, held_out, exp, kw)
                                for name, rule in deployable.items()}
     for name, per_pattern in references.items():
-        rows = {k: evaluate_all(per_pattern[k].with_streams, {k: z}, None, exp)[k] for k, z in test.items()}
-        rows[HISTORY] = evaluate_all(per_pattern[HISTORY].with_streams, {}, held_out, exp)[HISTORY]
+        rows = {k: evaluate_all(per_pattern[k].with_streams, {k: z}, None, exp, kw)[k] for k, z in test.items()}
+        rows[HISTORY] = evaluate_all(per_pattern[HISTORY].with_streams, {}, held_out, exp, kw)[HISTORY]
         methods[name] = rows
     params = {name: rule.params for name, rule in deployable.items()}
     params.update({name: {k: r.params for k, r in per.items()} for name, per in references.items()})
