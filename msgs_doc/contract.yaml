@@ -106,10 +106,10 @@ layouts:
     situation_ranges: {}
     action: [bthigh, bshin, bfoot, fthigh, fshin, ffoot]
   inventory:
-    state: {joints: state channel names (onhand_*, pipeline_*), position: all, velocity: none}
+    state: {joints: state channel names (onhand_*, pipeline_*, forecast_* with env_kwargs action=days_of_cover), position: all, velocity: none}
     situation: demand channels then calendar channels (see cogol_ros.envs.inventory)
     situation_ranges: {ranges: {'demand_*': [0, .inf]}, unit_circles: [[calendar_cos, calendar_sin]]}
-    action: order-up-to targets (order_up_to_*, inventory position after ordering, units) by default; order channels (order_*, units) with env_kwargs action=order_quantity
+    action: order-up-to targets (order_up_to_*, inventory position after ordering, units) by default; order channels (order_*, units) with env_kwargs action=order_quantity; days of cover of the state's forecast through today (cover_*, days) with action=days_of_cover
     action_cmd: 'the order placed per SKU (order_*, units; clip(target - position, 0, max_order) for a target), published by sim_node, one per step: what a warehouse system receives'
     warehouse: '[sales.sku<i>, demand.sku<i>, lost_units.sku<i>, arrived.sku<i>, ordered.sku<i>, on_hand.sku<i>] (each term for every SKU i < k, then the next term; units of the day, on_hand after it; sim_node.kpis.warehouse_names)'
     kpi: '[fill_rate.sku<i>, cycle_service_level.sku<i>, profit, fill_rate, cycle_service_level, mean_on_hand, days] (per SKU, then pooled over the SKUs; episode to date; sim_node.kpis.kpi_names)'

@@ -340,11 +340,11 @@ class InventoryResponder(Node):
     """Answers each inventory state with `inv_target`; records action_cmd, warehouse, kpi and the sim's episode
     events, and the kpi node's /diagnostics."""
 
-    def __init__(self, ctx, ns: str, k: int):
+    def __init__(self, ctx, ns: str, k: int, kw: dict | None = None):
         super().__init__("inv_responder", context=ctx, namespace=ns)
         from cogol_ros.contract import layout
 
-        self.lay = layout("inventory", **INV_KW)
+        self.lay = layout("inventory", **(kw or INV_KW))
         self.k = k
         self.pub = self.create_publisher(msg_type("action"), "action", qos("action"))
         self._steps: dict[str, int] = {}
@@ -368,9 +368,9 @@ class InventoryResponder(Node):
                                             effort=[inv_target(t, i) for i in range(self.k)]))
 
 
-def offline_inventory(seed: int) -> tuple[list[dict], list[np.ndarray]]:
+def offline_inventory(seed: int, kw: dict | None = None) -> tuple[list[dict], list[np.ndarray]]:
     """The day-by-day info and on-hand stock of the scripted targets, stepped offline."""
-    env = make_vec("inventory", num_envs=1, z=INV_Z, autoreset=False, **INV_KW)
+    env = make_vec("inventory", num_envs=1, z=INV_Z, autoreset=False, **(kw or INV_KW))
     env.reset(seed=seed)
     infos, on_hand = [], []
     for t in range(INV_T):
@@ -380,16 +380,19 @@ def offline_inventory(seed: int) -> tuple[list[dict], list[np.ndarray]]:
     return infos, on_hand
 
 
-def test_inventory_sim_publishes_the_orders_it_placed_and_the_days_terms(ros):
+@pytest.mark.parametrize("action", ["order_up_to", "days_of_cover"])
+def test_inventory_sim_publishes_the_orders_it_placed_and_the_days_terms(ros, action):
     """action_cmd of an inventory sim is the order placed per SKU (info["ordered"] of the offline rollout with the
-    same targets, not the targets), one per step; warehouse carries the day's per-SKU terms by name."""
+    same actions, not the actions: targets in units or in days of cover), one per step; warehouse carries the
+    day's per-SKU terms by name."""
     from sim_node.kpis import warehouse_names
 
     ctx, ex, add = ros
-    ns = namespace("inv_orders")
+    ns = namespace(f"inv_orders_{action}")
+    kw = {**INV_KW, "action": action}
     k, T = INV_KW["num_skus"], INV_T
-    resp = add(InventoryResponder(ctx, ns, k))
-    sim = add(make_sim(ctx, ns, env="inventory", z=INV_Z, seed=11, episodes=2, env_kwargs=json.dumps(INV_KW),
+    resp = add(InventoryResponder(ctx, ns, k, kw))
+    sim = add(make_sim(ctx, ns, env="inventory", z=INV_Z, seed=11, episodes=2, env_kwargs=json.dumps(kw),
                        wait_for="action_cmd:1,warehouse:1"))
     ex.spin_until_future_complete(sim.finished, timeout_sec=30.0)
     assert sim.finished.done()
@@ -399,7 +402,7 @@ def test_inventory_sim_publishes_the_orders_it_placed_and_the_days_terms(ros):
     ends = [e for e in resp.events if e["event"] == "end"]
     assert [e["safe_actions"] for e in ends] == [0, 0]
     for ep in range(2):
-        infos, on_hand = offline_inventory(11 + ep)
+        infos, on_hand = offline_inventory(11 + ep, kw)
         ordered = np.array([info["ordered"][0] for info in infos])
         assert (ordered == 0).any() and (ordered == 100.0).any()  # both clip bounds are exercised
         np.testing.assert_array_equal(np.array(resp.cmds[ep * T:(ep + 1) * T]), ordered)
