@@ -142,7 +142,7 @@ def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl
     As the trainer does: pretrain on the offline test sequences (`per_z` per test pattern), then train
     on those together with the training patterns' sequences (`per_z` per training pattern; the trainer
     adds them episode by episode); no RL. VAEConfig defaults except `decoder`, `components`,
-    `kl_weight` (the trainer's 0.3) and `free_bits`. Returns {"train": check, "test": check, "config", "losses"},
+    `kl_weight` (0.3, as the tracking and cheetah runs had it) and `free_bits`. Returns {"train": check, "test": check, "config", "losses"},
     each check with the `belief_separation` of its patterns.
     """
     from dataclasses import asdict

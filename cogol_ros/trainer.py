@@ -133,7 +133,7 @@ class Trainer:
         self.vae = self.vae_trainer = None
         belief_dim = 0
         if algo.uses_vae:
-            vcfg = cfg.vae or VAEConfig(situation_dim=self.spec.situation_dim, kl_weight=0.3)
+            vcfg = cfg.vae or VAEConfig(situation_dim=self.spec.situation_dim)  # the paper's KL weight 1
             cfg.vae = vcfg
             self.vae = ContextVAE(vcfg, seed=cfg.seed)
             self.vae_trainer = VAETrainer(self.vae)

@@ -31,6 +31,10 @@ class CheetahExperiment(Protocol):
     algos: tuple[str, ...] = ("situational", "cogol-no-offdyn", "cogol")
     steps: int = 60_000
     hidden: tuple[int, ...] = (256, 256)
+    kl_weight: float | None = 0.3
+    """As these results were run (the trainer's default then; the paper's 1 is the trainer's default now). A
+    comparison fixed in advance has not shown 0.3 better, so the next run of this protocol is to use 1,
+    written into the protocol before it runs."""
 
 
 def episode_trace(policy_path: str, z, seed: int) -> dict[str, list[float]]:

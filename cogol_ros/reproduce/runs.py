@@ -40,6 +40,9 @@ class Protocol:
     """Train the seeds of an algorithm as one batched model, one job per algorithm (False: one solo job
     per (algo, seed); each seed's run equals its solo run within float rounding, which training then
     amplifies, so per-seed results differ from the solo path's like a re-run on another BLAS would)."""
+    kl_weight: float | None = None
+    """The context VAE's KL weight in this protocol's runs; None leaves it to the trainer (the paper's 1).
+    A `vae` entry of train_overrides wins."""
     train_overrides: dict[str, Any] = field(default_factory=dict)
     """Extra TrainConfig fields (tests use tiny budgets)."""
     cogol_offline: str | None = None
@@ -61,6 +64,11 @@ def train_config(algo: str, seed: int, exp: dict[str, Any]):
     sac = SACConfig(**{"hidden": tuple(exp["hidden"]), **overrides.pop("sac", {})})
     if exp.get("env_kwargs"):
         overrides["env_kwargs"] = dict(exp["env_kwargs"])
+    if algorithm(algo).uses_vae and exp.get("kl_weight") is not None and "vae" not in overrides:
+        from cogol_ros.envs import get_spec
+
+        dc = get_spec(exp["env"], **(exp.get("env_kwargs") or {})).situation_dim
+        overrides["vae"] = {"situation_dim": dc, "kl_weight": float(exp["kl_weight"])}
     if algorithm(algo).offline_data and exp.get("cogol_offline"):
         overrides["offline_situations"] = exp["cogol_offline"]
     return TrainConfig(env=exp["env"], algo=algo, total_steps=exp["steps"], seed=seed, sac=sac, **overrides)

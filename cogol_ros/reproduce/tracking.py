@@ -30,6 +30,10 @@ class TrackingExperiment(Protocol):
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     algos: tuple[str, ...] = ALGOS
     steps: int = 40_000
+    kl_weight: float | None = 0.3
+    """As these results were run (the trainer's default then; the paper's 1 is the trainer's default now). A
+    comparison fixed in advance has not shown 0.3 better, so the next run of this protocol is to use 1,
+    written into the protocol before it runs."""
 
 
 def pd_reference(z_values: np.ndarray, episodes: int, seed: int) -> dict[str, dict[str, float]]:
