@@ -55,7 +55,7 @@ def select_inventory(result: dict, figures: Path) -> tuple[dict, Path, Path]:
     """The selection record (`inventory_selection.json`), the chosen run's policy file and the EWMA rule file.
     SystemExit when the result is not the 5-seed protocol's (no summary, too few seeds, missing files)."""
     from cogol_ros.policy import Policy
-    from cogol_ros.rules import load_rule
+    from cogol_ros.rules import load_rule, make_rule
 
     summary = result.get("summary")
     if result.get("experiment") != "inventory" or not summary or "paired" not in summary:
@@ -76,8 +76,13 @@ def select_inventory(result: dict, figures: Path) -> tuple[dict, Path, Path]:
         raise SystemExit(f"{policy}: a {loaded.algo!r} policy with env_kwargs {loaded.meta.get('env_kwargs')}, "
                          f"not the protocol's cogol with {want}")
     ewma = load_rule(rule)
-    if dict(ewma.env_kwargs) != want:
-        raise SystemExit(f"{rule}: env_kwargs {ewma.env_kwargs} are not the protocol's {want}")
+    def sizes(kw):
+        return {k: v for k, v in kw.items() if k != "action"}
+    if sizes(ewma.env_kwargs) != sizes(want):
+        raise SystemExit(f"{rule}: env_kwargs {ewma.env_kwargs} are not the protocol's {want} (action aside)")
+    # the rules act in units; the shipped rule acts in the checkpoint's action (the same targets, written as the
+    # agent's action: days of cover, capped at the action's top), so one sim runs either
+    ewma = make_rule(ewma.name, ewma.params, {**ewma.env_kwargs, **want}, info=ewma.info)
     pooled = summary["pooled_test_profit"]
     selection = {
         "rule": INVENTORY_RULE, "result": "docs/figures/inventory.json", "test_patterns": result["test_patterns"],
@@ -90,15 +95,17 @@ def select_inventory(result: dict, figures: Path) -> tuple[dict, Path, Path]:
         "ewma_rule": {"file": "docs/figures/rules/ewma-order-up-to.json", "params": ewma.meta["params"],
                       "info": ewma.meta["info"]},
     }
-    return selection, policy, rule
+    return selection, policy, ewma
 
 
 def ship_inventory(result_path: Path) -> int:
+    from cogol_ros.rules import save_rule
+
     result = json.loads(result_path.read_text())
     selection, policy, rule = select_inventory(result, result_path.parent)
     assets = ROOT / "cogol_ros/assets"
     shutil.copyfile(policy, assets / "inventory_cogol.safetensors")
-    shutil.copyfile(rule, assets / "inventory_ewma.json")
+    save_rule(rule, assets / "inventory_ewma.json")
     (assets / "inventory_selection.json").write_text(json.dumps(selection, indent=1))
     print(f"cogol: seed {selection['seed']} (rank {selection['rank']}), pooled test profit "
           f"{selection['pooled_test_profit']:.2f}; wrote cogol_ros/assets/inventory_cogol.safetensors, "

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-KW = {"action": "order_up_to"}
+KW = {"action": "days_of_cover"}  # the agents' action (protocol 3); the rules' files are in units
 
 
 def _ship():
@@ -52,15 +52,17 @@ def test_the_inventory_rule_ships_the_median_cogol_run_by_pooled_test_profit(tmp
     run.mkdir(parents=True)
     shutil.copyfile(inventory_checkpoint, run / "policy.safetensors")
     (tmp_path / "rules").mkdir()
-    save_rule(make_rule("ewma-order-up-to", {"alpha": 0.3, "theta": 1.2}, KW), tmp_path / "rules/ewma-order-up-to.json")
+    save_rule(make_rule("ewma-order-up-to", {"alpha": 0.3, "theta": 1.2}, {"action": "order_up_to"}),
+              tmp_path / "rules/ewma-order-up-to.json")
     sel, policy, rule = ship.select_inventory(result, tmp_path)
     assert sel["seed"] == 0 and sel["rank"] == "3 of 5 (worst first)" and sel["pooled_test_profit"] == 20.0
-    assert policy == run / "policy.safetensors" and rule == tmp_path / "rules/ewma-order-up-to.json"
+    # the shipped rule is the tuned one acting in the checkpoint's action, so one sim runs either
+    assert policy == run / "policy.safetensors" and rule.env_kwargs == KW and rule.params == {"alpha": 0.3, "theta": 1.2}
     assert sel["paired"] == {"cogol-situational": {"mean": -5.0, "ci95": [-5.0, -5.0], "holds": "below", "n": 5}}
     assert sel["ewma_rule"]["params"] == {"alpha": 0.3, "theta": 1.2} and sel["env_kwargs"] == KW
     json.dumps(sel)  # what inventory_selection.json holds
     # a rule file for another env set-up, an old result without the summary, a missing run: refused
-    save_rule(make_rule("ewma-order-up-to", {"alpha": 0.3, "theta": 1.2}, {"action": "order_quantity"}),
+    save_rule(make_rule("ewma-order-up-to", {"alpha": 0.3, "theta": 1.2}, {"num_skus": 2}),
               tmp_path / "rules/ewma-order-up-to.json")
     with pytest.raises(SystemExit, match="env_kwargs"):
         ship.select_inventory(result, tmp_path)
