@@ -131,6 +131,8 @@ class Policy:
         belief = self.update_belief(situation) if self.uses_belief else None
         return self.act_from(state, situation, belief, z)
 
+    __call__ = step  # a policy callable as (state, situation), as the classical rules are
+
 
 def _actor_tensors(tensors: dict[str, torch.Tensor], legacy: bool) -> dict[str, torch.Tensor]:
     """The actor's entries of a policy file. Files written before the layout was saved hold the whole

@@ -186,6 +186,23 @@ def test_eval_missing_checkpoint_exits_2(tmp_path, capsys):
     assert "none.safetensors" in capsys.readouterr().err
 
 
+def test_eval_of_an_inventory_checkpoint_prints_its_kpis(tmp_path, capsys):
+    """`cogol eval` of a learned inventory policy (days-of-cover action) gives the same warehouse KPI table as of a
+    rule file, and its JSON keeps each episode's profit."""
+    from cogol_ros.sac import SACConfig
+    from cogol_ros.trainer import TrainConfig, Trainer
+
+    cfg = TrainConfig(env="inventory", algo="situational", total_steps=200, num_envs=2, learning_starts=100,
+                      env_kwargs={"action": "days_of_cover"}, sac=SACConfig(hidden=(16, 16), batch_size=16))
+    ckpt = Trainer(cfg, tmp_path / "run").run(progress=False, tensorboard=False)
+    out = tmp_path / "eval.json"
+    assert cogol("eval", ckpt, "--z", "5,0,7,0.1,0.05;30,0.8,364,0.8,0.4", "--episodes", 2, "--json", out) == 0
+    table = capsys.readouterr().out
+    assert "fill" in table and "5,0,7,0.1,0.05" in table and "30,0.8,364,0.8,0.4" in table
+    res = json.loads(out.read_text())
+    assert res["algo"] == "situational" and [len(r["episode_profit"]) for r in res["per_z"]] == [2, 2]
+
+
 # -- situations ----------------------------------------------------------------------------------
 
 def test_situations_generate_csv_and_npz(test_csv, tmp_path, capsys):
