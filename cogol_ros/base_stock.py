@@ -25,8 +25,8 @@ import numpy as np
 from scipy.stats import norm
 
 from cogol_ros.envs.csmdp import ReplaySource
-from cogol_ros.envs.inventory import (FORECAST_ALPHA, Z_TRAIN, InventoryConfig, InventoryVec, action_high, check_z, cover_base,
-                                      inventory_position, max_target, stationary_variance)
+from cogol_ros.envs.inventory import (BASE_COVER, COVER_ACTIONS, FORECAST_ALPHA, Z_TRAIN, InventoryConfig, InventoryVec,
+                                      action_for_target, check_z, inventory_position, max_target, stationary_variance)
 from cogol_ros.kpi import InventoryKPI
 
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -180,20 +180,19 @@ def evaluate_policy_inventory(policy: Policy, z, *, num_episodes: int = 32, seed
 
 
 def base_stock_policy(S, lead_time: int, max_order: float, action: str = "order_up_to",
-                      forecast_alpha: float = FORECAST_ALPHA) -> Policy:
+                      forecast_alpha: float = FORECAST_ALPHA, base_cover: float = BASE_COVER) -> Policy:
     """The base-stock rule at level S as a `Policy` for an env whose action is `action`: the target S
     (clipped to the action range), the order `base_stock_action`, or S in days of the env's forecast
-    (days of cover, capped at the action's top)."""
+    (the cover actions, within their bounds: `action_for_target`)."""
     if action == "order_quantity":
         return lambda state, situation: base_stock_action(state, S, lead_time, max_order)
-    if action == "days_of_cover":
+    if action in COVER_ACTIONS:
         def cover(state, situation):
             state = np.atleast_2d(np.asarray(state, dtype=np.float64))
             k = state.shape[1] // (2 + lead_time)
-            base = cover_base(state, situation, k, lead_time, forecast_alpha)
-            target = np.broadcast_to(np.asarray(S, dtype=np.float64), base.shape)
-            days = np.divide(target, base, out=np.zeros_like(base), where=base > 0)
-            return np.clip(days, 0.0, action_high(lead_time, max_order, action))
+            target = np.broadcast_to(np.asarray(S, dtype=np.float64), (len(state), k))
+            return action_for_target(target, state, situation, k, lead_time, max_order, action, forecast_alpha,
+                                     base_cover)
         return cover
     top = max_target(lead_time, max_order)
 
@@ -216,7 +215,7 @@ def _argmax_level(env: InventoryVec, seed: int, upper: float, search: BaseStockS
     """The level of the best mean profit on env's episodes (`sequences`: replayed): a grid over [0, upper]
     (doubling upper while the best point sits on it), then golden section."""
     def profit(S: float) -> float:
-        policy = base_stock_policy(S, env.lead_time, env.max_order, env.action, env.forecast_alpha)
+        policy = base_stock_policy(S, env.lead_time, env.max_order, env.action, env.forecast_alpha, env.base_cover)
         return float(_rollout(env, policy, seed, sequences)[0].mean())
 
     for _ in range(search.max_expansions + 1):

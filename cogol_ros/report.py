@@ -183,6 +183,7 @@ def detect_env(episodes: list[_Episode]) -> tuple[str, dict]:
             sizes["lead_time"] = sum(n.startswith("pipeline_0_") for n in state)
         if action is not None:
             sizes["action"] = ("order_up_to" if all(n.startswith("order_up_to_") for n in action) else
+                               "cover_factor" if all(n.startswith("cover_factor_") for n in action) else
                                "days_of_cover" if all(n.startswith("cover_") for n in action) else "order_quantity")
         for k, v in sizes.items():
             if k in kwargs and kwargs[k] != v:
@@ -290,7 +291,7 @@ def _inventory_episode(ep: _Episode, steps: list[int], env_kwargs: dict, config,
                        notes: list[str]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
     """(KPIs and checks or None, series for the figure) of one inventory episode."""
     from cogol_ros.contract import layout
-    from cogol_ros.envs.inventory import FORECAST_ALPHA, MAX_ORDER, order_for_action
+    from cogol_ros.envs.inventory import BASE_COVER, COVER_ACTIONS, FORECAST_ALPHA, MAX_ORDER, order_for_action
     from cogol_ros.kpi import InventoryKPI
 
     lay = layout("inventory", **env_kwargs)
@@ -316,14 +317,15 @@ def _inventory_episode(ep: _Episode, steps: list[int], env_kwargs: dict, config,
                 rows.append(np.zeros(k))
                 continue
             a = np.clip(_vectors(ep, "action", lay.action_joints, "effort", [s])[0], spec.action_low, spec.action_high)
-            if mode == "days_of_cover" and s not in at:  # the cover's forecast needs that day's demand
+            if mode in COVER_ACTIONS and s not in at:  # the cover's forecast needs that day's demand
                 rows = None
                 notes.append(f"episode {ep.tag!r}: no situation at step {s}: the orders of a days-of-cover action "
                              "cannot be computed from the bag")
                 break
             rows.append(order_for_action(a, state[t:t + 1], situation[at[s]:at[s] + 1] if s in at else None, k,
                                          lead, float(env_kwargs.get("max_order", MAX_ORDER)), mode,
-                                         float(env_kwargs.get("forecast_alpha", FORECAST_ALPHA)))[0])
+                                         float(env_kwargs.get("forecast_alpha", FORECAST_ALPHA)),
+                                         float(env_kwargs.get("base_cover", BASE_COVER)))[0])
         computed = None if rows is None else np.asarray(rows).reshape(len(steps), k)
     if cmd_orders is not None and computed is not None and not np.allclose(cmd_orders, computed, rtol=0, atol=1e-9):
         sent = [(t, s) for t, s in enumerate(steps) if s in ep.topics["action"]]

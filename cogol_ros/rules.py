@@ -3,7 +3,8 @@
 Every rule sets an order-up-to target per SKU (inventory position after ordering, units) from what an
 agent sees, and acts in the env's action units: the target itself (`action="order_up_to"`, the env's
 default), the order clip(target - position, 0, max_order) (`action="order_quantity"`) or the target in
-days of the env's forecast (`action="days_of_cover"`, capped at the action's top). The rules that
+days of the env's forecast (`action="days_of_cover"`, capped at the action's top) or its factor on the
+base cover (`action="cover_factor"`, within [-ln 2, ln 2]): `action_for_target`. The rules that
 a team would deploy see (s, c) only and are tuned on the training patterns' demand, never told z:
 
 | rule                   | target S_t per SKU                                          | parameters                   |
@@ -49,11 +50,11 @@ import numpy as np
 
 from cogol_ros.agent_input import AgentInput
 from cogol_ros.envs.csmdp import ReplaySource, SituationSource
-from cogol_ros.envs.inventory import (DAYS_PER_YEAR, FORECAST_ALPHA, MAX_ORDER, DemandProcess, InventoryVec,
-                                      calendar_day, check_z, cover_base, inventory_position, make_spec, max_target,
-                                      order_for_target, seasonal_mean, stationary_variance)
+from cogol_ros.envs.inventory import (BASE_COVER, DAYS_PER_YEAR, FORECAST_ALPHA, MAX_ORDER, DemandProcess,
+                                      InventoryVec, action_for_target, calendar_day, check_z, inventory_position,
+                                      make_spec, max_target, seasonal_mean, stationary_variance)
 
-SPEC_KWARGS = ("num_skus", "lead_time", "max_order", "action", "forecast_alpha")
+SPEC_KWARGS = ("num_skus", "lead_time", "max_order", "action", "forecast_alpha", "base_cover")
 """The env_kwargs that shape what a rule sees and does (its file keeps these)."""
 FILE_FORMAT = "cogol-rule"
 FILE_VERSION = 1
@@ -88,6 +89,7 @@ class Rule:
         self.max_order = float(self.env_kwargs.get("max_order", MAX_ORDER))
         self.action = self.env_kwargs.get("action", "order_up_to")
         self.forecast_alpha = float(self.env_kwargs.get("forecast_alpha", FORECAST_ALPHA))
+        self.base_cover = float(self.env_kwargs.get("base_cover", BASE_COVER))
         self.num_streams = int(num_streams)
         if self.num_streams < 1:
             raise ValueError(f"{self.name}: num_streams must be >= 1, got {num_streams}")
@@ -183,14 +185,8 @@ class Rule:
             z = self.z if z is None else self._check_z(z)
             if z is None:
                 raise ValueError(f"{self.name}: is told z; give it at construction or to step()")
-        target = np.maximum(self._target(s, c, memory, z), 0.0)
-        if self.action == "order_up_to":
-            return np.minimum(target, max_target(self.lead_time, self.max_order))
-        if self.action == "days_of_cover":  # the same target in days of the env's forecast (none: no stock)
-            base = cover_base(s, c, self.num_skus, self.lead_time, self.forecast_alpha)
-            cover = np.divide(target, base, out=np.zeros_like(target), where=base > 0)
-            return np.minimum(cover, self.spec.action_high[0])
-        return order_for_target(target, inventory_position(s, self.num_skus, self.lead_time), self.max_order)
+        return action_for_target(self._target(s, c, memory, z), s, c, self.num_skus, self.lead_time, self.max_order,
+                                 self.action, self.forecast_alpha, self.base_cover)
 
     # -- what a rule is ------------------------------------------------------------------------------
     def _fresh(self, n: int) -> dict[str, np.ndarray]:

@@ -77,7 +77,7 @@ def select_inventory(result: dict, figures: Path) -> tuple[dict, Path, Path]:
                          f"not the protocol's cogol with {want}")
     ewma = load_rule(rule)
     def sizes(kw):
-        return {k: v for k, v in kw.items() if k != "action"}
+        return {k: v for k, v in kw.items() if k not in ("action", "forecast_alpha", "base_cover")}
     if sizes(ewma.env_kwargs) != sizes(want):
         raise SystemExit(f"{rule}: env_kwargs {ewma.env_kwargs} are not the protocol's {want} (action aside)")
     # the rules act in units; the shipped rule acts in the checkpoint's action (the same targets, written as the

@@ -325,16 +325,32 @@ def test_a_rule_earns_the_same_in_units_and_in_days_of_cover():
     from cogol_ros import rules
 
     profits = []
-    for action in ("order_up_to", "days_of_cover"):
-        rule = rules.make_rule("ewma-order-up-to", {"alpha": 0.4, "theta": 1.1}, {"action": action}, num_streams=16)
-        env = InventoryVec(num_envs=16, z=ICE_CREAM, autoreset=False, action=action)
+    residual = {"action": "cover_factor", "forecast_alpha": 0.4, "base_cover": 3 * 1.1}
+    for kw in ({"action": "order_up_to"}, {"action": "days_of_cover"}, residual):
+        rule = rules.make_rule("ewma-order-up-to", {"alpha": 0.4, "theta": 1.1}, kw, num_streams=16)
+        env = InventoryVec(num_envs=16, z=ICE_CREAM, autoreset=False, **kw)
         obs, _ = env.reset(seed=5)
-        total = np.zeros(16)
+        total, actions = np.zeros(16), []
         for _ in range(100):
-            obs, r, _, _, _ = env.step(rule.step(obs["state"], obs["situation"]))
+            actions.append(rule.step(obs["state"], obs["situation"]))
+            obs, r, _, _, _ = env.step(actions[-1])
             total += r
         profits.append(total)
-    assert np.allclose(profits[0], profits[1])
+    assert np.allclose(profits[0], profits[1]) and np.allclose(profits[0], profits[2])
+    # on the residual action with the rule's own alpha and base cover theta (L + 1), the rule is a = 0
+    assert np.abs(np.array(actions)).max() < 1e-12
+
+
+def test_cover_factor_spans_half_to_twice_the_base_cover():
+    env = InventoryVec(num_envs=3, lead_time=2, autoreset=False, action="cover_factor", base_cover=4.0,
+                       forecast_alpha=1.0)
+    assert env.spec_.action_names == ("cover_factor_0",)
+    assert env.spec_.action_low == (-np.log(2),) and env.spec_.action_high == (np.log(2),)
+    env.reset(seed=0, options={"initial_state": np.tile([0.0, 0.0, 0.0, 10.0], (3, 1))})
+    # alpha 1: f+ is today's demand; a = -ln 2, 0, ln 2 (and beyond, clipped): covers of 2, 4 and 8 days
+    demand = env.c[:, 0].copy()
+    _, _, _, _, info = env.step(np.array([[-np.log(2)], [0.0], [5.0]]))
+    np.testing.assert_allclose(info["position"][:, 0], np.minimum([2, 4, 8] * demand, 100.0))
 
 
 def test_initial_state_option_keeps_the_random_stream():

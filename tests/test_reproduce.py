@@ -91,7 +91,7 @@ def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp
                               history_episodes=4, offline_per_z=2, tuning_episodes=16, tuning_rounds=2,
                               hidden=(16, 16), train_overrides=TINY)
     # the learning set-up is folded into the runs' config; the tiny overrides keep theirs
-    assert exp.env_kwargs == {"action": "days_of_cover"}  # the agents' action: protocol 3
+    assert exp.env_kwargs == {"action": "cover_factor"}  # the agents' action: protocol 4 (its base is tuned first)
     assert exp.train_overrides["normalizer_warmup"] is False and exp.train_overrides["sac"]["batch_size"] == 16
     assert exp.train_overrides["sac"]["reward_scale"] == pytest.approx(1 / 15) == spec_reward_scale({})
     result = run_inventory(tmp_path, exp)
@@ -137,7 +137,11 @@ def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp
     assert not np.allclose(drawn, agent.act(x, deterministic=True))
     cfg = json.loads((tmp_path / "runs" / "inventory" / "cogol_s0" / "train.json").read_text())["config"]
     assert cfg["offline_situations"] == str(tmp_path / "offline_test_situations.npz")
-    assert cfg["env_kwargs"] == {"action": "days_of_cover"} and cfg["normalizer_warmup"] is False
+    # a residual on the EWMA rule the table reports: its alpha smooths the forecast, its theta (L + 1) is the base
+    ewma_params = result["rules"]["ewma-order-up-to"]
+    assert cfg["env_kwargs"] == {"action": "cover_factor", "forecast_alpha": ewma_params["alpha"],
+                                 "base_cover": pytest.approx(3 * ewma_params["theta"])}
+    assert cfg["normalizer_warmup"] is False
     assert cfg["sac"]["reward_scale"] == pytest.approx(1 / 15)
 
 

@@ -16,7 +16,10 @@ cover_i x f+_i with cover_i in [0, 3 (L + 1)] days, f+_i = alpha d_i,t + (1 - al
 exponentially weighted mean demand through today (alpha = `forecast_alpha`, 0.3). The forecast f_i,t
 (through yesterday; f_1 = d_1) is then part of the state (`forecast_i`), so the env stays Markov in
 (s, c): s' is a function of s, a and c. A cover is scale-free, as a practitioner states stock: the same
-number of days is right for a slow SKU and a fast one.
+number of days is right for a slow SKU and a fast one. `action="cover_factor"` writes the cover as a
+factor on a base cover: cover_i = base_cover x exp(a_i), a_i in [-ln 2, ln 2] (half to twice the base);
+with base_cover = theta (L + 1) and forecast_alpha = alpha of an EWMA order-up-to rule, a = 0 *is* that
+rule, and a policy learns where to deviate from it (a residual on the rule a practitioner deploys).
 
 | space       | channels                                              | notes                                    |
 |-------------|-------------------------------------------------------|------------------------------------------|
@@ -25,7 +28,8 @@ number of days is right for a slow SKU and a fast one.
 | action a    | order_up_to_i in [0, (L + 1) max_order] (default)     | position after ordering, units           |
 |             | or order_i in [0, max_order] (order_quantity)         | units ordered today, arrive in L days    |
 |             | or cover_i in [0, 3 (L + 1)] (days_of_cover)          | position after ordering, days of f+_i    |
-| (cover)     | state also has forecast_i (days_of_cover only)        | EWMA of demand through yesterday         |
+|             | or cover_factor_i in [-ln 2, ln 2] (cover_factor)     | cover = base_cover exp(a), days of f+_i  |
+| (cover)     | state also has forecast_i (the two cover actions)     | EWMA of demand through yesterday         |
 | z           | level, amplitude, period, autocorrelation, noise      | sets below (train has a gap)             |
 
 Timing of day t: the shipment due today (pipeline_i_0) arrives, available = onhand + pipeline_i_0,
@@ -55,9 +59,15 @@ from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, Situat
 DAYS_PER_YEAR = 364
 EPISODE_LENGTH = 100
 MAX_ORDER = 100.0
-ACTIONS = ("order_up_to", "order_quantity", "days_of_cover")
-"""What the action is: an order-up-to target (position after ordering, units), the order quantity, or
-the target in days of cover of the state's demand forecast."""
+ACTIONS = ("order_up_to", "order_quantity", "days_of_cover", "cover_factor")
+"""What the action is: an order-up-to target (position after ordering, units), the order quantity, the
+target in days of cover of the state's demand forecast, or that cover as a log-factor on a base cover."""
+COVER_ACTIONS = ("days_of_cover", "cover_factor")
+"""The actions counted in days of the forecast (the state then carries the forecast)."""
+BASE_COVER = 3.0
+"""Default base cover of `cover_factor`, days (the L + 1 = 3 days an order covers at the default lead time)."""
+FACTOR_RANGE = float(np.log(2.0))
+"""`cover_factor` actions lie in [-FACTOR_RANGE, FACTOR_RANGE]: half to twice the base cover."""
 FORECAST_ALPHA = 0.3
 """Smoothing of the days-of-cover forecast: fixed a priori at the fast end of the usual 0.1-0.3, since
 the agent has the calendar and its belief for the slower structure."""
@@ -113,9 +123,11 @@ class InventoryConfig:
 
 
 def _check_sizes(num_skus: int, lead_time: int, max_order: float, action: str = ACTIONS[0],
-                 forecast_alpha: float = FORECAST_ALPHA) -> None:
+                 forecast_alpha: float = FORECAST_ALPHA, base_cover: float = BASE_COVER) -> None:
     if not (np.isfinite(forecast_alpha) and 0.0 < forecast_alpha <= 1.0):
         raise ValueError(f"inventory: forecast_alpha must be in (0, 1], got {forecast_alpha}")
+    if not (np.isfinite(base_cover) and base_cover > 0.0):
+        raise ValueError(f"inventory: base_cover must be finite and > 0 (days), got {base_cover}")
     if action not in ACTIONS:
         raise ValueError(f"inventory: action must be one of {', '.join(ACTIONS)}, got {action!r}")
     if int(num_skus) != num_skus or num_skus < 1:
@@ -131,7 +143,7 @@ def state_names(num_skus: int, lead_time: int, action: str = ACTIONS[0]) -> tupl
     days-of-cover action."""
     return (tuple(f"onhand_{i}" for i in range(num_skus))
             + tuple(f"pipeline_{i}_{j}" for i in range(num_skus) for j in range(lead_time))
-            + (tuple(f"forecast_{i}" for i in range(num_skus)) if action == "days_of_cover" else ()))
+            + (tuple(f"forecast_{i}" for i in range(num_skus)) if action in COVER_ACTIONS else ()))
 
 
 def order_names(num_skus: int) -> tuple[str, ...]:
@@ -140,17 +152,17 @@ def order_names(num_skus: int) -> tuple[str, ...]:
 
 
 def action_names(num_skus: int, action: str = ACTIONS[0]) -> tuple[str, ...]:
-    """order_up_to_i (targets), order_i (quantities) or cover_i (days of cover)."""
-    if action == "days_of_cover":
-        return tuple(f"cover_{i}" for i in range(num_skus))
+    """order_up_to_i (targets), order_i (quantities), cover_i (days of cover) or cover_factor_i."""
+    if action in COVER_ACTIONS:
+        return tuple(f"{'cover' if action == 'days_of_cover' else 'cover_factor'}_{i}" for i in range(num_skus))
     return tuple(f"order_up_to_{i}" for i in range(num_skus)) if action == "order_up_to" else order_names(num_skus)
 
 
 def action_high(lead_time: int, max_order: float, action: str = ACTIONS[0]) -> float:
-    """The top of the action range (the bottom is 0): (L + 1) max_order units, max_order, or
-    COVER_PERIODS (L + 1) days."""
+    """The top of the action range: (L + 1) max_order units, max_order, COVER_PERIODS (L + 1) days, or
+    FACTOR_RANGE (the bottom is 0, or -FACTOR_RANGE for the factor)."""
     return {"order_up_to": max_target(lead_time, max_order), "order_quantity": float(max_order),
-            "days_of_cover": float(COVER_PERIODS * (lead_time + 1))}[action]
+            "days_of_cover": float(COVER_PERIODS * (lead_time + 1)), "cover_factor": FACTOR_RANGE}[action]
 
 
 def max_target(lead_time: int, max_order: float) -> float:
@@ -172,18 +184,20 @@ ADVANCING_CIRCLES = UNIT_CIRCLES
 
 
 def make_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_ORDER,
-              action: str = ACTIONS[0], forecast_alpha: float = FORECAST_ALPHA) -> CSMDPSpec:
+              action: str = ACTIONS[0], forecast_alpha: float = FORECAST_ALPHA,
+              base_cover: float = BASE_COVER) -> CSMDPSpec:
     """The spec of an inventory with `num_skus` SKUs, `lead_time` days and an `action` of ACTIONS (its
     names and action bounds depend on them)."""
-    _check_sizes(num_skus, lead_time, max_order, action, forecast_alpha)
+    _check_sizes(num_skus, lead_time, max_order, action, forecast_alpha, base_cover)
     high = action_high(lead_time, max_order, action)
+    low = -high if action == "cover_factor" else 0.0
     return CSMDPSpec(
         name="inventory",
         state_names=state_names(num_skus, lead_time, action),
         situation_names=situation_names(num_skus),
         action_names=action_names(num_skus, action),
         z_names=Z_NAMES,
-        action_low=(0.0,) * num_skus,
+        action_low=(low,) * num_skus,
         action_high=(high,) * num_skus,
         episode_length=EPISODE_LENGTH,
         z_sets={
@@ -227,15 +241,43 @@ def cover_base(state: np.ndarray, demand: np.ndarray, num_skus: int, lead_time: 
     return alpha * d + (1.0 - alpha) * forecast(state, num_skus, lead_time)
 
 
+def cover_days(action: np.ndarray, mode: str, base_cover: float = BASE_COVER) -> np.ndarray:
+    """The cover in days that a cover action means: itself, or base_cover exp(a)."""
+    a = np.asarray(action, dtype=np.float64)
+    return base_cover * np.exp(a) if mode == "cover_factor" else a
+
+
 def order_for_action(action: np.ndarray, state: np.ndarray, situation: np.ndarray, num_skus: int, lead_time: int,
-                     max_order: float, mode: str = ACTIONS[0], alpha: float = FORECAST_ALPHA) -> np.ndarray:
-    """The order placed (N, k) for an action of `mode` in (s_t, c_t): the one place the three actions
-    become orders (the env, the bag report)."""
+                     max_order: float, mode: str = ACTIONS[0], alpha: float = FORECAST_ALPHA,
+                     base_cover: float = BASE_COVER) -> np.ndarray:
+    """The order placed (N, k) for an action of `mode` in (s_t, c_t): the one place the actions become
+    orders (the env, the bag report)."""
     a = np.atleast_2d(np.asarray(action, dtype=np.float64))
     if mode == "order_quantity":
         return np.clip(a, 0.0, max_order)
-    target = a * cover_base(state, situation, num_skus, lead_time, alpha) if mode == "days_of_cover" else a
+    target = a
+    if mode in COVER_ACTIONS:
+        target = cover_days(a, mode, base_cover) * cover_base(state, situation, num_skus, lead_time, alpha)
     return order_for_target(target, inventory_position(state, num_skus, lead_time), max_order)
+
+
+def action_for_target(target: np.ndarray, state: np.ndarray, situation: np.ndarray, num_skus: int, lead_time: int,
+                      max_order: float, mode: str = ACTIONS[0], alpha: float = FORECAST_ALPHA,
+                      base_cover: float = BASE_COVER) -> np.ndarray:
+    """The action of `mode` that orders up to `target` (units) in (s_t, c_t), within the action's bounds (a
+    cover's cap may bind; a zero forecast can only mean no stock): how a rule acts in any action."""
+    target = np.maximum(np.asarray(target, dtype=np.float64), 0.0)
+    if mode == "order_up_to":
+        return np.minimum(target, max_target(lead_time, max_order))
+    if mode == "order_quantity":
+        return order_for_target(target, inventory_position(state, num_skus, lead_time), max_order)
+    base = cover_base(state, situation, num_skus, lead_time, alpha)
+    days = np.divide(target, base, out=np.zeros_like(target), where=base > 0)
+    top = action_high(lead_time, max_order, mode)
+    if mode == "days_of_cover":
+        return np.minimum(days, top)
+    factor = np.log(np.maximum(days, 1e-300) / base_cover)
+    return np.clip(factor, -top, top)
 
 
 def inventory_position(state: np.ndarray, num_skus: int, lead_time: int) -> np.ndarray:
@@ -342,12 +384,13 @@ class InventoryVec(BatchedCSMDP):
     def __init__(self, num_envs: int = 1, z=None, z_set: str = "train", autoreset: bool = True,
                  episode_length: int | None = None, num_skus: int = 1, lead_time: int = 2,
                  max_order: float = MAX_ORDER, config: InventoryConfig | None = None, action: str = ACTIONS[0],
-                 forecast_alpha: float = FORECAST_ALPHA):
-        self.spec_ = make_spec(num_skus, lead_time, max_order, action, forecast_alpha)
+                 forecast_alpha: float = FORECAST_ALPHA, base_cover: float = BASE_COVER):
+        self.spec_ = make_spec(num_skus, lead_time, max_order, action, forecast_alpha, base_cover)
         self.num_skus, self.lead_time, self.max_order = int(num_skus), int(lead_time), float(max_order)
         self.action = action
         """One of ACTIONS: the position after ordering (units or days of cover), or the order itself."""
         self.forecast_alpha = float(forecast_alpha)
+        self.base_cover = float(base_cover)
         self.config = config or InventoryConfig()
         if not isinstance(self.config, InventoryConfig):
             raise ValueError(f"inventory: config must be an InventoryConfig, got {type(self.config).__name__}")
@@ -355,7 +398,7 @@ class InventoryVec(BatchedCSMDP):
         super().__init__(num_envs, z, z_set, autoreset, episode_length)
         self._onhand = np.zeros((num_envs, self.num_skus))
         self._pipeline = np.zeros((num_envs, self.num_skus, self.lead_time))
-        self._forecast = np.zeros((num_envs, self.num_skus if action == "days_of_cover" else 0))
+        self._forecast = np.zeros((num_envs, self.num_skus if action in COVER_ACTIONS else 0))
 
     def _check_z(self, z):
         return check_z(super()._check_z(z))
@@ -371,7 +414,7 @@ class InventoryVec(BatchedCSMDP):
                 raise ValueError(f"inventory: initial_state must be ({self.num_envs}, {self.spec_.state_dim}) "
                                  f"finite values >= 0 ({', '.join(self.spec_.state_names)}), got shape {s.shape}")
             self._onhand, self._pipeline = (a.copy() for a in split_state(s, self.num_skus, self.lead_time))
-            if self.action == "days_of_cover":
+            if self.action in COVER_ACTIONS:
                 self._forecast = forecast(s, self.num_skus, self.lead_time).copy()
             obs = self._obs()
         return obs, info
@@ -381,7 +424,7 @@ class InventoryVec(BatchedCSMDP):
         self._onhand[idx] = rng.uniform(0.0, cfg.initial_onhand_max, size=(len(idx), self.num_skus))
         self._pipeline[idx] = rng.uniform(0.0, cfg.initial_pipeline_max,
                                           size=(len(idx), self.num_skus, self.lead_time))
-        if self.action == "days_of_cover":  # f_1 = d_1: no demand seen before the first day (c is set first)
+        if self.action in COVER_ACTIONS:  # f_1 = d_1: no demand seen before the first day (c is set first)
             self._forecast[idx] = np.maximum(self.c[idx, :self.num_skus], 0.0)
 
     def _plant_state(self):
@@ -393,8 +436,8 @@ class InventoryVec(BatchedCSMDP):
         state = self._plant_state()
         position = self._onhand + self._pipeline.sum(-1)
         order = order_for_action(action, state, situation, self.num_skus, self.lead_time, self.max_order,
-                                 self.action, self.forecast_alpha)
-        if self.action == "days_of_cover":
+                                 self.action, self.forecast_alpha, self.base_cover)
+        if self.action in COVER_ACTIONS:
             self._forecast = cover_base(state, situation, self.num_skus, self.lead_time, self.forecast_alpha)
         arrived = self._pipeline[:, :, 0].copy()
         available = self._onhand + arrived

@@ -41,7 +41,16 @@ HISTORY = "history"
 class InventoryLearning:
     """The agents' learning set-up, fixed a priori from the env spec (written before any result of it).
 
-    - action (protocol 3, written before any of its results): the order-up-to target in **days of cover**
+    - action (protocol 4, written before any of its results): a **residual on the EWMA rule** tuned on the
+      training patterns (`action="cover_factor"`): cover = base_cover x exp(a), a in [-ln 2, ln 2], with
+      the env's forecast smoothing = the rule's alpha and base_cover = its theta (L + 1), so a = 0 is that
+      rule exactly and SAC's initial policy (tanh mean 0) starts at it (`residual_base`). Why, from
+      protocol 3's results on the *training* patterns: the agents held 16-30 units on hand where the EWMA
+      rule holds 4-13 (on the flat level-10 pattern 16.8 against 4.3, holding 84 against 21 of a 70 profit
+      gap), at fill rates of 0.95-1.00 for both: they start at the middle of the cover range (4.5 days)
+      and the holding cost (0.05 a unit-day, 0.003 after the reward scale) moves them too little. The
+      rule's parameters use the training patterns only, the information the agents have.
+    - action (protocol 3): the order-up-to target in **days of cover**
       of the env's EWMA demand forecast (`action="days_of_cover"`: target = cover x f+, cover in
       [0, 3 (L + 1)] days, forecast smoothing 0.3, the forecast in the state). Why, from protocol 2's
       results on the *training* patterns (no test result is used): the agents lost to the EWMA rule
@@ -65,7 +74,7 @@ class InventoryLearning:
       default 0.3 to be better.
     """
 
-    action: str = "days_of_cover"
+    action: str = "cover_factor"
     normalizer_warmup: bool = False
     reward_scale: float | None = None
     """None: `spec_reward_scale` of the env."""
@@ -186,11 +195,28 @@ def evaluate_all(act_for, patterns: dict[str, np.ndarray], held_out: np.ndarray 
     return rows
 
 
+def residual_base(exp: InventoryExperiment) -> dict[str, float]:
+    """The env_kwargs that make a `cover_factor` action a residual on the EWMA rule tuned on the training
+    patterns (tuned exactly as `tune_rules` tunes it, so the table's ewma-order-up-to row is a = 0):
+    forecast_alpha = its alpha, base_cover = its theta (L + 1)."""
+    from cogol_ros import rules
+    from cogol_ros.envs import get_spec
+
+    kw = rule_env_kwargs(exp)
+    spec = get_spec("inventory", **kw)
+    paths = rules.demand_paths(spec.z_set("train"), exp.tuning_episodes, exp.eval_seed + 1, **kw)
+    ewma = rules.tune("ewma-order-up-to", paths, kw, rules.RuleSearch(exp.tuning_grid_points, exp.tuning_rounds),
+                      {"tuned_on": "train"})
+    lead = int(exp.env_kwargs.get("lead_time", 2))
+    return {"forecast_alpha": float(ewma.params["alpha"]), "base_cover": float(ewma.params["theta"]) * (lead + 1)}
+
+
 def rule_env_kwargs(exp: InventoryExperiment) -> dict[str, Any]:
     """The env the classical rules act in: the agents' with the action in units (`order_up_to`). A rule's
     target is in units, and the profit does not depend on how the action is written (the same demand and
     initial stock), while a constant level in days of cover would meet the cover's cap on slow patterns."""
-    return {**exp.env_kwargs, "action": "order_up_to"}
+    cover_only = ("forecast_alpha", "base_cover")  # what a cover action is counted in: not a rule's business
+    return {**{k: v for k, v in exp.env_kwargs.items() if k not in cover_only}, "action": "order_up_to"}
 
 
 def decoder_check(policy_path: str, sequences: np.ndarray, num_skus: int = 1) -> dict[str, Any] | None:
@@ -333,6 +359,8 @@ def run_inventory(out_dir: str | Path, exp: InventoryExperiment | None = None) -
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    if exp.env_kwargs.get("action") == "cover_factor" and "base_cover" not in exp.env_kwargs:
+        exp.env_kwargs.update(residual_base(exp))  # before anything reads the env set-up (runs, rules)
     csv_path = write_history(out, exp)
     known, held_out = split_history(csv_path, exp)
     exp.cogol_offline = str(write_offline(out, exp, known))
