@@ -26,6 +26,8 @@ All decisions (seeding, pairing, the feed queue) live in `sim_node.loop`.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from collections import deque
 
@@ -207,7 +209,11 @@ class SimNode(Node):
     def _begin(self):
         ep = self.loop.begin(self._stamps.next())
         self._diag.values["episode"] = ep.tag
-        self._publish_event("begin", ep.tag, ep.stamp, z=ep.z, seed=ep.seed)
+        # what the episode ran in, so a bag alone says how to read it (cogol report: sizes, the action, prices)
+        setup = {"env": self.cfg.env, "env_kwargs": dict(self.cfg.env_kwargs)}
+        if dataclasses.is_dataclass(getattr(self.loop.env, "config", None)):
+            setup["config"] = dataclasses.asdict(self.loop.env.config)
+        self._publish_event("begin", ep.tag, ep.stamp, z=ep.z, seed=ep.seed, **setup)
         self._open_step(ep.stamp)
 
     def _open_step(self, stamp: int):

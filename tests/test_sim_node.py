@@ -21,6 +21,7 @@ from rclpy.parameter import Parameter
 from cogol_ros import data
 from cogol_ros.contract import parse_episode_event
 from cogol_ros.envs import ReplaySource, get_spec, make_vec, situation_process
+from cogol_ros.envs.inventory import InventoryConfig
 from cogol_ros.evaluate import rollout
 from msgs_doc.ros import msg_type, qos
 from node_runtime.messages import header, stamp_ns
@@ -401,6 +402,10 @@ def test_inventory_sim_publishes_the_orders_it_placed_and_the_days_terms(ros, ac
     assert len(resp.cmds) == 2 * T and len(resp.warehouse) == 2 * T
     ends = [e for e in resp.events if e["event"] == "end"]
     assert [e["safe_actions"] for e in ends] == [0, 0]
+    # each begin event says what the episode ran in, so a bag alone says how to read its actions and prices
+    begins = [e for e in resp.events if e["event"] == "begin"]
+    assert all(e["env"] == "inventory" and e["env_kwargs"] == kw for e in begins)
+    assert all(e["config"]["unit_cost"] == InventoryConfig().unit_cost for e in begins)
     for ep in range(2):
         infos, on_hand = offline_inventory(11 + ep, kw)
         ordered = np.array([info["ordered"][0] for info in infos])
