@@ -275,9 +275,10 @@ def inventory_days(state: np.ndarray, situation: np.ndarray, orders: np.ndarray,
     from cogol_ros.envs import ReplaySource
     from cogol_ros.envs.inventory import MAX_ORDER, Z_TRAIN, InventoryVec
 
-    k = int(env_kwargs["num_skus"])
+    k, lead = int(env_kwargs["num_skus"]), int(env_kwargs["lead_time"])
+    state = np.asarray(state)[:, :k * (1 + lead)]  # on hand and pipeline (a cover action's forecast is not stock)
     env = InventoryVec(num_envs=len(state), z=np.asarray(Z_TRAIN[0]), autoreset=False, num_skus=k,
-                       lead_time=int(env_kwargs["lead_time"]), max_order=float(env_kwargs.get("max_order", MAX_ORDER)),
+                       lead_time=lead, max_order=float(env_kwargs.get("max_order", MAX_ORDER)),
                        config=config, action="order_quantity", episode_length=1)
     # z only names a demand process, which the replay replaces; the plant step does not read it
     env.reset(seed=0, options={"situation_source": ReplaySource(situation[:, None, :], end="hold"),
