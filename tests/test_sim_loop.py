@@ -374,3 +374,80 @@ def test_reconfigure_changes_z_at_the_next_episode_and_refuses_fixed_fields():
     assert loop.begin(2).z.tolist() == [1.0]
     with pytest.raises(ValueError, match="mode cannot change"):
         loop.reconfigure(dataclasses.replace(loop.cfg, mode="realtime"))
+
+
+# -- paths the ROS process tests reach, pinned here without ROS ------------------------------------------------
+
+@pytest.mark.parametrize("action", ["order_up_to", "days_of_cover", "cover_factor"])
+def test_inventory_loop_passes_env_kwargs_and_reports_the_days_per_sku_terms(action):
+    """An inventory sim with env_kwargs (2 SKUs, lead time 3, each action): the loop's env, layout and per-SKU
+    terms are those of the offline env built with the same kwargs, day by day (what `warehouse` and
+    `action_cmd` carry)."""
+    from sim_node.kpis import WAREHOUSE_TERMS
+
+    kw = {"num_skus": 2, "lead_time": 3, "action": action}
+    z = (20.0, 0.5, 28.0, 0.6, 0.3)
+    loop = SimLoop(SimConfig(env="inventory", z=z, seed=5, episodes=1, env_kwargs=kw))
+    spec = get_spec("inventory", **kw)
+    assert loop.spec == spec and loop.layout.action_joints == spec.action_names
+    env = make_vec("inventory", num_envs=1, z=np.array(z), autoreset=False, **kw)
+    obs, _ = env.reset(seed=5, options={"z": np.array(z)})
+    loop.begin(1000)
+    np.testing.assert_array_equal(loop.state, obs["state"][0])
+    high = np.asarray(spec.action_high)
+    for t in range(30):
+        a = high * (0.2 + 0.7 * (np.sin(0.5 * t + np.arange(2)) + 1) / 2)  # inside the range, SKUs apart
+        res = loop.step(a)
+        obs, reward, _, _, info = env.step(a[None])
+        assert res.reward == float(reward[0]) and set(res.per_sku) == set(WAREHOUSE_TERMS)
+        for term in WAREHOUSE_TERMS:
+            want = obs["state"][0, :2] if term == "on_hand" else info[term][0]
+            np.testing.assert_array_equal(res.per_sku[term], want, err_msg=term)
+        assert res.terms["revenue"] == float(info["revenue"][0])
+
+
+def test_tracking_steps_carry_no_per_sku_terms():
+    loop = SimLoop(SimConfig(env="tracking", z=(1.5,), episodes=1))
+    loop.begin(0)
+    assert loop.step(np.zeros(1)).per_sku == {}
+
+
+def test_from_params_parses_what_ros_parameters_give():
+    """Parameter values as rclpy hands them: env_kwargs a JSON string (or ""), z a list, a tuple, an array of
+    doubles, one number or None, integer seconds; a string where a number belongs is a ValueError."""
+    from array import array
+
+    cfg = SimConfig.from_params({"env": "inventory", "env_kwargs": '{"num_skus": 2}', "z": [10, 0, 7, 0.2, 0.05],
+                                 "action_timeout": 2, "max_stamp_ahead": 3, "rate": 5, "start_timeout": 1})
+    assert cfg.env_kwargs == {"num_skus": 2} and cfg.z == (10.0, 0.0, 7.0, 0.2, 0.05)
+    assert all(isinstance(getattr(cfg, n), float) for n in ("action_timeout", "max_stamp_ahead", "rate",
+                                                            "start_timeout"))
+    assert (cfg.action_timeout, cfg.max_stamp_ahead, cfg.rate, cfg.start_timeout) == (2.0, 3.0, 5.0, 1.0)
+    assert SimConfig.from_params({"env": "tracking", "env_kwargs": ""}).env_kwargs == {}
+    assert SimConfig.from_params({"env": "tracking", "z": array("d", [2.5])}).z == (2.5,)
+    assert SimConfig.from_params({"env": "tracking", "z": 1.5}).z == (1.5,)
+    assert SimConfig.from_params({"env": "tracking", "z": None}).z == ()
+    assert SimConfig.from_params({"env": "tracking", "z": (3.0,)}).z == (3.0,)
+    with pytest.raises(ValueError, match="env_kwargs: not JSON"):
+        SimConfig.from_params({"env": "tracking", "env_kwargs": "{num_skus: 2"})
+    with pytest.raises(ValueError, match="expected a JSON object"):
+        SimConfig.from_params({"env": "tracking", "env_kwargs": "[1, 2]"})
+    with pytest.raises(ValueError):
+        SimConfig.from_params({"env": "tracking", "action_timeout": "soon"})
+
+
+def test_second_parameters_become_nanoseconds_in_the_gate_and_the_feed():
+    """action_timeout and max_stamp_ahead are seconds; the gate and the feed queue count nanoseconds, also
+    after `reconfigure`."""
+    loop = SimLoop(SimConfig(env="tracking", mode="realtime", action_timeout=0.25, max_stamp_ahead=1.5,
+                             situation_source="external"))
+    assert loop.gate.timeout_ns == 250_000_000 and loop.feed.max_ahead_ns == 1_500_000_000
+    loop.reconfigure(SimConfig(env="tracking", mode="realtime", action_timeout=2.0, max_stamp_ahead=0.5,
+                               situation_source="external"))
+    assert loop.gate.timeout_ns == 2_000_000_000 and loop.feed.max_ahead_ns == 500_000_000
+    # the bound is exact: 0.5 s ahead is accepted, 1 ns more is "future"
+    now = 10 * 10**9
+    loop.feed.push(np.array([1.0, 0.0]), stamp_ns=now + 500_000_000, now_ns=now)
+    with pytest.raises(Rejected) as e:
+        loop.feed.push(np.array([1.0, 0.0]), stamp_ns=now + 500_000_001, now_ns=now)
+    assert e.value.kind == "future"
