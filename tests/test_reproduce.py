@@ -142,7 +142,7 @@ def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp
     assert cfg["env_kwargs"] == {"action": "cover_factor", "forecast_alpha": ewma_params["alpha"],
                                  "base_cover": pytest.approx(3 * ewma_params["theta"])}
     assert cfg["normalizer_warmup"] is False
-    assert cfg["sac"]["reward_scale"] == pytest.approx(1 / 15)
+    assert cfg["sac"]["reward_scale"] == pytest.approx(1 / 15) and cfg["sac"]["gamma"] == 0.9  # protocol 5
 
 
 @pytest.mark.timeout(240)

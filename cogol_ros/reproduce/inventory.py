@@ -41,6 +41,14 @@ HISTORY = "history"
 class InventoryLearning:
     """The agents' learning set-up, fixed a priori from the env spec (written before any result of it).
 
+    - discount (protocol 5, written before any of its results): gamma = 0.9, a horizon 1 / (1 - gamma) of
+      10 days, about three protection periods of L + 1 = 3 days: an order's consequences are over within
+      a few of them, and a longer horizon adds only variance to the critic's targets. Why, from protocol
+      4's *training* patterns only (`python scripts/inventory_sac_check.py --out out/sac-check --variant
+      default --variant gamma=0.9 --variant target_entropy=-4 --variant autotune=false,init_alpha=0.001`,
+      Situational RL seed 0, 40k days each): mean training profit 451 at gamma 0.99 with 19-33 units on
+      hand, 452 with a far lower entropy target, 473 with a fixed small temperature, and 523 at gamma 0.9
+      with 6-9 units on hand: the EWMA rule's 523 (4-13 on hand). Protocol 4: gamma 0.99.
     - action (protocol 4, written before any of its results): a **residual on the EWMA rule** tuned on the
       training patterns (`action="cover_factor"`): cover = base_cover x exp(a), a in [-ln 2, ln 2], with
       the env's forecast smoothing = the rule's alpha and base_cover = its theta (L + 1), so a = 0 is that
@@ -81,6 +89,8 @@ class InventoryLearning:
     evaluation: str = "deterministic"
     decoder: str = "gaussian"
     kl_weight: float = 1.0
+    gamma: float = 0.9
+    """SAC's discount (protocol 5; protocols 2-4: 0.99, SACConfig's default)."""
 
 
 def spec_reward_scale(env_kwargs: dict[str, Any], config=None) -> float:
@@ -134,7 +144,8 @@ class InventoryExperiment(Protocol):
         dc = get_spec("inventory", **{k: v for k, v in self.env_kwargs.items() if k != "config"}).situation_dim
         vae = {"situation_dim": dc, "decoder": self.learning.decoder, "kl_weight": self.learning.kl_weight}
         self.train_overrides = {"normalizer_warmup": self.learning.normalizer_warmup, **self.train_overrides,
-                                "sac": {"reward_scale": scale, **self.train_overrides.get("sac", {})},
+                                "sac": {"reward_scale": scale, "gamma": self.learning.gamma,
+                                        **self.train_overrides.get("sac", {})},
                                 "vae": {**vae, **self.train_overrides.get("vae", {})}}
 
 
