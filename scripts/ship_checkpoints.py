@@ -51,6 +51,12 @@ INVENTORY_RULE = ("median seed of the inventory protocol's cogol runs by pooled 
                   "result's test patterns; rank 3 of 5, worst first)")
 
 
+def _shown(path: Path) -> str:
+    """A path as the selection record names it: relative to the checkout where it lies inside it."""
+    path = Path(path).resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
 def select_inventory(result: dict, figures: Path) -> tuple[dict, Path, Path]:
     """The selection record (`inventory_selection.json`), the chosen run's policy file and the EWMA rule file.
     SystemExit when the result is not the 5-seed protocol's (no summary, too few seeds, missing files)."""
@@ -85,14 +91,14 @@ def select_inventory(result: dict, figures: Path) -> tuple[dict, Path, Path]:
     ewma = make_rule(ewma.name, ewma.params, {**ewma.env_kwargs, **want}, info=ewma.info)
     pooled = summary["pooled_test_profit"]
     selection = {
-        "rule": INVENTORY_RULE, "result": "docs/figures/inventory.json", "test_patterns": result["test_patterns"],
+        "rule": INVENTORY_RULE, "result": _shown(figures / "inventory.json"), "test_patterns": result["test_patterns"],
         "env_kwargs": want, "seed": seed, "rank": f"{pos + 1} of {len(ranked)} (worst first)",
         "pooled_test_profit": profit, "ranking": [{"seed": s, "pooled_test_profit": v} for s, v in ranked],
         "seeds": summary["seeds"], "pooled_test_profit_by_method": pooled,
         "paired": {name: {k: v for k, v in pair.items() if k != "per_pattern"}
                    for name, pair in summary["paired"].items()},
         "aims": summary.get("aims", {}),
-        "ewma_rule": {"file": "docs/figures/rules/ewma-order-up-to.json", "params": ewma.meta["params"],
+        "ewma_rule": {"file": _shown(rule), "params": ewma.meta["params"],
                       "info": ewma.meta["info"]},
     }
     return selection, policy, ewma
