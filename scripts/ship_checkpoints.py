@@ -61,6 +61,7 @@ def select_inventory(result: dict, figures: Path) -> tuple[dict, Path, Path]:
     """The selection record (`inventory_selection.json`), the chosen run's policy file and the EWMA rule file.
     SystemExit when the result is not the 5-seed protocol's (no summary, too few seeds, missing files)."""
     from cogol_ros.policy import Policy
+    from cogol_ros.envs.inventory import COVER_KWARGS
     from cogol_ros.rules import load_rule, make_rule
 
     summary = result.get("summary")
@@ -83,7 +84,7 @@ def select_inventory(result: dict, figures: Path) -> tuple[dict, Path, Path]:
                          f"not the protocol's cogol with {want}")
     ewma = load_rule(rule)
     def sizes(kw):
-        return {k: v for k, v in kw.items() if k not in ("action", "forecast_alpha", "base_cover")}
+        return {k: v for k, v in kw.items() if k != "action" and k not in COVER_KWARGS}
     if sizes(ewma.env_kwargs) != sizes(want):
         raise SystemExit(f"{rule}: env_kwargs {ewma.env_kwargs} are not the protocol's {want} (action aside)")
     # the rules act in units; the shipped rule acts in the checkpoint's action (the same targets, written as the

@@ -64,6 +64,8 @@ ACTIONS = ("order_up_to", "order_quantity", "days_of_cover", "cover_factor")
 target in days of cover of the state's demand forecast, or that cover as a log-factor on a base cover."""
 COVER_ACTIONS = ("days_of_cover", "cover_factor")
 """The actions counted in days of the forecast (the state then carries the forecast)."""
+COVER_KWARGS = ("forecast_alpha", "base_cover")
+"""The env_kwargs that only say what a cover action is counted in (nothing of the stock or the demand)."""
 BASE_COVER = 3.0
 """Default base cover of `cover_factor`, days (the L + 1 = 3 days an order covers at the default lead time)."""
 FACTOR_RANGE = float(np.log(2.0))

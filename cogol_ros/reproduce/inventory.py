@@ -226,8 +226,9 @@ def rule_env_kwargs(exp: InventoryExperiment) -> dict[str, Any]:
     """The env the classical rules act in: the agents' with the action in units (`order_up_to`). A rule's
     target is in units, and the profit does not depend on how the action is written (the same demand and
     initial stock), while a constant level in days of cover would meet the cover's cap on slow patterns."""
-    cover_only = ("forecast_alpha", "base_cover")  # what a cover action is counted in: not a rule's business
-    return {**{k: v for k, v in exp.env_kwargs.items() if k not in cover_only}, "action": "order_up_to"}
+    from cogol_ros.envs.inventory import COVER_KWARGS
+
+    return {**{k: v for k, v in exp.env_kwargs.items() if k not in COVER_KWARGS}, "action": "order_up_to"}
 
 
 def decoder_check(policy_path: str, sequences: np.ndarray, num_skus: int = 1) -> dict[str, Any] | None:
