@@ -369,6 +369,7 @@ def _selection_note(sel: dict, z: float) -> str:
 
 def cmd_reproduce(a: argparse.Namespace) -> int:
     from cogol_ros import reproduce as rp
+    from cogol_ros.reproduce.runs import versioned
 
     out = Path(a.out)
     if a.name == "belief":
@@ -395,7 +396,7 @@ def cmd_reproduce(a: argparse.Namespace) -> int:
         given = {"workers": a.workers, "eval_episodes": a.eval_episodes, "steps": a.steps,
                  "seeds": None if a.seeds is None else tuple(int(s) for s in a.seeds.split(",")),
                  "ray_address": a.ray, "env_kwargs": _parse_kv(a.env_arg) or None}
-        result = run(out, exp_cls(**{k: v for k, v in given.items() if v is not None}))
+        result = run(out, versioned(exp_cls, a.protocol, **{k: v for k, v in given.items() if v is not None}))
         if a.name == "inventory":
             for method, profit in result["test_pooled_profit"].items():
                 print(f"{method:>18}: mean profit over the test patterns {profit:8.2f}")
@@ -577,6 +578,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out/reproduce")
     r.add_argument("--seeds", default=None, help="comma separated (default: the experiment's protocol)")
     r.add_argument("--steps", type=int, default=None, help="training budget per run (default: the protocol's)")
+    r.add_argument("--protocol", default=None, metavar="NAME",
+                   help="tracking, cheetah: one of the experiment's named protocols (default: the latest; "
+                        "docs/results.md names the one of each figure)")
     r.add_argument("--workers", type=int, default=None, help="training runs in parallel (default 2)")
     r.add_argument("--ray", default=None, metavar="ADDRESS|auto",
                    help="run the training jobs as Ray tasks on this cluster (pip install 'cogol-ros[ray]')")

@@ -14,7 +14,7 @@ import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -24,17 +24,27 @@ from cogol_ros.stats import experiment_summary
 
 @dataclass
 class CheetahExperiment(Protocol):
-    """3 algos x 3 seeds x 60k steps (256-unit networks): 2497 s on 2 cores here (beside the inventory runs)."""
+    """3 algos x 3 seeds x 300k steps (256-unit networks), the mixture decoder, KL weight 1 (protocol
+    "300k-mixture"; the earlier "60k": 2497 s on 2 cores here, beside the inventory runs)."""
+
+    VERSIONS: ClassVar[dict[str, dict[str, Any]]] = {
+        "60k": {"steps": 60_000, "kl_weight": 0.3, "decoder": None},
+        "300k-mixture": {},
+    }
+    """Named protocols, each written before its results: "60k" as first run (the trainer's KL 0.3 and
+    Gaussian decoder then); "300k-mixture" the budget issue 11 asks for (>= 300k steps), the paper's KL 1,
+    and the mixture decoder, chosen for this env in advance because the goal is a jump process (no move,
+    or a jump of delta with probability h) that a Gaussian over the step can only smear both ways."""
+    LATEST: ClassVar[str] = "300k-mixture"
 
     env: str = "cheetah-goal"
     seeds: tuple[int, ...] = (0, 1, 2)
     algos: tuple[str, ...] = ("situational", "cogol-no-offdyn", "cogol")
-    steps: int = 60_000
+    steps: int = 300_000
     hidden: tuple[int, ...] = (256, 256)
-    kl_weight: float | None = 0.3
-    """As these results were run (the trainer's default then; the paper's 1 is the trainer's default now). A
-    comparison fixed in advance has not shown 0.3 better, so the next run of this protocol is to use 1,
-    written into the protocol before it runs."""
+    kl_weight: float | None = None
+    decoder: str | None = "mixture"
+    version: str = "300k-mixture"
 
 
 def episode_trace(policy_path: str, z, seed: int) -> dict[str, list[float]]:

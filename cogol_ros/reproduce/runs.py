@@ -43,11 +43,31 @@ class Protocol:
     kl_weight: float | None = None
     """The context VAE's KL weight in this protocol's runs; None leaves it to the trainer (the paper's 1).
     A `vae` entry of train_overrides wins."""
+    decoder: str | None = None
+    """The context VAE's decoder ("gaussian", "mixture": `cogol_ros.vae.DECODERS`), chosen per env before
+    the protocol runs; None leaves it to the trainer (gaussian). A `vae` entry of train_overrides wins."""
+    version: str = ""
+    """Which of the experiment's named protocols (`VERSIONS` of its class) this is; written into the result."""
     train_overrides: dict[str, Any] = field(default_factory=dict)
     """Extra TrainConfig fields (tests use tiny budgets)."""
     cogol_offline: str | None = None
     """Offline test-situation file for the algorithms that use offline data (`cogol`; None: generated
     from the env's test z set)."""
+
+
+def versioned(cls, version: str | None = None, **given):
+    """The protocol `version` of experiment class `cls` (a key of `cls.VERSIONS`: field values over the
+    class's defaults; None: the latest, the class's own defaults), with `given` fields (a CLI's --seeds,
+    --steps ...) on top. Earlier protocols stay runnable by name, so each figure's command reproduces it."""
+    versions = getattr(cls, "VERSIONS", {})
+    if not versions:
+        if version:
+            raise ValueError(f"{cls.__name__} has one protocol only (no named versions), got {version!r}")
+        return cls(**given)
+    name = version or cls.LATEST
+    if name not in versions:
+        raise ValueError(f"{cls.__name__}: unknown protocol {name!r}; known: {', '.join(versions)}")
+    return cls(**{**versions.get(name, {}), "version": name, **given})
 
 
 def z_key(z) -> str:
@@ -64,11 +84,12 @@ def train_config(algo: str, seed: int, exp: dict[str, Any]):
     sac = SACConfig(**{"hidden": tuple(exp["hidden"]), **overrides.pop("sac", {})})
     if exp.get("env_kwargs"):
         overrides["env_kwargs"] = dict(exp["env_kwargs"])
-    if algorithm(algo).uses_vae and exp.get("kl_weight") is not None and "vae" not in overrides:
+    vae = {k: v for k, v in (("kl_weight", exp.get("kl_weight")), ("decoder", exp.get("decoder"))) if v is not None}
+    if algorithm(algo).uses_vae and vae and "vae" not in overrides:
         from cogol_ros.envs import get_spec
 
         dc = get_spec(exp["env"], **(exp.get("env_kwargs") or {})).situation_dim
-        overrides["vae"] = {"situation_dim": dc, "kl_weight": float(exp["kl_weight"])}
+        overrides["vae"] = {"situation_dim": dc, **{k: float(v) if k == "kl_weight" else v for k, v in vae.items()}}
     if algorithm(algo).offline_data and exp.get("cogol_offline"):
         overrides["offline_situations"] = exp["cogol_offline"]
     return TrainConfig(env=exp["env"], algo=algo, total_steps=exp["steps"], seed=seed, sac=sac, **overrides)
