@@ -1,12 +1,14 @@
 """Choose, train and ship the demo's Tracking-1D checkpoints by the rule fixed in docs/checkpoints.md.
 
 Rule: for each shipped algorithm (cogol, situational), the median seed of the tracking protocol ranked by its
-pooled test return in docs/figures/tracking.json (the 3rd of 5). The seed is trained again with the protocol's
-exact config (`cogol_ros.reproduce.runs.train_config`; a finished run in --runs is reused), its evaluation must
-equal the protocol's recorded per-seed returns exactly, and it is copied to cogol_ros/assets/ together with
-tracking_selection.json: the rule, the ranking and the multi-seed paired comparison the demo prints.
+pooled test return in docs/figures/tracking.json (rank n // 2 + 1 of n, worst first: the 3rd of 5, the 6th of 10).
+The checkpoint is that protocol run's own policy file (docs/figures/runs/tracking/<algo>_s<seed>/, the run the
+result evaluated; batched seeds equal a solo retrain only within float rounding, which training amplifies, so
+it is not retrained). It is evaluated again here, must give the result's recorded per-seed returns exactly, and
+is copied to cogol_ros/assets/ together with tracking_selection.json: the rule, the ranking and the multi-seed
+paired comparison the demo prints.
 
-    python scripts/ship_checkpoints.py [--runs runs/ship]
+    python scripts/ship_checkpoints.py [--result docs/figures/tracking.json]
 
 Inventory (`--inventory`), the rule fixed before the 5-seed result was looked at: the COGOL run of
 `cogol reproduce inventory` with the median pooled test profit (mean over the result's `test_patterns`,
@@ -23,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -120,52 +121,68 @@ def ship_inventory(result_path: Path) -> int:
     return 0
 
 
-def main() -> int:
+def select_tracking(result: dict, figures: Path) -> tuple[dict, dict[str, Path]]:
+    """The selection record (`tracking_selection.json`) and, per shipped algo, the chosen run's policy file:
+    the protocol's own run (docs/figures/runs/tracking/<algo>_s<seed>/), re-evaluated here, which must give
+    the result's recorded per-seed returns exactly. SystemExit when it does not or a file is missing."""
     from cogol_ros.envs import get_spec
     from cogol_ros.evaluate import evaluate_policy
     from cogol_ros.policy import Policy
-    from cogol_ros.reproduce.runs import _finished, train_config, z_key
-    from cogol_ros.reproduce.tracking import TrackingExperiment
-    from cogol_ros.trainer import Trainer
+    from cogol_ros.reproduce.runs import z_key
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--runs", default="runs/ship")
-    p.add_argument("--result", default=None,
-                   help="the protocol's result (default docs/figures/tracking.json, or inventory.json with --inventory)")
-    p.add_argument("--inventory", action="store_true",
-                   help="ship the inventory COGOL checkpoint and EWMA rule by the inventory rule (no training)")
-    a = p.parse_args()
-    if a.inventory:
-        return ship_inventory(Path(a.result or ROOT / "docs/figures/inventory.json"))
-    a.result = a.result or str(ROOT / "docs/figures/tracking.json")
-    result = json.loads(Path(a.result).read_text())
-    exp = TrackingExperiment(**{k: tuple(v) if isinstance(v, list) else v for k, v in result["protocol"].items()})
-    selection = {"rule": "median seed of the tracking protocol by pooled test return (rank 3 of 5, worst first)",
-                 "result": "docs/figures/tracking.json", "z_test": result["test_z"], "algos": {},
-                 "paired": {k: v for k, v in result["summary"]["paired"]["cogol-situational"].items()
-                            if k in result["test_z"]},
-                 "paired_pooled_test": result["summary"]["paired_pooled"]["cogol-situational"]["test"],
-                 "seeds": result["summary"]["seeds"]}
+    protocol, summary = result["protocol"], result.get("summary")
+    if result.get("experiment") != "tracking" or not summary or "paired" not in summary:
+        raise SystemExit("the tracking result has no summary (not a tracking protocol's tracking.json)")
+    selection = {"rule": "median seed of the tracking protocol by pooled test return (rank n // 2 + 1 of n, "
+                         "worst first)",
+                 "result": _shown(figures / "tracking.json"), "protocol": protocol.get("version", ""),
+                 "z_test": result["test_z"], "algos": {},
+                 "paired": {k: v for k, v in summary["paired"]["cogol-situational"].items() if k in result["test_z"]},
+                 "paired_pooled_test": summary["paired_pooled"]["cogol-situational"]["test"],
+                 "seeds": summary["seeds"]}
+    policies, spec = {}, get_spec("tracking")
     for algo in ALGOS:
         ranked = ranking(result, algo)
-        seed = ranked[len(ranked) // 2][0]
-        cfg = train_config(algo, seed, asdict(exp))
-        run = Path(a.runs) / f"{algo}_s{seed}"
-        if not _finished(cfg, run):
-            Trainer(cfg, run).run(progress=True, tensorboard=False)
-        policy, spec, per_z = Policy.load(run / "policy.safetensors"), get_spec("tracking"), {}
-        for name in exp.eval_sets:
-            res = evaluate_policy(policy, "tracking", spec.z_set(name), episodes=exp.eval_episodes, seed=exp.eval_seed)
+        if len(ranked) < 3:
+            raise SystemExit(f"the tracking result has {len(ranked)} {algo} runs; the rule needs the protocol's seeds")
+        pos = len(ranked) // 2
+        seed = ranked[pos][0]
+        path = figures / "runs" / "tracking" / f"{algo}_s{seed}" / "policy.safetensors"
+        if not path.is_file():
+            raise SystemExit(f"{path} is missing (run the result's command first: it trains what is missing)")
+        policy, per_z = Policy.load(path), {}
+        if policy.algo != algo:
+            raise SystemExit(f"{path}: a {policy.algo!r} policy, not {algo!r}")
+        for name in protocol["eval_sets"]:
+            res = evaluate_policy(policy, "tracking", spec.z_set(name), episodes=protocol["eval_episodes"],
+                                  seed=protocol["eval_seed"])
             per_z.update({z_key(r["z"]): r["mean"] for r in res["per_z"]})
         want = next(r["per_z"] for r in result["runs"] if r["algo"] == algo and r["seed"] == seed)
         if per_z != want:
-            raise SystemExit(f"{algo} seed {seed}: retrained returns {per_z} differ from the protocol's {want}")
-        shutil.copyfile(run / "policy.safetensors", ROOT / f"cogol_ros/assets/tracking_{algo}.safetensors")
-        selection["algos"][algo] = {"seed": seed, "rank": f"{len(ranked) // 2 + 1} of {len(ranked)} (worst first)",
+            raise SystemExit(f"{algo} seed {seed}: {path} returns {per_z}, not the protocol's {want}")
+        policies[algo] = path
+        selection["algos"][algo] = {"seed": seed, "rank": f"{pos + 1} of {len(ranked)} (worst first)",
                                     "pooled_test_return": dict(ranked)[seed],
                                     "ranking": [{"seed": s, "pooled_test_return": v} for s, v in ranked],
                                     "per_z": per_z}
-        print(f"{algo}: seed {seed} (rank {len(ranked) // 2 + 1} of {len(ranked)}), returns equal the protocol's")
+    return selection, policies
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--result", default=None,
+                   help="the protocol's result (default docs/figures/tracking.json, or inventory.json with --inventory)")
+    p.add_argument("--inventory", action="store_true",
+                   help="ship the inventory COGOL checkpoint and EWMA rule by the inventory rule")
+    a = p.parse_args()
+    if a.inventory:
+        return ship_inventory(Path(a.result or ROOT / "docs/figures/inventory.json"))
+    result_path = Path(a.result or ROOT / "docs/figures/tracking.json")
+    selection, policies = select_tracking(json.loads(result_path.read_text()), result_path.parent)
+    for algo, path in policies.items():
+        shutil.copyfile(path, ROOT / f"cogol_ros/assets/tracking_{algo}.safetensors")
+        sel = selection["algos"][algo]
+        print(f"{algo}: seed {sel['seed']} (rank {sel['rank']}), its returns equal the protocol's")
     (ROOT / "cogol_ros/assets/tracking_selection.json").write_text(json.dumps(selection, indent=1))
     print("wrote cogol_ros/assets/tracking_{cogol,situational}.safetensors and tracking_selection.json")
     return 0

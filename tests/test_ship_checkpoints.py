@@ -71,3 +71,49 @@ def test_the_inventory_rule_ships_the_median_cogol_run_by_pooled_test_profit(tmp
     shifted = _result({0: [10, 20, 30], 1: [5, 5, 5], 2: [30, 30, 30], 3: [25, 25, 25], 4: [40, 40, 40]})
     with pytest.raises(SystemExit, match="cogol_s3/policy.safetensors is missing"):
         ship.select_inventory(shifted, tmp_path)
+
+
+def test_the_tracking_rule_ships_the_protocols_own_median_run_whose_returns_it_reproduces(tmp_path):
+    import shutil
+
+    from cogol_ros.envs import get_spec
+    from cogol_ros.evaluate import evaluate_policy
+    from cogol_ros.policy import Policy
+    from cogol_ros.reproduce.runs import z_key
+    from cogol_ros.sac import SACConfig
+    from cogol_ros.trainer import TrainConfig, Trainer
+
+    ship = _ship()
+    protocol = {"eval_sets": ["test"], "eval_episodes": 1, "eval_seed": 3, "version": "v"}
+    test_z = [z_key(z) for z in get_spec("tracking").z_set("test")]
+    runs = []
+    for algo in ship.ALGOS:
+        cfg = TrainConfig(env="tracking", algo=algo, total_steps=300, num_envs=2, learning_starts=200,
+                          vae_pretrain_steps=5, vae_updates_per_episode=1, num_offline_per_z=2,
+                          sac=SACConfig(hidden=(16, 16), batch_size=16))
+        path = Trainer(cfg, tmp_path / "train" / algo).run(progress=False, tensorboard=False)
+        res = evaluate_policy(Policy.load(path), "tracking", get_spec("tracking").z_set("test"), episodes=1, seed=3)
+        true = {z_key(r["z"]): r["mean"] for r in res["per_z"]}
+        # seeds ranked worst first by pooled test return: 3 (-2e6), 0 (-1e6), 1 (the real returns), 2 (+1e6)
+        for seed, per_z in ((0, {z: -1e6 for z in test_z}), (1, true), (2, {z: 1e6 for z in test_z}),
+                            (3, {z: -2e6 for z in test_z})):
+            runs.append({"algo": algo, "seed": seed, "per_z": per_z})
+        (tmp_path / "runs/tracking" / f"{algo}_s1").mkdir(parents=True)
+        shutil.copyfile(path, tmp_path / "runs/tracking" / f"{algo}_s1/policy.safetensors")
+    pair = {z: {"mean": 1.0} for z in test_z}
+    result = {"experiment": "tracking", "protocol": protocol, "test_z": test_z, "runs": runs,
+              "summary": {"seeds": 4, "paired": {"cogol-situational": {**pair, "0.5": {"mean": 2.0}}},
+                          "paired_pooled": {"cogol-situational": {"test": {"mean": 1.0}}}}}
+    sel, policies = ship.select_tracking(result, tmp_path)
+    for algo in ship.ALGOS:  # 4 seeds: rank 3 of 4 is seed 1, the one whose file is there
+        assert sel["algos"][algo]["seed"] == 1 and sel["algos"][algo]["rank"] == "3 of 4 (worst first)"
+        assert policies[algo] == tmp_path / "runs/tracking" / f"{algo}_s1/policy.safetensors"
+    assert set(sel["paired"]) == set(test_z) and sel["protocol"] == "v"  # the test z only
+    # a run whose file gives other returns than the result records, a file of another algo: refused
+    wrong = json.loads(json.dumps(result))
+    next(r for r in wrong["runs"] if r["algo"] == "cogol" and r["seed"] == 1)["per_z"][test_z[0]] += 1e-9
+    with pytest.raises(SystemExit, match="not the protocol's"):
+        ship.select_tracking(wrong, tmp_path)
+    shutil.copyfile(policies["situational"], policies["cogol"])
+    with pytest.raises(SystemExit, match="a 'situational' policy, not 'cogol'"):
+        ship.select_tracking(result, tmp_path)
