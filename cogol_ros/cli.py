@@ -357,7 +357,9 @@ def _selection_note(sel: dict, z: float) -> str:
     lines = [f"the shipped checkpoints: {sel['rule']}:"]
     for algo, s in sel["algos"].items():
         lines.append(f"  {algo:>12}: seed {s['seed']}, rank {s['rank']}, pooled test return {s['pooled_test_return']:.1f}")
-    lines.append(f"one seed is one sample; the protocol's {sel['seeds']} seeds, cogol - situational per seed "
+    protocol = f"protocol {sel['protocol']!r}, " if sel.get("protocol") else ""
+    lines.append(f"one seed is one sample; the protocol's {sel['seeds']} seeds ({protocol}{sel['result']}), "
+                 "cogol - situational per seed "
                  f"(mean, paired t 95% interval; a claim holds where its t and bootstrap intervals both exclude 0):")
     rows = dict(sel["paired"], **{"test pooled": sel["paired_pooled_test"]})
     for key, r in rows.items():

@@ -1,7 +1,8 @@
 """Diagnostic on the tracking *training* z only: which setting keeps the learned agents far from the PD
 tracker told z?
 
-Trains COGOL (by default; `--algo`) with the tracking protocol's configuration at the paper's KL weight, its
+Trains COGOL (by default; `--algo`) with the first tracking protocol's configuration ("5-seeds": 40k steps,
+SAC's discount 0.99) at the paper's KL weight, its
 seeds as one batched run, once per `--variant` (comma separated overrides: `sac.FIELD=VALUE` for SACConfig,
 `FIELD=VALUE` for TrainConfig, `steps=N` for the budget; `default` for none), and prints the mean return per
 training z beside the PD tracker told z on the same evaluation episodes. No test z is evaluated, so what this
@@ -43,7 +44,8 @@ def run_variant(job: tuple[str, str, tuple[int, ...], str]) -> dict:
 
     variant, algo, seeds, out = job
     sac, train, steps = parse_variant(variant)
-    exp = TrackingExperiment(seeds=seeds, algos=(algo,), kl_weight=1.0, eval_sets=("train",), workers=1)
+    # the base: the first tracking protocol's set-up at the paper's KL weight, SAC's discount 0.99
+    exp = TrackingExperiment(seeds=seeds, algos=(algo,), kl_weight=1.0, gamma=None, eval_sets=("train",), workers=1)
     if steps:
         exp.steps = steps
     exp.train_overrides = {**train, **({"sac": sac} if sac else {})}

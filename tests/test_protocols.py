@@ -32,3 +32,19 @@ def test_the_protocols_decoder_and_kl_weight_reach_the_runs_with_a_vae():
     old = train_config("cogol", 0, asdict(versioned(CheetahExperiment, "60k")))
     assert old.vae.decoder == "gaussian" and old.vae.kl_weight == 0.3  # the first run's, as saved in its runs
     assert old.total_steps == 60_000
+
+
+def test_the_tracking_protocols_discount_reaches_every_run_and_the_first_protocol_keeps_its_own():
+    from cogol_ros.reproduce import TrackingExperiment
+
+    latest = asdict(versioned(TrackingExperiment))
+    assert latest["seeds"] == tuple(range(10)) and latest["version"] == "10-seeds"
+    for algo in ("situational", "cogol", "oracle"):
+        assert train_config(algo, 0, latest).sac.gamma == 0.7
+    assert train_config("cogol", 0, latest).vae is None  # KL and decoder: the trainer's (the paper's 1, gaussian)
+    first = asdict(versioned(TrackingExperiment, "5-seeds"))
+    cfg = train_config("cogol", 3, first)
+    assert (cfg.sac.gamma, cfg.vae.kl_weight, cfg.seed, first["seeds"]) == (0.99, 0.3, 3, (0, 1, 2, 3, 4))
+    # an explicit SAC override (a test's tiny set-up, a diagnostic's variant) wins over the protocol's discount
+    latest["train_overrides"] = {"sac": {"gamma": 0.5}}
+    assert train_config("cogol", 0, latest).sac.gamma == 0.5

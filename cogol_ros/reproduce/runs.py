@@ -46,6 +46,9 @@ class Protocol:
     decoder: str | None = None
     """The context VAE's decoder ("gaussian", "mixture": `cogol_ros.vae.DECODERS`), chosen per env before
     the protocol runs; None leaves it to the trainer (gaussian). A `vae` entry of train_overrides wins."""
+    gamma: float | None = None
+    """SAC's discount in this protocol's runs; None leaves it to SACConfig (0.99). A `sac` entry of
+    train_overrides wins."""
     version: str = ""
     """Which of the experiment's named protocols (`VERSIONS` of its class) this is; written into the result."""
     train_overrides: dict[str, Any] = field(default_factory=dict)
@@ -81,7 +84,8 @@ def train_config(algo: str, seed: int, exp: dict[str, Any]):
     from cogol_ros.trainer import TrainConfig
 
     overrides = dict(exp["train_overrides"])
-    sac = SACConfig(**{"hidden": tuple(exp["hidden"]), **overrides.pop("sac", {})})
+    gamma = {} if exp.get("gamma") is None else {"gamma": float(exp["gamma"])}
+    sac = SACConfig(**{"hidden": tuple(exp["hidden"]), **gamma, **overrides.pop("sac", {})})
     if exp.get("env_kwargs"):
         overrides["env_kwargs"] = dict(exp["env_kwargs"])
     vae = {k: v for k, v in (("kl_weight", exp.get("kl_weight")), ("decoder", exp.get("decoder"))) if v is not None}

@@ -12,7 +12,7 @@ import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -24,16 +24,30 @@ ALGOS = ("situational", "cogol-no-offdyn", "cogol", "oracle")
 
 @dataclass
 class TrackingExperiment(Protocol):
-    """The tracking experiment's protocol: 4 algos x 5 seeds x 40k steps, 10 evaluation episodes per z."""
+    """The tracking experiment's protocol (the latest, "10-seeds"): 4 algos x 10 seeds x 40k steps, 10
+    evaluation episodes per z; the earlier "5-seeds" by name (`VERSIONS`)."""
+
+    VERSIONS: ClassVar[dict[str, dict[str, Any]]] = {
+        "5-seeds": {"seeds": (0, 1, 2, 3, 4), "kl_weight": 0.3, "gamma": None},
+        "10-seeds": {},
+    }
+    """Named protocols, each written before its results. "5-seeds": as first run (KL 0.3, the trainer's
+    default then; SAC's gamma 0.99). "10-seeds": the >= 10 seeds issue 11 asks for, the paper's KL 1, and
+    SAC's discount 0.7: the best mean return on the *training* z of the discounts tried (0.99, 0.95, 0.9,
+    0.8, 0.7, 0.5; `scripts/tracking_check.py`, COGOL, seeds 0-2, no test z evaluated; docs/results.md
+    section 1). The reward is the distance now and the robot's speed settles within about 8 steps (damping
+    over inertia), so a few steps of lookahead are what the task needs; a 100-step horizon only adds
+    variance to the critic's targets. The decoder stays Gaussian: the target's step is a drift plus
+    Gaussian noise, which that decoder models exactly."""
+    LATEST: ClassVar[str] = "10-seeds"
 
     env: str = "tracking"
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    seeds: tuple[int, ...] = tuple(range(10))
     algos: tuple[str, ...] = ALGOS
     steps: int = 40_000
-    kl_weight: float | None = 0.3
-    """As these results were run (the trainer's default then; the paper's 1 is the trainer's default now). A
-    comparison fixed in advance has not shown 0.3 better, so the next run of this protocol is to use 1,
-    written into the protocol before it runs."""
+    kl_weight: float | None = None
+    gamma: float | None = 0.7
+    version: str = "10-seeds"
 
 
 def pd_reference(z_values: np.ndarray, episodes: int, seed: int) -> dict[str, dict[str, float]]:
