@@ -1,0 +1,67 @@
+"""Print the markdown tables of docs/results.md sections 1 and 3 from a per-z result (`cogol reproduce tracking`
+or `cheetah`): returns per z and algorithm with the reference rows, the per-seed paired differences of the
+summary, the IQM over the test z, and the oracle-relative aim of issue 11 (COGOL within 10% of the oracle).
+
+    python scripts/tracking_table.py docs/figures/tracking.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def _ci(r: dict, key: str = "ci95") -> str:
+    return f"[{r[key][0]:+.1f}, {r[key][1]:+.1f}]"
+
+
+def tables(result: dict) -> str:
+    table, train_z, test_z = result["table"], result["train_z"], result["test_z"]
+    algos = list(table)
+    refs = result.get("reference", {})
+    lines = ["| z | " + " | ".join(algos + list(refs)) + " |", "|---|" + "---|" * (len(algos) + len(refs))]
+    for z in sorted(train_z + test_z, key=lambda k: [float(v) for v in k.split(",")]):
+        tag = "test" if z in test_z else "train"
+        cells = [f"{table[a]['per_z'][z]['mean']:.1f} [{table[a]['per_z'][z]['ci95'][0]:.1f}, "
+                 f"{table[a]['per_z'][z]['ci95'][1]:.1f}]" for a in algos]
+        cells += [f"{refs[r][z]:.1f}" if z in refs[r] else "-" for r in refs]
+        z_cell = f"**{z} ({tag})**" if tag == "test" else f"{z} ({tag})"
+        lines.append(f"| {z_cell} | " + " | ".join(cells) + " |")
+    for pooled in ("test_pooled", "train_pooled"):
+        cells = [f"{table[a][pooled]['mean']:.1f} [{table[a][pooled]['ci95'][0]:.1f}, {table[a][pooled]['ci95'][1]:.1f}]"
+                 for a in algos]
+        lines.append(f"| **{pooled.replace('_', ' ')}** | " + " | ".join(cells) + " |" + " |" * len(refs))
+    summary = result["summary"]
+    pairs = list(summary["paired"])
+    lines += ["", f"Per-seed paired differences ({summary['seeds']} seeds; mean, t interval / bootstrap interval; "
+                  "**bold**: both exclude 0):", "", "| z | " + " | ".join(pairs) + " |", "|---|" + "---|" * len(pairs)]
+
+    def cell(r: dict) -> str:
+        text = f"{r['mean']:+.1f} {_ci(r)} / {_ci(r, 'ci95_bootstrap')}"
+        return f"**{text}**" if r["holds"] != "no" else text
+    for z in test_z + train_z:
+        tag = "test" if z in test_z else "train"
+        lines.append(f"| {z} ({tag}) | " + " | ".join(cell(summary["paired"][p][z]) for p in pairs) + " |")
+    for name in ("test", "train"):
+        lines.append(f"| {name} pooled | " + " | ".join(cell(summary["paired_pooled"][p][name]) for p in pairs) + " |")
+    iqm = summary["iqm"]["test"]
+    lines += ["", "IQM over the test z (seeds x z, rliable's stratified bootstrap): " + ", ".join(
+        f"{a} {iqm[a]['iqm']:.1f} [{iqm[a]['ci95'][0]:.1f}, {iqm[a]['ci95'][1]:.1f}]" for a in algos if a in iqm) + "."]
+    if "oracle" in table and "cogol" in table:
+        lines += ["", "COGOL against the oracle (trained on the test z and told z); aim: within 10%:", "",
+                  "| z | cogol | oracle | cogol / oracle (cost ratio) | within 10% |", "|---|---|---|---|---|"]
+        for z in test_z:
+            c, o = table["cogol"]["per_z"][z]["mean"], table["oracle"]["per_z"][z]["mean"]
+            lines.append(f"| {z} | {c:.1f} | {o:.1f} | {c / o:.2f} | {'yes' if c >= 1.1 * o else 'no'} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("result")
+    a = ap.parse_args()
+    with open(a.result) as f:
+        print(tables(json.load(f)))
+
+
+if __name__ == "__main__":
+    main()
