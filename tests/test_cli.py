@@ -282,3 +282,22 @@ def test_cogol_as_a_process(tmp_path):
     bad = run("situations", "generate", "--z", "1.5;x", "--out", tmp_path / "t.npz")
     assert bad.returncode == 2 and bad.stdout == ""
     assert bad.stderr.startswith("cogol: error: --z '1.5;x': ") and "Traceback" not in bad.stderr
+
+
+def test_the_demos_tracking_note_names_the_shipped_seeds_and_the_protocols_paired_result():
+    """What the demo prints beside its own episodes (cli._selection_note) comes from the shipped selection
+    record: each checkpoint's seed and rank, the protocol's seed count and every test z's paired result with
+    its verdict, so its one sample cannot be read as the conclusion."""
+    sel = json.loads((Path(cli.__file__).parent / "assets/tracking_selection.json").read_text())
+    z = float(sel["z_test"][1])
+    text = cli._selection_note(sel, z)
+    for algo, s in sel["algos"].items():
+        assert f"{algo:>12}: seed {s['seed']}, rank {s['rank']}" in text
+    assert f"the protocol's {sel['seeds']} seeds" in text and sel["result"] in text
+    for key, r in sel["paired"].items():
+        verdict = {"above": "cogol better", "below": "situational better", "no": "not established"}[r["holds"]]
+        line = f"z = {key:>11}: {r['mean']:+8.1f} [{r['ci95'][0]:+.1f}, {r['ci95'][1]:+.1f}]  {verdict}"
+        assert line in text
+        assert (line + "  <- this demo's z" in text) == (float(key) == z)
+    if sel.get("protocol"):
+        assert f"protocol {sel['protocol']!r}" in text
