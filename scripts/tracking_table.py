@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
+
 
 def _ci(r: dict, key: str = "ci95") -> str:
     return f"[{r[key][0]:+.1f}, {r[key][1]:+.1f}]"
@@ -52,6 +54,17 @@ def tables(result: dict) -> str:
         for z in test_z:
             c, o = table["cogol"]["per_z"][z]["mean"], table["oracle"]["per_z"][z]["mean"]
             lines.append(f"| {z} | {c:.1f} | {o:.1f} | {c / o:.2f} | {'yes' if c >= 1.1 * o else 'no'} |")
+    checked = [r for r in result["runs"] if r.get("decoder_check")]
+    if checked and "true_speed" in next(iter(checked[0]["decoder_check"].values())):
+        algos_v = [a for a in algos if any(r["algo"] == a for r in checked)]
+        lines += ["", "Decoder check (target speed the decoder imagines with the full-sequence belief, rad/s; mean over "
+                  "seeds, 8 fresh test sequences per z):", "",
+                  "| z | true | " + " | ".join(algos_v) + " |", "|---|---|" + "---|" * len(algos_v)]
+        for z in test_z:
+            true = np.mean([r["decoder_check"][z]["true_speed"] for r in checked])
+            cells = [f"{np.mean([r['decoder_check'][z]['imagined_speed'] for r in checked if r['algo'] == a]):.3f}"
+                     for a in algos_v]
+            lines.append(f"| {z} | {true:.3f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -31,6 +31,14 @@ def test_tracking_experiment_writes_json_and_plot(tmp_path):
     assert set(summary["iqm"]["test"]) == {"cogol", "situational"}
     ref = saved["reference"]
     assert all(ref["pd-told-z"][z] > ref["pd-only-c"][z] for z in saved["test_z"])
+    for r in saved["runs"]:  # the decoder check: the imagined target speed per test z, for the runs with a VAE
+        if r["algo"] == "situational":
+            assert r["decoder_check"] is None
+        else:
+            check = r["decoder_check"]
+            assert set(check) == set(saved["test_z"])
+            assert all(abs(check[z]["true_speed"] - float(z)) < 0.1 for z in check)  # the true process's own
+            assert all(np.isfinite(check[z]["imagined_speed"]) and check[z]["imagined_step_std"] > 0 for z in check)
     again = run_tracking(tmp_path, exp)  # an interrupted experiment re-run trains only what is missing
     assert [r["trained_now"] for r in again["runs"]] == [False] * 4 and again["runs_trained_now"] == 0
     assert [r["train_seconds"] for r in again["runs"]] == [r["train_seconds"] for r in result["runs"]]

@@ -65,6 +65,39 @@ def pd_reference(z_values: np.ndarray, episodes: int, seed: int) -> dict[str, di
     return out
 
 
+def decoder_check(policy_path: str, seed: int, per_z: int = 8) -> dict[str, dict[str, float]] | None:
+    """What the relabelled targets look like: per test z, on `per_z` fresh sequences of the true process with
+    z = each sequence's full-sequence belief mean, the target speed the decoder imagines (the wrapped angle
+    step of c~ ~ p_theta(. | c, z) over dt) against the true z, and the spread of the imagined and true
+    angle steps. None: the policy has no VAE."""
+    import torch
+
+    from cogol_ros import data
+    from cogol_ros.envs.tracking import DT, TargetOnCircle, wrap
+    from cogol_ros.policy import Policy
+
+    vae = Policy.load(policy_path).vae
+    if vae is None:
+        return None
+    d = data.generate("tracking", "test", per_z, seed=seed + 40_009)
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        c = torch.tensor(d.sequences, dtype=torch.float32)
+        z = vae.beliefs(c)[0][:, -1]
+        m, t = c.shape[0], c.shape[1] - 1
+        prev = c[:, :-1].reshape(m * t, -1)
+        imagined = vae.sample_next(prev, z[:, None].expand(-1, t, -1).reshape(m * t, -1), generator=gen).numpy()
+    prev = prev.numpy()
+    im_step = wrap(TargetOnCircle.angle(imagined) - TargetOnCircle.angle(prev)).reshape(m, t)
+    true_step = wrap(np.diff(TargetOnCircle.angle(d.sequences), axis=1))
+    out = {}
+    for zv in np.unique(d.z[:, 0]):
+        rows = d.z[:, 0] == zv
+        out[f"{zv:g}"] = {"imagined_speed": float(im_step[rows].mean() / DT), "true_speed": float(true_step[rows].mean() / DT),
+                          "imagined_step_std": float(im_step[rows].std()), "true_step_std": float(true_step[rows].std())}
+    return out
+
+
 def run_tracking(out_dir: str | Path, exp: TrackingExperiment | None = None) -> dict[str, Any]:
     """Train and evaluate every (algo, seed); write tracking.json and tracking.png into out_dir."""
     from cogol_ros.envs import get_spec
@@ -81,6 +114,8 @@ def run_tracking(out_dir: str | Path, exp: TrackingExperiment | None = None) -> 
     if "cogol" in table and "situational" in table:
         result["gain_extrapolation"] = {
             z: table["cogol"]["per_z"][z]["mean"] - table["situational"]["per_z"][z]["mean"] for z in extrap}
+    for r in runs:
+        r["decoder_check"] = decoder_check(r["policy"], exp.eval_seed)
     result["summary"] = experiment_summary(result)
     (out / "tracking.json").write_text(json.dumps(result, indent=1))
     plot_tracking(result, out / "tracking.png")
