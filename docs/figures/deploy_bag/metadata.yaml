@@ -3,22 +3,91 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 809562162
+    nanoseconds: 676987808
   files:
   - duration:
-      nanoseconds: 809562162
+      nanoseconds: 676987808
     message_count: 1002
     path: deploy_bag.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797270480618856932
+      nanoseconds_since_epoch: 1797294916356477391
   message_count: 1002
   relative_file_paths:
   - deploy_bag.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797270480618856932
+    nanoseconds_since_epoch: 1797294916356477391
   storage_identifier: mcap
   topics_with_message_count:
+  - message_count: 200
+    topic_metadata:
+      name: /deploy/belief
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 0
+        durability: transient_local
+        history: unknown
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 200
+    topic_metadata:
+      name: /deploy/state
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 0
+        durability: transient_local
+        history: unknown
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 200
+    topic_metadata:
+      name: /deploy/reward
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 0
+        durability: transient_local
+        history: unknown
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
   - message_count: 2
     topic_metadata:
       name: /deploy/episode
@@ -51,53 +120,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
           sec: 9223372036
         depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: sensor_msgs/msg/JointState
-      type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 200
-    topic_metadata:
-      name: /deploy/state
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: sensor_msgs/msg/JointState
-      type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 200
-    topic_metadata:
-      name: /deploy/belief
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
+        durability: transient_local
         history: unknown
         lifespan:
           nsec: 854775807
@@ -120,30 +143,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
           sec: 9223372036
         depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: sensor_msgs/msg/JointState
-      type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 200
-    topic_metadata:
-      name: /deploy/reward
-      offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
+        durability: transient_local
         history: unknown
         lifespan:
           nsec: 854775807
