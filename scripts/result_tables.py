@@ -1,8 +1,13 @@
-"""Print the markdown tables of docs/results.md sections 1 and 3 from a per-z result (`cogol reproduce tracking`
-or `cheetah`): returns per z and algorithm with the reference rows, the per-seed paired differences of the
-summary, the IQM over the test z, and the oracle-relative aim of issue 11 (COGOL within 10% of the oracle).
+"""Print the markdown tables of docs/results.md from a result file, by its experiment:
 
-    python scripts/tracking_table.py docs/figures/tracking.json
+- tracking, cheetah (sections 1 and 3): returns per z and algorithm with the reference rows, the per-seed paired
+  differences of the summary, the IQM over the test z, COGOL against the oracle (issue 11's aim: within 10%) and
+  the decoder check;
+- inventory (section 4): mean profit per 100-day episode [95% interval] / fill rate, per pattern and method; then
+  the test-pooled profit, the per-seed paired differences of the summary and the aims.
+
+    python scripts/result_tables.py docs/figures/tracking.json
+    python scripts/result_tables.py docs/figures/inventory.json
 """
 from __future__ import annotations
 
@@ -11,12 +16,46 @@ import json
 
 import numpy as np
 
+METHODS = ("base-stock-tuned", "capped-base-stock", "ewma-order-up-to", "seasonal-order-up-to",
+           "best-constant-level", "forecast-told-z", "situational", "cogol-no-offdyn", "cogol")
+AGENTS = ("situational", "cogol-no-offdyn", "cogol")
+
+
+def cell(row: dict | None, agent: bool) -> str:
+    if row is None:
+        return "-"
+    ci = f" [{row['profit_ci95'][0]:.0f}, {row['profit_ci95'][1]:.0f}]" if agent else ""
+    return f"{row['profit']:.0f}{ci} / {row['fill_rate']:.2f}"
+
+
+def inventory_tables(result: dict) -> str:
+    table, train, test = result["table"], result["train_patterns"], result["test_patterns"]
+    methods = [m for m in METHODS if m in table]
+    lines = ["| pattern | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for key in train + test:
+        name = "CSV warehouse" if key == "history" else key
+        tag = "train" if key in train else "test"
+        lines.append(f"| {name} ({tag}) | " + " | ".join(cell(table[m].get(key), m in AGENTS) for m in methods) + " |")
+    pooled = result["summary"]["pooled_test_profit"]
+    best = max(pooled.values())
+    lines.append("| **test pooled profit** | " + " | ".join(
+        f"**{pooled[m]:.0f}**" if pooled[m] == best else f"{pooled[m]:.0f}" for m in methods) + " |")
+    lines += ["", "| comparison | per-seed differences | mean | t 95% | bootstrap 95% | holds? |",
+              "|---|---|---|---|---|---|"]
+    for name, p in result["summary"]["paired"].items():
+        diffs = ", ".join(f"{d:+.1f}" for d in p["diffs"])
+        lines.append(f"| {name.replace('-', ' - ', 1)} | {diffs} | {p['mean']:+.1f} | [{p['ci95'][0]:+.1f}, "
+                     f"{p['ci95'][1]:+.1f}] | [{p['ci95_bootstrap'][0]:+.1f}, {p['ci95_bootstrap'][1]:+.1f}] | "
+                     f"{p['holds']} |")
+    lines += ["", "aims: " + json.dumps(result["summary"].get("aims"))]
+    return "\n".join(lines)
+
 
 def _ci(r: dict, key: str = "ci95") -> str:
     return f"[{r[key][0]:+.1f}, {r[key][1]:+.1f}]"
 
 
-def tables(result: dict) -> str:
+def per_z_tables(result: dict) -> str:
     table, train_z, test_z = result["table"], result["train_z"], result["test_z"]
     algos = list(table)
     refs = result.get("reference", {})
@@ -73,7 +112,8 @@ def main() -> None:
     ap.add_argument("result")
     a = ap.parse_args()
     with open(a.result) as f:
-        print(tables(json.load(f)))
+        result = json.load(f)
+    print(inventory_tables(result) if result.get("experiment") == "inventory" else per_z_tables(result))
 
 
 if __name__ == "__main__":
