@@ -97,7 +97,9 @@ def test_missing_belief_topic_omits_the_panel_and_says_so(tmp_path):
     report = write_report(bag, tmp_path / "out")
     assert report["missing"] == ["belief"] and report["topics"]["belief"] is None
     assert any("no belief topic" in n for n in report["notes"])
-    assert report["episodes"][0]["return"] == pytest.approx(-81.78983500969203, abs=1e-9)
+    # the bag's one episode is deploy.json's first row (the node stack's return, equal to the offline one)
+    recorded = json.loads(DEPLOY_JSON.read_text())["rows"][0]["ros_return"]
+    assert report["episodes"][0]["return"] == pytest.approx(recorded, abs=1e-9)
     assert (tmp_path / "out" / "report.png").exists()
 
 

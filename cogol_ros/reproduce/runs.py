@@ -8,6 +8,7 @@ protocols' sizes, bench/bench_seeds.py); each seed still writes its own run fold
 from __future__ import annotations
 
 import json
+import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -214,7 +215,9 @@ def train_runs(exp: Protocol, out: Path) -> list[dict[str, Any]]:
     if exp.ray_address:
         return [r for rs in ray_map(exp.ray_address, jobs) for r in rs]
     if exp.workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=exp.workers) as pool:
+        # spawned, not forked: the caller may hold threads (DDS, Ray, OpenMP) that a forked child inherits
+        # half-copied, which crashed the pool's workers in a test process that had run rclpy and Ray
+        with ProcessPoolExecutor(max_workers=exp.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             return [r for rs in pool.map(train_and_eval_group, jobs) for r in rs]
     return [r for j in jobs for r in train_and_eval_group(j)]
 
