@@ -66,6 +66,12 @@ class TrainConfig:
     """Offline situation data of the test environments (.npz or .csv). None: generated from the env's
     test z set (num_offline_per_z sequences per z) without running an agent."""
     num_offline_per_z: int = 16
+    z_set: str | None = None
+    """The z set the training envs draw from; None: the algorithm's ("train", the oracle's "test"). A
+    validation protocol trains on part of the training z (tracking's "train_inner") and holds the rest out."""
+    offline_z_set: str = "test"
+    """The z set the generated offline sequences come from (when `offline_situations` is None): the test
+    environments; a validation protocol's held-out z ("val_extrap")."""
     vae_pretrain_steps: int = 500
     """VAE updates on the offline sequences before training starts."""
     vae_updates_per_episode: int = 10
@@ -91,6 +97,11 @@ class TrainConfig:
             users = ", ".join(a.name for a in ALGORITHMS.values() if a.offline_data)
             raise ValueError(f"offline situations are used by {users} only (off-dynamics learning); {self.algo} "
                              "would ignore them")
+        known = get_spec(self.env, **self.env_kwargs).z_sets
+        for name in ("z_set", "offline_z_set"):
+            value = getattr(self, name)
+            if value is not None and value not in known:
+                raise ValueError(f"{name} {value!r}: {self.env} has the z sets {', '.join(sorted(known))}")
         if isinstance(self.sac, dict):
             self.sac = SACConfig(**self.sac)
         if isinstance(self.vae, dict):
@@ -113,7 +124,7 @@ def offline_sequences(cfg: TrainConfig, spec) -> data.SituationData:
     if cfg.offline_situations:
         d = data.load(cfg.offline_situations, expected_channels=spec.situation_names, env=cfg.env)
     else:
-        d = data.generate(cfg.env, "test", cfg.num_offline_per_z, spec.episode_length, seed=cfg.seed + 10_007,
+        d = data.generate(cfg.env, cfg.offline_z_set, cfg.num_offline_per_z, spec.episode_length, seed=cfg.seed + 10_007,
                           **cfg.env_kwargs)
     return d
 
@@ -129,7 +140,8 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.gen = torch.Generator().manual_seed(cfg.seed)
         algo = cfg.algorithm
-        self.env = make_vec(cfg.env, num_envs=cfg.num_envs, z_set=algo.z_set, autoreset=False, **cfg.env_kwargs)
+        self.env = make_vec(cfg.env, num_envs=cfg.num_envs, z_set=cfg.z_set or algo.z_set, autoreset=False,
+                            **cfg.env_kwargs)
         self.vae = self.vae_trainer = None
         belief_dim = 0
         if algo.uses_vae:
@@ -160,7 +172,8 @@ class Trainer:
         if self.offline is not None:
             pool = self.offline.sequences
         else:  # context-aware generalization only: the training environments' own situation sequences
-            pool = data.generate(self.cfg.env, "train", self.cfg.num_offline_per_z, self.spec.episode_length,
+            pool = data.generate(self.cfg.env, self.cfg.z_set or self.cfg.algorithm.z_set, self.cfg.num_offline_per_z,
+                                 self.spec.episode_length,
                                  seed=self.cfg.seed + 20_011, **self.cfg.env_kwargs).sequences
             self.train_sequences = pool
         self.vae.fit_normalizer(torch.tensor(pool, dtype=torch.float32))

@@ -9,6 +9,7 @@ training z beside the PD tracker told z on the same evaluation episodes. No test
 shows cannot have been read off the protocol's test results.
 
     python scripts/tracking_check.py --out out/tracking-check --variant default --variant sac.gamma=0.95
+    python scripts/tracking_check.py --out out/tracking-check --holdout --variant sac.gamma=0.7   # validation split
 """
 from __future__ import annotations
 
@@ -38,18 +39,25 @@ def parse_variant(variant: str) -> tuple[dict, dict, int | None]:
     return sac, train, steps
 
 
-def run_variant(job: tuple[str, str, tuple[int, ...], str]) -> dict:
+HOLDOUT = {"z_set": "train_inner", "offline_z_set": "val_extrap"}
+"""--holdout: train on tracking's inner training z {0.5, 1, 2}, COGOL's offline data from the held-out highest
+training z {2.5}, evaluated on both: how a setting extrapolates, still without a test z."""
+
+
+def run_variant(job: tuple[str, str, tuple[int, ...], str, bool]) -> dict:
     from cogol_ros.reproduce.runs import train_and_eval_group
     from cogol_ros.reproduce.tracking import TrackingExperiment
 
-    variant, algo, seeds, out = job
+    variant, algo, seeds, out, holdout = job
     sac, train, steps = parse_variant(variant)
     # the base: the first tracking protocol's set-up at the paper's KL weight, SAC's discount 0.99
-    exp = TrackingExperiment(seeds=seeds, algos=(algo,), kl_weight=1.0, gamma=None, eval_sets=("train",), workers=1)
+    exp = TrackingExperiment(seeds=seeds, algos=(algo,), kl_weight=1.0, gamma=None, workers=1,
+                             eval_sets=("train_inner", "val_extrap") if holdout else ("train",))
     if steps:
         exp.steps = steps
-    exp.train_overrides = {**train, **({"sac": sac} if sac else {})}
-    runs = train_and_eval_group((algo, seeds, asdict(exp), str(Path(out) / variant.replace(",", "_"))))
+    exp.train_overrides = {**(HOLDOUT if holdout else {}), **train, **({"sac": sac} if sac else {})}
+    folder = ("holdout/" if holdout else "") + variant.replace(",", "_")
+    runs = train_and_eval_group((algo, seeds, asdict(exp), str(Path(out) / folder)))
     return {"variant": variant, "runs": runs, "seconds": runs[0]["train_seconds"]}
 
 
@@ -60,6 +68,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE[,...]|default")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--holdout", action="store_true",
+                    help="train on z {0.5, 1, 2} and validate on the held-out 2.5 (COGOL's offline data from 2.5)")
     a = ap.parse_args()
 
     from cogol_ros.envs import get_spec
@@ -68,10 +78,11 @@ def main() -> None:
 
     seeds = tuple(int(s) for s in a.seeds.split(","))
     exp = TrackingExperiment()
-    z_train = get_spec("tracking").z_set("train")
-    keys = [z_key(z) for z in z_train]
+    spec = get_spec("tracking")
+    z_eval = np.concatenate([spec.z_set("train_inner"), spec.z_set("val_extrap")]) if a.holdout else spec.z_set("train")
+    keys = [z_key(z) for z in z_eval]
     pd = pd_reference(np.array([float(z) for z in keys]), exp.eval_episodes, exp.eval_seed)["pd-told-z"]
-    jobs = [(v, a.algo, seeds, a.out) for v in a.variant or ["default"]]
+    jobs = [(v, a.algo, seeds, a.out, a.holdout) for v in a.variant or ["default"]]
     with ProcessPoolExecutor(max_workers=a.workers) as pool:
         results = list(pool.map(run_variant, jobs))
     rows = {"pd-told-z": {k: pd[k] for k in keys}}
@@ -85,7 +96,8 @@ def main() -> None:
         print(f"{name:>44}" + "".join(f"{r[k]:10.1f}" for k in keys) + f"{np.mean([r[k] for k in keys]):10.1f}  "
               + " ".join(f"{s:.1f}" for s in r.get("seeds", [])))
     Path(a.out).mkdir(parents=True, exist_ok=True)
-    (Path(a.out) / "tracking_check.json").write_text(json.dumps(rows, indent=1))
+    name = "tracking_check_holdout.json" if a.holdout else "tracking_check.json"
+    (Path(a.out) / name).write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":

@@ -255,3 +255,18 @@ def test_normalizer_warmup_off_skips_the_random_steps(tmp_path):
     # the buffers agree on the warm-up (same random actions), and the normalisers differ
     np.testing.assert_array_equal(off.buffer.state_dict()["obs"][:400], on.buffer.state_dict()["obs"][:400])
     assert not torch.equal(off.agent.obs_norm.mean, on.agent.obs_norm.mean)
+
+
+def test_a_validation_run_trains_on_its_z_set_and_takes_its_offline_data_from_the_held_out_one(tmp_path):
+    """TrainConfig.z_set / offline_z_set (scripts/tracking_check.py --holdout): the envs draw only the named
+    training z, COGOL's generated offline sequences come from the held-out set; an unknown name is refused."""
+    cfg = TrainConfig(env="tracking", algo="cogol", total_steps=10, num_envs=8, z_set="train_inner",
+                      offline_z_set="val_extrap", num_offline_per_z=2, vae_pretrain_steps=0)
+    t = Trainer(cfg, tmp_path / "run")
+    _, info = t.env.reset(seed=0)
+    assert set(info["z"][:, 0]) <= {0.5, 1.0, 2.0}
+    assert t.offline.z[:, 0].tolist() == [2.5, 2.5]
+    assert Trainer(TrainConfig(env="tracking", algo="cogol", total_steps=10, num_offline_per_z=1,
+                               vae_pretrain_steps=0), tmp_path / "b").offline.z[:, 0].tolist() == [1.5, 3.0, 3.5]
+    with pytest.raises(ValueError, match="z_set 'nope': tracking has the z sets"):
+        TrainConfig(env="tracking", z_set="nope")

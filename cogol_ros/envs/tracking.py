@@ -11,6 +11,7 @@ from the current c alone its velocity is unknown and a controller has to infer z
 | situation c | target_cos, target_sin                     | target on the unit circle              |
 | action a    | torque in [-1, 1]                          | scaled by the motor gear (10 N m)      |
 | z           | target_speed (rad/s)                       | train {0.5,1,2,2.5}, test {1.5,3,3.5}  |
+|             |                                            | validation: train_inner {0.5,1,2}, val_extrap {2.5} |
 
 Situation process: theta' = theta + z dt + sigma sqrt(dt) eps, eps ~ N(0, 1), sigma = 0.05.
 Reward r(s, a, c) = -|wrap(theta - phi)| - 0.01 a^2 (angular distance in rad, control cost).
@@ -69,6 +70,10 @@ SPEC = CSMDPSpec(
         "test": ((1.5,), (3.0,), (3.5,)),
         "test_interp": ((1.5,),),
         "test_extrap": ((3.0,), (3.5,)),
+        # a validation split of the training z, for choosing a protocol without the test z: train on the
+        # inner three, validate extrapolation on the highest (scripts/tracking_check.py --holdout)
+        "train_inner": ((0.5,), (1.0,), (2.0,)),
+        "val_extrap": ((2.5,),),
     },
     dt=DT,
 )
