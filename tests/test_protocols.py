@@ -45,6 +45,8 @@ def test_the_tracking_protocols_discount_reaches_every_run_and_the_first_protoco
     first = asdict(versioned(TrackingExperiment, "5-seeds"))
     cfg = train_config("cogol", 3, first)
     assert (cfg.sac.gamma, cfg.vae.kl_weight, cfg.seed, first["seeds"]) == (0.99, 0.3, 3, (0, 1, 2, 3, 4))
+    validated = asdict(versioned(TrackingExperiment, "10-seeds-validated"))
+    assert train_config("oracle", 0, validated).sac.gamma == 0.9 and validated["seeds"] == tuple(range(10))
     # an explicit SAC override (a test's tiny set-up, a diagnostic's variant) wins over the protocol's discount
     latest["train_overrides"] = {"sac": {"gamma": 0.5}}
     assert train_config("cogol", 0, latest).sac.gamma == 0.5

@@ -30,6 +30,7 @@ class TrackingExperiment(Protocol):
     VERSIONS: ClassVar[dict[str, dict[str, Any]]] = {
         "5-seeds": {"seeds": (0, 1, 2, 3, 4), "kl_weight": 0.3, "gamma": None},
         "10-seeds": {},
+        "10-seeds-validated": {"gamma": 0.9},
     }
     """Named protocols, each written before its results. "5-seeds": as first run (KL 0.3, the trainer's
     default then; SAC's gamma 0.99). "10-seeds": the >= 10 seeds issue 11 asks for, the paper's KL 1, and
@@ -38,7 +39,11 @@ class TrackingExperiment(Protocol):
     section 1). The reward is the distance now and the robot's speed settles within about 8 steps (damping
     over inertia), so a few steps of lookahead are what the task needs; a 100-step horizon only adds
     variance to the critic's targets. The decoder stays Gaussian: the target's step is a drift plus
-    Gaussian noise, which that decoder models exactly."""
+    Gaussian noise, which that decoder models exactly. "10-seeds-validated": as "10-seeds" with SAC's
+    discount 0.9, the best of 0.99 / 0.9 / 0.8 / 0.7 on a held-out extrapolation z inside the training range
+    (`scripts/tracking_check.py --holdout`: trained on z {0.5, 1, 2}, validated on 2.5; no test z), chosen
+    after "10-seeds" showed that its in-range choice does not carry to the fast test z (that a choice must
+    extrapolate is what those results told; which discount extrapolates, only the training z did)."""
     LATEST: ClassVar[str] = "10-seeds"
 
     env: str = "tracking"
