@@ -25,25 +25,23 @@ def _parse_kv(items: list[str] | None) -> dict:
 
 def cmd_train(a: argparse.Namespace) -> int:
     from cogol_ros.sac import SACConfig
-    from cogol_ros.trainer import TrainConfig, train
+    from cogol_ros.trainer import TrainConfig, train, vae_settings
 
     try:
         hidden = tuple(int(h) for h in a.hidden.split(","))
     except ValueError:
         raise ValueError(f"--hidden {a.hidden!r}: expected layer widths like 256,256") from None
-    vae = {k: v for k, v in (("kl_weight", a.kl_weight), ("decoder", a.decoder)) if v is not None}
+    vae = vae_settings(a.env, _parse_kv(a.env_arg), a.kl_weight, a.decoder)
     if vae:
         from cogol_ros.agent_input import algorithm
-        from cogol_ros.envs import get_spec
 
         if not algorithm(a.algo).uses_vae:
             raise ValueError(f"--kl-weight/--decoder configure the context VAE, which {a.algo} does not have")
-        vae["situation_dim"] = get_spec(a.env, **_parse_kv(a.env_arg)).situation_dim
     cfg = TrainConfig(env=a.env, algo=a.algo, total_steps=a.steps, seed=a.seed, num_envs=a.num_envs,
                       offline_situations=a.offline_situations, env_kwargs=_parse_kv(a.env_arg),
                       learning_starts=min(a.learning_starts, a.steps), checkpoint_every_episodes=a.checkpoint_every,
                       vae_pretrain_steps=a.vae_pretrain_steps, vae_updates_per_episode=a.vae_updates_per_episode,
-                      sac=SACConfig(hidden=hidden, batch_size=a.batch_size, gamma=a.gamma), vae=vae or None)
+                      sac=SACConfig(hidden=hidden, batch_size=a.batch_size, gamma=a.gamma), vae=vae)
     from cogol_ros.batched import parse_seeds, resolve_device, train_seeds
 
     if a.threads is not None:
@@ -487,6 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     from cogol_ros.envs import ENVS
     from cogol_ros.sac import SACConfig
     from cogol_ros.trainer import TrainConfig
+    from cogol_ros.vae import DECODERS
 
     envs = sorted(ENVS)
     p = argparse.ArgumentParser(prog="cogol", description=__doc__)
@@ -515,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--batch-size", type=int, default=dsac.batch_size, help="SAC minibatch")
     t.add_argument("--gamma", type=float, default=dsac.gamma, help="SAC's discount")
     t.add_argument("--kl-weight", type=float, default=None, help="the context VAE's KL weight (default: the paper's 1)")
-    t.add_argument("--decoder", default=None, choices=["gaussian", "mixture"],
+    t.add_argument("--decoder", default=None, choices=list(DECODERS),
                    help="the context VAE's decoder (default gaussian; mixture for jump processes)")
     t.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every_episodes,
                    help="episode rounds between checkpoints")

@@ -119,6 +119,18 @@ class TrainConfig:
         return cls(**d)
 
 
+def vae_settings(env: str, env_kwargs: dict[str, Any], kl_weight: float | None = None,
+                 decoder: str | None = None) -> dict[str, Any] | None:
+    """`TrainConfig.vae` for the given KL weight and decoder over VAEConfig's defaults (with the env's
+    situation dimension); None when neither is given, which leaves the VAE to the trainer's defaults."""
+    vae: dict[str, Any] = {k: v for k, v in (("kl_weight", kl_weight), ("decoder", decoder)) if v is not None}
+    if not vae:
+        return None
+    if "kl_weight" in vae:
+        vae["kl_weight"] = float(vae["kl_weight"])
+    return {"situation_dim": get_spec(env, **env_kwargs).situation_dim, **vae}
+
+
 def offline_sequences(cfg: TrainConfig, spec) -> data.SituationData:
     """The off-dynamics data: the user's file, or sequences generated from the test z set."""
     if cfg.offline_situations:

@@ -44,7 +44,7 @@ class CheetahExperiment(Protocol):
     hidden: tuple[int, ...] = (256, 256)
     kl_weight: float | None = None
     decoder: str | None = "mixture"
-    version: str = "300k-mixture"
+    version: str = LATEST
 
 
 def episode_trace(policy_path: str, z, seed: int) -> dict[str, list[float]]:

@@ -71,7 +71,7 @@ def versioned(cls, version: str | None = None, **given):
     name = version or cls.LATEST
     if name not in versions:
         raise ValueError(f"{cls.__name__}: unknown protocol {name!r}; known: {', '.join(versions)}")
-    return cls(**{**versions.get(name, {}), "version": name, **given})
+    return cls(**{**versions[name], "version": name, **given})
 
 
 def z_key(z) -> str:
@@ -82,19 +82,17 @@ def z_key(z) -> str:
 def train_config(algo: str, seed: int, exp: dict[str, Any]):
     from cogol_ros.agent_input import algorithm
     from cogol_ros.sac import SACConfig
-    from cogol_ros.trainer import TrainConfig
+    from cogol_ros.trainer import TrainConfig, vae_settings
 
     overrides = dict(exp["train_overrides"])
     gamma = {} if exp.get("gamma") is None else {"gamma": float(exp["gamma"])}
     sac = SACConfig(**{"hidden": tuple(exp["hidden"]), **gamma, **overrides.pop("sac", {})})
     if exp.get("env_kwargs"):
         overrides["env_kwargs"] = dict(exp["env_kwargs"])
-    vae = {k: v for k, v in (("kl_weight", exp.get("kl_weight")), ("decoder", exp.get("decoder"))) if v is not None}
-    if algorithm(algo).uses_vae and vae and "vae" not in overrides:
-        from cogol_ros.envs import get_spec
-
-        dc = get_spec(exp["env"], **(exp.get("env_kwargs") or {})).situation_dim
-        overrides["vae"] = {"situation_dim": dc, **{k: float(v) if k == "kl_weight" else v for k, v in vae.items()}}
+    if algorithm(algo).uses_vae and "vae" not in overrides:
+        vae = vae_settings(exp["env"], exp.get("env_kwargs") or {}, exp.get("kl_weight"), exp.get("decoder"))
+        if vae:
+            overrides["vae"] = vae
     if algorithm(algo).offline_data and exp.get("cogol_offline"):
         overrides["offline_situations"] = exp["cogol_offline"]
     return TrainConfig(env=exp["env"], algo=algo, total_steps=exp["steps"], seed=seed, sac=sac, **overrides)

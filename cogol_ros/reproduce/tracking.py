@@ -52,7 +52,7 @@ class TrackingExperiment(Protocol):
     steps: int = 40_000
     kl_weight: float | None = None
     gamma: float | None = 0.7
-    version: str = "10-seeds"
+    version: str = LATEST
 
 
 def pd_reference(z_values: np.ndarray, episodes: int, seed: int) -> dict[str, dict[str, float]]:
