@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from cogol_ros.batched_vae import SeedBatchedVAE
 from cogol_ros.replay import ReplayBatch
 from cogol_ros.sac import SAC, soft_td_target
 from cogol_ros.trainer import TrainConfig, Trainer, _summary_writer
@@ -313,6 +314,8 @@ class SeedTrainer:
         if len({(t.steps, t.episodes, t.updates_due) for t in self.trainers}) != 1:
             raise ValueError("SeedTrainer: the runs must be at the same step")
         self.model = SeedBatchedSAC([t.agent for t in self.trainers], device)
+        self.vae_model = (SeedBatchedVAE([t.vae_trainer for t in self.trainers])
+                          if self.trainers[0].vae_trainer is not None else None)
 
     @classmethod
     def create(cls, cfg: TrainConfig, seeds: Sequence[int], out_dirs: Sequence[str | Path],
@@ -341,6 +344,9 @@ class SeedTrainer:
                 raise RuntimeError("SeedTrainer: the seeds' episode loops went out of step")
             if kind == "act":
                 replies = list(self.model.act(np.stack([m[1] for m in msgs])))
+            elif kind == "vae":
+                self.vae_model.update([t._vae_pool() for t in self.trainers], msgs[0][1], [t.rng for t in self.trainers])
+                replies = [None] * len(gens)
             else:
                 self._learn(msgs[0][1])
                 replies = [None] * len(gens)
@@ -379,6 +385,8 @@ class SeedTrainer:
         seeds must resume at one step): all are written as NEXT_RESUME first, then renamed, so a kill at
         any moment leaves every seed a file at one common step (`consistent_resume_files`)."""
         self.model.sync_to_agents()
+        if self.vae_model is not None:
+            self.vae_model.sync_to_trainers()
         for t in self.trainers:
             t.save_policy(t.out / "policy.safetensors")
         for t in self.trainers:
@@ -397,9 +405,11 @@ class SeedTrainer:
         for t in ts:
             t.out.mkdir(parents=True, exist_ok=True)
         writers = [_summary_writer(t.out / "tb") for t in ts] if tensorboard else None
+        if self.vae_model is not None and ts[0].episodes == 0:
+            pools = [t._pretrain_pool() for t in ts]
+            if cfg.vae_pretrain_steps:
+                self.vae_model.update(pools, cfg.vae_pretrain_steps, [t.rng for t in ts])
         for t in ts:
-            if t.vae is not None and t.episodes == 0:
-                t._pretrain_vae()
             t.last_losses = {}
         bar = tqdm(total=cfg.total_steps * len(ts), initial=self.steps * len(ts), disable=not progress, unit="step",
                    desc=f"{cfg.algo} {cfg.env} seeds {','.join(str(t.cfg.seed) for t in ts)}", dynamic_ncols=True)

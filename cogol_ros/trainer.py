@@ -181,6 +181,13 @@ class Trainer:
         return np.concatenate([p for p in parts if len(p)], axis=0)
 
     def _pretrain_vae(self) -> None:
+        pool = self._pretrain_pool()
+        if self.cfg.vae_pretrain_steps:
+            self.vae_trainer.update(pool, self.cfg.vae_pretrain_steps, self.rng)
+
+    def _pretrain_pool(self) -> np.ndarray:
+        """The sequences the VAE pretrains on (with the normaliser fitted to them): the offline test
+        sequences, or without them the training environments' own."""
         if self.offline is not None:
             pool = self.offline.sequences
         else:  # context-aware generalization only: the training environments' own situation sequences
@@ -189,8 +196,7 @@ class Trainer:
                                  seed=self.cfg.seed + 20_011, **self.cfg.env_kwargs).sequences
             self.train_sequences = pool
         self.vae.fit_normalizer(torch.tensor(pool, dtype=torch.float32))
-        if self.cfg.vae_pretrain_steps:
-            self.vae_trainer.update(pool, self.cfg.vae_pretrain_steps, self.rng)
+        return pool
 
     # -- one episode round ------------------------------------------------------------------------
     def _agent_input(self, obs: dict, belief: np.ndarray | None, z: np.ndarray) -> np.ndarray:
@@ -199,13 +205,14 @@ class Trainer:
 
     def _episode(self, bar=None) -> float:
         """One episode round of the N environments; returns the mean return."""
-        return drive_episode(self._episode_steps(bar), self.agent.act, self._learn)
+        return drive_episode(self._episode_steps(bar), self.agent.act, self._learn, self._update_vae)
 
     def _episode_steps(self, bar=None):
         """The episode round as a generator, so that several runs can advance in lockstep
         (`cogol_ros.batched`): it yields ("act", x) and expects the agent's actions for inputs x sent back,
         and yields ("learn", n) after each step of n new transitions (the driver runs the SAC updates due);
-        it returns the mean return. `drive_episode` runs it with one agent."""
+        and at the end ("vae", n) for n VAE updates on `_vae_pool()` (`_update_vae`); it returns the mean
+        return. `drive_episode` runs it with one agent."""
         cfg, env = self.cfg, self.env
         n = cfg.num_envs
         obs, info = env.reset(seed=cfg.seed * 1_000_003 + self.episodes)
@@ -252,8 +259,11 @@ class Trainer:
         if self.vae is not None:
             self.train_sequences = np.concatenate([self.train_sequences, seq], axis=0)[-cfg.max_vae_sequences:]
             if cfg.vae_updates_per_episode:
-                self.vae_trainer.update(self._vae_pool(), cfg.vae_updates_per_episode, self.rng)
+                yield "vae", cfg.vae_updates_per_episode
         return float(returns.mean())
+
+    def _update_vae(self, num_steps: int) -> None:
+        self.vae_trainer.update(self._vae_pool(), num_steps, self.rng)
 
     def _learn(self, new_steps: int) -> None:
         if self.steps < self.cfg.learning_starts:
@@ -350,15 +360,16 @@ class Trainer:
         return self
 
 
-def drive_episode(steps, act, learn) -> float:
-    """Run an `_episode_steps` generator: `act(x)` answers its "act" requests, `learn(n)` its "learn" ones."""
+def drive_episode(steps, act, learn, update_vae=None) -> float:
+    """Run an `_episode_steps` generator: `act(x)` answers its "act" requests, `learn(n)` its "learn" ones
+    and `update_vae(n)` its "vae" ones."""
     try:
         kind, value = next(steps)
         while True:
             if kind == "act":
                 kind, value = steps.send(act(value))
             else:
-                learn(value)
+                (learn if kind == "learn" else update_vae)(value)
                 kind, value = steps.send(None)
     except StopIteration as stop:
         return stop.value

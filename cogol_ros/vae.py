@@ -213,7 +213,7 @@ class ContextVAE(nn.Module):
     @torch.no_grad()
     def fit_normalizer(self, sequences: Any) -> None:
         """Fit the situation and residual scales from raw sequences (M, T, dc) or (T, dc), T >= 2."""
-        c = torch.as_tensor(sequences if isinstance(sequences, torch.Tensor) else np.asarray(sequences))
+        c = sequences if isinstance(sequences, torch.Tensor) else torch.tensor(np.asarray(sequences, dtype=np.float32))
         c = self._as_situations(c[None] if c.ndim == 2 else c, 3, "sequences")
         if c.shape[1] < 2:
             raise ValueError(f"sequences must be (M, T, dc) or (T, dc) with T >= 2, got {tuple(c.shape)}")
@@ -330,25 +330,80 @@ class ContextVAE(nn.Module):
     def loss(self, c_seq: Any, generator: Generator = None) -> tuple[torch.Tensor, dict[str, float]]:
         """Eq. 2 averaged over a batch of raw sequences (B, T, dc), T >= 2: (loss, {loss, nll, kl})."""
         c = self._as_situations(c_seq, 3, "c_seq")
-        b, length = c.shape[0], c.shape[1]
-        if length < 2:
-            raise ValueError(f"c_seq needs T >= 2 steps (one transition) for the loss, got T={length}")
-        rows = torch.arange(b, device=c.device)
-        t = _integers(0, length, b, generator).to(c.device)         # belief after c_1..c_t+1
-        tau = _integers(1, length, b, generator).to(c.device)       # reconstruct c_tau from c_tau-1
-        mean, logvar = self.beliefs(c)
-        mean, logvar = mean[rows, t], logvar[rows, t]
-        z = mean + torch.exp(0.5 * logvar) * _normal(tuple(mean.shape), generator, mean)
-        target = (c[rows, tau] - c[rows, tau - 1] - self.delta_mean) / self.delta_std
-        if self.config.decoder == "gaussian":
-            nll = gaussian_nll(target, *self._decode_normalised(c[rows, tau - 1], z))
-        else:
-            nll = mixture_nll(target, *self._mixture_normalised(c[rows, tau - 1], z))
-        kl = kl_to_standard_normal(mean, logvar)
-        penalised = torch.clamp(kl, min=self.config.free_bits) if self.config.free_bits > 0 else kl
-        total = (nll + self.config.kl_weight * penalised).mean()
-        return total, {"loss": float(total.detach()), "nll": float(nll.mean().detach()),
-                       "kl": float(kl.mean().detach())}
+        t, tau, eps = loss_draws(c.shape[0], c.shape[1], self.config.latent_dim, generator, c)
+        total, nll, kl = seed_loss(self.config, [p[None] for p in self.parameters()],
+                                   [b[None] for b in self.normalizer()], c[None], t[None], tau[None], eps[None])
+        return total[0], {"loss": float(total[0].detach()), "nll": float(nll[0].detach()), "kl": float(kl[0].detach())}
+
+    def normalizer(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The fitted scales: c_mean, c_std, delta_mean, delta_std (each (dc,))."""
+        return self.c_mean, self.c_std, self.delta_mean, self.delta_std
+
+
+def loss_draws(batch: int, length: int, latent_dim: int, generator: Generator,
+               like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The random numbers of one eq. 2 minibatch, in the order they are drawn: the belief step t in
+    [0, T) (the belief after c_1..c_t+1), the reconstruction step tau in [1, T) (c_tau from c_tau-1) and
+    the reparametrisation noise (B, latent_dim)."""
+    if length < 2:
+        raise ValueError(f"c_seq needs T >= 2 steps (one transition) for the loss, got T={length}")
+    t = _integers(0, length, batch, generator).to(like.device)
+    tau = _integers(1, length, batch, generator).to(like.device)
+    return t, tau, _normal((batch, latent_dim), generator, like)
+
+
+def seed_loss(config: VAEConfig, params: list[torch.Tensor], normalizer: list[torch.Tensor], c: torch.Tensor,
+              t: torch.Tensor, tau: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Eq. 2 for S VAEs at once: `ContextVAE.parameters()` of each stacked on a leading seed axis (a solo
+    model passes views with S = 1), its normaliser buffers (S, dc) each, raw sequences c (S, B, T, dc) and
+    the draws of `loss_draws` (S, B) / (S, B, latent_dim). Returns per seed the mean loss, NLL and KL (S,).
+
+    The encoder runs each sequence only to its belief step (`seed_gru.gru_at_steps`), the decoder only at
+    its reconstruction step, so the cost is what eq. 2 reads."""
+    from cogol_ros.seed_gru import gru_at_steps
+
+    w_ih, w_hh, b_ih, b_hh, head_w, head_b, *dec = params
+    c_mean, c_std, d_mean, d_std = (x[:, None, :] for x in normalizer)       # (S, 1, dc)
+    s, b = c.shape[0], c.shape[1]
+    c_prev = torch.cat([c[:, :, :1], c[:, :, :-1]], dim=2)
+    has_prev = torch.ones_like(c[..., :1])
+    has_prev[:, :, 0] = 0.0
+    delta = (c - c_prev - d_mean[:, None]) / d_std[:, None] * has_prev
+    feats = torch.cat([(c - c_mean[:, None]) / c_std[:, None], delta, has_prev], dim=-1)
+    h = gru_at_steps(feats, t, w_ih, w_hh, b_ih, b_hh)
+    mean, raw = torch.baddbmm(head_b[:, None], h, head_w.transpose(1, 2)).chunk(2, dim=-1)
+    logvar = soft_clamp(raw, config.min_logvar, config.max_logvar)
+    z = mean + torch.exp(0.5 * logvar) * eps
+    seeds, rows = torch.arange(s, device=c.device)[:, None], torch.arange(b, device=c.device)[None, :]
+    cur, prev = c[seeds, rows, tau], c[seeds, rows, tau - 1]                  # (S, B, dc)
+    target = (cur - prev - d_mean) / d_std
+    out = torch.cat([(prev - c_mean) / c_std, z], dim=-1)
+    for i in range(0, len(dec), 2):
+        out = torch.baddbmm(dec[i + 1][:, None], out, dec[i].transpose(1, 2))
+        if i + 2 < len(dec):
+            out = torch.relu(out)
+    if config.decoder == "gaussian":
+        d_mean_out, d_raw = out.chunk(2, dim=-1)
+        nll = gaussian_nll(target, d_mean_out, soft_clamp(d_raw, config.decoder_min_logvar, config.decoder_max_logvar))
+    else:
+        k, dc = config.mixture_components, config.situation_dim
+        logits, m, d_raw = out.split([k, k * dc, k * dc], dim=-1)
+        d_logvar = soft_clamp(d_raw, config.decoder_min_logvar, config.decoder_max_logvar)
+        nll = mixture_nll(target, torch.log_softmax(logits, dim=-1), m.reshape(s, b, k, dc),
+                          d_logvar.reshape(s, b, k, dc))
+    kl = kl_to_standard_normal(mean, logvar)
+    penalised = torch.clamp(kl, min=config.free_bits) if config.free_bits > 0 else kl
+    return (nll + config.kl_weight * penalised).mean(1), nll.mean(1), kl.mean(1)
+
+
+def check_sequences(sequences: Any, situation_dim: int) -> np.ndarray:
+    """Training sequences as float32 (M, T, dc), M >= 1, T >= 2, all finite; a clear error otherwise."""
+    seqs = np.asarray(sequences, dtype=np.float32)
+    if seqs.ndim != 3 or seqs.shape[0] < 1 or seqs.shape[1] < 2 or seqs.shape[2] != situation_dim:
+        raise ValueError(f"sequences must be (M, T, {situation_dim}) with M >= 1 and T >= 2, got {seqs.shape}")
+    if not np.all(np.isfinite(seqs)):
+        raise ValueError("sequences contain NaN or infinite values")
+    return seqs
 
 
 def _safe_std(x: torch.Tensor) -> torch.Tensor:
@@ -382,12 +437,7 @@ class VAETrainer:
         Fits the normaliser on the first data it sees if it was not fitted before; later calls keep
         it, so what the networks see does not drift as new sequences arrive.
         """
-        seqs = np.asarray(sequences, dtype=np.float32)
-        dc = self.config.situation_dim
-        if seqs.ndim != 3 or seqs.shape[0] < 1 or seqs.shape[1] < 2 or seqs.shape[2] != dc:
-            raise ValueError(f"sequences must be (M, T, {dc}) with M >= 1 and T >= 2, got {seqs.shape}")
-        if not np.all(np.isfinite(seqs)):
-            raise ValueError("sequences contain NaN or infinite values")
+        seqs = check_sequences(sequences, self.config.situation_dim)
         if num_steps < 1:
             raise ValueError(f"num_steps must be >= 1, got {num_steps}")
         if not bool(self.model.normalizer_fitted):

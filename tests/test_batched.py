@@ -102,9 +102,11 @@ def test_a_seeds_loss_moves_only_its_parameters():
 
 
 @pytest.mark.parametrize("algo", ["situational", "cogol"])
-def test_warm_up_equals_solo_runs_exactly(algo, tmp_path):
-    """During warm-up (random actions, no update) every seed's env trajectories, replay contents
-    (relabelled copies included), normaliser and VAE equal its solo run's bit for bit."""
+def test_warm_up_equals_solo_runs(algo, tmp_path):
+    """During warm-up (random actions, no SAC update) every seed's env trajectories, actions and rewards
+    equal its solo run's bit for bit. Without a VAE so do the observations and the normaliser. With one,
+    the VAEs are trained as one batched model (`SeedBatchedVAE`), whose sums round differently: the VAE
+    weights, and through them the beliefs and relabelled situations in the replay, agree within 1e-5."""
     cfg = tiny(algo, total_steps=400, learning_starts=400)
     seeds = [3, 0, 7]
     st = SeedTrainer.create(cfg, seeds, [tmp_path / f"b{s}" for s in seeds])
@@ -115,12 +117,19 @@ def test_warm_up_equals_solo_runs_exactly(algo, tmp_path):
         a, b = solo.buffer.state_dict(), t.buffer.state_dict()
         assert len(a["obs"]) == (800 if algo == "cogol" else 400)
         for key in a:
-            np.testing.assert_array_equal(a[key], b[key], err_msg=f"seed {seed} {key}")
+            if algo == "cogol" and key in ("obs", "next_obs"):
+                np.testing.assert_allclose(a[key], b[key], rtol=1e-5, atol=1e-5, err_msg=f"seed {seed} {key}")
+            else:
+                np.testing.assert_array_equal(a[key], b[key], err_msg=f"seed {seed} {key}")
         for key, v in solo.agent.obs_norm.state_dict().items():
-            assert torch.equal(v, t.agent.obs_norm.state_dict()[key])
+            if algo == "cogol":
+                torch.testing.assert_close(v, t.agent.obs_norm.state_dict()[key], rtol=1e-5, atol=1e-5)
+            else:
+                assert torch.equal(v, t.agent.obs_norm.state_dict()[key])
         if algo == "cogol":
             for key, v in solo.vae.state_dict().items():
-                assert torch.equal(v, t.vae.state_dict()[key]), key
+                torch.testing.assert_close(v, t.vae.state_dict()[key], rtol=1e-5, atol=1e-5, msg=key)
+            assert t.vae_trainer.num_updates == solo.vae_trainer.num_updates > 0
         assert solo.history[0]["return"] == t.history[0]["return"]
     b0, b1 = st.trainers[0].buffer.state_dict(), st.trainers[1].buffer.state_dict()
     assert not np.array_equal(b0["obs"], b1["obs"])  # independent seeds, independent data
