@@ -10,8 +10,9 @@ removes S-1 times the per-kernel overhead that bounds a solo update at these siz
 Every random number still comes from the seed's own generators, drawn in the solo order: the update
 and acting noise from the `SAC` agent's generators, minibatch indices, warm-up actions and VAE
 minibatches from its `Trainer`'s numpy generator. `SeedTrainer` steps one `Trainer` per seed through
-the solo trainer's own episode generator (`Trainer._episode_steps`), so envs, replay contents and VAEs
-follow the solo code path; only the SAC computations are batched. Batched matmuls and elementwise
+the solo trainer's own episode generator (`Trainer._episode_steps`), so envs and replay contents follow
+the solo code path; the SAC computations are batched here and the VAE updates (the generator's "vae"
+requests, and the pretraining) in `cogol_ros.batched_vae.SeedBatchedVAE`. Batched matmuls and elementwise
 kernels over bigger tensors may round differently from the solo ones: tests/test_batched.py states the
 tolerance it measures against solo runs.
 
