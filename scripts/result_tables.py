@@ -1,7 +1,7 @@
 """Print the markdown tables of docs/results.md from a result file, by its experiment:
 
 - tracking, cheetah (sections 1 and 3): returns per z and algorithm with the reference rows, the per-seed paired
-  differences of the summary, the IQM over the test z, COGOL against the oracle (issue 11's aim: within 10%) and
+  differences of the summary, the IQM over the test z, each agent against each fixed reference (per seed), COGOL against the oracle (issue 11's aim: within 10%) and
   the decoder check;
 - inventory (section 4): mean profit per 100-day episode [95% interval] / fill rate, per pattern and method; then
   the test-pooled profit, the per-seed paired differences of the summary and the aims.
@@ -15,6 +15,8 @@ import argparse
 import json
 
 import numpy as np
+
+from cogol_ros.stats import paired_difference
 
 METHODS = ("base-stock-tuned", "capped-base-stock", "ewma-order-up-to", "seasonal-order-up-to",
            "best-constant-level", "forecast-told-z", "situational", "cogol-no-offdyn", "cogol")
@@ -87,6 +89,20 @@ def per_z_tables(result: dict) -> str:
     iqm = summary["iqm"]["test"]
     lines += ["", "IQM over the test z (seeds x z, rliable's stratified bootstrap): " + ", ".join(
         f"{a} {iqm[a]['iqm']:.1f} [{iqm[a]['ci95'][0]:.1f}, {iqm[a]['ci95'][1]:.1f}]" for a in algos if a in iqm) + "."]
+    for ref_name, ref in refs.items():
+        lines += ["", f"Each agent against {ref_name} (a fixed reference, the same for every seed: per seed the agent's "
+                  "return minus it; t interval / bootstrap interval; **bold**: both exclude 0):", "",
+                  "| z | " + " | ".join(algos) + " |", "|---|" + "---|" * len(algos)]
+        groups = [(f"{z} ({'test' if z in test_z else 'train'})", [z]) for z in test_z + train_z if z in ref]
+        groups += [(f"{name} pooled", keys) for name, keys in (("test", test_z), ("train", train_z))
+                   if all(k in ref for k in keys)]
+        for label, keys in groups:
+            cells = []
+            for a in algos:
+                runs = sorted((r for r in result["runs"] if r["algo"] == a), key=lambda r: r["seed"])
+                vals = [float(np.mean([r["per_z"][k] for k in keys])) for r in runs]
+                cells.append(cell(paired_difference(vals, [float(np.mean([ref[k] for k in keys]))] * len(vals))))
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
     if "oracle" in table and "cogol" in table:
         lines += ["", "COGOL against the oracle (trained on the test z and told z); aim: within 10%:", "",
                   "| z | cogol | oracle | cogol / oracle (cost ratio) | within 10% |", "|---|---|---|---|---|"]
