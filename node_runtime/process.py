@@ -37,13 +37,19 @@ def init_node_process(args=None) -> None:
     rclpy's own handlers shut the context down from inside the signal, which races the executor building
     its wait set (RCLError "the given context is not valid") and leaves a traceback instead of a clean exit;
     raising from the handler can land inside rclpy's C++ calls (or inside a bag write). The handler only
-    records the request and arms the watchdog.
+    records the request and arms the watchdog. SIGUSR1 dumps every thread's stack to stderr.
     """
+    import faulthandler
     import signal
+    import sys
     import threading
 
     import rclpy
     from rclpy.signals import SignalHandlerOptions
+
+    # SIGUSR1 prints every thread's Python stack, from C, so it works while the main thread is stuck inside
+    # rclpy or DDS (how a test or a user finds out where a node that will not stop is waiting)
+    faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
 
     def _request_stop(signum, frame):
         if not _STOP["requested"]:

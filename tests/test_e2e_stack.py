@@ -194,7 +194,14 @@ def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
         for p in procs.values():
             p.send_signal(getattr(signal, sig))
         for name, p in procs.items():
-            _, err = p.communicate(timeout=30)
+            try:
+                _, err = p.communicate(timeout=30)
+            except subprocess.TimeoutExpired:  # ask for its threads' stacks (SIGUSR1), then end it
+                p.send_signal(signal.SIGUSR1)
+                time.sleep(1.0)
+                p.kill()
+                _, err = p.communicate()
+                pytest.fail(f"{name} still ran 30 s after {sig}; its threads were at:\n{err[-6000:]}")
             assert "did not finish within" not in err, (name, "the stop watchdog forced the exit", err[-3000:])
             assert p.returncode == 0, (name, err[-2000:])
             assert "Traceback" not in err, (name, err[-2000:])
@@ -202,6 +209,32 @@ def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
         for p in procs.values():
             if p.poll() is None:
                 p.kill()
+
+
+@pytest.mark.timeout(120)
+def test_sigusr1_prints_a_running_nodes_stacks_and_it_goes_on(checkpoint):
+    """SIGUSR1 (how one finds where a node that will not stop waits) dumps every thread's Python stack to
+    stderr and leaves the node running: a stop signal afterwards still ends it with code 0."""
+    import signal
+    import subprocess
+    import time
+
+    dom = domain()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
+    p = subprocess.Popen(executable("policy_node", "policy_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
+                         env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_nodes(dom, {"policy_node"}, timeout=90)
+        p.send_signal(signal.SIGUSR1)
+        time.sleep(1.0)
+        assert p.poll() is None
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+        assert p.returncode == 0, err[-2000:]
+        assert "most recent call first" in err and "thread 0x" in err.lower(), err[-3000:]  # where it was: start-up or spin
+    finally:
+        if p.poll() is None:
+            p.kill()
 
 
 @pytest.mark.timeout(60)
