@@ -57,6 +57,9 @@ def init_node_process(args=None) -> None:
             watchdog = threading.Timer(STOP_GRACE_S, _force_exit, args=(signum,))
             watchdog.daemon = True  # never keeps a finished process alive
             watchdog.start()
+            # a backstop in C for a hang that holds the GIL (the timer above is Python and would wait for it):
+            # 5 s later, every thread's stack and exit code 1
+            faulthandler.dump_traceback_later(STOP_GRACE_S + 5.0, exit=True, file=sys.stderr)
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, _request_stop)
