@@ -31,7 +31,6 @@ import statistics
 import sys
 import tempfile
 import time
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +39,7 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # this working tree's package, not an installed copy
+sys.path.insert(0, str(REPO / "bench"))
 
 from cogol_ros import batched as batched_mod  # noqa: E402
 from cogol_ros import batched_vae, trainer as trainer_mod  # noqa: E402
@@ -47,6 +47,7 @@ from cogol_ros.belief import StreamingBelief  # noqa: E402
 from cogol_ros.seed_gru import gru_at_steps  # noqa: E402
 from cogol_ros.trainer import Trainer  # noqa: E402
 from cogol_ros.vae import ContextVAE, VAETrainer  # noqa: E402
+from bench_cogol import CallTimer  # noqa: E402
 
 ALGOS = ("situational", "cogol-no-offdyn", "cogol")
 BASELINE = "situational"
@@ -85,35 +86,6 @@ def protocol_config(name: str, algo: str, seed: int, rounds: int, num_envs: int 
     return cfg
 
 
-class Timers:
-    """Wall time of the wrapped calls, accumulated under the algorithm that runs (`current`)."""
-
-    def __init__(self):
-        self.current = ""
-        self.seconds: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
-        self._saved: list[tuple[Any, str, Any]] = []
-
-    def wrap_all(self) -> None:
-        for key, (obj, attr) in PIECES.items():
-            original = vars(obj)[attr]
-            timers = self
-
-            def timed(*args, _f=original, _k=key, **kwargs):
-                t = time.perf_counter()
-                try:
-                    return _f(*args, **kwargs)
-                finally:
-                    timers.seconds[timers.current][_k] += time.perf_counter() - t
-
-            self._saved.append((obj, attr, original))
-            setattr(obj, attr, timed)
-
-    def restore(self) -> None:
-        for obj, attr, original in reversed(self._saved):
-            setattr(obj, attr, original)
-        self._saved.clear()
-
-
 def bench_training(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     seeds = list(range(args.seeds))
     groups, pretrain = {}, {}
@@ -126,8 +98,9 @@ def bench_training(args: argparse.Namespace, out: Path) -> dict[str, Any]:
             st.vae_model.update(pools, cfg.vae_pretrain_steps, [tr.rng for tr in st.trainers])
             pretrain[algo] = {"seconds": time.perf_counter() - t, "updates": cfg.vae_pretrain_steps}
         groups[algo] = st
-    timers = Timers()
-    timers.wrap_all()
+    timers = CallTimer()
+    for key, (obj, attr) in PIECES.items():
+        timers.wrap(obj, attr, key)
     seconds: dict[str, list[float]] = {a: [] for a in ALGOS}
     steps: dict[str, list[int]] = {a: [] for a in ALGOS}
     try:
@@ -187,7 +160,7 @@ def bench_vae(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     b, length = vcfg.batch_size, pools[0].shape[1]
     feats = torch.randn(args.seeds, b, length, 2 * vcfg.situation_dim + 1, generator=gen)
     steps = torch.randint(0, length, (args.seeds, b), generator=gen)
-    grus = [VAETrainer(ContextVAE(vcfg, seed=s)).model.gru for s in range(args.seeds)]
+    grus = [ContextVAE(vcfg, seed=s).gru for s in range(args.seeds)]
     stacked = [torch.stack([getattr(g, n) for g in grus]).detach().requires_grad_()
                for n in ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")]
 

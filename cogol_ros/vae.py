@@ -225,13 +225,10 @@ class ContextVAE(nn.Module):
         self.normalizer_fitted.fill_(True)
 
     def _features(self, c: torch.Tensor, c_prev: torch.Tensor, has_prev: torch.Tensor) -> torch.Tensor:
-        """Encoder input per step: normalised c_t, normalised residual (0 without a previous c), flag."""
-        delta = (c - c_prev - self.delta_mean) / self.delta_std * has_prev
-        return torch.cat([(c - self.c_mean) / self.c_std, delta, has_prev], dim=-1)
+        return encoder_features(c, c_prev, has_prev, *self.normalizer())
 
     def _belief_head(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, raw = self.head(h).chunk(2, dim=-1)
-        return mean, soft_clamp(raw, self.config.min_logvar, self.config.max_logvar)
+        return belief_from_head(self.config, self.head(h))
 
     # -- encoder -----------------------------------------------------------------------------
     def beliefs(self, c_seq: Any) -> tuple[torch.Tensor, torch.Tensor]:
@@ -265,8 +262,7 @@ class ContextVAE(nn.Module):
     # -- decoder -----------------------------------------------------------------------------
     def _decode_normalised(self, c_prev: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Gaussian decoder: mean and log-variance of the normalised residual (c_t - c_t-1 - delta_mean) / delta_std."""
-        mean, raw = self.decoder(torch.cat([(c_prev - self.c_mean) / self.c_std, z], dim=-1)).chunk(2, dim=-1)
-        return mean, soft_clamp(raw, self.config.decoder_min_logvar, self.config.decoder_max_logvar)
+        return gaussian_from_decoder(self.config, self.decoder(decoder_input(c_prev, z, self.c_mean, self.c_std)))
 
     def _mixture_normalised(self, c_prev: torch.Tensor,
                             z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -275,11 +271,7 @@ class ContextVAE(nn.Module):
         if self.config.decoder == "gaussian":
             mean, logvar = self._decode_normalised(c_prev, z)
             return torch.zeros_like(mean[:, :1]), mean[:, None], logvar[:, None]
-        k, dc = self.config.mixture_components, self.config.situation_dim
-        out = self.decoder(torch.cat([(c_prev - self.c_mean) / self.c_std, z], dim=-1))
-        logits, mean, raw = out.split([k, k * dc, k * dc], dim=-1)
-        logvar = soft_clamp(raw, self.config.decoder_min_logvar, self.config.decoder_max_logvar)
-        return (torch.log_softmax(logits, dim=-1), mean.reshape(-1, k, dc), logvar.reshape(-1, k, dc))
+        return mixture_from_decoder(self.config, self.decoder(decoder_input(c_prev, z, self.c_mean, self.c_std)))
 
     def _as_latent(self, z: Any, batch: int) -> torch.Tensor:
         t = torch.as_tensor(np.asarray(z) if not isinstance(z, torch.Tensor) else z)
@@ -340,6 +332,41 @@ class ContextVAE(nn.Module):
         return self.c_mean, self.c_std, self.delta_mean, self.delta_std
 
 
+def encoder_features(c: torch.Tensor, c_prev: torch.Tensor, has_prev: torch.Tensor, c_mean: torch.Tensor,
+                     c_std: torch.Tensor, delta_mean: torch.Tensor, delta_std: torch.Tensor) -> torch.Tensor:
+    """Encoder input per step: normalised c_t, normalised residual (0 without a previous c), flag. One
+    definition for streaming, batch inference and the (seed-batched) loss."""
+    delta = (c - c_prev - delta_mean) / delta_std * has_prev
+    return torch.cat([(c - c_mean) / c_std, delta, has_prev], dim=-1)
+
+
+def belief_from_head(config: VAEConfig, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The belief head's output (..., 2 dz) as mean and soft-clamped log-variance."""
+    mean, raw = out.chunk(2, dim=-1)
+    return mean, soft_clamp(raw, config.min_logvar, config.max_logvar)
+
+
+def decoder_input(c_prev: torch.Tensor, z: torch.Tensor, c_mean: torch.Tensor, c_std: torch.Tensor) -> torch.Tensor:
+    return torch.cat([(c_prev - c_mean) / c_std, z], dim=-1)
+
+
+def gaussian_from_decoder(config: VAEConfig, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The Gaussian decoder network's output (..., 2 dc): mean and log-variance of the normalised residual."""
+    mean, raw = out.chunk(2, dim=-1)
+    return mean, soft_clamp(raw, config.decoder_min_logvar, config.decoder_max_logvar)
+
+
+def mixture_from_decoder(config: VAEConfig,
+                         out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The mixture decoder network's output (..., K (1 + 2 dc)): log-weights (..., K), component means and
+    log-variances (..., K, dc) of the normalised residual."""
+    k, dc = config.mixture_components, config.situation_dim
+    logits, mean, raw = out.split([k, k * dc, k * dc], dim=-1)
+    logvar = soft_clamp(raw, config.decoder_min_logvar, config.decoder_max_logvar)
+    lead = out.shape[:-1]
+    return torch.log_softmax(logits, dim=-1), mean.reshape(*lead, k, dc), logvar.reshape(*lead, k, dc)
+
+
 def loss_draws(batch: int, length: int, latent_dim: int, generator: Generator,
                like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The random numbers of one eq. 2 minibatch, in the order they are drawn: the belief step t in
@@ -368,29 +395,22 @@ def seed_loss(config: VAEConfig, params: list[torch.Tensor], normalizer: list[to
     c_prev = torch.cat([c[:, :, :1], c[:, :, :-1]], dim=2)
     has_prev = torch.ones_like(c[..., :1])
     has_prev[:, :, 0] = 0.0
-    delta = (c - c_prev - d_mean[:, None]) / d_std[:, None] * has_prev
-    feats = torch.cat([(c - c_mean[:, None]) / c_std[:, None], delta, has_prev], dim=-1)
+    feats = encoder_features(c, c_prev, has_prev, *(x[:, None] for x in (c_mean, c_std, d_mean, d_std)))
     h = gru_at_steps(feats, t, w_ih, w_hh, b_ih, b_hh)
-    mean, raw = torch.baddbmm(head_b[:, None], h, head_w.transpose(1, 2)).chunk(2, dim=-1)
-    logvar = soft_clamp(raw, config.min_logvar, config.max_logvar)
+    mean, logvar = belief_from_head(config, torch.baddbmm(head_b[:, None], h, head_w.transpose(1, 2)))
     z = mean + torch.exp(0.5 * logvar) * eps
     seeds, rows = torch.arange(s, device=c.device)[:, None], torch.arange(b, device=c.device)[None, :]
     cur, prev = c[seeds, rows, tau], c[seeds, rows, tau - 1]                  # (S, B, dc)
     target = (cur - prev - d_mean) / d_std
-    out = torch.cat([(prev - c_mean) / c_std, z], dim=-1)
+    out = decoder_input(prev, z, c_mean, c_std)
     for i in range(0, len(dec), 2):
         out = torch.baddbmm(dec[i + 1][:, None], out, dec[i].transpose(1, 2))
         if i + 2 < len(dec):
             out = torch.relu(out)
     if config.decoder == "gaussian":
-        d_mean_out, d_raw = out.chunk(2, dim=-1)
-        nll = gaussian_nll(target, d_mean_out, soft_clamp(d_raw, config.decoder_min_logvar, config.decoder_max_logvar))
+        nll = gaussian_nll(target, *gaussian_from_decoder(config, out))
     else:
-        k, dc = config.mixture_components, config.situation_dim
-        logits, m, d_raw = out.split([k, k * dc, k * dc], dim=-1)
-        d_logvar = soft_clamp(d_raw, config.decoder_min_logvar, config.decoder_max_logvar)
-        nll = mixture_nll(target, torch.log_softmax(logits, dim=-1), m.reshape(s, b, k, dc),
-                          d_logvar.reshape(s, b, k, dc))
+        nll = mixture_nll(target, *mixture_from_decoder(config, out))
     kl = kl_to_standard_normal(mean, logvar)
     penalised = torch.clamp(kl, min=config.free_bits) if config.free_bits > 0 else kl
     return (nll + config.kl_weight * penalised).mean(1), nll.mean(1), kl.mean(1)
