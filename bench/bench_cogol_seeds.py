@@ -14,7 +14,8 @@ one-off, reported apart with its time per update.
 Two ratios of the VAE update itself, measured in this process on the protocol's VAE config and pools:
 the batched update of all seeds against the same seeds' solo `VAETrainer.update`s one after another
 (what seed batching adds), and the encoder pass the loss needs (`seed_gru.gru_at_steps`, each sequence run
-to its belief step) against `nn.GRU` run over the whole sequences (what the trainer did before).
+to its belief step) against `nn.GRU` run over the whole sequences (what the trainer did before) and against
+`nn.GRU` on packed sequences, its own way to stop each row at its step.
 
     python bench/bench_cogol_seeds.py [--protocol tracking] [--seeds 5] [--rounds 4] [--vae-repeats 5]
         [--num-envs N] [--vae-pretrain-steps N]   (overrides of the protocol's, for a quick check)
@@ -36,6 +37,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # this working tree's package, not an installed copy
@@ -169,13 +171,20 @@ def bench_vae(args: argparse.Namespace, out: Path) -> dict[str, Any]:
             out_, _ = g(feats[s])
             out_[torch.arange(b), steps[s]].sum().backward()
 
+    def packed():  # nn.GRU's own way to stop rows early: a packed sequence of each row's t + 1 steps
+        for s, g in enumerate(grus):
+            seq = nn.utils.rnn.pack_padded_sequence(feats[s], steps[s] + 1, batch_first=True, enforce_sorted=False)
+            g(seq)[1][0].sum().backward()
+
     def at_steps():
         gru_at_steps(feats, steps, *stacked).sum().backward()
 
     whole_s, at_s = _time(whole, args.vae_repeats), _time(at_steps, args.vae_repeats)
+    packed_s = _time(packed, args.vae_repeats)
     return {"seeds": args.seeds, "batch_size": b, "sequence_length": length, "hidden": vcfg.hidden,
             "ms_batched_update": batched_s * 1e3, "ms_solo_updates": solo_s * 1e3, "batched_speedup": solo_s / batched_s,
-            "ms_nn_gru_whole": whole_s * 1e3, "ms_gru_at_steps": at_s * 1e3, "encoder_speedup": whole_s / at_s}
+            "ms_nn_gru_whole": whole_s * 1e3, "ms_gru_at_steps": at_s * 1e3, "encoder_speedup": whole_s / at_s,
+            "ms_nn_gru_packed": packed_s * 1e3, "packed_over_whole": packed_s / whole_s}
 
 
 def print_report(res: dict[str, Any]) -> None:
@@ -202,7 +211,8 @@ def print_report(res: dict[str, Any]) -> None:
     print(f"VAE update, {q['seeds']} seeds: batched {q['ms_batched_update']:.1f} ms, solo one after another "
           f"{q['ms_solo_updates']:.1f} ms: {q['batched_speedup']:.2f}x")
     print(f"encoder pass + backward: gru_at_steps {q['ms_gru_at_steps']:.1f} ms, nn.GRU over whole sequences "
-          f"{q['ms_nn_gru_whole']:.1f} ms: {q['encoder_speedup']:.2f}x")
+          f"{q['ms_nn_gru_whole']:.1f} ms: {q['encoder_speedup']:.2f}x; nn.GRU on packed sequences stopping at each "
+          f"row's step {q['ms_nn_gru_packed']:.1f} ms ({q['packed_over_whole']:.2f}x the whole pass)")
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

@@ -2,7 +2,8 @@
 
 The VAE's loss reads one belief per sequence, after a random step t (eq. 2's one drawn reconstruction
 step), so the encoder needs steps 0..t of that row and nothing after. `nn.GRU` runs every row to the end
-(its packed-sequence path, which could stop early, is about 3.5x slower on CPU) and takes one set of
+(its packed-sequence path, which could stop early, took 2.9x the full pass on CPU:
+bench/bench_cogol_seeds.py) and takes one set of
 weights. `gru_at_steps` takes S sets (one per seed of a batched run; S = 1 for a solo run) and sorts
 the rows by t, so step k runs only the rows still needed: on average half the steps of a full pass,
 forward and backward. Same equations as `torch.nn.GRU` (gate order r, z, n; b_hn inside the reset

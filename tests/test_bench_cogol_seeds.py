@@ -36,5 +36,6 @@ def test_quick_run_reports_consistent_numbers(capsys):
         assert ("vae.update" in parts) == (algo != "situational")
         assert ("relabel" in parts) == (algo == "cogol")
     q = res["vae"]
-    assert q["batched_speedup"] > 0 and q["encoder_speedup"] > 0 and q["sequence_length"] == 200
+    assert q["batched_speedup"] > 0 and q["encoder_speedup"] > 0 and q["packed_over_whole"] > 0
+    assert q["sequence_length"] == 200
     assert "ratio vs situational" in out and "gru_at_steps" in out
