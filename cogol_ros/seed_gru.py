@@ -2,13 +2,12 @@
 
 The VAE's loss reads one belief per sequence, after a random step t (eq. 2's one drawn reconstruction
 step), so the encoder needs steps 0..t of that row and nothing after. `nn.GRU` runs every row to the end
-(its packed-sequence path, which could stop early, took 2.9x the full pass on CPU:
-bench/bench_cogol_seeds.py) and takes one set of
-weights. `gru_at_steps` takes S sets (one per seed of a batched run; S = 1 for a solo run) and sorts
+(its packed-sequence path, which could stop early, took 2.9x the full pass on CPU in
+bench/bench_cogol_seeds.py) and takes one set of weights. `gru_at_steps` takes S sets (one per seed of a batched run; S = 1 for a solo run) and sorts
 the rows by t, so step k runs only the rows still needed: on average half the steps of a full pass,
 forward and backward. Same equations as `torch.nn.GRU` (gate order r, z, n; b_hn inside the reset
-product), written as one autograd Function whose backward is the hand-derived recursion, because
-recording ten small autograd nodes per step costs more than the arithmetic at these sizes.
+product), written as one autograd Function whose backward is the hand-derived recursion (one autograd
+graph node for the whole sequence instead of about ten per step).
 """
 from __future__ import annotations
 
