@@ -15,7 +15,7 @@ the fraction of one core it uses, which is its CPU per step as a ratio to the pe
 Aims (issue 21): at 100 Hz no missed deadline in 10 minutes and latency p99 below a quarter of the period.
 
     .venv/bin/python bench/bench_soak.py [--seconds 600] [--rates 50,100] [--layouts separate,compose]
-                                         [--checkpoint PATH] [--warmup 2]
+                                         [--checkpoint PATH] [--warmup 2] [--rt-priority N]
 
 The first `--warmup` seconds of each run are dropped (start-up). Node output goes to stderr; stdout holds a
 table per run and one JSON line at the end. The machine is often shared: the load average is printed per run.
@@ -101,8 +101,14 @@ class SoakMonitor:
     """Reception times of `state` and `action` per step stamp, and CPU samples of the stack's processes, on a
     context of its own, spun in a thread (SingleThreadedExecutor: its callbacks take the message info)."""
 
-    def __init__(self, domain: int, ns: str):
+    def __init__(self, domain: int, ns: str, rt_priority: int = 0):
+        """`rt_priority`: the loop's SCHED_FIFO priority; the monitor's middleware threads, created by its init here,
+        then run one below it, so that the reception stamps are not delayed behind ordinary tasks (the loop
+        itself still preempts the monitor)."""
         self.ns = ns.rstrip("/")
+        if rt_priority > 1:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority - 1))
+        self._rt = rt_priority > 1
         self.states: dict[int, int] = {}
         self.actions: dict[int, int] = {}
         self.ctx = rclpy.Context()
@@ -166,6 +172,8 @@ class SoakMonitor:
 
     def __enter__(self) -> "SoakMonitor":
         self._thread.start()
+        if self._rt:  # the middleware's threads and the spin thread are started: the rest of the bench as before
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         return self
 
     def __exit__(self, *exc):
@@ -177,7 +185,8 @@ class SoakMonitor:
 
 
 # -- one soak --------------------------------------------------------------------------------------------
-def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: float, domain: int, ns: str) -> dict:
+def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: float, domain: int, ns: str,
+         rt_priority: int = 0) -> dict:
     """Run the real-time stack at `rate` Hz for about `seconds` (+ warm-up); its figures."""
     from cogol_ros.deploy.stack import StackConfig, up
     from cogol_ros.learn.backends import read_meta
@@ -187,9 +196,9 @@ def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: floa
     episodes = max(1, math.ceil((seconds + warmup) * rate / length))
     cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="realtime", rate=float(rate),
                       namespace=ns, domain_id=domain, env_kwargs=dict(meta.get("env_kwargs", {})),
-                      listeners={"state": 1}, compose=layout == "compose")
+                      listeners={"state": 1}, compose=layout == "compose", rt_priority=rt_priority)
     load0 = os.getloadavg()
-    with SoakMonitor(domain, ns) as mon, bench_loop.stdout_to_stderr():
+    with SoakMonitor(domain, ns, rt_priority) as mon, bench_loop.stdout_to_stderr():
         t0 = time.monotonic()
         result = up(cfg, log=lambda s: print(s, file=sys.stderr), timeout=120 + 2 * episodes * length / rate)
         wall = time.monotonic() - t0
@@ -199,7 +208,7 @@ def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: floa
     fig = step_figures(mon.states, mon.actions, 1.0 / rate, int(warmup * 1e9))
     share = mon.cpu_share(warmup)
     sim_missed = mon.sim_status.get("missed_deadlines")
-    fig.update({"rate_hz": rate, "layout": layout, "episodes": episodes, "wall_s": wall,
+    fig.update({"rate_hz": rate, "layout": layout, "rt_priority": rt_priority, "episodes": episodes, "wall_s": wall,
                 "sim_missed_deadlines": int(sim_missed) if sim_missed is not None else None,
                 "safe_actions": sum(int(e.get("safe_actions", 0)) for e in result["episodes"]),
                 "safe_actions_by": {k: sum(int(e.get("safe_actions_by", {}).get(k, 0)) for e in result["episodes"])
@@ -217,7 +226,7 @@ def table(f: dict) -> str:
     lat, tick = f["latency"], f["tick"]
     cpu = ", ".join(f"{k} {v:.3f}" for k, v in f["cpu_share"].items() if v is not None)
     return "\n".join([
-        f"{f['rate_hz']:g} Hz {f['layout']}: {f['steps']} steps in {f['wall_s']:.0f} s, load {f['load_avg'][0]:.2f} -> "
+        f"{f['rate_hz']:g} Hz {f['layout']}{' SCHED_FIFO ' + str(f['rt_priority']) if f['rt_priority'] else ''}: {f['steps']} steps in {f['wall_s']:.0f} s, load {f['load_avg'][0]:.2f} -> "
         f"{f['load_avg'][1]:.2f} on {os.cpu_count()} CPUs",
         f"  missed deadlines {f['missed_deadlines']} (late {f['late']}, missing {f['missing']}; the sim counted "
         f"{f['sim_missed_deadlines']} ticks without their step's action, over the whole run); safe actions "
@@ -237,6 +246,8 @@ def main() -> None:
     ap.add_argument("--layouts", default="separate,compose", help=f"comma separated, of {', '.join(LAYOUTS)}")
     ap.add_argument("--checkpoint", default=str(bench_loop.ASSET), help="policy checkpoint or export")
     ap.add_argument("--warmup", type=float, default=2.0, help="seconds dropped at the start of each run")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="SCHED_FIFO priority of the loop's nodes (StackConfig.rt_priority; 0: default scheduler)")
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID, 0-101 (default: random)")
     a = ap.parse_args()
     try:
@@ -257,7 +268,7 @@ def main() -> None:
     for rate in rates:
         for layout in layouts:
             f = soak(a.checkpoint, rate, layout, a.seconds, a.warmup, domain,
-                     f"/bench_soak_{os.getpid()}_{int(rate)}_{layout}")
+                     f"/bench_soak_{os.getpid()}_{int(rate)}_{layout}", a.rt_priority)
             print(table(f), flush=True)
             runs.append(f)
     print(json.dumps({"runs": runs, "domain": domain, "cpus": os.cpu_count()}, allow_nan=False))

@@ -158,7 +158,8 @@ def _stack_config(a: argparse.Namespace, checkpoint: str):
     return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=meta.get("env_kwargs", {}), z=z,
                        z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
                        record=a.record, namespace=a.namespace, domain_id=a.domain_id,
-                       action_timeout=a.action_timeout, input_timeout=a.input_timeout, compose=a.compose)
+                       action_timeout=a.action_timeout, input_timeout=a.input_timeout, compose=a.compose,
+                       rt_priority=a.rt_priority)
 
 
 def cmd_up(a: argparse.Namespace) -> int:
@@ -260,6 +261,9 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
                    help="belief and policy nodes in one process (policy_node agent): one DDS hop fewer per step")
     p.add_argument("--input-timeout", type=float, default=S.input_timeout,
                    help="seconds the policy node waits for a state's situation and belief")
+    p.add_argument("--rt-priority", type=int, default=S.rt_priority, metavar="N",
+                   help="SCHED_FIFO priority 1-99 of the loop's nodes (sim, belief, policy), as ros2_control runs "
+                        "its loop; needs CAP_SYS_NICE or `ulimit -r N` (else a warning); 0: the default scheduler")
 
 
 def cmd_report(a: argparse.Namespace) -> int:

@@ -19,6 +19,7 @@ the watchdog had to force.
 from __future__ import annotations
 
 import os
+import sys
 
 _STOP = {"requested": False, "signum": None, "reason": None, "spinning": False, "armed": False, "at": 0.0}
 _PARENT = {"pid": None}
@@ -153,6 +154,47 @@ def watch_parent() -> int | None:
     return _PARENT["pid"]
 
 
+RT_PRIORITY_ENV = "COGOL_RT_PRIORITY"
+"""What the launchers set (`StackConfig.rt_priority`) for the control loop's nodes: the SCHED_FIFO priority the
+node process takes before `rclpy.init`, so that the middleware's threads, created there, inherit it."""
+
+
+def realtime_scheduling(logger=None) -> int:
+    """Take SCHED_FIFO at the priority `COGOL_RT_PRIORITY` asks (1-99; unset or 0: the default scheduler), as a
+    ros2_control loop thread does: the loop's processes then preempt every ordinary and idle-priority task on
+    the machine, the first source of late actions on a shared one (docs/benchmarks.md, real-time soak). Where
+    the process may not (no CAP_SYS_NICE, an RLIMIT_RTPRIO below it) one warning, and the node runs on the
+    default scheduler. Returns the priority in force (0: none)."""
+    text = os.environ.get(RT_PRIORITY_ENV, "").strip()
+    if not text or text == "0":
+        return 0
+    try:
+        prio = int(text)
+        if not 1 <= prio <= 99:
+            raise ValueError
+    except ValueError:
+        _warn(logger, f"{RT_PRIORITY_ENV}={text!r} is no SCHED_FIFO priority 1-99: the default scheduler")
+        return 0
+    try:  # every thread there is (the imports' own, numpy's BLAS pool); the middleware's, started later, inherit it
+        for tid in [0] + sorted(int(t) for t in os.listdir("/proc/self/task") if int(t) != os.getpid()):
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+            except ProcessLookupError:  # a thread that ended meanwhile
+                pass
+    except (PermissionError, OSError) as e:
+        _warn(logger, f"cannot take SCHED_FIFO priority {prio} ({e.strerror or e}; it needs CAP_SYS_NICE or an "
+                      f"rtprio limit of {prio}): running on the default scheduler")
+        return 0
+    return prio
+
+
+def _warn(logger, text: str) -> None:
+    if logger is not None:
+        logger.warning(text)
+    else:
+        print(f"[WARN] {text}", file=sys.stderr)
+
+
 def init_node_process(args=None) -> None:
     """`rclpy.init` for a node's own process, with the stop signals asking `spin_node` to return.
 
@@ -166,6 +208,9 @@ def init_node_process(args=None) -> None:
 
     install_stop_signals()
     watch_parent()
+    from rclpy.logging import get_logger
+
+    realtime_scheduling(get_logger("node_runtime"))
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except rclpy_implementation.RCLError as e:  # e.g. -p env_kwargs:={"a": 1} without the YAML quotes

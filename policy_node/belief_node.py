@@ -60,8 +60,8 @@ class BeliefNode(ManagedNode):
         self._sub = self._pub = self._gate = self._events = None
         self._gate_wait = WaitLog(self.get_logger(), "advertising belief")
         self.on_belief = None
-        """Called with (header, b_t) for each belief, before it is published: a policy node in this
-        process (`policy_node.agent`) takes it without a DDS hop."""
+        """Called with (header, b_t, c_t) for each belief, before it is published: a policy node in this
+        process (`policy_node.agent`) takes both without a DDS hop (c_t as this node read and checked it)."""
         self.autostart()
 
     def _apply(self, cfg: BeliefNodeConfig):
@@ -147,7 +147,7 @@ class BeliefNode(ManagedNode):
                                                            f"situation of stamp {stamp_ns(h)} ns gave belief {b}"))
         self._diag.count("msgs_situation")
         if self.on_belief is not None:  # the action first: it is the loop's critical path
-            self.on_belief(h, b)
+            self.on_belief(h, b, c)
         if self._pub is None:  # a situation came before the gate saw its publisher
             self._open()
         out = self._out

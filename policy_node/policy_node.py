@@ -50,10 +50,15 @@ WAIT_FOR_DOC = ("Subscriber counts of the outputs to wait for before the first a
                 "(the sim and a recorder); a belief entry (the belief node's, in a composed agent) is skipped.")
 
 
+LOCAL_PARTS = ("situation", "belief")
+"""The parts a composed agent's belief node hands over in the process (`local_belief`)."""
+
+
 class PolicyNode(ManagedNode):
     def __init__(self, local_belief: bool = False, **node_kwargs):
-        """`local_belief`: the belief comes from a belief node in this process (`offer_belief`, see
-        `policy_node.agent`) instead of the `belief` topic."""
+        """`local_belief`: the belief and its situation come from a belief node in this process (`offer_belief`,
+        see `policy_node.agent`) instead of the `belief` and `situation` topics: one subscription, message
+        conversion and check of c_t fewer per step on the loop's critical path."""
         super().__init__("policy_node", **node_kwargs)
         self.local_belief = local_belief
         self.cfg = declare_config(self, PolicyNodeConfig, live=LIVE, apply=self._apply,
@@ -87,7 +92,7 @@ class PolicyNode(ManagedNode):
 
     def _activate(self):
         parts = self.input.topics  # the state first: it times out, and the action copies its header
-        topics = [t for t in parts[1:] if not (t == "belief" and self.local_belief)]
+        topics = [t for t in parts[1:] if not (self.local_belief and t in LOCAL_PARTS)]
         self._diag.error = None
         self._subs = [self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), subscriber_qos(t),
                                                event_callbacks=self._diag.lost_events(t)) for t in topics]
@@ -173,10 +178,12 @@ class PolicyNode(ManagedNode):
             return self._diag.reject("belief", e)
         self._offer("belief", msg.header, v, now)
 
-    def offer_belief(self, header, b) -> None:
-        """A belief computed in this process (by a belief node beside it) for the situation of `header`."""
+    def offer_belief(self, header, b, c) -> None:
+        """A belief b_t computed in this process (by a belief node beside it) from the situation c_t of `header`."""
         if self.active and self.pairer is not None:
-            self._offer("belief", header, b, time.perf_counter())
+            now = time.perf_counter()
+            self._offer("situation", header, c, now)
+            self._offer("belief", header, b, now)
 
     def _offer(self, part: str, header, value, now: float):
         try:

@@ -226,11 +226,13 @@ class SimNode(Node):
         self.loop.gate.open(stamp, tag)
         _, position, velocity = self.loop.layout.state_to_joint(self.loop.state)
         situation, state = self._out["situation"], self._out["state"]
-        restamp(situation.header, stamp, tag)
-        situation.position = doubles(self.loop.situation)
-        self._pubs["situation"].publish(situation)
-        state.header, state.position, state.velocity = situation.header, doubles(position), doubles(velocity)
+        restamp(state.header, stamp, tag)
+        state.position, state.velocity = doubles(position), doubles(velocity)
+        situation.header, situation.position = state.header, doubles(self.loop.situation)
+        # the state first: a composed agent then holds s_t when its belief of c_t is done and acts at once,
+        # before it publishes that belief (the situation first made the action wait for the belief's publish)
         self._pubs["state"].publish(state)
+        self._pubs["situation"].publish(situation)
         self._phase = "step"
         if not self.loop.realtime:
             self._arm_deadline()

@@ -187,3 +187,30 @@ def test_the_launch_description_starts_the_processes_cogol_up_runs(monkeypatch, 
 def test_launch_arguments_take_a_rule_file_as_cogol_up_does():
     cfg = launch_config({"checkpoint": RULE, "record": "false"})
     assert cfg.is_rule and cfg.env == "inventory" and [p.name for p in processes(cfg)][0] == "policy_node"
+
+
+def test_rt_priority_schedules_the_loop_processes_only(tmp_path):
+    from node_runtime.process import RT_PRIORITY_ENV
+
+    from_launch = launch_config({"checkpoint": ASSET, "rt_priority": "20", "record": str(tmp_path / "bag"),
+                                 "feed": "process", "mode": "realtime"})
+    assert from_launch.rt_priority == 20
+    envs = {p.name: p.env for p in processes(from_launch)}
+    assert envs == {"recorder": {}, "belief_node": {RT_PRIORITY_ENV: "20"}, "policy_node": {RT_PRIORITY_ENV: "20"},
+                    "situation_feed": {}, "sim_node": {RT_PRIORITY_ENV: "20"}}
+    composed = processes(StackConfig(ASSET, compose=True, rt_priority=5))
+    assert {p.name: p.env for p in composed} == {"agent": {RT_PRIORITY_ENV: "5"}, "sim_node": {RT_PRIORITY_ENV: "5"}}
+    assert all(not p.env for p in processes(StackConfig(ASSET)))  # the default scheduler by default
+    for bad in (-1, 100, 2.5, True):
+        with pytest.raises(ValueError, match="rt_priority must be an integer 0..99"):
+            StackConfig(ASSET, rt_priority=bad)
+    with pytest.raises(ValueError, match="rt_priority:='high' is not a int"):
+        launch_config({"checkpoint": ASSET, "rt_priority": "high"})
+
+
+def test_a_composed_agent_takes_the_situation_from_its_belief_node():
+    """Its policy node subscribes no `situation` (the belief node hands c_t over with b_t), so the sim waits for
+    one situation subscriber fewer than with separate nodes."""
+    sep = {p.name: p for p in processes(StackConfig(ASSET))}["sim_node"].parameters["wait_for"]
+    comp = {p.name: p for p in processes(StackConfig(ASSET, compose=True))}["sim_node"].parameters["wait_for"]
+    assert "situation:2" in sep.split(",") and "situation:1" in comp.split(",")

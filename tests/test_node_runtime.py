@@ -115,3 +115,41 @@ def test_parameter_values_are_taken_as_their_declared_type_only_where_nothing_is
         assert coerce(value, ptype) is _NO, (value, ptype)
     import array
     assert fmt(array.array("d", [1.0, 2.5])) == "[1.0, 2.5]" and fmt("test") == "'test'"
+
+
+RT_PROBE = """
+import os, sys
+from node_runtime.process import init_node_process
+import rclpy
+init_node_process([])
+node = rclpy.create_node("rt_probe")  # the middleware's participant and its threads
+tids = [int(t) for t in os.listdir("/proc/self/task")]
+print(sorted({os.sched_getscheduler(t) for t in tids}), os.sched_getparam(0).sched_priority, len(tids))
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+@pytest.mark.parametrize("value", ["7", "", "0", "high", "120"])
+def test_rt_priority_is_taken_before_the_middleware_starts_its_threads(value):
+    """COGOL_RT_PRIORITY=7 (what `rt_priority:=7` gives the loop's nodes): every thread of the node process, the
+    DDS ones included, runs SCHED_FIFO 7; unset, 0 or not a priority 1-99: the default scheduler, with a warning
+    for a bad value. (Where the process may not take it, the node warns and runs on the default scheduler.)"""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), COGOL_RT_PRIORITY=value)
+    out = subprocess.run([sys.executable, "-c", RT_PROBE], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    policies, prio, threads = out.stdout.split("] ")[0] + "]", *map(int, out.stdout.split("] ")[1].split())
+    assert threads > 1  # the middleware's threads exist
+    may = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, "
+                                                "os.sched_param(7))"], capture_output=True).returncode == 0
+    if value == "7" and may:
+        assert policies == f"[{os.SCHED_FIFO}]" and prio == 7, out.stderr
+    else:
+        assert policies == f"[{os.SCHED_OTHER}]" and prio == 0
+    if value in ("high", "120"):
+        assert "no SCHED_FIFO priority 1-99" in out.stderr
+    elif value == "7" and not may:
+        assert "cannot take SCHED_FIFO priority 7" in out.stderr

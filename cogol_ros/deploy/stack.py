@@ -36,6 +36,7 @@ from cogol_ros.learn.agent_input import AgentInput
 from policy_node import PolicyNodeConfig
 from sim_node.feed import FeedConfig
 from sim_node.loop import MODES, SimConfig  # noqa: F401  (MODES: the CLI's --mode choices)
+from node_runtime.process import RT_PRIORITY_ENV
 
 _NS_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
@@ -107,6 +108,11 @@ class StackConfig:
     compose: bool = False
     """Run the belief and policy nodes in one process (`policy_node agent`): the belief goes to the policy
     without a DDS hop (a checkpoint without a belief runs the policy node alone either way)."""
+    rt_priority: int = 0
+    """SCHED_FIFO priority (1-99) of the control loop's processes (sim, belief, policy, agent), as ros2_control
+    runs its loop thread; 0: the default scheduler. For a real-time stack on a shared machine: the loop then
+    preempts every ordinary task. It needs CAP_SYS_NICE or an rtprio limit (`ulimit -r`); a node without it
+    warns and runs on the default scheduler."""
     listeners: dict[str, int] = field(default_factory=dict)
     """Subscribers outside the stack (a monitor, a dashboard) per sim topic, e.g. {"reward": 1}: the sim
     waits for them too before its first step, so they hear the whole run."""
@@ -117,6 +123,10 @@ class StackConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+        if isinstance(self.rt_priority, bool) or not isinstance(self.rt_priority, int) \
+                or not 0 <= self.rt_priority <= 99:
+            raise ValueError(f"rt_priority must be an integer 0..99 (0: the default scheduler), got "
+                             f"{self.rt_priority!r}")
         for name in ("rate", "action_timeout", "input_timeout"):  # the node configs check the values
             if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), (int, float)):
                 raise ValueError(f"{name} must be a number, got {getattr(self, name)!r}")
@@ -184,6 +194,8 @@ class Process:
     package: str
     executable: str
     parameters: dict[str, Any]
+    env: dict[str, str] = field(default_factory=dict)
+    """Environment variables the process gets beyond the launcher's (the loop's scheduling priority)."""
 
 
 def processes(cfg: StackConfig) -> list[Process]:
@@ -228,7 +240,8 @@ def processes(cfg: StackConfig) -> list[Process]:
         out.append(Process(m.name, m.package, m.executable, {"env_kwargs": env_kwargs}))
     s = sim_cfg
     rec, bel, feed_n = int(bool(cfg.record)), int(cfg.uses_belief), int(feed_cfg is not None)
-    wait_for = {"state": 1 + rec + feed_n, "situation": 1 + bel + rec, "reward": rec,
+    composed = int(cfg.uses_belief and cfg.compose)  # its policy node takes c_t from the belief node beside it
+    wait_for = {"state": 1 + rec + feed_n, "situation": 1 - composed + bel + rec, "reward": rec,
                 "episode": rec + (feed_n if s.mode == "lockstep" else 0)}
     wait_for.update(dict.fromkeys(env.step_topic_names, rec))
     for m in env.monitors:
@@ -248,7 +261,14 @@ def processes(cfg: StackConfig) -> list[Process]:
     if s.rate:
         sim["rate"] = s.rate
     out.append(Process("sim_node", "sim_node", "sim_node", sim))
+    if cfg.rt_priority:
+        rt = {RT_PRIORITY_ENV: str(cfg.rt_priority)}
+        out = [dataclasses.replace(p, env=rt) if p.name in LOOP_PROCESSES else p for p in out]
     return out
+
+
+LOOP_PROCESSES = ("sim_node", "belief_node", "policy_node", "agent")
+"""The processes on the control loop's path: the ones `rt_priority` schedules."""
 
 
 def executable(pkg: str, exe: str) -> list[str]:
@@ -283,6 +303,11 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
             for p in processes(cfg)]
 
 
+def process_env(cfg: StackConfig) -> dict[str, dict[str, str]]:
+    """name -> the extra environment of each process of `processes(cfg)` (empty for most)."""
+    return {p.name: dict(p.env) for p in processes(cfg)}
+
+
 LAUNCH_ONLY = ("domain_id", "listeners")
 """StackConfig fields that are no launch arguments (the launch's environment sets ROS_DOMAIN_ID)."""
 
@@ -310,7 +335,7 @@ def launch_config(args: dict[str, str]) -> StackConfig:
                           dict(meta.get("env_kwargs", {}))}
     for name, conv in (("z_set", str), ("seed", int), ("episodes", int), ("mode", str), ("rate", float),
                        ("action_timeout", float), ("input_timeout", float), ("feed_sequence", int),
-                       ("namespace", str)):
+                       ("namespace", str), ("rt_priority", int)):
         if a.get(name, "") != "":
             try:
                 kw[name] = conv(a[name])
@@ -458,9 +483,10 @@ def up(cfg: StackConfig, log: Callable[[str], None] = print, timeout: float = 60
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(node)
         deadline = time.monotonic() + timeout
+        extra = process_env(cfg)
         for name, argv in plan(cfg):  # no order needed: the sim waits for the others (see `processes`)
             if not signals:
-                procs[name] = subprocess.Popen(argv, env=env)
+                procs[name] = subprocess.Popen(argv, env={**env, **extra[name]})
         while not signals and failure is None and "sim_node" not in codes:
             for name, p in procs.items():
                 if name not in codes and p.poll() is not None:

@@ -112,7 +112,7 @@ def _nodes(context):
     out = []
     for p in processes(cfg):
         node = Node(package=p.package, executable=p.executable, namespace=cfg.namespace, parameters=[p.parameters],
-                    output="screen", additional_env={PARENT_ENV: str(os.getpid())})
+                    output="screen", additional_env={PARENT_ENV: str(os.getpid()), **p.env})
         out += [node, RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_on_exit(p.name)))]
     return out
 
