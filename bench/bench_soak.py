@@ -89,6 +89,31 @@ def cdr_stamp_ns(raw: bytes) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
+STAGES = (("situation", "the sim wrote c_t (after s_t)"), ("belief", "the belief node wrote b_t"),
+          ("action", "the policy wrote a_t"))
+
+
+def stage_figures(written: dict[str, dict[int, int]], warmup_ns: int = 0) -> dict[str, dict[str, float]]:
+    """Where a step's time goes: per stage, p50/p99 ms of (source stamp of that topic's message of step k) - (the
+    previous stage's; the first: the step stamp, the time the sim read its clock for s_k), over the steps every
+    topic has. A belief written after the action (a composed agent acts first) gives a negative stage."""
+    keys = set.intersection(*(set(written.get(t, {})) for t, _ in STAGES)) if written else set()
+    first = min(keys, default=0)
+    keys = sorted(k for k in keys if k - first >= warmup_ns)
+    if not keys:
+        return {}
+    out, prev = {}, np.array(keys, dtype=np.int64)  # ns as integers: a float64 of an epoch in ns has 128 ns steps
+    for topic, what in STAGES:
+        at = np.array([written[topic][k] for k in keys], dtype=np.int64)
+        d = (at - prev) * 1e-6
+        out[what] = {"p50_ms": float(np.percentile(d, 50)), "p99_ms": float(np.percentile(d, 99))}
+        prev = at
+    total = (np.array([written["action"][k] for k in keys], dtype=np.int64) - np.array(keys, dtype=np.int64)) * 1e-6
+    out["step stamp to the action written"] = {"p50_ms": float(np.percentile(total, 50)),
+                                               "p99_ms": float(np.percentile(total, 99))}
+    return out
+
+
 def verdict(fig: dict) -> dict[str, bool]:
     """The issue's aims for one run: no missed deadline, latency p99 < period / 4."""
     lat = fig["latency"]
@@ -101,10 +126,11 @@ class SoakMonitor:
     """Reception times of `state` and `action` per step stamp, and CPU samples of the stack's processes, on a
     context of its own, spun in a thread (SingleThreadedExecutor: its callbacks take the message info)."""
 
-    def __init__(self, domain: int, ns: str, rt_priority: int = 0):
+    def __init__(self, domain: int, ns: str, rt_priority: int = 0, stages: bool = False):
         """`rt_priority`: the loop's SCHED_FIFO priority; the monitor's middleware threads, created by its init here,
         then run one below it, so that the reception stamps are not delayed behind ordinary tasks (the loop
-        itself still preempts the monitor)."""
+        itself still preempts the monitor). `stages`: also hear `situation` and `belief` and keep every sample's
+        source (publish) stamp, for `stage_figures`."""
         self.ns = ns.rstrip("/")
         if rt_priority > 1:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority - 1))
@@ -117,6 +143,12 @@ class SoakMonitor:
         for topic, store in (("state", self.states), ("action", self.actions)):  # raw: no message built per step
             self.node.create_subscription(msg_type(topic), topic, self._recorder(store), subscriber_qos(topic),
                                           raw=True)
+        self.written: dict[str, dict[int, int]] = {}
+        """topic -> {step stamp: the publisher's source timestamp} (with `stages`)."""
+        for topic in ("state", "situation", "belief", "action") if stages else ():
+            self.written[topic] = {}
+            self.node.create_subscription(msg_type(topic), topic, self._source(self.written[topic]),
+                                          subscriber_qos(topic), raw=True)
         self.sim_status: dict[str, str] = {}
         """The sim's last /diagnostics values (its own count of missed deadlines: ticks without their action)."""
         self.node.create_subscription(msg_type("/diagnostics"), "/diagnostics", self._on_diagnostics,
@@ -132,6 +164,12 @@ class SoakMonitor:
     def _recorder(store: dict[int, int]):
         def on_msg(raw: bytes, info):
             store.setdefault(cdr_stamp_ns(raw), int(info["received_timestamp"]))
+        return on_msg
+
+    @staticmethod
+    def _source(store: dict[int, int]):
+        def on_msg(raw: bytes, info):
+            store.setdefault(cdr_stamp_ns(raw), int(info["source_timestamp"]))
         return on_msg
 
     def _on_diagnostics(self, msg):
@@ -186,7 +224,7 @@ class SoakMonitor:
 
 # -- one soak --------------------------------------------------------------------------------------------
 def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: float, domain: int, ns: str,
-         rt_priority: int = 0) -> dict:
+         rt_priority: int = 0, stages: bool = False) -> dict:
     """Run the real-time stack at `rate` Hz for about `seconds` (+ warm-up); its figures."""
     from cogol_ros.deploy.stack import StackConfig, up
     from cogol_ros.learn.backends import read_meta
@@ -198,7 +236,7 @@ def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: floa
                       namespace=ns, domain_id=domain, env_kwargs=dict(meta.get("env_kwargs", {})),
                       listeners={"state": 1}, compose=layout == "compose", rt_priority=rt_priority)
     load0 = os.getloadavg()
-    with SoakMonitor(domain, ns, rt_priority) as mon, bench_loop.stdout_to_stderr():
+    with SoakMonitor(domain, ns, rt_priority, stages) as mon, bench_loop.stdout_to_stderr():
         t0 = time.monotonic()
         result = up(cfg, log=lambda s: print(s, file=sys.stderr), timeout=120 + 2 * episodes * length / rate)
         wall = time.monotonic() - t0
@@ -210,11 +248,16 @@ def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: floa
     sim_missed = mon.sim_status.get("missed_deadlines")
     fig.update({"rate_hz": rate, "layout": layout, "rt_priority": rt_priority, "episodes": episodes, "wall_s": wall,
                 "sim_missed_deadlines": int(sim_missed) if sim_missed is not None else None,
+                # the sim's own view: an action's stamp to the end of its callback, its last 1000 steps (/diagnostics)
+                "sim_latency_last_1000": {k: float(mon.sim_status[f"latency_{k}_ms"]) for k in ("p50", "p99")
+                                          if f"latency_{k}_ms" in mon.sim_status},
                 "safe_actions": sum(int(e.get("safe_actions", 0)) for e in result["episodes"]),
                 "safe_actions_by": {k: sum(int(e.get("safe_actions_by", {}).get(k, 0)) for e in result["episodes"])
                                     for k in ("sim", "policy")},
                 "cpu_share": {k: bench_loop.finite_or_none(v) if v is not None else None for k, v in share.items()},
                 "load_avg": [round(load0[0], 2), round(os.getloadavg()[0], 2)], "checkpoint": checkpoint})
+    if stages:
+        fig["stages"] = stage_figures(mon.written, int(warmup * 1e9))
     fig["aims"] = verdict(fig)
     return fig
 
@@ -229,14 +272,17 @@ def table(f: dict) -> str:
         f"{f['rate_hz']:g} Hz {f['layout']}{' SCHED_FIFO ' + str(f['rt_priority']) if f['rt_priority'] else ''}: {f['steps']} steps in {f['wall_s']:.0f} s, load {f['load_avg'][0]:.2f} -> "
         f"{f['load_avg'][1]:.2f} on {os.cpu_count()} CPUs",
         f"  missed deadlines {f['missed_deadlines']} (late {f['late']}, missing {f['missing']}; the sim counted "
-        f"{f['sim_missed_deadlines']} ticks without their step's action, over the whole run); safe actions "
+        f"{f['sim_missed_deadlines']} ticks without their step's action, over the whole run; its own latency over "
+        f"its last 1000 steps: {', '.join(f'{k} {v:.2f} ms' for k, v in f['sim_latency_last_1000'].items()) or '-'}); "
+        f"safe actions "
         f"{f['safe_actions']} {f['safe_actions_by']}",
         f"  action latency / period: p50 {r(lat, 'p50_ratio')}, p99 {r(lat, 'p99_ratio')}, max {r(lat, 'max_ratio')} "
         f"(p50 {r(lat, 'p50_ms')} ms, p99 {r(lat, 'p99_ms')} ms, max {r(lat, 'max_ms')} ms; period {f['period_ms']:g} ms)",
         f"  tick / period: p50 {r(tick, 'p50_ratio')}, p99 {r(tick, 'p99_ratio')}, max {r(tick, 'max_ratio')}",
         f"  CPU share of one core (= CPU per step / period): {cpu}",
         f"  aims: no missed deadline {'yes' if f['aims']['no_missed_deadline'] else 'NO'}, p99 < period/4 "
-        f"{'yes' if f['aims']['p99_below_quarter_period'] else 'NO'}"])
+        f"{'yes' if f['aims']['p99_below_quarter_period'] else 'NO'}",
+        *(f"  stage {name}: p50 {v['p50_ms']:.2f} ms, p99 {v['p99_ms']:.2f} ms" for name, v in f.get("stages", {}).items())])
 
 
 def main() -> None:
@@ -248,6 +294,9 @@ def main() -> None:
     ap.add_argument("--warmup", type=float, default=2.0, help="seconds dropped at the start of each run")
     ap.add_argument("--rt-priority", type=int, default=0,
                     help="SCHED_FIFO priority of the loop's nodes (StackConfig.rt_priority; 0: default scheduler)")
+    ap.add_argument("--stages", action="store_true",
+                    help="also time each stage of a step (sim, belief, policy) from the publishers' source stamps; "
+                         "the monitor then hears situation and belief too, which costs their publishers a reader")
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID, 0-101 (default: random)")
     a = ap.parse_args()
     try:
@@ -268,7 +317,7 @@ def main() -> None:
     for rate in rates:
         for layout in layouts:
             f = soak(a.checkpoint, rate, layout, a.seconds, a.warmup, domain,
-                     f"/bench_soak_{os.getpid()}_{int(rate)}_{layout}", a.rt_priority)
+                     f"/bench_soak_{os.getpid()}_{int(rate)}_{layout}", a.rt_priority, a.stages)
             print(table(f), flush=True)
             runs.append(f)
     print(json.dumps({"runs": runs, "domain": domain, "cpus": os.cpu_count()}, allow_nan=False))

@@ -57,11 +57,25 @@ def test_the_stamp_is_read_from_the_serialised_header(bench):
         bench.cdr_stamp_ns(b"\x00\x01")
 
 
+def test_stages_split_a_step_by_the_publishers_stamps(bench):
+    t0 = 10**18
+    steps = [t0 + k * 10 * MS for k in range(4)]
+    written = {"state": {s: s + MS // 10 for s in steps}, "situation": {s: s + MS // 5 for s in steps},
+               "belief": {s: s + 3 * MS for s in steps}, "action": {s: s + 2 * MS for s in steps[1:]}}
+    f = bench.stage_figures(written)  # step 0 has no action: left out
+    assert list(f) == [w for _, w in bench.STAGES] + ["step stamp to the action written"]
+    assert f["the sim wrote c_t (after s_t)"]["p50_ms"] == pytest.approx(0.2)
+    assert f["the belief node wrote b_t"]["p99_ms"] == pytest.approx(2.8)
+    assert f["the policy wrote a_t"]["p50_ms"] == pytest.approx(-1.0)  # acted before the belief went out
+    assert f["step stamp to the action written"]["p50_ms"] == pytest.approx(2.0)
+    assert bench.stage_figures({}) == {} and bench.stage_figures(written, warmup_ns=10**12) == {}
+
+
 @pytest.mark.timeout(240)
 def test_a_short_soak_prints_its_figures():
     domain = random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
     proc = subprocess.run([sys.executable, str(SCRIPT), "--seconds", "3", "--rates", "50", "--layouts", "separate",
-                           "--warmup", "1", "--domain", str(domain)], cwd=REPO, capture_output=True, text=True,
+                           "--warmup", "1", "--domain", str(domain), "--stages", "--rt-priority", "5"], cwd=REPO, capture_output=True, text=True,
                           timeout=220)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(proc.stdout.strip().splitlines()[-1])["runs"]
@@ -73,3 +87,5 @@ def test_a_short_soak_prints_its_figures():
     assert {"sim", "belief", "policy"} <= set(f["cpu_share"])
     assert 0 <= f["sim_missed_deadlines"] <= 4 * 50 + 50  # the sim's own count, over the run (warm-up included)
     assert "missed deadlines" in proc.stdout and "CPU share" in proc.stdout
+    assert f["rt_priority"] == 5 and f["stages"]["step stamp to the action written"]["p50_ms"] > 0
+    assert "stage the belief node wrote b_t" in proc.stdout
