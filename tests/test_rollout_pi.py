@@ -2,6 +2,7 @@
 originals, candidates are scored on common random numbers, the labels improve on the teacher, and a tiny run
 trains, resumes and acts through the benchmark's evaluation."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,7 +55,8 @@ def test_candidates_share_demand_paths_and_the_policys_own_order_costs_its_rollo
     st = _streams(5, seed=2)
     st.observe()
     teacher = Teacher(1.0)
-    cand, cost = score_candidates(st, teacher, cfg, np.random.default_rng(4))
+    cand, cost, se = score_candidates(st, teacher, cfg, np.random.default_rng(4))
+    assert se.shape == (5,) and np.all(se >= 0)
     assert cand.shape == (5, 7) and np.all(np.diff(cand, axis=1) >= 0)
     # the same paths again (same generator): the policy's own order scores its plain rollout on them
     rng = np.random.default_rng(4)
@@ -83,10 +85,29 @@ def test_rollout_labels_improve_on_a_poor_teacher():
         st.observe()
         st.step(teacher.orders(st), draw(st.z, st.t, rng))
     st.observe()
-    cand, cost = score_candidates(st, teacher, cfg, rng)
+    cand, cost, _ = score_candidates(st, teacher, cfg, rng)
     own = cost[np.arange(st.n), np.argmax(cand == teacher.orders(st)[:, None], axis=1)]
     gain = own - cost.min(1)
     assert np.all(gain >= 0) and gain.mean() > 1.0
+
+
+def test_soft_labels_weigh_candidates_by_their_cost_at_the_noise_scale():
+    from cogol_ros.learn.rollout_pi import labels
+
+    cand = np.array([[0, 0, 1, 2], [3, 4, 5, 6]])  # the first state's window clipped at 0: order 0 twice
+    cost = np.array([[10.0, 10.0, 11.0, 14.0], [5.0, 4.0, 4.0, 9.0]])
+    se = np.array([1.0, 0.5])
+    y = labels(cand, cost, se, max_order=6)
+    assert y.shape == (2, 7) and np.allclose(y.sum(1), 1.0) and np.all(y >= 0)
+    e = np.exp(-np.array([0.0, 1.0, 4.0]))
+    np.testing.assert_allclose(y[0, :3], e / e.sum())  # order 0 counted once
+    assert y[1, 4] == y[1, 5] > y[1, 3] > y[1, 6] and y[1, :3].sum() == 0  # ties share, costs order the rest
+    one_hot = labels(cand, cost, se, max_order=6, kind="argmin")
+    assert one_hot[0, 0] == 1.0 and one_hot[1, 4] == 1.0 and one_hot.sum() == 2.0
+    sharp = labels(cand, cost, np.zeros(2), max_order=6)  # no noise: all weight on the cheapest
+    assert sharp[0, 0] == pytest.approx(1.0) and sharp[1, 4] + sharp[1, 5] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="labels must be one of"):
+        RolloutPIConfig(**{**TINY, "labels": "hard"})
 
 
 def test_collect_gives_the_asked_number_of_snapshots_at_fed_beliefs():
@@ -133,3 +154,20 @@ def test_the_belief_is_reused_by_a_run_that_changes_only_the_learner_and_retrain
         assert torch.equal(a, b), k
     retrained = belief(RolloutPIConfig(**{**TINY, "vae_steps": 3}), tmp_path / "belief.safetensors")
     assert any(not torch.equal(a, b) for a, b in zip(first.state_dict().values(), retrained.state_dict().values()))
+
+
+def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("rollout_check", Path(__file__).resolve().parents[1] / "scripts" /
+                                                  "rollout_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    bel = tmp_path / "belief.safetensors"
+    c = mod.clone_check(bel, {**TINY, "iterations": 1})
+    assert bel.exists() and 0 <= c["train_accuracy"] <= 1 and c["clone_cost_per_period"] > 0
+    assert c["teacher_cost_per_period"] > 0 and c["config"]["iterations"] == 1
+    lab = mod.labels_check(bel, TINY)
+    assert set(lab) == {"config", "soft", "argmin"}
+    assert lab["soft"]["teacher_cost_per_period"] == lab["argmin"]["teacher_cost_per_period"]  # same iteration 0
+    assert all(v["iteration1_cost_per_period"] > 0 for k, v in lab.items() if k != "config")

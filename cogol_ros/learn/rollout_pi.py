@@ -11,9 +11,17 @@ SAC by classification of improved actions:
    `states_per_iteration` states at random periods (plant, situation, belief state, problem);
 3. for each snapshot every candidate order (a window of `window` orders around the current policy's) is scored by
    `rollouts` simulated futures of `horizon` periods under the current policy, with common random numbers (the
-   same demand paths for every candidate of a state); the cheapest candidate is the label;
+   same demand paths for every candidate of a state); the label is a distribution over the candidates,
+   softmin of their mean costs at the temperature of the state's own rollout noise (`labels`: "soft"), or the
+   cheapest candidate alone ("argmin", DCL's);
 4. the network (an MLP over state, situation and belief with a categorical head over orders 0..max_order)
    is trained by cross-entropy on the labels of this and earlier iterations; it is the next policy.
+
+Why soft labels: with 8 rollouts of 40 periods the candidates' mean costs differ by less than their noise, so
+the cheapest of 21 is close to a uniform draw from the window (the argmin run's cross-entropy stayed at 2.3-2.5
+nats, about log 11), and the network trained on those labels ordered so far off that it cost 52.9 per period
+against its teacher's 24.9. A softmin at the noise's own scale keeps what the rollouts know (which candidates
+are plausibly best) and averages the noise out over similar states.
 
 The network never sees z: the simulator's knowledge enters only through labels (what a rollout found best).
 Everything is batched numpy/torch over snapshots x candidates x rollouts. `RolloutPolicy` is the deployable
@@ -37,6 +45,9 @@ from cogol_ros.envs.lost_sales_problems import ProblemDistribution
 from cogol_ros.learn import checkpoint
 from cogol_ros.learn.belief import StreamingBelief
 from cogol_ros.learn.vae import ContextVAE, VAEConfig, VAETrainer
+
+LABELS = ("soft", "argmin")
+"""How rollout costs become a state's label (`RolloutPIConfig.labels`)."""
 
 SITUATION_DIM = 4
 """sales, stockout, cycle_length, cycle_position (censored observation)."""
@@ -70,6 +81,9 @@ class RolloutPIConfig:
     lr: float = 1e-3
     keep_iterations: int = 2
     """Labels of this many latest iterations train the network."""
+    labels: str = "soft"
+    """soft: softmin of the candidates' mean costs at the temperature of their standard error (module docstring);
+    argmin: the cheapest candidate (one-hot)."""
     vae: dict[str, Any] = field(default_factory=lambda: {"decoder_target": "level", "latent_dim": 2})
     vae_sequences: int = 512
     vae_length: int = 500
@@ -87,6 +101,8 @@ class RolloutPIConfig:
                 raise ValueError(f"RolloutPIConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.vae_length < 2:
             raise ValueError("RolloutPIConfig.vae_length must be >= 2")
+        if self.labels not in LABELS:
+            raise ValueError(f"RolloutPIConfig.labels must be one of {', '.join(LABELS)}, got {self.labels!r}")
 
 
 def features(state: np.ndarray, situation: np.ndarray, belief: np.ndarray) -> np.ndarray:
@@ -206,9 +222,11 @@ def _demand_paths(z: np.ndarray, t0: np.ndarray, rollouts: int, horizon: int, rn
 
 
 def score_candidates(snap: Streams, policy, cfg: RolloutPIConfig, rng: np.random.Generator
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """(candidates (S, W), mean rollout cost (S, W)) of each snapshot (its belief fed with c_t): candidate w is
-    ordered now, then `policy` acts for the rest of the horizon, on the same K demand paths for every w."""
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(candidates (S, W), mean rollout cost (S, W), its standard error (S,)) of each snapshot (its belief fed with
+    c_t): candidate w is ordered now, then `policy` acts for the rest of the horizon, on the same K demand paths
+    for every w. The standard error is that of a candidate's cost relative to the candidates' mean, over the K
+    paths (common random numbers cancel what all candidates share)."""
     s, w, k, h = snap.n, cfg.window, cfg.rollouts, cfg.horizon
     centre = policy.orders(snap)
     cand = np.clip(centre[:, None] + np.arange(w)[None, :] - w // 2, 0, cfg.max_order)
@@ -220,7 +238,27 @@ def score_candidates(snap: Streams, policy, cfg: RolloutPIConfig, rng: np.random
     for t in range(1, h):
         run.observe()
         cost = cost + run.step(policy.orders(run), d[:, t])
-    return cand, cost.reshape(s, w, k).mean(-1)
+    per_path = cost.reshape(s, w, k)
+    rel = per_path - per_path.mean(1, keepdims=True)
+    se = rel.std(-1, ddof=1).mean(-1) / np.sqrt(k) if k > 1 else np.zeros(s)
+    return cand, per_path.mean(-1), se
+
+
+def labels(cand: np.ndarray, cost: np.ndarray, se: np.ndarray, max_order: int, kind: str = "soft") -> np.ndarray:
+    """(S, max_order + 1) target distributions over orders from the candidates' mean costs: softmin at temperature
+    se (floored at 1e-6 of the cost scale), or one-hot on the cheapest. Duplicate candidates (clipped at 0 or
+    max_order) count once."""
+    s = len(cand)
+    out = np.zeros((s, max_order + 1))
+    if kind == "argmin":
+        out[np.arange(s), cand[np.arange(s), cost.argmin(1)]] = 1.0
+        return out
+    tau = np.maximum(se, 1e-6 * np.maximum(np.abs(cost).mean(1), 1.0))[:, None]
+    w = np.exp(-(cost - cost.min(1, keepdims=True)) / tau)
+    first = np.ones_like(cand, dtype=bool)
+    first[:, 1:] = cand[:, 1:] != cand[:, :-1]  # sorted: a repeat follows its first
+    np.add.at(out, (np.repeat(np.arange(s), cand.shape[1]), cand.ravel()), (w * first).ravel())
+    return out / out.sum(1, keepdims=True)
 
 
 def train_belief(cfg: RolloutPIConfig, rng: np.random.Generator) -> ContextVAE:
@@ -302,9 +340,9 @@ def _slice(st: Streams, sl: slice) -> Streams:
 
 
 def fit(net: OrderNet, x: np.ndarray, y: np.ndarray, cfg: RolloutPIConfig, gen: torch.Generator) -> float:
-    """Cross-entropy epochs on (features, label); returns the last epoch's mean loss."""
+    """Cross-entropy epochs on (features, target distribution over orders); returns the last epoch's mean loss."""
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    xt, yt = torch.from_numpy(x), torch.from_numpy(y.astype(np.int64))
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y.astype(np.float32))
     loss_sum = 0.0
     for _ in range(cfg.epochs):
         perm = torch.randperm(len(xt), generator=gen)
@@ -355,12 +393,11 @@ def train_rollout_pi(cfg: RolloutPIConfig, out_dir: str | Path, progress: bool =
         xs, ys, gains = [], [], []
         for i in range(0, snaps.n, cfg.chunk):
             part = _slice(snaps, slice(i, i + cfg.chunk))
-            cand, cost = score_candidates(part, policy, cfg, rng)
-            best = cand[np.arange(part.n), cost.argmin(1)]
+            cand, cost, se = score_candidates(part, policy, cfg, rng)
             here = cost[np.arange(part.n), np.argmax(cand == policy.orders(part)[:, None], axis=1)]
             gains.append(here - cost.min(1))
             xs.append(features(part.state(), part.c, part.belief))
-            ys.append(best)
+            ys.append(labels(cand, cost, se, cfg.max_order, cfg.labels).astype(np.float32))
         data = (data + [(np.concatenate(xs), np.concatenate(ys))])[-cfg.keep_iterations:]
         loss = fit(net, np.concatenate([d[0] for d in data]), np.concatenate([d[1] for d in data]), cfg, gen)
         history.append({"iteration": it, "states": int(snaps.n), "loss": loss,
