@@ -3,10 +3,13 @@ with no benchmark instance involved.
 
   clone   the order network trained on the teacher's own orders (clean labels, no rollouts): its accuracy on
           those states and its cost per period when it acts, against the teacher's on the same problems
+  clone-level  the same with a structured head: the network gives the teacher's order-up-to level and cap (its two
+          parameters, regression) and the order is clip(level - position, 0, cap), so it need not learn the
+          arithmetic on the stock
   labels  two iterations with soft and with argmin labels (`RolloutPIConfig.labels`): iteration 1's cost per
           period (the network trained on iteration 0's labels, acting) against the teacher's at iteration 0
 
-    PYTHONPATH=. .venv/bin/python scripts/rollout_check.py [--checks clone,labels] [--out docs/figures/lost-sales-learned/rollout-check]
+    PYTHONPATH=. .venv/bin/python scripts/rollout_check.py [--checks clone,clone-level,labels] [--out docs/figures/lost-sales-learned/rollout-check]
 
 Writes rollout_check.json (one entry per check run; a check already in the file is kept, not rerun).
 """
@@ -53,6 +56,85 @@ def clone_check(belief_path: Path, fields: dict | None = None) -> dict:
             "teacher_states_max_onhand": float(np.max(snaps.plant.onhand))}
 
 
+class LevelPolicy:
+    """Capped base-stock with a network's level and cap per state (from `features`)."""
+
+    def __init__(self, net: torch.nn.Module, scale: float, skip: int):
+        self.net, self.scale, self.skip = net, scale, skip
+
+    @torch.inference_mode()
+    def parameters(self, st) -> tuple[np.ndarray, np.ndarray]:
+        x = features(st.state(), st.c, st.belief)[:, self.skip:]
+        out = self.net(torch.from_numpy(np.ascontiguousarray(x))).numpy() * self.scale
+        return np.maximum(np.rint(out[:, 0]), 0), np.maximum(np.rint(out[:, 1]), 0)
+
+    def orders(self, st) -> np.ndarray:
+        level, cap = self.parameters(st)
+        return np.minimum(np.maximum(level - st.plant.position, 0), cap).astype(np.int64)
+
+
+def teacher_parameters(teacher: Teacher, st) -> tuple[np.ndarray, np.ndarray]:
+    """The teacher's (level, cap) of each stream: what its `orders` computes before clipping."""
+    from cogol_ros.envs.lost_sales_env import recording_levels
+
+    p = st.plant
+    level = recording_levels(st.z, p.lead_time, p.penalty, p.holding)
+    cycle = st.z[:, 2].astype(np.int64)
+    m = st.z[np.arange(st.n), 3 + st.t % cycle]
+    fam = st.z[:, 0].astype(np.int64)
+    var = np.select([fam == 0, fam == 1], [m, m * (m + 1.0)], m + m * m / np.maximum(st.z[:, 1], 1e-9))
+    return level.astype(np.float64), np.rint(m + teacher.cap_sd * np.sqrt(var))
+
+
+def clone_level_check(belief_path: Path, fields: dict | None = None, scale: float = 100.0) -> dict:
+    """The structured head cloned by regression (MSE on level and cap / `scale`, Adam, the learner's epochs and
+    batch), once on all of `features` and once without the stock columns (on hand, pipeline, position): the
+    teacher's level and cap do not depend on them, and a network that sees them can extrapolate from a stock it
+    never saw."""
+    fields = CLONE if fields is None else fields
+    cfg = RolloutPIConfig(**fields)
+    vae = belief(cfg, belief_path)
+    teacher = Teacher(cfg.teacher_cap_sd)
+    snaps = collect(teacher, cfg, vae, np.random.default_rng(0))
+    level, cap = teacher_parameters(teacher, snaps)
+    np.testing.assert_array_equal(np.minimum(np.maximum(level - snaps.plant.position, 0), cap), teacher.orders(snaps))
+    stock_columns = cfg.max_lead_time + 1  # the plant's max_lead_time stock columns, then the position (`features`)
+    out = {"config": fields}
+    for name, skip in (("all_features", 0), ("without_stock", stock_columns)):
+        out[name] = _clone_level(cfg, vae, teacher, snaps, level, cap, scale, skip)
+    return out
+
+
+def _clone_level(cfg, vae, teacher, snaps, level, cap, scale: float, skip: int) -> dict:
+    x = torch.from_numpy(np.ascontiguousarray(features(snaps.state(), snaps.c, snaps.belief)[:, skip:]))
+    y = torch.from_numpy(np.column_stack([level, cap]).astype(np.float32) / scale)
+    torch.manual_seed(0)
+    layers, d = [], x.shape[1]
+    for h in cfg.hidden:
+        layers += [torch.nn.Linear(d, h), torch.nn.ReLU()]
+        d = h
+    net = torch.nn.Sequential(*layers, torch.nn.Linear(d, 2))
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(cfg.epochs):
+        perm = torch.randperm(len(x), generator=gen)
+        for i in range(0, len(x), cfg.batch_size):
+            idx = perm[i:i + cfg.batch_size]
+            loss = torch.nn.functional.mse_loss(net(x[idx]), y[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    policy = LevelPolicy(net, scale, skip)
+    got_level, got_cap = policy.parameters(snaps)
+    net_run = collect(policy, cfg, vae, np.random.default_rng(1))
+    teacher_run = collect(teacher, cfg, vae, np.random.default_rng(1))
+    return {"teacher_cost_per_period": teacher_run.collect_cost, "clone_cost_per_period": net_run.collect_cost,
+            "train_accuracy": float((policy.orders(snaps) == teacher.orders(snaps)).mean()),
+            "level_mean_abs_error": float(np.abs(got_level - level).mean()),
+            "cap_mean_abs_error": float(np.abs(got_cap - cap).mean()),
+            "clone_states_max_onhand": float(np.max(net_run.plant.onhand))}
+
+
 def labels_check(belief_path: Path, fields: dict | None = None) -> dict:
     """`fields`: RolloutPIConfig fields (default LABELS, two iterations)."""
     fields = LABELS if fields is None else fields
@@ -72,7 +154,7 @@ def labels_check(belief_path: Path, fields: dict | None = None) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checks", default="clone,labels")
+    ap.add_argument("--checks", default="clone,clone-level,labels")
     ap.add_argument("--out", default="docs/figures/lost-sales-learned/rollout-check")
     ap.add_argument("--belief", default="docs/figures/lost-sales-learned/lyu16-learned/runs/rollout-pi/seed0/"
                                         "belief.safetensors",
@@ -82,7 +164,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "rollout_check.json"
     result = json.loads(path.read_text()) if path.exists() else {}
-    checks = {"clone": clone_check, "labels": labels_check}
+    checks = {"clone": clone_check, "clone-level": clone_level_check, "labels": labels_check}
     for name in [c.strip() for c in a.checks.split(",") if c.strip()]:
         if name not in checks:
             ap.error(f"--checks: {name!r} is none of {', '.join(checks)}")
