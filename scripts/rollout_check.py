@@ -59,18 +59,25 @@ def clone_check(belief_path: Path, fields: dict | None = None) -> dict:
 class LevelPolicy:
     """Capped base-stock with a network's level and cap per state (from `features`)."""
 
-    def __init__(self, net: torch.nn.Module, scale: float, skip: int):
-        self.net, self.scale, self.skip = net, scale, skip
+    def __init__(self, net: torch.nn.Module, scale: float, skip: int, mean_sales: bool = False):
+        self.net, self.scale, self.skip, self.mean_sales = net, scale, skip, mean_sales
 
     @torch.inference_mode()
     def parameters(self, st) -> tuple[np.ndarray, np.ndarray]:
-        x = features(st.state(), st.c, st.belief)[:, self.skip:]
-        out = self.net(torch.from_numpy(np.ascontiguousarray(x))).numpy() * self.scale
+        out = self.net(torch.from_numpy(level_inputs(st, self.skip, self.mean_sales))).numpy() * self.scale
         return np.maximum(np.rint(out[:, 0]), 0), np.maximum(np.rint(out[:, 1]), 0)
 
     def orders(self, st) -> np.ndarray:
         level, cap = self.parameters(st)
         return np.minimum(np.maximum(level - st.plant.position, 0), cap).astype(np.int64)
+
+
+def level_inputs(st, skip: int, mean_sales: bool) -> np.ndarray:
+    """`features` without its first `skip` columns, and with the mean sales per period so far (/20) when asked."""
+    x = features(st.state(), st.c, st.belief)[:, skip:]
+    if mean_sales:
+        x = np.column_stack([x, st.sales_sum / np.maximum(st.t, 1) / 20.0])
+    return np.ascontiguousarray(x, dtype=np.float32)
 
 
 def teacher_parameters(teacher: Teacher, st) -> tuple[np.ndarray, np.ndarray]:
@@ -88,9 +95,10 @@ def teacher_parameters(teacher: Teacher, st) -> tuple[np.ndarray, np.ndarray]:
 
 def clone_level_check(belief_path: Path, fields: dict | None = None, scale: float = 100.0) -> dict:
     """The structured head cloned by regression (MSE on level and cap / `scale`, Adam, the learner's epochs and
-    batch), once on all of `features` and once without the stock columns (on hand, pipeline, position): the
+    batch): once on all of `features`; once without the stock columns (on hand, pipeline, position: the
     teacher's level and cap do not depend on them, and a network that sees them can extrapolate from a stock it
-    never saw."""
+    never saw); once without them but with the mean sales per period so far (a plain statistic of the censored
+    history)."""
     fields = CLONE if fields is None else fields
     cfg = RolloutPIConfig(**fields)
     vae = belief(cfg, belief_path)
@@ -100,13 +108,14 @@ def clone_level_check(belief_path: Path, fields: dict | None = None, scale: floa
     np.testing.assert_array_equal(np.minimum(np.maximum(level - snaps.plant.position, 0), cap), teacher.orders(snaps))
     stock_columns = cfg.max_lead_time + 1  # the plant's max_lead_time stock columns, then the position (`features`)
     out = {"config": fields}
-    for name, skip in (("all_features", 0), ("without_stock", stock_columns)):
-        out[name] = _clone_level(cfg, vae, teacher, snaps, level, cap, scale, skip)
+    for name, skip, mean_sales in (("all_features", 0, False), ("without_stock", stock_columns, False),
+                                   ("without_stock_with_mean_sales", stock_columns, True)):
+        out[name] = _clone_level(cfg, vae, teacher, snaps, level, cap, scale, skip, mean_sales)
     return out
 
 
-def _clone_level(cfg, vae, teacher, snaps, level, cap, scale: float, skip: int) -> dict:
-    x = torch.from_numpy(np.ascontiguousarray(features(snaps.state(), snaps.c, snaps.belief)[:, skip:]))
+def _clone_level(cfg, vae, teacher, snaps, level, cap, scale: float, skip: int, mean_sales: bool) -> dict:
+    x = torch.from_numpy(level_inputs(snaps, skip, mean_sales))
     y = torch.from_numpy(np.column_stack([level, cap]).astype(np.float32) / scale)
     torch.manual_seed(0)
     layers, d = [], x.shape[1]
@@ -124,7 +133,7 @@ def _clone_level(cfg, vae, teacher, snaps, level, cap, scale: float, skip: int) 
             opt.zero_grad()
             loss.backward()
             opt.step()
-    policy = LevelPolicy(net, scale, skip)
+    policy = LevelPolicy(net, scale, skip, mean_sales)
     got_level, got_cap = policy.parameters(snaps)
     net_run = collect(policy, cfg, vae, np.random.default_rng(1))
     teacher_run = collect(teacher, cfg, vae, np.random.default_rng(1))

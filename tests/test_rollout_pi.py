@@ -168,8 +168,8 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     assert bel.exists() and 0 <= c["train_accuracy"] <= 1 and c["clone_cost_per_period"] > 0
     assert c["teacher_cost_per_period"] > 0 and c["config"]["iterations"] == 1
     lev = mod.clone_level_check(bel, {**TINY, "iterations": 1})
-    assert set(lev) == {"config", "all_features", "without_stock"}
-    for v in (lev["all_features"], lev["without_stock"]):
+    assert set(lev) == {"config", "all_features", "without_stock", "without_stock_with_mean_sales"}
+    for v in (v for k, v in lev.items() if k != "config"):
         assert 0 <= v["train_accuracy"] <= 1 and v["clone_cost_per_period"] > 0 and v["level_mean_abs_error"] >= 0
     lab = mod.labels_check(bel, TINY)
     assert set(lab) == {"config", "soft", "argmin"}

@@ -147,6 +147,8 @@ class Streams:
         self.vae = vae
         self.hidden = vae.initial_hidden(n)
         self.belief = np.zeros((n, vae.belief_dim))
+        self.sales_sum = np.zeros(n)
+        """Units sold since the start (a running statistic of the censored history, for `scripts/rollout_check.py`)."""
 
     @property
     def n(self) -> int:
@@ -165,6 +167,7 @@ class Streams:
         """Place `orders`, meet `demand`; returns the period's cost and sets c_{t+1}."""
         out = self.plant.step(orders.astype(np.int64), demand.astype(np.int64))
         self.t = self.t + 1
+        self.sales_sum = self.sales_sum + out.sales
         cyc = self.z[:, 2]
         self.c = np.column_stack([out.sales, out.stockout, cyc, self.t % cyc]).astype(np.float64)
         return out.cost
@@ -174,6 +177,7 @@ class Streams:
         rows = np.repeat(np.asarray(rows), repeat)
         new = object.__new__(Streams)
         new.z, new.t, new.c = self.z[rows].copy(), self.t[rows].copy(), self.c[rows].copy()
+        new.sales_sum = self.sales_sum[rows].copy()
         p = self.plant
         new.plant = LostSalesBatch(len(rows), p.lead_time[rows], p.penalty[rows], p.holding[rows], p.max_lead_time)
         new.plant.onhand, new.plant.pipeline = p.onhand[rows].copy(), p.pipeline[rows].copy()
@@ -324,6 +328,7 @@ def _concat(parts: list[Streams]) -> Streams:
     new.z = np.concatenate([p.z for p in parts])
     new.t = np.concatenate([p.t for p in parts])
     new.c = np.concatenate([p.c for p in parts])
+    new.sales_sum = np.concatenate([p.sales_sum for p in parts])
     pl = [p.plant for p in parts]
     new.plant = LostSalesBatch(len(new.z), np.concatenate([p.lead_time for p in pl]),
                                np.concatenate([p.penalty for p in pl]), np.concatenate([p.holding for p in pl]),
