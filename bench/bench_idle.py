@@ -4,7 +4,10 @@ back to back. On a VM whose vCPU is shared or halts when idle, code that ran in 
 that after a pause: the real-time soak's CPU per step is above the lockstep loop's for this reason
 (docs/benchmarks.md). Also a round trip over two pipes between two processes (the kernel's wake-up, no DDS).
 
-    .venv/bin/python bench/bench_idle.py [--repeats 300]
+    .venv/bin/python bench/bench_idle.py [--repeats 300] [--busy]
+
+`--busy` spends each gap busy-waiting instead of sleeping: a slowdown that stays then comes from what the gap
+evicts (caches on a shared host), not from waking up.
 
 Pieces: serialising a JointState (rclpy's C conversion, the first part of a publish), building one, and a 64x64
 float32 matrix product (numpy, about an inference's size). Prints one line per piece and a JSON line at the end.
@@ -21,15 +24,21 @@ import numpy as np
 GAPS_S = (0.0, 0.001, 0.010)
 
 
-def timed_after_gaps(fn, repeats: int, gaps=GAPS_S) -> dict[str, float]:
-    """Median seconds of `fn()` run `repeats` times after each idle gap (0: back to back)."""
+def busy_wait(seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
+def timed_after_gaps(fn, repeats: int, gaps=GAPS_S, wait=time.sleep) -> dict[str, float]:
+    """Median seconds of `fn()` run `repeats` times after each idle gap (0: back to back), spent in `wait`."""
     fn()  # first-call costs (imports, type support) out of the way
     out = {}
     for gap in gaps:
         ts = []
         for _ in range(repeats):
             if gap:
-                time.sleep(gap)
+                wait(gap)
             t = time.perf_counter()
             fn()
             ts.append(time.perf_counter() - t)
@@ -37,7 +46,7 @@ def timed_after_gaps(fn, repeats: int, gaps=GAPS_S) -> dict[str, float]:
     return out
 
 
-def pipe_round_trip(repeats: int, gaps=GAPS_S) -> dict[str, float]:
+def pipe_round_trip(repeats: int, gaps=GAPS_S, wait=time.sleep) -> dict[str, float]:
     """Median round trip (s) of one byte to a child process and back, after each idle gap."""
     r1, w1 = os.pipe()
     r2, w2 = os.pipe()
@@ -54,7 +63,7 @@ def pipe_round_trip(repeats: int, gaps=GAPS_S) -> dict[str, float]:
         os.read(r2, 1)
 
     try:
-        return timed_after_gaps(once, repeats, gaps)
+        return timed_after_gaps(once, repeats, gaps, wait)
     finally:
         os.write(w1, b"q")
         os.waitpid(pid, 0)
@@ -63,6 +72,7 @@ def pipe_round_trip(repeats: int, gaps=GAPS_S) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=300, help="runs per piece and gap")
+    ap.add_argument("--busy", action="store_true", help="busy-wait the gaps instead of sleeping")
     a = ap.parse_args()
     if a.repeats < 10:
         ap.error("--repeats must be >= 10")
@@ -74,13 +84,15 @@ def main() -> None:
     pieces = {"serialize JointState": lambda: serialize_message(msg),
               "build JointState": lambda: JointState(name=["target_cos", "target_sin"], position=[0.6, 0.8]),
               "64x64 matmul": lambda: x @ x}
-    results = {name: timed_after_gaps(fn, a.repeats) for name, fn in pieces.items()}
-    results["pipe round trip"] = pipe_round_trip(a.repeats)
+    wait = busy_wait if a.busy else time.sleep
+    results = {name: timed_after_gaps(fn, a.repeats, wait=wait) for name, fn in pieces.items()}
+    results["pipe round trip"] = pipe_round_trip(a.repeats, wait=wait)
     for name, r in results.items():
         base = r["0ms"]
-        print(f"{name:22s} back to back {base * 1e6:7.1f} us; after 1 ms idle {r['1ms'] / base:5.2f}x, "
-              f"after 10 ms idle {r['10ms'] / base:5.2f}x", flush=True)
-    print(json.dumps({"median_s": results, "repeats": a.repeats, "load_avg": os.getloadavg()[0]}))
+        print(f"{name:22s} back to back {base * 1e6:7.1f} us; after 1 ms {'busy' if a.busy else 'idle'} {r['1ms'] / base:5.2f}x, "
+              f"after 10 ms {'busy' if a.busy else 'idle'} {r['10ms'] / base:5.2f}x", flush=True)
+    print(json.dumps({"median_s": results, "repeats": a.repeats, "gaps": "busy" if a.busy else "sleep",
+                      "load_avg": os.getloadavg()[0]}))
 
 
 if __name__ == "__main__":
