@@ -80,19 +80,6 @@ def level_inputs(st, skip: int, mean_sales: bool) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=np.float32)
 
 
-def teacher_parameters(teacher: Teacher, st) -> tuple[np.ndarray, np.ndarray]:
-    """The teacher's (level, cap) of each stream: what its `orders` computes before clipping."""
-    from cogol_ros.envs.lost_sales_env import recording_levels
-
-    p = st.plant
-    level = recording_levels(st.z, p.lead_time, p.penalty, p.holding)
-    cycle = st.z[:, 2].astype(np.int64)
-    m = st.z[np.arange(st.n), 3 + st.t % cycle]
-    fam = st.z[:, 0].astype(np.int64)
-    var = np.select([fam == 0, fam == 1], [m, m * (m + 1.0)], m + m * m / np.maximum(st.z[:, 1], 1e-9))
-    return level.astype(np.float64), np.rint(m + teacher.cap_sd * np.sqrt(var))
-
-
 def clone_level_check(belief_path: Path, fields: dict | None = None, scale: float = 100.0) -> dict:
     """The structured head cloned by regression (MSE on level and cap / `scale`, Adam, the learner's epochs and
     batch): once on all of `features`; once without the stock columns (on hand, pipeline, position: the
@@ -104,7 +91,7 @@ def clone_level_check(belief_path: Path, fields: dict | None = None, scale: floa
     vae = belief(cfg, belief_path)
     teacher = Teacher(cfg.teacher_cap_sd)
     snaps = collect(teacher, cfg, vae, np.random.default_rng(0))
-    level, cap = teacher_parameters(teacher, snaps)
+    level, cap = teacher.parameters(snaps)
     np.testing.assert_array_equal(np.minimum(np.maximum(level - snaps.plant.position, 0), cap), teacher.orders(snaps))
     stock_columns = cfg.max_lead_time + 1  # the plant's max_lead_time stock columns, then the position (`features`)
     out = {"config": fields}

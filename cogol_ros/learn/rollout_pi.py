@@ -192,15 +192,19 @@ class Teacher:
     def __init__(self, cap_sd: float):
         self.cap_sd = cap_sd
 
-    def orders(self, st: Streams) -> np.ndarray:
+    def parameters(self, st: Streams) -> tuple[np.ndarray, np.ndarray]:
+        """(order-up-to level, cap) of each stream this period."""
         p = st.plant
         level = recording_levels(st.z, p.lead_time, p.penalty, p.holding)
         cycle = st.z[:, 2].astype(np.int64)
         m = st.z[np.arange(st.n), 3 + st.t % cycle]
         fam = st.z[:, 0].astype(np.int64)
         var = np.select([fam == 0, fam == 1], [m, m * (m + 1.0)], m + m * m / np.maximum(st.z[:, 1], 1e-9))
-        cap = np.rint(m + self.cap_sd * np.sqrt(var))
-        return np.minimum(np.maximum(level - p.position, 0), cap).astype(np.int64)
+        return level.astype(np.float64), np.rint(m + self.cap_sd * np.sqrt(var))
+
+    def orders(self, st: Streams) -> np.ndarray:
+        level, cap = self.parameters(st)
+        return np.minimum(np.maximum(level - st.plant.position, 0), cap).astype(np.int64)
 
 
 class NetPolicy:
