@@ -6,10 +6,12 @@ with no benchmark instance involved.
   clone-level  the same with a structured head: the network gives the teacher's order-up-to level and cap (its two
           parameters, regression) and the order is clip(level - position, 0, cap), so it need not learn the
           arithmetic on the stock
+  belief  how much of the demand mean (the cycle's average) the belief tells, against the mean sales so far:
+          R^2 of a least-squares fit of it on each input, fitted on half the teacher's states, scored on the other
   labels  two iterations with soft and with argmin labels (`RolloutPIConfig.labels`): iteration 1's cost per
           period (the network trained on iteration 0's labels, acting) against the teacher's at iteration 0
 
-    PYTHONPATH=. .venv/bin/python scripts/rollout_check.py [--checks clone,clone-level,labels] [--out docs/figures/lost-sales-learned/rollout-check]
+    PYTHONPATH=. .venv/bin/python scripts/rollout_check.py [--checks clone,clone-level,belief,labels] [--out docs/figures/lost-sales-learned/rollout-check]
 
 Writes rollout_check.json (one entry per check run; a check already in the file is kept, not rerun).
 """
@@ -131,6 +133,32 @@ def _clone_level(cfg, vae, teacher, snaps, level, cap, scale: float, skip: int, 
             "clone_states_max_onhand": float(np.max(net_run.plant.onhand))}
 
 
+def _r2(x: np.ndarray, y: np.ndarray, train: np.ndarray) -> float:
+    """Held-out R^2 of y on [1, x], least squares on the `train` rows."""
+    a = np.column_stack([np.ones(len(x)), x])
+    coef = np.linalg.lstsq(a[train], y[train], rcond=None)[0]
+    test = ~train
+    resid = y[test] - a[test] @ coef
+    return float(1.0 - resid.var() / y[test].var())
+
+
+def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
+    """R^2 of the demand mean on the belief (mean, variance), on the mean sales so far, and on both."""
+    fields = CLONE if fields is None else fields
+    cfg = RolloutPIConfig(**fields)
+    vae = belief(cfg, belief_path)
+    snaps = collect(Teacher(cfg.teacher_cap_sd), cfg, vae, np.random.default_rng(2))
+    cycle = snaps.z[:, 2].astype(np.int64)
+    valid = np.arange(snaps.z.shape[1] - 3)[None, :] < cycle[:, None]
+    m = np.where(valid, snaps.z[:, 3:], 0.0).sum(-1) / cycle
+    sales = snaps.sales_sum / np.maximum(snaps.t, 1)
+    train = np.random.default_rng(3).random(len(m)) < 0.5
+    inputs = {"belief": snaps.belief, "mean_sales": sales[:, None],
+              "belief_and_mean_sales": np.column_stack([snaps.belief, sales])}
+    return {"config": fields, "states": int(len(m)), "demand_mean_range": [float(m.min()), float(m.max())],
+            "r2": {k: _r2(v, m, train) for k, v in inputs.items()}}
+
+
 def labels_check(belief_path: Path, fields: dict | None = None) -> dict:
     """`fields`: RolloutPIConfig fields (default LABELS, two iterations)."""
     fields = LABELS if fields is None else fields
@@ -150,7 +178,7 @@ def labels_check(belief_path: Path, fields: dict | None = None) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checks", default="clone,clone-level,labels")
+    ap.add_argument("--checks", default="clone,clone-level,belief,labels")
     ap.add_argument("--out", default="docs/figures/lost-sales-learned/rollout-check")
     ap.add_argument("--belief", default="docs/figures/lost-sales-learned/lyu16-learned/runs/rollout-pi/seed0/"
                                         "belief.safetensors",
@@ -160,7 +188,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "rollout_check.json"
     result = json.loads(path.read_text()) if path.exists() else {}
-    checks = {"clone": clone_check, "clone-level": clone_level_check, "labels": labels_check}
+    checks = {"clone": clone_check, "clone-level": clone_level_check, "belief": belief_check, "labels": labels_check}
     for name in [c.strip() for c in a.checks.split(",") if c.strip()]:
         if name not in checks:
             ap.error(f"--checks: {name!r} is none of {', '.join(checks)}")

@@ -171,6 +171,13 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     assert set(lev) == {"config", "all_features", "without_stock", "without_stock_with_mean_sales"}
     for v in (v for k, v in lev.items() if k != "config"):
         assert 0 <= v["train_accuracy"] <= 1 and v["clone_cost_per_period"] > 0 and v["level_mean_abs_error"] >= 0
+    b = mod.belief_check(bel, {**TINY, "iterations": 1})
+    assert set(b["r2"]) == {"belief", "mean_sales", "belief_and_mean_sales"} and b["states"] == 24
+    assert all(np.isfinite(v) and v <= 1 for v in b["r2"].values())
+    rng = np.random.default_rng(0)
+    x = rng.random((200, 2))
+    y = 3 * x[:, 0] + 0.01 * rng.standard_normal(200)
+    assert mod._r2(x, y, np.arange(200) < 100) > 0.99 and mod._r2(x[:, 1:], y, np.arange(200) < 100) < 0.1
     lab = mod.labels_check(bel, TINY)
     assert set(lab) == {"config", "soft", "argmin"}
     assert lab["soft"]["teacher_cost_per_period"] == lab["argmin"]["teacher_cost_per_period"]  # same iteration 0
