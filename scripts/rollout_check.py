@@ -8,6 +8,9 @@ with no benchmark instance involved.
           arithmetic on the stock
   belief  how much of the demand mean (the cycle's average) the belief tells, against the mean sales so far:
           R^2 of a least-squares fit of it on each input, fitted on half the teacher's states, scored on the other
+  belief-kl  the same for beliefs trained with lower KL weights (`KL_WEIGHTS`; the shipped one is KL 1): the
+          belief above has collapsed to the prior, and this is the choice issue 20 asks for, made on the
+          training distribution only
   labels  two iterations with soft and with argmin labels (`RolloutPIConfig.labels`): iteration 1's cost per
           period (the network trained on iteration 0's labels, acting) against the teacher's at iteration 0
 
@@ -159,6 +162,26 @@ def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
             "r2": {k: _r2(v, m, train) for k, v in inputs.items()}}
 
 
+KL_WEIGHTS = (0.3, 0.1, 0.03)
+
+
+def belief_kl_check(belief_path: Path, fields: dict | None = None, weights=KL_WEIGHTS) -> dict:
+    """`belief_check` for a belief trained (and saved beside `belief_path`) with each KL weight, plus the latents'
+    mean posterior variance (1: the prior's, collapsed)."""
+    fields = CLONE if fields is None else fields
+    out = {"config": fields}
+    for w in weights:
+        vae_cfg = {**RolloutPIConfig().vae, **fields.get("vae", {}), "kl_weight": float(w)}
+        f = {**fields, "vae": vae_cfg}
+        path = belief_path.parent / f"belief_kl{w:g}.safetensors"
+        r = belief_check(path, f)
+        cfg = RolloutPIConfig(**f)
+        snaps = collect(Teacher(cfg.teacher_cap_sd), cfg, belief(cfg, path), np.random.default_rng(2))
+        d = snaps.belief.shape[1] // 2
+        out[f"{w:g}"] = {"r2": r["r2"], "posterior_variance": snaps.belief[:, d:].mean(0).tolist()}
+    return out
+
+
 def labels_check(belief_path: Path, fields: dict | None = None) -> dict:
     """`fields`: RolloutPIConfig fields (default LABELS, two iterations)."""
     fields = LABELS if fields is None else fields
@@ -188,7 +211,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "rollout_check.json"
     result = json.loads(path.read_text()) if path.exists() else {}
-    checks = {"clone": clone_check, "clone-level": clone_level_check, "belief": belief_check, "labels": labels_check}
+    checks = {"clone": clone_check, "clone-level": clone_level_check, "belief": belief_check,
+              "belief-kl": belief_kl_check, "labels": labels_check}
     for name in [c.strip() for c in a.checks.split(",") if c.strip()]:
         if name not in checks:
             ap.error(f"--checks: {name!r} is none of {', '.join(checks)}")

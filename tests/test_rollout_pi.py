@@ -178,6 +178,9 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     x = rng.random((200, 2))
     y = 3 * x[:, 0] + 0.01 * rng.standard_normal(200)
     assert mod._r2(x, y, np.arange(200) < 100) > 0.99 and mod._r2(x[:, 1:], y, np.arange(200) < 100) < 0.1
+    kl = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, weights=(0.1,))
+    assert set(kl) == {"config", "0.1"} and (tmp_path / "belief_kl0.1.safetensors").exists()
+    assert len(kl["0.1"]["posterior_variance"]) == 2 and set(kl["0.1"]["r2"]) == set(b["r2"])
     lab = mod.labels_check(bel, TINY)
     assert set(lab) == {"config", "soft", "argmin"}
     assert lab["soft"]["teacher_cost_per_period"] == lab["argmin"]["teacher_cost_per_period"]  # same iteration 0
