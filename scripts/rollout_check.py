@@ -146,7 +146,9 @@ def _r2(x: np.ndarray, y: np.ndarray, train: np.ndarray) -> float:
 
 
 def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
-    """R^2 of the demand mean on the belief (mean, variance), on the mean sales so far, and on both."""
+    """R^2 of the demand mean on the belief (mean, variance), on the mean sales so far, and on both; and per latent
+    the mean |belief mean| and the mean posterior variance (the prior's: 0 and 1; near them, the belief has
+    collapsed to the prior)."""
     fields = CLONE if fields is None else fields
     cfg = RolloutPIConfig(**fields)
     vae = belief(cfg, belief_path)
@@ -158,16 +160,18 @@ def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
     train = np.random.default_rng(3).random(len(m)) < 0.5
     inputs = {"belief": snaps.belief, "mean_sales": sales[:, None],
               "belief_and_mean_sales": np.column_stack([snaps.belief, sales])}
+    d = snaps.belief.shape[1] // 2
     return {"config": fields, "states": int(len(m)), "demand_mean_range": [float(m.min()), float(m.max())],
-            "r2": {k: _r2(v, m, train) for k, v in inputs.items()}}
+            "r2": {k: _r2(v, m, train) for k, v in inputs.items()},
+            "belief_mean_abs": np.abs(snaps.belief[:, :d]).mean(0).tolist(),
+            "posterior_variance": snaps.belief[:, d:].mean(0).tolist()}
 
 
 KL_WEIGHTS = (0.3, 0.1, 0.03)
 
 
 def belief_kl_check(belief_path: Path, fields: dict | None = None, weights=KL_WEIGHTS) -> dict:
-    """`belief_check` for a belief trained (and saved beside `belief_path`) with each KL weight, plus the latents'
-    mean posterior variance (1: the prior's, collapsed)."""
+    """`belief_check` for a belief trained (and saved beside `belief_path`) with each KL weight."""
     fields = CLONE if fields is None else fields
     out = {"config": fields}
     for w in weights:
@@ -175,10 +179,7 @@ def belief_kl_check(belief_path: Path, fields: dict | None = None, weights=KL_WE
         f = {**fields, "vae": vae_cfg}
         path = belief_path.parent / f"belief_kl{w:g}.safetensors"
         r = belief_check(path, f)
-        cfg = RolloutPIConfig(**f)
-        snaps = collect(Teacher(cfg.teacher_cap_sd), cfg, belief(cfg, path), np.random.default_rng(2))
-        d = snaps.belief.shape[1] // 2
-        out[f"{w:g}"] = {"r2": r["r2"], "posterior_variance": snaps.belief[:, d:].mean(0).tolist()}
+        out[f"{w:g}"] = {k: r[k] for k in ("r2", "belief_mean_abs", "posterior_variance")}
     return out
 
 

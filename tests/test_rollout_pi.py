@@ -174,6 +174,7 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     b = mod.belief_check(bel, {**TINY, "iterations": 1})
     assert set(b["r2"]) == {"belief", "mean_sales", "belief_and_mean_sales"} and b["states"] == 24
     assert all(np.isfinite(v) and v <= 1 for v in b["r2"].values())
+    assert len(b["posterior_variance"]) == len(b["belief_mean_abs"]) == 2
     rng = np.random.default_rng(0)
     x = rng.random((200, 2))
     y = 3 * x[:, 0] + 0.01 * rng.standard_normal(200)
