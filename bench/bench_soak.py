@@ -147,7 +147,7 @@ class SoakMonitor:
         """topic -> {step stamp: the publisher's source timestamp} (with `stages`)."""
         for topic in ("state", "situation", "belief", "action") if stages else ():
             self.written[topic] = {}
-            self.node.create_subscription(msg_type(topic), topic, self._source(self.written[topic]),
+            self.node.create_subscription(msg_type(topic), topic, self._recorder(self.written[topic], "source"),
                                           subscriber_qos(topic), raw=True)
         self.sim_status: dict[str, str] = {}
         """The sim's last /diagnostics values (its own count of missed deadlines: ticks without their action)."""
@@ -161,15 +161,13 @@ class SoakMonitor:
         self._thread = threading.Thread(target=self._spin, daemon=True)
 
     @staticmethod
-    def _recorder(store: dict[int, int]):
-        def on_msg(raw: bytes, info):
-            store.setdefault(cdr_stamp_ns(raw), int(info["received_timestamp"]))
-        return on_msg
+    def _recorder(store: dict[int, int], stamp: str = "received"):
+        """A raw callback keeping, per step stamp, the sample's `stamp` timestamp: "received" (the middleware's
+        reception here) or "source" (the publisher's write)."""
+        key = f"{stamp}_timestamp"
 
-    @staticmethod
-    def _source(store: dict[int, int]):
         def on_msg(raw: bytes, info):
-            store.setdefault(cdr_stamp_ns(raw), int(info["source_timestamp"]))
+            store.setdefault(cdr_stamp_ns(raw), int(info[key]))
         return on_msg
 
     def _on_diagnostics(self, msg):

@@ -176,7 +176,7 @@ def realtime_scheduling(logger=None) -> int:
         _warn(logger, f"{RT_PRIORITY_ENV}={text!r} is no SCHED_FIFO priority 1-99: the default scheduler")
         return 0
     try:  # every thread there is (the imports' own, numpy's BLAS pool); the middleware's, started later, inherit it
-        for tid in [0] + sorted(int(t) for t in os.listdir("/proc/self/task") if int(t) != os.getpid()):
+        for tid in sorted(int(t) for t in os.listdir("/proc/self/task")):
             try:
                 os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
             except ProcessLookupError:  # a thread that ended meanwhile

@@ -297,15 +297,14 @@ def ros_args(ns: str, params: dict[str, Any]) -> list[str]:
     return args
 
 
+def command(cfg: StackConfig, p: Process) -> list[str]:
+    """The argv that starts process `p` of the stack."""
+    return executable(p.package, p.executable) + ros_args(cfg.namespace, p.parameters)
+
+
 def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
     """(name, argv) of every process of `processes(cfg)`, in its order."""
-    return [(p.name, executable(p.package, p.executable) + ros_args(cfg.namespace, p.parameters))
-            for p in processes(cfg)]
-
-
-def process_env(cfg: StackConfig) -> dict[str, dict[str, str]]:
-    """name -> the extra environment of each process of `processes(cfg)` (empty for most)."""
-    return {p.name: dict(p.env) for p in processes(cfg)}
+    return [(p.name, command(cfg, p)) for p in processes(cfg)]
 
 
 LAUNCH_ONLY = ("domain_id", "listeners")
@@ -483,10 +482,9 @@ def up(cfg: StackConfig, log: Callable[[str], None] = print, timeout: float = 60
         executor = SingleThreadedExecutor(context=ctx)
         executor.add_node(node)
         deadline = time.monotonic() + timeout
-        extra = process_env(cfg)
-        for name, argv in plan(cfg):  # no order needed: the sim waits for the others (see `processes`)
+        for p in processes(cfg):  # no order needed: the sim waits for the others (see `processes`)
             if not signals:
-                procs[name] = subprocess.Popen(argv, env={**env, **extra[name]})
+                procs[p.name] = subprocess.Popen(command(cfg, p), env={**env, **p.env})
         while not signals and failure is None and "sim_node" not in codes:
             for name, p in procs.items():
                 if name not in codes and p.poll() is not None:
