@@ -110,6 +110,7 @@ ROLLOUT_TINY = dict(iterations=1, envs=4, episode_length=10, states_per_iteratio
                     vae_sequences=4, vae_length=5, vae_steps=1)
 TINY = {"total_steps": 80, "num_envs": 2, "learning_starts": 40, "vae_pretrain_steps": 2, "vae_updates_per_episode": 1,
         "checkpoint_every_episodes": 1, "buffer_size": 1000}
+HINDSIGHT_TINY = {"episodes": 1, "envs": 4, "episode_length": 10, "window": 5, "hidden": (8,), "support": 64}
 
 
 @pytest.mark.timeout(300)
@@ -125,11 +126,18 @@ def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it
     monkeypatch.setattr(LostSalesLearnedExperiment, "rules", property(lambda self: SMALL))
     exp = LostSalesLearnedExperiment(instances=(inst.id,), episode_length=20, hidden=(16, 16), num_offline_per_z=2,
                                      vae={"decoder_target": "level", "hidden": 8}, train_overrides=TINY,
-                                     long_run_trajectories=3, rules_dir=str(rules_dir), rollout_pi=ROLLOUT_TINY)
+                                     long_run_trajectories=3, rules_dir=str(rules_dir), rollout_pi=ROLLOUT_TINY,
+                                     hindsight=HINDSIGHT_TINY)
     out = tmp_path / "out"
     result = run_lost_sales_learned(out, exp)
     algos = ("cogol", "cogol-no-offdyn", "situational", "oracle")
-    assert set(result["per_policy"]) == set(algos) | {"rollout-pi"}
+    assert set(result["per_policy"]) == set(algos) | {"rollout-pi", "hindsight", "hindsight-no-belief"}
+    # the hindsight row feeds the rollout learner's belief (trained once), the other row none
+    from cogol_ros.learn.hindsight_po import HindsightPolicy
+    with_belief = HindsightPolicy.load(out / "runs" / "hindsight" / "seed0" / "policy.safetensors")
+    assert with_belief.vae is not None and with_belief.cfg.belief_settings["vae_steps"] == ROLLOUT_TINY["vae_steps"]
+    assert HindsightPolicy.load(out / "runs" / "hindsight-no-belief" / "seed0" / "policy.safetensors").vae is None
+    assert not (out / "runs" / "hindsight" / "seed0" / "belief.safetensors").exists()
     assert np.isfinite(result["summary"]["instances"][inst.id]["profit"]["50"]["rollout-pi_minus_online_rule"])
     for algo in algos:
         saved = json.loads((out / "runs" / algo / "seed0" / "train.json").read_text())

@@ -39,6 +39,8 @@ from cogol_ros.reproduce.results import write_result
 RULES_DIR = "docs/figures/lost-sales/lyu16"
 """The committed lyu16 result the learned rows are compared with."""
 RULE_KEYS = ("cbs_true", "bs_true", "online_rule")
+HINDSIGHT_ROWS = {"hindsight": True, "hindsight-no-belief": False}
+"""The hindsight learner's rows: run name -> whether it sees COGOL's belief."""
 
 
 @dataclass
@@ -75,6 +77,12 @@ class LostSalesLearnedExperiment:
       labels of the last 2 iterations, starting from a CBS teacher that knows the simulated demand (DCL
       starts from a good heuristic; the network never sees z). None: not trained. It trains before the SAC
       runs (a fraction of their time).
+    - `hindsight` (added after the rollout learner's failure, `docs/results.md` 7.1, before any learned policy
+      was scored on the 16 instances): `cogol_ros.learn.hindsight_po`'s defaults over the same `problems`, a
+      capped base-stock head on the Kaplan-Meier statistics of the censored sales, trained by backpropagating
+      simulated costs (240 batches of 256 cold starts x 1000 periods, about 50 min of one core); rows
+      "hindsight" (with the rollout learner's belief, COGOL's) and "hindsight-no-belief" (without), so the
+      pair measures what the belief adds under one learner.
     - evaluation: the lyu16 protocol's trajectories, horizons and seeds (common random numbers with its rules);
       long-run cost on the first `long_run_trajectories` of its long-run matrices (fewer than the rules' 1000,
       as a learned policy steps its belief each period; stated in the result).
@@ -103,6 +111,9 @@ class LostSalesLearnedExperiment:
     """Extra TrainConfig fields (tests use tiny budgets)."""
     rollout_pi: dict[str, Any] | None = field(default_factory=dict)
     """RolloutPIConfig fields over its defaults (its problems are `problems`); None: no rollout learner."""
+    hindsight: dict[str, Any] | None = field(default_factory=dict)
+    """HindsightConfig fields over its defaults (its problems are `problems`): the rows "hindsight" (COGOL's
+    belief) and "hindsight-no-belief" (the same learner without it); None: neither."""
     instances: tuple[str, ...] = tuple(INSTANCES)
     rules_dir: str = RULES_DIR
     long_run_trajectories: int = 200
@@ -117,6 +128,7 @@ class LostSalesLearnedExperiment:
         for i in self.instances:
             instance(i)
         self.rollout_config()
+        self.hindsight_config(True)
         for name in ("steps", "num_envs", "episode_length", "long_run_trajectories", "num_offline_per_z"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"lost-sales-learned: {name} must be >= 1, got {getattr(self, name)}")
@@ -139,6 +151,17 @@ class LostSalesLearnedExperiment:
             return None
         return RolloutPIConfig(**{"problems": ProblemDistribution.of(self.problems).to_dict(), "seed": int(seed),
                                   **self.rollout_pi})
+
+    def hindsight_config(self, belief: bool, seed: int = 0):
+        """The hindsight learner's config, with or without the belief (None without the learner)."""
+        from cogol_ros.learn.hindsight_po import HindsightConfig
+        from cogol_ros.learn.rollout_pi import BELIEF_FIELDS
+
+        if self.hindsight is None:
+            return None
+        shared = {k: v for k, v in (self.rollout_pi or {}).items() if k in BELIEF_FIELDS}
+        return HindsightConfig(**{"problems": ProblemDistribution.of(self.problems).to_dict(), "seed": int(seed),
+                                  "belief": belief, "belief_settings": shared, **self.hindsight})
 
     def train_config(self, algo: str, seed: int):
         from cogol_ros.learn.sac import SACConfig
@@ -329,6 +352,7 @@ def train_runs(out: Path, exp: LostSalesLearnedExperiment) -> dict[str, Path]:
     from cogol_ros.learn.trainer import train
 
     from cogol_ros.learn.rollout_pi import train_rollout_pi
+    from cogol_ros.learn.hindsight_po import train_hindsight
 
     torch.set_num_threads(1)  # one process, one thread: the machine is shared
     paths = {}
@@ -337,6 +361,13 @@ def train_runs(out: Path, exp: LostSalesLearnedExperiment) -> dict[str, Path]:
             paths[f"rollout-pi/seed{seed}"] = train_rollout_pi(exp.rollout_config(seed),
                                                                out / "runs" / "rollout-pi" / f"seed{seed}",
                                                                progress=True)
+    if exp.hindsight is not None:
+        for seed in exp.seeds:
+            shared = out / "runs" / "rollout-pi" / f"seed{seed}" / "belief.safetensors"
+            for name, with_belief in HINDSIGHT_ROWS.items():
+                paths[f"{name}/seed{seed}"] = train_hindsight(exp.hindsight_config(with_belief, seed),
+                                                              out / "runs" / name / f"seed{seed}", shared,
+                                                              progress=True)
     for algo in exp.algos:
         for seed in exp.seeds:
             folder = out / "runs" / algo / f"seed{seed}"
@@ -387,8 +418,13 @@ def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment 
     exp = exp or LostSalesLearnedExperiment()
     out = Path(out_dir)
     paths = train_runs(out, exp)
-    policies = {name.split("/")[0] if len(exp.seeds) == 1 else name:
-                (RolloutPolicy if name.startswith("rollout-pi/") else Policy).load(p) for name, p in paths.items()}
+    from cogol_ros.learn.hindsight_po import HindsightPolicy
+
+    def loader(name: str):
+        kind = name.split("/")[0]
+        return RolloutPolicy if kind == "rollout-pi" else HindsightPolicy if kind in HINDSIGHT_ROWS else Policy
+
+    policies = {name.split("/")[0] if len(exp.seeds) == 1 else name: loader(name).load(p) for name, p in paths.items()}
     per_policy = evaluate_runs(out, exp, policies, exp.env_kwargs())
     result = {"experiment": "lost-sales-learned", "protocol": json.loads(json.dumps(asdict(exp), default=list)),
               "rules_dir": exp.rules_dir, "per_policy": per_policy, "summary": summary(per_policy, exp),
