@@ -344,9 +344,15 @@ def summary(per_policy: dict[str, dict[str, dict[str, Any]]], exp: LostSalesLear
 
 
 # -- the run -------------------------------------------------------------------------------------------------
-def train_runs(out: Path, exp: LostSalesLearnedExperiment) -> dict[str, Path]:
-    """Every (algo, seed) trained to its budget (resuming a run that has a resume file); returns the policy
-    paths by run name ("<algo>/seed<k>")."""
+def row_names(exp: LostSalesLearnedExperiment) -> tuple[str, ...]:
+    """Every row the protocol trains: the rollout learner, the hindsight rows, the SAC algorithms."""
+    return (("rollout-pi",) if exp.rollout_pi is not None else ()) + \
+        (tuple(HINDSIGHT_ROWS) if exp.hindsight is not None else ()) + tuple(exp.algos)
+
+
+def train_runs(out: Path, exp: LostSalesLearnedExperiment, rows: tuple[str, ...] | None = None) -> dict[str, Path]:
+    """Every (row, seed) of `rows` (default: all of `row_names`) trained to its budget (resuming a run that has
+    a resume file); returns the policy paths by run name ("<row>/seed<k>")."""
     import torch
 
     from cogol_ros.learn.trainer import train
@@ -355,8 +361,13 @@ def train_runs(out: Path, exp: LostSalesLearnedExperiment) -> dict[str, Path]:
     from cogol_ros.learn.hindsight_po import train_hindsight
 
     torch.set_num_threads(1)  # one process, one thread: the machine is shared
+    rows = row_names(exp) if rows is None else tuple(rows)
+    unknown = set(rows) - set(row_names(exp))
+    if unknown:
+        raise ValueError(f"lost-sales-learned: no rows {sorted(unknown)} in this protocol; it has "
+                         f"{', '.join(row_names(exp))}")
     paths = {}
-    if exp.rollout_pi is not None:
+    if "rollout-pi" in rows:
         for seed in exp.seeds:
             paths[f"rollout-pi/seed{seed}"] = train_rollout_pi(exp.rollout_config(seed),
                                                                out / "runs" / "rollout-pi" / f"seed{seed}",
@@ -365,10 +376,12 @@ def train_runs(out: Path, exp: LostSalesLearnedExperiment) -> dict[str, Path]:
         for seed in exp.seeds:
             shared = out / "runs" / "rollout-pi" / f"seed{seed}" / "belief.safetensors"
             for name, with_belief in HINDSIGHT_ROWS.items():
+                if name not in rows:
+                    continue
                 paths[f"{name}/seed{seed}"] = train_hindsight(exp.hindsight_config(with_belief, seed),
                                                               out / "runs" / name / f"seed{seed}", shared,
                                                               progress=True)
-    for algo in exp.algos:
+    for algo in (a for a in exp.algos if a in rows):
         for seed in exp.seeds:
             folder = out / "runs" / algo / f"seed{seed}"
             done = folder / "train.json"
@@ -409,15 +422,17 @@ def evaluate_runs(out: Path, exp: LostSalesLearnedExperiment, policies: dict[str
     return per_policy
 
 
-def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment | None = None) -> dict[str, Any]:
-    """Train (resuming), evaluate on the 16 instances (resuming), write lost-sales-learned.json."""
+def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment | None = None,
+                           rows: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """Train (resuming), evaluate on the 16 instances (resuming), write lost-sales-learned.json; `rows` (default
+    all) limits a run to some rows: the result then holds those, and a later run adds the others."""
     from cogol_ros.learn.policy import Policy
     from cogol_ros.learn.rollout_pi import RolloutPolicy
 
     t0 = time.perf_counter()
     exp = exp or LostSalesLearnedExperiment()
     out = Path(out_dir)
-    paths = train_runs(out, exp)
+    paths = train_runs(out, exp, rows)
     from cogol_ros.learn.hindsight_po import HindsightPolicy
 
     def loader(name: str):
@@ -439,13 +454,13 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m cogol_ros.reproduce.lost_sales_learned", description=main.__doc__)
     ap.add_argument("--out", default="docs/figures/lost-sales-learned/lyu16-learned")
-    ap.add_argument("--algos", default=None, help="comma separated SAC algorithms (default: the protocol's; "
-                    "'' trains the rollout learner only): a partial run into the same folder, resumable")
+    ap.add_argument("--rows", default=None, help="comma separated rows to train and score (default all: "
+                    f"{', '.join(row_names(LostSalesLearnedExperiment()))}): a partial run into the same folder, "
+                    "resumable")
     a = ap.parse_args(argv)
     exp = LostSalesLearnedExperiment()
-    if a.algos is not None:
-        exp = LostSalesLearnedExperiment(algos=tuple(x for x in a.algos.split(",") if x))
-    result = run_lost_sales_learned(a.out, exp)
+    rows = None if a.rows is None else tuple(x for x in a.rows.split(",") if x)
+    result = run_lost_sales_learned(a.out, exp, rows)
     for name, n in result["summary"]["cells_above_published"].items():
         print(f"{name:>16}: above the best published online method in {n} of {result['summary']['cells']} cells")
     return 0
