@@ -131,3 +131,17 @@ def test_a_confirmatory_tracking_run_tunes_first_and_writes_its_claims(tmp_path)
     assert block["claims"][1]["comparison"] == "cogol-1.1x-oracle" and block["claims"][1]["where"] == "test pooled"
     rc = next(r for r in saved["runs"] if r["algo"] == "cogol")["relabel_check"]
     assert set(rc) == {"1.5", "3", "3.5"} and all(np.isfinite(v["imagined_speed_mean"]) for v in rc.values())
+    # a fresh clone has the committed scores, not the ignored checkpoints: the tuning re-trains nothing
+    import shutil
+    from cogol_ros.reproduce.runs import result_path
+    from cogol_ros.reproduce.tuning import tune
+
+    cands = sorted((tmp_path / "tuning").glob("*/*/runs"))
+    assert cands and all(result_path(d).exists() for c in cands for d in c.iterdir())
+    for c in cands:
+        shutil.rmtree(c)
+    again = tune(exp, tmp_path / "tuning", exp.tuning)
+    assert again["chosen"] == chosen and not any(c.exists() for c in cands)
+    # a protocol's own runs keep theirs beside its result
+    stored = result_path(tmp_path / "runs" / "tracking" / "cogol_s0")
+    assert stored == tmp_path / "run_results" / "tracking" / "cogol_s0.json" and stored.exists()

@@ -135,6 +135,46 @@ def _finished(cfg, run_dir: Path) -> bool:
     return _same_config(cfg, history["config"]) and history["history"][-1]["step"] >= cfg.total_steps
 
 
+EVAL_FIELDS = ("env", "env_kwargs", "eval_sets", "eval_episodes", "eval_seed")
+"""The protocol fields a run's evaluation depends on (with its training config: what a stored result must match)."""
+
+
+def result_path(run_dir: Path) -> Path:
+    """Where a run's evaluated result is kept: beside the ignored runs/ folder that holds its checkpoints, so it is
+    committed (<parent of runs>/run_results/<the run's path under runs>.json), and a fresh clone re-trains only the
+    runs without one."""
+    run_dir = Path(run_dir)
+    runs = next((p for p in run_dir.parents if p.name == "runs"), None)
+    if runs is None:
+        return run_dir.parent / "run_results" / f"{run_dir.name}.json"
+    return runs.parent / "run_results" / run_dir.relative_to(runs).with_suffix(".json")
+
+
+def _eval_settings(exp: dict[str, Any]) -> dict[str, Any]:
+    return json.loads(json.dumps({k: exp.get(k) for k in EVAL_FIELDS}, default=list))
+
+
+def stored_result(cfg, run_dir: Path, exp: dict[str, Any]) -> dict[str, Any] | None:
+    """The run's stored evaluation (`result_path`) when it was made with this training config and these evaluation
+    settings, else None."""
+    path = result_path(run_dir)
+    if not path.exists():
+        return None
+    saved = json.loads(path.read_text())
+    if not _same_config(cfg, saved["config"]) or saved["eval"] != _eval_settings(exp):
+        return None
+    return {**saved["result"], "trained_now": False}
+
+
+def store_result(cfg, run_dir: Path, exp: dict[str, Any], result: dict[str, Any]) -> None:
+    path = result_path(run_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"config": cfg.to_dict(), "eval": _eval_settings(exp), "result": result}
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(doc, indent=1, default=str))
+    tmp.replace(path)
+
+
 def _resume_steps(cfg, run_dir: Path) -> set[int]:
     """Steps of the run's checkpoints (its resume file and a batched run's next one) that can continue the
     protocol's run."""
@@ -169,7 +209,11 @@ def train_and_eval_group(job: tuple[str, tuple[int, ...], dict, str]) -> list[di
     algo, seeds, exp, out = job
     cfgs = {s: train_config(algo, s, exp) for s in seeds}
     dirs = {s: Path(out) / f"{algo}_s{s}" for s in seeds}
-    todo = [s for s in seeds if not _finished(cfgs[s], dirs[s])]
+    # a stored result stands for the run where its checkpoint is there or the caller needs only the scores (the
+    # tuning stage); a protocol's own runs keep their checkpoints for the checks that load them
+    stored = {s: stored_result(cfgs[s], dirs[s], exp)
+              if exp.get("scores_only") or (dirs[s] / "policy.safetensors").exists() else None for s in seeds}
+    todo = [s for s in seeds if stored[s] is None and not _finished(cfgs[s], dirs[s])]
     # an interrupted job (a killed process, a retried Ray task) continues from its runs' last checkpoints
     common = set.intersection(*(_resume_steps(cfgs[s], dirs[s]) for s in todo)) if todo else set()
     resume, resumed_from = bool(common), max(common, default=0)
@@ -182,7 +226,14 @@ def train_and_eval_group(job: tuple[str, tuple[int, ...], dict, str]) -> list[di
     for s in todo:
         (dirs[s] / "wall.json").write_text(json.dumps({"train_seconds": wall, "trained_with_seeds": todo,
                                                         "resumed_from_step": resumed_from}))
-    return [_evaluate(algo, s, exp, dirs[s], wall if s in todo else None, s in todo) for s in seeds]
+    results = []
+    for s in seeds:
+        if stored[s] is not None:
+            results.append(stored[s])
+            continue
+        results.append(_evaluate(algo, s, exp, dirs[s], wall if s in todo else None, s in todo))
+        store_result(cfgs[s], dirs[s], exp, results[-1])
+    return results
 
 
 def _evaluate(algo: str, seed: int, exp: dict, run_dir: Path, wall: float | None, trained_now: bool) -> dict[str, Any]:

@@ -82,8 +82,9 @@ def _job(algo: str, setting: dict[str, Any], rule: TuningRule, exp: dict[str, An
         over["offline_z_set"] = held_out
     # no offline file while tuning: COGOL's offline situations are the held-out z set's, generated
     job_exp = {**exp, "steps": rule.steps, "gamma": None, "eval_sets": (held_out,), "train_overrides": over,
-               "per_algo": {}, "tuning": None, "cogol_offline": None}
-    # under runs/, as a protocol's own trained runs are (kept beside the result, not committed)
+               "per_algo": {}, "tuning": None, "cogol_offline": None, "scores_only": True}
+    # under runs/, as a protocol's own trained runs are (kept beside the result, not committed); their scores are
+    # committed beside it (runs.result_path), and they are all the tuning needs: a fresh clone re-trains none
     return (algo, tuple(rule.seeds), job_exp, str(out / algo / candidate_name(setting) / "runs"))
 
 
