@@ -207,6 +207,18 @@ def test_kaplan_meier_puts_the_unseen_tail_at_a_censored_maximum():
     np.testing.assert_allclose(km.pmf()[0], [0, 0, 0.5, 0, 0, 0.5, 0, 0])
 
 
+def test_kaplan_meier_head_is_the_estimate_over_the_values_that_can_hold_mass():
+    rng = np.random.default_rng(3)
+    km = KaplanMeier(50, 256)
+    assert km.head() is km  # nothing counted yet
+    for _ in range(30):
+        km.add(rng.poisson(rng.uniform(1, 20, 50)), rng.random(50) < 0.4)
+    head, full = km.head(), km.pmf()
+    assert head.support == km.top + 2 < 256
+    np.testing.assert_allclose(head.pmf(), full[:, :head.support], rtol=0, atol=1e-15)
+    assert np.all(full[:, head.support:] == 0)
+
+
 def test_kaplan_meier_undoes_the_censoring_that_biases_sales():
     """Sales under a low base-stock understate demand; the product-limit estimate recovers its mean."""
     model = DemandModel.stationary("poisson", 10.0)

@@ -25,6 +25,8 @@ class KaplanMeier:
         self.n, self.support = int(n), int(support)
         self.events = np.zeros((self.n, self.support), dtype=np.int64)
         self.censored = np.zeros((self.n, self.support), dtype=np.int64)
+        self.top = -1
+        """The largest value counted in any row (-1: none)."""
 
     def add(self, sales, stockout, rows=None) -> None:
         """One observation per row (or per row of `rows`): sales (integers >= 0) and stock-out flags."""
@@ -36,6 +38,20 @@ class KaplanMeier:
         v = np.minimum(x.astype(np.int64), self.support - 1)
         np.add.at(self.censored, (rows[flag], v[flag]), 1)
         np.add.at(self.events, (rows[~flag], v[~flag]), 1)
+        if v.size:
+            self.top = max(self.top, int(v.max()))
+
+    def head(self) -> "KaplanMeier":
+        """The same estimate over the values 0..top + 1 only (top: the largest value counted in any row), as
+        views of the counts: no value above holds mass (`pmf` puts a row's tail one unit above its last value
+        at risk), so its `pmf` is the first columns of this one's at a fraction of the cost."""
+        width = min(self.support, self.top + 2)
+        if width >= self.support or width < 2:
+            return self
+        view = object.__new__(KaplanMeier)
+        view.n, view.support = self.n, width
+        view.events, view.censored, view.top = self.events[:, :width], self.censored[:, :width], self.top
+        return view
 
     @property
     def num_events(self) -> np.ndarray:

@@ -147,8 +147,9 @@ class CensoredHistory:
         """(features (n, HISTORY_FEATURES), demand scale m (n,)) after `observe`."""
         c = np.asarray(situation, dtype=np.float64)
         events = self.km.num_events
-        pmf = self.km.pmf()
-        v = np.arange(self.support, dtype=np.float64)
+        km = self.km.head()  # the columns that can hold mass: the same moments, a fraction of the cost
+        pmf = km.pmf()
+        v = np.arange(km.support, dtype=np.float64)
         km_mean = pmf @ v
         km_sd = np.sqrt(np.maximum(pmf @ v ** 2 - km_mean ** 2, 0.0))
         known = events > 0
