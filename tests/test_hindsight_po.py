@@ -131,3 +131,28 @@ def test_the_policy_orders_up_to_its_level_within_its_cap_and_loads_with_its_bel
     assert q[2] == 0.0  # far above its level: no order
     with pytest.raises(ValueError, match="belief_settings"):
         HindsightConfig(belief_settings={"epochs": 3})
+
+
+def test_the_training_distribution_check_scores_cbs_as_the_rules_simulator_and_writes_its_entry(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    from cogol_ros.inventory.lost_sales_rules import simulate_cbs
+
+    spec = importlib.util.spec_from_file_location("hindsight_check", Path(__file__).resolve().parents[1] / "scripts" /
+                                                  "hindsight_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    inst = instance("p5-L3-geometric")
+    d = inst.demand.sample((6, 80), np.random.default_rng(2))
+    prefix, cost = mod.run((np.array([45]), np.array([9])), d, 3, 5.0, 1.0, (40, 80), warmup=20)
+    sim = simulate_cbs(d, 3, 1.0, 5.0, [45], [9], 0, (40, 80))
+    np.testing.assert_allclose(prefix[80], sim.profit_prefix[80][0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cost, simulate_cbs(d, 3, 1.0, 5.0, [45], [9], 20).cost[0], rtol=1e-12)
+    path = train_hindsight(HindsightConfig(**{**TINY, "episodes": 1}), tmp_path / "run", progress=False)
+    assert mod.main(["--policy", str(path), "--name", "tiny", "--out", str(tmp_path / "check"), "--problems", "1",
+                     "--trajectories", "3", "--periods", "200"]) == 0
+    doc = json.loads((tmp_path / "check" / "hindsight_check.json").read_text())
+    assert set(doc) == {"tiny"} and len(doc["tiny"]["problems"]) == 1
+    mean = doc["tiny"]["mean"]
+    assert np.isfinite(mean["long_run_cost_relative"]) and set(mean["profit_relative"]) == {"200"}
