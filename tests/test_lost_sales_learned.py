@@ -146,6 +146,7 @@ def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it
         row = result["summary"]["instances"][inst.id]["profit"]["120"]
         assert np.isfinite(row[algo]) and np.isfinite(row[f"{algo}_minus_cbs_true_se"])
     assert json.loads((out / "lost-sales-learned.json").read_text())["summary"]["cells"] == 0  # none at T = 50, 120
+    assert (out / "lost-sales-learned.png").stat().st_size > 1000
     # a second run resumes: nothing is trained or evaluated again
     stamp = {p: p.stat().st_mtime_ns for p in out.rglob("*.json") if "eval" in p.parts or p.name == "train.json"}
     run_lost_sales_learned(out, exp)

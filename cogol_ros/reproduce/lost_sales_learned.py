@@ -422,6 +422,49 @@ def evaluate_runs(out: Path, exp: LostSalesLearnedExperiment, policies: dict[str
     return per_policy
 
 
+def plot(result: dict[str, Any], path: Path) -> None:
+    """Per instance and T: each scored row's and the online rule's mean profit minus the best published online
+    method (95% intervals), and the long-run cost relative to CBS with the true parameters."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = result["summary"]
+    ids = list(s["instances"])
+    names = list(result["per_policy"])
+    x = np.arange(len(ids))
+    fig, axes = plt.subplots(2, 1, figsize=(12, 8.5))
+    ax = axes[0]
+    keys = ["online_rule"] + names
+    horizons = list(next(iter(s["instances"].values()))["profit"])
+    for j, key in enumerate(keys):
+        for k, t in enumerate(horizons):
+            cells = [s["instances"][i]["profit"][t] for i in ids]
+            gap = [c.get(key, np.nan) - c["published_online"] if c["published_online"] is not None else np.nan
+                   for c in cells]
+            err = [Z95 * c.get(key + "_se", np.nan) for c in cells]
+            ax.errorbar(x + (j - (len(keys) - 1) / 2) * 0.18 + (k - 1.5) * 0.035, gap, yerr=err, fmt="o", ms=2.5,
+                        lw=0.7, color=f"C{j}", alpha=0.45 + 0.15 * k, label=f"{key}, T = {t}")
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xticks(x, ids, rotation=45, ha="right", fontsize=7)
+    ax.set_ylabel("profit - best published online")
+    ax.set_title("cold start, censored sales: mean profit over the first T periods minus Lyu et al.'s best (TED Table 2)")
+    ax.legend(fontsize=6, ncol=len(keys))
+    ax = axes[1]
+    for j, name in enumerate(names):
+        rel = [100 * (s["instances"][i].get(f"{name}_cost", np.nan) / s["instances"][i]["cbs_cost"] - 1.0) for i in ids]
+        ax.plot(x + (j - (len(names) - 1) / 2) * 0.15, rel, "s", color=f"C{j + 1}", label=name)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xticks(x, ids, rotation=45, ha="right", fontsize=7)
+    ax.set_ylabel("long-run cost vs CBS true (%)")
+    ax.set_title("long run (after the warm-up): cost per period relative to CBS tuned with the true demand")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment | None = None,
                            rows: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Train (resuming), evaluate on the 16 instances (resuming), write lost-sales-learned.json; `rows` (default
@@ -444,7 +487,7 @@ def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment 
     result = {"experiment": "lost-sales-learned", "protocol": json.loads(json.dumps(asdict(exp), default=list)),
               "rules_dir": exp.rules_dir, "per_policy": per_policy, "summary": summary(per_policy, exp),
               "wall_seconds": time.perf_counter() - t0}
-    write_result(out, result, None)
+    write_result(out, result, lambda p: plot(result, p))
     return result
 
 
