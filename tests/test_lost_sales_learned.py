@@ -151,6 +151,11 @@ def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it
     stamp = {p: p.stat().st_mtime_ns for p in out.rglob("*.json") if "eval" in p.parts or p.name == "train.json"}
     run_lost_sales_learned(out, exp)
     assert all(p.stat().st_mtime_ns == t for p, t in stamp.items())
+    # a fresh clone has the committed eval/ files, not the ignored runs/: nothing is trained or scored again
+    import shutil
+    shutil.rmtree(out / "runs")
+    again = run_lost_sales_learned(out, exp)
+    assert again["summary"] == result["summary"] and not (out / "runs").exists()
     # a run limited to some rows scores those (from what is there) and refuses a row the protocol lacks
     assert set(run_lost_sales_learned(out, exp, rows=("hindsight",))["per_policy"]) == {"hindsight"}
     with pytest.raises(ValueError, match="no rows"):

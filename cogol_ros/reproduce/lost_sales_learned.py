@@ -350,15 +350,42 @@ def row_names(exp: LostSalesLearnedExperiment) -> tuple[str, ...]:
         (tuple(HINDSIGHT_ROWS) if exp.hindsight is not None else ()) + tuple(exp.algos)
 
 
-def train_runs(out: Path, exp: LostSalesLearnedExperiment, rows: tuple[str, ...] | None = None) -> dict[str, Path]:
+def run_config(exp: LostSalesLearnedExperiment, row: str, seed: int) -> dict[str, Any]:
+    """The training config of one (row, seed) as its train.json records it (JSON): what a scored run must match."""
+    if row == "rollout-pi":
+        cfg = asdict(exp.rollout_config(seed))
+    elif row in HINDSIGHT_ROWS:
+        cfg = asdict(exp.hindsight_config(HINDSIGHT_ROWS[row], seed))
+    else:
+        cfg = exp.train_config(row, seed).to_dict()
+    return json.loads(json.dumps(cfg, default=list))
+
+
+def policy_name(exp: LostSalesLearnedExperiment, run: str) -> str:
+    """A run's row name in the result ("<row>" with one seed, else "<row>/seed<k>")."""
+    return run.split("/")[0] if len(exp.seeds) == 1 else run
+
+
+def _eval_part(out: Path, name: str, iid: str) -> Path:
+    return out / "eval" / name.replace("/", "_") / f"{iid}.json"
+
+
+def scored(out: Path, exp: LostSalesLearnedExperiment, run: str, config: dict[str, Any]) -> bool:
+    """Whether every instance has this run's evaluation, made from a run of this config (the committed eval/
+    JSONs: a fresh clone neither trains nor scores it again)."""
+    parts = [_eval_part(out, policy_name(exp, run), iid) for iid in exp.instances]
+    return all(p.exists() and json.loads(p.read_text()).get("run_config") == config for p in parts)
+
+
+def train_runs(out: Path, exp: LostSalesLearnedExperiment, rows: tuple[str, ...] | None = None
+               ) -> dict[str, Path | None]:
     """Every (row, seed) of `rows` (default: all of `row_names`) trained to its budget (resuming a run that has
-    a resume file); returns the policy paths by run name ("<row>/seed<k>")."""
+    a resume file); returns the policy paths by run name ("<row>/seed<k>"), None for a run already `scored`."""
     import torch
 
-    from cogol_ros.learn.trainer import train
-
-    from cogol_ros.learn.rollout_pi import train_rollout_pi
     from cogol_ros.learn.hindsight_po import train_hindsight
+    from cogol_ros.learn.rollout_pi import train_rollout_pi
+    from cogol_ros.learn.trainer import train
 
     torch.set_num_threads(1)  # one process, one thread: the machine is shared
     rows = row_names(exp) if rows is None else tuple(rows)
@@ -366,49 +393,49 @@ def train_runs(out: Path, exp: LostSalesLearnedExperiment, rows: tuple[str, ...]
     if unknown:
         raise ValueError(f"lost-sales-learned: no rows {sorted(unknown)} in this protocol; it has "
                          f"{', '.join(row_names(exp))}")
-    paths = {}
-    if "rollout-pi" in rows:
+    paths: dict[str, Path | None] = {}
+    for row in (r for r in row_names(exp) if r in rows):
         for seed in exp.seeds:
-            paths[f"rollout-pi/seed{seed}"] = train_rollout_pi(exp.rollout_config(seed),
-                                                               out / "runs" / "rollout-pi" / f"seed{seed}",
-                                                               progress=True)
-    if exp.hindsight is not None:
-        for seed in exp.seeds:
-            shared = out / "runs" / "rollout-pi" / f"seed{seed}" / "belief.safetensors"
-            for name, with_belief in HINDSIGHT_ROWS.items():
-                if name not in rows:
-                    continue
-                paths[f"{name}/seed{seed}"] = train_hindsight(exp.hindsight_config(with_belief, seed),
-                                                              out / "runs" / name / f"seed{seed}", shared,
-                                                              progress=True)
-    for algo in (a for a in exp.algos if a in rows):
-        for seed in exp.seeds:
-            folder = out / "runs" / algo / f"seed{seed}"
-            done = folder / "train.json"
-            cfg = exp.train_config(algo, seed)
-            if done.exists() and (folder / "policy.safetensors").exists():
-                saved = json.loads(done.read_text())
-                if saved["config"] == json.loads(json.dumps(cfg.to_dict(), default=list)) and \
-                        saved["history"] and saved["history"][-1]["step"] >= cfg.total_steps:
-                    paths[f"{algo}/seed{seed}"] = folder / "policy.safetensors"
-                    continue
-            paths[f"{algo}/seed{seed}"] = Path(train(cfg, folder, resume=True, progress=False, tensorboard=False))
+            run, folder = f"{row}/seed{seed}", out / "runs" / row / f"seed{seed}"
+            if scored(out, exp, run, run_config(exp, row, seed)):
+                paths[run] = None
+                continue
+            if row == "rollout-pi":
+                paths[run] = train_rollout_pi(exp.rollout_config(seed), folder, progress=True)
+            elif row in HINDSIGHT_ROWS:
+                shared = out / "runs" / "rollout-pi" / f"seed{seed}" / "belief.safetensors"
+                paths[run] = train_hindsight(exp.hindsight_config(HINDSIGHT_ROWS[row], seed), folder, shared,
+                                             progress=True)
+            else:
+                cfg, done = exp.train_config(row, seed), folder / "train.json"
+                if done.exists() and (folder / "policy.safetensors").exists():
+                    saved = json.loads(done.read_text())
+                    if saved["config"] == run_config(exp, row, seed) and \
+                            saved["history"] and saved["history"][-1]["step"] >= cfg.total_steps:
+                        paths[run] = folder / "policy.safetensors"
+                        continue
+                paths[run] = Path(train(cfg, folder, resume=True, progress=False, tensorboard=False))
     return paths
 
 
 def evaluate_runs(out: Path, exp: LostSalesLearnedExperiment, policies: dict[str, Any],
-                  env_kwargs: dict[str, Any]) -> dict[str, dict[str, dict[str, Any]]]:
-    """Each named policy on each instance, one JSON per (policy, instance) under out/eval/ (resumable)."""
+                  env_kwargs: dict[str, Any], configs: dict[str, dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """Each named policy on each instance, one JSON per (policy, instance) under out/eval/, kept with the run's
+    config (`configs[name]`) and reused while it matches (resumable; a policy None must have them all)."""
     lyu = exp.rules
     per_policy: dict[str, dict[str, dict[str, Any]]] = {name: {} for name in policies}
     for iid in exp.instances:
         inst = instance(iid)
         rules = None
         for name, policy in policies.items():
-            part = out / "eval" / name.replace("/", "_") / f"{iid}.json"
+            part = _eval_part(out, name, iid)
             if part.exists():
-                per_policy[name][iid] = json.loads(part.read_text())
-                continue
+                saved = json.loads(part.read_text())
+                if saved.get("run_config") == configs[name]:
+                    per_policy[name][iid] = saved
+                    continue
+            if policy is None:
+                raise RuntimeError(f"{part}: no evaluation of this run's config, and no policy to make one")
             if rules is None:
                 index = list(INSTANCES).index(iid)
                 rules = cached_rule_trajectories(out / "rule_trajectories", inst, lyu, load_rules(exp.rules_dir, iid),
@@ -416,6 +443,7 @@ def evaluate_runs(out: Path, exp: LostSalesLearnedExperiment, policies: dict[str
             t0 = time.perf_counter()
             res = evaluate_instance(policy, name, inst, exp, rules, env_kwargs)
             res["wall_seconds"] = time.perf_counter() - t0
+            res["run_config"] = configs[name]
             part.parent.mkdir(parents=True, exist_ok=True)
             part.write_text(json.dumps(res, indent=1))
             per_policy[name][iid] = res
@@ -482,8 +510,12 @@ def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment 
         kind = name.split("/")[0]
         return RolloutPolicy if kind == "rollout-pi" else HindsightPolicy if kind in HINDSIGHT_ROWS else Policy
 
-    policies = {name.split("/")[0] if len(exp.seeds) == 1 else name: loader(name).load(p) for name, p in paths.items()}
-    per_policy = evaluate_runs(out, exp, policies, exp.env_kwargs())
+    policies = {policy_name(exp, run): None if p is None else loader(run).load(p) for run, p in paths.items()}
+    configs = {policy_name(exp, run): run_config(exp, run.split("/")[0], int(run.rsplit("seed", 1)[1]))
+               for run in paths}
+    per_policy = evaluate_runs(out, exp, policies, exp.env_kwargs(), configs)
+    per_policy = {n: {i: {k: v for k, v in r.items() if k != "run_config"} for i, r in per.items()}
+                  for n, per in per_policy.items()}  # each eval/ file keeps it; the protocol says it once
     result = {"experiment": "lost-sales-learned", "protocol": json.loads(json.dumps(asdict(exp), default=list)),
               "rules_dir": exp.rules_dir, "per_policy": per_policy, "summary": summary(per_policy, exp),
               "wall_seconds": time.perf_counter() - t0}
