@@ -160,3 +160,20 @@ def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it
     assert set(run_lost_sales_learned(out, exp, rows=("hindsight",))["per_policy"]) == {"hindsight"}
     with pytest.raises(ValueError, match="no rows"):
         run_lost_sales_learned(out, exp, rows=("ppo",))
+
+
+def test_rows_are_paired_over_instances_against_the_online_rule_and_each_other():
+    from cogol_ros.reproduce.lost_sales_learned import paired_over_instances
+
+    ids = ("p5-L1-poisson", "p5-L3-poisson", "p10-L1-poisson")
+    exp = LostSalesLearnedExperiment(instances=ids)
+    block = {"instances": {i: {"profit": {"200": {"online_rule": 40.0 + k, "hindsight": 40.5 + k,
+                                                  "hindsight-no-belief": 40.25 + k + 0.01 * k}}}
+                           for k, i in enumerate(ids)}}
+    per_policy = {"hindsight": dict.fromkeys(ids, {}), "hindsight-no-belief": dict.fromkeys(ids, {})}
+    out = paired_over_instances(block, per_policy, exp)
+    assert set(out) == {"hindsight-online_rule", "hindsight-no-belief-online_rule", "hindsight-hindsight-no-belief"}
+    assert out["hindsight-online_rule"]["200"]["mean"] == pytest.approx(0.5)
+    assert out["hindsight-online_rule"]["200"]["n"] == 3
+    assert out["hindsight-hindsight-no-belief"]["200"]["diffs"] == pytest.approx([0.25, 0.24, 0.23])
+    assert out["hindsight-hindsight-no-belief"]["200"]["holds"] == "above"

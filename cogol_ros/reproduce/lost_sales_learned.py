@@ -340,6 +340,28 @@ def summary(per_policy: dict[str, dict[str, dict[str, Any]]], exp: LostSalesLear
         out.setdefault("relative_to_cbs", {})[name] = {
             "T": int(last), "profit_at_T_mean_relative": float(np.mean(gaps)),
             "long_run_cost_mean_relative": float(np.mean(costs)), "instances": len(done)}
+    out["paired_over_instances"] = paired_over_instances(out, per_policy, exp)
+    return out
+
+
+def paired_over_instances(block: dict[str, Any], per_policy: dict[str, dict[str, Any]],
+                          exp: LostSalesLearnedExperiment) -> dict[str, dict[str, Any]]:
+    """"a-b" -> T -> `analysis.stats.paired_difference` of the mean profits over the instances both have (each
+    instance one pair, so the interval is over instances): every row against the online rule, and the rows that
+    differ only in the belief ("hindsight" - "hindsight-no-belief")."""
+    from cogol_ros.analysis.stats import paired_difference
+
+    pairs = [(name, "online_rule") for name in per_policy]
+    if all(r in per_policy for r in HINDSIGHT_ROWS):
+        pairs.append(tuple(HINDSIGHT_ROWS))
+    out: dict[str, dict[str, Any]] = {}
+    for a, b in pairs:
+        ids = [i for i in exp.instances if i in per_policy[a] and (b not in per_policy or i in per_policy[b])]
+        if len(ids) < 2:
+            continue
+        out[f"{a}-{b}"] = {h: paired_difference([block["instances"][i]["profit"][h][a] for i in ids],
+                                                [block["instances"][i]["profit"][h][b] for i in ids])
+                           for h in block["instances"][ids[0]]["profit"]}
     return out
 
 
