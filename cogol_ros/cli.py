@@ -431,7 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.set_defaults(func=cmd_export)
 
     r = sub.add_parser("reproduce", help="run an experiment of docs/results.md (JSON + PNG)")
-    r.add_argument("name", choices=["tracking", "belief", "cheetah", "inventory", "deploy", "theory", "lost-sales"])
+    r.add_argument("name", choices=["tracking", "belief", "cheetah", "inventory", "deploy", "theory", "lost-sales",
+                                    "lost-sales-learned"])
     r.add_argument("--out", default="out/reproduce",
                    help="results go into OUT/NAME/<protocol>/ (a protocol changed by --steps, --seeds ...: "
                         "<protocol>+steps=N...)")

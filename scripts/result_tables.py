@@ -4,10 +4,14 @@
   differences of the summary, the IQM over the test z, each agent against each fixed reference (per seed), COGOL against the oracle (issue 11's aim: within 10%) and
   the decoder check;
 - inventory (section 4): mean profit per 100-day episode [95% interval] / fill rate, per pattern and method; then
-  the test-pooled profit, the per-seed paired differences of the summary and the aims.
+  the test-pooled profit, the per-seed paired differences of the summary and the aims;
+- lost-sales-learned (section 7.2): per row the cells above the best published online method and the gaps to CBS
+  with the true parameters, the rows paired over the instances, and per instance the cold-start profits and the
+  long-run costs.
 
     python scripts/result_tables.py docs/figures/tracking/10-seeds/tracking.json
     python scripts/result_tables.py docs/figures/inventory/5-residual-gamma-0.9/inventory.json
+    python scripts/result_tables.py docs/figures/lost-sales-learned/lyu16-learned/lost-sales-learned.json
 """
 from __future__ import annotations
 
@@ -123,13 +127,47 @@ def per_z_tables(result: dict) -> str:
     return "\n".join(lines)
 
 
+def lost_sales_tables(result: dict) -> str:
+    from cogol_ros.reproduce.lost_sales_learned import markdown_table
+
+    s = result["summary"]
+    rows = list(result["per_policy"])
+    out = [markdown_table(result), "", "| pair (over the 16 instances) | T | mean difference of profit per period "
+           "[t 95%] | holds |", "|---|---|---|---|"]
+    for pair, per in s["paired_over_instances"].items():
+        for t, p in per.items():
+            out.append(f"| {pair} | {t} | {p['mean']:+.3f} [{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}] | {p['holds']} |")
+    head = " | ".join(f"{r} (se)" for r in rows)
+    out += ["", f"| instance | T | {head} | online rule | best published online | CBS true |",
+            "|---|---|" + "---|" * (len(rows) + 3)]
+    for iid, row in s["instances"].items():
+        for t, c in row["profit"].items():
+            mine = " | ".join(f"{c[r]:.2f} ({c[r + '_se']:.2f})" for r in rows)
+            pub = "-" if c["published_online"] is None else f"{c['published_online']:.1f}"
+            out.append(f"| {iid} | {t} | {mine} | {c['online_rule']:.2f} | {pub} | {c['cbs_true']:.2f} |")
+    out += ["", "| instance | CBS true (1000 x 5000) | " + " | ".join(f"{r} (se)" for r in rows) + " |",
+            "|---|---|" + "---|" * len(rows)]
+    for iid, row in s["instances"].items():
+        mine = " | ".join(f"{row[r + '_cost']:.3f} ({row[r + '_cost_se']:.3f})" for r in rows)
+        out.append(f"| {iid} | {row['cbs_cost']:.3f} | {mine} |")
+    return "\n".join(out)
+
+
+def tables_for(result: dict) -> str:
+    """The tables of a result file, by its experiment."""
+    kind = result.get("experiment")
+    if kind == "inventory":
+        return inventory_tables(result)
+    return lost_sales_tables(result) if kind == "lost-sales-learned" else per_z_tables(result)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("result")
     a = ap.parse_args()
     with open(a.result) as f:
         result = json.load(f)
-    print(inventory_tables(result) if result.get("experiment") == "inventory" else per_z_tables(result))
+    print(tables_for(result))
 
 
 if __name__ == "__main__":

@@ -94,7 +94,8 @@ def test_every_protocol_the_docs_name_is_one():
 
 
 SUMMARY = {"Tracking-1D": "tracking", "Belief": "belief", "Cheetah-Goal": "cheetah", "Inventory": "inventory",
-           "Deployment": "deploy", "Theorem 3.1": "theory", "Lost sales": "lost-sales"}
+           "Deployment": "deploy", "Theorem 3.1": "theory", "Lost sales, learned": "lost-sales-learned",
+           "Lost sales": "lost-sales"}
 
 
 def test_each_summary_row_quotes_its_experiments_headline_protocol():
@@ -119,7 +120,7 @@ def test_the_result_tables_commands_run_on_the_files_they_name():
     assert len(files) >= 5
     for f in sorted(files):
         result = json.loads((ROOT / f).read_text())
-        out = tables.inventory_tables(result) if result["experiment"] == "inventory" else tables.per_z_tables(result)
+        out = tables.tables_for(result)
         assert out.count("\n|") > 5, f
 
 

@@ -12,6 +12,7 @@ from cogol_ros.reproduce.cheetah import CheetahExperiment, run_cheetah
 from cogol_ros.reproduce.deploy import DeployExperiment, run_deploy
 from cogol_ros.reproduce.inventory import InventoryExperiment, rule_set, run_inventory
 from cogol_ros.reproduce.lost_sales import LostSalesExperiment, run_lost_sales
+from cogol_ros.reproduce.lost_sales_learned import LostSalesLearnedExperiment, run_lost_sales_learned
 from cogol_ros.reproduce.results import result_dir, variant
 from cogol_ros.reproduce.theory import TheoryExperiment, run_theory
 from cogol_ros.reproduce.tracking import TrackingExperiment, run_tracking
@@ -36,6 +37,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "deploy": Experiment(DeployExperiment, run_deploy),
     "theory": Experiment(TheoryExperiment, run_theory),
     "lost-sales": Experiment(LostSalesExperiment, run_lost_sales),
+    "lost-sales-learned": Experiment(LostSalesLearnedExperiment, run_lost_sales_learned),
 }
 
 

@@ -15,8 +15,8 @@ on the 16 instances; they are test only: no training, tuning or choice looks at 
    their per-trajectory profits are recomputed once from the committed levels and the online rule's seed
    (`rule_trajectories`, checked against the committed means) and cached beside the result.
 
-Not yet an entry of `experiments.EXPERIMENTS` (`cogol reproduce`): an entry needs its committed result and its
-row in docs/results.md's summary (tests/test_docs.py), which come with the first full run.
+`cogol reproduce lost-sales-learned` runs every row; `python -m cogol_ros.reproduce.lost_sales_learned --rows A,B`
+runs some of them into the same folder (the committed result holds the rows run so far).
 """
 from __future__ import annotations
 
