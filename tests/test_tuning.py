@@ -145,3 +145,48 @@ def test_a_confirmatory_tracking_run_tunes_first_and_writes_its_claims(tmp_path)
     # a protocol's own runs keep theirs beside its result
     stored = result_path(tmp_path / "runs" / "tracking" / "cogol_s0")
     assert stored == tmp_path / "run_results" / "tracking" / "cogol_s0.json" and stored.exists()
+
+
+def _sleep_and_tell(path: str) -> None:
+    import os
+    import time
+
+    with open(path, "w") as f:
+        f.write(str(os.getpid()))
+    time.sleep(120)
+
+
+def test_a_killed_reproduce_leaves_no_pool_worker_training_on(tmp_path):
+    """The experiments' pool workers die with the process that spawned them (a killed command's orphans
+    trained on into the run folders of the command restarted after it)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    tell = tmp_path / "worker.pid"
+    script = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+              "from cogol_ros.reproduce.runs import process_pool\n"
+              "from test_tuning import _sleep_and_tell\n"
+              "if __name__ == '__main__':\n"
+              "    with process_pool(1) as pool:\n"
+              f"        pool.submit(_sleep_and_tell, {str(tell)!r}).result()\n")
+    (tmp_path / "parent.py").write_text(script)
+    root = str(Path(__file__).parents[1])  # this checkout's package, not an installed copy
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    parent = subprocess.Popen([sys.executable, str(tmp_path / "parent.py")], cwd=root, env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while not (tell.exists() and tell.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        worker = int(tell.read_text())
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 10
+        while Path(f"/proc/{worker}").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not Path(f"/proc/{worker}").exists() or "Z" in Path(f"/proc/{worker}/stat").read_text().split()[2]
+    finally:
+        parent.kill()

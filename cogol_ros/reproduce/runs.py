@@ -269,6 +269,23 @@ def seed_groups(exp: Protocol) -> list[tuple[int, ...]]:
     return [seeds[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
 
 
+def die_with_parent() -> None:
+    """A pool worker's initializer: the kernel sends it SIGTERM when the process that spawned it dies (Linux
+    prctl PR_SET_PDEATHSIG), so a killed `cogol reproduce` leaves no worker training on into its run folders."""
+    import ctypes
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+
+
+def process_pool(workers: int):
+    """The spawned process pool the experiments train in (see `die_with_parent`)."""
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=die_with_parent)
+
+
 def train_runs(exp: Protocol, out: Path) -> list[dict[str, Any]]:
     """Every (algo, seed) of the protocol, in that order; run folders under out/runs/<env>/; one job per
     (algo, seed group of `seed_groups`), in a local process pool or, with `exp.ray_address`, as Ray tasks."""
@@ -278,7 +295,7 @@ def train_runs(exp: Protocol, out: Path) -> list[dict[str, Any]]:
     if exp.workers > 1 and len(jobs) > 1:
         # spawned, not forked: the caller may hold threads (DDS, Ray, OpenMP) that a forked child inherits
         # half-copied, which crashed the pool's workers in a test process that had run rclpy and Ray
-        with ProcessPoolExecutor(max_workers=exp.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with process_pool(exp.workers) as pool:
             return [r for rs in pool.map(train_and_eval_group, jobs) for r in rs]
     return [r for j in jobs for r in train_and_eval_group(j)]
 

@@ -96,10 +96,7 @@ def tune(exp, out_dir: str | Path, rule: TuningRule | None = None) -> dict[str, 
     """Run the rule for every algorithm of protocol `exp` (a `runs.Protocol`) under out_dir/<algo>/<candidate>/runs/
     (finished candidate runs are reused) and write out_dir/tuning.json; returns {"rule", "chosen": {algo:
     setting}, "overrides": {algo: TrainConfig overrides}, "stages": {algo: [{candidate: score}]}}."""
-    from concurrent.futures import ProcessPoolExecutor
-    import multiprocessing
-
-    from cogol_ros.reproduce.runs import train_and_eval_group
+    from cogol_ros.reproduce.runs import process_pool, train_and_eval_group
 
     rule = rule or TuningRule()
     out = Path(out_dir)
@@ -113,7 +110,7 @@ def tune(exp, out_dir: str | Path, rule: TuningRule | None = None) -> dict[str, 
         cands = [(a, {**chosen[a], setting_name: v}) for a in exp.algos for v in values]
         jobs = [_job(a, s, rule, base, out) for a, s in cands]
         if exp.workers > 1 and len(jobs) > 1:
-            with ProcessPoolExecutor(max_workers=exp.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            with process_pool(exp.workers) as pool:
                 results = list(pool.map(train_and_eval_group, jobs))
         else:
             results = [train_and_eval_group(j) for j in jobs]
