@@ -49,6 +49,22 @@ def separation(path: str, per_z: int, seed: int) -> dict:
     return {"policy": path, "per_z": out, "train_test_gap": gap, "gap_over_spread": gap / float(np.mean(spreads))}
 
 
+def protocol_kl(env: str, version: str | None) -> dict:
+    """{"kl_weight": w} where the env's protocol takes its KL weight from a sweep's pick (`kl_choice`), else {}
+    (its own weight stands); a pick not available yet is an error that says to give --vae kl_weight=W."""
+    from cogol_ros.reproduce.experiments import protocol
+    from cogol_ros.reproduce.runs import chosen_kl
+
+    exp = protocol({"cheetah-goal": "cheetah"}.get(env, env), version)[0]
+    if getattr(exp, "kl_choice", None) is None:
+        return {}
+    try:
+        return {"kl_weight": chosen_kl(exp.kl_choice)}
+    except ValueError as e:
+        raise SystemExit(f"{env} protocol {exp.version}: its KL weight is a sweep's pick, not available: {e}; "
+                         "give --vae kl_weight=W") from None
+
+
 def per_latent(a: argparse.Namespace) -> dict:
     """The per-latent separation over t of each seed's VAE (--env) or of each --policy, and their mean."""
     from dataclasses import asdict
@@ -77,10 +93,12 @@ def per_latent(a: argparse.Namespace) -> dict:
         spec_ = importlib.util.spec_from_file_location("relabel_check_script", Path(__file__).with_name("relabel_check.py"))
         rc = importlib.util.module_from_spec(spec_)
         spec_.loader.exec_module(rc)
+        vae_over, _ = rc.parse_variant(",".join(f"vae.{kv}" for kv in a.vae) if a.vae else "default")
+        if "kl_weight" not in vae_over:  # the KL weight the protocol's runs train with (its kl_choice's pick)
+            vae_over = {**vae_over, **protocol_kl(a.env, a.protocol)}
         for seed in (int(s) for s in a.seeds.split(",")):
             cfg, _ = rc.base_config(a.env, a.protocol, a.algo, seed)
             d = cfg.to_dict()
-            vae_over, _ = rc.parse_variant(",".join(f"vae.{kv}" for kv in a.vae) if a.vae else "default")
             d["vae"] = {**(d["vae"] or {"situation_dim": get_spec(cfg.env, **cfg.env_kwargs).situation_dim}), **vae_over}
             cfg = TrainConfig.from_dict(d)
             vae = train_vae(cfg)["vae"]

@@ -135,3 +135,26 @@ def test_lost_sales_sequences_are_inventory_situations_of_their_family():
         ["poisson-10", "geometric-10", "negative-binomial-10-k2", "poisson-weekly-cycle"])
     with pytest.raises(ValueError, match="one-SKU"):
         lost_sales_separation(ContextVAE(VAEConfig(situation_dim=5, hidden=8), seed=0))
+
+
+def test_belief_separation_takes_the_kl_weight_the_protocol_trains_with(monkeypatch):
+    import importlib.util
+    from pathlib import Path
+
+    from cogol_ros.reproduce.runs import chosen_kl
+    from cogol_ros.reproduce.tracking import CONFIRMATORY_KL
+
+    spec = importlib.util.spec_from_file_location("belief_separation_script", Path(__file__).resolve().parents[1] /
+                                                  "scripts" / "belief_separation.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.protocol_kl("tracking", "confirmatory") == {"kl_weight": chosen_kl(CONFIRMATORY_KL)}
+    assert mod.protocol_kl("tracking", "10-seeds") == {}  # its own weight stands
+    from cogol_ros.reproduce import runs
+
+    def unfinished(choice):
+        raise ValueError(f"kl_choice {choice!r}: not complete")
+
+    monkeypatch.setattr(runs, "chosen_kl", unfinished)  # a sweep still running: say what to give instead
+    with pytest.raises(SystemExit, match="kl_weight=W"):
+        mod.protocol_kl("inventory", "6-confirmatory")
