@@ -441,7 +441,8 @@ def train_runs(out: Path, exp: LostSalesLearnedExperiment, rows: tuple[str, ...]
 
 
 def evaluate_runs(out: Path, exp: LostSalesLearnedExperiment, policies: dict[str, Any],
-                  env_kwargs: dict[str, Any], configs: dict[str, dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+                  env_kwargs: dict[str, Any], configs: dict[str, dict[str, Any]]
+                  ) -> dict[str, dict[str, dict[str, Any]]]:
     """Each named policy on each instance, one JSON per (policy, instance) under out/eval/, kept with the run's
     config (`configs[name]`) and reused while it matches (resumable; a policy None must have them all)."""
     lyu = exp.rules
@@ -499,7 +500,8 @@ def plot(result: dict[str, Any], path: Path) -> None:
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xticks(x, ids, rotation=45, ha="right", fontsize=7)
     ax.set_ylabel("profit - best published online")
-    ax.set_title("cold start, censored sales: mean profit over the first T periods minus Lyu et al.'s best (TED Table 2)")
+    ax.set_title("cold start, censored sales: mean profit over the first T periods minus Lyu et al.'s best "
+                 "(TED Table 2)")
     ax.legend(fontsize=6, ncol=len(keys))
     ax = axes[1]
     for j, name in enumerate(names):
