@@ -26,7 +26,7 @@ from cogol_ros.envs.lost_sales import LostSalesBatch
 from cogol_ros.envs.lost_sales_env import model_of, recording_levels
 from cogol_ros.envs.lost_sales_problems import ProblemDistribution
 from cogol_ros.inventory.online_cbs import OnlineCBSConfig, tune_cbs_under
-from cogol_ros.learn.hindsight_po import HindsightPolicy
+from cogol_ros.inventory.hindsight_po import HindsightPolicy
 
 CHECK = {"problems": 24, "trajectories": 200, "periods": 2000, "horizons": (200, 1000, 2000), "warmup": 500,
          "seed": 2027, "tune": {"paths": 64, "sim_periods": 600, "sim_warmup": 100}, "rounds": 30}

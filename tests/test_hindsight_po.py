@@ -1,4 +1,4 @@
-"""The hindsight learner (cogol_ros.learn.hindsight_po): its differentiable plant is the benchmark's, its history
+"""The hindsight learner (cogol_ros.inventory.hindsight_po): its differentiable plant is the benchmark's, its history
 statistics are the Kaplan-Meier estimate of what was observed, it learns, resumes and acts through the
 benchmark's evaluation."""
 import json
@@ -10,7 +10,7 @@ import torch
 from cogol_ros.envs.lost_sales import LostSalesBatch
 from cogol_ros.inventory.kaplan_meier import KaplanMeier
 from cogol_ros.inventory.lost_sales_benchmark import instance
-from cogol_ros.learn.hindsight_po import (HISTORY_FEATURES, CensoredHistory, HindsightConfig, HindsightPolicy,
+from cogol_ros.inventory.hindsight_po import (HISTORY_FEATURES, CensoredHistory, HindsightConfig, HindsightPolicy,
                                           LevelCapNet, TorchPlant, order_of, run_episode, train_hindsight)
 from cogol_ros.reproduce.lost_sales_learned import run_policy
 
@@ -84,7 +84,7 @@ def test_training_lowers_the_cost_of_a_batch_it_never_trained_on():
 
 
 def test_a_tiny_run_resumes_to_the_same_network_and_acts_through_the_benchmarks_evaluation(tmp_path, monkeypatch):
-    import cogol_ros.learn.hindsight_po as hpo
+    import cogol_ros.inventory.hindsight_po as hpo
 
     cfg = HindsightConfig(**TINY)
     path = train_hindsight(cfg, tmp_path / "whole", progress=False)

@@ -133,7 +133,7 @@ def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it
     algos = ("cogol", "cogol-no-offdyn", "situational", "oracle")
     assert set(result["per_policy"]) == set(algos) | {"rollout-pi", "hindsight", "hindsight-no-belief"}
     # the hindsight row feeds the rollout learner's belief (trained once), the other row none
-    from cogol_ros.learn.hindsight_po import HindsightPolicy
+    from cogol_ros.inventory.hindsight_po import HindsightPolicy
     with_belief = HindsightPolicy.load(out / "runs" / "hindsight" / "seed0" / "policy.safetensors")
     assert with_belief.vae is not None and with_belief.cfg.belief_settings["vae_steps"] == ROLLOUT_TINY["vae_steps"]
     assert HindsightPolicy.load(out / "runs" / "hindsight-no-belief" / "seed0" / "policy.safetensors").vae is None

@@ -78,7 +78,7 @@ class LostSalesLearnedExperiment:
       starts from a good heuristic; the network never sees z). None: not trained. It trains before the SAC
       runs (a fraction of their time).
     - `hindsight` (added after the rollout learner's failure, `docs/results.md` 7.1, before any learned policy
-      was scored on the 16 instances): `cogol_ros.learn.hindsight_po`'s defaults over the same `problems`, a
+      was scored on the 16 instances): `cogol_ros.inventory.hindsight_po`'s defaults over the same `problems`, a
       capped base-stock head on the Kaplan-Meier statistics of the censored sales, trained by backpropagating
       simulated costs (240 batches of 256 cold starts x 1000 periods, about 50 min of one core); rows
       "hindsight" (with the rollout learner's belief, COGOL's) and "hindsight-no-belief" (without), so the
@@ -154,7 +154,7 @@ class LostSalesLearnedExperiment:
 
     def hindsight_config(self, belief: bool, seed: int = 0):
         """The hindsight learner's config, with or without the belief (None without the learner)."""
-        from cogol_ros.learn.hindsight_po import HindsightConfig
+        from cogol_ros.inventory.hindsight_po import HindsightConfig
         from cogol_ros.learn.rollout_pi import BELIEF_FIELDS
 
         if self.hindsight is None:
@@ -405,7 +405,7 @@ def train_runs(out: Path, exp: LostSalesLearnedExperiment, rows: tuple[str, ...]
     a resume file); returns the policy paths by run name ("<row>/seed<k>"), None for a run already `scored`."""
     import torch
 
-    from cogol_ros.learn.hindsight_po import train_hindsight
+    from cogol_ros.inventory.hindsight_po import train_hindsight
     from cogol_ros.learn.rollout_pi import train_rollout_pi
     from cogol_ros.learn.trainer import train
 
@@ -528,7 +528,7 @@ def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment 
     exp = exp or LostSalesLearnedExperiment()
     out = Path(out_dir)
     paths = train_runs(out, exp, rows)
-    from cogol_ros.learn.hindsight_po import HindsightPolicy
+    from cogol_ros.inventory.hindsight_po import HindsightPolicy
 
     def loader(name: str):
         kind = name.split("/")[0]
