@@ -44,6 +44,7 @@ import torch
 from torch import nn
 
 from cogol_ros.envs.demand_families import MAX_CYCLE
+from cogol_ros.envs.lost_sales import MAX_LEAD_TIME
 from cogol_ros.envs.lost_sales_env import MAX_ORDER, draw
 from cogol_ros.envs.lost_sales_problems import ProblemDistribution
 from cogol_ros.inventory.kaplan_meier import KaplanMeier
@@ -163,8 +164,8 @@ class CensoredHistory:
         now = c[:, 3].astype(np.int64) % cycle
         rows = np.arange(self.n)
         lead = np.asarray(lead_time, dtype=np.int64)
-        ahead = np.stack([rel[rows, (now + j) % cycle] for j in range(11)], axis=1)
-        within = np.arange(11)[None, :] <= lead[:, None]
+        ahead = np.stack([rel[rows, (now + j) % cycle] for j in range(MAX_LEAD_TIME + 1)], axis=1)
+        within = np.arange(MAX_LEAD_TIME + 1)[None, :] <= lead[:, None]
         rel_lead = (ahead * within).sum(-1) / within.sum(-1)
         feats = np.column_stack([
             np.log(m / 10.0), np.minimum(cv, 5.0), np.log1p(events) / 8.0, self.stockouts / np.maximum(periods, 1),
@@ -344,6 +345,8 @@ def run_episode(net: LevelCapNet, vae: ContextVAE | None, cfg: HindsightConfig, 
     beliefs = StreamingBelief(vae, cfg.envs) if vae is not None else None
     lead = torch.as_tensor(drawn["lead_time"], dtype=torch.float32)
     c = np.column_stack([np.zeros(cfg.envs), np.ones(cfg.envs), cycle, np.zeros(cfg.envs)])
+    known = np.column_stack([drawn["lead_time"], drawn["penalty"], drawn["holding"]]).astype(np.float64)
+    # the state channels the network reads (L, p, h: `policy_inputs` takes the last three), fixed per episode
     total, losses = 0.0, []
     for t0 in range(0, cfg.episode_length, cfg.window):
         plant.detach()
@@ -352,7 +355,7 @@ def run_episode(net: LevelCapNet, vae: ContextVAE | None, cfg: HindsightConfig, 
             history.observe(c)
             b = beliefs.update(c) if beliefs is not None else None
             feats, m = history.features(c, drawn["lead_time"])
-            x = torch.from_numpy(policy_inputs(feats, plant.state(), b))
+            x = torch.from_numpy(policy_inputs(feats, known, b))
             level, cap = level_cap(net(x), torch.as_tensor(m, dtype=torch.float32), lead)
             q = order_of(level, cap, plant.position, cfg.max_order)
             d = torch.as_tensor(draw(z, np.full(cfg.envs, t), rng), dtype=torch.float32)

@@ -169,10 +169,10 @@ def stored_result(cfg, run_dir: Path, exp: dict[str, Any]) -> dict[str, Any] | N
 def store_result(cfg, run_dir: Path, exp: dict[str, Any], result: dict[str, Any]) -> None:
     path = result_path(run_dir)
     path.parent.mkdir(parents=True, exist_ok=True)
+    from cogol_ros.learn.checkpoint import atomic_write_bytes
+
     doc = {"config": cfg.to_dict(), "eval": _eval_settings(exp), "result": result}
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(doc, indent=1, default=str))
-    tmp.replace(path)
+    atomic_write_bytes(path, json.dumps(doc, indent=1, default=str).encode())
 
 
 def _resume_steps(cfg, run_dir: Path) -> set[int]:
