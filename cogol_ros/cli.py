@@ -65,7 +65,7 @@ def cmd_eval(a: argparse.Namespace) -> int:
     env = a.env or policy.meta["env"]
     env_kwargs = policy.meta.get("env_kwargs", {}) if env == policy.meta["env"] else {}
     z_rows = z_rows_for(env, a.z, env_kwargs)
-    table = adapter(env).evaluation  # the env's own table (inventory: warehouse KPIs), else per-z returns
+    table = adapter(env, **env_kwargs).evaluation  # the env's own table (inventory: warehouse KPIs), else per-z returns
     if table:
         result, text = load(table)(policy, z_rows, a.episodes, a.seed, env_kwargs)
     else:
@@ -80,12 +80,12 @@ def cmd_eval(a: argparse.Namespace) -> int:
 
 
 def _load_acting(path: str):
-    """A policy checkpoint (.safetensors), its export (`cogol export`) or a classical rule's file (.json,
-    `cogol_ros.inventory.rules`)."""
-    if str(path).endswith(".json"):
-        from cogol_ros.inventory.rules import load_rule
+    """A policy checkpoint (.safetensors), its export (`cogol export`), a classical rule's file (.json,
+    `cogol_ros.inventory.rules`) or a hindsight policy checkpoint (`cogol_ros.inventory.agent_files`)."""
+    from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
 
-        return load_rule(path)
+    if is_agent_file(path):
+        return load_agent_file(path)
     from cogol_ros.learn import backends
 
     return backends.load(path)  # a .safetensors on torch, a `cogol export` folder or .onnx on onnxruntime
@@ -155,7 +155,8 @@ def _stack_config(a: argparse.Namespace, checkpoint: str):
         z = [float(v) for v in a.z.split(",")] if a.z else []
     except ValueError:
         raise ValueError(f"--z {a.z!r}: expected numbers separated by commas, e.g. --z 3.0") from None
-    return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=meta.get("env_kwargs", {}), z=z,
+    env_kwargs = {**meta.get("env_kwargs", {}), **_parse_kv(a.env_arg)}  # the sim's instance: L, p, h ...
+    return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=env_kwargs, z=z,
                        z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
                        record=a.record, namespace=a.namespace, domain_id=a.domain_id,
                        action_timeout=a.action_timeout, input_timeout=a.input_timeout, compose=a.compose,
@@ -246,6 +247,8 @@ def _stack_args(p: argparse.ArgumentParser) -> None:
     from cogol_ros.deploy.stack import StackConfig as S  # its defaults are the nodes' (SimConfig, PolicyNodeConfig)
 
     p.add_argument("--z", default=None, help="z of the sim, comma separated (default: drawn from --z-set)")
+    p.add_argument("--env-arg", action="append", metavar="NAME=VALUE",
+                   help="an env kwarg of the sim on top of the checkpoint's (e.g. lead_time=3 for a lost-sales instance)")
     p.add_argument("--z-set", default=S.z_set)
     p.add_argument("--seed", type=int, default=S.seed, help="episode k uses env seed SEED + k")
     p.add_argument("--episodes", type=int, default=S.episodes)
@@ -271,7 +274,7 @@ def cmd_report(a: argparse.Namespace) -> int:
     from cogol_ros.envs import adapter
 
     r = write_report(a.bag, a.out, plot_episodes=a.plot_episodes)
-    kpis = adapter(r["env"]).kpis  # the figures the env's report section adds per episode (inventory: KPIs)
+    kpis = adapter(r["env"], **r["env_kwargs"]).kpis  # the figures the env's report section adds per episode (inventory: KPIs)
     print(f"{r['bag']}: {r['env']}, {len(r['episodes'])} episodes" + (f"; missing topics: {', '.join(r['missing'])}"
                                                                      if r["missing"] else ""))
     for e in r["episodes"]:
@@ -422,7 +425,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     u = sub.add_parser("up", help="start the node stack (sim, belief, policy, feed, recorder) as processes")
     _stack_args(u)
-    u.add_argument("checkpoint", help="a policy .safetensors, or an inventory rule .json (the policy node runs it)")
+    u.add_argument("checkpoint", help="a policy .safetensors (or its export), an inventory rule .json or a lost-sales "
+                                      "hindsight policy (the policy node runs those two as rules)")
     u.set_defaults(func=cmd_up)
 
     x = sub.add_parser("export", help="a policy checkpoint as ONNX graphs (encoder step, actor) for onnxruntime")
@@ -432,7 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("reproduce", help="run an experiment of docs/results.md (JSON + PNG)")
     r.add_argument("name", choices=["tracking", "belief", "cheetah", "inventory", "deploy", "theory", "lost-sales",
-                                    "lost-sales-learned"])
+                                    "lost-sales-learned", "lost-sales-offline"])
     r.add_argument("--out", default="out/reproduce",
                    help="results go into OUT/NAME/<protocol>/ (a protocol changed by --steps, --seeds ...: "
                         "<protocol>+steps=N...)")

@@ -5,6 +5,12 @@ envs are registered, with the options of `DemoConfig`.
   training range (sim, situation feed, belief, policy with the shipped COGOL checkpoint, recorder), then the
   offline evaluation of that checkpoint and of the Situational RL one at that z, and which seeds they are
   beside the protocol's multi-seed paired comparison (`tracking_selection_note`).
+* `lost_sales_demo`: one of the lost-sales benchmark's instances (`LOST_SALES_INSTANCE`) as a warehouse, cold
+  start, censored sales: the stack with the shipped hindsight policy (the learner of `cogol reproduce
+  lost-sales-learned`, under COGOL's belief, trained once over a family of problems), with the online KM-CBS
+  rule (the same information) and with capped base-stock tuned with the true demand (more information); profit
+  and cost per period, fill rate and stock-out share from `cogol report` of
+  each bag, beside the protocol's figures for the instance over its many trajectories.
 * `warehouse_demo`: the inventory stack replaying the most recent window of a warehouse's demand export
   (converted as `cogol situations from-history` does), once with the shipped inventory COGOL checkpoint and
   once with the EWMA order-up-to rule as the policy node; profit, fill rate and cycle service level of both
@@ -32,6 +38,12 @@ DEMO_SKU = "ice-cone"
 has one SKU; the first SKU in sorted order, fixed before any run)."""
 DEMO_WINDOW = -1
 """Which 100-day window of the converted history the demo replays: the most recent (fixed before any run)."""
+LOST_SALES_INSTANCE = "p10-L3-geometric"
+"""The lost-sales benchmark instance the demo runs as a warehouse (fixed before any run through the stack: the
+highest-variance demand at the middle lead time, where the learned policy's lead over the online rule is largest
+in the protocol's tables)."""
+LOST_SALES_PERIODS = 200
+"""Periods of the demo's cold-start episode: the benchmark's first horizon T."""
 
 
 @dataclass(frozen=True)
@@ -61,11 +73,12 @@ class DemoConfig:
 
 
 def demos() -> dict[str, Callable[[DemoConfig], None]]:
-    """{env name: its demo scenario} of every registered env that has one, in registration order."""
-    from cogol_ros.envs import ENVS, adapter
+    """{name: its demo scenario} of every registered env (and each other model of an env: inventory's
+    "lost-sales") that has one, in registration order."""
+    from cogol_ros.envs import ENVS, adapters
     from cogol_ros.envs.adapters import load
 
-    return {name: load(adapter(name).demo) for name in ENVS if adapter(name).demo}
+    return {label: load(a.demo) for name in ENVS for label, a in adapters(name).items() if a.demo}
 
 
 def tracking_demo(a: DemoConfig) -> None:
@@ -102,13 +115,9 @@ def tracking_demo(a: DemoConfig) -> None:
 def warehouse_demo(a: DemoConfig) -> None:
     """The inventory stack (sim + feed replaying a converted demand history + agent + kpi node + recorder), once
     with the COGOL checkpoint and once with the EWMA rule; reports of both bags and their KPIs side by side."""
-    import time
-
     from cogol_ros import data
     from cogol_ros.data.history import HistoryConfig, from_history
-    from cogol_ros.deploy.report import write_report
     from cogol_ros.inventory.rules import load_rule
-    from cogol_ros.deploy.stack import StackConfig, up
 
     checkpoint = a.inventory_checkpoint or str(ASSETS / "inventory_cogol.safetensors")
     rule = a.inventory_rule or str(ASSETS / "inventory_ewma.json")
@@ -141,25 +150,15 @@ def warehouse_demo(a: DemoConfig) -> None:
           f"{a.inventory_sku}): {h.data.num_sequences} windows of {h.data.length} days in {situations}; replaying "
           f"window {sequence} (from {start}, the most recent) by a feed node, {a.inventory_episodes} lockstep "
           f"episode(s) each (initial stock drawn by seed {a.seed} + k)")
-    stamp = time.strftime("%Y%m%d_%H%M%S")
-    rows = {}
-    for name, agent in ((policy.algo, checkpoint), (load_rule(rule).name, rule)):
-        bag = out / f"bag_inventory_{name}_{stamp}"
-        print(f"  {name}: {agent}, recording {bag}")
-        up(StackConfig(checkpoint=agent, env="inventory", env_kwargs=env_kwargs, seed=a.seed,
-                       episodes=a.inventory_episodes, feed=f"file:{situations}", feed_sequence=sequence,
-                       record=str(bag), namespace="/cogol_demo_inv", **PATIENT_TIMEOUTS), log=lambda line: print(f"    {line}"))
-        report_dir = out / f"report_inventory_{name}_{stamp}"
-        rows[name] = (write_report(bag, report_dir), report_dir)
-        sources = {ep.get("orders_source") for ep in rows[name][0]["episodes"]}
-        if sources != {"action_cmd"}:
-            raise RuntimeError(f"{bag}: the orders placed are not the sim's action_cmd ({sources})")
-    print(f"  {'':>18}  {'profit':>8}  {'fill rate':>9}  {'cycle service':>13}   (per episode, from the bag's report)")
+    rows = _run_and_report({policy.algo: checkpoint, load_rule(rule).name: rule}, out, "inventory",
+                           env="inventory", env_kwargs=env_kwargs, seed=a.seed, episodes=a.inventory_episodes,
+                           feed=f"file:{situations}", feed_sequence=sequence, namespace="/cogol_demo_inv")
     for name, (rep, _) in rows.items():
-        for ep in rep["episodes"]:
-            k = ep["kpis"]
-            print(f"  {name:>18}  {k['profit']:8.2f}  {k['fill_rate']:9.3f}  {k['cycle_service_level']:13.3f}   "
-                  f"{ep['tag']}")
+        sources = {ep.get("orders_source") for ep in rep["episodes"]}
+        if sources != {"action_cmd"}:
+            raise RuntimeError(f"{rep['bag']}: the orders placed are not the sim's action_cmd ({sources})")
+    _print_kpis(rows, 18, (("profit", "profit", 8, ".2f"), ("fill rate", "fill_rate", 9, ".3f"),
+                           ("cycle service", "cycle_service_level", 13, ".3f")), "per episode, from the bag's report")
     for name, (rep, report_dir) in rows.items():
         live = _last_live_kpi(rep["bag"])
         if live:
@@ -173,6 +172,37 @@ def warehouse_demo(a: DemoConfig) -> None:
     else:
         print(f"  note: {checkpoint} is not a shipped checkpoint chosen by the rule of docs/checkpoints.md (given, or "
               f"no {selection.name} yet): one run, no conclusion; docs/results.md has the multi-seed comparison")
+
+
+def _run_and_report(agents: dict[str, str], out: Path, prefix: str, **stack) -> dict[str, tuple[dict, Path]]:
+    """Each agent (name -> its file) through the stack with the same settings `stack` (StackConfig fields),
+    recorded to out/bag_<prefix>_<name>_<stamp>; name -> (`cogol report` of its bag, the report's folder)."""
+    import time
+
+    from cogol_ros.deploy.report import write_report
+    from cogol_ros.deploy.stack import StackConfig, up
+
+    stamp = time.strftime("%Y%m%d_%H%M%S")
+    rows = {}
+    for name, agent in agents.items():
+        bag = out / f"bag_{prefix}_{name}_{stamp}"
+        print(f"  {name}: {agent}, recording {bag}")
+        up(StackConfig(checkpoint=agent, record=str(bag), **stack, **PATIENT_TIMEOUTS),
+           log=lambda line: print(f"    {line}"))
+        report_dir = out / f"report_{prefix}_{name}_{stamp}"
+        rows[name] = (write_report(bag, report_dir), report_dir)
+    return rows
+
+
+def _print_kpis(rows: dict[str, tuple[dict, Path]], width: int, columns: tuple[tuple[str, str, int, str], ...],
+                note: str) -> None:
+    """A table of each agent's report KPIs per episode: columns (header, KPI key, width, format)."""
+    print(f"  {'':>{width}}  " + "  ".join(f"{h:>{w}}" for h, _, w, _ in columns) + f"   ({note})")
+    for name, (rep, _) in rows.items():
+        for ep in rep["episodes"]:
+            k = ep["kpis"]
+            print(f"  {name:>{width}}  " + "  ".join(f"{k[key]:{w}{fmt}}" for _, key, w, fmt in columns)
+                  + f"   {ep['tag']}")
 
 
 def _last_live_kpi(bag) -> dict[str, float]:
@@ -228,3 +258,49 @@ def tracking_selection_note(sel: dict, z: float) -> str:
         mark = "  <- this demo's z" if key != "test pooled" and abs(float(key) - z) < 1e-9 else ""
         lines.append(f"  z = {key:>11}: {r['mean']:+8.1f} [{r['ci95'][0]:+.1f}, {r['ci95'][1]:+.1f}]  {verdict}{mark}")
     return "\n".join(lines)
+
+
+def lost_sales_demo(a: DemoConfig) -> None:
+    """A lost-sales benchmark instance through the stack (sim with its censored sales, policy node, kpi node,
+    recorder), with the shipped hindsight policy, the online KM-CBS rule and CBS tuned with the true demand, on the
+    same demand path (the sim's draws depend on the seed only); reports of the bags side by side, and the committed
+    figures of the instance."""
+    from cogol_ros.inventory.lost_sales_benchmark import instance, stack_env_kwargs, z_row
+
+    policy, online, rule, selection = (ASSETS / n for n in ("lost_sales_hindsight.safetensors", "lost_sales_online.json",
+                                                            "lost_sales_cbs.json", "lost_sales_selection.json"))
+    for path in (policy, online, rule, selection):
+        if not path.is_file():
+            raise ValueError(f"{path} is missing: ship it (python scripts/ship_checkpoints.py --lost-sales)")
+    sel = json.loads(selection.read_text())
+    inst = instance(sel["instance"])
+    env_kwargs, z = stack_env_kwargs(inst, int(sel["periods"])), z_row(inst)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"\ncogol demo, lost sales: instance {inst.id} of the Lyu, Zhang & Xin (2024) benchmark ({inst.family} demand "
+          f"of mean {inst.mean:g}, lead time {inst.lead_time}, p = {inst.penalty:g}, h = {inst.holding:g}), "
+          f"{sel['periods']} periods from a cold start; the agent sees sales and stock-outs only (censored demand)")
+    rows = _run_and_report({"hindsight": str(policy), "online-rule": str(online), "cbs-true": str(rule)}, out,
+                           "lost_sales", env="inventory",
+                           env_kwargs=env_kwargs, z=z, seed=a.seed, episodes=1, namespace="/cogol_demo_ls")
+    _print_kpis(rows, 12, (("profit/period", "profit_per_period", 13, ".2f"), ("cost/period", "cost_per_period", 11, ".2f"),
+                           ("fill rate", "fill_rate", 9, ".3f"), ("no stock-out", "cycle_service_level", 12, ".3f")),
+                "from the bag's report")
+    for name, (rep, report_dir) in rows.items():
+        live = _last_live_kpi(rep["bag"])
+        if live:
+            print(f"  {name:>12}  live on the kpi topic (kpi_node), period {live['days']:.0f}: profit/period "
+                  f"{live['profit'] / max(live['days'], 1.0):.2f}, fill rate {live['fill_rate']:.3f}")
+        print(f"  report of {name}: {report_dir / 'report.json'} and {rep['figure']}")
+    print(lost_sales_selection_note(sel))
+
+
+def lost_sales_selection_note(sel: dict) -> str:
+    """What the protocol measured on the demo's instance (docs/results.md 7.2), beside the one path run here."""
+    c = sel["cold_start_profit"]
+    return (f"  one demand path is one sample. The protocol ({sel['result']}) on {sel['instance']}, mean profit per period "
+            f"over the first {sel['periods']} periods of its cold-start trajectories (common random numbers; standard "
+            f"errors): hindsight {c['hindsight']:.2f} ({c['hindsight_se']:.2f}), CBS with the true demand "
+            f"{c['cbs_true']:.2f} ({c['cbs_true_se']:.2f}), the online KM-CBS rule {c['online_rule']:.2f} "
+            f"({c['online_rule_se']:.2f}), the best published online method {c['published_online']:.1f}. The shipped "
+            f"policy is the row's only training run (seed {sel['seed']}).")

@@ -127,3 +127,13 @@ layouts:
     action_cmd: 'the order placed per SKU (order_*, units; clip(target - position, 0, max_order) for a target), published by sim_node, one per step: what a warehouse system receives'
     warehouse: '[sales.sku<i>, demand.sku<i>, lost_units.sku<i>, arrived.sku<i>, ordered.sku<i>, on_hand.sku<i>] (each term for every SKU i < k, then the next term; units of the day, on_hand after it; sim_node.kpis.warehouse_names)'
     kpi: '[fill_rate.sku<i>, cycle_service_level.sku<i>, profit, fill_rate, cycle_service_level, mean_on_hand, days] (per SKU, then pooled over the SKUs; episode to date; sim_node.kpis.kpi_names)'
+  lost-sales:
+    env: inventory with env_kwargs model=lost_sales (its own adapter, cogol_ros.envs.lost_sales_env.ADAPTER)
+    state: {joints: [onhand, in_transit_1, .., in_transit_9, lead_time, penalty, holding], position: all, velocity: none}
+    situation: 'last period''s [sales, stockout, cycle_length, cycle_position] (observation=censored, the default; sales = demand only where stock was left) or [demand, cycle_length, cycle_position] (observation=demand)'
+    situation_ranges: {}
+    action: '[order] (units, rounded to a whole unit, in [0, max_order])'
+    action_cmd: 'the order placed (units), published by sim_node, one per step'
+    warehouse: '[sales.sku0, demand.sku0, lost_units.sku0, arrived.sku0, ordered.sku0, on_hand.sku0] (one SKU; on_hand at the period''s end, what its holding cost counts)'
+    kpi: '[fill_rate.sku0, cycle_service_level.sku0, profit, fill_rate, cycle_service_level, mean_on_hand, days] (profit in the literature''s form, p x sales - h x on hand, episode to date)'
+    reward: 'name = [reward, then every period term of cogol_ros.envs.lost_sales_env.period_terms: demand, sales, lost_units, arrived, ordered, on_hand, cost, profit, revenue, ordering_cost, holding_cost, lost_sales_cost, lost_margin]; reward = -cost'

@@ -22,7 +22,8 @@ class PolicyNodeConfig:
     """Inference runtime: torch (a .safetensors checkpoint), onnx (an export, onnxruntime, no torch) or auto (by
     what checkpoint is)."""
     rule: str = ""
-    """A classical rule file (JSON of cogol_ros.inventory.rules.save_rule) to act with instead of a checkpoint."""
+    """An agent with its own memory to act with instead of a checkpoint: a classical rule file (JSON of
+    cogol_ros.inventory.rules.save_rule) or a lost-sales hindsight policy (cogol_ros.inventory.agent_files)."""
     input_timeout: float = 0.25
     """Seconds a state waits for its situation (and belief) before it is answered with the safe action."""
     max_pending: int = 32
@@ -102,12 +103,12 @@ def load_policy(path: str, backend: str = "auto", needs: tuple[str, ...] | None 
 
 
 def load_agent(checkpoint: str, rule: str, backend: str = "auto"):
-    """What the policy node acts with: a checkpoint's `Policy` or a rule file's rule (cogol_ros.inventory.rules), and
-    its message `Layout`."""
+    """What the policy node acts with: a checkpoint's `Policy` or the agent of `rule` (a rule file or a hindsight
+    policy: cogol_ros.inventory.agent_files), and its message `Layout`."""
     if rule:
-        from cogol_ros.inventory.rules import load_rule
+        from cogol_ros.inventory.agent_files import load_agent_file
 
-        agent = load_rule(rule)
+        agent = load_agent_file(rule)
         return agent, _check_layout(rule, agent.meta)
     if not checkpoint:
         raise ValueError("parameter checkpoint (or rule) is required: "

@@ -137,7 +137,7 @@ class PolicyNode(ManagedNode):
         self.destroy_timer(self._gate)
         self._gate = None
         self._gate_wait.done()
-        outputs = adapter(self.layout.env).policy_topics  # no action_cmd mirror where the sim publishes the orders
+        outputs = self.layout.policy_topics  # no action_cmd mirror where the sim publishes the orders
         self._pubs = {t: MatchedPublisher(self, msg_type(t), t, qos(t), self._want.get(t, 0)) for t in outputs}
         self._subs.append(self.create_subscription(msg_type("state"), "state", self._on_state, subscriber_qos("state"),
                                                    event_callbacks=self._diag.lost_events("state")))

@@ -158,7 +158,27 @@ def tables_for(result: dict) -> str:
     kind = result.get("experiment")
     if kind == "inventory":
         return inventory_tables(result)
+    if kind == "lost-sales-offline":
+        return lost_sales_offline_tables(result)
     return lost_sales_tables(result) if kind == "lost-sales-learned" else per_z_tables(result)
+
+
+def lost_sales_offline_tables(result: dict) -> str:
+    """The paired comparisons over the instances, then per instance each row's mean profit per period (se) at the
+    first and the last T."""
+    from cogol_ros.reproduce.lost_sales_offline import ROWS, markdown_table
+
+    out = [markdown_table(result), ""]
+    hs = [str(h) for h in result["protocol"]["horizons"]]
+    for h in (hs[0], hs[-1]):
+        out += [f"T = {h}:", "", "| instance | " + " | ".join(ROWS) + " | published online |",
+                "|---|" + "---|" * (len(ROWS) + 1)]
+        for iid, r in result["per_instance"].items():
+            c = r["profit"][h]
+            pub = "" if c["published_online"] is None else f"{c['published_online']:.1f}"
+            out.append(f"| {iid} | " + " | ".join(f"{c[k]:.2f} ({c[k + '_se']:.2f})" for k in ROWS) + f" | {pub} |")
+        out.append("")
+    return "\n".join(out)
 
 
 def main() -> None:

@@ -20,6 +20,18 @@ rules folder, docs/figures/inventory/rules/1-sku/ewma-order-up-to.json) to cogol
 inventory_selection.json gets the rule, seed, rank, ranking and the summary's paired comparisons.
 
     python scripts/ship_checkpoints.py --inventory [--result docs/figures/inventory/4-residual/inventory.json]
+
+Lost sales (`--lost-sales`): the `hindsight` row of docs/figures/lost-sales-learned/lyu16-learned/
+lost-sales-learned.json has one training run (seed 0), so there is no choice to make: its policy.safetensors beside
+the result (runs/hindsight/seed0/, the run the committed eval files scored: their run_config is checked against
+its train.json) is copied to cogol_ros/assets/lost_sales_hindsight.safetensors. The demo's instance
+(`cogol_ros.demo.LOST_SALES_INSTANCE`) gets its CBS tuned with the true parameters (the committed
+docs/figures/lost-sales/lyu16/instances/<id>.json) as cogol_ros/assets/lost_sales_cbs.json, the online KM-CBS
+rule of the lyu16 protocol (equal information) as lost_sales_online.json, and
+lost_sales_selection.json the instance, its committed cold-start profits (the learner's, CBS's, the online
+rule's, the published online method's) and where they come from.
+
+    python scripts/ship_checkpoints.py --lost-sales
 """
 from __future__ import annotations
 
@@ -123,6 +135,44 @@ def ship_inventory(result_path: Path) -> int:
     return 0
 
 
+def ship_lost_sales() -> int:
+    from cogol_ros.demo import LOST_SALES_INSTANCE, LOST_SALES_PERIODS
+    from cogol_ros.inventory.lost_sales_policy import LostSalesCBS, LostSalesOnlineCBS
+    from cogol_ros.reproduce.lost_sales import LostSalesExperiment
+    from cogol_ros.inventory.rules import save_rule
+
+    figures = ROOT / "docs/figures/lost-sales-learned/lyu16-learned"
+    result = json.loads((figures / "lost-sales-learned.json").read_text())
+    run = figures / "runs/hindsight/seed0"
+    config = json.loads((run / "train.json").read_text()).get("config")
+    scored = json.loads((figures / "eval/hindsight" / f"{LOST_SALES_INSTANCE}.json").read_text())
+    if scored.get("run_config") != config:
+        raise SystemExit(f"{run}: its train.json config is not the one the committed eval files scored")
+    rules_file = ROOT / "docs/figures/lost-sales/lyu16/instances" / f"{LOST_SALES_INSTANCE}.json"
+    cbs = json.loads(rules_file.read_text())["result"]["tuned"]["capped_base_stock"]
+    assets = ROOT / "cogol_ros/assets"
+    shutil.copyfile(run / "policy.safetensors", assets / "lost_sales_hindsight.safetensors")
+    save_rule(LostSalesCBS({"level": cbs["level"], "cap": cbs["cap"]}, {"model": "lost_sales", "observation": "censored"},
+                           info={"instance": LOST_SALES_INSTANCE, "tuned": "with the true demand distribution "
+                                 "(a reference with more information than the agent)", "source": _shown(rules_file)}),
+              assets / "lost_sales_cbs.json")
+    save_rule(LostSalesOnlineCBS(LostSalesExperiment().online, {"model": "lost_sales", "observation": "censored"},
+                                 info={"config": "the lyu16 protocol's online rule (docs/figures/lost-sales/lyu16)",
+                                       "information": "what the agent sees: sales, stock-outs, L, p, h"}),
+              assets / "lost_sales_online.json")
+    cell = result["summary"]["instances"][LOST_SALES_INSTANCE]["profit"][str(LOST_SALES_PERIODS)]
+    selection = {"instance": LOST_SALES_INSTANCE, "periods": LOST_SALES_PERIODS, "row": "hindsight", "seed": 0,
+                 "seeds": 1, "source": _shown(run / "policy.safetensors"), "result": _shown(figures / "lost-sales-learned.json"),
+                 "cold_start_profit": {k: cell[k] for k in ("hindsight", "hindsight_se", "cbs_true", "cbs_true_se",
+                                                           "online_rule", "online_rule_se", "published_online")},
+                 "trajectories": "the protocol's cold-start trajectories (common random numbers across the rows)"}
+    (assets / "lost_sales_selection.json").write_text(json.dumps(selection, indent=1))
+    print(f"wrote cogol_ros/assets/lost_sales_hindsight.safetensors (the hindsight row's only run), lost_sales_cbs.json "
+          f"(CBS S={cbs['level']}, r={cbs['cap']} of {LOST_SALES_INSTANCE}), lost_sales_online.json (the online KM-CBS rule) "
+          "and lost_sales_selection.json")
+    return 0
+
+
 def select_tracking(result: dict, figures: Path) -> tuple[dict, dict[str, Path]]:
     """The selection record (`tracking_selection.json`) and, per shipped algo, the chosen run's policy file:
     the protocol's own run (docs/figures/runs/tracking/<algo>_s<seed>/), re-evaluated here, which must give
@@ -177,7 +227,11 @@ def main() -> int:
                         "docs/figures/inventory/4-residual/inventory.json with --inventory)")
     p.add_argument("--inventory", action="store_true",
                    help="ship the inventory COGOL checkpoint and EWMA rule by the inventory rule")
+    p.add_argument("--lost-sales", action="store_true",
+                   help="ship the lost-sales hindsight policy, the demo instance's CBS and their committed figures")
     a = p.parse_args()
+    if a.lost_sales:
+        return ship_lost_sales()
     if a.inventory:
         return ship_inventory(Path(a.result or ROOT / "docs/figures/inventory/4-residual/inventory.json"))
     result_path = Path(a.result or ROOT / "docs/figures/tracking/10-seeds/tracking.json")

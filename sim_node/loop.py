@@ -297,7 +297,7 @@ class SimLoop:
         self.counts = {} if counts is None else counts
         self.spec = get_spec(cfg.env, **cfg.env_kwargs)
         self.layout = layout(cfg.env, **cfg.env_kwargs)
-        self.adapter = adapter(cfg.env)
+        self.adapter = adapter(cfg.env, **cfg.env_kwargs)
         self._z_pool = np.asarray([cfg.z]) if cfg.z else self.spec.z_set(cfg.z_set)
         self.env = make_vec(cfg.env, num_envs=1, z=self._z_pool[0], autoreset=False, **cfg.env_kwargs)
         self.external = cfg.situation_source == "external"

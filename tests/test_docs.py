@@ -95,7 +95,7 @@ def test_every_protocol_the_docs_name_is_one():
 
 SUMMARY = {"Tracking-1D": "tracking", "Belief": "belief", "Cheetah-Goal": "cheetah", "Inventory": "inventory",
            "Deployment": "deploy", "Theorem 3.1": "theory", "Lost sales, learned": "lost-sales-learned",
-           "Lost sales": "lost-sales"}
+           "Lost sales, offline": "lost-sales-offline", "Lost sales": "lost-sales"}
 
 
 def test_each_summary_row_quotes_its_experiments_headline_protocol():

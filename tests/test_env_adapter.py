@@ -230,7 +230,7 @@ def test_cogol_demo_runs_the_toys_scenario(toy, capsys):
     from cogol_ros.cli import main
 
     DEMOS.clear()
-    assert main(["demo", "--skip-tracking", "--skip-inventory", "--seed", "7", "--out", "out/toy"]) == 0
+    assert main(["demo", "--skip-tracking", "--skip-inventory", "--skip-lost-sales", "--seed", "7", "--out", "out/toy"]) == 0
     assert [c.seed for c in DEMOS] == [7] and "toy demo: seed 7, out out/toy" in capsys.readouterr().out
     DEMOS.clear()
-    assert main(["demo", "--skip-tracking", "--skip-inventory", "--skip-toy"]) == 0 and DEMOS == []
+    assert main(["demo", "--skip-tracking", "--skip-inventory", "--skip-lost-sales", "--skip-toy"]) == 0 and DEMOS == []

@@ -37,7 +37,7 @@ def test_every_experiment_names_its_protocols_its_default_and_the_one_the_summar
     from cogol_ros.reproduce import EXPERIMENTS
 
     assert set(EXPERIMENTS) == {"tracking", "belief", "cheetah", "inventory", "deploy", "theory", "lost-sales",
-                                "lost-sales-learned"}
+                                "lost-sales-learned", "lost-sales-offline"}
     for name, entry in EXPERIMENTS.items():
         cls = entry.protocol
         for mark in ("VERSIONS", "LATEST", "HEADLINE"):

@@ -494,7 +494,7 @@ def _demo_agents(tmp_path) -> tuple[str, str, bool]:
 
 @pytest.mark.timeout(420)
 def test_the_warehouse_demo_runs_both_agents_on_the_replayed_history_and_prints_their_report_kpis(tmp_path):
-    """`cogol demo --skip-tracking`: the inventory stack (feed replaying the converted warehouse history, kpi node,
+    """`cogol demo --skip-tracking --skip-lost-sales`: the inventory stack (feed replaying the converted warehouse history, kpi node,
     recorder) once with the checkpoint and once with the EWMA rule as a node; the printed KPIs are the reports',
     the orders are the sim's action_cmd, and the rule's profit equals the rule stepped offline on the same window."""
     from cogol_ros.deploy.bag import iter_messages
@@ -505,7 +505,7 @@ def test_the_warehouse_demo_runs_both_agents_on_the_replayed_history_and_prints_
 
     checkpoint, rule, shipped = _demo_agents(tmp_path)
     out = tmp_path / "demo"
-    argv = [str(ROOT / ".venv/bin/cogol"), "demo", "--skip-tracking", "--out", str(out)]
+    argv = [str(ROOT / ".venv/bin/cogol"), "demo", "--skip-tracking", "--skip-lost-sales", "--out", str(out)]
     if not shipped:
         argv += ["--inventory-checkpoint", checkpoint, "--inventory-rule", rule]
     env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)}

@@ -127,6 +127,9 @@ class Layout:
     `circle_tolerance`."""
     circle_tolerance: float = 1e-3
     """Largest |radius - 1| of a unit-circle pair (`cogol_ros.data.checks.CIRCLE_TOLERANCE`)."""
+    policy_topics: tuple[str, ...] = ("action", "action_cmd")
+    """What the policy node publishes (`EnvAdapter.policy_topics`: no action_cmd mirror where the sim publishes
+    the orders it placed)."""
 
     def state_to_joint(self, s: np.ndarray) -> tuple[list[str], list[float], list[float]]:
         """s_t -> (name, position, velocity) of a JointState."""
@@ -179,11 +182,12 @@ def layout(env: str, **env_kwargs) -> Layout:
     names), with the value ranges its situation channels declare."""
     from cogol_ros.data.checks import CIRCLE_TOLERANCE, rules_for
 
-    spec, ad = get_spec(env, **env_kwargs), adapter(env)
+    spec, ad = get_spec(env, **env_kwargs), adapter(env, **env_kwargs)
     rules = rules_for(tuple(spec.situation_names), env)
     return Layout(env, spec.state_names, spec.situation_names, spec.action_names, ad.state_joints(spec),
                   ad.action_joint_names(spec), ad.state_kind, situation_ranges=rules.ranges,
-                  situation_circles=rules.circles, circle_tolerance=CIRCLE_TOLERANCE)
+                  situation_circles=rules.circles, circle_tolerance=CIRCLE_TOLERANCE,
+                  policy_topics=ad.policy_topics)
 
 
 def situation_checks(env: str, **env_kwargs) -> dict[str, list[str]]:

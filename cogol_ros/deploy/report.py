@@ -30,7 +30,7 @@ import numpy as np
 
 from cogol_ros.deploy.bag import PathLike, bag_topics, iter_messages, resolve_topic
 from cogol_ros.deploy.contract import ContractError, by_name, parse_episode_event, split_tag, stamp_to_ns
-from cogol_ros.envs import ENVS, adapter, get_spec
+from cogol_ros.envs import ENVS, adapter, adapters, get_spec
 from cogol_ros.envs.adapters import load
 
 TOPICS = ("state", "situation", "action", "action_cmd", "reward", "belief", "episode")
@@ -172,9 +172,9 @@ def detect_env(episodes: list[Episode]) -> tuple[str, dict]:
 
 def _names_kwargs(env: str, state, situation, action) -> dict | None:
     """The env_kwargs that a recording's names imply for `env`, or None when they are not its names."""
-    hook = adapter(env).kwargs_from_names
-    if hook is not None:
-        return hook(state, situation, action)
+    hooks = [a.kwargs_from_names for a in adapters(env).values() if a.kwargs_from_names is not None]
+    if hooks:  # one per model (inventory: seasonal, lost sales): the first whose names these are
+        return next((kw for kw in (h(state, situation, action) for h in hooks) if kw is not None), None)
     if state is None and situation is None and action is None:
         return None
     from cogol_ros.deploy.contract import layout
@@ -293,7 +293,7 @@ def _build(bag: PathLike) -> tuple[dict[str, Any], list[dict[str, np.ndarray]], 
     env, env_kwargs = detect_env(episodes)
     missing = [t for t in TOPICS if resolved[t] is None and t != "action_cmd"]
     notes: list[str] = []
-    path = adapter(env).report_section
+    path = adapter(env, **env_kwargs).report_section
     section_cls = load(path) if path else None
     for t, what in (*LOOP_NOTES, *(section_cls.needs.items() if section_cls else ())):
         if t in missing:

@@ -13,6 +13,9 @@
   rebuilt days' rewards are compared with the recorded ones (`reward_check`): a mismatch says the prices or the
   orders are not the sim's (in realtime mode the sim may apply an older step's action, which only the sim's own
   `action_cmd` records), and is written into the report's notes.
+* `LostSalesSection`: the lost-sales model's periods as its sim recorded them (every period term travels in its
+  reward message): the literature's profit and cost per period, fill rate and the share of periods without a lost
+  sale (`InventoryKPI` over those terms), and on hand, orders, demand against sales.
 """
 from __future__ import annotations
 
@@ -111,6 +114,79 @@ class InventorySection(ReportSection):
         if kp:
             a0.text(0.01, 0.98, f"fill {kp['fill_rate']:.3f}  CSL {kp['cycle_service_level']:.3f}  "
                                 f"profit {kp['profit']:.1f}", transform=a0.transAxes, va="top", fontsize=7)
+
+
+LOST_SALES_TERMS = ("sales", "demand", "lost_units", "arrived", "ordered", "on_hand", "cost", "profit", "revenue",
+                    "ordering_cost", "holding_cost", "lost_sales_cost")
+"""The period terms the lost-sales sim's reward message carries (`lost_sales_env.period_terms`) that the section
+reads."""
+
+
+class LostSalesSection(ReportSection):
+    """The lost-sales periods as the sim recorded them (its reward message carries every period term): the
+    literature's profit and cost per period, fill rate, share of periods without a lost sale, mean on hand; on
+    hand, orders, and demand against sales over the periods."""
+
+    needs = {"reward": "the lost-sales KPIs and panels"}
+
+    def episode(self, i: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        from cogol_ros.inventory.kpi import InventoryKPI
+
+        ep, steps = self.rec.episodes[i], self.rec.steps[i]
+        rewards = ep.topics["reward"]
+        have = [s for s in steps if s in rewards]
+        if not have:
+            return {}, {}
+        names = rewards[have[0]].names
+        missing = [t for t in LOST_SALES_TERMS if t not in names]
+        if missing:
+            self.notes.append(f"episode {ep.tag!r}: no lost-sales KPIs: its reward messages have no "
+                              f"{', '.join(missing)} (not the lost-sales sim's)")
+            return {}, {}
+        terms = np.asarray([by_name_values(rewards[s], LOST_SALES_TERMS) for s in have])
+        col = {t: terms[:, j] for j, t in enumerate(LOST_SALES_TERMS)}
+        kpi = InventoryKPI(1, 1)
+        for t in range(len(have)):
+            kpi.add({k: v[t:t + 1] for k, v in col.items()}, col["on_hand"][t:t + 1])
+        kpis = {n: float(v[0]) for n, v in kpi.per_stream().items()}
+        days = len(have)
+        kpis.update(profit_per_period=float(col["profit"].sum() / days), cost_per_period=float(col["cost"].sum() / days),
+                    lost_units=float(col["lost_units"].sum()), periods=days)
+        if days < len(steps):
+            self.notes.append(f"episode {ep.tag!r}: {len(steps) - days} of its {len(steps)} periods have no reward "
+                              "message: the KPIs count the others")
+        if not np.isclose(kpis["profit"], col["profit"].sum(), rtol=1e-9, atol=1e-6):
+            self.notes.append(f"episode {ep.tag!r}: the money terms' profit {kpis['profit']:.6g} is not the periods' "
+                              f"{col['profit'].sum():.6g}")
+        series = {"on_hand": col["on_hand"][:, None], "orders": col["ordered"][:, None],
+                  "demand": np.column_stack([col["demand"], col["sales"]])}
+        return {"kpis": kpis}, series
+
+    def plot(self, axes, s: dict[str, np.ndarray], row: dict[str, Any], tag: str, dt: float) -> None:
+        a0, a1, a2 = axes
+        if not s:
+            for ax in axes:
+                omitted(ax, "lost sales: the bag has no lost-sales reward terms")
+            return
+        t = np.arange(len(s["on_hand"]))
+        a0.plot(t, s["on_hand"][:, 0], drawstyle="steps-post")
+        a0.set(title=f"{tag}: on hand at the period's end", xlabel="period", ylabel="units")
+        a1.plot(t, s["orders"][:, 0], drawstyle="steps-post")
+        a1.set(title=f"{tag}: orders placed", xlabel="period", ylabel="units")
+        a2.plot(t, s["demand"][:, 0], label="demand", drawstyle="steps-post")
+        a2.plot(t, s["demand"][:, 1], label="sales (what is recorded)", drawstyle="steps-post")
+        a2.set(title=f"{tag}: demand and sales", xlabel="period", ylabel="units")
+        a2.legend(fontsize=6)
+        kp = row.get("kpis")
+        if kp:
+            a0.text(0.01, 0.98, f"profit/period {kp['profit_per_period']:.2f}  cost/period {kp['cost_per_period']:.2f}  "
+                                f"fill {kp['fill_rate']:.3f}", transform=a0.transAxes, va="top", fontsize=7)
+
+
+def by_name_values(msg, names: tuple[str, ...]) -> list[float]:
+    """A recorded message's position values of `names`, in that order."""
+    index = {n: j for j, n in enumerate(msg.names)}
+    return [float(msg.position[index[n]]) for n in names]
 
 
 def _inventory_config(episodes: list[Episode]):

@@ -169,17 +169,20 @@ class StackConfig:
         """The checkpoint's input layout (read from its header): a belief part means a belief node runs
         and the belief is recorded."""
         if self.is_rule:
-            from cogol_ros.inventory.rules import load_rule
+            from cogol_ros.inventory.agent_files import load_agent_file
 
-            return load_rule(self.checkpoint).input  # a rule acts on (state, situation)
+            return load_agent_file(self.checkpoint).input  # a rule acts on (state, situation)
         from cogol_ros.learn.backends import read_meta
 
         return AgentInput.from_meta(read_meta(self.checkpoint))  # a checkpoint, or its export (`cogol export`)
 
     @property
     def is_rule(self) -> bool:
-        """The agent is a classical rule file (.json), not a policy checkpoint."""
-        return str(self.checkpoint).endswith(".json")
+        """The agent keeps its own memory (a classical rule file, .json, or a hindsight policy checkpoint:
+        `cogol_ros.inventory.agent_files`), not a `Policy` checkpoint: the policy node runs it as its `rule`."""
+        from cogol_ros.inventory.agent_files import is_agent_file
+
+        return is_agent_file(self.checkpoint)
 
     @property
     def uses_belief(self) -> bool:
@@ -202,7 +205,7 @@ def processes(cfg: StackConfig) -> list[Process]:
     """The stack's nodes and their parameters (recorder, belief, policy, feed, the env's monitors, sim: any start
     order works), the parameters taken from each node's config of the run."""
     env_kwargs = json.dumps(cfg.env_kwargs) if cfg.env_kwargs else ""
-    sim_cfg, policy_cfg, feed_cfg, env = cfg.sim_config(), cfg.policy_config(), cfg.feed_config(), adapter(cfg.env)
+    sim_cfg, policy_cfg, feed_cfg, env = cfg.sim_config(), cfg.policy_config(), cfg.feed_config(), adapter(cfg.env, **cfg.env_kwargs)
     out: list[Process] = []
     agent_out = (["belief"] if cfg.uses_belief else []) + ["action"]
     if cfg.record:
@@ -321,10 +324,10 @@ def launch_config(args: dict[str, str]) -> StackConfig:
     a = {k: v for k, v in args.items() if v is not None}
     if not a.get("checkpoint"):
         raise ValueError("launch argument checkpoint:=PATH is required")
-    if str(a["checkpoint"]).endswith(".json"):  # a rule file, as `cogol up` takes it (the policy node runs it)
-        from cogol_ros.inventory.rules import load_rule
+    from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
 
-        meta = load_rule(a["checkpoint"]).meta
+    if is_agent_file(a["checkpoint"]):  # a rule file (or hindsight policy), as `cogol up` takes it: the policy node runs it
+        meta = load_agent_file(a["checkpoint"]).meta
     else:
         meta = read_meta(a["checkpoint"])  # a checkpoint, or its export
     z_text = a.get("z", "").strip().strip("[]")

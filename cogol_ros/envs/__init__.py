@@ -72,14 +72,27 @@ def _module(name: str):
     return importlib.import_module(ENVS[name].module)
 
 
-def adapter(name: str) -> EnvAdapter:
-    """The env's `EnvAdapter` (its module's ADAPTER): layout kind, extra topics and nodes, report section, demo. A
-    module without one is a plain env: named vectors in messages, nothing beyond the loop's topics."""
-    found = getattr(_module(name), "ADAPTER", PLAIN)
+def adapter(name: str, **env_kwargs) -> EnvAdapter:
+    """The env's `EnvAdapter` for these env_kwargs: its module's `adapter_for(**env_kwargs)` where it has one (an
+    env whose kwargs select another model, as inventory's `model="lost_sales"`, has one adapter per model), else its
+    `ADAPTER`. A module with neither is a plain env: named vectors in messages, nothing beyond the loop's topics."""
+    mod = _module(name)
+    found = mod.adapter_for(**env_kwargs) if hasattr(mod, "adapter_for") else getattr(mod, "ADAPTER", PLAIN)
     if not isinstance(found, EnvAdapter):
-        raise TypeError(f"environment {name!r}: {ENVS[name].module}.ADAPTER is a {type(found).__name__}, "
+        raise TypeError(f"environment {name!r}: {ENVS[name].module} gives a {type(found).__name__}, "
                         "not an EnvAdapter")
     return found
+
+
+def adapters(name: str) -> dict[str, EnvAdapter]:
+    """Every adapter of the env, for what runs once per model (`cogol demo`): {name: its adapter}, the default
+    model's under the env's name and each other model of its module's `model_adapters()` under the model's name
+    (inventory: "inventory", "lost-sales")."""
+    mod = _module(name)
+    if not hasattr(mod, "model_adapters"):
+        return {name: adapter(name)}
+    models = list(mod.model_adapters().items())
+    return {name: models[0][1], **{m.replace("_", "-"): a for m, a in models[1:]}}
 
 
 PLAIN = EnvAdapter()
@@ -108,5 +121,5 @@ def situation_process(name: str, **kwargs) -> SituationProcess:
 
 
 __all__ = ["ENVS", "BatchedCSMDP", "CSMDPSpec", "EnvAdapter", "EnvEntry", "FeedSource", "ReplaySource",
-           "SingleCSMDPEnv", "SituationProcess", "SituationSource", "adapter", "get_spec", "make", "make_vec",
+           "SingleCSMDPEnv", "SituationProcess", "SituationSource", "adapter", "adapters", "get_spec", "make", "make_vec",
            "register", "register_env", "situation_process"]

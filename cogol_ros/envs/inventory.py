@@ -294,6 +294,17 @@ warehouse system receives, so the policy node does not mirror its targets there)
 `cogol eval` prints the KPIs per pattern, `cogol demo` replays a warehouse's demand history."""
 
 
+def adapter_for(model: str = MODELS[0], **_) -> EnvAdapter:
+    """The adapter of the env `model` (seasonal: `ADAPTER`; lost_sales: `lost_sales_env.ADAPTER`)."""
+    other = _model(model)
+    return other.ADAPTER if other else ADAPTER
+
+
+def model_adapters() -> dict[str, EnvAdapter]:
+    """{model: its adapter}, in MODELS order (the default first)."""
+    return {m: adapter_for(m) for m in MODELS}
+
+
 def split_state(state: np.ndarray, num_skus: int, lead_time: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, k (1 + L)) state -> on-hand (N, k) and pipeline (N, k, L), pipeline[..., j] due in j days.
     A days-of-cover state (k (2 + L) channels) has its forecast last; it is left out here (`forecast`)."""

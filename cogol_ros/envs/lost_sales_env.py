@@ -24,7 +24,8 @@ situations have no process without an agent; `recorder="base_stock"` makes offli
 the sales recorded under a newsvendor base-stock rule (`recording_levels`).
 
 Reward: minus the period's cost h x on hand + p x lost; `info` has the demand, sales, lost units, stock-out
-flags, the order, the end-of-period on hand, cost and profit (p x sales - h x on hand). Episodes start cold (no
+flags, the units arrived and ordered, the end-of-period on hand, cost, profit (p x sales - h x on hand) and its
+money terms (`period_terms`). Episodes start cold (no
 stock, nothing in transit) with the situation of a period with nothing on hand (no demand seen / no sales and a
 stock-out). A `SituationSource` gives the *demand* of period t (first channel), e.g. a replayed history.
 """
@@ -32,8 +33,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from cogol_ros.envs.adapters import KPI, EnvAdapter, Monitor, StepTopic
 from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, SituationProcess
 from cogol_ros.envs.demand_families import FAMILIES, MAX_CYCLE, DemandModel
+from cogol_ros.envs.inventory import WAREHOUSE_TERMS, warehouse_names
 from cogol_ros.envs.lost_sales import MAX_LEAD_TIME, LostSalesBatch
 from cogol_ros.envs.lost_sales_problems import ProblemDistribution
 
@@ -194,15 +197,41 @@ class CycleSituation(SituationProcess):
         else:
             lead, pen, hold = (np.broadcast_to(np.asarray(v), (n,)).copy()
                                for v in (self.lead_time, self.penalty, self.holding))
-        plant = LostSalesBatch(n, lead, pen, hold, self.max_lead_time)
-        level = recording_levels(z, lead, pen, hold)
-        out = np.empty((n, length, self.dim))
-        cycle = z[:, 2]
-        out[:, 0] = np.column_stack([np.zeros(n), np.ones(n), cycle, np.zeros(n)])
-        for t in range(1, length):
-            got = plant.step(np.maximum(level - plant.position, 0), draw(z, np.full(n, t - 1), rng))
-            out[:, t] = np.column_stack([got.sales, got.stockout, cycle, t % cycle])
-        return out
+        demand = np.column_stack([draw(z, np.full(n, t), rng) for t in range(length - 1)]) if length > 1 \
+            else np.zeros((n, 0), dtype=np.int64)
+        return recorded_situations(z, demand, lead, pen, hold, self.max_lead_time)
+
+
+def recorded_situations(z, demand, lead_time, penalty, holding, max_lead_time: int = MAX_LEAD_TIME) -> np.ndarray:
+    """The censored situations c_1 .. c_{T+1} (N, T + 1, 4) a warehouse records over the demand (N, T) of its z rows
+    under the "base_stock" recorder from a cold start: c_1 the empty shelf's (no sales, a stock-out), then each
+    period's sales, stock-out flag and the cycle."""
+    z = np.atleast_2d(np.asarray(z, dtype=np.float64))
+    demand = np.asarray(demand)
+    n, length = demand.shape
+    plant = LostSalesBatch(n, lead_time, penalty, holding, max_lead_time)
+    level = recording_levels(z, lead_time, penalty, holding)
+    out = np.empty((n, length + 1, 4))
+    cycle = z[:, 2]
+    out[:, 0] = np.column_stack([np.zeros(n), np.ones(n), cycle, np.zeros(n)])
+    for t in range(length):
+        got = plant.step(np.maximum(level - plant.position, 0), demand[:, t])
+        out[:, t + 1] = np.column_stack([got.sales, got.stockout, cycle, (t + 1) % cycle])
+    return out
+
+
+def period_terms(out, arrived, penalty, holding) -> dict[str, np.ndarray]:
+    """A period's `info` terms (units as floats, so that the sim's reward message carries them): the plant's
+    outcome, the units that reached the shelf, and the money terms of the profit form that `InventoryKPI` sums:
+    revenue = p x sales (the margin a unit sold earns), holding_cost = h x on hand, no ordering or goodwill cost
+    (a lost unit costs the margin it did not earn: `lost_margin` = p x lost, the cost form's penalty), so its
+    profit is the literature's p x sales - h x on hand and cost = holding_cost + lost_margin."""
+    f = lambda v: np.asarray(v, dtype=np.float64)  # noqa: E731
+    zero = np.zeros(len(out.demand))
+    return {"demand": f(out.demand), "sales": f(out.sales), "lost_units": f(out.lost), "stockout": out.stockout,
+            "arrived": f(arrived), "ordered": f(out.ordered), "on_hand": f(out.onhand), "cost": f(out.cost),
+            "profit": f(out.profit), "revenue": penalty * f(out.sales), "ordering_cost": zero,
+            "holding_cost": holding * f(out.onhand), "lost_sales_cost": zero, "lost_margin": penalty * f(out.lost)}
 
 
 class LostSalesVec(BatchedCSMDP):
@@ -226,6 +255,8 @@ class LostSalesVec(BatchedCSMDP):
         self.process = CycleSituation(observation, recorder, lead_time, lost_sales_penalty, holding_cost,
                                       self.problems, max_lead_time)
         self.plant = LostSalesBatch(num_envs, lead_time, lost_sales_penalty, holding_cost, max_lead_time)
+        self._end_onhand = np.zeros(num_envs, dtype=np.int64)
+        """On hand at the end of each env's last period (the arrivals since are the shelf's difference)."""
         super().__init__(num_envs, z, z_set, autoreset, episode_length)
 
     def _check_z(self, z):
@@ -245,6 +276,7 @@ class LostSalesVec(BatchedCSMDP):
             self.z[idx] = self._draw_z(idx)
         self.t[idx] = 0
         self.plant.reset(idx)
+        self._end_onhand[idx] = 0
         self.c[idx] = 0.0
         if self.observation == "censored":
             self.c[idx, 1] = 1.0  # nothing on hand: a stock-out
@@ -269,11 +301,12 @@ class LostSalesVec(BatchedCSMDP):
 
     def _plant_step(self, action, situation):
         order = np.rint(np.clip(action[:, 0], 0, self.max_order)).astype(np.int64)
+        shelf = self.plant.onhand.copy()  # on hand at the order: what arrived since the last period ended, and more
         out = self.plant.step(order, self._demand())
-        terms = {"demand": out.demand, "sales": out.sales, "lost_units": out.lost, "stockout": out.stockout,
-                 "ordered": out.ordered, "on_hand": out.onhand, "cost": out.cost, "profit": out.profit,
-                 "holding_cost": self.plant.holding * out.onhand, "lost_sales_cost": self.plant.penalty * out.lost}
-        return -out.cost, np.zeros(self.num_envs, dtype=bool), terms
+        arrived = shelf - self._end_onhand + np.where(self.plant.lead_time == 0, out.ordered, 0)
+        self._end_onhand = out.onhand.copy()
+        return -out.cost, np.zeros(self.num_envs, dtype=bool), period_terms(out, arrived, self.plant.penalty,
+                                                                            self.plant.holding)
 
     def step(self, actions):
         """As `BatchedCSMDP.step`, but c_{t+1} is what the period just played shows (not a draw of p_z)."""
@@ -298,3 +331,41 @@ class LostSalesEnv(SingleCSMDPEnv):
 
     def __init__(self, z=None, z_set: str = "test", **kwargs):
         super().__init__(z=z, z_set=z_set, **kwargs)
+
+
+def warehouse_values(info, state: np.ndarray) -> np.ndarray:
+    """A period's `warehouse` values (`cogol_ros.envs.inventory.WAREHOUSE_TERMS`, one SKU): sales, demand, lost
+    units, arrived, ordered, and the on hand at the period's end (what its holding cost counts)."""
+    return np.array([float(np.asarray(info[t]).ravel()[0]) for t in WAREHOUSE_TERMS], dtype=np.float64)
+
+
+def kwargs_from_names(state, situation, action) -> dict | None:
+    """The env_kwargs a recording's channel names imply (the model, the observation mode, the pipeline's padding),
+    or None when they are not the lost-sales env's."""
+    state, situation = tuple(state or ()), tuple(situation or ())
+    if not ({"lead_time", "penalty", "holding"} <= set(state) or "cycle_position" in situation):
+        return None
+    kw: dict = {"model": "lost_sales"}
+    if situation:
+        kw["observation"] = "censored" if "stockout" in situation else "demand"
+    if state:
+        kw["max_lead_time"] = 1 + sum(n.startswith("in_transit_") for n in state)
+    return kw
+
+
+ADAPTER = EnvAdapter(
+    step_topics=(StepTopic("action_cmd", lambda info, state: np.atleast_1d(info["ordered"])),
+                 StepTopic("warehouse", warehouse_values, lambda spec: tuple(warehouse_names(1)))),
+    monitors=(Monitor("kpi_node", "sim_node", "kpi_node", listens=("warehouse", "reward"), publishes=("kpi",)),),
+    kwargs_from_names=kwargs_from_names,
+    kpis=(KPI("profit_per_period", "profit/period", ".2f"), KPI("cost_per_period", "cost/period", ".2f"),
+          KPI("fill_rate", "fill rate"), KPI("cycle_service_level", "no stock-out"),
+          KPI("mean_on_hand", "mean on hand", ".1f")),
+    report_section="cogol_ros.deploy.report_sections:LostSalesSection",
+    demo="cogol_ros.demo:lost_sales_demo",
+)
+"""The lost-sales model's deployment: as the seasonal warehouse's, the sim publishes the order it placed
+(`action_cmd`) and the period's terms (`warehouse`, one SKU), which `kpi_node` turns into live KPIs (profit in the
+literature's form, fill rate, share of periods without a lost sale). Its reward message carries every period term
+(`period_terms`), from which `cogol report` gives the literature's figures per period; `cogol demo` runs one of the
+benchmark's instances through the stack."""

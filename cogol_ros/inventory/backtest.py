@@ -178,19 +178,22 @@ def cmd_backtest(a) -> int:
     import json
 
     from cogol_ros import data
-    from cogol_ros.inventory.rules import load_rule
+    from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
 
     hist = data.load(a.history)
     policies = {}
     for path in a.policies:
-        if str(path).endswith(".json"):
-            policy = load_rule(path)
+        if is_agent_file(path):
+            policy = load_agent_file(path)
         else:
             from cogol_ros.learn.policy import Policy
 
             policy = Policy.load(path)
         if policy.meta.get("env") != "inventory":
             raise ValueError(f"{path}: a policy for env {policy.meta.get('env')!r}; a backtest replays inventory")
+        if policy.meta.get("env_kwargs", {}).get("model", "seasonal") != "seasonal":
+            raise ValueError(f"{path}: a policy of the {policy.meta['env_kwargs']['model']} model; a backtest replays "
+                             "the seasonal warehouse's demand histories")
         policies[label(path, set(policies))] = policy
     result = backtest(policies, hist.sequences, tuple(a.sku) if a.sku else None, a.seed)
     result["history"] = str(a.history)

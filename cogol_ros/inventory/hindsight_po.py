@@ -260,14 +260,32 @@ class TorchPlant:
 
 class HindsightPolicy:
     """The deployable learner: its history statistics, belief streams and capped base-stock orders
-    (`evaluate.Acting`)."""
+    (`evaluate.Acting`). It keeps its own memory of the censored sales (as a rule does): stepped once per period,
+    reset per episode, so the policy node runs it as it runs a rule file, on (state, situation)."""
 
     algo = "hindsight"
 
     def __init__(self, net: LevelCapNet, vae: ContextVAE | None, cfg: HindsightConfig, num_streams: int = 1):
+        from cogol_ros.envs.lost_sales_env import make_spec
+        from cogol_ros.inventory.agent_files import situational_input
+
         self.net, self.vae, self.cfg, self.num_streams = net.eval(), vae, cfg, num_streams
         self.history = CensoredHistory(num_streams, cfg.support, cfg.prior_demand)
         self.beliefs = StreamingBelief(vae.eval(), num_streams) if vae is not None else None
+        self.env_kwargs = {"model": "lost_sales", "observation": "censored", "max_order": int(cfg.max_order),
+                           "max_lead_time": int(cfg.max_lead_time)}
+        self.spec = make_spec(**{k: v for k, v in self.env_kwargs.items() if k != "model"})
+        self.safe_action = self.spec.safe_action()
+        self.input = situational_input(self.spec)
+        """(s, c): the belief, where it has one, is its own (streamed from c inside), not a topic."""
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        """What a policy file's header says of a Policy: env, names, bounds; and the learner's settings."""
+        from cogol_ros.inventory.agent_files import spec_meta
+
+        return {"algo": self.algo + ("" if self.vae is not None else "-no-belief"),
+                **spec_meta(self.spec, self.env_kwargs), "belief": self.vae is not None}
 
     def with_streams(self, n: int) -> "HindsightPolicy":
         return HindsightPolicy(self.net, self.vae, self.cfg, n)
@@ -277,11 +295,19 @@ class HindsightPolicy:
         if self.beliefs is not None:
             self.beliefs.reset(idx)
 
+    def update_belief(self, situation) -> np.ndarray:
+        """Take in c_t (n, 4) without acting: the censored-sales statistics and the belief streams move on (what an
+        offline sales history gives before deployment, `reproduce.lost_sales_offline`); returns the belief (n, 0
+        without one)."""
+        c = np.atleast_2d(np.asarray(situation, dtype=np.float64))
+        self.history.observe(c)
+        return self.beliefs.update(c) if self.beliefs is not None else np.zeros((len(c), 0))
+
     def parameters(self, state, situation) -> tuple[np.ndarray, np.ndarray]:
         """(S, r) of each stream this period, after taking in its situation."""
         s = np.asarray(state, dtype=np.float64)
-        self.history.observe(situation)
-        belief = self.beliefs.update(situation) if self.beliefs is not None else None
+        b = self.update_belief(situation)
+        belief = b if self.beliefs is not None else None
         feats, m = self.history.features(situation, np.rint(s[:, -3]))
         with torch.inference_mode():
             out = self.net(torch.from_numpy(policy_inputs(feats, s, belief)))
@@ -290,7 +316,13 @@ class HindsightPolicy:
         return level.numpy().astype(np.float64), cap.numpy().astype(np.float64)
 
     def step(self, state, situation, z=None) -> np.ndarray:
-        s = np.asarray(state, dtype=np.float64)
+        """The orders (n, 1) of every stream's period, after taking in its situation (one stream's (dim,) vectors,
+        as the policy node passes them, count as (1, dim))."""
+        s = np.atleast_2d(np.asarray(state, dtype=np.float64))
+        situation = np.atleast_2d(np.asarray(situation, dtype=np.float64))
+        if s.shape != (self.num_streams, self.spec.state_dim) or not np.all(np.isfinite(s)):
+            raise ValueError(f"hindsight policy: state must be finite ({self.num_streams}, {self.spec.state_dim}), "
+                             f"got {s.shape}")
         level, cap = self.parameters(s, situation)
         q = np.minimum(np.maximum(level - s[:, :-3].sum(-1), 0.0), cap)
         return np.rint(np.clip(q, 0.0, self.cfg.max_order))[:, None]

@@ -105,3 +105,17 @@ ZIPKIN_2008 = {
     "source": "Zipkin (2008), Operations Research 56(5):1256-1263, Table 3(a), Poisson mean 5, p = 4, L = 4; as "
               "transcribed in NimaMan/invman src/problems/lost_sales/vanilla/literature/references.rs",
 }
+
+
+def stack_env_kwargs(inst: Instance, periods: int) -> dict:
+    """The env_kwargs that run `inst` as a warehouse in the node stack (or any env of it): the lost-sales model,
+    censored sales, its L, p, h, `periods` per episode (cold start)."""
+    return {"model": "lost_sales", "observation": "censored", "lead_time": int(inst.lead_time),
+            "lost_sales_penalty": float(inst.penalty), "holding_cost": float(inst.holding), "episode_length": int(periods)}
+
+
+def z_row(inst: Instance) -> list[float]:
+    """The instance's demand process as the env's z row (`lost_sales_env.z_of`)."""
+    from cogol_ros.envs.lost_sales_env import z_of
+
+    return [float(v) for v in z_of(inst.demand)]

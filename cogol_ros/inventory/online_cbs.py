@@ -83,6 +83,26 @@ def tune_cbs_under(pmf: np.ndarray, lead_time: int, holding: float, penalty: flo
     return level, cap
 
 
+def retune_rows(km: KaplanMeier, rows: np.ndarray, level: np.ndarray, cap: np.ndarray, tuned: np.ndarray,
+                lead_time: int, holding: float, penalty: float, cfg: OnlineCBSConfig, rng: np.random.Generator) -> None:
+    """Re-tune (level, cap) in place on the trajectories `rows` (of one L, h, p) whose estimate has `min_events`
+    uncensored sales: those tuned before from where they are (`rounds`), the others from a newsvendor start for
+    the estimate, (L + 1) means plus half a spread and a cap of one mean (`first_rounds`)."""
+    ready = km.num_events[rows] >= cfg.min_events
+    for first, group in ((True, rows[ready & ~tuned[rows]]), (False, rows[ready & tuned[rows]])):
+        if group.size == 0:
+            continue
+        pmf = km.pmf()[group]
+        if first:
+            mu = pmf @ np.arange(km.support)
+            sd = np.sqrt(np.maximum(pmf @ np.arange(km.support) ** 2 - mu ** 2, 0.0))
+            level[group] = np.rint((lead_time + 1) * mu + 0.5 * sd * np.sqrt(lead_time + 1))
+            cap[group] = np.rint(mu) + 1
+        level[group], cap[group] = tune_cbs_under(pmf, lead_time, holding, penalty, level[group], cap[group],
+                                                  cfg.first_rounds if first else cfg.rounds, cfg, rng)
+        tuned[group] = True
+
+
 @dataclass
 class OnlineRun:
     """Profit per period of the online rule from a cold start, per trajectory."""
@@ -97,9 +117,11 @@ class OnlineRun:
 
 
 def run_online_cbs(demand, lead_time: int, holding: float, penalty: float, horizons,
-                   cfg: OnlineCBSConfig | None = None) -> OnlineRun:
+                   cfg: OnlineCBSConfig | None = None, history: tuple[np.ndarray, np.ndarray] | None = None) -> OnlineRun:
     """The online rule on every trajectory (row) of `demand` (N, T) from a cold start; the dynamics are
-    `LostSalesBatch`'s, and the rule sees only sales and stock-out flags."""
+    `LostSalesBatch`'s, and the rule sees only sales and stock-out flags. `history` (sales, stock-out flags), each
+    (N, H), is an offline record of earlier periods: its estimate starts from them and it tunes before the first
+    order (then on its schedule)."""
     cfg = cfg or OnlineCBSConfig()
     d = np.asarray(demand)
     n, length = d.shape
@@ -116,22 +138,17 @@ def run_online_cbs(demand, lead_time: int, holding: float, penalty: float, horiz
     prefix = {}
     placed = np.zeros((n, horizons[-1]), dtype=np.int64)
     retune = set(cfg.retune_at)
+    if history is not None:
+        sales, flags = (np.asarray(v) for v in history)
+        if sales.shape != flags.shape or sales.ndim != 2 or len(sales) != n:
+            raise ValueError(f"online CBS: history must be (sales, stock-out) arrays of ({n}, H), got {sales.shape}, "
+                             f"{flags.shape}")
+        for j in range(sales.shape[1]):
+            km.add(sales[:, j], flags[:, j] > 0.5)
+        retune.add(0)
     for t in range(horizons[-1]):
         if t in retune:
-            ready = km.num_events >= cfg.min_events
-            groups = ((True, np.flatnonzero(ready & ~tuned)), (False, np.flatnonzero(ready & tuned)))
-            for first, rows in groups:
-                if rows.size == 0:
-                    continue
-                pmf = km.pmf()[rows]
-                if first:  # a newsvendor start for the estimate: (L + 1) means plus half a spread, one mean
-                    mu = pmf @ np.arange(km.support)
-                    sd = np.sqrt(np.maximum(pmf @ np.arange(km.support) ** 2 - mu ** 2, 0.0))
-                    level[rows] = np.rint((lead_time + 1) * mu + 0.5 * sd * np.sqrt(lead_time + 1))
-                    cap[rows] = np.rint(mu) + 1
-                level[rows], cap[rows] = tune_cbs_under(pmf, lead_time, holding, penalty, level[rows], cap[rows],
-                                                        cfg.first_rounds if first else cfg.rounds, cfg, rng)
-                tuned[rows] = True
+            retune_rows(km, np.arange(n), level, cap, tuned, lead_time, holding, penalty, cfg, rng)
         placed[:, t] = np.minimum(np.maximum(level - batch.position, 0), cap)
         out = batch.step(placed[:, t], d[:, t])
         km.add(out.sales, out.stockout)

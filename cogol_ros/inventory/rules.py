@@ -136,11 +136,10 @@ class Rule:
     @property
     def meta(self) -> dict[str, Any]:
         """What a policy file's header says of a Policy: env, names, bounds; and the rule's parameters."""
-        s = self.spec
-        return {"algo": self.name, "rule": self.name, "params": _jsonable(self.params), "env": "inventory",
-                "env_kwargs": dict(self.env_kwargs), "state_names": list(s.state_names),
-                "situation_names": list(s.situation_names), "action_names": list(s.action_names),
-                "z_names": list(s.z_names), "action_low": list(s.action_low), "action_high": list(s.action_high),
+        from cogol_ros.inventory.agent_files import spec_meta
+
+        return {"algo": self.name, "rule": self.name, "params": _jsonable(self.params),
+                **spec_meta(self.spec, self.env_kwargs),
                 "z": None if self.z is None else _jsonable(self.z[:1] if np.all(self.z == self.z[0]) else self.z),
                 "info": self.info}
 
@@ -336,10 +335,13 @@ REFERENCES = ("best-constant-level", "forecast-told-z")
 
 def make_rule(name: str, params: dict[str, Any], env_kwargs: dict[str, Any] | None = None, num_streams: int = 1,
               z: Any = None, info: dict[str, Any] | None = None) -> Rule:
-    """The rule `name` of RULES with these parameters."""
-    if name not in RULES:
-        raise ValueError(f"unknown rule {name!r}; choose one of {', '.join(RULES)}")
-    return RULES[name](params, env_kwargs, num_streams, z, name, info)
+    """The rule `name` of RULES (or of the lost-sales env's, `lost_sales_policy.RULES`) with these parameters."""
+    from cogol_ros.inventory import lost_sales_policy
+
+    known = {**RULES, **lost_sales_policy.RULES}
+    if name not in known:
+        raise ValueError(f"unknown rule {name!r}; choose one of {', '.join(known)}")
+    return known[name](params, env_kwargs, num_streams, z, name, info)
 
 
 # -- rule files --------------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from cogol_ros.reproduce.deploy import DeployExperiment, run_deploy
 from cogol_ros.reproduce.inventory import InventoryExperiment, rule_set, run_inventory
 from cogol_ros.reproduce.lost_sales import LostSalesExperiment, run_lost_sales
 from cogol_ros.reproduce.lost_sales_learned import LostSalesLearnedExperiment, run_lost_sales_learned
+from cogol_ros.reproduce.lost_sales_offline import LostSalesOfflineExperiment, run_lost_sales_offline
 from cogol_ros.reproduce.results import result_dir, variant
 from cogol_ros.reproduce.theory import TheoryExperiment, run_theory
 from cogol_ros.reproduce.tracking import TrackingExperiment, run_tracking
@@ -38,6 +39,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "theory": Experiment(TheoryExperiment, run_theory),
     "lost-sales": Experiment(LostSalesExperiment, run_lost_sales),
     "lost-sales-learned": Experiment(LostSalesLearnedExperiment, run_lost_sales_learned),
+    "lost-sales-offline": Experiment(LostSalesOfflineExperiment, run_lost_sales_offline),
 }
 
 

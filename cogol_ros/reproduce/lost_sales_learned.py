@@ -252,15 +252,18 @@ def _instance_env(inst: Instance, demand: np.ndarray, env_kwargs: dict[str, Any]
 
 
 def run_policy(policy, inst: Instance, demand: np.ndarray, env_kwargs: dict[str, Any],
-               horizons: tuple[int, ...] = (), warmup: int = 0) -> dict[str, Any]:
+               horizons: tuple[int, ...] = (), warmup: int = 0, history: np.ndarray | None = None) -> dict[str, Any]:
     """A policy (`Policy`, or any `evaluate.Acting`) from a cold start on every row of `demand` (N, T), its
-    belief reset first: per-trajectory mean profit over the first T periods of `horizons`, and the mean cost
-    per period after `warmup` ("cost")."""
+    belief reset first and then, with `history` (N, H, situation dim), given those situations (`update_belief`:
+    an offline record before deployment): per-trajectory mean profit over the first T periods of `horizons`, and
+    the mean cost per period after `warmup` ("cost")."""
     n, length = demand.shape
     env, source = _instance_env(inst, demand, env_kwargs)
     policy = policy.with_streams(n) if policy.num_streams != n else policy
     obs, info = env.reset(seed=0, options={"situation_source": source})
     policy.reset()
+    for t in range(0 if history is None else history.shape[1]):
+        policy.update_belief(history[:, t])
     profit, cost = np.zeros(n), np.zeros(n)
     prefix = {}
     for t in range(length):
