@@ -211,33 +211,14 @@ def _skip_dest(env: str) -> str:
 
 
 def cmd_reproduce(a: argparse.Namespace) -> int:
-    from cogol_ros.reproduce.experiments import reproduce
+    from cogol_ros.reproduce.experiments import EXPERIMENTS, reproduce
 
     given = {"workers": a.workers, "eval_episodes": a.eval_episodes, "steps": a.steps,
              "seeds": None if a.seeds is None else tuple(int(s) for s in a.seeds.split(",")),
              "ray_address": a.ray, "env_kwargs": _parse_kv(a.env_arg) or None, "checkpoint": a.checkpoint}
     result, out = reproduce(a.name, a.out, a.protocol, **{k: v for k, v in given.items() if v is not None})
-    if a.name == "belief":
-        for z, speed in result["mean_reconstructed_speed"].items():
-            print(f"z = {z}: decoder's mean target speed {speed:.3f} rad/s, one-step angle RMSE "
-                  f"{result['step_rmse'][z]:.4f} rad")
-    elif a.name == "theory":
-        for case in result["cases"]:
-            print(f"{case['name']:>30}: transition coverage (paper) {str(case['transition_coverage']):5}  visitation "
-                  f"coverage {str(case['visitation_coverage']):5}  max relative error {case['error_relabel_max']:.3f}")
-        em = result["estimated_model"]
-        for steps, err in zip(em["offline_steps"], em["model_error_mean"]):
-            print(f"{steps:>30} offline situations: mean |Q*(P_hat) - Q*_test| {err:.4f}")
-    elif a.name == "deploy":
-        print(f"{len(result['rows'])} test sequences through the node stack: max |ROS - offline| return "
-              f"{result['max_abs_diff']:.3g}")
-    elif a.name == "inventory":
-        for method, profit in result["test_pooled_profit"].items():
-            print(f"{method:>18}: mean profit over the test patterns {profit:8.2f}")
-    else:
-        for algo, row in result["table"].items():
-            lo, hi = row["test_pooled"]["ci95"]
-            print(f"{algo:>16}: test z pooled {row['test_pooled']['mean']:8.2f}  95% CI [{lo:.2f}, {hi:.2f}]")
+    for line in EXPERIMENTS[a.name].lines(result):
+        print(line)
     print(f"wrote {out / (a.name + '.json')} and .png in {result.get('wall_seconds', 0):.0f} s")
     return 0
 

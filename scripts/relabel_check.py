@@ -88,7 +88,7 @@ def check_variant(env: str, protocol: str | None, algo: str, variant: str, seed:
                   metadata={"vae_config": json.dumps(asdict(vae["vae"].config))})
     sep = {name: belief_separation(vae["vae"], f.sequences, f.z) for name, f in fresh.items()}
     # the choice criterion: the decoder on held-out offline test situations, no z used
-    fit = offline_fit(vae["vae"], cfg.env, fresh["test"].sequences, seed=seed)
+    fit = offline_fit(vae["vae"], cfg.env, fresh["test"].sequences, seed=seed, env_kwargs=cfg.env_kwargs)
     per_latent = belief_separation_of(vae["vae"], cfg.env, per_z=16, env_kwargs=cfg.env_kwargs)
     return {"variant": variant, "seed": seed, "algo": algo, "per_z": res, "per_z_from_test_c": res_test_c,
             "belief_separation": sep, "offline_fit": fit,

@@ -149,3 +149,21 @@ def test_the_tracking_protocols_discount_reaches_every_run_and_the_first_protoco
     # an explicit SAC override (a test's tiny set-up, a diagnostic's variant) wins over the protocol's discount
     latest["train_overrides"] = {"sac": {"gamma": 0.5}}
     assert train_config("cogol", 0, latest).sac.gamma == 0.5
+
+
+def test_every_experiment_prints_its_headline_from_each_committed_result():
+    """`cogol reproduce NAME` ends by printing `EXPERIMENTS[NAME].lines(result)`: each experiment's own (the
+    lost-sales ones once ended in a KeyError on the tracking table after writing their result)."""
+    import json
+    from pathlib import Path
+
+    from cogol_ros.reproduce import EXPERIMENTS
+
+    figures = Path(__file__).resolve().parents[1] / "docs" / "figures"
+    for name, entry in EXPERIMENTS.items():
+        results = sorted(figures.glob(f"{name}/*/{name}.json"))
+        assert results, f"no committed result of {name}"
+        for path in results:
+            lines = entry.lines(json.loads(path.read_text()))
+            assert lines and all(isinstance(s, str) and s.strip() for s in lines), path
+            assert not any("nan" in s for s in lines), (path, lines)

@@ -54,8 +54,8 @@ def test_relabel_check_tracking_speed_and_bad_input():
         assert res["true_speed_mean"] == pytest.approx(float(key), abs=0.05)
     with pytest.raises(ValueError, match="situations"):
         relabel_check(vae, "tracking", offline.sequences, offline.z, situations[:, :1])
-    with pytest.raises(ValueError, match="no quantities"):
-        relabel_check(vae, "lost-sales", offline.sequences, offline.z, situations)
+    with pytest.raises(ValueError, match="names no transition quantities"):  # the lost-sales model has no check
+        relabel_check(vae, "inventory", offline.sequences, offline.z, situations, env_kwargs={"model": "lost_sales"})
 
 
 def test_train_vae_follows_the_trainer_schedule():

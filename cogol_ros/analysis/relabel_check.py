@@ -18,7 +18,7 @@ run gets, up to its random draws.
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,30 +28,6 @@ from cogol_ros.learn.vae import ContextVAE
 
 JUMP = 0.2
 """Cheetah-goal: a goal step larger than this (m) in size is a jump (as the cheetah decoder check counts it)."""
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-def _tracking(c: np.ndarray, nxt: np.ndarray, dt: float) -> dict[str, np.ndarray]:
-    step = _wrap(np.arctan2(nxt[:, 1], nxt[:, 0]) - np.arctan2(c[:, 1], c[:, 0]))
-    return {"speed": step / dt}
-
-
-def _cheetah(c: np.ndarray, nxt: np.ndarray, dt: float) -> dict[str, np.ndarray]:
-    return {"step": nxt[:, 0] - c[:, 0]}
-
-
-def _inventory(c: np.ndarray, nxt: np.ndarray, dt: float) -> dict[str, np.ndarray]:
-    k = c.shape[1] - 2
-    day = np.arctan2(nxt[:, -1], nxt[:, -2]) - np.arctan2(c[:, -1], c[:, -2])
-    return {"demand": nxt[:, :k].ravel(), "calendar_step_days": _wrap(day) * 364 / (2 * np.pi)}
-
-
-QUANTITIES: dict[str, Callable[[np.ndarray, np.ndarray, float], dict[str, np.ndarray]]] = {
-    "tracking": _tracking, "cheetah-goal": _cheetah, "inventory": _inventory}
-"""Per env: the quantities of a transition c -> c' that the check compares (arrays over transitions)."""
 
 
 def _summary(name: str, imagined: np.ndarray, true: np.ndarray) -> dict[str, float]:
@@ -78,9 +54,8 @@ def relabel_check(vae: ContextVAE, env: str, offline_sequences: np.ndarray, offl
     `X_wasserstein` (and jump shares for the goal step; the conditional-mean error for demand)."""
     from cogol_ros.envs import get_spec, situation_process
 
-    if env not in QUANTITIES:
-        raise ValueError(f"relabel_check: no quantities for env {env!r} (known: {', '.join(QUANTITIES)})")
     env_kwargs = env_kwargs or {}
+    measure, levels = _quantities(env, env_kwargs)
     spec = get_spec(env, **env_kwargs)
     process = situation_process(env, **env_kwargs)
     situations = np.asarray(situations, dtype=np.float64)
@@ -89,7 +64,6 @@ def relabel_check(vae: ContextVAE, env: str, offline_sequences: np.ndarray, offl
         raise ValueError(f"situations must be (N >= 2, {spec.situation_dim}), got {situations.shape}")
     beliefs = full_sequence_beliefs(vae, np.asarray(offline_sequences, dtype=np.float32))
     gen, rng = torch.Generator().manual_seed(seed), np.random.default_rng(seed)
-    measure = QUANTITIES[env]
     out: dict[str, dict[str, Any]] = {}
     was_training = vae.training
     vae.eval()
@@ -107,8 +81,8 @@ def relabel_check(vae: ContextVAE, env: str, offline_sequences: np.ndarray, offl
                                    "belief_variance": mine.logvar.exp().mean(0).tolist()}
             for name in im_q:
                 res.update(_summary(name, im_q[name], tr_q[name]))
-            if env == "inventory":
-                k = spec.situation_dim - 2
+            if levels:
+                k = levels(spec)
                 dec_mean = vae.decode(torch.tensor(situations, dtype=torch.float32),
                                       _belief_draws(mine, len(situations), gen))[0].numpy()[:, :k]
                 cond = true[:, :, :k].mean(0)
@@ -119,6 +93,17 @@ def relabel_check(vae: ContextVAE, env: str, offline_sequences: np.ndarray, offl
     finally:
         vae.train(was_training)
     return out
+
+
+def _quantities(env: str, env_kwargs: dict[str, Any]):
+    """(the env adapter's `transition_quantities`, its `level_channels`); ValueError for an env without them."""
+    from cogol_ros.envs import adapter
+
+    a = adapter(env, **env_kwargs)
+    if a.transition_quantities is None:
+        raise ValueError(f"relabel_check: env {env!r} ({env_kwargs}) names no transition quantities "
+                         "(EnvAdapter.transition_quantities)")
+    return a.transition_quantities, a.level_channels
 
 
 def _belief_draws(beliefs: TestBeliefs, n: int, gen: torch.Generator) -> torch.Tensor:
@@ -171,11 +156,12 @@ def train_vae(cfg, seed: int | None = None) -> dict[str, Any]:
 
 
 @torch.no_grad()
-def offline_fit(vae: ContextVAE, env: str, sequences: np.ndarray, seed: int = 0) -> dict[str, float]:
+def offline_fit(vae: ContextVAE, env: str, sequences: np.ndarray, seed: int = 0,
+                env_kwargs: dict[str, Any] | None = None) -> dict[str, float]:
     """How well the decoder imagines held-out offline sequences (M, T, dc) of the target deployment, from the
     situations alone (no z): per sequence, c~ ~ p_theta(. | c_t, z~) with z~ drawn from its own full-sequence
     belief (as relabelling draws it) against its realized c_t+1, compared in the env's quantity
-    (`QUANTITIES`) by the 1-Wasserstein distance; the mean over sequences per quantity ("<q>_wasserstein")
+    (its adapter's `transition_quantities`) by the 1-Wasserstein distance; the mean over sequences per quantity ("<q>_wasserstein")
     and, for a choice between VAE settings, "score": that of the env's first quantity (the target speed, the
     goal step, the demand; lower is better). This is what the protocols
     choose a VAE setting by, since the offline situations are the information COGOL is allowed."""
@@ -184,7 +170,9 @@ def offline_fit(vae: ContextVAE, env: str, sequences: np.ndarray, seed: int = 0)
     from cogol_ros.envs import get_spec
 
     seqs = np.asarray(sequences, dtype=np.float64)
-    spec = get_spec(env)
+    env_kwargs = env_kwargs or {}
+    measure, _ = _quantities(env, env_kwargs)
+    spec = get_spec(env, **env_kwargs)
     if seqs.ndim != 3 or seqs.shape[1] < 2 or seqs.shape[2] != vae.config.situation_dim:
         raise ValueError(f"sequences must be (M, T >= 2, {vae.config.situation_dim}), got {seqs.shape}")
     gen = torch.Generator().manual_seed(seed)
@@ -199,7 +187,7 @@ def offline_fit(vae: ContextVAE, env: str, sequences: np.ndarray, seed: int = 0)
     finally:
         vae.train(was_training)
     prev_np, nxt = seqs[:, :-1].reshape(m * t, -1), seqs[:, 1:].reshape(m * t, -1)
-    im_q, tr_q = QUANTITIES[env](prev_np, imagined.astype(np.float64), spec.dt), QUANTITIES[env](prev_np, nxt, spec.dt)
+    im_q, tr_q = measure(prev_np, imagined.astype(np.float64), spec.dt), measure(prev_np, nxt, spec.dt)
     out = {}
     for name in im_q:
         per = len(im_q[name]) // m  # quantities are per transition (and channel): m equal blocks

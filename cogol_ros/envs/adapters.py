@@ -88,6 +88,13 @@ class EnvAdapter:
     table text); "": per-z returns (`cogol_ros.learn.evaluate`)."""
     demo: str = ""
     """"module:function" of its part of `cogol demo` (called with a `cogol_ros.demo.DemoConfig`); "": none."""
+    transition_quantities: Callable[[np.ndarray, np.ndarray, float], dict[str, np.ndarray]] | None = None
+    """(situations c (N, dc), next situations c' (N, dc), the spec's dt) -> {quantity: values over the N transitions}:
+    what `cogol_ros.analysis.relabel_check` compares between relabelling's imagined c' and the test process's own
+    (tracking: the target's speed); None: the env has no relabel check."""
+    level_channels: Callable[[CSMDPSpec], int] | None = None
+    """How many leading situation channels are levels whose decoder mean the relabel check also compares with the
+    process's conditional mean (inventory: the per-SKU demands); None: none."""
 
     def __post_init__(self):
         if self.state_kind not in STATE_KINDS:

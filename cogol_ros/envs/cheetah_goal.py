@@ -99,8 +99,14 @@ SPEC = CSMDPSpec(
     },
     dt=DT,
 )
-ADAPTER = EnvAdapter(state_kind="qpos_qvel")
-"""The state travels as the model's joints (positions, then velocities), the action as its actuators."""
+def goal_step(c: np.ndarray, nxt: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """The goal's move over a transition (m; its jumps are what z sets)."""
+    return {"step": nxt[:, 0] - c[:, 0]}
+
+
+ADAPTER = EnvAdapter(state_kind="qpos_qvel", transition_quantities=goal_step)
+"""The state travels as the model's joints (positions, then velocities), the action as its actuators; the relabel
+check compares goal steps."""
 ROOTX = SPEC.state_names.index("rootx")
 """Index of the root x position in the state (the reward's x)."""
 

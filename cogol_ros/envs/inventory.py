@@ -277,6 +277,13 @@ def kwargs_from_names(state, situation, action) -> dict | None:
     return sizes
 
 
+def demand_step(c: np.ndarray, nxt: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """The next day's per-SKU demand (pooled) and the calendar's step in days over a transition."""
+    k = c.shape[1] - 2
+    day = np.arctan2(nxt[:, -1], nxt[:, -2]) - np.arctan2(c[:, -1], c[:, -2])
+    return {"demand": nxt[:, :k].ravel(), "calendar_step_days": ((day + np.pi) % (2 * np.pi) - np.pi) * 364 / (2 * np.pi)}
+
+
 ADAPTER = EnvAdapter(
     step_topics=(StepTopic("action_cmd", lambda info, state: info["ordered"]),
                  StepTopic("warehouse", warehouse_values, lambda spec: tuple(warehouse_names(spec.action_dim)))),
@@ -287,11 +294,14 @@ ADAPTER = EnvAdapter(
     report_section="cogol_ros.deploy.report_sections:InventorySection",
     evaluation="cogol_ros.inventory.base_stock:kpi_evaluation",
     demo="cogol_ros.demo:warehouse_demo",
+    transition_quantities=demand_step,
+    level_channels=lambda spec: spec.situation_dim - 2,
 )
 """State, situation and action travel as named vectors. The sim publishes the order it placed (`action_cmd`: what a
 warehouse system receives, so the policy node does not mirror its targets there) and the day's per-SKU terms
 (`warehouse`); `kpi_node` turns them into live KPIs (`kpi`). The report rebuilds the days and their KPIs,
-`cogol eval` prints the KPIs per pattern, `cogol demo` replays a warehouse's demand history."""
+`cogol eval` prints the KPIs per pattern, `cogol demo` replays a warehouse's demand history; the relabel check
+compares the demand (also its conditional mean) and the calendar's step."""
 
 
 def adapter_for(model: str = MODELS[0], **_) -> EnvAdapter:

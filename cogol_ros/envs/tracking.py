@@ -83,16 +83,22 @@ SPEC = CSMDPSpec(
     },
     dt=DT,
 )
-ADAPTER = EnvAdapter(state_kind="angle", joints=("robot",), action_joints=("robot",),
-                     report_section="cogol_ros.deploy.report_sections:TrackingSection",
-                     demo="cogol_ros.demo:tracking_demo")
-"""The robot is one hinge joint "robot" in messages (state: its angle and velocity; action: its torque); the
-report draws target and robot angles and the belief; `cogol demo` runs an unseen target speed."""
-
-
 def wrap(angle: np.ndarray) -> np.ndarray:
     """Angle into [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def target_speed(c: np.ndarray, nxt: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """The target's speed over a transition (wrapped angle step over dt): what z is."""
+    return {"speed": wrap(np.arctan2(nxt[:, 1], nxt[:, 0]) - np.arctan2(c[:, 1], c[:, 0])) / dt}
+
+
+ADAPTER = EnvAdapter(state_kind="angle", joints=("robot",), action_joints=("robot",),
+                     report_section="cogol_ros.deploy.report_sections:TrackingSection",
+                     demo="cogol_ros.demo:tracking_demo", transition_quantities=target_speed)
+"""The robot is one hinge joint "robot" in messages (state: its angle and velocity; action: its torque); the
+report draws target and robot angles and the belief; `cogol demo` runs an unseen target speed; the relabel check
+compares target speeds."""
 
 
 class TargetOnCircle(SituationProcess):

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
+from cogol_ros.reproduce import console
 from cogol_ros.reproduce.belief import BeliefExperiment, run_belief
 from cogol_ros.reproduce.cheetah import CheetahExperiment, run_cheetah
 from cogol_ros.reproduce.deploy import DeployExperiment, run_deploy
@@ -27,19 +28,24 @@ class Experiment:
     """run(out_dir, protocol, **shared): writes <name>.json (+ .png) into out_dir and returns the result."""
     shared: Callable[[Path, Any], dict[str, Path]] = field(default=lambda root, exp: {})
     """Folders under DIR/<name>/ that protocols share (their keyword arguments of `run`)."""
+    lines: Callable[[dict[str, Any]], list[str]] = console.algorithm_table
+    """What `cogol reproduce` prints of its result (`cogol_ros.reproduce.console`)."""
 
 
 EXPERIMENTS: dict[str, Experiment] = {
     "tracking": Experiment(TrackingExperiment, run_tracking),
-    "belief": Experiment(BeliefExperiment, run_belief),
+    "belief": Experiment(BeliefExperiment, run_belief, lines=console.belief),
     "cheetah": Experiment(CheetahExperiment, run_cheetah),
     "inventory": Experiment(InventoryExperiment, run_inventory,
-                            lambda root, exp: {"rules_dir": root / "rules" / rule_set(asdict(exp))}),
-    "deploy": Experiment(DeployExperiment, run_deploy),
-    "theory": Experiment(TheoryExperiment, run_theory),
-    "lost-sales": Experiment(LostSalesExperiment, run_lost_sales),
-    "lost-sales-learned": Experiment(LostSalesLearnedExperiment, run_lost_sales_learned),
-    "lost-sales-offline": Experiment(LostSalesOfflineExperiment, run_lost_sales_offline),
+                            lambda root, exp: {"rules_dir": root / "rules" / rule_set(asdict(exp))},
+                            lines=console.inventory),
+    "deploy": Experiment(DeployExperiment, run_deploy, lines=console.deploy),
+    "theory": Experiment(TheoryExperiment, run_theory, lines=console.theory),
+    "lost-sales": Experiment(LostSalesExperiment, run_lost_sales, lines=console.lost_sales),
+    "lost-sales-learned": Experiment(LostSalesLearnedExperiment, run_lost_sales_learned,
+                                     lines=console.lost_sales_learned),
+    "lost-sales-offline": Experiment(LostSalesOfflineExperiment, run_lost_sales_offline,
+                                     lines=console.lost_sales_offline),
 }
 
 
