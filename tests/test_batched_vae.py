@@ -152,3 +152,29 @@ def test_bad_input_is_rejected():
     states[1] = dict(states[1], num_updates=torch.tensor(3))
     with pytest.raises(ValueError, match="different updates"):
         trainer.load_state_dicts(states)
+
+
+@pytest.mark.parametrize("decoder", ["gaussian", "mixture"])
+def test_several_reconstruction_steps_average_the_one_step_nll_under_one_z(decoder):
+    """`VAEConfig.reconstruction_steps` K: eq. 2's NLL is the mean of the K one-step NLLs, each decoded with the
+    same z (the belief step t and its noise are shared), the KL is unchanged; K draws K taus per sequence."""
+    cfg1 = VAEConfig(situation_dim=2, decoder=decoder)
+    cfg4 = VAEConfig(situation_dim=2, decoder=decoder, reconstruction_steps=4)
+    pools = _pools(n=2)
+    models = _vaes(cfg4, pools)
+    c = torch.tensor(np.stack([p[:8] for p in pools]), dtype=torch.float32)
+    draws = [loss_draws(8, c.shape[2], cfg4.latent_dim, np.random.default_rng(i), c, steps=4) for i in range(2)]
+    t, tau, eps = (torch.stack(d) for d in zip(*draws))
+    assert tau.shape == (2, 8, 4) and int(tau.min()) >= 1 and int(tau.max()) < c.shape[2]
+    params = [torch.stack(ps) for ps in zip(*(list(m.parameters()) for m in models))]
+    norm = [torch.stack(b) for b in zip(*(m.normalizer() for m in models))]
+    total, nll, kl = seed_loss(cfg4, params, norm, c, t, tau, eps)
+    one = [seed_loss(cfg1, params, norm, c, t, tau[:, :, k], eps) for k in range(4)]
+    torch.testing.assert_close(nll, torch.stack([o[1] for o in one]).mean(0), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(kl, one[0][2], rtol=1e-6, atol=1e-7)
+    assert not torch.allclose(one[0][1], one[1][1])  # the steps differ, so the average is not one step's
+    # and a model's own loss reads its config's K
+    solo = models[0].loss(c[0], np.random.default_rng(0))[0]
+    torch.testing.assert_close(solo, total[0].detach(), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="reconstruction_steps"):
+        VAEConfig(situation_dim=2, reconstruction_steps=0)

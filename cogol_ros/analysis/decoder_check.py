@@ -136,13 +136,13 @@ def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl
                     free_bits: float = 0.0, per_z: int = 16, pretrain_steps: int = 500, pool_steps: int = 1500,
                     check_per_z: int = 8,
                     jump: float | None = None, channels: Sequence[int] = (0,), seed: int = 0,
-                    **env_kwargs) -> dict[str, Any]:
+                    reconstruction_steps: int = 1, **env_kwargs) -> dict[str, Any]:
     """The VAE part of COGOL alone, then the decoder check on fresh train and test sequences.
 
     As the trainer does: pretrain on the offline test sequences (`per_z` per test pattern), then train
     on those together with the training patterns' sequences (`per_z` per training pattern; the trainer
     adds them episode by episode); no RL. VAEConfig defaults except `decoder`, `components`,
-    `kl_weight` (None: VAEConfig's) and `free_bits`. Returns {"train": check, "test": check, "config", "losses"},
+    `kl_weight` (None: VAEConfig's), `free_bits` and `reconstruction_steps`. Returns {"train": check, "test": check, "config", "losses"},
     each check with the `belief_separation` of its patterns.
     """
     from dataclasses import asdict
@@ -153,7 +153,7 @@ def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl
 
     spec = get_spec(env, **env_kwargs)
     cfg = VAEConfig(situation_dim=spec.situation_dim, free_bits=free_bits, decoder=decoder,
-                    mixture_components=components, **({} if kl_weight is None else {"kl_weight": kl_weight}))
+                    mixture_components=components, reconstruction_steps=reconstruction_steps, **({} if kl_weight is None else {"kl_weight": kl_weight}))
     vae = ContextVAE(cfg, seed=seed)
     trainer, rng = VAETrainer(vae), np.random.default_rng(seed)
     offline = data.generate(env, "test", per_z, seed=seed + 10_007, **env_kwargs).sequences
@@ -183,11 +183,13 @@ if __name__ == "__main__":
     p.add_argument("--pretrain-steps", type=int, default=500)
     p.add_argument("--pool-steps", type=int, default=1500)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--reconstruction-steps", type=int, default=1)
     p.add_argument("--json", default=None)
     a = p.parse_args()
     torch.set_num_threads(1)
     res = {d: train_and_check(a.env, d, a.components, a.kl_weight, a.free_bits, pretrain_steps=a.pretrain_steps,
                               pool_steps=a.pool_steps, jump=a.jump, seed=a.seed,
+                              reconstruction_steps=a.reconstruction_steps,
                               channels=[int(x) for x in a.channels.split(",")])
            for d in a.decoders.split(",")}
     text = json.dumps(res, indent=1)

@@ -81,6 +81,11 @@ class VAEConfig:
     (`mixture_components` diagonal Gaussians over the residual, with weights given (c_t-1, z))."""
     mixture_components: int = 3
     """K of the mixture decoder (read only when decoder == "mixture"; K = 1 is the Gaussian)."""
+    reconstruction_steps: int = 1
+    """Transitions of each sequence whose NLL eq. 2 averages (drawn uniformly, with replacement), all decoded with
+    the one z of its belief step. 1 is the paper's one random step. More steps lower the variance of the same
+    objective's estimate: when the belief pays off only on rare steps (a goal that jumps 3% of the time), one step
+    per sequence shows the encoder almost none of them, and the KL term wins (docs/results.md, section 2)."""
     decoder_target: str = "residual"
     """What the decoder's distribution is over: "residual", the normalised step c_t - c_t-1 (the paper's; a
     process that moves from where it is: the target's angle, the goal), or "level", the normalised c_t itself
@@ -88,7 +93,7 @@ class VAEConfig:
     dynamics from a *training* c, and a residual carries that c's level into the imagined next value)."""
 
     def __post_init__(self):
-        for name in ("situation_dim", "latent_dim", "hidden", "batch_size"):
+        for name in ("situation_dim", "latent_dim", "hidden", "batch_size", "reconstruction_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"VAEConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not self.min_logvar < self.max_logvar or not self.decoder_min_logvar < self.decoder_max_logvar:
@@ -338,7 +343,8 @@ class ContextVAE(nn.Module):
     def loss(self, c_seq: Any, generator: Generator = None) -> tuple[torch.Tensor, dict[str, float]]:
         """Eq. 2 averaged over a batch of raw sequences (B, T, dc), T >= 2: (loss, {loss, nll, kl})."""
         c = self._as_situations(c_seq, 3, "c_seq")
-        t, tau, eps = loss_draws(c.shape[0], c.shape[1], self.config.latent_dim, generator, c)
+        t, tau, eps = loss_draws(c.shape[0], c.shape[1], self.config.latent_dim, generator, c,
+                                 self.config.reconstruction_steps)
         total, nll, kl = seed_loss(self.config, [p[None] for p in self.parameters()],
                                    [b[None] for b in self.normalizer()], c[None], t[None], tau[None], eps[None])
         return total[0], {"loss": float(total[0].detach()), "nll": float(nll[0].detach()), "kl": float(kl[0].detach())}
@@ -384,22 +390,23 @@ def mixture_from_decoder(config: VAEConfig,
 
 
 def loss_draws(batch: int, length: int, latent_dim: int, generator: Generator,
-               like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+               like: torch.Tensor, steps: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The random numbers of one eq. 2 minibatch, in the order they are drawn: the belief step t in
-    [0, T) (the belief after c_1..c_t+1), the reconstruction step tau in [1, T) (c_tau from c_tau-1) and
-    the reparametrisation noise (B, latent_dim)."""
+    [0, T) (the belief after c_1..c_t+1), the reconstruction steps tau in [1, T) (c_tau from c_tau-1; (B,) for
+    one step per sequence, (B, steps) for more) and the reparametrisation noise (B, latent_dim)."""
     if length < 2:
         raise ValueError(f"c_seq needs T >= 2 steps (one transition) for the loss, got T={length}")
     t = _integers(0, length, batch, generator).to(like.device)
-    tau = _integers(1, length, batch, generator).to(like.device)
-    return t, tau, _normal((batch, latent_dim), generator, like)
+    tau = _integers(1, length, batch * steps, generator).to(like.device)
+    return t, tau if steps == 1 else tau.reshape(batch, steps), _normal((batch, latent_dim), generator, like)
 
 
 def seed_loss(config: VAEConfig, params: list[torch.Tensor], normalizer: list[torch.Tensor], c: torch.Tensor,
               t: torch.Tensor, tau: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Eq. 2 for S VAEs at once: `ContextVAE.parameters()` of each stacked on a leading seed axis (a solo
     model passes views with S = 1), its normaliser buffers (S, dc) each, raw sequences c (S, B, T, dc) and
-    the draws of `loss_draws` (S, B) / (S, B, latent_dim). Returns per seed the mean loss, NLL and KL (S,).
+    the draws of `loss_draws` (S, B) / (S, B, latent_dim), tau (S, B, K) for K reconstruction steps per sequence
+    (their NLL averaged). Returns per seed the mean loss, NLL and KL (S,).
 
     The encoder runs each sequence only to its belief step (`seed_gru.gru_at_steps`), the decoder only at
     its reconstruction step, so the cost is what eq. 2 reads."""
@@ -415,10 +422,13 @@ def seed_loss(config: VAEConfig, params: list[torch.Tensor], normalizer: list[to
     h = gru_at_steps(feats, t, w_ih, w_hh, b_ih, b_hh)
     mean, logvar = belief_from_head(config, torch.baddbmm(head_b[:, None], h, head_w.transpose(1, 2)))
     z = mean + torch.exp(0.5 * logvar) * eps
-    seeds, rows = torch.arange(s, device=c.device)[:, None], torch.arange(b, device=c.device)[None, :]
-    cur, prev = c[seeds, rows, tau], c[seeds, rows, tau - 1]                  # (S, B, dc)
+    tau = tau.reshape(s, b, -1)
+    k = tau.shape[2]
+    seeds, rows = torch.arange(s, device=c.device)[:, None, None], torch.arange(b, device=c.device)[None, :, None]
+    cur = c[seeds, rows, tau].reshape(s, b * k, -1)                          # (S, B K, dc)
+    prev = c[seeds, rows, tau - 1].reshape(s, b * k, -1)
     target = (cur - c_mean) / c_std if config.decoder_target == "level" else (cur - prev - d_mean) / d_std
-    out = decoder_input(prev, z, c_mean, c_std)
+    out = decoder_input(prev, z if k == 1 else z.repeat_interleave(k, dim=1), c_mean, c_std)
     for i in range(0, len(dec), 2):
         out = torch.baddbmm(dec[i + 1][:, None], out, dec[i].transpose(1, 2))
         if i + 2 < len(dec):
@@ -427,6 +437,7 @@ def seed_loss(config: VAEConfig, params: list[torch.Tensor], normalizer: list[to
         nll = gaussian_nll(target, *gaussian_from_decoder(config, out))
     else:
         nll = mixture_nll(target, *mixture_from_decoder(config, out))
+    nll = nll.reshape(s, b, k).mean(2)
     kl = kl_to_standard_normal(mean, logvar)
     penalised = torch.clamp(kl, min=config.free_bits) if config.free_bits > 0 else kl
     return (nll + config.kl_weight * penalised).mean(1), nll.mean(1), kl.mean(1)
@@ -516,7 +527,8 @@ class VAETrainer:
             for sq, rng in zip(seqs, rngs):
                 mb = self._minibatch(sq, rng)
                 batch.append(mb)
-                draws.append(loss_draws(mb.shape[0], mb.shape[1], self.config.latent_dim, rng, normalizer[0]))
+                draws.append(loss_draws(mb.shape[0], mb.shape[1], self.config.latent_dim, rng, normalizer[0],
+                                        self.config.reconstruction_steps))
             t, tau, eps = (torch.stack(d) for d in zip(*draws))
             c = torch.from_numpy(np.stack(batch))
             loss, nll, kl = seed_loss(self.config, self.params, normalizer, c, t, tau, eps)
