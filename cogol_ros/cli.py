@@ -256,8 +256,10 @@ def cmd_report(a: argparse.Namespace) -> int:
 
     r = write_report(a.bag, a.out, plot_episodes=a.plot_episodes)
     kpis = adapter(r["env"], **r["env_kwargs"]).kpis  # the figures the env's report section adds per episode (inventory: KPIs)
-    print(f"{r['bag']}: {r['env']}, {len(r['episodes'])} episodes" + (f"; missing topics: {', '.join(r['missing'])}"
-                                                                     if r["missing"] else ""))
+    absent = [t + (" (an agent without a belief, as Situational RL, publishes none)" if t == "belief" else "")
+              for t in r["missing"]]
+    print(f"{r['bag']}: {r['env']}, {len(r['episodes'])} episodes"
+          + (f"; topics not in the bag: {', '.join(absent)}" if absent else ""))
     for e in r["episodes"]:
         ret = "n/a" if e["return"] is None else f"{e['return']:.3f}"
         lat = e["latency_ms"]

@@ -91,9 +91,13 @@ def _copy_without(src, dst, drop: str):
             bag.write(m.topic, m.timestamp, m.msg)
 
 
-def test_missing_belief_topic_omits_the_panel_and_says_so(tmp_path):
+def test_missing_belief_topic_omits_the_panel_and_says_so(tmp_path, capsys):
+    from cogol_ros import cli
+
     bag = tmp_path / "no_belief"
     _copy_without(DEPLOY_BAG, bag, "belief")
+    assert cli.main(["report", str(bag), "--out", str(tmp_path / "cli")]) == 0
+    assert "topics not in the bag: belief (an agent without a belief" in capsys.readouterr().out  # not an error
     report = write_report(bag, tmp_path / "out")
     assert report["missing"] == ["belief"] and report["topics"]["belief"] is None
     assert any("no belief topic" in n for n in report["notes"])
