@@ -190,3 +190,23 @@ def test_a_killed_reproduce_leaves_no_pool_worker_training_on(tmp_path):
         assert not Path(f"/proc/{worker}").exists() or "Z" in Path(f"/proc/{worker}/stat").read_text().split()[2]
     finally:
         parent.kill()
+
+
+def test_every_committed_run_result_still_matches_a_config_of_the_current_code():
+    """A fresh clone re-trains only the runs without a committed result (`runs.stored_result`): a field added to
+    TrainConfig or VAEConfig since a result was written must not make it stale while the field holds its default."""
+    from pathlib import Path
+
+    from cogol_ros.learn.trainer import TrainConfig
+    from cogol_ros.reproduce.runs import _same_config
+
+    figures = Path(__file__).resolve().parents[1] / "docs" / "figures"
+    files = sorted(figures.glob("**/run_results/**/*.json"))
+    assert files
+    for path in files:
+        saved = json.loads(path.read_text())["config"]
+        assert _same_config(TrainConfig.from_dict(saved), saved), path
+    # and a changed VAE field is still a different config
+    saved = next(c for c in (json.loads(p.read_text())["config"] for p in files) if isinstance(c.get("vae"), dict))
+    cfg = TrainConfig.from_dict({**saved, "vae": {**saved["vae"], "reconstruction_steps": 4}})
+    assert not _same_config(cfg, saved)

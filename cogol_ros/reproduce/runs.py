@@ -120,9 +120,17 @@ def train_config(algo: str, seed: int, exp: dict[str, Any]):
 
 def _same_config(cfg, saved_config: dict[str, Any]) -> bool:
     """A saved run's config is the protocol's (its VAE config aside where the protocol leaves it to the
-    trainer; a field the saved config lacks, written before the field existed, must hold its default)."""
+    trainer; a field the saved config or its VAE config lacks, written before the field existed, must hold its
+    default)."""
+    from dataclasses import asdict
+
+    from cogol_ros.learn.vae import VAEConfig
+
     want = json.loads(json.dumps(cfg.to_dict(), default=str))
     saved = {k: v for k, v in saved_config.items() if not (k == "vae" and want["vae"] is None)}
+    if isinstance(saved.get("vae"), dict):  # the same rule one level down: VAEConfig fields added since
+        vae_defaults = json.loads(json.dumps(asdict(VAEConfig(situation_dim=1)), default=str))
+        saved["vae"] = {**{k: v for k, v in vae_defaults.items() if k != "situation_dim"}, **saved["vae"]}
     defaults = json.loads(json.dumps(type(cfg)().to_dict(), default=str))
     absent_ok = all(k == "vae" or want[k] == defaults.get(k) for k in set(want) - set(saved))
     return saved == {k: v for k, v in want.items() if k in saved} and absent_ok
