@@ -131,6 +131,13 @@ def test_the_protocols_decoder_and_kl_weight_reach_the_runs_with_a_vae():
     old = train_config("cogol", 0, asdict(versioned(CheetahExperiment, "60k")))
     assert old.vae.decoder == "gaussian" and old.vae.kl_weight == 0.3  # the first run's, as saved in its runs
     assert old.total_steps == 60_000
+    # further VAE fields of a protocol reach its VAE runs too, over the decoder; a wrong one is refused
+    more = asdict(versioned(CheetahExperiment, vae_fields={"reconstruction_steps": 16}))
+    assert train_config("cogol", 0, more).vae.reconstruction_steps == 16
+    assert train_config("cogol", 0, more).vae.decoder == "mixture" and cogol.vae.reconstruction_steps == 1
+    assert train_config("situational", 0, more).vae is None
+    with pytest.raises(ValueError, match="not a VAEConfig field"):
+        train_config("cogol", 0, asdict(versioned(CheetahExperiment, vae_fields={"situation_dim": 3})))
 
 
 def test_the_tracking_protocols_discount_reaches_every_run_and_the_first_protocol_keeps_its_own():

@@ -129,10 +129,15 @@ class TrainConfig:
 
 
 def vae_settings(env: str, env_kwargs: dict[str, Any], kl_weight: float | None = None,
-                 decoder: str | None = None) -> dict[str, Any] | None:
-    """`TrainConfig.vae` for the given KL weight and decoder over VAEConfig's defaults (with the env's
-    situation dimension); None when neither is given, which leaves the VAE to the trainer's defaults."""
+                 decoder: str | None = None, **fields: Any) -> dict[str, Any] | None:
+    """`TrainConfig.vae` for the given KL weight, decoder and other VAEConfig `fields` over VAEConfig's defaults
+    (with the env's situation dimension); None when none is given, which leaves the VAE to the trainer's defaults."""
     vae: dict[str, Any] = {k: v for k, v in (("kl_weight", kl_weight), ("decoder", decoder)) if v is not None}
+    settable = {f.name for f in dataclasses.fields(VAEConfig)} - {"situation_dim"}  # the env's, not a choice
+    unknown = sorted(set(fields) - settable)
+    if unknown:
+        raise ValueError(f"vae_settings: {', '.join(unknown)} is not a VAEConfig field one may set")
+    vae.update(fields)
     if not vae:
         return None
     if "kl_weight" in vae:

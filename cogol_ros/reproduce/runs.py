@@ -48,6 +48,9 @@ class Protocol:
     decoder: str | None = None
     """The context VAE's decoder ("gaussian", "mixture": `cogol_ros.learn.vae.DECODERS`), chosen per env before
     the protocol runs; None leaves it to the trainer (gaussian). A `vae` entry of train_overrides wins."""
+    vae_fields: dict[str, Any] = field(default_factory=dict)
+    """Further VAEConfig fields of this protocol's runs (e.g. reconstruction_steps), over the env's; {}: none. A `vae`
+    entry of train_overrides wins."""
     gamma: float | None = None
     """SAC's discount in this protocol's runs; None leaves it to SACConfig (0.99). A `sac` entry of
     train_overrides wins."""
@@ -110,7 +113,8 @@ def train_config(algo: str, seed: int, exp: dict[str, Any]):
     if exp.get("env_kwargs"):
         overrides["env_kwargs"] = dict(exp["env_kwargs"])
     if algorithm(algo).uses_vae and "vae" not in overrides:
-        vae = vae_settings(exp["env"], exp.get("env_kwargs") or {}, exp.get("kl_weight"), exp.get("decoder"))
+        vae = vae_settings(exp["env"], exp.get("env_kwargs") or {}, exp.get("kl_weight"), exp.get("decoder"),
+                           **(exp.get("vae_fields") or {}))
         if vae:
             overrides["vae"] = vae
     if algorithm(algo).offline_data and exp.get("cogol_offline"):
