@@ -222,7 +222,7 @@ def inventory_selection_note(sel: dict) -> str:
     lines = [f"  the shipped inventory checkpoint: {sel['rule']}: seed {sel['seed']}, rank {sel['rank']}, pooled "
              f"test profit {sel['pooled_test_profit']:.2f}",
              f"  one seed and one replayed window are one sample; the protocol's {sel['seeds']} seeds ({sel['result']}, "
-             f"action {sel['env_kwargs'].get('action', 'order_up_to')}; docs/results.md section 4 has every protocol's "
+             f"action {sel['env_kwargs'].get('action', 'order_up_to')}; docs/results.md appendix A.3 has every protocol's "
              "result), per-seed paired "
              "differences of pooled test profit (mean, paired t 95% interval; a claim holds where its t and bootstrap "
              "intervals both exclude 0):"]

@@ -3,7 +3,7 @@
 - tracking, cheetah (sections 1 and 3): returns per z and algorithm with the reference rows, the per-seed paired
   differences of the summary, the IQM over the test z, each agent against each fixed reference (per seed), COGOL against the oracle (issue 11's aim: within 10%) and
   the decoder check;
-- inventory (section 4): mean profit per 100-day episode [95% interval] / fill rate, per pattern and method; then
+- inventory (appendix A.3): mean profit per 100-day episode [95% interval] / fill rate, per pattern and method; then
   the test-pooled profit, the per-seed paired differences of the summary and the aims;
 - lost-sales-learned (section 7.2): per row the cells above the best published online method and the gaps to CBS
   with the true parameters, the rows paired over the instances, and per instance the cold-start profits and the

@@ -153,7 +153,7 @@ class InventoryExperiment(Protocol):
         "6-confirmatory": {"seeds": tuple(range(10)), "kl_choice": CONFIRMATORY_KL,
                            "tuning": CONFIRMATORY_TUNING, "claims": CONFIRMATORY_CLAIMS},
     }
-    """Named protocols, each written before its results (docs/results.md section 4 says why each came): "1-..."
+    """Named protocols, each written before its results (docs/results.md appendix A.3 says why each came): "1-..."
     the first (3 seeds, solo runs then; `FIRST_LEARNING`), also at 100k days; "2-units" the order-up-to target in
     units with `InventoryLearning`'s normaliser, reward scale, decoder and KL weight; "3-days-of-cover" the
     target in days of cover; "4-residual" a residual on the EWMA rule; "5-residual-gamma-0.9" as 4 with SAC's

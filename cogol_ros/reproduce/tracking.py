@@ -88,8 +88,8 @@ class TrackingExperiment(Protocol):
     about the true spread, while a 50/50 pool of offline and training sequences (3.28) and 4x the VAE updates
     (3.21) did not remove it."""
     LATEST: ClassVar[str] = "10-seeds"
-    HEADLINE: ClassVar[str] = "10-seeds"
-    """The protocol the summary of docs/results.md quotes (its figure is section 1's main one)."""
+    HEADLINE: ClassVar[str] = "confirmatory"
+    """The protocol the summary of docs/results.md quotes (section 1; the exploratory ones are in its appendix A.1)."""
 
     env: str = "tracking"
     seeds: tuple[int, ...] = tuple(range(10))
