@@ -131,7 +131,9 @@ def main() -> None:
     jobs = [(a.env, a.protocol, a.algo, v, s, a.tuples, vae_dir) for v in a.variant or ["default"] for s in seeds]
     ORDER.update({v: i for i, v in enumerate(a.variant or ["default"])})
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    rows: list[dict] = []
+    rows: list[dict] = kept_rows(Path(a.out), a.env, a.protocol, a.algo)  # a sweep longer than a session resumes
+    done = {(r["variant"], r["seed"]) for r in rows}
+    jobs = [j for j in jobs if (j[3], j[4]) not in done]
 
     def write(row: dict) -> dict:  # each finished job at once, so a long sweep can be read as it goes
         rows.append(row)
@@ -143,6 +145,8 @@ def main() -> None:
         Path(a.out).write_text(json.dumps(out, indent=1))
         return out
 
+    out = {"env": a.env, "protocol": a.protocol, "algo": a.algo, "rows": rows, "summary": summarise(rows)}
+    out["choice"] = choose(out["summary"]) if rows else {}
     if a.workers > 1:
         from concurrent.futures import ProcessPoolExecutor, as_completed
         with ProcessPoolExecutor(a.workers) as pool:
@@ -151,7 +155,8 @@ def main() -> None:
     else:
         for j in jobs:
             out = write(check_variant(*j))
-    out["complete"] = True  # every job of the command is in: a protocol's kl_choice may read the pick
+    want = {(v, s) for v in a.variant or ["default"] for s in seeds}
+    out["complete"] = want <= {(r["variant"], r["seed"]) for r in rows}  # then a protocol's kl_choice may read the pick
     Path(a.out).write_text(json.dumps(out, indent=1))
     plot_beliefs(rows, Path(a.out))
     plot_summary(out, Path(a.out).with_suffix(".png"))
@@ -159,6 +164,18 @@ def main() -> None:
         print(variant)
         for z, stats in per_z.items():
             print(f"  z={z}: " + ", ".join(f"{k} {v:.4g}" for k, v in stats.items() if isinstance(v, float)))
+
+
+def kept_rows(path: Path, env: str, protocol: str | None, algo: str) -> list[dict]:
+    """The finished rows of an earlier run of the same sweep into `path` (same env, protocol and algo), which a
+    re-run keeps instead of training again; [] when there is none."""
+    if not path.exists():
+        return []
+    old = json.loads(path.read_text())
+    if (old.get("env"), old.get("protocol"), old.get("algo")) != (env, protocol, algo):
+        raise SystemExit(f"{path} holds a sweep of {old.get('env')}/{old.get('protocol')}/{old.get('algo')}, not "
+                         f"{env}/{protocol}/{algo}: pick another --out")
+    return list(old.get("rows", []))
 
 
 def choose(summary: dict) -> dict[str, str]:

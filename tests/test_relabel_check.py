@@ -158,3 +158,22 @@ def test_belief_separation_takes_the_kl_weight_the_protocol_trains_with(monkeypa
     monkeypatch.setattr(runs, "chosen_kl", unfinished)  # a sweep still running: say what to give instead
     with pytest.raises(SystemExit, match="kl_weight=W"):
         mod.protocol_kl("inventory", "6-confirmatory")
+
+
+def test_a_sweep_keeps_the_finished_rows_of_its_earlier_run_and_refuses_another_sweeps_file(tmp_path):
+    """scripts/relabel_check.py resumes: the rows a cut-off sweep wrote are kept, so a re-run trains only the rest."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "relabel_check.py"
+    spec = importlib.util.spec_from_file_location("relabel_check_script", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out = tmp_path / "rc.json"
+    assert script.kept_rows(out, "cheetah-goal", "confirmatory", "cogol") == []
+    rows = [{"variant": "vae.kl_weight=1", "seed": 0}, {"variant": "vae.kl_weight=0.1", "seed": 2}]
+    out.write_text(json.dumps({"env": "cheetah-goal", "protocol": "confirmatory", "algo": "cogol", "rows": rows}))
+    assert script.kept_rows(out, "cheetah-goal", "confirmatory", "cogol") == rows
+    with pytest.raises(SystemExit, match="pick another --out"):
+        script.kept_rows(out, "tracking", "confirmatory", "cogol")
