@@ -5,6 +5,8 @@ No return is read; the test sequences are situations only, the information the p
 
     python scripts/vae_check.py cheetah-goal --out docs/figures/cheetah/vae-check     # 10 settings, ~50 min on a core
     python scripts/vae_check.py cheetah-goal --out docs/figures/cheetah/vae-check --tables
+    python scripts/vae_check.py inventory --decoder gaussian --jump 0 --setting 1,1,1500 --setting 0.01,16,6000 \
+        --out docs/figures/inventory/vae-check        # other settings: --setting KL,STEPS,POOL_UPDATES (repeated)
 
 One JSON per setting, kl<KL>_steps<K>_updates<N>.json (N = 500 pretraining + the pool updates); a setting whose file
 exists is not trained again.
@@ -27,35 +29,38 @@ def name(kl: float, steps: int, pool: int) -> str:
     return f"kl{kl:g}_steps{steps}_updates{PRETRAIN + pool}.json"
 
 
-def run(env: str, out: Path, seed: int, jump: float) -> None:
+def run(env: str, out: Path, seed: int, jump: float | None, decoder: str, settings) -> None:
     import torch
 
     from cogol_ros.analysis.decoder_check import train_and_check
 
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
-    for kl, steps, pool in SETTINGS:
+    for kl, steps, pool in settings:
         path = out / name(kl, steps, pool)
         if path.exists():
             continue
-        res = train_and_check(env, "mixture", kl_weight=kl, reconstruction_steps=steps, pretrain_steps=PRETRAIN,
+        res = train_and_check(env, decoder, kl_weight=kl, reconstruction_steps=steps, pretrain_steps=PRETRAIN,
                               pool_steps=pool, jump=jump, seed=seed)
-        path.write_text(json.dumps({"mixture": res}, indent=1))
+        path.write_text(json.dumps({decoder: res}, indent=1))
         print(path, flush=True)
 
 
-def tables(out: Path) -> str:
+def tables(out: Path, settings) -> str:
     rows = ["| KL weight | reconstruction steps | VAE updates | between/within, train | accuracy, train | belief KL "
-            "(nats), train | between/within, test | accuracy, test | forward / backward jumps imagined on train "
-            "(true) | on test (true) |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for kl, steps, pool in SETTINGS:
+            "(nats), train | between/within, test | accuracy, test | on train sequences | on test sequences |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for kl, steps, pool in settings:
         path = out / name(kl, steps, pool)
         if not path.exists():
             continue
-        d = json.loads(path.read_text())["mixture"]
+        d = next(iter(json.loads(path.read_text()).values()))
         tr, te = d["train"], d["test"]
-        jumps = [f"{c['imagined_forward_jumps']:.3f} / {c['imagined_backward_jumps']:.3f} "
-                 f"({c['true_forward_jumps']:.3f} / {c['true_backward_jumps']:.3f})" for c in (tr, te)]
+        if tr.get("jump") is not None:  # jumps imagined forward / backward (true)
+            jumps = [f"jumps {c['imagined_forward_jumps']:.3f} / {c['imagined_backward_jumps']:.3f} "
+                     f"({c['true_forward_jumps']:.3f} / {c['true_backward_jumps']:.3f})" for c in (tr, te)]
+        else:  # one-step prediction: the decoder's mean against the last value, as RMSE
+            jumps = [f"RMSE decoder {c['rmse_decoder_mean']:.3f}, last value {c['rmse_last_value']:.3f}" for c in (tr, te)]
         rows.append(f"| {kl:g} | {steps} | {PRETRAIN + pool} | {tr['belief_separation']['between_over_within']:.2f} | "
                     f"{tr['belief_separation']['nearest_centroid_accuracy']:.2f} | {tr['belief_separation']['belief_kl']:.2f} | "
                     f"{te['belief_separation']['between_over_within']:.2f} | "
@@ -68,12 +73,17 @@ def main() -> None:
     ap.add_argument("env")
     ap.add_argument("--out", required=True, help="folder of the per-setting JSON files")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--jump", type=float, default=0.2, help="a step larger than this is a jump (cheetah: 0.2 m)")
+    ap.add_argument("--jump", type=float, default=0.2,
+                    help="a step larger than this is a jump (cheetah: 0.2 m); 0: no jump shares (the RMSEs instead)")
+    ap.add_argument("--decoder", default="mixture", help="the VAE's decoder (the env's protocols': cheetah mixture)")
+    ap.add_argument("--setting", action="append", default=[], metavar="KL,STEPS,POOL",
+                    help="KL weight, reconstruction steps, pool updates (repeated; default: SETTINGS)")
     ap.add_argument("--tables", action="store_true", help="only print the table of the files in --out")
     a = ap.parse_args()
+    settings = [(float(k), int(r), int(u)) for k, r, u in (x.split(",") for x in a.setting)] or SETTINGS
     if not a.tables:
-        run(a.env, Path(a.out), a.seed, a.jump)
-    print(tables(Path(a.out)))
+        run(a.env, Path(a.out), a.seed, a.jump or None, a.decoder, settings)
+    print(tables(Path(a.out), settings))
 
 
 if __name__ == "__main__":
