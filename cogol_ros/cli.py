@@ -289,6 +289,10 @@ def cmd_stats(a: argparse.Namespace) -> int:
     for name, per_algo in summary["iqm"].items():
         print(f"IQM over the {name} z: " + ", ".join(f"{k} {v['iqm']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"
                                                   for k, v in per_algo.items()))
+    from cogol_ros.reproduce.console import confirmatory_claims
+
+    for line in confirmatory_claims({"summary": summary}):  # a confirmatory protocol's claims, as listed before its run
+        print(line)
     if a.write:
         result["summary"] = summary
         path.write_text(json.dumps(result, indent=1))

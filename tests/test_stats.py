@@ -114,3 +114,26 @@ def test_confirmatory_claims_pair_seeds_and_correct_together():
         confirmatory_summary(result, "p1", [{"name": "x", "a": "cogol", "b": "situational", "where": "3"}])
     with pytest.raises(ValueError, match="unique"):
         confirmatory_summary(result, "p1", claims[:1] * 2)
+
+
+def test_cogol_stats_recomputes_a_confirmatory_result_and_prints_its_claims(tmp_path, capsys):
+    """`cogol stats FILE --write` recomputes the summary from the per-seed runs, the claims block included, and prints
+    each claim as listed before the run (the committed tracking confirmatory result)."""
+    import json
+    import shutil
+    from pathlib import Path
+
+    from cogol_ros.cli import main
+
+    src = Path(__file__).resolve().parents[1] / "docs" / "figures" / "tracking" / "confirmatory" / "tracking.json"
+    path = tmp_path / "tracking.json"
+    shutil.copy(src, path)
+    before = json.loads(path.read_text())["summary"]["confirmatory"]
+    assert main(["stats", str(path), "--write"]) == 0
+    out = capsys.readouterr().out
+    after = json.loads(path.read_text())["summary"]["confirmatory"]
+    assert [c["name"] for c in after["claims"]] == [c["name"] for c in before["claims"]]
+    for a, b in zip(after["claims"], before["claims"]):
+        assert a["holds"] == b["holds"] and abs(a["p_holm"] - b["p_holm"]) < 1e-9
+        assert f"{'holds' if a['holds'] else 'not established'}: {a['name']}" in out
+    assert "Holm over 6 claims" in out
