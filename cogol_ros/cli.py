@@ -29,12 +29,14 @@ def cmd_train(a: argparse.Namespace) -> int:
         hidden = tuple(int(h) for h in a.hidden.split(","))
     except ValueError:
         raise ValueError(f"--hidden {a.hidden!r}: expected layer widths like 256,256") from None
-    vae = vae_settings(a.env, _parse_kv(a.env_arg), a.kl_weight, a.decoder)
+    more = {} if a.reconstruction_steps is None else {"reconstruction_steps": a.reconstruction_steps}
+    vae = vae_settings(a.env, _parse_kv(a.env_arg), a.kl_weight, a.decoder, **more)
     if vae:
         from cogol_ros.learn.agent_input import algorithm
 
         if not algorithm(a.algo).uses_vae:
-            raise ValueError(f"--kl-weight/--decoder configure the context VAE, which {a.algo} does not have")
+            raise ValueError(f"--kl-weight/--decoder/--reconstruction-steps configure the context VAE, which {a.algo} "
+                             "does not have")
     cfg = TrainConfig(env=a.env, algo=a.algo, total_steps=a.steps, seed=a.seed, num_envs=a.num_envs,
                       offline_situations=a.offline_situations, env_kwargs=_parse_kv(a.env_arg),
                       learning_starts=min(a.learning_starts, a.steps), checkpoint_every_episodes=a.checkpoint_every,
@@ -338,6 +340,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the context VAE's KL weight (default: VAEConfig.kl_weight, the paper's)")
     t.add_argument("--decoder", default=None, choices=list(DECODERS),
                    help="the context VAE's decoder (default gaussian; mixture for jump processes)")
+    t.add_argument("--reconstruction-steps", type=int, default=None,
+                   help="transitions per sequence whose NLL the VAE's loss averages (default 1, the paper's; more "
+                        "when the belief pays off only on rare steps: docs/results.md section 3)")
     t.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every_episodes,
                    help="episode rounds between checkpoints")
     t.add_argument("--vae-pretrain-steps", type=int, default=d.vae_pretrain_steps,

@@ -118,9 +118,10 @@ def test_train_takes_the_protocols_discount_kl_weight_and_decoder(tmp_path, caps
     so a protocol's run can be trained by hand; a VAE setting for an algorithm without a VAE is refused."""
     out = tmp_path / "run"
     assert cogol("train", *TINY, "--gamma", "0.7", "--kl-weight", "0.5", "--decoder", "mixture",
-                 "--no-tensorboard", "--out", out) == 0
+                 "--reconstruction-steps", "4", "--no-tensorboard", "--out", out) == 0
     cfg = json.loads((out / "train.json").read_text())["config"]
     assert cfg["sac"]["gamma"] == 0.7 and cfg["vae"]["kl_weight"] == 0.5 and cfg["vae"]["decoder"] == "mixture"
+    assert cfg["vae"]["reconstruction_steps"] == 4
     assert cfg["vae"]["situation_dim"] == 2  # tracking's (target_cos, target_sin)
     capsys.readouterr()
     assert cogol("train", *TINY, "--algo", "situational", "--kl-weight", "0.5", "--out", tmp_path / "s") == 2
