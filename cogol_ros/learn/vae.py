@@ -85,7 +85,7 @@ class VAEConfig:
     """Transitions of each sequence whose NLL eq. 2 averages (drawn uniformly, with replacement), all decoded with
     the one z of its belief step. 1 is the paper's one random step. More steps lower the variance of the same
     objective's estimate: when the belief pays off only on rare steps (a goal that jumps 3% of the time), one step
-    per sequence shows the encoder almost none of them, and the KL term wins (docs/results.md, section 2)."""
+    per sequence shows the encoder almost none of them, and the KL term wins (docs/results.md, section 3)."""
     decoder_target: str = "residual"
     """What the decoder's distribution is over: "residual", the normalised step c_t - c_t-1 (the paper's; a
     process that moves from where it is: the target's angle, the goal), or "level", the normalised c_t itself
