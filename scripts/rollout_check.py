@@ -8,9 +8,10 @@ with no benchmark instance involved.
           arithmetic on the stock
   belief  how much of the demand mean (the cycle's average) the belief tells, against the mean sales so far:
           R^2 of a least-squares fit of it on each input, fitted on half the teacher's states, scored on the other
-  belief-kl  the same for beliefs trained with lower KL weights (`KL_WEIGHTS`; the shipped one is KL 1): the
-          belief above has collapsed to the prior, and this is the choice issue 20 asks for, made on the
-          training distribution only
+  belief-kl  the same for beliefs trained with other settings (`SETTINGS`: KL weight, reconstruction steps, VAE
+          updates; the shipped one is KL 1, one step, 1500): the belief above has collapsed to the prior, and
+          this is the choice issue 20 asks for, made on the training distribution only; each setting is saved
+          as it finishes and a rerun trains only the missing ones
   labels  two iterations with soft and with argmin labels (`RolloutPIConfig.labels`): iteration 1's cost per
           period (the network trained on iteration 0's labels, acting) against the teacher's at iteration 0
 
@@ -145,41 +146,76 @@ def _r2(x: np.ndarray, y: np.ndarray, train: np.ndarray) -> float:
     return float(1.0 - resid.var() / y[test].var())
 
 
+def _targets(z: np.ndarray) -> dict[str, np.ndarray]:
+    """What a belief over a problem's demand could tell, from its z (`lost_sales_env.Z_NAMES`): the demand mean (the
+    cycle's average), its log, the log index of dispersion log(var / mean) of one period's demand at that mean
+    (Poisson 0, geometric log(1 + m), negative binomial log(1 + m / size): the family), and whether it is cyclic."""
+    from cogol_ros.envs.demand_families import FAMILIES
+
+    cycle = z[:, 2].astype(np.int64)
+    valid = np.arange(z.shape[1] - 3)[None, :] < cycle[:, None]
+    m = np.where(valid, z[:, 3:], 0.0).sum(-1) / cycle
+    fam = z[:, 0].astype(np.int64)
+    extra = np.select([fam == FAMILIES.index("geometric"), fam == FAMILIES.index("negative_binomial")],
+                      [m, m / np.maximum(z[:, 1], 1e-9)], 0.0)
+    return {"demand_mean": m, "log_demand_mean": np.log(m), "log_dispersion": np.log1p(extra),
+            "cyclic": (cycle > 1).astype(np.float64)}
+
+
 def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
-    """R^2 of the demand mean on the belief (mean, variance), on the mean sales so far, and on both; and per latent
-    the mean |belief mean| and the mean posterior variance (the prior's: 0 and 1; near them, the belief has
-    collapsed to the prior)."""
+    """R^2 of the demand mean on the belief (mean, variance), on the mean sales so far, and on both; R^2 on the
+    belief of the other `_targets` (log mean, log dispersion, cyclic); and per latent the mean |belief mean| and the
+    mean posterior variance (the prior's: 0 and 1; near them, the belief has collapsed to the prior). Every R^2 is
+    fitted on half the teacher's states and scored on the other half."""
     fields = CLONE if fields is None else fields
     cfg = RolloutPIConfig(**fields)
     vae = belief(cfg, belief_path)
     snaps = collect(Teacher(cfg.teacher_cap_sd), cfg, vae, np.random.default_rng(2))
-    cycle = snaps.z[:, 2].astype(np.int64)
-    valid = np.arange(snaps.z.shape[1] - 3)[None, :] < cycle[:, None]
-    m = np.where(valid, snaps.z[:, 3:], 0.0).sum(-1) / cycle
+    targets = _targets(snaps.z)
+    m = targets["demand_mean"]
     sales = snaps.sales_sum / np.maximum(snaps.t, 1)
     train = np.random.default_rng(3).random(len(m)) < 0.5
     inputs = {"belief": snaps.belief, "mean_sales": sales[:, None],
               "belief_and_mean_sales": np.column_stack([snaps.belief, sales])}
     d = snaps.belief.shape[1] // 2
+    late = snaps.t >= 100
     return {"config": fields, "states": int(len(m)), "demand_mean_range": [float(m.min()), float(m.max())],
             "r2": {k: _r2(v, m, train) for k, v in inputs.items()},
+            "r2_belief": {k: _r2(snaps.belief, v, train) for k, v in targets.items() if k != "demand_mean"},
+            "r2_belief_after_100_periods": ({k: _r2(snaps.belief[late], v[late], train[late])
+                                             for k, v in targets.items()} if late.sum() >= 20 else None),
             "belief_mean_abs": np.abs(snaps.belief[:, :d]).mean(0).tolist(),
             "posterior_variance": snaps.belief[:, d:].mean(0).tolist()}
 
 
-KL_WEIGHTS = (0.3, 0.1, 0.03)
+SETTINGS = ((0.3, 1, 1500), (0.1, 1, 1500), (0.03, 1, 1500), (1.0, 32, 1500), (0.002, 1, 1500), (0.002, 32, 1500),
+            (0.002, 32, 6000))
+"""(KL weight, reconstruction steps, VAE updates) per setting of check "belief-kl"; the shipped belief is (1, 1, 1500).
+0.002 is the sequence ELBO's per-step weight (1 / 499 transitions of the 500-period sequences); 32 steps per
+sequence and 4x the updates are the cheetah remedy (docs/results.md section 3). All on the training distribution."""
 
 
-def belief_kl_check(belief_path: Path, fields: dict | None = None, weights=KL_WEIGHTS) -> dict:
-    """`belief_check` for a belief trained (and saved beside `belief_path`) with each KL weight."""
+def setting_name(kl: float, steps: int, updates: int) -> str:
+    """A setting's key in the result (and its belief file's stem): the KL weight alone for the early ones."""
+    return f"{kl:g}" if (steps, updates) == (1, 1500) else f"kl{kl:g}_steps{steps}_updates{updates}"
+
+
+def belief_kl_check(belief_path: Path, fields: dict | None = None, settings=SETTINGS, done: dict | None = None) -> dict:
+    """`belief_check` for a belief trained (and saved beside `belief_path`) with each setting (KL weight,
+    reconstruction steps, VAE updates); settings already in `done` (an earlier result of this check) are kept."""
     fields = CLONE if fields is None else fields
-    out = {"config": fields}
-    for w in weights:
-        vae_cfg = {**RolloutPIConfig().vae, **fields.get("vae", {}), "kl_weight": float(w)}
-        f = {**fields, "vae": vae_cfg}
-        path = belief_path.parent / f"belief_kl{w:g}.safetensors"
-        r = belief_check(path, f)
-        out[f"{w:g}"] = {k: r[k] for k in ("r2", "belief_mean_abs", "posterior_variance")}
+    out = {"config": fields, **{k: v for k, v in (done or {}).items() if k != "config"}}
+    for kl, steps, updates in settings:
+        key = setting_name(kl, steps, updates)
+        if key in out:
+            continue
+        vae_cfg = {**RolloutPIConfig().vae, **fields.get("vae", {}), "kl_weight": float(kl)}
+        if steps != 1:
+            vae_cfg["reconstruction_steps"] = int(steps)
+        f = {**fields, "vae": vae_cfg, "vae_steps": int(updates)}
+        r = belief_check(belief_path.parent / f"belief_{key if '_' in key else 'kl' + key}.safetensors", f)
+        out[key] = {k: r[k] for k in ("r2", "r2_belief", "r2_belief_after_100_periods", "belief_mean_abs",
+                                      "posterior_variance")}
     return out
 
 
@@ -217,7 +253,11 @@ def main() -> None:
     for name in [c.strip() for c in a.checks.split(",") if c.strip()]:
         if name not in checks:
             ap.error(f"--checks: {name!r} is none of {', '.join(checks)}")
-        if name not in result:
+        if name == "belief-kl":  # one setting at a time, saved as each finishes
+            for setting in SETTINGS:
+                result[name] = belief_kl_check(Path(a.belief), settings=(setting,), done=result.get(name))
+                path.write_text(json.dumps(result, indent=1))
+        elif name not in result:
             result[name] = checks[name](Path(a.belief))
             path.write_text(json.dumps(result, indent=1))
         print(name, json.dumps(result[name]), flush=True)

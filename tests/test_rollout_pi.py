@@ -179,9 +179,15 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     x = rng.random((200, 2))
     y = 3 * x[:, 0] + 0.01 * rng.standard_normal(200)
     assert mod._r2(x, y, np.arange(200) < 100) > 0.99 and mod._r2(x[:, 1:], y, np.arange(200) < 100) < 0.1
-    kl = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, weights=(0.1,))
-    assert set(kl) == {"config", "0.1"} and (tmp_path / "belief_kl0.1.safetensors").exists()
-    assert len(kl["0.1"]["posterior_variance"]) == 2 and set(kl["0.1"]["r2"]) == set(b["r2"])
+    assert set(b["r2_belief"]) == {"log_demand_mean", "log_dispersion", "cyclic"}
+    kl = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 1, 2), (0.1, 4, 2)))
+    assert set(kl) == {"config", "kl0.1_steps1_updates2", "kl0.1_steps4_updates2"}
+    assert (tmp_path / "belief_kl0.1_steps4_updates2.safetensors").exists()
+    assert mod.setting_name(0.1, 1, 1500) == "0.1"  # the first settings' keys, as in the committed result
+    one = kl["kl0.1_steps1_updates2"]
+    assert len(one["posterior_variance"]) == 2 and set(one["r2"]) == set(b["r2"])
+    again = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 4, 2),), done={"0.1": "kept"})
+    assert again["0.1"] == "kept" and set(again) == {"config", "0.1", "kl0.1_steps4_updates2"}
     lab = mod.labels_check(bel, TINY)
     assert set(lab) == {"config", "soft", "argmin"}
     assert lab["soft"]["teacher_cost_per_period"] == lab["argmin"]["teacher_cost_per_period"]  # same iteration 0
