@@ -112,8 +112,7 @@ class InventorySection(ReportSection):
             ax.legend(fontsize=6)
         kp = row.get("kpis")
         if kp:
-            a0.text(0.01, 0.98, f"fill {kp['fill_rate']:.3f}  CSL {kp['cycle_service_level']:.3f}  "
-                                f"profit {kp['profit']:.1f}", transform=a0.transAxes, va="top", fontsize=7)
+            kpi_caption(a0, f"fill {kp['fill_rate']:.3f}  CSL {kp['cycle_service_level']:.3f}  profit {kp['profit']:.1f}")
 
 
 LOST_SALES_TERMS = ("sales", "demand", "lost_units", "arrived", "ordered", "on_hand", "cost", "profit", "revenue",
@@ -179,8 +178,13 @@ class LostSalesSection(ReportSection):
         a2.legend(fontsize=6)
         kp = row.get("kpis")
         if kp:
-            a0.text(0.01, 0.98, f"profit/period {kp['profit_per_period']:.2f}  cost/period {kp['cost_per_period']:.2f}  "
-                                f"fill {kp['fill_rate']:.3f}", transform=a0.transAxes, va="top", fontsize=7)
+            kpi_caption(a0, f"profit/period {kp['profit_per_period']:.2f}  cost/period {kp['cost_per_period']:.2f}  "
+                            f"fill {kp['fill_rate']:.3f}")
+
+
+def kpi_caption(ax, text: str) -> None:
+    """An episode's KPIs written in the top left corner of its first panel."""
+    ax.text(0.01, 0.98, text, transform=ax.transAxes, va="top", fontsize=7)
 
 
 def by_name_values(msg, names: tuple[str, ...]) -> list[float]:
