@@ -177,3 +177,32 @@ def test_rows_are_paired_over_instances_against_the_online_rule_and_each_other()
     assert out["hindsight-online_rule"]["200"]["n"] == 3
     assert out["hindsight-hindsight-no-belief"]["200"]["diffs"] == pytest.approx([0.25, 0.24, 0.23])
     assert out["hindsight-hindsight-no-belief"]["200"]["holds"] == "above"
+
+
+def test_seed_claims_pair_training_seeds_averaged_over_instances_with_holm():
+    from cogol_ros.reproduce.lost_sales_learned import seed_claims
+
+    ids = ("p5-L1-poisson", "p10-L1-poisson")
+    claims = ({"name": "belief, cold", "a": "hindsight", "b": "hindsight-no-belief", "T": 200},
+              {"name": "belief, late", "a": "hindsight", "b": "hindsight-no-belief", "T": 2000})
+    exp = LostSalesLearnedExperiment(instances=ids, seeds=(0, 1, 2), algos=(), rollout_pi=None, claims=claims)
+    gain = {"200": [0.30, 0.20, 0.25], "2000": [0.01, -0.02, 0.02]}  # per seed, the same on both instances
+    per_policy = {}
+    for k in exp.seeds:
+        for row, add in (("hindsight", 1.0), ("hindsight-no-belief", 0.0)):
+            name = f"{row}/seed{k}"
+            per_policy[name] = {i: {"cold_start_profit": {h: {name: 40.0 + j + k + add * g[k]} for h, g in gain.items()}}
+                                for j, i in enumerate(ids)}
+    out = seed_claims(per_policy, exp)
+    cold, late = out["claims"]
+    assert cold["mean"] == pytest.approx(0.25) and cold["n"] == 3 and cold["comparison"] == "hindsight-hindsight-no-belief"
+    assert cold["per_seed"]["hindsight"]["1"] - cold["per_seed"]["hindsight-no-belief"]["1"] == pytest.approx(0.20)
+    assert late["mean"] == pytest.approx(1 / 300) and not late["holds"]
+    assert cold["p_holm"] == pytest.approx(min(1.0, 2 * min(cold["p"], late["p"]))) and cold["holds"]
+    del per_policy["hindsight/seed2"]["p10-L1-poisson"]  # an instance not scored for every seed is left out
+    assert seed_claims(per_policy, exp)["claims"][0]["where"] == "T = 200, 1 instances"
+    with pytest.raises(ValueError, match="claim"):
+        LostSalesLearnedExperiment(instances=ids, seeds=(0, 1), algos=(), claims=({"name": "x", "a": "cogol",
+                                                                                   "b": "hindsight", "T": 200},))
+    with pytest.raises(ValueError, match="2 seeds"):
+        LostSalesLearnedExperiment(instances=ids, seeds=(0,), algos=(), claims=claims)

@@ -117,12 +117,25 @@ class LostSalesLearnedExperiment:
     instances: tuple[str, ...] = tuple(INSTANCES)
     rules_dir: str = RULES_DIR
     long_run_trajectories: int = 200
+    claims: tuple[dict[str, Any], ...] = ()
+    """A confirmatory protocol's claims, listed before its run: {"name", "a", "b", "T"}, each "a - b > 0" in mean
+    profit per period over the first T periods, averaged over the instances, paired by training seed (`seed_claims`);
+    Holm over them. (): none."""
     workers: int = 1
     """Training runs one at a time (one torch thread): the machine is shared."""
     version: str = LATEST
 
     def __post_init__(self):
         self.algos, self.seeds, self.instances = tuple(self.algos), tuple(self.seeds), tuple(self.instances)
+        self.claims = tuple(dict(c) for c in self.claims)
+        rows = set(row_names(self))
+        for c in self.claims:
+            if set(c) != {"name", "a", "b", "T"} or not {c["a"], c["b"]} <= rows or \
+                    str(c["T"]) not in map(str, self.rules.horizons):
+                raise ValueError(f"lost-sales-learned: a claim is {{name, a, b, T}} over rows {sorted(rows)} and a T "
+                                 f"of {self.rules.horizons}, got {c}")
+        if self.claims and len(self.seeds) < 2:
+            raise ValueError("lost-sales-learned: claims pair training seeds, so they need >= 2 seeds")
         self.hidden = tuple(self.hidden)
         ProblemDistribution.of(self.problems)
         for i in self.instances:
@@ -368,6 +381,34 @@ def paired_over_instances(block: dict[str, Any], per_policy: dict[str, dict[str,
     return out
 
 
+def seed_claims(per_policy: dict[str, dict[str, dict[str, Any]]], exp: LostSalesLearnedExperiment,
+                alpha: float = 0.05) -> dict[str, Any]:
+    """`summary.confirmatory` of a protocol with `claims`: per claim and training seed k, row a's and row b's mean
+    profit per period over the first T periods, averaged over the instances both have scored; the claim is their
+    paired difference over the seeds (`analysis.stats.paired_difference`: t interval, two-sided p), Holm over the
+    listed claims; it holds where p_holm < alpha and the mean is above 0. Each seed is one pair, so the interval
+    includes the variation between training runs (of the belief too: each seed trains its own)."""
+    from cogol_ros.analysis.stats import holm, paired_difference
+
+    rows = []
+    for c in exp.claims:
+        names = {r: [f"{r}/seed{k}" if len(exp.seeds) > 1 else r for k in exp.seeds] for r in (c["a"], c["b"])}
+        ids = [i for i in exp.instances if all(i in per_policy.get(n, {}) for ns in names.values() for n in ns)]
+        if not ids:
+            raise ValueError(f"claim {c['name']!r}: no instance scored for every seed of {c['a']} and {c['b']}")
+        h = str(c["T"])
+        value = {r: [float(np.mean([per_policy[n][i]["cold_start_profit"][h][n] for i in ids])) for n in ns]
+                 for r, ns in names.items()}
+        d = paired_difference(value[c["a"]], value[c["b"]])
+        rows.append({"name": c["name"], "comparison": f"{c['a']}-{c['b']}", "where": f"T = {h}, {len(ids)} instances",
+                     "mean": d["mean"], "ci95": d["ci95"], "p": d["p"], "n": d["n"], "per_seed": {
+                         r: dict(zip(map(str, exp.seeds), v)) for r, v in value.items()}})
+    for row, p_adj in zip(rows, holm([r["p"] for r in rows])):
+        row["p_holm"] = p_adj
+        row["holds"] = bool(p_adj < alpha and row["mean"] > 0)
+    return {"protocol": exp.version, "alpha": alpha, "claims": rows}
+
+
 # -- the run -------------------------------------------------------------------------------------------------
 def row_names(exp: LostSalesLearnedExperiment) -> tuple[str, ...]:
     """Every row the protocol trains: the rollout learner, the hindsight rows, the SAC algorithms."""
@@ -546,6 +587,8 @@ def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment 
     result = {"experiment": "lost-sales-learned", "protocol": json.loads(json.dumps(asdict(exp), default=list)),
               "rules_dir": exp.rules_dir, "per_policy": per_policy, "summary": summary(per_policy, exp),
               "wall_seconds": time.perf_counter() - t0}
+    if exp.claims:
+        result["summary"]["confirmatory"] = seed_claims(per_policy, exp)
     write_result(out, result, lambda p: plot(result, p))
     return result
 
