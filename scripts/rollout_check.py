@@ -146,6 +146,12 @@ def _r2(x: np.ndarray, y: np.ndarray, train: np.ndarray) -> float:
     return float(1.0 - resid.var() / y[test].var())
 
 
+def _quadratic(x: np.ndarray) -> np.ndarray:
+    """x with every product x_i x_j (i <= j): a least-squares fit on it finds a belief's curved map to a target."""
+    i, j = np.triu_indices(x.shape[1])
+    return np.column_stack([x, x[:, i] * x[:, j]])
+
+
 def _targets(z: np.ndarray) -> dict[str, np.ndarray]:
     """What a belief over a problem's demand could tell, from its z (`lost_sales_env.Z_NAMES`): the demand mean (the
     cycle's average), its log, the log index of dispersion log(var / mean) of one period's demand at that mean
@@ -182,6 +188,7 @@ def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
     return {"config": fields, "states": int(len(m)), "demand_mean_range": [float(m.min()), float(m.max())],
             "r2": {k: _r2(v, m, train) for k, v in inputs.items()},
             "r2_belief": {k: _r2(snaps.belief, v, train) for k, v in targets.items() if k != "demand_mean"},
+            "r2_belief_quadratic": {k: _r2(_quadratic(snaps.belief), v, train) for k, v in targets.items()},
             "r2_belief_after_100_periods": ({k: _r2(snaps.belief[late], v[late], train[late])
                                              for k, v in targets.items()} if late.sum() >= 20 else None),
             "belief_mean_abs": np.abs(snaps.belief[:, :d]).mean(0).tolist(),
@@ -214,8 +221,8 @@ def belief_kl_check(belief_path: Path, fields: dict | None = None, settings=SETT
             vae_cfg["reconstruction_steps"] = int(steps)
         f = {**fields, "vae": vae_cfg, "vae_steps": int(updates)}
         r = belief_check(belief_path.parent / f"belief_{key if '_' in key else 'kl' + key}.safetensors", f)
-        out[key] = {k: r[k] for k in ("r2", "r2_belief", "r2_belief_after_100_periods", "belief_mean_abs",
-                                      "posterior_variance")}
+        out[key] = {k: r[k] for k in ("r2", "r2_belief", "r2_belief_quadratic", "r2_belief_after_100_periods",
+                                      "belief_mean_abs", "posterior_variance")}
     return out
 
 

@@ -180,6 +180,10 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     y = 3 * x[:, 0] + 0.01 * rng.standard_normal(200)
     assert mod._r2(x, y, np.arange(200) < 100) > 0.99 and mod._r2(x[:, 1:], y, np.arange(200) < 100) < 0.1
     assert set(b["r2_belief"]) == {"log_demand_mean", "log_dispersion", "cyclic"}
+    assert set(b["r2_belief_quadratic"]) == {"demand_mean", "log_demand_mean", "log_dispersion", "cyclic"}
+    q = mod._quadratic(x)
+    assert q.shape == (200, 5) and np.allclose(q[:, 3], x[:, 0] * x[:, 1])
+    assert mod._r2(q, x[:, 0] ** 2 - x[:, 1] ** 2, np.arange(200) < 100) > 0.999
     kl = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 1, 2), (0.1, 4, 2)))
     assert set(kl) == {"config", "kl0.1_steps1_updates2", "kl0.1_steps4_updates2"}
     assert (tmp_path / "belief_kl0.1_steps4_updates2.safetensors").exists()
