@@ -196,33 +196,42 @@ def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
 
 
 SETTINGS = ((0.3, 1, 1500), (0.1, 1, 1500), (0.03, 1, 1500), (1.0, 32, 1500), (0.002, 1, 1500), (0.002, 32, 1500),
-            (0.002, 32, 6000))
-"""(KL weight, reconstruction steps, VAE updates) per setting of check "belief-kl"; the shipped belief is (1, 1, 1500).
-0.002 is the sequence ELBO's per-step weight (1 / 499 transitions of the 500-period sequences); 32 steps per
-sequence and 4x the updates are the cheetah remedy (docs/results.md section 3). All on the training distribution."""
+            (0.002, 32, 6000), (0.01, 1, 1500, 4), (0.01, 1, 1500, 8), (0.01, 32, 6000, 8))
+"""(KL weight, reconstruction steps, VAE updates[, latent dimensions]) per setting of check "belief-kl"; the
+shipped belief is (1, 1, 1500, 2). 0.002 is the sequence ELBO's per-step weight (1 / 499 transitions of the
+500-period sequences); 32 steps per sequence and 4x the updates are the cheetah remedy (docs/results.md section 3);
+4 and 8 latents give room beside a cycle's phase means, which the first settings' two latents also carry. All on
+the training distribution."""
+MEASURES = ("r2", "r2_belief", "r2_belief_quadratic", "r2_belief_after_100_periods", "belief_mean_abs",
+            "posterior_variance")
+"""What "belief-kl" keeps per setting; a kept setting without one of them is measured again from its saved belief."""
 
 
-def setting_name(kl: float, steps: int, updates: int) -> str:
+def setting_name(kl: float, steps: int, updates: int, latents: int = 2) -> str:
     """A setting's key in the result (and its belief file's stem): the KL weight alone for the early ones."""
-    return f"{kl:g}" if (steps, updates) == (1, 1500) else f"kl{kl:g}_steps{steps}_updates{updates}"
+    if (steps, updates, latents) == (1, 1500, 2):
+        return f"{kl:g}"
+    return f"kl{kl:g}_steps{steps}_updates{updates}" + ("" if latents == 2 else f"_latent{latents}")
 
 
 def belief_kl_check(belief_path: Path, fields: dict | None = None, settings=SETTINGS, done: dict | None = None) -> dict:
     """`belief_check` for a belief trained (and saved beside `belief_path`) with each setting (KL weight,
-    reconstruction steps, VAE updates); settings already in `done` (an earlier result of this check) are kept."""
+    reconstruction steps, VAE updates[, latents]); settings already in `done` (an earlier result of this check)
+    with every one of `MEASURES` are kept."""
     fields = CLONE if fields is None else fields
     out = {"config": fields, **{k: v for k, v in (done or {}).items() if k != "config"}}
-    for kl, steps, updates in settings:
-        key = setting_name(kl, steps, updates)
-        if key in out:
+    for kl, steps, updates, *latents in settings:
+        key = setting_name(kl, steps, updates, *latents)
+        if isinstance(out.get(key), dict) and set(MEASURES) <= set(out[key]) or out.get(key) == "kept":
             continue
         vae_cfg = {**RolloutPIConfig().vae, **fields.get("vae", {}), "kl_weight": float(kl)}
         if steps != 1:
             vae_cfg["reconstruction_steps"] = int(steps)
+        if latents:
+            vae_cfg["latent_dim"] = int(latents[0])
         f = {**fields, "vae": vae_cfg, "vae_steps": int(updates)}
         r = belief_check(belief_path.parent / f"belief_{key if '_' in key else 'kl' + key}.safetensors", f)
-        out[key] = {k: r[k] for k in ("r2", "r2_belief", "r2_belief_quadratic", "r2_belief_after_100_periods",
-                                      "belief_mean_abs", "posterior_variance")}
+        out[key] = {k: r[k] for k in MEASURES}
     return out
 
 

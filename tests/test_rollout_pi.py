@@ -188,6 +188,9 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     assert set(kl) == {"config", "kl0.1_steps1_updates2", "kl0.1_steps4_updates2"}
     assert (tmp_path / "belief_kl0.1_steps4_updates2.safetensors").exists()
     assert mod.setting_name(0.1, 1, 1500) == "0.1"  # the first settings' keys, as in the committed result
+    assert mod.setting_name(0.1, 1, 1500, 4) == "kl0.1_steps1_updates1500_latent4"
+    wide = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 1, 2, 3),))
+    assert len(wide["kl0.1_steps1_updates2_latent3"]["posterior_variance"]) == 3
     one = kl["kl0.1_steps1_updates2"]
     assert len(one["posterior_variance"]) == 2 and set(one["r2"]) == set(b["r2"])
     again = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 4, 2),), done={"0.1": "kept"})
