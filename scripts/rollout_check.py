@@ -12,6 +12,8 @@ with no benchmark instance involved.
           updates; the shipped one is KL 1, one step, 1500): the belief above has collapsed to the prior, and
           this is the choice issue 20 asks for, made on the training distribution only; each setting is saved
           as it finishes and a rerun trains only the missing ones
+  belief-traces  the belief that "belief-kl" finds best (`chosen_setting`) over t, per latent, on the instances'
+          two demand processes and six training problems (belief_traces.png)
   labels  two iterations with soft and with argmin labels (`RolloutPIConfig.labels`): iteration 1's cost per
           period (the network trained on iteration 0's labels, acting) against the teacher's at iteration 0
 
@@ -214,6 +216,22 @@ def setting_name(kl: float, steps: int, updates: int, latents: int = 2) -> str:
     return f"kl{kl:g}_steps{steps}_updates{updates}" + ("" if latents == 2 else f"_latent{latents}")
 
 
+def setting_fields(fields: dict, setting: tuple) -> dict:
+    """RolloutPIConfig fields of a belief trained with `setting` (KL weight, steps, updates[, latents]) over `fields`."""
+    kl, steps, updates, *latents = setting
+    vae_cfg = {**RolloutPIConfig().vae, **fields.get("vae", {}), "kl_weight": float(kl)}
+    if steps != 1:
+        vae_cfg["reconstruction_steps"] = int(steps)
+    if latents:
+        vae_cfg["latent_dim"] = int(latents[0])
+    return {**fields, "vae": vae_cfg, "vae_steps": int(updates)}
+
+
+def setting_path(belief_path: Path, key: str) -> Path:
+    """Where the belief of setting `key` is saved: beside the default one."""
+    return belief_path.parent / f"belief_{key if '_' in key else 'kl' + key}.safetensors"
+
+
 def belief_kl_check(belief_path: Path, fields: dict | None = None, settings=SETTINGS, done: dict | None = None) -> dict:
     """`belief_check` for a belief trained (and saved beside `belief_path`) with each setting (KL weight,
     reconstruction steps, VAE updates[, latents]); settings already in `done` (an earlier result of this check)
@@ -224,15 +242,57 @@ def belief_kl_check(belief_path: Path, fields: dict | None = None, settings=SETT
         key = setting_name(kl, steps, updates, *latents)
         if isinstance(out.get(key), dict) and set(MEASURES) <= set(out[key]) or out.get(key) == "kept":
             continue
-        vae_cfg = {**RolloutPIConfig().vae, **fields.get("vae", {}), "kl_weight": float(kl)}
-        if steps != 1:
-            vae_cfg["reconstruction_steps"] = int(steps)
-        if latents:
-            vae_cfg["latent_dim"] = int(latents[0])
-        f = {**fields, "vae": vae_cfg, "vae_steps": int(updates)}
-        r = belief_check(belief_path.parent / f"belief_{key if '_' in key else 'kl' + key}.safetensors", f)
+        r = belief_check(setting_path(belief_path, key), setting_fields(fields, (kl, steps, updates, *latents)))
         out[key] = {k: r[k] for k in MEASURES}
     return out
+
+
+def chosen_setting(kl_result: dict) -> str:
+    """The setting of a "belief-kl" result whose belief best tells the demand mean: the largest held-out R^2 of
+    the log demand mean on the belief's quadratic features (the training distribution only; ties: the first)."""
+    rows = {k: v for k, v in kl_result.items() if isinstance(v, dict) and "r2_belief_quadratic" in v}
+    if not rows:
+        raise ValueError("belief-kl has no measured setting yet")
+    return max(rows, key=lambda k: rows[k]["r2_belief_quadratic"]["log_demand_mean"])
+
+
+TRACE_TRAIN = 6
+"""Training problems (stationary draws of the distribution) beside the two test processes in "belief-traces"."""
+
+
+def belief_traces_check(belief_path: Path, fields: dict | None = None, kl_result: dict | None = None,
+                        per_z: int = 32, length: int = 500) -> dict:
+    """The chosen belief (`chosen_setting` of `kl_result`) per pattern over t: `analysis.belief_separation`'s traces
+    of `per_z` recorded censored-sales sequences (the base-stock recorder, L, p drawn from the distribution) of
+    the instances' two demand processes (Poisson 10, geometric 10: situations only, as the paper allows) and of
+    `TRACE_TRAIN` stationary training problems; separation between them per latent."""
+    from cogol_ros.analysis.belief_separation import belief_traces, separation
+    from cogol_ros.envs.demand_families import FAMILIES
+    from cogol_ros.envs.lost_sales_env import Z_TEST, CycleSituation
+    from cogol_ros.envs.lost_sales_problems import ProblemDistribution
+
+    fields = CLONE if fields is None else fields
+    key = chosen_setting(kl_result)
+    settings = {setting_name(*st): st for st in SETTINGS}
+    if key not in settings:
+        raise ValueError(f"belief-kl's best setting {key!r} is not one of SETTINGS")
+    cfg = RolloutPIConfig(**setting_fields(fields, settings[key]))
+    vae = belief(cfg, setting_path(belief_path, key))
+    problems = ProblemDistribution.of(cfg.problems)
+    rng = np.random.default_rng(5)
+    drawn = problems.sample(64 * TRACE_TRAIN, rng)["z"]
+    train_z = drawn[drawn[:, 2] == 1][:TRACE_TRAIN]
+    process = CycleSituation("censored", "base_stock", problems=problems, max_lead_time=cfg.max_lead_time)
+    traces, splits = {}, {}
+    for split, zs in (("train", train_z), ("test", np.asarray(Z_TEST))):
+        for z in zs:
+            name = f"{FAMILIES[int(z[0])]} mean {z[3]:.3g}" + \
+                (f" size {z[1]:.3g}" if int(z[0]) == 2 else "")
+            seqs = process.sample(np.repeat(z[None], per_z, 0), length, rng)
+            traces[name], splits[name] = belief_traces(vae, seqs), split
+    return {"setting": key, "per_z": per_z, "length": length, "splits": splits,
+            "separation": separation(traces, splits),
+            "traces": {k: {n: v.tolist() for n, v in tr.items() if n != "final_means"} for k, tr in traces.items()}}
 
 
 def labels_check(belief_path: Path, fields: dict | None = None) -> dict:
@@ -265,18 +325,27 @@ def main() -> None:
     path = out / "rollout_check.json"
     result = json.loads(path.read_text()) if path.exists() else {}
     checks = {"clone": clone_check, "clone-level": clone_level_check, "belief": belief_check,
-              "belief-kl": belief_kl_check, "labels": labels_check}
+              "belief-kl": belief_kl_check, "belief-traces": belief_traces_check, "labels": labels_check}
     for name in [c.strip() for c in a.checks.split(",") if c.strip()]:
         if name not in checks:
             ap.error(f"--checks: {name!r} is none of {', '.join(checks)}")
-        if name == "belief-kl":  # one setting at a time, saved as each finishes
+        if name == "belief-traces":  # the chosen belief's traces, with their figure
+            if name not in result:
+                result[name] = belief_traces_check(Path(a.belief), kl_result=result.get("belief-kl") or {})
+                path.write_text(json.dumps(result, indent=1))
+            from cogol_ros.analysis.belief_separation import plot_belief_separation
+
+            plot_belief_separation(result[name], out / "belief_traces.png",
+                                   title=f"lost sales, censored sales: the belief {result[name]['setting']} per latent")
+        elif name == "belief-kl":  # one setting at a time, saved as each finishes
             for setting in SETTINGS:
                 result[name] = belief_kl_check(Path(a.belief), settings=(setting,), done=result.get(name))
                 path.write_text(json.dumps(result, indent=1))
         elif name not in result:
             result[name] = checks[name](Path(a.belief))
             path.write_text(json.dumps(result, indent=1))
-        print(name, json.dumps(result[name]), flush=True)
+        shown = {k: v for k, v in result[name].items() if k != "traces"}
+        print(name, json.dumps(shown), flush=True)
 
 
 if __name__ == "__main__":

@@ -189,6 +189,13 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     assert (tmp_path / "belief_kl0.1_steps4_updates2.safetensors").exists()
     assert mod.setting_name(0.1, 1, 1500) == "0.1"  # the first settings' keys, as in the committed result
     assert mod.setting_name(0.1, 1, 1500, 4) == "kl0.1_steps1_updates1500_latent4"
+    pick = {"config": {}, "a": {"r2_belief_quadratic": {"log_demand_mean": 0.2}},
+            "0.3": {"r2_belief_quadratic": {"log_demand_mean": 0.4}}, "b": "kept"}
+    assert mod.chosen_setting(pick) == "0.3"
+    tr = mod.belief_traces_check(bel, {**TINY, "iterations": 1}, kl_result=pick, per_z=3, length=12)
+    assert tr["setting"] == "0.3" and sorted(set(tr["splits"].values())) == ["test", "train"]
+    assert len(tr["traces"]) == mod.TRACE_TRAIN + 2 and len(tr["traces"]["poisson mean 10"]["mean"]) == 12
+    assert len(tr["separation"]["between_over_within_test"]) == 2
     wide = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 1, 2, 3),))
     assert len(wide["kl0.1_steps1_updates2_latent3"]["posterior_variance"]) == 3
     one = kl["kl0.1_steps1_updates2"]
