@@ -198,7 +198,7 @@ def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
 
 
 SETTINGS = ((0.3, 1, 1500), (0.1, 1, 1500), (0.03, 1, 1500), (1.0, 32, 1500), (0.002, 1, 1500), (0.002, 32, 1500),
-            (0.002, 32, 6000), (0.01, 1, 1500, 4), (0.01, 1, 1500, 8), (0.01, 32, 6000, 8))
+            (0.01, 1, 1500, 4), (0.01, 1, 1500, 8), (0.002, 32, 6000), (0.01, 32, 6000, 8))
 """(KL weight, reconstruction steps, VAE updates[, latent dimensions]) per setting of check "belief-kl"; the
 shipped belief is (1, 1, 1500, 2). 0.002 is the sequence ELBO's per-step weight (1 / 499 transitions of the
 500-period sequences); 32 steps per sequence and 4x the updates are the cheetah remedy (docs/results.md section 3);
