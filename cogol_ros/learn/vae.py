@@ -92,6 +92,12 @@ class VAEConfig:
     (a process that returns to levels set by z, e.g. demand: relabelling asks the decoder for the test
     dynamics from a *training* c, and a residual carries that c's level into the imagined next value)."""
 
+    decoder_sees_situation: bool = True
+    """Whether the decoder reads c_t-1 (the paper's p_theta(c_t | c_t-1, z)); False: p_theta(c_t - c_t-1 | z), for a
+    process whose steps do not depend on where it is (the cheetah goal's jumps). Relabelling asks the decoder for
+    a test pattern's step from a *training* c; one that reads c_t-1 can take the pattern from c's level (a goal far
+    behind the start has been jumping backwards) and ignore the belief (docs/results.md section 3)."""
+
     def __post_init__(self):
         for name in ("situation_dim", "latent_dim", "hidden", "batch_size", "reconstruction_steps"):
             if int(getattr(self, name)) < 1:
@@ -275,7 +281,8 @@ class ContextVAE(nn.Module):
     # -- decoder -----------------------------------------------------------------------------
     def _decode_normalised(self, c_prev: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Gaussian decoder: mean and log-variance of the normalised residual (c_t - c_t-1 - delta_mean) / delta_std."""
-        return gaussian_from_decoder(self.config, self.decoder(decoder_input(c_prev, z, self.c_mean, self.c_std)))
+        return gaussian_from_decoder(self.config, self.decoder(decoder_input(c_prev, z, self.c_mean, self.c_std,
+                                                                           self.config.decoder_sees_situation)))
 
     def _mixture_normalised(self, c_prev: torch.Tensor,
                             z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -284,7 +291,8 @@ class ContextVAE(nn.Module):
         if self.config.decoder == "gaussian":
             mean, logvar = self._decode_normalised(c_prev, z)
             return torch.zeros_like(mean[:, :1]), mean[:, None], logvar[:, None]
-        return mixture_from_decoder(self.config, self.decoder(decoder_input(c_prev, z, self.c_mean, self.c_std)))
+        return mixture_from_decoder(self.config, self.decoder(decoder_input(c_prev, z, self.c_mean, self.c_std,
+                                                                           self.config.decoder_sees_situation)))
 
     def _as_latent(self, z: Any, batch: int) -> torch.Tensor:
         t = torch.as_tensor(np.asarray(z) if not isinstance(z, torch.Tensor) else z)
@@ -368,8 +376,12 @@ def belief_from_head(config: VAEConfig, out: torch.Tensor) -> tuple[torch.Tensor
     return mean, soft_clamp(raw, config.min_logvar, config.max_logvar)
 
 
-def decoder_input(c_prev: torch.Tensor, z: torch.Tensor, c_mean: torch.Tensor, c_std: torch.Tensor) -> torch.Tensor:
-    return torch.cat([(c_prev - c_mean) / c_std, z], dim=-1)
+def decoder_input(c_prev: torch.Tensor, z: torch.Tensor, c_mean: torch.Tensor, c_std: torch.Tensor,
+                  sees_situation: bool = True) -> torch.Tensor:
+    """The decoder network's input: normalised c_t-1 (zeros where the decoder does not see it, so the network's
+    shape is the same either way) and z."""
+    c_in = (c_prev - c_mean) / c_std
+    return torch.cat([c_in if sees_situation else torch.zeros_like(c_in), z], dim=-1)
 
 
 def gaussian_from_decoder(config: VAEConfig, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -428,7 +440,8 @@ def seed_loss(config: VAEConfig, params: list[torch.Tensor], normalizer: list[to
     cur = c[seeds, rows, tau].reshape(s, b * k, -1)                          # (S, B K, dc)
     prev = c[seeds, rows, tau - 1].reshape(s, b * k, -1)
     target = (cur - c_mean) / c_std if config.decoder_target == "level" else (cur - prev - d_mean) / d_std
-    out = decoder_input(prev, z if k == 1 else z.repeat_interleave(k, dim=1), c_mean, c_std)
+    out = decoder_input(prev, z if k == 1 else z.repeat_interleave(k, dim=1), c_mean, c_std,
+                        config.decoder_sees_situation)
     for i in range(0, len(dec), 2):
         out = torch.baddbmm(dec[i + 1][:, None], out, dec[i].transpose(1, 2))
         if i + 2 < len(dec):
