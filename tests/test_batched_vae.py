@@ -55,9 +55,9 @@ def _vaes(cfg, pools):
     return out
 
 
-@pytest.mark.parametrize("decoder,sees", [("gaussian", True), ("mixture", True), ("mixture", False)])
-def test_seed_loss_of_stacked_vaes_is_each_vaes_loss(decoder, sees):
-    cfg = VAEConfig(situation_dim=2, decoder=decoder, free_bits=0.1, decoder_sees_situation=sees)
+@pytest.mark.parametrize("decoder,channels", [("gaussian", None), ("mixture", None), ("mixture", (1,)), ("gaussian", ())])
+def test_seed_loss_of_stacked_vaes_is_each_vaes_loss(decoder, channels):
+    cfg = VAEConfig(situation_dim=2, decoder=decoder, free_bits=0.1, decoder_channels=channels)
     pools = _pools()
     models = _vaes(cfg, pools)
     c = torch.tensor(np.stack([p[:8] for p in pools]), dtype=torch.float32)

@@ -69,19 +69,23 @@ def test_neither_target_imagines_the_test_dynamics_from_a_training_level():
 
 def test_a_decoder_that_does_not_see_c_imagines_the_beliefs_step_from_any_c():
     """Random walks drifting by -1 or +1 a step, each seen only where its drift takes it (below or above the start):
-    a decoder that does not read c_t-1 (VAEConfig.decoder_sees_situation False) can take the step from the belief
+    a decoder that does not read c_t-1 (VAEConfig.decoder_channels ()) can take the step from the belief
     only, so under the +1 walks' belief it imagines +1 from a c that only the -1 walks reach, as relabelling asks."""
     rng = np.random.default_rng(0)
     drift = np.repeat([-1.0, 1.0], 64)
     c = np.cumsum(drift[:, None] + 0.2 * rng.standard_normal((128, 30)), axis=1)[..., None]
-    vae = ContextVAE(VAEConfig(situation_dim=1, hidden=16, kl_weight=0.1, decoder_sees_situation=False), seed=0)
+    vae = ContextVAE(VAEConfig(situation_dim=1, hidden=16, kl_weight=0.1, decoder_channels=()), seed=0)
     VAETrainer(vae).update(c, 800, np.random.default_rng(1))
     with torch.no_grad():
         z_up = vae.beliefs(torch.tensor(c[64:], dtype=torch.float32))[0][:, -1].mean(0, keepdim=True)
         far_below, far_above = (float(vae.decode(torch.tensor([[x]]), z_up)[0]) - x for x in (-25.0, 25.0))
     assert far_below == pytest.approx(1.0, abs=0.2) and far_below == pytest.approx(far_above, abs=1e-5)
     seeing = ContextVAE(VAEConfig(situation_dim=1, hidden=16), seed=0)
-    blind = ContextVAE(VAEConfig(situation_dim=1, hidden=16, decoder_sees_situation=False), seed=0)
+    blind = ContextVAE(VAEConfig(situation_dim=1, hidden=16, decoder_channels=()), seed=0)
     z = torch.zeros(2, 2)
     a, b = (vae_.decode(torch.tensor([[-3.0], [4.0]]), z)[0] - torch.tensor([[-3.0], [4.0]]) for vae_ in (seeing, blind))
     assert not torch.allclose(a[0], a[1]) and torch.allclose(b[0], b[1])  # the same weights: only the input differs
+    assert VAEConfig(situation_dim=3, decoder_channels=[2, 0]).decoder_mask().tolist() == [1.0, 0.0, 1.0]
+    for bad in ((3,), (0, 0)):
+        with pytest.raises(ValueError, match="decoder_channels"):
+            VAEConfig(situation_dim=3, decoder_channels=bad)

@@ -92,11 +92,13 @@ class VAEConfig:
     (a process that returns to levels set by z, e.g. demand: relabelling asks the decoder for the test
     dynamics from a *training* c, and a residual carries that c's level into the imagined next value)."""
 
-    decoder_sees_situation: bool = True
-    """Whether the decoder reads c_t-1 (the paper's p_theta(c_t | c_t-1, z)); False: p_theta(c_t - c_t-1 | z), for a
-    process whose steps do not depend on where it is (the cheetah goal's jumps). Relabelling asks the decoder for
-    a test pattern's step from a *training* c; one that reads c_t-1 can take the pattern from c's level (a goal far
-    behind the start has been jumping backwards) and ignore the belief (docs/results.md section 3)."""
+    decoder_channels: tuple[int, ...] | None = None
+    """The channels of c_t-1 the decoder reads: None all of them (the paper's p_theta(c_t | c_t-1, z)); () none, a
+    decoder over the step given z alone, for a process whose steps do not depend on where it is (the cheetah goal's
+    jumps); e.g. (2, 3) the lost-sales cycle position but not the last sales. Relabelling asks the decoder for a
+    test pattern's dynamics from a *training* c; a decoder that reads c_t-1 can take the pattern from c's level (a
+    goal far behind the start has been jumping backwards; yesterday's sales tell today's level) and ignore the
+    belief, so the belief need not carry the pattern either (docs/results.md sections 3 and 7)."""
 
     def __post_init__(self):
         for name in ("situation_dim", "latent_dim", "hidden", "batch_size", "reconstruction_steps"):
@@ -114,6 +116,20 @@ class VAEConfig:
             raise ValueError(f"VAEConfig.mixture_components must be >= 1, got {self.mixture_components}")
         if self.decoder_target not in DECODER_TARGETS:
             raise ValueError(f"VAEConfig.decoder_target must be one of {DECODER_TARGETS}, got {self.decoder_target!r}")
+        if self.decoder_channels is not None:
+            self.decoder_channels = tuple(int(i) for i in self.decoder_channels)
+            if len(set(self.decoder_channels)) != len(self.decoder_channels) or \
+                    not all(0 <= i < self.situation_dim for i in self.decoder_channels):
+                raise ValueError(f"VAEConfig.decoder_channels must be distinct channels of 0..{self.situation_dim - 1}, "
+                                 f"got {self.decoder_channels}")
+
+    def decoder_mask(self) -> torch.Tensor | None:
+        """(dc,) 1 on the channels of c_t-1 the decoder reads, 0 elsewhere; None: it reads all."""
+        if self.decoder_channels is None:
+            return None
+        mask = torch.zeros(self.situation_dim)
+        mask[list(self.decoder_channels)] = 1.0
+        return mask
 
     @property
     def decoder_outputs(self) -> int:
@@ -197,6 +213,7 @@ class ContextVAE(nn.Module):
             self.decoder = nn.Sequential(nn.Linear(dc + dz, h), nn.ReLU(), nn.Linear(h, h), nn.ReLU(),
                                          nn.Linear(h, config.decoder_outputs))
         ones, zeros = torch.ones(dc), torch.zeros(dc)
+        self._decoder_mask = config.decoder_mask()  # not a buffer: the config says it, checkpoints keep their keys
         self.register_buffer("c_mean", zeros.clone())
         self.register_buffer("c_std", ones.clone())
         self.register_buffer("delta_mean", zeros.clone())
@@ -282,7 +299,7 @@ class ContextVAE(nn.Module):
     def _decode_normalised(self, c_prev: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Gaussian decoder: mean and log-variance of the normalised residual (c_t - c_t-1 - delta_mean) / delta_std."""
         return gaussian_from_decoder(self.config, self.decoder(decoder_input(c_prev, z, self.c_mean, self.c_std,
-                                                                           self.config.decoder_sees_situation)))
+                                                                           self._decoder_mask)))
 
     def _mixture_normalised(self, c_prev: torch.Tensor,
                             z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -292,7 +309,7 @@ class ContextVAE(nn.Module):
             mean, logvar = self._decode_normalised(c_prev, z)
             return torch.zeros_like(mean[:, :1]), mean[:, None], logvar[:, None]
         return mixture_from_decoder(self.config, self.decoder(decoder_input(c_prev, z, self.c_mean, self.c_std,
-                                                                           self.config.decoder_sees_situation)))
+                                                                           self._decoder_mask)))
 
     def _as_latent(self, z: Any, batch: int) -> torch.Tensor:
         t = torch.as_tensor(np.asarray(z) if not isinstance(z, torch.Tensor) else z)
@@ -377,11 +394,11 @@ def belief_from_head(config: VAEConfig, out: torch.Tensor) -> tuple[torch.Tensor
 
 
 def decoder_input(c_prev: torch.Tensor, z: torch.Tensor, c_mean: torch.Tensor, c_std: torch.Tensor,
-                  sees_situation: bool = True) -> torch.Tensor:
-    """The decoder network's input: normalised c_t-1 (zeros where the decoder does not see it, so the network's
-    shape is the same either way) and z."""
+                  mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The decoder network's input: normalised c_t-1 (0 on the channels `mask` hides, so the network's shape is
+    the same whatever it reads; `VAEConfig.decoder_mask`) and z."""
     c_in = (c_prev - c_mean) / c_std
-    return torch.cat([c_in if sees_situation else torch.zeros_like(c_in), z], dim=-1)
+    return torch.cat([c_in if mask is None else c_in * mask.to(c_in), z], dim=-1)
 
 
 def gaussian_from_decoder(config: VAEConfig, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -440,8 +457,7 @@ def seed_loss(config: VAEConfig, params: list[torch.Tensor], normalizer: list[to
     cur = c[seeds, rows, tau].reshape(s, b * k, -1)                          # (S, B K, dc)
     prev = c[seeds, rows, tau - 1].reshape(s, b * k, -1)
     target = (cur - c_mean) / c_std if config.decoder_target == "level" else (cur - prev - d_mean) / d_std
-    out = decoder_input(prev, z if k == 1 else z.repeat_interleave(k, dim=1), c_mean, c_std,
-                        config.decoder_sees_situation)
+    out = decoder_input(prev, z if k == 1 else z.repeat_interleave(k, dim=1), c_mean, c_std, config.decoder_mask())
     for i in range(0, len(dec), 2):
         out = torch.baddbmm(dec[i + 1][:, None], out, dec[i].transpose(1, 2))
         if i + 2 < len(dec):
