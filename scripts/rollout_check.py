@@ -198,32 +198,39 @@ def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
 
 
 SETTINGS = ((0.3, 1, 1500), (0.1, 1, 1500), (0.03, 1, 1500), (1.0, 32, 1500), (0.002, 1, 1500), (0.002, 32, 1500),
-            (0.01, 1, 1500, 4), (0.01, 1, 1500, 8), (0.002, 32, 6000), (0.01, 32, 6000, 8))
-"""(KL weight, reconstruction steps, VAE updates[, latent dimensions]) per setting of check "belief-kl"; the
-shipped belief is (1, 1, 1500, 2). 0.002 is the sequence ELBO's per-step weight (1 / 499 transitions of the
-500-period sequences); 32 steps per sequence and 4x the updates are the cheetah remedy (docs/results.md section 3);
-4 and 8 latents give room beside a cycle's phase means, which the first settings' two latents also carry. All on
-the training distribution."""
+            (0.01, 1, 1500, 4), (0.01, 1, 1500, 8), (0.01, 1, 1500, 2, (2, 3)), (0.01, 1, 1500, 8, (2, 3)))
+"""(KL weight, reconstruction steps, VAE updates[, latent dimensions[, decoder channels]]) per setting of check
+"belief-kl"; the shipped belief is (1, 1, 1500, 2, all channels). 0.002 is the sequence ELBO's per-step weight (1 / 499 transitions of the
+500-period sequences); 32 steps per sequence is part of the cheetah remedy (docs/results.md section 3; its 4x
+the updates was not run here);
+4 and 8 latents give room beside a cycle's phase means, which the first settings' two latents also carry. Decoder
+channels (2, 3): the decoder reads the cycle position of c_t-1 but not its sales and stock-out flag
+(`VAEConfig.decoder_channels`), so the level of demand has to come from the belief. All on the training
+distribution."""
 MEASURES = ("r2", "r2_belief", "r2_belief_quadratic", "r2_belief_after_100_periods", "belief_mean_abs",
             "posterior_variance")
 """What "belief-kl" keeps per setting; a kept setting without one of them is measured again from its saved belief."""
 
 
-def setting_name(kl: float, steps: int, updates: int, latents: int = 2) -> str:
+def setting_name(kl: float, steps: int, updates: int, latents: int = 2, channels: tuple | None = None) -> str:
     """A setting's key in the result (and its belief file's stem): the KL weight alone for the early ones."""
-    if (steps, updates, latents) == (1, 1500, 2):
+    if (steps, updates, latents, channels) == (1, 1500, 2, None):
         return f"{kl:g}"
-    return f"kl{kl:g}_steps{steps}_updates{updates}" + ("" if latents == 2 else f"_latent{latents}")
+    return (f"kl{kl:g}_steps{steps}_updates{updates}" + ("" if latents == 2 else f"_latent{latents}")
+            + ("" if channels is None else "_reads" + "-".join(map(str, channels))))
 
 
 def setting_fields(fields: dict, setting: tuple) -> dict:
-    """RolloutPIConfig fields of a belief trained with `setting` (KL weight, steps, updates[, latents]) over `fields`."""
-    kl, steps, updates, *latents = setting
+    """RolloutPIConfig fields of a belief trained with `setting` (KL weight, steps, updates[, latents[, decoder
+    channels]]) over `fields`."""
+    kl, steps, updates, *more = setting
     vae_cfg = {**RolloutPIConfig().vae, **fields.get("vae", {}), "kl_weight": float(kl)}
     if steps != 1:
         vae_cfg["reconstruction_steps"] = int(steps)
-    if latents:
-        vae_cfg["latent_dim"] = int(latents[0])
+    if more:
+        vae_cfg["latent_dim"] = int(more[0])
+    if len(more) > 1:
+        vae_cfg["decoder_channels"] = [int(i) for i in more[1]]
     return {**fields, "vae": vae_cfg, "vae_steps": int(updates)}
 
 
@@ -234,15 +241,15 @@ def setting_path(belief_path: Path, key: str) -> Path:
 
 def belief_kl_check(belief_path: Path, fields: dict | None = None, settings=SETTINGS, done: dict | None = None) -> dict:
     """`belief_check` for a belief trained (and saved beside `belief_path`) with each setting (KL weight,
-    reconstruction steps, VAE updates[, latents]); settings already in `done` (an earlier result of this check)
+    reconstruction steps, VAE updates[, latents[, decoder channels]]); settings already in `done` (an earlier result of this check)
     with every one of `MEASURES` are kept."""
     fields = CLONE if fields is None else fields
     out = {"config": fields, **{k: v for k, v in (done or {}).items() if k != "config"}}
-    for kl, steps, updates, *latents in settings:
-        key = setting_name(kl, steps, updates, *latents)
+    for setting in settings:
+        key = setting_name(*setting)
         if isinstance(out.get(key), dict) and set(MEASURES) <= set(out[key]) or out.get(key) == "kept":
             continue
-        r = belief_check(setting_path(belief_path, key), setting_fields(fields, (kl, steps, updates, *latents)))
+        r = belief_check(setting_path(belief_path, key), setting_fields(fields, setting))
         out[key] = {k: r[k] for k in MEASURES}
     return out
 
@@ -330,7 +337,7 @@ def main() -> None:
         if name not in checks:
             ap.error(f"--checks: {name!r} is none of {', '.join(checks)}")
         if name == "belief-traces":  # the chosen belief's traces, with their figure
-            if name not in result:
+            if result.get(name, {}).get("setting") != chosen_setting(result.get("belief-kl") or {}):
                 result[name] = belief_traces_check(Path(a.belief), kl_result=result.get("belief-kl") or {})
                 path.write_text(json.dumps(result, indent=1))
             from cogol_ros.analysis.belief_separation import plot_belief_separation

@@ -198,6 +198,8 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     assert len(tr["separation"]["between_over_within_test"]) == 2
     wide = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 1, 2, 3),))
     assert len(wide["kl0.1_steps1_updates2_latent3"]["posterior_variance"]) == 3
+    assert mod.setting_name(0.1, 1, 2, 3, (2, 3)) == "kl0.1_steps1_updates2_latent3_reads2-3"
+    assert mod.setting_fields({}, (0.1, 1, 2, 3, (2, 3)))["vae"]["decoder_channels"] == [2, 3]
     one = kl["kl0.1_steps1_updates2"]
     assert len(one["posterior_variance"]) == 2 and set(one["r2"]) == set(b["r2"])
     again = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 4, 2),), done={"0.1": "kept"})
