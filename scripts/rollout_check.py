@@ -319,6 +319,39 @@ def labels_check(belief_path: Path, fields: dict | None = None) -> dict:
     return {"config": fields, **out}
 
 
+def belief_table(result: dict) -> str:
+    """Markdown of "belief-kl" (docs/results.md): per setting the held-out R^2 on the belief (linear and quadratic)
+    of the demand mean, the log dispersion index and whether demand is cyclic, against the mean sales so far,
+    and the mean posterior variance over the latents."""
+    rows = ["| KL weight | reconstruction steps | VAE updates | latents | decoder reads | R^2 demand mean: belief "
+            "(quadratic) | R^2 mean sales so far | R^2 both | R^2 log dispersion (quadratic) | R^2 cyclic | posterior "
+            "variance |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    kl = result.get("belief-kl", {})
+    shipped = result.get("belief")
+    if shipped:  # check "belief": the shipped belief, measured before the quadratic fit existed
+        rows.append(f"| 1 | 1 | 1500 | 2 | all of c | {shipped['r2']['belief']:.3f} | {shipped['r2']['mean_sales']:.2f} | "
+                    f"{shipped['r2']['belief_and_mean_sales']:.2f} | - | - | {np.mean(shipped['posterior_variance']):.2f} |")
+    for setting in SETTINGS:
+        v = kl.get(setting_name(*setting))
+        if not isinstance(v, dict):
+            continue
+        k, steps, updates, *more = setting
+        reads = "all of c" if len(more) < 2 else "cycle position only"
+        q = v["r2_belief_quadratic"]
+        rows.append(f"| {k:g} | {steps} | {updates} | {more[0] if more else 2} | {reads} | {v['r2']['belief']:.2f} "
+                    f"({q['demand_mean']:.2f}) | {v['r2']['mean_sales']:.2f} | {v['r2']['belief_and_mean_sales']:.2f} | "
+                    f"{v['r2_belief']['log_dispersion']:.2f} ({q['log_dispersion']:.2f}) | {q['cyclic']:.2f} | "
+                    f"{np.mean(v['posterior_variance']):.2f} |")
+    tr = result.get("belief-traces")
+    if tr:
+        sep = tr["separation"]
+        rows.append(f"\nbelief-traces ({tr['setting']}): between/within per latent, training problems "
+                    f"{', '.join(f'{x:.2g}' for x in sep['between_over_within_train'])}; the two test processes "
+                    f"{', '.join(f'{x:.2g}' for x in sep['between_over_within_test'])}; final variance "
+                    f"{np.mean(sep['final_variance']['train']):.2f} (train), {np.mean(sep['final_variance']['test']):.2f} (test)")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checks", default="clone,clone-level,belief,labels")
@@ -326,8 +359,12 @@ def main() -> None:
     ap.add_argument("--belief", default="docs/figures/lost-sales-learned/lyu16-learned/runs/rollout-pi/seed0/"
                                         "belief.safetensors",
                     help="a trained belief of the default distribution (trained and saved there when missing)")
+    ap.add_argument("--tables", action="store_true", help="only print the belief tables of the result")
     a = ap.parse_args()
     out = Path(a.out)
+    if a.tables:
+        print(belief_table(json.loads((out / "rollout_check.json").read_text())))
+        return
     out.mkdir(parents=True, exist_ok=True)
     path = out / "rollout_check.json"
     result = json.loads(path.read_text()) if path.exists() else {}
