@@ -202,6 +202,9 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     assert mod.setting_fields({}, (0.1, 1, 2, 3, (2, 3)))["vae"]["decoder_channels"] == [2, 3]
     one = kl["kl0.1_steps1_updates2"]
     assert len(one["posterior_variance"]) == 2 and set(one["r2"]) == set(b["r2"])
+    table = mod.belief_table({"belief": b, "belief-kl": {"0.3": one}, "belief-traces": None}).splitlines()
+    assert len(table) == 4 and table[2].startswith("| 1 | 1 | 1500 | 2 | all of c |")
+    assert table[3].startswith("| 0.3 | 1 | 1500 | 2 | all of c | ") and "nan" not in table[3]
     again = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 4, 2),), done={"0.1": "kept"})
     assert again["0.1"] == "kept" and set(again) == {"config", "0.1", "kl0.1_steps4_updates2"}
     lab = mod.labels_check(bel, TINY)
