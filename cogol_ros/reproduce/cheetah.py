@@ -31,20 +31,26 @@ CONFIRMATORY_CLAIMS = (
 """The claims of protocol "confirmatory", listed before its run: "a - b > 0" on the 10 seeds' returns pooled over
 the four increasing test patterns (the zero action is a fixed reference on the same episodes), Holm over the three."""
 
-CONFIRMATORY_KL = "docs/figures/cheetah/relabel-check-confirmatory/relabel_check.json#by_train_separation"
+CONFIRMATORY_KL = "docs/figures/cheetah/relabel-check-decoder-sweep/relabel_check.json#by_train_separation"
 """Where the confirmatory protocol's KL weight comes from (`Protocol.kl_choice`): the pick of rule 'by_train_separation' among
 the VAE settings of that relabel check (how it decides: the protocol's docstring, `scripts/relabel_check.py`), run as
 
-    python scripts/relabel_check.py cheetah-goal --protocol confirmatory --variant vae.kl_weight=1 \
-        --variant vae.kl_weight=0.1 --variant vae.kl_weight=0.03 --variant vae.kl_weight=0.01 \
-        --variant vae.kl_weight=0.005 --seeds 0,1,2 --out docs/figures/cheetah/relabel-check-confirmatory/relabel_check.json
+    python scripts/relabel_check.py cheetah-goal --protocol confirmatory --variant vae.kl_weight=0.03 \
+        --variant vae.kl_weight=0.01 --variant vae.kl_weight=0.005 --seeds 0,1,2 \
+        --out docs/figures/cheetah/relabel-check-decoder-sweep/relabel_check.json
 
-(each variant over the protocol's own VAE settings, `CONFIRMATORY_VAE`)."""
+(each variant over the protocol's own VAE settings, `CONFIRMATORY_VAE`). Its first sweep, over KL 1-0.005 with a
+decoder that reads c (docs/figures/cheetah/relabel-check-confirmatory/), picked 0.01; KL 1, 0.1 and 0.03 left the
+belief at the prior there (between/within 0.52-0.63 on the training patterns)."""
 
-CONFIRMATORY_VAE = {"vae_fields": {"reconstruction_steps": 16}, "train_overrides": {"vae_updates_per_episode": 40}}
+CONFIRMATORY_VAE = {"vae_fields": {"reconstruction_steps": 16, "decoder_channels": ()},
+                    "train_overrides": {"vae_updates_per_episode": 40}}
 """The confirmatory protocol's VAE training, fixed from the VAE check on the training patterns and offline test
 situations (docs/results.md section 3, `scripts/vae_check.py`; no return read): eq. 2 over 16 transitions per
-sequence, and 40 VAE updates per round of episodes (about 8000 over 300k steps, where 10 gave about 2000)."""
+sequence, and 40 VAE updates per round of episodes (about 8000 over 300k steps, where 10 gave about 2000); and a
+decoder over the goal's step given z alone (`VAEConfig.decoder_channels` ()): the goal's jumps do not depend on
+where it is, and a decoder that read c_t-1 imagined the training patterns' backward jumps from a training c under
+every test belief (the relabel checks of section 3)."""
 
 CONFIRMATORY_TUNING = TuningRule(gammas=(0.99, 0.95, 0.9), target_entropies=(None, -12.0),
                                  updates_per_step=(0.5, 1.0), seeds=(100, 101), steps=300_000)
@@ -70,14 +76,19 @@ class CheetahExperiment(Protocol):
     "confirmatory" (issue 20; written and committed before its run, designed after seeing both earlier
     protocols' test results): 10 seeds x 300k steps, the mixture decoder, its claims `CONFIRMATORY_CLAIMS`
     Holm-corrected together, every algorithm tuned by the same rule (`CONFIRMATORY_TUNING`, run first into
-    tuning/), the VAE trained as `CONFIRMATORY_VAE` says, and the KL weight `CONFIRMATORY_KL`: of 1, 0.1, 0.03,
-    0.01 and 0.005, the one whose belief best separates the *training* patterns (the between/within variance ratio
+    tuning/), the VAE trained as `CONFIRMATORY_VAE` says, and the KL weight `CONFIRMATORY_KL`: of 0.03, 0.01
+    and 0.005, the one whose belief best separates the *training* patterns (the between/within variance ratio
     of the full-sequence belief means among the four decreasing patterns, COGOL's VAE trained alone as its runs
-    train it; docs/figures/cheetah/relabel-check-confirmatory/). At KL 1 "300k-mixture"'s beliefs collapsed to the
+    train it; docs/figures/cheetah/relabel-check-decoder-sweep/). At KL 1 "300k-mixture"'s beliefs collapsed to the
     prior (means within 0.044 of 0, variances 0.88-0.99), so relabelling imagined the training goals' backward
     jumps for test beliefs. Revised on 2026-12-22, before any of its runs (its first version, committed with KL
     1-0.03, one reconstruction step and 10 VAE updates per round, never ran): the VAE check showed those settings
-    collapse the belief and the ones above separate the patterns."""
+    collapse the belief and the ones above separate the patterns. Revised again on 2026-12-22, after its tuning
+    stage had started the situational candidates (which have no VAE and are unchanged) and before any run with a
+    VAE: the relabel check of its KL sweep showed relabelled tuples imagining 0.3-0.6% forward jumps where the test
+    patterns make 2-5% (and 2-3% backward where they make none) whatever the KL weight, because the decoder read
+    the direction from c; the decoder now sees z alone, and the sweep is over KL 0.03, 0.01 and 0.005 (no
+    return read for either revision)."""
     LATEST: ClassVar[str] = "300k-mixture"
     HEADLINE: ClassVar[str] = "300k-mixture"
     """The protocol the summary of docs/results.md quotes."""
