@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from cogol_ros.inventory.lost_sales_benchmark import INSTANCES, instance
 from cogol_ros.inventory.lost_sales_rules import NO_LIMIT, simulate_cbs
@@ -206,3 +207,35 @@ def test_seed_claims_pair_training_seeds_averaged_over_instances_with_holm():
                                                                                    "b": "hindsight", "T": 200},))
     with pytest.raises(ValueError, match="2 seeds"):
         LostSalesLearnedExperiment(instances=ids, seeds=(0,), algos=(), claims=claims)
+
+
+@pytest.mark.timeout(300)
+def test_a_seeds_protocol_trains_each_seeds_belief_and_reports_its_claims_tiny(tmp_path, monkeypatch):
+    """"lyu16-belief-seeds" in miniature: hindsight rows only, two seeds, each with its own belief of the protocol's
+    settings, and summary.confirmatory over the seeds."""
+    from cogol_ros.inventory.hindsight_po import HindsightPolicy
+    from cogol_ros.reproduce.lost_sales_learned import BELIEF_CLAIMS, run_lost_sales_learned
+
+    inst = instance("p5-L3-geometric")
+    committed, _ = _committed(inst, SMALL, list(INSTANCES).index(inst.id))
+    committed["long_run_cost"] = {"base_stock": {"mean": 30.0}, "capped_base_stock": {"mean": 29.0}}
+    rules_dir = tmp_path / "rules"
+    (rules_dir / "instances").mkdir(parents=True)
+    (rules_dir / "instances" / f"{inst.id}.json").write_text(json.dumps({"result": committed}))
+    monkeypatch.setattr(LostSalesLearnedExperiment, "rules", property(lambda self: SMALL))
+    claims = tuple({**c, "T": t} for c, t in zip(BELIEF_CLAIMS, (50, 120)))
+    belief = {"vae": {"decoder_target": "level", "hidden": 8, "latent_dim": 3, "kl_weight": 0.01}, "vae_sequences": 4,
+              "vae_length": 5, "vae_steps": 1}
+    exp = LostSalesLearnedExperiment(instances=(inst.id,), seeds=(0, 1), algos=(), rollout_pi=None, claims=claims,
+                                     hindsight={**HINDSIGHT_TINY, "belief_settings": belief}, long_run_trajectories=3,
+                                     rules_dir=str(rules_dir), version="lyu16-belief-seeds")
+    out = tmp_path / "out"
+    result = run_lost_sales_learned(out, exp)
+    assert set(result["per_policy"]) == {f"{r}/seed{k}" for r in ("hindsight", "hindsight-no-belief") for k in (0, 1)}
+    beliefs = [HindsightPolicy.load(out / "runs" / "hindsight" / f"seed{k}" / "policy.safetensors").vae for k in (0, 1)]
+    assert all(v.config.latent_dim == 3 for v in beliefs)
+    assert any(not torch.equal(a, b) for a, b in zip(beliefs[0].state_dict().values(), beliefs[1].state_dict().values()))
+    conf = result["summary"]["confirmatory"]
+    assert conf["protocol"] == "lyu16-belief-seeds" and [c["name"] for c in conf["claims"]] == [c["name"] for c in claims]
+    for c in conf["claims"]:
+        assert c["n"] == 2 and np.isfinite(c["mean"]) and 0 <= c["p"] <= c["p_holm"] <= 1

@@ -43,6 +43,17 @@ HINDSIGHT_ROWS = {"hindsight": True, "hindsight-no-belief": False}
 """The hindsight learner's rows: run name -> whether it sees COGOL's belief."""
 
 
+BELIEF_SEEDS_VAE = {"decoder_target": "level", "latent_dim": 8, "kl_weight": 0.01}
+"""The belief of protocol "lyu16-belief-seeds": check "belief-kl"'s best setting (KL 0.01, one reconstruction
+step, 1500 updates, 8 latents, the decoder reading all of c_t-1; `rollout_check.chosen_setting`)."""
+BELIEF_CLAIMS = (
+    {"name": "the belief helps from a cold start (T = 200)", "a": "hindsight", "b": "hindsight-no-belief", "T": 200},
+    {"name": "the belief helps over T = 2000", "a": "hindsight", "b": "hindsight-no-belief", "T": 2000},
+)
+"""The claims of "lyu16-belief-seeds", listed before its run: the hindsight learner with the belief earns more
+per period than without it, averaged over the 16 instances, paired by training seed."""
+
+
 @dataclass
 class LostSalesLearnedExperiment:
     """The learned rows of the lost-sales benchmark: training distribution, learner settings, evaluation.
@@ -88,7 +99,17 @@ class LostSalesLearnedExperiment:
       as a learned policy steps its belief each period; stated in the result).
     """
 
-    VERSIONS: ClassVar[dict[str, dict[str, Any]]] = {"lyu16-learned": {}}
+    VERSIONS: ClassVar[dict[str, dict[str, Any]]] = {
+        "lyu16-learned": {},
+        "lyu16-belief-seeds": {"seeds": (0, 1, 2, 3, 4), "algos": (), "rollout_pi": None,
+                               "hindsight": {"belief_settings": {"vae": BELIEF_SEEDS_VAE}}, "claims": BELIEF_CLAIMS},
+    }
+    """"lyu16-learned": the protocol above (2124fa0). "lyu16-belief-seeds" (issue 19's "the belief matters", written
+    and committed before its run): the hindsight rows only, 5 training seeds each (each seed trains its own belief
+    and both learners; about 105 min of a core per seed here, so 5 rather than 10), the belief of the best setting of
+    `scripts/rollout_check.py`'s check "belief-kl" (`BELIEF_SEEDS_VAE`, chosen by its held-out R^2 of the log
+    demand mean on the training distribution, docs/results.md 7.4), and the claims `BELIEF_CLAIMS` paired over the
+    seeds with Holm over them (`seed_claims`)."""
     LATEST: ClassVar[str] = "lyu16-learned"
     HEADLINE: ClassVar[str] = "lyu16-learned"
 
