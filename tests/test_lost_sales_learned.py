@@ -114,10 +114,9 @@ TINY = {"total_steps": 80, "num_envs": 2, "learning_starts": 40, "vae_pretrain_s
 HINDSIGHT_TINY = {"episodes": 1, "envs": 4, "episode_length": 10, "window": 5, "hidden": (8,), "support": 64}
 
 
-@pytest.mark.timeout(300)
-def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it_tiny(tmp_path, monkeypatch):
-    from cogol_ros.reproduce.lost_sales_learned import run_lost_sales_learned
-
+def _tiny_rules(tmp_path, monkeypatch):
+    """One instance's committed rule result of the SMALL protocol (with long-run costs) in a rules folder, and the
+    learned protocol's rules made SMALL: (instance, folder)."""
     inst = instance("p5-L3-geometric")
     committed, _ = _committed(inst, SMALL, list(INSTANCES).index(inst.id))
     committed["long_run_cost"] = {"base_stock": {"mean": 30.0}, "capped_base_stock": {"mean": 29.0}}
@@ -125,6 +124,14 @@ def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it
     (rules_dir / "instances").mkdir(parents=True)
     (rules_dir / "instances" / f"{inst.id}.json").write_text(json.dumps({"result": committed}))
     monkeypatch.setattr(LostSalesLearnedExperiment, "rules", property(lambda self: SMALL))
+    return inst, rules_dir
+
+
+@pytest.mark.timeout(300)
+def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it_tiny(tmp_path, monkeypatch):
+    from cogol_ros.reproduce.lost_sales_learned import run_lost_sales_learned
+
+    inst, rules_dir = _tiny_rules(tmp_path, monkeypatch)
     exp = LostSalesLearnedExperiment(instances=(inst.id,), episode_length=20, hidden=(16, 16), num_offline_per_z=2,
                                      vae={"decoder_target": "level", "hidden": 8}, train_overrides=TINY,
                                      long_run_trajectories=3, rules_dir=str(rules_dir), rollout_pi=ROLLOUT_TINY,
@@ -216,13 +223,7 @@ def test_a_seeds_protocol_trains_each_seeds_belief_and_reports_its_claims_tiny(t
     from cogol_ros.inventory.hindsight_po import HindsightPolicy
     from cogol_ros.reproduce.lost_sales_learned import BELIEF_CLAIMS, run_lost_sales_learned
 
-    inst = instance("p5-L3-geometric")
-    committed, _ = _committed(inst, SMALL, list(INSTANCES).index(inst.id))
-    committed["long_run_cost"] = {"base_stock": {"mean": 30.0}, "capped_base_stock": {"mean": 29.0}}
-    rules_dir = tmp_path / "rules"
-    (rules_dir / "instances").mkdir(parents=True)
-    (rules_dir / "instances" / f"{inst.id}.json").write_text(json.dumps({"result": committed}))
-    monkeypatch.setattr(LostSalesLearnedExperiment, "rules", property(lambda self: SMALL))
+    inst, rules_dir = _tiny_rules(tmp_path, monkeypatch)
     claims = tuple({**c, "T": t} for c, t in zip(BELIEF_CLAIMS, (50, 120)))
     belief = {"vae": {"decoder_target": "level", "hidden": 8, "latent_dim": 3, "kl_weight": 0.01}, "vae_sequences": 4,
               "vae_length": 5, "vae_steps": 1}
