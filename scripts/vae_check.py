@@ -25,8 +25,18 @@ of VAE updates (about 2000) and at 3x that."""
 PRETRAIN = 500
 
 
-def name(kl: float, steps: int, pool: int) -> str:
-    return f"kl{kl:g}_steps{steps}_updates{PRETRAIN + pool}.json"
+def name(kl: float, steps: int, pool: int, reads: tuple[int, ...] | None = None) -> str:
+    reads_part = "" if reads is None else "_reads" + ("-".join(map(str, reads)) or "none")
+    return f"kl{kl:g}_steps{steps}_updates{PRETRAIN + pool}{reads_part}.json"
+
+
+def parse_setting(text: str) -> tuple:
+    """KL,STEPS,POOL[,READS]: READS the channels of c_t-1 the decoder reads, '-' separated ('none': none)."""
+    kl, steps, pool, *reads = text.split(",")
+    out = (float(kl), int(steps), int(pool))
+    if reads:
+        out += (() if reads[0] == "none" else tuple(int(i) for i in reads[0].split("-")),)
+    return out
 
 
 def run(env: str, out: Path, seed: int, jump: float | None, decoder: str, settings) -> None:
@@ -36,22 +46,24 @@ def run(env: str, out: Path, seed: int, jump: float | None, decoder: str, settin
 
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
-    for kl, steps, pool in settings:
-        path = out / name(kl, steps, pool)
+    for kl, steps, pool, *reads in settings:
+        path = out / name(kl, steps, pool, *reads)
         if path.exists():
             continue
         res = train_and_check(env, decoder, kl_weight=kl, reconstruction_steps=steps, pretrain_steps=PRETRAIN,
-                              pool_steps=pool, jump=jump, seed=seed)
+                              pool_steps=pool, jump=jump, seed=seed, decoder_channels=reads[0] if reads else None)
         path.write_text(json.dumps({decoder: res}, indent=1))
         print(path, flush=True)
 
 
 def tables(out: Path, settings) -> str:
-    rows = ["| KL weight | reconstruction steps | VAE updates | between/within, train | accuracy, train | belief KL "
-            "(nats), train | between/within, test | accuracy, test | on train sequences | on test sequences |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
-    for kl, steps, pool in settings:
-        path = out / name(kl, steps, pool)
+    reading = any(len(s) > 3 for s in settings)
+    rows = ["| KL weight | reconstruction steps | VAE updates | " + ("decoder reads | " if reading else "") +
+            "between/within, train | accuracy, train | belief KL (nats), train | between/within, test | accuracy, test "
+            "| on train sequences | on test sequences |",
+            "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if reading else "")]
+    for kl, steps, pool, *reads in settings:
+        path = out / name(kl, steps, pool, *reads)
         if not path.exists():
             continue
         d = next(iter(json.loads(path.read_text()).values()))
@@ -61,7 +73,9 @@ def tables(out: Path, settings) -> str:
                      f"({c['true_forward_jumps']:.3f} / {c['true_backward_jumps']:.3f})" for c in (tr, te)]
         else:  # one-step prediction: the decoder's mean against the last value, as RMSE
             jumps = [f"RMSE decoder {c['rmse_decoder_mean']:.3f}, last value {c['rmse_last_value']:.3f}" for c in (tr, te)]
-        rows.append(f"| {kl:g} | {steps} | {PRETRAIN + pool} | {tr['belief_separation']['between_over_within']:.2f} | "
+        read = ("" if not reading else "all of c | " if not reads else
+                f"channels {', '.join(map(str, reads[0])) or 'none'} | ")
+        rows.append(f"| {kl:g} | {steps} | {PRETRAIN + pool} | {read}{tr['belief_separation']['between_over_within']:.2f} | "
                     f"{tr['belief_separation']['nearest_centroid_accuracy']:.2f} | {tr['belief_separation']['belief_kl']:.2f} | "
                     f"{te['belief_separation']['between_over_within']:.2f} | "
                     f"{te['belief_separation']['nearest_centroid_accuracy']:.2f} | {jumps[0]} | {jumps[1]} |")
@@ -76,11 +90,12 @@ def main() -> None:
     ap.add_argument("--jump", type=float, default=0.2,
                     help="a step larger than this is a jump (cheetah: 0.2 m); 0: no jump shares (the RMSEs instead)")
     ap.add_argument("--decoder", default="mixture", help="the VAE's decoder (the env's protocols': cheetah mixture)")
-    ap.add_argument("--setting", action="append", default=[], metavar="KL,STEPS,POOL",
-                    help="KL weight, reconstruction steps, pool updates (repeated; default: SETTINGS)")
+    ap.add_argument("--setting", action="append", default=[], metavar="KL,STEPS,POOL[,READS]",
+                    help="KL weight, reconstruction steps, pool updates, optionally the channels of c_t-1 the decoder "
+                         "reads ('-' separated, 'none': none) (repeated; default: SETTINGS)")
     ap.add_argument("--tables", action="store_true", help="only print the table of the files in --out")
     a = ap.parse_args()
-    settings = [(float(k), int(r), int(u)) for k, r, u in (x.split(",") for x in a.setting)] or SETTINGS
+    settings = [parse_setting(x) for x in a.setting] or SETTINGS
     if not a.tables:
         run(a.env, Path(a.out), a.seed, a.jump or None, a.decoder, settings)
     print(tables(Path(a.out), settings))
