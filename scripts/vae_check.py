@@ -25,9 +25,10 @@ of VAE updates (about 2000) and at 3x that."""
 PRETRAIN = 500
 
 
-def name(kl: float, steps: int, pool: int, reads: tuple[int, ...] | None = None) -> str:
+def name(kl: float, steps: int, pool: int, reads: tuple[int, ...] | None = None, target: str = "residual") -> str:
     reads_part = "" if reads is None else "_reads" + ("-".join(map(str, reads)) or "none")
-    return f"kl{kl:g}_steps{steps}_updates{PRETRAIN + pool}{reads_part}.json"
+    target_part = "" if target == "residual" else f"_{target}"
+    return f"kl{kl:g}_steps{steps}_updates{PRETRAIN + pool}{reads_part}{target_part}.json"
 
 
 def parse_setting(text: str) -> tuple:
@@ -39,7 +40,7 @@ def parse_setting(text: str) -> tuple:
     return out
 
 
-def run(env: str, out: Path, seed: int, jump: float | None, decoder: str, settings) -> None:
+def run(env: str, out: Path, seed: int, jump: float | None, decoder: str, settings, target: str = "residual") -> None:
     import torch
 
     from cogol_ros.analysis.decoder_check import train_and_check
@@ -47,23 +48,24 @@ def run(env: str, out: Path, seed: int, jump: float | None, decoder: str, settin
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     for kl, steps, pool, *reads in settings:
-        path = out / name(kl, steps, pool, *reads)
+        path = out / name(kl, steps, pool, reads[0] if reads else None, target)
         if path.exists():
             continue
         res = train_and_check(env, decoder, kl_weight=kl, reconstruction_steps=steps, pretrain_steps=PRETRAIN,
-                              pool_steps=pool, jump=jump, seed=seed, decoder_channels=reads[0] if reads else None)
+                              pool_steps=pool, jump=jump, seed=seed, decoder_channels=reads[0] if reads else None,
+                              decoder_target=target)
         path.write_text(json.dumps({decoder: res}, indent=1))
         print(path, flush=True)
 
 
-def tables(out: Path, settings) -> str:
+def tables(out: Path, settings, target: str = "residual") -> str:
     reading = any(len(s) > 3 for s in settings)
     rows = ["| KL weight | reconstruction steps | VAE updates | " + ("decoder reads | " if reading else "") +
             "between/within, train | accuracy, train | belief KL (nats), train | between/within, test | accuracy, test "
             "| on train sequences | on test sequences |",
             "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if reading else "")]
     for kl, steps, pool, *reads in settings:
-        path = out / name(kl, steps, pool, *reads)
+        path = out / name(kl, steps, pool, reads[0] if reads else None, target)
         if not path.exists():
             continue
         d = next(iter(json.loads(path.read_text()).values()))
@@ -93,12 +95,13 @@ def main() -> None:
     ap.add_argument("--setting", action="append", default=[], metavar="KL,STEPS,POOL[,READS]",
                     help="KL weight, reconstruction steps, pool updates, optionally the channels of c_t-1 the decoder "
                          "reads ('-' separated, 'none': none) (repeated; default: SETTINGS)")
+    ap.add_argument("--target", default="residual", help="VAEConfig.decoder_target of every setting (residual, level)")
     ap.add_argument("--tables", action="store_true", help="only print the table of the files in --out")
     a = ap.parse_args()
     settings = [parse_setting(x) for x in a.setting] or SETTINGS
     if not a.tables:
-        run(a.env, Path(a.out), a.seed, a.jump or None, a.decoder, settings)
-    print(tables(Path(a.out), settings))
+        run(a.env, Path(a.out), a.seed, a.jump or None, a.decoder, settings, a.target)
+    print(tables(Path(a.out), settings, a.target))
 
 
 if __name__ == "__main__":

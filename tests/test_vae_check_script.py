@@ -17,6 +17,7 @@ def test_a_setting_names_the_channels_its_decoder_reads():
     assert vae_check.name(0.01, 16, 6000) == "kl0.01_steps16_updates6500.json"  # the committed files' names
     assert vae_check.name(0.01, 16, 6000, (1, 2)) == "kl0.01_steps16_updates6500_reads1-2.json"
     assert vae_check.name(1, 1, 1500, ()) == "kl1_steps1_updates2000_readsnone.json"
+    assert vae_check.name(1, 1, 1500, None, "level") == "kl1_steps1_updates2000_level.json"
     with pytest.raises(ValueError):
         vae_check.parse_setting("0.01,16")
 

@@ -137,13 +137,13 @@ def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl
                     check_per_z: int = 8,
                     jump: float | None = None, channels: Sequence[int] = (0,), seed: int = 0,
                     reconstruction_steps: int = 1, decoder_channels: Sequence[int] | None = None,
-                    **env_kwargs) -> dict[str, Any]:
+                    decoder_target: str = "residual", **env_kwargs) -> dict[str, Any]:
     """The VAE part of COGOL alone, then the decoder check on fresh train and test sequences.
 
     As the trainer does: pretrain on the offline test sequences (`per_z` per test pattern), then train
     on those together with the training patterns' sequences (`per_z` per training pattern; the trainer
     adds them episode by episode); no RL. VAEConfig defaults except `decoder`, `components`,
-    `kl_weight` (None: VAEConfig's), `free_bits`, `reconstruction_steps` and `decoder_channels`. Returns {"train": check, "test": check, "config", "losses"},
+    `kl_weight` (None: VAEConfig's), `free_bits`, `reconstruction_steps`, `decoder_channels` and `decoder_target`. Returns {"train": check, "test": check, "config", "losses"},
     each check with the `belief_separation` of its patterns.
     """
     from dataclasses import asdict
@@ -155,7 +155,8 @@ def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl
     spec = get_spec(env, **env_kwargs)
     cfg = VAEConfig(situation_dim=spec.situation_dim, free_bits=free_bits, decoder=decoder,
                     mixture_components=components, reconstruction_steps=reconstruction_steps,
-                    decoder_channels=decoder_channels, **({} if kl_weight is None else {"kl_weight": kl_weight}))
+                    decoder_channels=decoder_channels, decoder_target=decoder_target,
+                    **({} if kl_weight is None else {"kl_weight": kl_weight}))
     vae = ContextVAE(cfg, seed=seed)
     trainer, rng = VAETrainer(vae), np.random.default_rng(seed)
     offline = data.generate(env, "test", per_z, seed=seed + 10_007, **env_kwargs).sequences
