@@ -32,8 +32,8 @@ def test_rss_and_medians(bench):
 @pytest.mark.timeout(300)
 def test_a_tiny_run_compares_the_backends():
     domain = random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
-    # 1000 steps (about 3 s of lockstep): a monitor that joins the graph late still hears actions (with 200 steps one
-    # fresh-clone CI run saw none on one backend: its subscription matched after the last step)
+    # 1000 steps (about 3 s of lockstep), so that a monitor whose subscription matches late still hears actions: with
+    # 200 one fresh-clone CI run recorded no first action on one backend (most likely a late match; not reproduced)
     proc = subprocess.run([sys.executable, str(SCRIPT), "--steps", "1000", "--repeats", "1", "--calls", "300",
                            "--domain", str(domain)],
                           cwd=REPO, capture_output=True, text=True, timeout=280)
