@@ -200,13 +200,12 @@ def belief_check(belief_path: Path, fields: dict | None = None) -> dict:
 SETTINGS = ((0.3, 1, 1500), (0.1, 1, 1500), (0.03, 1, 1500), (1.0, 32, 1500), (0.002, 1, 1500), (0.002, 32, 1500),
             (0.01, 1, 1500, 4), (0.01, 1, 1500, 8), (0.01, 1, 1500, 2, (2, 3)), (0.01, 1, 1500, 8, (2, 3)))
 """(KL weight, reconstruction steps, VAE updates[, latent dimensions[, decoder channels]]) per setting of check
-"belief-kl"; the shipped belief is (1, 1, 1500, 2, all channels). 0.002 is the sequence ELBO's per-step weight (1 / 499 transitions of the
-500-period sequences); 32 steps per sequence is part of the cheetah remedy (docs/results.md section 3; its 4x
-the updates was not run here);
-4 and 8 latents give room beside a cycle's phase means, which the first settings' two latents also carry. Decoder
-channels (2, 3): the decoder reads the cycle position of c_t-1 but not its sales and stock-out flag
-(`VAEConfig.decoder_channels`), so the level of demand has to come from the belief. All on the training
-distribution."""
+"belief-kl"; the shipped belief is (1, 1, 1500, 2, all channels). 0.002 is the sequence ELBO's per-step weight
+(1 / 499 transitions of the 500-period sequences); 32 steps per sequence is part of the cheetah remedy
+(docs/results.md section 3; its 4x the updates was not run here); 4 and 8 latents give room beside a cycle's phase
+means, which the first settings' two latents also carry. Decoder channels (2, 3): the decoder reads the cycle
+position of c_t-1 but not its sales and stock-out flag (`VAEConfig.decoder_channels`), so the level of demand has
+to come from the belief. All on the training distribution."""
 MEASURES = ("r2", "r2_belief", "r2_belief_quadratic", "r2_belief_after_100_periods", "belief_mean_abs",
             "posterior_variance")
 """What "belief-kl" keeps per setting; a kept setting without one of them is measured again from its saved belief."""
@@ -241,13 +240,13 @@ def setting_path(belief_path: Path, key: str) -> Path:
 
 def belief_kl_check(belief_path: Path, fields: dict | None = None, settings=SETTINGS, done: dict | None = None) -> dict:
     """`belief_check` for a belief trained (and saved beside `belief_path`) with each setting (KL weight,
-    reconstruction steps, VAE updates[, latents[, decoder channels]]); settings already in `done` (an earlier result of this check)
-    with every one of `MEASURES` are kept."""
+    reconstruction steps, VAE updates[, latents[, decoder channels]]); settings already in `done` (an earlier result
+    of this check) with every one of `MEASURES` are kept."""
     fields = CLONE if fields is None else fields
     out = {"config": fields, **{k: v for k, v in (done or {}).items() if k != "config"}}
     for setting in settings:
         key = setting_name(*setting)
-        if isinstance(out.get(key), dict) and set(MEASURES) <= set(out[key]) or out.get(key) == "kept":
+        if isinstance(out.get(key), dict) and set(MEASURES) <= set(out[key]):
             continue
         r = belief_check(setting_path(belief_path, key), setting_fields(fields, setting))
         out[key] = {k: r[k] for k in MEASURES}
@@ -293,8 +292,8 @@ def belief_traces_check(belief_path: Path, fields: dict | None = None, kl_result
     traces, splits = {}, {}
     for split, zs in (("train", train_z), ("test", np.asarray(Z_TEST))):
         for z in zs:
-            name = f"{FAMILIES[int(z[0])]} mean {z[3]:.3g}" + \
-                (f" size {z[1]:.3g}" if int(z[0]) == 2 else "")
+            family = FAMILIES[int(z[0])]
+            name = f"{family} mean {z[3]:.3g}" + (f" size {z[1]:.3g}" if family == "negative_binomial" else "")
             seqs = process.sample(np.repeat(z[None], per_z, 0), length, rng)
             traces[name], splits[name] = belief_traces(vae, seqs), split
     return {"setting": key, "per_z": per_z, "length": length, "splits": splits,

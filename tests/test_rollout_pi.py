@@ -205,8 +205,9 @@ def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     table = mod.belief_table({"belief": b, "belief-kl": {"0.3": one}, "belief-traces": None}).splitlines()
     assert len(table) == 4 and table[2].startswith("| 1 | 1 | 1500 | 2 | all of c |")
     assert table[3].startswith("| 0.3 | 1 | 1500 | 2 | all of c | ") and "nan" not in table[3]
-    again = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 4, 2),), done={"0.1": "kept"})
-    assert again["0.1"] == "kept" and set(again) == {"config", "0.1", "kl0.1_steps4_updates2"}
+    kept = dict.fromkeys(mod.MEASURES, "kept")  # a setting measured before: kept, not trained again
+    again = mod.belief_kl_check(bel, {**TINY, "iterations": 1}, settings=((0.1, 4, 2),), done={"0.1": kept})
+    assert again["0.1"] == kept and set(again) == {"config", "0.1", "kl0.1_steps4_updates2"}
     lab = mod.labels_check(bel, TINY)
     assert set(lab) == {"config", "soft", "argmin"}
     assert lab["soft"]["teacher_cost_per_period"] == lab["argmin"]["teacher_cost_per_period"]  # same iteration 0

@@ -142,9 +142,9 @@ def train_and_check(env: str, decoder: str = "gaussian", components: int = 3, kl
 
     As the trainer does: pretrain on the offline test sequences (`per_z` per test pattern), then train
     on those together with the training patterns' sequences (`per_z` per training pattern; the trainer
-    adds them episode by episode); no RL. VAEConfig defaults except `decoder`, `components`,
-    `kl_weight` (None: VAEConfig's), `free_bits`, `reconstruction_steps`, `decoder_channels` and `decoder_target`. Returns {"train": check, "test": check, "config", "losses"},
-    each check with the `belief_separation` of its patterns.
+    adds them episode by episode); no RL. VAEConfig defaults except `decoder`, `components`, `kl_weight`
+    (None: VAEConfig's), `free_bits`, `reconstruction_steps`, `decoder_channels` and `decoder_target`. Returns
+    {"train": check, "test": check, "config", "losses"}, each check with the `belief_separation` of its patterns.
     """
     from dataclasses import asdict
 

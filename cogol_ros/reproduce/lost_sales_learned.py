@@ -413,7 +413,7 @@ def seed_claims(per_policy: dict[str, dict[str, dict[str, Any]]], exp: LostSales
 
     rows = []
     for c in exp.claims:
-        names = {r: [f"{r}/seed{k}" if len(exp.seeds) > 1 else r for k in exp.seeds] for r in (c["a"], c["b"])}
+        names = {r: [policy_name(exp, f"{r}/seed{k}") for k in exp.seeds] for r in (c["a"], c["b"])}
         ids = [i for i in exp.instances if all(i in per_policy.get(n, {}) for ns in names.values() for n in ns)]
         if not ids:
             raise ValueError(f"claim {c['name']!r}: no instance scored for every seed of {c['a']} and {c['b']}")
