@@ -494,9 +494,23 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"cogol: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # Ctrl-C outside a stack (which handles it itself): quiet, the shell's code
+    except BaseException as e:  # Ctrl-C outside a stack (which handles it itself): quiet, the shell's code
+        if not interrupted(e):
+            raise
         print("cogol: interrupted", file=sys.stderr)
         return 130
+
+
+def interrupted(e: BaseException) -> bool:
+    """Whether `e` is a Ctrl-C or was raised by one. An extension module whose initialisation is interrupted
+    (rclpy's pybind11 core, while `up` imports it) re-raises the KeyboardInterrupt as an ImportError from it."""
+    seen: set[int] = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
 
 
 if __name__ == "__main__":

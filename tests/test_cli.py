@@ -319,3 +319,35 @@ def test_the_demos_tracking_note_names_the_shipped_seeds_and_the_protocols_paire
         assert (line + "  <- this demo's z" in text) == (float(key) == z)
     if sel.get("protocol"):
         assert f"protocol {sel['protocol']!r}" in text
+
+
+def test_an_import_that_ctrl_c_interrupts_exits_130_quietly(monkeypatch, capsys):
+    """Ctrl-C during an extension's initialisation reaches main as an ImportError raised from the
+    KeyboardInterrupt (pybind11's module init): the same one line and 130 as a bare Ctrl-C; any other
+    ImportError is not taken for an interrupt."""
+    import argparse
+
+    def parser_raising(exc):
+        p = argparse.ArgumentParser()
+
+        def run(_):
+            raise exc
+        p.set_defaults(func=run)
+        return lambda: p
+
+    def from_ctrl_c():
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as e:
+            raise ImportError("initialization failed") from e
+
+    try:
+        from_ctrl_c()
+    except ImportError as e:
+        wrapped = e
+    monkeypatch.setattr(cli, "build_parser", parser_raising(wrapped))
+    assert cli.main([]) == 130
+    assert capsys.readouterr().err.strip() == "cogol: interrupted"
+    monkeypatch.setattr(cli, "build_parser", parser_raising(ImportError("no such module")))
+    with pytest.raises(ImportError, match="no such module"):
+        cli.main([])

@@ -270,10 +270,12 @@ class Listener:
         self.node = rclpy.create_node("e2e_listener", namespace=ns, context=self.ctx)
         self.rewards, self.actions, self.events, self.sim_status = [], [], [], {}
         n = self.node
+        # keep all in this reader: the tests count every reward and action, and a listener thread that falls
+        # behind the sim (a loaded CI machine: 150 of 1500 rewards once) must queue them, not overwrite them
         n.create_subscription(msg_type("reward"), "reward", lambda m: self.rewards.append(stamp_ns(m.header)),
-                              qos("reward"))
+                              keep_all(qos("reward")))
         n.create_subscription(msg_type("action"), "action", lambda m: self.actions.append(
-            (stamp_ns(m.header), m.header.frame_id)), qos("action"))  # transient local: as a recorder
+            (stamp_ns(m.header), m.header.frame_id)), keep_all(qos("action")))
         n.create_subscription(msg_type("episode"), "episode", lambda m: self.events.append(parse_episode_event(m.data)),
                               qos("episode"))
         n.create_subscription(msg_type("/diagnostics"), "/diagnostics", lambda m: self.sim_status.update(
@@ -297,6 +299,14 @@ class Listener:
         self.ex.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
+
+
+def keep_all(profile):
+    """`profile` with a reader history that keeps every message until it is taken."""
+    from rclpy.qos import HistoryPolicy
+
+    profile.history = HistoryPolicy.KEEP_ALL
+    return profile
 
 
 def wait(cond, timeout: float, what: str, procs=None) -> None:
