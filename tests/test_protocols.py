@@ -73,6 +73,26 @@ def test_the_inventory_protocols_fix_what_each_changed():
     assert (v["1-order-quantity"].steps, v["1-order-quantity-100k"].steps) == (40_000, 100_000)
 
 
+def test_the_inventory_confirmatory_vae_decodes_the_level_from_the_calendar_and_the_others_keep_theirs():
+    """6-confirmatory's decoder reads the calendar channels of c_t-1 (found by name, so a 3-SKU situation gets its
+    own indices) and models the day's demand; protocols 1-5 keep the VAE config their runs were trained with."""
+    from cogol_ros.envs import get_spec
+    from cogol_ros.reproduce.inventory import InventoryLearning
+    from cogol_ros.reproduce.runs import train_config
+
+    conf = train_config("cogol", 0, asdict(versioned(InventoryExperiment, "6-confirmatory")))
+    names = get_spec("inventory").situation_names
+    assert [names[i] for i in conf.vae.decoder_channels] == ["calendar_cos", "calendar_sin"]
+    assert conf.vae.decoder_target == "level" and conf.vae_updates_per_episode == 120
+    k3 = InventoryLearning(decoder_reads="calendar").vae_fields(get_spec("inventory", num_skus=3).situation_names)
+    assert k3["decoder_channels"] == (3, 4)
+    for name in ("5-residual-gamma-0.9", "4-residual", "1-order-quantity"):
+        cfg = train_config("cogol", 0, asdict(versioned(InventoryExperiment, name)))
+        assert (cfg.vae.decoder_target, cfg.vae.decoder_channels, cfg.vae_updates_per_episode) == ("residual", None, 10)
+    with pytest.raises(ValueError, match="'all' or 'calendar'"):
+        InventoryLearning(decoder_reads="demand").vae_fields(names)
+
+
 def test_protocols_whose_rules_are_the_same_share_one_rule_set():
     from cogol_ros.reproduce.inventory import rule_set
 

@@ -95,6 +95,27 @@ class InventoryLearning:
     kl_weight: float = 1.0
     gamma: float = 0.9
     """SAC's discount (protocol 5; protocols 2-4: 0.99, SACConfig's default)."""
+    decoder_target: str = "residual"
+    """`VAEConfig.decoder_target`: "residual" (protocols 1-5) or "level", the day's demand itself."""
+    decoder_reads: str = "all"
+    """The channels of c_t-1 the decoder reads: "all" (protocols 1-5) or "calendar" (the calendar channels of the
+    env's situation, not the demand: the seasonal level then has to come from the belief)."""
+    vae_updates_per_episode: int | None = None
+    """The trainer's VAE updates per round of episodes; None: TrainConfig's default (10)."""
+
+    def vae_fields(self, situation_names: tuple[str, ...]) -> dict[str, Any]:
+        """The VAEConfig fields this set-up sets beyond the decoder and KL weight (none at the defaults, so the
+        runs of protocols 1-5 keep their configs)."""
+        out: dict[str, Any] = {}
+        if self.decoder_target != "residual":
+            out["decoder_target"] = self.decoder_target
+        if self.decoder_reads == "calendar":
+            out["decoder_channels"] = tuple(i for i, n in enumerate(situation_names) if n.startswith("calendar"))
+            if not out["decoder_channels"]:
+                raise ValueError(f"InventoryLearning.decoder_reads 'calendar': no calendar channel in {situation_names}")
+        elif self.decoder_reads != "all":
+            raise ValueError(f"InventoryLearning.decoder_reads must be 'all' or 'calendar', got {self.decoder_reads!r}")
+        return out
 
 
 def spec_reward_scale(env_kwargs: dict[str, Any], config=None) -> float:
@@ -122,9 +143,25 @@ CONFIRMATORY_CLAIMS = (
 """The claims of protocol "6-confirmatory", listed before its run: "a - b > 0" on the 10 seeds' profits pooled over
 the five test patterns and the CSV warehouse (a rule is a fixed reference on the same draws), Holm over the three."""
 
-CONFIRMATORY_KL = "docs/figures/inventory/relabel-check/relabel_check.json#by_offline_fit"
-"""Where the confirmatory protocol's KL weight comes from (`Protocol.kl_choice`): the pick of rule 'by_offline_fit' among
-the VAE settings of that relabel check (how it decides: the protocol's docstring, `scripts/relabel_check.py`)."""
+CONFIRMATORY_KL = "docs/figures/inventory/relabel-check-level/relabel_check.json#by_train_separation"
+"""Where the confirmatory protocol's KL weight comes from (`Protocol.kl_choice`): the pick of rule
+'by_train_separation' among the VAE settings of that relabel check (how it decides: the protocol's docstring,
+`scripts/relabel_check.py`), run as
+
+    python scripts/relabel_check.py inventory --protocol 6-confirmatory --variant vae.kl_weight=0.01 \
+        --variant vae.kl_weight=0.03 --variant vae.kl_weight=0.005 --seeds 0,1,2 \
+        --out docs/figures/inventory/relabel-check-level/relabel_check.json
+
+Its first version chose by offline fit among KL 1, 0.3, 0.1 and 0.03 with the decoder of protocols 1-5
+(docs/figures/inventory/relabel-check/, 4 of its 12 runs; never used)."""
+
+CONFIRMATORY_LEARNING = {"decoder_target": "level", "decoder_reads": "calendar", "vae_updates_per_episode": 120}
+"""The confirmatory protocol's VAE (`InventoryLearning`), fixed from the VAE check on the training patterns and
+offline test situations (docs/results.md section 4, `scripts/vae_check.py --target level`; no return read): a
+decoder of the day's demand given the calendar and z, not yesterday's demand, whose belief separated the demand
+patterns (between/within 6.2 on the training patterns, 9.3 on the test ones, where every decoder that read the
+demand reached at most 1.5 and 3.7); and 120 VAE updates per round of 8 episodes, the check's 6000 over the
+protocol's 50 rounds (the trainer's default 10 gives 500)."""
 
 CONFIRMATORY_TUNING = TuningRule(gammas=(0.99, 0.9, 0.7), target_entropies=(None, -2.0), updates_per_step=(0.5, 1.0),
                                  seeds=(100, 101), steps=40_000)
@@ -150,7 +187,7 @@ class InventoryExperiment(Protocol):
         "4-residual": {"learning": {"gamma": 0.99}},
         "4-residual-k3": {"learning": {"gamma": 0.99}, "env_kwargs": {"num_skus": 3}},
         "5-residual-gamma-0.9": {},
-        "6-confirmatory": {"seeds": tuple(range(10)), "kl_choice": CONFIRMATORY_KL,
+        "6-confirmatory": {"seeds": tuple(range(10)), "kl_choice": CONFIRMATORY_KL, "learning": CONFIRMATORY_LEARNING,
                            "tuning": CONFIRMATORY_TUNING, "claims": CONFIRMATORY_CLAIMS},
     }
     """Named protocols, each written before its results (docs/results.md appendix A.3 says why each came): "1-..."
@@ -162,9 +199,14 @@ class InventoryExperiment(Protocol):
     test results): as 5 with 10 seeds, its claims `CONFIRMATORY_CLAIMS` Holm-corrected together, every agent
     tuned by the same rule (`CONFIRMATORY_TUNING`: the discount, entropy target and update ratio fitted on the
     three milder training patterns and scored on the held-out (20, 0.5, 364, 0.7, 0.3), run first into
-    tuning/), and the KL weight `CONFIRMATORY_KL`, the one of 1, 0.3, 0.1 and 0.03 whose decoder imagines
-    held-out offline test demand best (`relabel_check.offline_fit`, no z and no return used;
-    docs/figures/inventory/relabel-check/).
+    tuning/), the VAE of `CONFIRMATORY_LEARNING`, and the KL weight `CONFIRMATORY_KL`: of 0.01, 0.03 and 0.005,
+    the one whose belief best separates the *training* patterns (between/within variance of the full-sequence
+    belief means, COGOL's VAE trained alone as its runs train it; docs/figures/inventory/relabel-check-level/).
+    Revised on 2026-12-22, before any of its runs (its first version, with the decoder of protocols 1-5 and KL
+    chosen by offline fit among 1-0.03, never ran): that decoder's belief separated no demand pattern at any
+    setting (between/within 0.04-1.5, section 4 of docs/results.md), so the protocol would have tested a belief
+    that carries no pattern, and relabelling with it imagines the training c's level; the decoder now reads the
+    calendar only (no return read for the revision).
     The code has changed since the early ones ran (batching, the trainer), so a re-run repeats their settings,
     not their bits."""
     LATEST: ClassVar[str] = "5-residual-gamma-0.9"
@@ -203,8 +245,12 @@ class InventoryExperiment(Protocol):
         from cogol_ros.envs import get_spec
 
         scale = self.learning.reward_scale or spec_reward_scale(self.env_kwargs)
-        dc = get_spec("inventory", **{k: v for k, v in self.env_kwargs.items() if k != "config"}).situation_dim
-        vae = {"situation_dim": dc, "decoder": self.learning.decoder, "kl_weight": self.learning.kl_weight}
+        spec = get_spec("inventory", **{k: v for k, v in self.env_kwargs.items() if k != "config"})
+        vae = {"situation_dim": spec.situation_dim, "decoder": self.learning.decoder,
+               "kl_weight": self.learning.kl_weight, **self.learning.vae_fields(spec.situation_names)}
+        if self.learning.vae_updates_per_episode is not None:
+            self.train_overrides = {"vae_updates_per_episode": self.learning.vae_updates_per_episode,
+                                    **self.train_overrides}
         self.train_overrides = {"normalizer_warmup": self.learning.normalizer_warmup, **self.train_overrides,
                                 "sac": {"reward_scale": scale, "gamma": self.learning.gamma,
                                         **self.train_overrides.get("sac", {})},
