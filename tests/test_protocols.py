@@ -83,7 +83,7 @@ def test_the_inventory_confirmatory_vae_decodes_the_level_from_the_calendar_and_
     conf = train_config("cogol", 0, asdict(versioned(InventoryExperiment, "6-confirmatory")))
     names = get_spec("inventory").situation_names
     assert [names[i] for i in conf.vae.decoder_channels] == ["calendar_cos", "calendar_sin"]
-    assert conf.vae.decoder_target == "level" and conf.vae_updates_per_episode == 120
+    assert conf.vae.decoder_target == "level_unread" and conf.vae_updates_per_episode == 120
     k3 = InventoryLearning(decoder_reads="calendar").vae_fields(get_spec("inventory", num_skus=3).situation_names)
     assert k3["decoder_channels"] == (3, 4)
     for name in ("5-residual-gamma-0.9", "4-residual", "1-order-quantity"):

@@ -89,3 +89,40 @@ def test_a_decoder_that_does_not_see_c_imagines_the_beliefs_step_from_any_c():
     for bad in ((3,), (0, 0)):
         with pytest.raises(ValueError, match="decoder_channels"):
             VAEConfig(situation_dim=3, decoder_channels=bad)
+
+
+def test_level_unread_decodes_the_level_where_it_does_not_read_and_the_step_where_it_does():
+    """"level_unread": the frame of each channel is the level's where the decoder does not read c_t-1 and the
+    residual's where it does; trained on a level set by z beside a clock (+1 a step), it imagines the clock's step
+    exactly (far below a level decoder's least variance) and z's level from a c of the other level."""
+    c = torch.tensor([[3.0, 7.0], [30.0, -2.0]])
+    cfg = VAEConfig(situation_dim=2, decoder_target="level_unread", decoder_channels=(1,))
+    assert cfg.level_mask().tolist() == [1.0, 0.0]
+    vae = ContextVAE(cfg, seed=0)
+    with torch.no_grad():
+        vae.decoder[-1].weight.zero_()
+        vae.decoder[-1].bias.zero_()
+        vae.c_mean.fill_(10.0), vae.c_std.fill_(2.0), vae.delta_mean.fill_(0.5), vae.delta_std.fill_(0.25)
+        vae.normalizer_fitted.fill_(True)
+        mean, logvar = vae.decode(c, torch.zeros(2, 2))
+    torch.testing.assert_close(mean, torch.tensor([[10.0, 7.5], [10.0, -1.5]]))
+    raw = float(soft_clamp(torch.zeros(()), -8.0, 2.0))
+    torch.testing.assert_close(logvar[0], torch.tensor([raw + 2 * np.log(2.0), raw + 2 * np.log(0.25)],
+                                                       dtype=torch.float32))
+    with pytest.raises(ValueError, match="level_unread"):
+        VAEConfig(situation_dim=2, decoder_target="level_unread")
+
+    rng = np.random.default_rng(0)
+    level = np.repeat([5.0, 20.0], 64)
+    demand = level[:, None] + 0.5 * rng.standard_normal((128, 30))
+    clock = np.broadcast_to(np.arange(30.0), (128, 30)) + rng.integers(0, 50, size=(128, 1))
+    seqs = np.stack([demand, clock], axis=-1)
+    vae = ContextVAE(VAEConfig(situation_dim=2, hidden=16, kl_weight=0.1, decoder_target="level_unread",
+                               decoder_channels=(1,)), seed=0)
+    VAETrainer(vae).update(seqs, 800, np.random.default_rng(1))
+    with torch.no_grad():
+        z5 = vae.beliefs(torch.tensor(seqs[:64], dtype=torch.float32))[0][:, -1].mean(0, keepdim=True)
+        mean, logvar = vae.decode(torch.tensor([[20.0, 40.0]]), z5)
+    assert float(mean[0, 0]) == pytest.approx(5.0, abs=1.0)          # z's level, not c's
+    assert float(mean[0, 1]) == pytest.approx(41.0, abs=0.05)        # the clock's step
+    assert float(torch.exp(0.5 * logvar[0, 1])) < 0.05

@@ -43,7 +43,7 @@ from cogol_ros.learn.checkpoint import SeedSlot, load_seed_adam_state, seed_adam
 
 Generator = np.random.Generator | torch.Generator | None
 DECODERS = ("gaussian", "mixture")
-DECODER_TARGETS = ("residual", "level")
+DECODER_TARGETS = ("residual", "level", "level_unread")
 
 
 @dataclass
@@ -90,7 +90,10 @@ class VAEConfig:
     """What the decoder's distribution is over: "residual", the normalised step c_t - c_t-1 (the paper's; a
     process that moves from where it is: the target's angle, the goal), or "level", the normalised c_t itself
     (a process that returns to levels set by z, e.g. demand: relabelling asks the decoder for the test
-    dynamics from a *training* c, and a residual carries that c's level into the imagined next value)."""
+    dynamics from a *training* c, and a residual carries that c's level into the imagined next value), or
+    "level_unread": the level on the channels the decoder does not read (`decoder_channels`) and the residual on
+    those it reads, for a z-set level beside a clock (inventory's demand and calendar: as a level, the calendar's
+    one-day step is lost in the decoder's least variance, `decoder_min_logvar`, about a day of noise)."""
 
     decoder_channels: tuple[int, ...] | None = None
     """The channels of c_t-1 the decoder reads: None all of them (the paper's p_theta(c_t | c_t-1, z)); () none, a
@@ -116,6 +119,9 @@ class VAEConfig:
             raise ValueError(f"VAEConfig.mixture_components must be >= 1, got {self.mixture_components}")
         if self.decoder_target not in DECODER_TARGETS:
             raise ValueError(f"VAEConfig.decoder_target must be one of {DECODER_TARGETS}, got {self.decoder_target!r}")
+        if self.decoder_target == "level_unread" and self.decoder_channels is None:
+            raise ValueError("VAEConfig.decoder_target 'level_unread' needs decoder_channels (the channels read, "
+                             "whose step is the residual)")
         if self.decoder_channels is not None:
             self.decoder_channels = tuple(int(i) for i in self.decoder_channels)
             if len(set(self.decoder_channels)) != len(self.decoder_channels) or \
@@ -130,6 +136,14 @@ class VAEConfig:
         mask = torch.zeros(self.situation_dim)
         mask[list(self.decoder_channels)] = 1.0
         return mask
+
+    def level_mask(self) -> torch.Tensor:
+        """(dc,) 1 on the channels whose decoder target is the level, 0 where it is the residual."""
+        if self.decoder_target == "level":
+            return torch.ones(self.situation_dim)
+        if self.decoder_target == "level_unread":
+            return 1.0 - self.decoder_mask()
+        return torch.zeros(self.situation_dim)
 
     @property
     def decoder_outputs(self) -> int:
@@ -346,6 +360,10 @@ class ContextVAE(nn.Module):
         delta_std for the residual, c_mean and c_std for the level (`VAEConfig.decoder_target`)."""
         if self.config.decoder_target == "level":
             return self.c_mean.expand_as(c_prev), self.c_std
+        if self.config.decoder_target == "level_unread":
+            lm = self.config.level_mask().to(c_prev)
+            return (lm * self.c_mean + (1 - lm) * (c_prev + self.delta_mean),
+                    lm * self.c_std + (1 - lm) * self.delta_std)
         return c_prev + self.delta_mean, self.delta_std
 
     def sample_next(self, c: Any, z: Any, generator: Generator = None) -> torch.Tensor:
@@ -456,7 +474,7 @@ def seed_loss(config: VAEConfig, params: list[torch.Tensor], normalizer: list[to
     seeds, rows = torch.arange(s, device=c.device)[:, None, None], torch.arange(b, device=c.device)[None, :, None]
     cur = c[seeds, rows, tau].reshape(s, b * k, -1)                          # (S, B K, dc)
     prev = c[seeds, rows, tau - 1].reshape(s, b * k, -1)
-    target = (cur - c_mean) / c_std if config.decoder_target == "level" else (cur - prev - d_mean) / d_std
+    target = decoder_target(config, cur, prev, c_mean, c_std, d_mean, d_std)
     out = decoder_input(prev, z if k == 1 else z.repeat_interleave(k, dim=1), c_mean, c_std, config.decoder_mask())
     for i in range(0, len(dec), 2):
         out = torch.baddbmm(dec[i + 1][:, None], out, dec[i].transpose(1, 2))
@@ -470,6 +488,18 @@ def seed_loss(config: VAEConfig, params: list[torch.Tensor], normalizer: list[to
     kl = kl_to_standard_normal(mean, logvar)
     penalised = torch.clamp(kl, min=config.free_bits) if config.free_bits > 0 else kl
     return (nll + config.kl_weight * penalised).mean(1), nll.mean(1), kl.mean(1)
+
+
+def decoder_target(config: VAEConfig, cur: torch.Tensor, prev: torch.Tensor, c_mean: torch.Tensor, c_std: torch.Tensor,
+                   d_mean: torch.Tensor, d_std: torch.Tensor) -> torch.Tensor:
+    """The normalised value the decoder's distribution is over (`VAEConfig.decoder_target`), per channel."""
+    level, step = (cur - c_mean) / c_std, (cur - prev - d_mean) / d_std
+    if config.decoder_target == "level":
+        return level
+    if config.decoder_target == "level_unread":
+        lm = config.level_mask().to(cur)
+        return lm * level + (1 - lm) * step
+    return step
 
 
 def check_sequences(sequences: Any, situation_dim: int) -> np.ndarray:

@@ -96,7 +96,8 @@ class InventoryLearning:
     gamma: float = 0.9
     """SAC's discount (protocol 5; protocols 2-4: 0.99, SACConfig's default)."""
     decoder_target: str = "residual"
-    """`VAEConfig.decoder_target`: "residual" (protocols 1-5) or "level", the day's demand itself."""
+    """`VAEConfig.decoder_target`: "residual" (protocols 1-5), "level" (the day's demand itself) or
+    "level_unread" (the level where the decoder does not read c_t-1, the step where it does)."""
     decoder_reads: str = "all"
     """The channels of c_t-1 the decoder reads: "all" (protocols 1-5) or "calendar" (the calendar channels of the
     env's situation, not the demand: the seasonal level then has to come from the belief)."""
@@ -155,13 +156,16 @@ CONFIRMATORY_KL = "docs/figures/inventory/relabel-check-level/relabel_check.json
 Its first version chose by offline fit among KL 1, 0.3, 0.1 and 0.03 with the decoder of protocols 1-5
 (docs/figures/inventory/relabel-check/, 4 of its 12 runs; never used)."""
 
-CONFIRMATORY_LEARNING = {"decoder_target": "level", "decoder_reads": "calendar", "vae_updates_per_episode": 120}
+CONFIRMATORY_LEARNING = {"decoder_target": "level_unread", "decoder_reads": "calendar", "vae_updates_per_episode": 120}
 """The confirmatory protocol's VAE (`InventoryLearning`), fixed from the VAE check on the training patterns and
 offline test situations (docs/results.md section 4, `scripts/vae_check.py --target level`; no return read): a
 decoder of the day's demand given the calendar and z, not yesterday's demand, whose belief separated the demand
 patterns (between/within 6.2 on the training patterns, 9.3 on the test ones, where every decoder that read the
-demand reached at most 1.5 and 3.7); and 120 VAE updates per round of 8 episodes, the check's 6000 over the
-protocol's 50 rounds (the trainer's default 10 gives 500)."""
+demand reached at most 1.5 and 3.7), with the calendar's own step as the residual ("level_unread": as a level,
+the calendar's one-day step drowned in the decoder's least variance, and relabelled tuples jumped 0.8 days about
+it, the first row of the KL sweep under "level", KL 0.01 seed 0, kept in
+docs/figures/inventory/relabel-check-level-first/); and 120 VAE updates per round of 8 episodes, the check's 6000
+over the protocol's 50 rounds (the trainer's default 10 gives 500)."""
 
 CONFIRMATORY_TUNING = TuningRule(gammas=(0.99, 0.9, 0.7), target_entropies=(None, -2.0), updates_per_step=(0.5, 1.0),
                                  seeds=(100, 101), steps=40_000)
@@ -206,7 +210,8 @@ class InventoryExperiment(Protocol):
     chosen by offline fit among 1-0.03, never ran): that decoder's belief separated no demand pattern at any
     setting (between/within 0.04-1.5, section 4 of docs/results.md), so the protocol would have tested a belief
     that carries no pattern, and relabelling with it imagines the training c's level; the decoder now reads the
-    calendar only (no return read for the revision).
+    calendar only and decodes the demand's level and the calendar's step (no return read for the revision; the
+    first row of the KL sweep, with the calendar decoded as a level too, kept aside: see `CONFIRMATORY_LEARNING`).
     The code has changed since the early ones ran (batching, the trainer), so a re-run repeats their settings,
     not their bits."""
     LATEST: ClassVar[str] = "5-residual-gamma-0.9"
