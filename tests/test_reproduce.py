@@ -162,6 +162,31 @@ def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp
     assert cfg["sac"]["reward_scale"] == pytest.approx(1 / 15) and cfg["sac"]["gamma"] == 0.9  # protocol 5
 
 
+@pytest.mark.timeout(600)
+def test_the_inventory_confirmatory_path_tunes_decodes_the_level_and_writes_its_claims(tmp_path):
+    """6-confirmatory's code path at a tiny budget: the tuning stage on the inventory splits, the level_unread VAE
+    reading the calendar in COGOL's runs, and `summary.confirmatory` with a rule as a fixed reference."""
+    from cogol_ros.reproduce import InventoryExperiment, run_inventory
+    from cogol_ros.reproduce.inventory import CONFIRMATORY_CLAIMS, CONFIRMATORY_LEARNING
+    from cogol_ros.reproduce.tuning import TuningRule
+
+    claims = tuple(c for c in CONFIRMATORY_CLAIMS if c["b"] != "cogol-no-offdyn")
+    exp = InventoryExperiment(seeds=(0, 1), algos=("situational", "cogol"), steps=400, eval_episodes=2, workers=1,
+                              history_episodes=4, offline_per_z=2, tuning_episodes=16, tuning_rounds=2,
+                              hidden=(16, 16), train_overrides=TINY, claims=claims, version="6-confirmatory",
+                              learning={**CONFIRMATORY_LEARNING, "vae_updates_per_episode": 2},
+                              tuning=TuningRule(gammas=(0.9, 0.7), target_entropies=(None,), updates_per_step=(0.5,),
+                                                seeds=(100,), steps=400))
+    result = run_inventory(tmp_path, exp)
+    assert set(result["tuning"]["chosen"]) == {"situational", "cogol"}
+    cfg = json.loads((tmp_path / "runs" / "inventory" / "cogol_s0" / "train.json").read_text())["config"]
+    assert cfg["vae"]["decoder_target"] == "level_unread" and cfg["vae"]["decoder_channels"] == [1, 2]
+    assert cfg["sac"]["gamma"] == result["tuning"]["chosen"]["cogol"]["gamma"]
+    block = result["summary"]["confirmatory"]
+    assert [c["name"] for c in block["claims"]] == [c["name"] for c in claims]
+    assert all(np.isfinite(c["mean"]) and c["p_holm"] >= c["p"] for c in block["claims"])
+
+
 @pytest.mark.timeout(240)
 def test_deploy_experiment_equals_offline(tmp_path):
     """The shipped policy through the node stack, a feed node replaying test situations: same returns."""
