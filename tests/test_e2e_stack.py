@@ -270,12 +270,13 @@ class Listener:
         self.node = rclpy.create_node("e2e_listener", namespace=ns, context=self.ctx)
         self.rewards, self.actions, self.events, self.sim_status = [], [], [], {}
         n = self.node
-        # keep all in this reader: the tests count every reward and action, and a listener thread that falls
-        # behind the sim (a loaded CI machine: 150 of 1500 rewards once) must queue them, not overwrite them
+        # a reader history longer than any episode here: the tests count every reward and action, and a listener
+        # thread that falls behind the sim must queue them, not overwrite them (keep-all readers have a smaller
+        # default sample limit in Fast DDS, and lost more: 150-180 of 1500 in one CI run)
         n.create_subscription(msg_type("reward"), "reward", lambda m: self.rewards.append(stamp_ns(m.header)),
-                              keep_all(qos("reward")))
+                              deep(qos("reward")))
         n.create_subscription(msg_type("action"), "action", lambda m: self.actions.append(
-            (stamp_ns(m.header), m.header.frame_id)), keep_all(qos("action")))
+            (stamp_ns(m.header), m.header.frame_id)), deep(qos("action")))
         n.create_subscription(msg_type("episode"), "episode", lambda m: self.events.append(parse_episode_event(m.data)),
                               qos("episode"))
         n.create_subscription(msg_type("/diagnostics"), "/diagnostics", lambda m: self.sim_status.update(
@@ -301,12 +302,22 @@ class Listener:
         rclpy.try_shutdown(context=self.ctx)
 
 
-def keep_all(profile):
-    """`profile` with a reader history that keeps every message until it is taken."""
-    from rclpy.qos import HistoryPolicy
-
-    profile.history = HistoryPolicy.KEEP_ALL
+def deep(profile, depth: int = 5000):
+    """`profile` with a reader history of `depth` messages."""
+    profile.depth = max(profile.depth, depth)
     return profile
+
+
+def drain(count, quiet: float = 1.0, timeout: float = 30.0) -> None:
+    """Wait until `count()` has not changed for `quiet` s (a listener's queue is empty: nothing more is coming)."""
+    import time
+
+    deadline, last, since = time.monotonic() + timeout, count(), time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - since < quiet:
+        time.sleep(0.05)
+        now = count()
+        if now != last:
+            last, since = now, time.monotonic()
 
 
 def wait(cond, timeout: float, what: str, procs=None) -> None:
@@ -349,6 +360,9 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
         wait(lambda: any(e["event"] == "end" for e in listen.events), 240, "the end of the episode", procs)
         wait(lambda: procs["sim_node"].poll() is not None, 30, "the sim to exit")
         assert procs["sim_node"].returncode == 0
+        # the end event can overtake this listener's own backlog of rewards and actions (a loaded CI machine: it
+        # was 150-180 messages behind at the sim's exit): let it drain before counting
+        drain(lambda: (len(set(listen.rewards)), len(listen.actions)))
     finally:
         stop_processes(procs)
         listen.close()
