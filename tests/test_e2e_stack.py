@@ -271,8 +271,8 @@ class Listener:
         self.rewards, self.actions, self.events, self.sim_status = [], [], [], {}
         n = self.node
         # a reader history longer than any episode here: the tests count every reward and action, and a listener
-        # thread that falls behind the sim must queue them, not overwrite them (keep-all readers have a smaller
-        # default sample limit in Fast DDS, and lost more: 150-180 of 1500 in one CI run)
+        # thread that falls behind the sim must queue them, not overwrite them (keep-all readers lost more:
+        # 150-180 of 1500 in one CI run, perhaps Fast DDS's default sample limit for them)
         n.create_subscription(msg_type("reward"), "reward", lambda m: self.rewards.append(stamp_ns(m.header)),
                               deep(qos("reward")))
         n.create_subscription(msg_type("action"), "action", lambda m: self.actions.append(
