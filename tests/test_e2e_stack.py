@@ -360,8 +360,8 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
         wait(lambda: any(e["event"] == "end" for e in listen.events), 240, "the end of the episode", procs)
         wait(lambda: procs["sim_node"].poll() is not None, 30, "the sim to exit")
         assert procs["sim_node"].returncode == 0
-        # the end event can overtake this listener's own backlog of rewards and actions (a loaded CI machine: it
-        # was 150-180 messages behind at the sim's exit): let it drain before counting
+        # the end event can overtake this listener's own backlog of rewards and actions (its readers are separate
+        # topics): let it drain before counting
         drain(lambda: (len(set(listen.rewards)), len(listen.actions)))
     finally:
         stop_processes(procs)

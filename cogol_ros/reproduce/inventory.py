@@ -253,10 +253,9 @@ class InventoryExperiment(Protocol):
         spec = get_spec("inventory", **{k: v for k, v in self.env_kwargs.items() if k != "config"})
         vae = {"situation_dim": spec.situation_dim, "decoder": self.learning.decoder,
                "kl_weight": self.learning.kl_weight, **self.learning.vae_fields(spec.situation_names)}
-        if self.learning.vae_updates_per_episode is not None:
-            self.train_overrides = {"vae_updates_per_episode": self.learning.vae_updates_per_episode,
-                                    **self.train_overrides}
-        self.train_overrides = {"normalizer_warmup": self.learning.normalizer_warmup, **self.train_overrides,
+        updates = {} if self.learning.vae_updates_per_episode is None else {
+            "vae_updates_per_episode": self.learning.vae_updates_per_episode}
+        self.train_overrides = {"normalizer_warmup": self.learning.normalizer_warmup, **updates, **self.train_overrides,
                                 "sac": {"reward_scale": scale, "gamma": self.learning.gamma,
                                         **self.train_overrides.get("sac", {})},
                                 "vae": {**vae, **self.train_overrides.get("vae", {})}}
