@@ -249,9 +249,12 @@ def plot_summary(result: dict, path: Path) -> None:
         sd = [summary[v][z][f"imagined_{q}_std"] for z in zs]
         axes[0].bar(x - 0.4 + (i + 1.5) * width, m, width, yerr=sd, capsize=2, label=v)
         axes[1].plot(x, [summary[v][z][f"{q}_wasserstein"] for z in zs], "o-", label=v)
-    axes[0].set(title=f"relabelled tuples: imagined {q} (mean, std) per test z", xticks=x, xticklabels=zs)
+    axes[0].set(title=f"relabelled tuples: imagined {q} (mean, std) per test z")
     axes[0].legend(fontsize=6)
-    axes[1].set(title=f"W1(imagined, true {q}) per test z", xticks=x, xticklabels=zs)
+    axes[1].set(title=f"W1(imagined, true {q}) per test z")
+    for ax in axes[:2]:  # a z of several numbers is a long label: slanted, so that neighbours do not overlap
+        ax.set_xticks(x)
+        ax.set_xticklabels(zs, rotation=25, ha="right", fontsize=7)
     axes[2].bar(np.arange(len(variants)), [summary[v]["offline_fit"]["score"] for v in variants])
     axes[2].set(title="offline fit on held-out test situations (lower: better)", xticks=np.arange(len(variants)))
     axes[2].set_xticklabels(variants, rotation=20, fontsize=7)
