@@ -3,6 +3,7 @@ algorithm, each on a held-out z of its own training set, and the protocol's per-
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -145,6 +146,11 @@ def test_a_confirmatory_tracking_run_tunes_first_and_writes_its_claims(tmp_path)
     # a protocol's own runs keep theirs beside its result
     stored = result_path(tmp_path / "runs" / "tracking" / "cogol_s0")
     assert stored == tmp_path / "run_results" / "tracking" / "cogol_s0.json" and stored.exists()
+    # committed files name no folder of the machine that trained them; the runs in memory point at the checkpoints
+    written = [p for p in tmp_path.glob("**/*.json") if "run_results" in p.parts or p.name == "tracking.json"]
+    assert written and not any(str(tmp_path) in p.read_text() for p in written)
+    assert json.loads(stored.read_text())["result"]["policy"] == "policy.safetensors"
+    assert all(Path(r["policy"]).exists() for r in saved["runs"])
 
 
 def _sleep_and_tell(path: str) -> None:

@@ -9,6 +9,7 @@ and, where the experiment has a figure, NAME.png beside it.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any, Callable
 
@@ -25,10 +26,21 @@ def write_result(out_dir: str | Path, result: dict[str, Any], plot: Callable[[Pa
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{name}.json"
-    path.write_text(json.dumps(result, indent=1))
+    path.write_text(json.dumps(portable(result, out), indent=1))
     if plot is not None:
         plot(out / f"{name}.png")
     return path
+
+
+def portable(value: Any, out_dir: Path) -> Any:
+    """`value` with every "policy" checkpoint path made relative to `out_dir`, so that a committed result names no
+    folder of the machine that trained it."""
+    if isinstance(value, dict):
+        return {k: (os.path.relpath(v, out_dir) if k == "policy" and isinstance(v, str) and os.path.isabs(v)
+                    else portable(v, out_dir)) for k, v in value.items()}
+    if isinstance(value, list):
+        return [portable(v, out_dir) for v in value]
+    return value
 
 
 def _text(value: Any) -> str:

@@ -175,7 +175,9 @@ def stored_result(cfg, run_dir: Path, exp: dict[str, Any]) -> dict[str, Any] | N
     saved = json.loads(path.read_text())
     if not _same_config(cfg, saved["config"]) or saved["eval"] != _eval_settings(exp):
         return None
-    return {**saved["result"], "trained_now": False}
+    # the checkpoint of this clone's run folder, wherever the result was written (files before 2026-12-22 hold the
+    # absolute path of the machine that trained them)
+    return {**saved["result"], "policy": str(Path(run_dir) / "policy.safetensors"), "trained_now": False}
 
 
 def store_result(cfg, run_dir: Path, exp: dict[str, Any], result: dict[str, Any]) -> None:
@@ -183,7 +185,8 @@ def store_result(cfg, run_dir: Path, exp: dict[str, Any], result: dict[str, Any]
     path.parent.mkdir(parents=True, exist_ok=True)
     from cogol_ros.learn.checkpoint import atomic_write_bytes
 
-    doc = {"config": cfg.to_dict(), "eval": _eval_settings(exp), "result": result}
+    # a committed file names the checkpoint by its file name in the run folder, not by a path of the machine that trained it
+    doc = {"config": cfg.to_dict(), "eval": _eval_settings(exp), "result": {**result, "policy": "policy.safetensors"}}
     atomic_write_bytes(path, json.dumps(doc, indent=1, default=str).encode())
 
 
