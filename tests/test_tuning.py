@@ -216,3 +216,16 @@ def test_every_committed_run_result_still_matches_a_config_of_the_current_code()
     saved = next(c for c in (json.loads(p.read_text())["config"] for p in files) if isinstance(c.get("vae"), dict))
     cfg = TrainConfig.from_dict({**saved, "vae": {**saved["vae"], "reconstruction_steps": 4}})
     assert not _same_config(cfg, saved)
+
+
+def test_a_run_trained_in_another_clone_matches_by_its_offline_file_name_not_its_folder():
+    """A committed COGOL result names the offline situations of the machine that trained it; a clone at another
+    path must reuse it (the protocol writes that file into its own folder), and a different file must not."""
+    from cogol_ros.learn.trainer import TrainConfig
+    from cogol_ros.reproduce.runs import _same_config
+
+    cfg = TrainConfig(env="tracking", algo="cogol", offline_situations="/here/clone/p/offline_test_situations.npz")
+    saved = json.loads(json.dumps(cfg.to_dict(), default=str))
+    assert _same_config(cfg, {**saved, "offline_situations": "/elsewhere/main/p/offline_test_situations.npz"})
+    assert not _same_config(cfg, {**saved, "offline_situations": "/here/clone/p/other_situations.npz"})
+    assert not _same_config(cfg, {**saved, "offline_situations": None})

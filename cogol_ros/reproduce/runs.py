@@ -122,6 +122,13 @@ def train_config(algo: str, seed: int, exp: dict[str, Any]):
     return TrainConfig(env=exp["env"], algo=algo, total_steps=exp["steps"], seed=seed, sac=sac, **overrides)
 
 
+def _by_file_name(config: dict[str, Any]) -> dict[str, Any]:
+    """`config` with its offline situation file named by file name only: the protocol writes that file into its own
+    folder from its own seeds, so a clone elsewhere (another absolute path) holds the same data."""
+    path = config.get("offline_situations")
+    return {**config, "offline_situations": Path(path).name} if isinstance(path, str) else config
+
+
 def _same_config(cfg, saved_config: dict[str, Any]) -> bool:
     """A saved run's config is the protocol's (its VAE config aside where the protocol leaves it to the
     trainer; a field the saved config or its VAE config lacks, written before the field existed, must hold its
@@ -130,8 +137,8 @@ def _same_config(cfg, saved_config: dict[str, Any]) -> bool:
 
     from cogol_ros.learn.vae import VAEConfig
 
-    want = json.loads(json.dumps(cfg.to_dict(), default=str))
-    saved = {k: v for k, v in saved_config.items() if not (k == "vae" and want["vae"] is None)}
+    want = _by_file_name(json.loads(json.dumps(cfg.to_dict(), default=str)))
+    saved = {k: v for k, v in _by_file_name(saved_config).items() if not (k == "vae" and want["vae"] is None)}
     if isinstance(saved.get("vae"), dict):  # the same rule one level down: VAEConfig fields added since
         vae_defaults = json.loads(json.dumps(asdict(VAEConfig(situation_dim=1)), default=str))
         saved["vae"] = {**{k: v for k, v in vae_defaults.items() if k != "situation_dim"}, **saved["vae"]}
