@@ -175,5 +175,5 @@ def test_the_committed_results_cover_every_experiment_and_each_inventory_result_
             for file, want in files.items():
                 assert load_rule(folder / file).params == want, f"{path}: {folder / file}"
         checked += 1
-    assert checked == 7  # protocols 2-5 with one SKU, 2-4 with three: two rule sets between them
+    assert checked == 8  # protocols 2-6 with one SKU, 2-4 with three: two rule sets between them
     assert {d.name for d in (FIGURES / "inventory" / "rules").iterdir()} == {"1-sku", "3-skus"}

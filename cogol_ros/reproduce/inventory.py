@@ -215,9 +215,9 @@ class InventoryExperiment(Protocol):
     The code has changed since the early ones ran (batching, the trainer), so a re-run repeats their settings,
     not their bits."""
     LATEST: ClassVar[str] = "5-residual-gamma-0.9"
-    HEADLINE: ClassVar[str] = "5-residual-gamma-0.9"
-    """The protocol the summary of docs/results.md quotes (protocol 4, whose median seed is the shipped
-    checkpoint, beside it)."""
+    HEADLINE: ClassVar[str] = "6-confirmatory"
+    """The protocol the summary of docs/results.md quotes: the confirmatory one (the shipped checkpoint is still
+    protocol 4's median seed)."""
 
     env: str = "inventory"
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -649,11 +649,12 @@ def plot_inventory(result: dict[str, Any], history: np.ndarray, path: Path) -> N
         ax.set_xticks(x, labels, fontsize=6)
         ax.set_title(title)
     axes[1].set_ylim(0, 1.05)
-    axes[0].legend(fontsize=7)
+    handles, names = axes[0].get_legend_handles_labels()  # below the panels: inside, it hid the tallest bars
+    fig.legend(handles, names, loc="lower center", ncol=len(methods), fontsize=7, frameon=False)
     for seq in history[:4]:
         axes[2].plot(seq[:, 0], lw=0.8)
     axes[2].set(title=f"CSV demand history ({min(len(history), 4)} known windows)", xlabel="day", ylabel="units")
     fig.suptitle("Inventory: test patterns (level, amplitude, period, rho, noise) and the CSV warehouse")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
