@@ -170,3 +170,8 @@ def test_reproduce_jobs_group_an_algorithms_seeds():
     assert seed_groups(Protocol(algos=("cogol",), workers=2)) == [(0, 1), (2, 3, 4)]
     assert seed_groups(Protocol(algos=("cogol",), workers=8)) == [(0,), (1,), (2,), (3,), (4,)]
     assert seed_groups(Protocol(batch_seeds=False, seeds=(3, 4))) == [(3,), (4,)]
+    ten = tuple(range(10))  # a cap on a job's seeds: contiguous groups of at most that many
+    assert seed_groups(Protocol(seeds=ten, algos=("a", "b", "c"), seeds_per_job=5)) == [ten[:5], ten[5:]]
+    assert seed_groups(Protocol(seeds=ten, algos=("a", "b", "c"), seeds_per_job=4)) == [ten[:3], ten[3:6], ten[6:]]
+    wide = seed_groups(Protocol(seeds=ten, algos=("a",), workers=8, seeds_per_job=5))  # the workers' split is finer
+    assert len(wide) == 8 and sum(wide, ()) == ten

@@ -53,9 +53,13 @@ where it is, and a decoder that read c_t-1 imagined the training patterns' backw
 every test belief (the relabel checks of section 3)."""
 
 CONFIRMATORY_TUNING = TuningRule(gammas=(0.99, 0.95, 0.9), target_entropies=(None, -12.0),
-                                 updates_per_step=(0.5, 1.0), seeds=(100, 101), steps=300_000)
+                                 updates_per_step=(0.5, 1.0), seeds=(100, 101), steps=100_000)
 """Its fair tuning stage: each algorithm's discount, entropy target (-dim(A) = -6, or twice that) and update
-ratio, fitted on the three smaller training jumps and scored on the held-out largest, (-2, 0.02)."""
+ratio, fitted on the three smaller training jumps and scored on the held-out largest, (-2, 0.02), each candidate
+trained for 100k steps, a third of the protocol's runs (revised on 2026-12-22 from 300k, with the first two
+candidates a third of the way in and no candidate scored: at the measured 5.1k steps a minute for two seeds, the
+15 candidates at 300k would take about 9 h of both cores, and a candidate unfinished at a session's end is lost;
+at 100k they take about 3 h)."""
 
 
 @dataclass
@@ -66,8 +70,8 @@ class CheetahExperiment(Protocol):
     VERSIONS: ClassVar[dict[str, dict[str, Any]]] = {
         "60k": {"steps": 60_000, "kl_weight": 0.3, "decoder": None},
         "300k-mixture": {},
-        "confirmatory": {"seeds": tuple(range(10)), "kl_choice": CONFIRMATORY_KL, "tuning": CONFIRMATORY_TUNING,
-                         "claims": CONFIRMATORY_CLAIMS, **CONFIRMATORY_VAE},
+        "confirmatory": {"seeds": tuple(range(10)), "seeds_per_job": 4, "kl_choice": CONFIRMATORY_KL,
+                         "tuning": CONFIRMATORY_TUNING, "claims": CONFIRMATORY_CLAIMS, **CONFIRMATORY_VAE},
     }
     """Named protocols, each written before its results: "60k" as first run (the trainer's KL 0.3 and
     Gaussian decoder then); "300k-mixture" the budget issue 11 asks for (>= 300k steps), the paper's KL 1,
@@ -88,7 +92,10 @@ class CheetahExperiment(Protocol):
     VAE: the relabel check of its KL sweep showed relabelled tuples imagining 0.3-0.6% forward jumps where the test
     patterns make 2-5% (and 2-3% backward where they make none) whatever the KL weight, because the decoder read
     the direction from c; the decoder now sees z alone, and the sweep is over KL 0.03, 0.01 and 0.005 (no
-    return read for either revision)."""
+    return read for either revision). Revised a third time on 2026-12-22, for the budget, before any candidate
+    was scored: tuning candidates of 100k steps (`CONFIRMATORY_TUNING`), and the 10 seeds of an algorithm in
+    batched jobs of at most 4 seeds (`seeds_per_job`), so that each job finishes within a session (a 10-seed job
+    of 300k steps would take about 4 h of a core; a finished job's results are committed)."""
     LATEST: ClassVar[str] = "300k-mixture"
     HEADLINE: ClassVar[str] = "300k-mixture"
     """The protocol the summary of docs/results.md quotes."""

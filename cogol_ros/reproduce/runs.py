@@ -42,6 +42,11 @@ class Protocol:
     """Train the seeds of an algorithm as one batched model, one job per algorithm (False: one solo job
     per (algo, seed); each seed's run equals its solo run within float rounding, which training then
     amplifies, so per-seed results differ from the solo path's like a re-run on another BLAS would)."""
+    seeds_per_job: int | None = None
+    """With `batch_seeds`: at most this many seeds in one batched job (None: `seed_groups`' split alone). A job
+    that cannot finish within a working session is lost when the next one starts on a fresh machine (the ignored
+    checkpoints stay behind); a finished job's results are committed. Like `batch_seeds`, it changes which seeds
+    train together, so a protocol fixes it."""
     kl_weight: float | None = None
     """The context VAE's KL weight in this protocol's runs; None leaves it to the trainer (VAEConfig's default).
     A `vae` entry of train_overrides wins."""
@@ -282,11 +287,13 @@ def _evaluate(algo: str, seed: int, exp: dict, run_dir: Path, wall: float | None
 def seed_groups(exp: Protocol) -> list[tuple[int, ...]]:
     """The seed groups each algorithm's jobs train: all its seeds in one batched job with
     `exp.batch_seeds` (split into contiguous groups where there are fewer algorithms than workers, so
-    that every worker has a job), else one job per seed."""
+    that every worker has a job, and into more where `exp.seeds_per_job` caps a job's seeds), else one job per seed."""
     seeds = tuple(exp.seeds)
     if not exp.batch_seeds:
         return [(s,) for s in seeds]
     k = min(len(seeds), max(1, -(-exp.workers // len(exp.algos))))
+    if exp.seeds_per_job:
+        k = max(k, -(-len(seeds) // exp.seeds_per_job))
     bounds = [len(seeds) * i // k for i in range(k + 1)]
     return [seeds[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
 
