@@ -381,8 +381,9 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
     # (a lockstep policy has one action in flight): that one step is applied but unheard here
     unheard = length - len(answered)
     lost = 1 if victim == "policy_node" else 0
-    assert unheard + late - lost <= by["sim"] <= unheard + late, (by, len(answered), late)
-    assert len(marked) - late <= by["policy"] <= len(marked), (by, len(marked), late)
+    why = (by, len(answered), len(marked), late, listen.sim_status)  # the sim's counters say what it refused and why
+    assert unheard + late - lost <= by["sim"] <= unheard + late, why
+    assert len(marked) - late <= by["policy"] <= len(marked), why
     if victim == "belief_node":  # while it was away the policy answered with marked safe actions
         assert by["policy"] > 0
     if victim == "policy_node":  # the step in flight was answered by a safe action: the sim's after its timeout,
