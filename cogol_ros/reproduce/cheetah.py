@@ -95,7 +95,8 @@ class CheetahExperiment(Protocol):
     return read for either revision). Revised a third time on 2026-12-22, for the budget, before any candidate
     was scored: tuning candidates of 100k steps (`CONFIRMATORY_TUNING`), and the 10 seeds of an algorithm in
     batched jobs of at most 4 seeds (`seeds_per_job`), so that each job finishes within a session (a 10-seed job
-    of 300k steps would take about 4 h of a core, an estimate from the measured two-seed rate; a finished job's results are committed)."""
+    of 300k steps would take about 4 h of a core, an estimate from the measured two-seed rate; a finished job's
+    results are committed)."""
     LATEST: ClassVar[str] = "300k-mixture"
     HEADLINE: ClassVar[str] = "300k-mixture"
     """The protocol the summary of docs/results.md quotes."""
