@@ -38,13 +38,13 @@ import dataclasses
 import time
 from collections import deque
 
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 
 from cogol_ros.deploy.contract import Rejected, episode_event, ns_to_stamp
 from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import Diagnostics
+from node_runtime.flush import FLUSH_TIMEOUT, wait_all_acked
 from node_runtime.messages import StampClock, doubles, header, stamp_ns
 from node_runtime.params import declare_config
 from node_runtime.process import run_node
@@ -302,13 +302,17 @@ class SimNode(Node):
         self.get_logger().info(f"ran {self.cfg.episodes} episodes")
         self.finished.set_result(True)
 
-    def flush(self, timeout: float = 3.5):
-        """Wait until subscribers have the last rewards and events, and publish the final diagnostics.
-        (Fast DDS readers acknowledge on the writer's heartbeat, every 3 s by default: exiting takes up to that.)"""
-        for topic in ("reward", "episode", *self.loop.adapter.step_topic_names):
-            self._pubs[topic].wait_for_all_acked(Duration(seconds=timeout))
+    def flush(self, timeout: float = FLUSH_TIMEOUT):
+        """Wait until subscribers have the last rewards and events, then publish the final diagnostics and wait
+        for them too (node_runtime.flush: up to `timeout` s in all, at once when everything is acknowledged)."""
+        t0 = time.monotonic()
+        late = wait_all_acked({t: self._pubs[t] for t in ("reward", "episode", *self.loop.adapter.step_topic_names)},
+                              timeout)
+        if late:
+            self.get_logger().warning(f"exiting with unacknowledged messages on {', '.join(late)} after {timeout:g} s: "
+                                      "a subscriber may miss the last of them")
         self._diag.publish()
-        self._diag.wait_for_all_acked(timeout)
+        self._diag.wait_for_all_acked(max(0.5, timeout - (time.monotonic() - t0)))
 
     # -- messages in -----------------------------------------------------------------------------
     def _on_action(self, msg):

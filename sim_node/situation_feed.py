@@ -21,7 +21,6 @@ if __name__ == "__main__":  # run as a program: a stop signal while the imports 
 
 import time
 
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.task import Future
@@ -30,6 +29,7 @@ from cogol_ros.deploy.contract import ContractError, parse_episode_event
 from cogol_ros.envs import get_spec
 from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import Diagnostics
+from node_runtime.flush import FLUSH_TIMEOUT, wait_all_acked
 from node_runtime.messages import StampClock, header
 from node_runtime.params import declare_config
 from node_runtime.process import run_node
@@ -102,9 +102,11 @@ class SituationFeed(Node):
         self._pub.publish(msg)
         self._diag.count("msgs_published")
 
-    def flush(self, timeout: float = 3.5):
-        """Wait until the sim has the last values (acknowledged on the writer's heartbeat, 3 s by default)."""
-        self._pub.wait_for_all_acked(Duration(seconds=timeout))
+    def flush(self, timeout: float = FLUSH_TIMEOUT):
+        """Wait until the sim has the last values (node_runtime.flush), then publish the final diagnostics."""
+        if wait_all_acked({self._topic: self._pub}, timeout):
+            self.get_logger().warning(f"exiting with unacknowledged values on {self._topic} after {timeout:g} s: "
+                                      "the sim may miss the last of them")
         self._diag.publish()
 
 

@@ -367,7 +367,10 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
         stop_processes(procs)
         listen.close()
     end = next(e for e in listen.events if e["event"] == "end")
-    assert end["steps"] == length and len(set(listen.rewards)) == length and killed_at < length
+    heard = set(listen.rewards)
+    unrewarded = sorted({s for s, _ in listen.actions} - heard)  # the steps answered whose reward never came here
+    assert end["steps"] == length and len(heard) == length and killed_at < length, (
+        len(heard), len(unrewarded), unrewarded[-5:], max(heard, default=0), listen.sim_status)
     by = end["safe_actions_by"]
     assert end["safe_actions"] == by["sim"] + by["policy"]
     tag = end["episode"]

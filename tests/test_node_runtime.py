@@ -153,3 +153,32 @@ def test_rt_priority_is_taken_before_the_middleware_starts_its_threads(value):
         assert "no SCHED_FIFO priority 1-99" in out.stderr
     elif value == "7" and not may:
         assert "cannot take SCHED_FIFO priority 7" in out.stderr
+
+
+def test_a_flush_returns_when_all_is_acked_and_names_what_was_not_within_one_deadline(ros):
+    """wait_all_acked: a reliable publisher whose subscriber holds its messages is done at once; one that never
+    gets its acknowledgements is named, and two of them share the one deadline instead of waiting it each."""
+    import time
+
+    from node_runtime.flush import wait_all_acked
+
+    ctx, ex, add = ros
+    ns = f"/nr_flush_{os.getpid()}"
+    node = add(Node("flusher", context=ctx, namespace=ns))
+    pub = node.create_publisher(msg_type("reward"), "reward", qos("reward"))
+    got = []
+    add(Node("flush_listener", context=ctx, namespace=ns)).create_subscription(
+        msg_type("reward"), "reward", lambda m: got.append(m), qos("reward"))
+    assert spin_until(ex, lambda: pub.get_subscription_count() == 1, 10.0)
+    for k in range(3):
+        pub.publish(msg_type("reward")(header=header(k + 1, "ep0"), name=["reward"], position=[0.0]))
+    assert wait_all_acked({"reward": pub}, timeout=10.0) == []
+
+    class Unheard:  # a writer whose reader never acknowledges: it waits out what it is given
+        def wait_for_all_acked(self, timeout):
+            time.sleep(timeout.nanoseconds * 1e-9)
+            return False
+
+    t0 = time.monotonic()
+    assert wait_all_acked({"a": Unheard(), "reward": pub, "b": Unheard()}, timeout=1.0) == ["a", "b"]
+    assert time.monotonic() - t0 < 1.8  # each waiting its own 1 s would take 2 s
