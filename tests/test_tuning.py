@@ -229,3 +229,26 @@ def test_a_run_trained_in_another_clone_matches_by_its_offline_file_name_not_its
     assert _same_config(cfg, {**saved, "offline_situations": "/elsewhere/main/p/offline_test_situations.npz"})
     assert not _same_config(cfg, {**saved, "offline_situations": "/here/clone/p/other_situations.npz"})
     assert not _same_config(cfg, {**saved, "offline_situations": None})
+
+
+def test_a_written_result_names_its_input_files_relative_to_its_own_folder(tmp_path):
+    """store_result and write_result: the offline situations, the history and the checkpoint are written relative
+    to the result's folder (a committed file names no folder of the machine that wrote it), the same run config
+    still matches, and a field that is not a file path keeps its text."""
+    from cogol_ros.learn.trainer import TrainConfig
+    from cogol_ros.reproduce.results import write_result
+    from cogol_ros.reproduce.runs import _same_config, result_path, store_result
+
+    offline = tmp_path / "p" / "offline_test_situations.npz"
+    cfg = TrainConfig(env="tracking", algo="cogol", offline_situations=str(offline))
+    run_dir = tmp_path / "p" / "runs" / "tracking" / "cogol_s0"
+    store_result(cfg, run_dir, {"eval_seeds": 1}, {"returns": [1.0]})
+    doc = json.loads(result_path(run_dir).read_text())
+    assert str(tmp_path) not in json.dumps(doc)
+    assert (result_path(run_dir).parent / doc["config"]["offline_situations"]).resolve() == offline
+    assert _same_config(cfg, doc["config"])
+    path = write_result(tmp_path / "p", {"experiment": "x", "cogol_offline": str(offline), "note": str(offline),
+                                        "runs": [{"checkpoint": str(tmp_path / "c.safetensors")}]})
+    doc = json.loads(path.read_text())
+    assert doc["cogol_offline"] == "offline_test_situations.npz" and doc["runs"][0]["checkpoint"] == "../c.safetensors"
+    assert doc["note"] == str(offline)

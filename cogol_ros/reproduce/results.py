@@ -32,11 +32,17 @@ def write_result(out_dir: str | Path, result: dict[str, Any], plot: Callable[[Pa
     return path
 
 
+PATH_KEYS = frozenset({"policy", "checkpoint", "offline_situations", "cogol_offline", "history_csv", "situations_csv",
+                       "bag"})
+"""The result fields that name a file: written relative to the result's folder (`portable`)."""
+
+
 def portable(value: Any, out_dir: Path) -> Any:
-    """`value` with every "policy" checkpoint path made relative to `out_dir`, so that a committed result names no
-    folder of the machine that trained it."""
+    """`value` with every absolute file path of a `PATH_KEYS` field made relative to `out_dir`, so that a committed
+    result names no folder of the machine that wrote it and the folder can move (a reader resolves the path
+    against the result's folder)."""
     if isinstance(value, dict):
-        return {k: (os.path.relpath(v, out_dir) if k == "policy" and isinstance(v, str) and os.path.isabs(v)
+        return {k: (os.path.relpath(v, out_dir) if k in PATH_KEYS and isinstance(v, str) and os.path.isabs(v)
                     else portable(v, out_dir)) for k, v in value.items()}
     if isinstance(value, list):
         return [portable(v, out_dir) for v in value]

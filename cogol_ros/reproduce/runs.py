@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from cogol_ros.reproduce.results import portable
+
 
 @dataclass
 class Protocol:
@@ -198,8 +200,10 @@ def store_result(cfg, run_dir: Path, exp: dict[str, Any], result: dict[str, Any]
     from cogol_ros.learn.checkpoint import atomic_write_bytes
 
     # a committed file names the checkpoint by its file name in the run folder, not by a path of the machine that trained it
-    doc = {"config": cfg.to_dict(), "eval": _eval_settings(exp), "result": {**result, "policy": "policy.safetensors"}}
-    atomic_write_bytes(path, json.dumps(doc, indent=1, default=str).encode())
+    # and its input files relative to its folder (the eval settings stay as they are: `stored_result` compares them)
+    config, result = (portable(json.loads(json.dumps(d, default=str)), path.parent) for d in (cfg.to_dict(), result))
+    doc = {"config": config, "eval": _eval_settings(exp), "result": {**result, "policy": "policy.safetensors"}}
+    atomic_write_bytes(path, json.dumps(doc, indent=1).encode())
 
 
 def _resume_steps(cfg, run_dir: Path) -> set[int]:
