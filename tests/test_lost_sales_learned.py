@@ -231,8 +231,18 @@ def test_a_seeds_protocol_trains_each_seeds_belief_and_reports_its_claims_tiny(t
                                      hindsight={**HINDSIGHT_TINY, "belief_settings": belief}, long_run_trajectories=3,
                                      rules_dir=str(rules_dir), version="lyu16-belief-seeds")
     out = tmp_path / "out"
+    import cogol_ros.reproduce.lost_sales_learned as lsl
+    train_runs, scored_before = lsl.train_runs, {}
+
+    def watched(out_, exp_, rows=None, seeds=None):  # what is scored when each seed starts training
+        scored_before[seeds] = sorted(p.name for p in (out_ / "eval").glob("*")) if (out_ / "eval").exists() else []
+        return train_runs(out_, exp_, rows, seeds)
+
+    monkeypatch.setattr(lsl, "train_runs", watched)
     result = run_lost_sales_learned(out, exp)
     assert set(result["per_policy"]) == {f"{r}/seed{k}" for r in ("hindsight", "hindsight-no-belief") for k in (0, 1)}
+    # seed by seed: seed 0's eval/ files are written (and could be committed) before seed 1 trains
+    assert scored_before == {(0,): [], (1,): ["hindsight-no-belief_seed0", "hindsight_seed0"]}
     beliefs = [HindsightPolicy.load(out / "runs" / "hindsight" / f"seed{k}" / "policy.safetensors").vae for k in (0, 1)]
     assert all(v.config.latent_dim == 3 for v in beliefs)
     assert any(not torch.equal(a, b) for a, b in zip(beliefs[0].state_dict().values(), beliefs[1].state_dict().values()))

@@ -6,7 +6,8 @@ on the 16 instances; they are test only: no training, tuning or choice looks at 
 
 1. train the rollout learner (`rollout_pi`, issue 19 item 5) and every algorithm of `algos` (the trainer's
    table: COGOL, COGOL without off-dynamics data, Situational RL, the oracle told z) once over `problems`, one
-   run per (algo, seed), resumable from its resume file;
+   run per (algo, seed), resumable from its resume file; seed by seed, each seed scored (step 2) before the next
+   trains, so that a finished seed's eval/ files can be committed while a long protocol goes on;
 2. evaluate each trained policy on every instance (`evaluate_instance`): cold start, censored sales, mean profit
    p x sales - h x on hand over the first T periods on the *same* demand matrices as the lyu16 rules (their
    seeds: `cold_matrix`, `long_run_matrix`), so differences with CBS tuned on the true parameters and with the
@@ -464,10 +465,11 @@ def scored(out: Path, exp: LostSalesLearnedExperiment, run: str, config: dict[st
     return all(p.exists() and json.loads(p.read_text()).get("run_config") == config for p in parts)
 
 
-def train_runs(out: Path, exp: LostSalesLearnedExperiment, rows: tuple[str, ...] | None = None
-               ) -> dict[str, Path | None]:
-    """Every (row, seed) of `rows` (default: all of `row_names`) trained to its budget (resuming a run that has
-    a resume file); returns the policy paths by run name ("<row>/seed<k>"), None for a run already `scored`."""
+def train_runs(out: Path, exp: LostSalesLearnedExperiment, rows: tuple[str, ...] | None = None,
+               seeds: tuple[int, ...] | None = None) -> dict[str, Path | None]:
+    """Every (row, seed) of `rows` (default: all of `row_names`) and `seeds` (default: the protocol's) trained to
+    its budget (resuming a run that has a resume file); returns the policy paths by run name ("<row>/seed<k>"),
+    None for a run already `scored`."""
     import torch
 
     from cogol_ros.inventory.hindsight_po import train_hindsight
@@ -482,7 +484,7 @@ def train_runs(out: Path, exp: LostSalesLearnedExperiment, rows: tuple[str, ...]
                          f"{', '.join(row_names(exp))}")
     paths: dict[str, Path | None] = {}
     for row in (r for r in row_names(exp) if r in rows):
-        for seed in exp.seeds:
+        for seed in exp.seeds if seeds is None else seeds:
             run, folder = f"{row}/seed{seed}", out / "runs" / row / f"seed{seed}"
             if scored(out, exp, run, run_config(exp, row, seed)):
                 paths[run] = None
@@ -589,20 +591,28 @@ def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment 
     from cogol_ros.learn.policy import Policy
     from cogol_ros.learn.rollout_pi import RolloutPolicy
 
+    from cogol_ros.inventory.hindsight_po import HindsightPolicy
+
     t0 = time.perf_counter()
     exp = exp or LostSalesLearnedExperiment()
     out = Path(out_dir)
-    paths = train_runs(out, exp, rows)
-    from cogol_ros.inventory.hindsight_po import HindsightPolicy
 
     def loader(name: str):
         kind = name.split("/")[0]
         return RolloutPolicy if kind == "rollout-pi" else HindsightPolicy if kind in HINDSIGHT_ROWS else Policy
 
-    policies = {policy_name(exp, run): None if p is None else loader(run).load(p) for run, p in paths.items()}
-    configs = {policy_name(exp, run): run_config(exp, run.split("/")[0], int(run.rsplit("seed", 1)[1]))
-               for run in paths}
-    per_policy = evaluate_runs(out, exp, policies, exp.env_kwargs(), configs)
+    def configs(paths: dict[str, Any]) -> dict[str, dict[str, Any]]:
+        return {policy_name(exp, run): run_config(exp, run.split("/")[0], int(run.rsplit("seed", 1)[1]))
+                for run in paths}
+
+    every: dict[str, Any] = {}
+    for seed in exp.seeds:  # seed by seed, each scored before the next trains: a finished seed's eval/ files
+        paths = train_runs(out, exp, rows, seeds=(seed,))  # can be committed while a later seed trains
+        policies = {policy_name(exp, run): None if p is None else loader(run).load(p) for run, p in paths.items()}
+        evaluate_runs(out, exp, policies, exp.env_kwargs(), configs(paths))
+        every.update(paths)
+    per_policy = evaluate_runs(out, exp, dict.fromkeys(policy_name(exp, r) for r in every), exp.env_kwargs(),
+                               configs(every))
     per_policy = {n: {i: {k: v for k, v in r.items() if k != "run_config"} for i, r in per.items()}
                   for n, per in per_policy.items()}  # each eval/ file keeps it; the protocol says it once
     result = {"experiment": "lost-sales-learned", "protocol": json.loads(json.dumps(asdict(exp), default=list)),
