@@ -70,7 +70,7 @@ class CheetahExperiment(Protocol):
     VERSIONS: ClassVar[dict[str, dict[str, Any]]] = {
         "60k": {"steps": 60_000, "kl_weight": 0.3, "decoder": None},
         "300k-mixture": {},
-        "confirmatory": {"seeds": tuple(range(10)), "seeds_per_job": 4, "kl_choice": CONFIRMATORY_KL,
+        "confirmatory": {"seeds": tuple(range(10)), "seeds_per_job": 2, "kl_choice": CONFIRMATORY_KL,
                          "tuning": CONFIRMATORY_TUNING, "claims": CONFIRMATORY_CLAIMS, **CONFIRMATORY_VAE},
     }
     """Named protocols, each written before its results: "60k" as first run (the trainer's KL 0.3 and
@@ -96,7 +96,11 @@ class CheetahExperiment(Protocol):
     was scored: tuning candidates of 100k steps (`CONFIRMATORY_TUNING`), and the 10 seeds of an algorithm in
     batched jobs of at most 4 seeds (`seeds_per_job`), so that each job finishes within a session (a 10-seed job
     of 300k steps would take about 4 h of a core, an estimate from the measured two-seed rate; a finished job's
-    results are committed)."""
+    results are committed). Revised a fourth time on 2026-12-23, for the budget, during its tuning stage and
+    before any of its protocol runs (no test return seen): jobs of at most 2 seeds. The tuning stage measured 630-1300 s
+    per two-seed candidate of 100k steps with both cores busy, so a two-seed job of 300k steps should take about
+    30-65 min (scaled from those, not measured), and a session's end loses at most one job per worker, where a
+    3-4 seed job could take longer than what is left of a session after the tuning stage."""
     LATEST: ClassVar[str] = "300k-mixture"
     HEADLINE: ClassVar[str] = "300k-mixture"
     """The protocol the summary of docs/results.md quotes."""
