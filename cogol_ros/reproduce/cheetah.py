@@ -97,10 +97,10 @@ class CheetahExperiment(Protocol):
     batched jobs of at most 4 seeds (`seeds_per_job`), so that each job finishes within a session (a 10-seed job
     of 300k steps would take about 4 h of a core, an estimate from the measured two-seed rate; a finished job's
     results are committed). Revised a fourth time on 2026-12-23, for the budget, during its tuning stage and
-    before any of its protocol runs (no test return seen): jobs of at most 2 seeds. The tuning stage measured 630-1300 s
-    per two-seed candidate of 100k steps with both cores busy, so a two-seed job of 300k steps should take about
-    30-65 min (scaled from those, not measured), and a session's end loses at most one job per worker, where a
-    3-4 seed job could take longer than what is left of a session after the tuning stage."""
+    before any of its protocol runs (no test return seen): jobs of at most 2 seeds. The tuning stage measured 21-43 min
+    of wall time per two-seed candidate of 100k steps with both cores busy, so a two-seed job of 300k steps should
+    take about 1-2.2 h (scaled from those, not measured) and a 3-4 seed job about twice that, longer than what a
+    session has left after a stage of the tuning; a session's end now loses at most one job per worker."""
     LATEST: ClassVar[str] = "300k-mixture"
     HEADLINE: ClassVar[str] = "300k-mixture"
     """The protocol the summary of docs/results.md quotes."""
