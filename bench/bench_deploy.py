@@ -163,7 +163,8 @@ def run_backend(backend: str, checkpoint: str, export_dir: str, steps: int, doma
         env_kwargs["episode_length"] = length
     cfg = StackConfig(checkpoint if backend == "torch" else export_dir, env=meta["env"], episodes=episodes,
                       mode="lockstep", namespace=ns, domain_id=domain, env_kwargs=env_kwargs,
-                      listeners={"reward": 1}, compose=compose, **PATIENT_TIMEOUTS)  # a late answer waits
+                      listeners={"reward": 1, "action": 1}, compose=compose,  # the monitor hears both
+                      **PATIENT_TIMEOUTS)  # a late answer waits
     t0 = time.monotonic()
     with DeployMonitor(domain, ns, t0) as mon, bench_loop.stdout_to_stderr():
         result = up(cfg, log=lambda s: print(s, file=sys.stderr), timeout=180 + 0.05 * episodes * length)

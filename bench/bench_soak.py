@@ -232,7 +232,7 @@ def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: floa
     episodes = max(1, math.ceil((seconds + warmup) * rate / length))
     cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="realtime", rate=float(rate),
                       namespace=ns, domain_id=domain, env_kwargs=dict(meta.get("env_kwargs", {})),
-                      listeners={"state": 1}, compose=layout == "compose", rt_priority=rt_priority)
+                      listeners={"state": 1, "action": 1}, compose=layout == "compose", rt_priority=rt_priority)
     load0 = os.getloadavg()
     with SoakMonitor(domain, ns, rt_priority, stages) as mon, bench_loop.stdout_to_stderr():
         t0 = time.monotonic()

@@ -60,17 +60,26 @@ def test_plan_starts_recorder_first_and_sim_last(checkpoint, situational, tmp_pa
         plan(StackConfig(checkpoint, feed="udp"))
 
 
-def test_outside_listeners_are_waited_for(checkpoint):
-    """A monitor subscribed to reward must hear step 1: the sim waits for it (no fixed delay anywhere)."""
-    def sim_params(cfg):
-        argv = dict(plan(cfg))["sim_node"]
+def test_outside_listeners_are_waited_for(checkpoint, situational):
+    """A monitor subscribed to reward must hear step 1: the sim waits for it (no fixed delay anywhere); one
+    subscribed to the action or the belief must hear the first of them: their node waits for it."""
+    def params(cfg, node="sim_node"):
+        argv = dict(plan(cfg))[node]
         return {a.split(":=")[0]: a.split(":=", 1)[1] for a in argv if ":=" in a and not a.startswith("__")}
 
-    base, watched = sim_params(StackConfig(checkpoint)), sim_params(StackConfig(checkpoint, listeners={"reward": 1}))
+    base, watched = params(StackConfig(checkpoint)), params(StackConfig(checkpoint, listeners={"reward": 1}))
     assert "reward" not in base["wait_for"] and "reward:1" in watched["wait_for"].split(",")
     assert not {"settle", "start_delay", "start_timeout"} & set(base)
+    both = StackConfig(checkpoint, listeners={"reward": 1, "action": 2, "belief": 1})
+    assert params(both)["wait_for"] == watched["wait_for"]  # the agent's topics are not the sim's to wait for
+    assert params(StackConfig(checkpoint), "policy_node")["wait_for"] == "action:1"  # the sim
+    assert params(both, "policy_node")["wait_for"] == "action:3" and params(both, "belief_node")["wait_for"] == "belief:2"
+    composed = StackConfig(checkpoint, listeners={"action": 1, "belief": 1}, compose=True)
+    assert params(composed, "agent")["wait_for"] == "belief:1,action:2"
     with pytest.raises(ValueError, match="not sim topics"):
         plan(StackConfig(checkpoint, listeners={"cmd_vel": 1}))
+    with pytest.raises(ValueError, match="nor the agent's"):  # no belief node to wait for it
+        plan(StackConfig(situational, listeners={"belief": 1}))
 
 
 @pytest.mark.timeout(180)

@@ -114,8 +114,11 @@ class StackConfig:
     preempts every ordinary task. It needs CAP_SYS_NICE or an rtprio limit (`ulimit -r`); a node without it
     warns and runs on the default scheduler."""
     listeners: dict[str, int] = field(default_factory=dict)
-    """Subscribers outside the stack (a monitor, a dashboard) per sim topic, e.g. {"reward": 1}: the sim
-    waits for them too before its first step, so they hear the whole run."""
+    """Subscribers outside the stack (a monitor, a dashboard) per topic, e.g. {"reward": 1, "action": 1}: the node
+    that publishes the topic waits for them too before its first message of it (the sim before its first step,
+    the policy before its first action, the belief node before its first belief), so they hear the whole run.
+    Without it a listener hears from whenever discovery matched it: a bench monitor once heard no action of a
+    1000-step run, and another only the last 206, while it heard every reward it was declared for."""
 
     def __post_init__(self):
         self.namespace = check_namespace(self.namespace)
@@ -218,14 +221,15 @@ def processes(cfg: StackConfig) -> list[Process]:
     policy = {"rule" if cfg.is_rule else "checkpoint": cfg.checkpoint, "input_timeout": policy_cfg.input_timeout}
     # the volatile control topics: the first belief and action wait for the subscribers that must hear them
     rec = int(bool(cfg.record))
-    policy["wait_for"] = f"action:{1 + rec}"  # the sim, a recorder
+    outside = {t: int(cfg.listeners.get(t, 0)) for t in agent_out}  # the launcher's listeners of the agent's topics
+    policy["wait_for"] = f"action:{1 + rec + outside['action']}"  # the sim, a recorder, outside listeners
     if cfg.uses_belief and cfg.compose:  # belief_node and policy_node, one process: the belief is handed over
         out.append(Process("agent", "policy_node", "agent",
-                           {**policy, "wait_for": f"belief:{rec},{policy['wait_for']}"}))
+                           {**policy, "wait_for": f"belief:{rec + outside['belief']},{policy['wait_for']}"}))
     else:
         if cfg.uses_belief:
-            out.append(Process("belief_node", "policy_node", "belief_node", {"checkpoint": cfg.checkpoint,
-                                                                             "wait_for": f"belief:{1 + rec}"}))
+            out.append(Process("belief_node", "policy_node", "belief_node",
+                               {"checkpoint": cfg.checkpoint, "wait_for": f"belief:{1 + rec + outside['belief']}"}))
         out.append(Process("policy_node", "policy_node", "policy_node", policy))
     if feed_cfg is not None:
         f = feed_cfg
@@ -250,11 +254,13 @@ def processes(cfg: StackConfig) -> list[Process]:
     for m in env.monitors:
         for topic in m.listens:
             wait_for[topic] += 1
-    unknown = set(cfg.listeners) - set(wait_for)
+    unknown = set(cfg.listeners) - set(wait_for) - set(agent_out)
     if unknown:
-        raise ValueError(f"listeners: {sorted(unknown)} are not sim topics {sorted(wait_for)}")
+        raise ValueError(f"listeners: {sorted(unknown)} are not sim topics {sorted(wait_for)} nor the agent's "
+                         f"{agent_out}")
     for topic, n in cfg.listeners.items():
-        wait_for[topic] += int(n)
+        if topic in wait_for:
+            wait_for[topic] += int(n)
     sim: dict[str, Any] = {"env": s.env, "z_set": s.z_set, "seed": s.seed, "episodes": s.episodes,
                            "wait_for": ",".join(f"{k}:{v}" for k, v in wait_for.items() if v),
                            "mode": s.mode, "action_timeout": s.action_timeout, "situation_source": s.situation_source,
