@@ -23,6 +23,7 @@ table per run and one JSON line at the end. The machine is often shared: the loa
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -233,6 +234,9 @@ def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: floa
     cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="realtime", rate=float(rate),
                       namespace=ns, domain_id=domain, env_kwargs=dict(meta.get("env_kwargs", {})),
                       listeners={"state": 1, "action": 1}, compose=layout == "compose", rt_priority=rt_priority)
+    if stages:  # the monitor hears these too: their publishers wait for it (the belief where there is one)
+        heard = {"situation": 1, **({"belief": 1} if cfg.uses_belief else {})}
+        cfg = dataclasses.replace(cfg, listeners={**cfg.listeners, **heard})
     load0 = os.getloadavg()
     with SoakMonitor(domain, ns, rt_priority, stages) as mon, bench_loop.stdout_to_stderr():
         t0 = time.monotonic()
