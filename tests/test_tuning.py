@@ -252,3 +252,15 @@ def test_a_written_result_names_its_input_files_relative_to_its_own_folder(tmp_p
     doc = json.loads(path.read_text())
     assert doc["cogol_offline"] == "offline_test_situations.npz" and doc["runs"][0]["checkpoint"] == "../c.safetensors"
     assert doc["note"] == str(offline)
+
+
+def test_candidate_scores_read_the_committed_results_as_tune_scores_them(tmp_path, capsys):
+    from cogol_ros.reproduce.tuning import candidate_scores, main
+
+    for seed, per_z in ((100, {"a": -10.0, "b": -20.0}), (101, {"a": -30.0, "b": -40.0})):
+        f = tmp_path / "cogol" / "gamma=0.9_entropy=default_ups=0.5" / "run_results" / f"cogol_s{seed}.json"
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text(json.dumps({"result": {"per_z": per_z}}))
+    (tmp_path / "situational" / "gamma=0.99_entropy=default_ups=0.5" / "runs").mkdir(parents=True)  # unfinished
+    assert candidate_scores(tmp_path) == {"cogol": {"gamma=0.9_entropy=default_ups=0.5": -25.0}}
+    assert main([str(tmp_path)]) == 0 and "-25.0" in capsys.readouterr().out

@@ -116,9 +116,8 @@ class StackConfig:
     listeners: dict[str, int] = field(default_factory=dict)
     """Subscribers outside the stack (a monitor, a dashboard) per topic, e.g. {"reward": 1, "action": 1}: the node
     that publishes the topic waits for them too before its first message of it (the sim before its first step,
-    the policy before its first action, the belief node before its first belief), so they hear the whole run.
-    Without it a listener hears from whenever discovery matched it: a bench monitor once heard no action of a
-    1000-step run, and another only the last 206, while it heard every reward it was declared for."""
+    the policy before its first action, the belief node before its first belief), so they hear the whole run;
+    an undeclared listener hears from whenever discovery happens to match it (the control topics are volatile)."""
 
     def __post_init__(self):
         self.namespace = check_namespace(self.namespace)

@@ -588,10 +588,9 @@ def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment 
                            rows: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Train (resuming), evaluate on the 16 instances (resuming), write lost-sales-learned.json; `rows` (default
     all) limits a run to some rows: the result then holds those, and a later run adds the others."""
+    from cogol_ros.inventory.hindsight_po import HindsightPolicy
     from cogol_ros.learn.policy import Policy
     from cogol_ros.learn.rollout_pi import RolloutPolicy
-
-    from cogol_ros.inventory.hindsight_po import HindsightPolicy
 
     t0 = time.perf_counter()
     exp = exp or LostSalesLearnedExperiment()

@@ -126,6 +126,29 @@ def tune(exp, out_dir: str | Path, rule: TuningRule | None = None) -> dict[str, 
     return result
 
 
+def candidate_scores(out_dir: str | Path) -> dict[str, dict[str, float]]:
+    """{algo: {candidate: score}} of every finished candidate under out_dir/<algo>/<candidate>/run_results/ (the
+    committed results, read as `tune` scores them): a tuning stage's standing before its tuning.json exists."""
+    out: dict[str, dict[str, float]] = {}
+    for folder in sorted(Path(out_dir).glob("*/*/run_results")):
+        runs = [json.loads(f.read_text())["result"] for f in sorted(folder.glob("*.json"))]
+        if runs:
+            out.setdefault(folder.parent.parent.name, {})[folder.parent.name] = _score(runs)
+    return out
+
+
+def main(argv=None) -> int:
+    """Print the finished candidates' scores of a tuning folder, one line each."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m cogol_ros.reproduce.tuning", description=main.__doc__)
+    ap.add_argument("folder", help="a protocol's tuning/ folder, e.g. docs/figures/cheetah/confirmatory/tuning")
+    for algo, cands in candidate_scores(ap.parse_args(argv).folder).items():
+        for name, score in cands.items():
+            print(f"{algo:>16} {name:<40} {score:9.1f}")
+    return 0
+
+
 def rule_of(value: TuningRule | dict[str, Any] | None) -> TuningRule | None:
     """A protocol's `tuning` field as a rule (a dict after `asdict`)."""
     if value is None or isinstance(value, TuningRule):
@@ -135,4 +158,8 @@ def rule_of(value: TuningRule | dict[str, Any] | None) -> TuningRule | None:
     return TuningRule(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
-__all__ = ["STAGES", "TuningRule", "candidate_name", "rule_of", "tune"]
+__all__ = ["STAGES", "TuningRule", "candidate_name", "candidate_scores", "rule_of", "tune"]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
