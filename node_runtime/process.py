@@ -236,11 +236,32 @@ def _nodes(node) -> list:
     return list(node) if isinstance(node, (list, tuple)) else [node]
 
 
-def spin_node(node, until=None, poll: float = 0.1, executor=None) -> bool:
+DRAIN_QUIET_S = 0.25
+"""After a stop, a draining node spins on until its progress count has stood still this long..."""
+DRAIN_MAX_S = 2.0
+"""...or this long has passed (well inside the watchdog's `STOP_GRACE_S`)."""
+
+
+def drain(ex, progress, quiet: float = DRAIN_QUIET_S, bound: float = DRAIN_MAX_S) -> None:
+    """Take what DDS already delivered before a stop: spin `ex` until `progress()` (a count of messages handled)
+    has not moved for `quiet` s, or `bound` s in all. Why: a recorder stopped right after its publishers' last
+    message (the launcher heard it first) would otherwise close its bag without it."""
+    import time
+
+    now = time.monotonic()
+    end, still_until, last = now + bound, now + quiet, progress()
+    while (now := time.monotonic()) < min(end, still_until):
+        ex.spin_once(timeout_sec=min(0.02, max(0.0, min(end, still_until) - now)))
+        if (count := progress()) != last:
+            last, still_until = count, time.monotonic() + quiet
+
+
+def spin_node(node, until=None, poll: float = 0.1, executor=None, progress=None) -> bool:
     """Spin `node` (or a list of nodes of one process, on one executor) until `until` (a Future) is done or
     a stop was requested (a signal, or the launcher gone); returns True when the future completed.
     `executor(context=...)` builds the executor (default `default_executor()`). A wait returns as soon as
-    work is ready, so `poll` only bounds how long a signal waits to be seen."""
+    work is ready, so `poll` only bounds how long a signal waits to be seen. With `progress` (a count of the
+    messages the node handled), a stop first drains what was already delivered (`drain`)."""
     import signal
 
     nodes = _nodes(node)
@@ -255,6 +276,8 @@ def spin_node(node, until=None, poll: float = 0.1, executor=None) -> bool:
             ex.spin_once(timeout_sec=poll)
             if _PARENT["pid"] is not None and parent_gone():
                 request_stop(signal.SIGTERM, reason="parent")
+        if _STOP["requested"] and progress is not None:
+            drain(ex, progress)
         return until is not None and until.done()
     finally:
         for n in nodes:
@@ -263,7 +286,7 @@ def spin_node(node, until=None, poll: float = 0.1, executor=None) -> bool:
 
 
 def run_node(name: str, make_node, args=None, start_errors: tuple[type[Exception], ...] = (ValueError,),
-             finished=None, on_finished=None, executor=None, exit_code=None) -> None:
+             finished=None, on_finished=None, executor=None, exit_code=None, progress=None) -> None:
     """The Jazzy main idiom, once for every node process.
 
     Init with stop-flag signals; build the node (a `start_errors` exception, or unparsable ROS arguments,
@@ -272,7 +295,8 @@ def run_node(name: str, make_node, args=None, start_errors: tuple[type[Exception
     it (else 50-100 ms pauses); spin (on `executor`, see `spin_node`) until `finished(node)` (a Future, or
     None: forever) is done or a stop was requested, then `on_finished(node)` if it completed; destroy the
     node and shut down in every case (a node that must close something, a bag, does it in `destroy_node`);
-    exit with `exit_code(node)` (default 0). `make_node` may return a list of nodes: they share the
+    exit with `exit_code(node)` (default 0). `progress(node)`, a count of messages handled, makes a stop drain
+    what DDS already delivered first (a recorder). `make_node` may return a list of nodes: they share the
     process and its executor.
     """
     import gc
@@ -291,7 +315,9 @@ def run_node(name: str, make_node, args=None, start_errors: tuple[type[Exception
         if not _STOP["requested"]:  # a stop while importing: nothing is built, nothing to close
             node = make_node()
             gc.freeze()
-            if spin_node(node, finished(node) if finished else None, executor=executor) and on_finished is not None:
+            count = (lambda: progress(node)) if progress is not None else None
+            if spin_node(node, finished(node) if finished else None, executor=executor,
+                         progress=count) and on_finished is not None:
                 on_finished(node)
             if _STOP["reason"] == "parent":
                 logger.warning(f"the process that started this node (pid {_PARENT['pid']}) is gone: stopping")

@@ -15,7 +15,9 @@
   the step stamp stays in each message's header, which is what `cogol_ros.deploy.bag.read_situations` reads.
 * Signals: the main idiom of every node (`node_runtime.process.run_node`). SIGINT and SIGTERM only set a
   flag that the spin loop checks every 0.1 s, so a signal never lands inside a write (a KeyboardInterrupt
-  there could leave the MCAP index pointing at a record that was never written); destroying the node closes
+  there could leave the MCAP index pointing at a record that was never written); the recorder then takes what DDS
+  already delivered (until no message came for 0.25 s, at most 2 s: `node_runtime.process.drain`, so the last
+  episode event a launcher heard before forwarding the stop is in the bag too); destroying the node closes
   the writer (summary, metadata.yaml). A close that hangs is ended by the stop watchdog, with a non-zero code.
 * Start order: `after:="[belief, action]"` subscribes those topics first and the others only once each of
   them has a matched publisher. A sim waits for the recorder's subscriptions to its own topics before its
@@ -226,6 +228,11 @@ class Recorder(Node):
                                 "control loop goes on)")
 
     @property
+    def received(self) -> int:
+        """Messages received so far, on all topics (what a stop's drain watches)."""
+        return sum(self._diag.counters.get(k, 0) for k in self._keys.values())
+
+    @property
     def exit_code(self) -> int:
         """0, or EXIT_FAILED when the bag lost messages to a write error."""
         return EXIT_FAILED if self._bag.error is not None else 0
@@ -272,7 +279,7 @@ class Recorder(Node):
 
 def main(args=None):
     run_node("recorder", Recorder, args, start_errors=(ValueError, OSError), executor=EventsExecutor,
-             exit_code=lambda node: node.exit_code)
+             exit_code=lambda node: node.exit_code, progress=lambda node: node.received)
 
 
 if __name__ == "__main__":

@@ -182,3 +182,40 @@ def test_a_flush_returns_when_all_is_acked_and_names_what_was_not_within_one_dea
     t0 = time.monotonic()
     assert wait_all_acked({"a": Unheard(), "reward": pub, "b": Unheard()}, timeout=1.0) == ["a", "b"]
     assert time.monotonic() - t0 < 1.8  # each waiting its own 1 s would take 2 s
+
+
+def test_a_stop_drains_what_dds_already_delivered_and_a_busy_stream_only_for_the_bound(ros):
+    """drain: messages acknowledged by the subscriber's DDS but not yet taken by the executor (a recorder that a
+    stop reaches right after its publisher's last message) are all handled before it returns; a count that keeps
+    moving ends it at the bound, not never."""
+    import time
+
+    from node_runtime.flush import wait_all_acked
+    from node_runtime.process import drain
+
+    ctx, ex, add = ros
+    ns = f"/nr_drain_{os.getpid()}"
+    pub = add(Node("drain_talker", context=ctx, namespace=ns)).create_publisher(
+        msg_type("reward"), "reward", qos("reward"))
+    got = []
+    add(Node("drain_listener", context=ctx, namespace=ns)).create_subscription(
+        msg_type("reward"), "reward", lambda m: got.append(m), qos("reward"))
+    assert spin_until(ex, lambda: pub.get_subscription_count() == 1, 10.0)
+    for k in range(20):
+        pub.publish(msg_type("reward")(header=header(k + 1, "ep0"), name=["reward"], position=[0.0]))
+    assert wait_all_acked({"reward": pub}, timeout=10.0) == []
+    assert got == []  # delivered, not taken: nothing spun since
+    drain(ex, lambda: len(got))
+    assert [stamp_ns(m.header) for m in got] == list(range(1, 21))
+
+    class Busy:  # an executor whose node always has one more message
+        n = 0
+
+        def spin_once(self, timeout_sec):
+            self.n += 1
+            time.sleep(0.005)
+
+    busy = Busy()
+    t0 = time.monotonic()
+    drain(busy, lambda: busy.n, quiet=0.1, bound=0.5)
+    assert 0.5 <= time.monotonic() - t0 < 1.0
