@@ -7,7 +7,8 @@ patterns' average beliefs in units of the within-pattern spread (0: the belief c
 
 With --env, per latent and over t (`cogol_ros.analysis.belief_separation`): the VAE that a protocol's COGOL run
 trains (trained as the trainer does, without RL: `relabel_check.train_vae`; `--vae FIELD=VALUE` changes its
-VAEConfig), or with --policy that of a trained policy; writes belief_separation.json and .png into --out.
+VAEConfig), or with --policy that of a trained policy; writes belief_separation.json and .png into --out. Each
+trained seed's row is kept in --out/rows/seed<N>.json first, so a run cut off after a seed resumes after it.
 --lost-sales (inventory): the test patterns are the lost-sales benchmark's demand families instead.
 
     python scripts/belief_separation.py --env tracking --protocol 10-seeds-validated --seeds 0,1,2 \
@@ -65,6 +66,34 @@ def protocol_kl(env: str, version: str | None) -> dict:
                          "give --vae kl_weight=W") from None
 
 
+def _row_path(out, key: dict):
+    from pathlib import Path
+
+    return Path(out) / "rows" / f"seed{key['seed']}.json"
+
+
+def kept_row(out, key: dict) -> dict | None:
+    """The row an earlier run of the same measurement (`key`: env, protocol, algo, VAE changes, sizes, seeds)
+    wrote for this seed, or None; a row of another measurement is an error, not a silent reuse."""
+    path = _row_path(out, key)
+    if not path.exists():
+        return None
+    kept = json.loads(path.read_text())
+    if kept.get("key") != key:
+        raise SystemExit(f"{path} holds another measurement's row ({kept.get('key')}, not {key}): give another --out")
+    return kept["row"]
+
+
+def keep_row(out, key: dict, row: dict) -> dict:
+    """Write a finished seed's row (rows/seed<N>.json under `out`, atomically), so a cut-off run resumes after it."""
+    path = _row_path(out, key)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"key": key, "row": row}, default=lambda x: np.asarray(x).tolist()))
+    tmp.replace(path)
+    return json.loads(path.read_text())["row"]
+
+
 def per_latent(a: argparse.Namespace) -> dict:
     """The per-latent separation over t of each seed's VAE (--env) or of each --policy, and their mean."""
     from dataclasses import asdict
@@ -97,13 +126,19 @@ def per_latent(a: argparse.Namespace) -> dict:
         if "kl_weight" not in vae_over:  # the KL weight the protocol's runs train with (its kl_choice's pick)
             vae_over = {**vae_over, **protocol_kl(a.env, a.protocol)}
         for seed in (int(s) for s in a.seeds.split(",")):
+            key = {"env": a.env, "protocol": a.protocol, "algo": a.algo, "vae": list(a.vae), "per_z": a.per_z,
+                   "eval_seed": a.seed, "lost_sales": a.lost_sales, "seed": seed}
+            kept = kept_row(a.out, key)
+            if kept is not None:  # a cut-off run's finished seed: not trained again
+                rows.append(kept)
+                continue
             cfg, _ = rc.base_config(a.env, a.protocol, a.algo, seed)
             d = cfg.to_dict()
             d["vae"] = {**(d["vae"] or {"situation_dim": get_spec(cfg.env, **cfg.env_kwargs).situation_dim}), **vae_over}
             cfg = TrainConfig.from_dict(d)
             vae = train_vae(cfg)["vae"]
-            rows.append({"seed": seed, "vae_config": asdict(vae.config),
-                         **measure(vae, cfg.env, cfg.env_kwargs)})
+            rows.append(keep_row(a.out, key, {"seed": seed, "vae_config": asdict(vae.config),
+                                              **measure(vae, cfg.env, cfg.env_kwargs)}))
     first = rows[0]
     mean_sep = {k: (np.mean([r["separation"][k] for r in rows], 0).tolist() if first["separation"][k] is not None
                     and not isinstance(first["separation"][k], dict) else first["separation"][k])

@@ -177,3 +177,37 @@ def test_a_sweep_keeps_the_finished_rows_of_its_earlier_run_and_refuses_another_
     assert script.kept_rows(out, "cheetah-goal", "confirmatory", "cogol") == rows
     with pytest.raises(SystemExit, match="pick another --out"):
         script.kept_rows(out, "tracking", "confirmatory", "cogol")
+
+
+def test_belief_separation_keeps_each_trained_seed_and_resumes_after_it(monkeypatch, tmp_path):
+    """scripts/belief_separation.py --env: a seed's row is written when its VAE is trained, so a cut-off run trains
+    only the seeds still missing; a row of another measurement in the same folder is refused."""
+    import argparse
+    import importlib.util
+    from pathlib import Path
+
+    from cogol_ros.analysis import relabel_check
+    from cogol_ros.envs import get_spec
+
+    spec = importlib.util.spec_from_file_location("belief_separation_script", Path(__file__).resolve().parents[1] /
+                                                  "scripts" / "belief_separation.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    trained = []
+
+    def tiny_vae(cfg, seed=None):
+        trained.append(cfg.seed)
+        return {"vae": ContextVAE(VAEConfig(situation_dim=get_spec("tracking").situation_dim, hidden=8),
+                                  seed=cfg.seed)}
+
+    monkeypatch.setattr(relabel_check, "train_vae", tiny_vae)
+    args = dict(env="tracking", policy=[], protocol="10-seeds", algo="cogol", seeds="0,1", vae=[], per_z=2,
+                seed=5, lost_sales=False, out=str(tmp_path))
+    first = mod.per_latent(argparse.Namespace(**args))
+    assert trained == [0, 1] and sorted(p.name for p in (tmp_path / "rows").iterdir()) == ["seed0.json", "seed1.json"]
+    (tmp_path / "rows" / "seed1.json").unlink()  # cut off before seed 1 was kept
+    again = mod.per_latent(argparse.Namespace(**args))
+    assert trained == [0, 1, 1]  # seed 0 read back, not trained again
+    assert again["separation"] == first["separation"]
+    with pytest.raises(SystemExit, match="another measurement"):
+        mod.per_latent(argparse.Namespace(**{**args, "per_z": 3}))
