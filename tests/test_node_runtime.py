@@ -155,6 +155,25 @@ def test_rt_priority_is_taken_before_the_middleware_starts_its_threads(value):
         assert "cannot take SCHED_FIFO priority 7" in out.stderr
 
 
+def acked_rewards(ros, name: str, n: int):
+    """A reward publisher and a matched subscriber (its messages into the returned list) on one executor; `n`
+    rewards published and acknowledged by the subscriber's DDS, none taken yet (nothing spun after)."""
+    from node_runtime.flush import wait_all_acked
+
+    ctx, ex, add = ros
+    ns = f"/nr_{name}_{os.getpid()}"
+    pub = add(Node(f"{name}_talker", context=ctx, namespace=ns)).create_publisher(
+        msg_type("reward"), "reward", qos("reward"))
+    got = []
+    add(Node(f"{name}_listener", context=ctx, namespace=ns)).create_subscription(
+        msg_type("reward"), "reward", lambda m: got.append(m), qos("reward"))
+    assert spin_until(ex, lambda: pub.get_subscription_count() == 1, 10.0)
+    for k in range(n):
+        pub.publish(msg_type("reward")(header=header(k + 1, "ep0"), name=["reward"], position=[0.0]))
+    assert wait_all_acked({"reward": pub}, timeout=10.0) == []
+    return pub, got
+
+
 def test_a_flush_returns_when_all_is_acked_and_names_what_was_not_within_one_deadline(ros):
     """wait_all_acked: a reliable publisher whose subscriber holds its messages is done at once; one that never
     gets its acknowledgements is named, and two of them share the one deadline instead of waiting it each."""
@@ -162,17 +181,7 @@ def test_a_flush_returns_when_all_is_acked_and_names_what_was_not_within_one_dea
 
     from node_runtime.flush import wait_all_acked
 
-    ctx, ex, add = ros
-    ns = f"/nr_flush_{os.getpid()}"
-    node = add(Node("flusher", context=ctx, namespace=ns))
-    pub = node.create_publisher(msg_type("reward"), "reward", qos("reward"))
-    got = []
-    add(Node("flush_listener", context=ctx, namespace=ns)).create_subscription(
-        msg_type("reward"), "reward", lambda m: got.append(m), qos("reward"))
-    assert spin_until(ex, lambda: pub.get_subscription_count() == 1, 10.0)
-    for k in range(3):
-        pub.publish(msg_type("reward")(header=header(k + 1, "ep0"), name=["reward"], position=[0.0]))
-    assert wait_all_acked({"reward": pub}, timeout=10.0) == []
+    pub, _ = acked_rewards(ros, "flush", 3)
 
     class Unheard:  # a writer whose reader never acknowledges: it waits out what it is given
         def wait_for_all_acked(self, timeout):
@@ -190,20 +199,10 @@ def test_a_stop_drains_what_dds_already_delivered_and_a_busy_stream_only_for_the
     moving ends it at the bound, not never."""
     import time
 
-    from node_runtime.flush import wait_all_acked
     from node_runtime.process import drain
 
-    ctx, ex, add = ros
-    ns = f"/nr_drain_{os.getpid()}"
-    pub = add(Node("drain_talker", context=ctx, namespace=ns)).create_publisher(
-        msg_type("reward"), "reward", qos("reward"))
-    got = []
-    add(Node("drain_listener", context=ctx, namespace=ns)).create_subscription(
-        msg_type("reward"), "reward", lambda m: got.append(m), qos("reward"))
-    assert spin_until(ex, lambda: pub.get_subscription_count() == 1, 10.0)
-    for k in range(20):
-        pub.publish(msg_type("reward")(header=header(k + 1, "ep0"), name=["reward"], position=[0.0]))
-    assert wait_all_acked({"reward": pub}, timeout=10.0) == []
+    _, got = acked_rewards(ros, "drain", 20)
+    ex = ros[1]
     assert got == []  # delivered, not taken: nothing spun since
     drain(ex, lambda: len(got))
     assert [stamp_ns(m.header) for m in got] == list(range(1, 21))
