@@ -248,12 +248,12 @@ def drain(ex, progress, quiet: float = DRAIN_QUIET_S, bound: float = DRAIN_MAX_S
     message (the launcher heard it first) would otherwise close its bag without it."""
     import time
 
-    now = time.monotonic()
-    end, still_until, last = now + bound, now + quiet, progress()
-    while (now := time.monotonic()) < min(end, still_until):
-        ex.spin_once(timeout_sec=min(0.02, max(0.0, min(end, still_until) - now)))
+    start = moved = time.monotonic()
+    last = progress()
+    while (now := time.monotonic()) - start < bound and now - moved < quiet:
+        ex.spin_once(timeout_sec=0.02)
         if (count := progress()) != last:
-            last, still_until = count, time.monotonic() + quiet
+            last, moved = count, time.monotonic()
 
 
 def spin_node(node, until=None, poll: float = 0.1, executor=None, progress=None) -> bool:
