@@ -352,7 +352,11 @@ def test_a_node_killed_and_restarted_mid_episode_the_episode_goes_on_and_counts_
 
     dom, ns, length = domain(), f"/e2e_kill_{victim}", 1500  # long enough to outlast discovery and a restart
     cfg = StackConfig(checkpoint, z=[3.0], seed=2, episodes=1, feed="process", namespace=ns, domain_id=dom,
-                      env_kwargs={"episode_length": length}, action_timeout=3.0, input_timeout=0.3)
+                      env_kwargs={"episode_length": length}, action_timeout=3.0, input_timeout=0.3,
+                      # this test's listener, declared: the sim waits for it before step 1 and the policy before
+                      # its first action, so it hears the whole episode (undeclared, one CI run's listener matched
+                      # the sim's reward writer 48 steps late and heard 1452 of 1500 rewards)
+                      listeners={"reward": 1, "action": 1, "episode": 1})
     argv = dict(plan(cfg))
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
     listen = Listener(dom, ns)
