@@ -167,6 +167,7 @@ def main() -> None:
     ap.add_argument("--lost-sales", action="store_true",
                     help="inventory: the lost-sales benchmark's demand families as the test patterns")
     a = ap.parse_args()
+    torch.set_num_threads(1)  # one thread, as the other check scripts: torch's default oversubscribes a shared machine
     if a.env or a.policy:
         from pathlib import Path
 
