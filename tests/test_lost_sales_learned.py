@@ -164,8 +164,10 @@ def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it
     shutil.rmtree(out / "runs")
     again = run_lost_sales_learned(out, exp)
     assert again["summary"] == result["summary"] and not (out / "runs").exists()
-    # a run limited to some rows scores those (from what is there) and refuses a row the protocol lacks
-    assert set(run_lost_sales_learned(out, exp, rows=("hindsight",))["per_policy"]) == {"hindsight"}
+    # a run limited to some rows scores those and keeps every row an earlier run scored (partial runs add up,
+    # one after another or side by side), not a row whose eval/ files are gone; it refuses a row the protocol lacks
+    shutil.rmtree(out / "eval" / "oracle")
+    assert set(run_lost_sales_learned(out, exp, rows=("hindsight",))["per_policy"]) == set(result["per_policy"]) - {"oracle"}
     with pytest.raises(ValueError, match="no rows"):
         run_lost_sales_learned(out, exp, rows=("ppo",))
 

@@ -587,7 +587,8 @@ def plot(result: dict[str, Any], path: Path) -> None:
 def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment | None = None,
                            rows: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Train (resuming), evaluate on the 16 instances (resuming), write lost-sales-learned.json; `rows` (default
-    all) limits a run to some rows: the result then holds those, and a later run adds the others."""
+    all) limits a run to some rows: the result then holds those and every other row already scored in out_dir
+    (its eval/ files, of this protocol's config), so partial runs, one after another or side by side, add up."""
     from cogol_ros.inventory.hindsight_po import HindsightPolicy
     from cogol_ros.learn.policy import Policy
     from cogol_ros.learn.rollout_pi import RolloutPolicy
@@ -610,6 +611,11 @@ def run_lost_sales_learned(out_dir: str | Path, exp: LostSalesLearnedExperiment 
         policies = {policy_name(exp, run): None if p is None else loader(run).load(p) for run, p in paths.items()}
         evaluate_runs(out, exp, policies, exp.env_kwargs(), configs(paths))
         every.update(paths)
+    for row in row_names(exp):  # a partial run (`rows`) keeps the rows an earlier run scored into this folder
+        for seed in exp.seeds:
+            run = f"{row}/seed{seed}"
+            if run not in every and scored(out, exp, run, run_config(exp, row, seed)):
+                every[run] = None
     per_policy = evaluate_runs(out, exp, dict.fromkeys(policy_name(exp, r) for r in every), exp.env_kwargs(),
                                configs(every))
     per_policy = {n: {i: {k: v for k, v in r.items() if k != "run_config"} for i, r in per.items()}
