@@ -150,7 +150,9 @@ def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp
     x = np.random.default_rng(0).uniform(0, 40, size=(5, 7))  # s (on hand, pipeline x 2, forecast), c (3)
     agent = Trainer.resume(run_dir).agent
     drawn = sample_action(Policy.load(run_dir / "policy.safetensors").actor, x, np.random.default_rng(3))
-    np.testing.assert_allclose(drawn, agent.act(x, generator=np.random.default_rng(3)), rtol=1e-6)
+    # float32 through two kernels (the deployed actor's linear layers, the agent's batched ones): equal to a few
+    # units in the last place, which depends on the CPU's instruction set (1.4e-6 relative on an AMD EPYC)
+    np.testing.assert_allclose(drawn, agent.act(x, generator=np.random.default_rng(3)), rtol=1e-5, atol=1e-6)
     assert not np.allclose(drawn, agent.act(x, deterministic=True))
     cfg = json.loads((tmp_path / "runs" / "inventory" / "cogol_s0" / "train.json").read_text())["config"]
     assert cfg["offline_situations"] == str(tmp_path / "offline_test_situations.npz")

@@ -1,4 +1,5 @@
 """The COGOL trainer and its variants: tiny runs of the real code paths, resume, relabelling, Policy."""
+import json
 import os
 import signal
 import subprocess
@@ -101,9 +102,15 @@ def test_resume_continues_exactly(tmp_path):
     part = Trainer(tiny("cogol", total_steps=1200), tmp_path / "part")
     part.run(progress=False, tensorboard=False, stop_after_episodes=1)
     assert part.steps == 400
+    first = part.train_seconds
     resumed = Trainer.resume(tmp_path / "part")
     assert resumed.steps == 400 and resumed.episodes == 1
+    # the segment's time up to its last checkpoint travels with the resume file (what a kill would leave)
+    assert 0 < resumed.train_seconds <= first
     resumed.run(progress=False, tensorboard=False)
+    # the run's time counts every segment, not only the last one
+    saved = json.loads((tmp_path / "part/train.json").read_text())["train_seconds"]
+    assert saved == resumed.train_seconds > first
     a, b = _policy_tensors(tmp_path / "whole/policy.safetensors"), _policy_tensors(tmp_path / "part/policy.safetensors")
     assert a.keys() == b.keys()
     for k in a:

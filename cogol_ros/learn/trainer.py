@@ -227,6 +227,8 @@ class Trainer:
         """Environment steps of each seed so far (the seeds step together)."""
         self.episodes = 0
         self.updates_due = 0.0
+        self.train_seconds = 0.0
+        """Wall seconds spent in `run` so far, over every resumed segment (the resume files carry it)."""
 
     # -- VAE -----------------------------------------------------------------------------------
     def _vae_pool(self, r: SeedRun) -> np.ndarray:
@@ -339,6 +341,7 @@ class Trainer:
         kill would) after that many rounds in this call; a later `resume()` + `run()` continues."""
         from tqdm import tqdm
 
+        started, spent = time.perf_counter(), self.train_seconds
         runs, cfg = self.runs, self.cfg
         for r in runs:
             r.out.mkdir(parents=True, exist_ok=True)
@@ -366,14 +369,17 @@ class Trainer:
             done_here += 1
             finished = self.steps >= cfg.total_steps
             if finished or self.episodes % cfg.checkpoint_every_episodes == 0:
+                self.train_seconds = spent + time.perf_counter() - started
                 self.save_checkpoints()
             if stop_after_episodes is not None and done_here >= stop_after_episodes and not finished:
                 break
         bar.close()
+        self.train_seconds = spent + time.perf_counter() - started
         for r, writer in zip(runs, writers):
             if writer is not None:
                 writer.close()
-            (r.out / "train.json").write_text(json.dumps({"config": r.cfg.to_dict(), "history": r.history},
+            (r.out / "train.json").write_text(json.dumps({"config": r.cfg.to_dict(), "history": r.history,
+                                                          "train_seconds": self.train_seconds},
                                                          indent=1, default=str))
         paths = [r.out / "policy.safetensors" for r in runs]
         return paths[0] if self._solo else paths
@@ -407,7 +413,7 @@ class Trainer:
                 groups["data"] = {"train_sequences": torch.as_tensor(r.train_sequences)}
             meta = {"config": r.cfg.to_dict(), "steps": self.steps, "episodes": self.episodes,
                     "updates_due": self.updates_due, "rng": r.rng.bit_generator.state, "history": r.history,
-                    "versions": checkpoint.package_versions()}
+                    "train_seconds": self.train_seconds, "versions": checkpoint.package_versions()}
             checkpoint.save_resume(r.out / checkpoint.NEXT_RESUME, groups, meta)
         for r in self.runs:
             os.replace(r.out / checkpoint.NEXT_RESUME, r.out / "resume.safetensors")
@@ -446,6 +452,7 @@ class Trainer:
             r.history = meta["history"]
         meta = loaded[0][1]
         self.steps, self.episodes, self.updates_due = meta["steps"], meta["episodes"], meta["updates_due"]
+        self.train_seconds = float(meta.get("train_seconds", 0.0))  # older resume files: from this segment on
         return self
 
 

@@ -248,12 +248,12 @@ def train_and_eval_group(job: tuple[str, tuple[int, ...], dict, str]) -> list[di
     # an interrupted job (a killed process, a retried Ray task) continues from its runs' last checkpoints
     common = set.intersection(*(_resume_steps(cfgs[s], dirs[s]) for s in todo)) if todo else set()
     resume, resumed_from = bool(common), max(common, default=0)
-    t0 = time.perf_counter()
+    wall = 0.0
     if todo:
         folders = [dirs[s] for s in todo]
         trainer = Trainer.resume(folders) if resume else Trainer(cfgs[todo[0]], folders, seeds=todo)
         trainer.run(progress=False, tensorboard=False)
-    wall = (time.perf_counter() - t0) / max(len(todo), 1)  # a group's time, shared by its seeds
+        wall = trainer.train_seconds / len(todo)  # a group's time over all its resumed segments, shared by its seeds
     for s in todo:
         (dirs[s] / "wall.json").write_text(json.dumps({"train_seconds": wall, "trained_with_seeds": todo,
                                                         "resumed_from_step": resumed_from}))
