@@ -187,6 +187,14 @@ def test_rows_are_paired_over_instances_against_the_online_rule_and_each_other()
     assert out["hindsight-online_rule"]["200"]["n"] == 3
     assert out["hindsight-hindsight-no-belief"]["200"]["diffs"] == pytest.approx([0.25, 0.24, 0.23])
     assert out["hindsight-hindsight-no-belief"]["200"]["holds"] == "above"
+    # the SAC rows are paired one ingredient apart, where both are scored
+    for k, i in enumerate(ids):
+        block["instances"][i]["profit"]["200"].update({"cogol": 41.0 + k, "situational": 40.0 + k + 0.1 * k})
+    per_policy.update({"cogol": dict.fromkeys(ids, {}), "situational": dict.fromkeys(ids, {})})
+    out = paired_over_instances(block, per_policy, exp)
+    assert {"cogol-situational", "hindsight-hindsight-no-belief"} <= set(out)
+    assert "cogol-cogol-no-offdyn" not in out and "oracle-cogol" not in out
+    assert out["cogol-situational"]["200"]["diffs"] == pytest.approx([1.0, 0.9, 0.8])
 
 
 def test_seed_claims_pair_training_seeds_averaged_over_instances_with_holm():

@@ -42,6 +42,11 @@ RULES_DIR = "docs/figures/lost-sales/lyu16"
 RULE_KEYS = ("cbs_true", "bs_true", "online_rule")
 HINDSIGHT_ROWS = {"hindsight": True, "hindsight-no-belief": False}
 """The hindsight learner's rows: run name -> whether it sees COGOL's belief."""
+ROW_PAIRS = (("hindsight", "hindsight-no-belief"), ("cogol", "situational"), ("cogol", "cogol-no-offdyn"),
+             ("cogol-no-offdyn", "situational"), ("oracle", "cogol"))
+"""The rows compared with each other (beside each against the online rule), where both are scored: one ingredient
+apart each (the belief under the hindsight learner; under SAC the belief with relabelling, relabelling, the belief
+alone, and being told z)."""
 
 
 BELIEF_SEEDS_VAE = {"decoder_target": "level", "latent_dim": 8, "kl_weight": 0.01}
@@ -386,12 +391,11 @@ def paired_over_instances(block: dict[str, Any], per_policy: dict[str, dict[str,
                           exp: LostSalesLearnedExperiment) -> dict[str, dict[str, Any]]:
     """"a-b" -> T -> `analysis.stats.paired_difference` of the mean profits over the instances both have (each
     instance one pair, so the interval is over instances): every row against the online rule, and the rows that
-    differ only in the belief ("hindsight" - "hindsight-no-belief")."""
+    differ in one ingredient (`ROW_PAIRS`, where both are scored)."""
     from cogol_ros.analysis.stats import paired_difference
 
     pairs = [(name, "online_rule") for name in per_policy]
-    if all(r in per_policy for r in HINDSIGHT_ROWS):
-        pairs.append(tuple(HINDSIGHT_ROWS))
+    pairs += [(a, b) for a, b in ROW_PAIRS if a in per_policy and b in per_policy]
     out: dict[str, dict[str, Any]] = {}
     for a, b in pairs:
         ids = [i for i in exp.instances if i in per_policy[a] and (b not in per_policy or i in per_policy[b])]
