@@ -260,3 +260,35 @@ def test_a_seeds_protocol_trains_each_seeds_belief_and_reports_its_claims_tiny(t
     assert conf["protocol"] == "lyu16-belief-seeds" and [c["name"] for c in conf["claims"]] == [c["name"] for c in claims]
     for c in conf["claims"]:
         assert c["n"] == 2 and np.isfinite(c["mean"]) and 0 <= c["p"] <= c["p_holm"] <= 1
+
+
+def test_the_relabel_check_measures_what_relabelled_sales_contradict():
+    from cogol_ros.analysis.lost_sales_relabel import summarise
+
+    shelf = np.array([10.0, 10.0, 4.0, 4.0])
+    sales = np.array([6.0, 10.0, 4.0, 2.0])  # the real period: the second and third emptied their shelf
+    imagined = np.array([12.0, 10.0, 3.0, 2.0])  # the first is more than the shelf held
+    flag = np.array([0.0, 0.9, 0.8, 0.1])  # the first says no stock-out while its sales emptied the shelf; the third
+    out = summarise(imagined, flag, shelf, sales, sales == shelf, sales, sales == shelf, sales)  # says one, left 1
+    assert out["infeasible_share"] == 0.25 and out["flag_contradicts_share"] == 0.5
+    assert out["left_mismatch_mean"] == pytest.approx((6 + 0 + 1 + 0) / 4)
+    assert out["test_redraw_sales_mae"] == 0.0 and out["real_stockout_share"] == 0.5
+
+
+@pytest.mark.timeout(300)
+def test_the_relabel_check_runs_on_a_trained_cogol_run_tiny(tmp_path):
+    from cogol_ros.analysis.lost_sales_relabel import check
+    from cogol_ros.learn.trainer import train
+
+    exp = LostSalesLearnedExperiment(episode_length=20, hidden=(16, 16), num_offline_per_z=2,
+                                     vae={"decoder_target": "level", "hidden": 8}, train_overrides=TINY)
+    train(exp.train_config("cogol", 0), tmp_path / "cogol", progress=False, tensorboard=False)
+    out = check(tmp_path / "cogol", episodes=2)
+    assert out["tuples"] == 2 * TINY["num_envs"] * 20
+    assert set(out["per_test_process"]) == {"poisson, mean 10", "geometric, mean 10"}  # the offline test processes
+    assert sum(s["n"] for s in out["per_test_process"].values()) == out["tuples"]
+    p = out["pooled"]
+    assert 0 <= p["infeasible_share"] <= 1 and p["test_sales_mean"] <= p["shelf_mean"]
+    with pytest.raises(ValueError, match="not a run that relabels"):
+        train(exp.train_config("situational", 0), tmp_path / "sit", progress=False, tensorboard=False)
+        check(tmp_path / "sit")
