@@ -96,6 +96,39 @@ def test_cheetah_experiment_writes_json_and_plot(tmp_path):
 
 
 @pytest.mark.timeout(300)
+def test_a_protocol_that_keeps_its_checks_stands_on_a_fresh_clone_without_checkpoints(tmp_path):
+    """`Protocol.run_checks`: each run's checks and trace are stored with its result, so that a clone with the
+    committed run results and none of the ignored checkpoints trains nothing again and writes the same result."""
+    import shutil
+
+    from cogol_ros.reproduce import CheetahExperiment, run_cheetah
+    from cogol_ros.reproduce.runs import result_path
+
+    exp = CheetahExperiment(seeds=(0, 1), steps=400, eval_episodes=2, workers=1, hidden=(16, 16), train_overrides=TINY,
+                            algos=("situational", "cogol"), run_checks="cogol_ros.reproduce.cheetah:run_checks")
+    first = run_cheetah(tmp_path, exp)
+    run_dirs = sorted((tmp_path / "runs" / "cheetah-goal").iterdir())
+    stored = [json.loads(result_path(d).read_text())["result"] for d in run_dirs]
+    assert all(set(r["checks"]) == {"decoder_check", "trace"} for r in stored)
+    for d in run_dirs:  # a fresh clone: the committed run results, not the checkpoints
+        shutil.rmtree(d)
+    again = run_cheetah(tmp_path, exp)
+    assert again["runs_trained_now"] == 0
+    for key in ("table", "traces", "summary"):
+        assert again[key] == first[key], key
+    assert [r["decoder_check"] for r in again["runs"]] == [r["decoder_check"] for r in first["runs"]]
+    assert all("checks" not in r for r in again["runs"])  # the checks go where they always went
+    # a VAE run whose stored result lacks them (stored before its protocol kept them) cannot be assembled
+    path = result_path(run_dirs[0])  # cogol_s0
+    doc = json.loads(path.read_text())
+    assert doc["result"]["algo"] == "cogol"
+    del doc["result"]["checks"]
+    path.write_text(json.dumps(doc))
+    with pytest.raises(FileNotFoundError, match="no checkpoint and its stored result no checks"):
+        run_cheetah(tmp_path, exp)
+
+
+@pytest.mark.timeout(300)
 def test_inventory_experiment_against_the_classical_rules_with_a_csv_history(tmp_path):
     from cogol_ros import data
     from cogol_ros.reproduce import InventoryExperiment, run_inventory

@@ -71,6 +71,7 @@ class CheetahExperiment(Protocol):
         "60k": {"steps": 60_000, "kl_weight": 0.3, "decoder": None},
         "300k-mixture": {},
         "confirmatory": {"seeds": tuple(range(10)), "seeds_per_job": 2, "kl_choice": CONFIRMATORY_KL,
+                         "run_checks": "cogol_ros.reproduce.cheetah:run_checks",
                          "tuning": CONFIRMATORY_TUNING, "claims": CONFIRMATORY_CLAIMS, **CONFIRMATORY_VAE},
     }
     """Named protocols, each written before its results: "60k" as first run (the trainer's KL 0.3 and
@@ -100,7 +101,11 @@ class CheetahExperiment(Protocol):
     before any of its protocol runs (no test return seen): jobs of at most 2 seeds. The tuning stage measured 21-43 min
     of wall time per two-seed candidate of 100k steps with both cores busy, so a two-seed job of 300k steps should
     take about 1-2.2 h (scaled from those, not measured) and a 3-4 seed job about twice that, longer than what a
-    session has left after a stage of the tuning; a session's end now loses at most one job per worker."""
+    session has left after a stage of the tuning; a session's end now loses at most one job per worker. On
+    2026-12-24, with 4 of its 30 runs finished (unread) and changing no run or score: each run's decoder check,
+    relabel check and episode trace are kept in its stored result (`run_checks`), so that a finished run stands on
+    the fresh machine of a later session, where its ignored checkpoint is gone (the first session on a fresh
+    machine had started training the 4 finished runs again)."""
     LATEST: ClassVar[str] = "300k-mixture"
     HEADLINE: ClassVar[str] = "300k-mixture"
     """The protocol the summary of docs/results.md quotes."""
@@ -151,6 +156,36 @@ def decoder_check(policy_path: str, seed: int, per_z: int = 8, jump: float = 0.2
             for name in ("train", "test")}
 
 
+def run_checks(policy_path: str, exp: dict[str, Any]) -> dict[str, Any]:
+    """What the assembly (`run_cheetah`) needs of a run's checkpoint (`Protocol.run_checks`): its decoder check, its
+    relabel check (protocols with claims) and its episode trace on the figure's test pattern."""
+    from cogol_ros.envs import get_spec
+
+    out = {"decoder_check": decoder_check(policy_path, exp["eval_seed"]),
+           "trace": episode_trace(policy_path, get_spec("cheetah-goal").z_set("test")[1], exp["eval_seed"])}
+    if exp.get("claims"):
+        from cogol_ros.analysis.relabel_check import relabel_check_of
+
+        out["relabel_check"] = relabel_check_of(policy_path, seed=exp["eval_seed"])
+    return out
+
+
+def _checks(r: dict[str, Any], exp: CheetahExperiment) -> dict[str, Any]:
+    """A run's `run_checks`: kept in its stored result, else made from its checkpoint; a run without either (one
+    finished on another machine before its protocol kept them) has none, which only an algorithm without a VAE
+    may lack (its checks are None; it has no trace)."""
+    from cogol_ros.learn.agent_input import ALGORITHMS
+
+    if r.get("checks") is not None:
+        return r["checks"]
+    if Path(r["policy"]).exists():
+        return run_checks(r["policy"], asdict(exp))
+    if ALGORITHMS[r["algo"]].uses_vae:
+        raise FileNotFoundError(f"{r['policy']}: {r['algo']} seed {r['seed']} has no checkpoint and its stored "
+                                "result no checks (its decoder and relabel checks need its VAE): train it again")
+    return {"decoder_check": None, **({"relabel_check": None} if exp.claims else {})}
+
+
 def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> dict[str, Any]:
     """Train and evaluate every (algo, seed); write cheetah.json and cheetah.png into out_dir (`cogol reproduce`:
     DIR/cheetah/<protocol>/)."""
@@ -167,16 +202,18 @@ def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> di
                                      exp.eval_episodes, exp.eval_seed)["return"].mean())
              for name in ("train", "test") for z in spec.z_set(name)}
     show_z = spec.z_set("test")[1]
+    checks = {(r["algo"], r["seed"]): _checks(r, exp) for r in runs}
     traces = {}
-    for algo in exp.algos:  # the median seed of each algo on the test patterns
+    for algo in exp.algos:  # the median seed of each algo on the test patterns (the nearest with a trace)
         mine = sorted((r for r in runs if r["algo"] == algo), key=lambda r: np.mean([r["per_z"][z] for z in test_z]))
-        traces[algo] = episode_trace(mine[len(mine) // 2]["policy"], show_z, exp.eval_seed)
-    for r in runs:
-        r["decoder_check"] = decoder_check(r["policy"], exp.eval_seed)
-        if exp.claims:  # confirmatory protocols: what the run's relabelled tuples imagine per test pattern
-            from cogol_ros.analysis.relabel_check import relabel_check_of
-
-            r["relabel_check"] = relabel_check_of(r["policy"], seed=exp.eval_seed)
+        mid = len(mine) // 2
+        for r in sorted(mine, key=lambda r: abs(mine.index(r) - mid)):
+            if "trace" in checks[r["algo"], r["seed"]]:
+                traces[algo] = {**checks[r["algo"], r["seed"]]["trace"], "seed": r["seed"]}
+                break
+    for r in runs:  # confirmatory protocols also have what the run's relabelled tuples imagine per test pattern
+        r.pop("checks", None)
+        r.update({k: v for k, v in checks[r["algo"], r["seed"]].items() if k != "trace"})
     patterns = {name: data.generate("cheetah-goal", name, 1, seed=exp.eval_seed).sequences[..., 0].tolist()
                 for name in ("train", "test")}
     result = {"experiment": "cheetah", "protocol": asdict(exp), "train_z": train_z, "test_z": test_z,
@@ -231,7 +268,7 @@ def plot_cheetah(result: dict[str, Any], path: Path) -> None:
     ax.legend(fontsize=7)
     ax = axes[1, 1]
     for algo, tr in result["traces"].items():
-        ax.plot(tr["x"], label=f"{algo}: x")
+        ax.plot(tr["x"], label=f"{algo} (seed {tr['seed']}): x")
     any_trace = next(iter(result["traces"].values()))
     ax.step(np.arange(len(any_trace["goal"])), any_trace["goal"], "k--", where="post", label="goal")
     ax.set(title=f"one test episode, z=({result['trace_z']}), median seed", xlabel="t", ylabel="x (m)")

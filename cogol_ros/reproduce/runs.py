@@ -63,6 +63,12 @@ class Protocol:
     train_overrides wins."""
     version: str = ""
     """Which of the experiment's named protocols (`VERSIONS` of its class) this is; written into the result."""
+    run_checks: str | None = None
+    """"module:function" (policy path, protocol dict) -> dict: what the experiment's assembly needs of a run's
+    checkpoint, computed when the run is evaluated and kept in its stored result ("checks"), so that a committed
+    result stands on a fresh clone without its ignored checkpoint (a protocol longer than a session resumes on a
+    fresh machine without training its finished runs again). None: the assembly loads the checkpoints, so a stored
+    result stands only beside its checkpoint. It changes no run or score."""
     train_overrides: dict[str, Any] = field(default_factory=dict)
     """Extra TrainConfig fields (tests use tiny budgets)."""
     cogol_offline: str | None = None
@@ -240,10 +246,12 @@ def train_and_eval_group(job: tuple[str, tuple[int, ...], dict, str]) -> list[di
     algo, seeds, exp, out = job
     cfgs = {s: train_config(algo, s, exp) for s in seeds}
     dirs = {s: Path(out) / f"{algo}_s{s}" for s in seeds}
-    # a stored result stands for the run where its checkpoint is there or the caller needs only the scores (the
-    # tuning stage); a protocol's own runs keep their checkpoints for the checks that load them
+    # a stored result stands for the run where its checkpoint is there, the caller needs only the scores (the
+    # tuning stage) or the protocol keeps what its checks need in the result (`Protocol.run_checks`); otherwise a
+    # protocol's own runs keep their checkpoints for the checks that load them
     stored = {s: stored_result(cfgs[s], dirs[s], exp)
-              if exp.get("scores_only") or (dirs[s] / "policy.safetensors").exists() else None for s in seeds}
+              if exp.get("scores_only") or exp.get("run_checks") or (dirs[s] / "policy.safetensors").exists()
+              else None for s in seeds}
     todo = [s for s in seeds if stored[s] is None and not _finished(cfgs[s], dirs[s])]
     # an interrupted job (a killed process, a retried Ray task) continues from its runs' last checkpoints
     common = set.intersection(*(_resume_steps(cfgs[s], dirs[s]) for s in todo)) if todo else set()
@@ -263,8 +271,18 @@ def train_and_eval_group(job: tuple[str, tuple[int, ...], dict, str]) -> list[di
             results.append(stored[s])
             continue
         results.append(_evaluate(algo, s, exp, dirs[s], wall if s in todo else None, s in todo))
+        if exp.get("run_checks"):
+            results[-1]["checks"] = run_checks_of(exp)(results[-1]["policy"], exp)
         store_result(cfgs[s], dirs[s], exp, results[-1])
     return results
+
+
+def run_checks_of(exp: dict[str, Any]):
+    """The function `exp["run_checks"]` names ("module:function")."""
+    import importlib
+
+    module, _, name = exp["run_checks"].partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def _evaluate(algo: str, seed: int, exp: dict, run_dir: Path, wall: float | None, trained_now: bool) -> dict[str, Any]:
