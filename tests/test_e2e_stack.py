@@ -76,6 +76,13 @@ def test_outside_listeners_are_waited_for(checkpoint, situational):
     assert params(both, "policy_node")["wait_for"] == "action:3" and params(both, "belief_node")["wait_for"] == "belief:2"
     composed = StackConfig(checkpoint, listeners={"action": 1, "belief": 1}, compose=True)
     assert params(composed, "agent")["wait_for"] == "belief:1,action:2"
+    # the episode events: the sim counts every subscriber the stack starts (the policy's and the belief node's too,
+    # composed or not), so that a recorder or the launcher is matched before the first event, not stood in for
+    def episode(cfg):
+        return dict(w.split(":") for w in params(cfg)["wait_for"].split(","))["episode"]
+    assert episode(StackConfig(situational)) == "1" and episode(StackConfig(checkpoint)) == "2"
+    assert episode(composed) == "2" and episode(StackConfig(checkpoint, record="bag")) == "3"
+    assert episode(StackConfig(checkpoint, listeners={"episode": 1})) == "3"
     with pytest.raises(ValueError, match="not sim topics"):
         plan(StackConfig(checkpoint, listeners={"cmd_vel": 1}))
     with pytest.raises(ValueError, match="nor the agent's"):  # no belief node to wait for it

@@ -247,8 +247,11 @@ def processes(cfg: StackConfig) -> list[Process]:
     s = sim_cfg
     rec, bel, feed_n = int(bool(cfg.record)), int(cfg.uses_belief), int(feed_cfg is not None)
     composed = int(cfg.uses_belief and cfg.compose)  # its policy node takes c_t from the belief node beside it
+    # every subscriber the stack starts, so that "matched >= n" means all of them: the episode topic also has the
+    # policy's and the belief node's (they reset on it), which a count without them let stand in for a recorder or
+    # the launcher not matched yet (who then missed the run's first or only episode events)
     wait_for = {"state": 1 + rec + feed_n, "situation": 1 - composed + bel + rec, "reward": rec,
-                "episode": rec + (feed_n if s.mode == "lockstep" else 0)}
+                "episode": rec + (feed_n if s.mode == "lockstep" else 0) + 1 + bel}
     wait_for.update(dict.fromkeys(env.step_topic_names, rec))
     for m in env.monitors:
         for topic in m.listens:
