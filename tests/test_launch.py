@@ -39,7 +39,8 @@ def test_launch_arguments_give_the_processes_cogol_up_starts(tmp_path):
     assert plan(from_launch) == plan(direct)
     procs = {p.name: p for p in processes(direct)}
     assert list(procs) == ["recorder", "belief_node", "policy_node", "situation_feed", "sim_node"]
-    assert procs["sim_node"].parameters["wait_for"] == "state:3,situation:3,reward:1,episode:2"  # recorder, feed
+    # state: policy, recorder, feed; episode: recorder, feed, and the policy and belief nodes (they reset on it)
+    assert procs["sim_node"].parameters["wait_for"] == "state:3,situation:3,reward:1,episode:4"
     assert procs["recorder"].parameters["after"] == ["belief", "action"]
     assert "start_delay" not in procs["sim_node"].parameters and "settle" not in procs["sim_node"].parameters
     # recording off is the default; "false" reads as off too
