@@ -27,8 +27,9 @@ def check(run_dir: Path, episodes: int = 1, seed: int = 0) -> dict:
     score a relabelling of every tuple (`offdyn.relabel`'s draw, with the test sequence j kept)."""
     import torch
 
+    from cogol_ros.envs.demand_families import FAMILIES
     from cogol_ros.envs.lost_sales_env import draw
-    from cogol_ros.learn.offdyn import full_sequence_beliefs
+    from cogol_ros.learn.offdyn import full_sequence_beliefs, relabel
     from cogol_ros.learn.trainer import Trainer
     from cogol_ros.learn.belief import StreamingBelief
 
@@ -50,11 +51,8 @@ def check(run_dir: Path, episodes: int = 1, seed: int = 0) -> dict:
             action = trainer.agent.act(x)[0]
             nxt, _, term, trunc, info = r.env.step(action)
             n = len(action)
-            j = torch.randint(len(beliefs.mean), (n,), generator=gen)
-            z = beliefs.mean[j] + torch.exp(0.5 * beliefs.logvar[j]) * torch.randn(beliefs.mean[j].shape, generator=gen)
-            with torch.no_grad():
-                c_t = r.vae.sample_next(torch.as_tensor(obs["situation"], dtype=torch.float32), z, generator=gen)
-            c_t = c_t.numpy().astype(np.float64)
+            j = torch.randint(len(beliefs.mean), (n,), generator=gen)  # the trainer's draw, kept to score it
+            _, c_t = relabel(r.vae, beliefs, obs["situation"], gen, index=j)
             shelf = info["on_hand"] + info["sales"]
             d_test = draw(test_z[j.numpy()], np.full(n, t), rng)
             d_again = draw(test_z[j.numpy()], np.full(n, t), rng)  # the floor: a second draw of the same period
@@ -67,11 +65,10 @@ def check(run_dir: Path, episodes: int = 1, seed: int = 0) -> dict:
     a = np.concatenate(rows)
     j, *cols = a.T
     out = {"tuples": len(a), "pooled": summarise(*cols)}
-    families = {0: "poisson", 1: "geometric", 2: "negative binomial"}
     for z in np.unique(test_z, axis=0):
         rows_z = np.flatnonzero((test_z == z).all(axis=1))
         m = np.isin(j, rows_z)
-        name = f"{families.get(int(z[0]), z[0])}, mean {z[3]:g}" + (f", cycle {int(z[2])}" if z[2] > 1 else "")
+        name = f"{FAMILIES[int(z[0])]}, mean {z[3]:g}" + (f", cycle {int(z[2])}" if z[2] > 1 else "")
         out.setdefault("per_test_process", {})[name] = summarise(*(v[m] for v in cols))
     return out
 

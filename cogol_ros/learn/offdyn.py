@@ -33,13 +33,14 @@ def full_sequence_beliefs(vae: ContextVAE, sequences: np.ndarray) -> TestBeliefs
 
 @torch.no_grad()
 def relabel(vae: ContextVAE, beliefs: TestBeliefs, situation: np.ndarray,
-            generator: torch.Generator) -> tuple[np.ndarray, np.ndarray]:
+            generator: torch.Generator, index: torch.Tensor | None = None) -> tuple[np.ndarray, np.ndarray]:
     """For N collected tuples with situations c (N, dc): (b~ (N, belief_dim), c~ (N, dc)).
 
-    Each tuple gets its own random test sequence j; z~ ~ N(mean_j, var_j); c~ ~ p_theta(. | c, z~).
+    Each tuple gets its own random test sequence j (`index`: the caller's draw of them, as this one draws, for a
+    check that must know which); z~ ~ N(mean_j, var_j); c~ ~ p_theta(. | c, z~).
     """
     n = len(situation)
-    j = torch.randint(len(beliefs.mean), (n,), generator=generator)
+    j = torch.randint(len(beliefs.mean), (n,), generator=generator) if index is None else index
     mean, logvar = beliefs.mean[j], beliefs.logvar[j]
     z = mean + torch.exp(0.5 * logvar) * torch.randn(mean.shape, generator=generator)
     c_next = vae.sample_next(torch.as_tensor(situation, dtype=torch.float32), z, generator=generator)

@@ -206,8 +206,8 @@ def run_cheetah(out_dir: str | Path, exp: CheetahExperiment | None = None) -> di
     traces = {}
     for algo in exp.algos:  # the median seed of each algo on the test patterns (the nearest with a trace)
         mine = sorted((r for r in runs if r["algo"] == algo), key=lambda r: np.mean([r["per_z"][z] for z in test_z]))
-        mid = len(mine) // 2
-        for r in sorted(mine, key=lambda r: abs(mine.index(r) - mid)):
+        for k in sorted(range(len(mine)), key=lambda k: abs(k - len(mine) // 2)):
+            r = mine[k]
             if "trace" in checks[r["algo"], r["seed"]]:
                 traces[algo] = {**checks[r["algo"], r["seed"]]["trace"], "seed": r["seed"]}
                 break
