@@ -26,10 +26,16 @@ class Manager(Node):
         self.ns = ns
 
     def call(self, ex, node: str, srv, request):
+        """One service call. A GetState, which changes nothing, is sent again when unanswered: a request sent
+        right after `wait_for_service` can be lost while DDS still matches the server's reply writer to this
+        client (seen once in CI, on a fresh node process beside loaded cores). A ChangeState is sent once."""
         client = self.create_client(srv, f"{self.ns}/{node}/{'get_state' if srv is GetState else 'change_state'}")
-        assert client.wait_for_service(timeout_sec=10.0)
-        future = client.call_async(request)
-        ex.spin_until_future_complete(future, timeout_sec=10.0)
+        assert client.wait_for_service(timeout_sec=30.0)
+        for _ in range(3 if srv is GetState else 1):
+            future = client.call_async(request)
+            ex.spin_until_future_complete(future, timeout_sec=10.0)
+            if future.done():
+                break
         assert future.done(), f"{node}: no answer"
         self.destroy_client(client)
         return future.result()
