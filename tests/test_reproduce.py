@@ -93,6 +93,27 @@ def test_cheetah_experiment_writes_json_and_plot(tmp_path):
     assert checks["situational"] is None
     true = checks["cogol"]["test"]
     assert true["true_mean_step"] > 0 and true["true_backward_jumps"] == 0 and true["true_forward_jumps"] > 0
+    # where the policies took the cheetah (scripts/cheetah_coverage.py): one episode per pattern and seed
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "cheetah_coverage", Path(__file__).resolve().parents[1] / "scripts" / "cheetah_coverage.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    cov = script.main([str(tmp_path / "cheetah.json"), "--algo", "cogol"])
+    assert cov["train"]["steps"] == cov["test"]["steps"] == 2 * 4 * 201
+    shown = result["traces"]["cogol"]  # the figure's trace is one of the test episodes counted
+    assert cov["test"]["min"] <= min(shown["x"]) and max(shown["x"]) <= cov["test"]["max"]
+    with pytest.raises(SystemExit, match="no run of 'oracle'"):
+        script.main([str(tmp_path / "cheetah.json"), "--algo", "oracle"])
+
+
+def test_position_coverage_counts_the_steps_ahead_of_and_behind_the_start():
+    from cogol_ros.reproduce.cheetah import position_coverage
+
+    cov = position_coverage([[0.0, 0.6, 1.0], [-0.4, -0.6, 0.5]], ahead=0.5)
+    assert cov == {"ahead": 2 / 6, "behind": 1 / 6, "max": 1.0, "min": -0.6, "steps": 6}
 
 
 @pytest.mark.timeout(300)

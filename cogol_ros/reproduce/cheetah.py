@@ -107,7 +107,7 @@ class CheetahExperiment(Protocol):
     the fresh machine of a later session, where its ignored checkpoint is gone (the first session on a fresh
     machine had started training the 4 finished runs again)."""
     LATEST: ClassVar[str] = "300k-mixture"
-    HEADLINE: ClassVar[str] = "300k-mixture"
+    HEADLINE: ClassVar[str] = "confirmatory"
     """The protocol the summary of docs/results.md quotes."""
 
     env: str = "cheetah-goal"
@@ -136,6 +136,25 @@ def episode_trace(policy_path: str, z, seed: int) -> dict[str, list[float]]:
         goal.append(float(obs["situation"][0, 0]))
         done = bool(terminated[0] or truncated[0])
     return {"x": x, "goal": goal}
+
+
+def position_coverage(xs: list[list[float]], ahead: float = 0.5) -> dict[str, float]:
+    """Where episodes took the cheetah: the shares of steps more than `ahead` m in front of the start and behind it,
+    and the extremes of x. Why: a relabelled tuple keeps its training episode's states, so a goal that runs ahead
+    of every training state asks the critic about states no tuple holds (the coverage Theorem 3.1 needs)."""
+    a = np.concatenate([np.asarray(x, dtype=float) for x in xs])
+    return {"ahead": float((a > ahead).mean()), "behind": float((a < -ahead).mean()),
+            "max": float(a.max()), "min": float(a.min()), "steps": int(a.size)}
+
+
+def coverage_check(policies: list[str], seed: int, ahead: float = 0.5) -> dict[str, dict[str, float]]:
+    """`position_coverage` of one episode per pattern and policy (`episode_trace`, evaluation seed `seed`), over
+    the training and over the test patterns."""
+    from cogol_ros.envs import get_spec
+
+    spec = get_spec("cheetah-goal")
+    return {name: position_coverage([episode_trace(p, z, seed)["x"] for p in policies for z in spec.z_set(name)],
+                                    ahead) for name in ("train", "test")}
 
 
 def decoder_check(policy_path: str, seed: int, per_z: int = 8, jump: float = 0.2) -> dict[str, dict[str, Any]] | None:
