@@ -44,7 +44,9 @@ def test_a_tiny_run_compares_the_backends():
         assert r[b]["first_action_s"] > 0 and r[b]["safe_actions"] == 0
         for name in ("belief", "policy"):
             node = r[b]["nodes"][name]
-            assert node["rss_mb"] > 20 and 0 < node["ready_s"] <= r[b]["first_action_s"] + 1.0, (b, name, node)
+            # ready_s is when the monitor's graph shows the node's output: no bound against the first action, since
+            # that discovery can lag the actions on a loaded machine (one CI run: 4.4 s against a first action at 1.6 s)
+            assert node["rss_mb"] > 20 and node["ready_s"] is not None and node["ready_s"] > 0, (b, name, node)
     ratio = r["ratio_onnx_to_torch"]["nodes"]["belief"]["rss_mb"]
     assert ratio == pytest.approx(r["onnx"]["nodes"]["belief"]["rss_mb"] / r["torch"]["nodes"]["belief"]["rss_mb"])
     assert ratio < 1.0  # a node without torch holds less
