@@ -14,6 +14,7 @@ from pathlib import Path
 
 def main(argv: list[str] | None = None) -> dict:
     from cogol_ros.reproduce.cheetah import coverage_check
+    from cogol_ros.reproduce.runs import run_dir, runs_folder
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("result", help="a cheetah.json that `cogol reproduce cheetah` wrote")
@@ -21,11 +22,11 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--ahead", type=float, default=0.5, help="metres from the start that count as ahead / behind")
     args = ap.parse_args(argv)
     result = json.load(open(args.result))
-    runs = Path(args.result).parent / "runs" / result["protocol"]["env"]  # where `cogol reproduce` keeps them
+    runs = runs_folder(Path(args.result).parent, result["protocol"]["env"])  # the result's own runs
     seeds = [r["seed"] for r in result["runs"] if r["algo"] == args.algo]
     if not seeds:
         raise SystemExit(f"{args.result}: no run of {args.algo!r}")
-    policies = [p for s in seeds if (p := runs / f"{args.algo}_s{s}" / "policy.safetensors").exists()]
+    policies = [p for s in seeds if (p := run_dir(runs, args.algo, s) / "policy.safetensors").exists()]
     if len(policies) < len(seeds):  # a run trained on another machine: its checkpoint is not here
         print(f"{args.algo}: {len(seeds) - len(policies)} of {len(seeds)} runs have no checkpoint here, left out")
     if not policies:

@@ -141,7 +141,8 @@ def episode_trace(policy_path: str, z, seed: int) -> dict[str, list[float]]:
 def position_coverage(xs: list[list[float]], ahead: float = 0.5) -> dict[str, float]:
     """Where episodes took the cheetah: the shares of steps more than `ahead` m in front of the start and behind it,
     and the extremes of x. Why: a relabelled tuple keeps its training episode's states, so a goal that runs ahead
-    of every training state asks the critic about states no tuple holds (the coverage Theorem 3.1 needs)."""
+    of every training state asks the critic about states no tuple holds (coverage in the state, which Theorem
+    3.1's tabular condition on situations does not reach)."""
     a = np.concatenate([np.asarray(x, dtype=float) for x in xs])
     return {"ahead": float((a > ahead).mean()), "behind": float((a < -ahead).mean()),
             "max": float(a.max()), "min": float(a.min()), "steps": int(a.size)}

@@ -229,6 +229,16 @@ def _resume_steps(cfg, run_dir: Path) -> set[int]:
     return steps
 
 
+def runs_folder(out: str | Path, env: str) -> Path:
+    """Where a protocol whose results go to `out` keeps its runs of `env` (`train_runs`)."""
+    return Path(out) / "runs" / env
+
+
+def run_dir(runs: str | Path, algo: str, seed: int) -> Path:
+    """The folder of one run (its checkpoint, its stored result) in a `runs_folder`."""
+    return Path(runs) / f"{algo}_s{seed}"
+
+
 def train_and_eval(job: tuple[str, int, dict, str]) -> dict[str, Any]:
     """Train (or reuse) one run and evaluate it per z of the protocol's eval sets."""
     algo, seed, exp, out = job
@@ -245,7 +255,7 @@ def train_and_eval_group(job: tuple[str, tuple[int, ...], dict, str]) -> list[di
 
     algo, seeds, exp, out = job
     cfgs = {s: train_config(algo, s, exp) for s in seeds}
-    dirs = {s: Path(out) / f"{algo}_s{s}" for s in seeds}
+    dirs = {s: run_dir(out, algo, s) for s in seeds}
     # a stored result stands for the run where its checkpoint is there, the caller needs only the scores (the
     # tuning stage) or the protocol keeps what its checks need in the result (`Protocol.run_checks`); otherwise a
     # protocol's own runs keep their checkpoints for the checks that load them
@@ -340,7 +350,7 @@ def process_pool(workers: int):
 def train_runs(exp: Protocol, out: Path) -> list[dict[str, Any]]:
     """Every (algo, seed) of the protocol, in that order; run folders under out/runs/<env>/; one job per
     (algo, seed group of `seed_groups`), in a local process pool or, with `exp.ray_address`, as Ray tasks."""
-    jobs = [(a, g, asdict(exp), str(out / "runs" / exp.env)) for a in exp.algos for g in seed_groups(exp)]
+    jobs = [(a, g, asdict(exp), str(runs_folder(out, exp.env))) for a in exp.algos for g in seed_groups(exp)]
     if exp.ray_address:
         return [r for rs in ray_map(exp.ray_address, jobs) for r in rs]
     if exp.workers > 1 and len(jobs) > 1:
