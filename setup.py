@@ -11,6 +11,7 @@ from setuptools import setup
 ROS_PACKAGES = {
     "sim_node": ["sim_node", "situation_feed", "recorder", "kpi_node"],
     "policy_node": ["belief_node", "policy_node", "agent"],
+    "cogol_bringup": [],  # the launch file only: `ros2 launch cogol_bringup cogol.launch.py`
 }
 
 
@@ -22,7 +23,8 @@ def _data_files():
         launch = sorted(str(p) for p in Path(pkg, "launch").glob("*.py")) if Path(pkg, "launch").is_dir() else []
         if launch:
             files.append((f"share/{pkg}/launch", launch))
-        files.append((f"lib/{pkg}", [f"{pkg}/bin/{exe}" for exe in exes if Path(pkg, "bin", exe).exists()]))
+        if exes:
+            files.append((f"lib/{pkg}", [f"{pkg}/bin/{exe}" for exe in exes if Path(pkg, "bin", exe).exists()]))
     return files
 
 

@@ -70,8 +70,8 @@ def protocol_config(name: str, algo: str, seed: int, rounds: int, num_envs: int 
     rounds (optionally with fewer envs or VAE pretraining updates, for a quick check)."""
     from dataclasses import asdict
 
-    from cogol_ros import reproduce
-    from cogol_ros.reproduce.runs import train_config
+    from lab import reproduce
+    from lab.reproduce.runs import train_config
 
     classes = {"tracking": reproduce.TrackingExperiment, "cheetah": reproduce.CheetahExperiment,
                "inventory": reproduce.InventoryExperiment}

@@ -1,7 +1,7 @@
 """The belief and policy nodes on torch against onnxruntime, in one run: resident memory, start-up time to the
 first action, CPU per step.
 
-For each backend the lockstep stack (`cogol_ros.deploy.stack.up`, shipped tracking COGOL checkpoint, or its
+For each backend the lockstep stack (`cogol_bringup.stack.up`, shipped tracking COGOL checkpoint, or its
 `cogol export` for onnx) runs about `--steps` steps while a monitor (bench_loop's, plus this script's samples)
 listens. Per node process:
   rss_mb      resident set size (VmRSS of /proc/<pid>/status), the median of the samples taken while it steps
@@ -9,7 +9,9 @@ listens. Per node process:
               advertised; policy node: `action` advertised): import, checkpoint load, configure, activate
   cpu_ms      CPU time per step while the stack steps (user + system, all threads)
 and for the stack: the seconds from the processes' start to the first action heard (the last node to come up
-decides it), and the loop period p50. Before the stacks, in this process: the cost of one `update_belief` and one
+decides it), and the loop period p50. Per backend once more, the launcher as a user starts it: `cogol up` (the CLI,
+a process of its own) on the checkpoint or the export for one episode, its VmRSS sampled every 0.1 s while its nodes
+run (`launcher_rss_mb`: median and max; issue 33's aim for the export: <= 100 MB). Before the stacks, in this process: the cost of one `update_belief` and one
 `act_from` call (one stream, the inputs of a recorded tracking episode) on torch's modules (`Policy.load`), traced
 (`Policy.load(traced=True)`, what a torch node runs) and onnxruntime (`OnnxPolicy`), `--calls` of each, taken in
 turn call by call, p50 of the wall time per call (on a shared machine the minimum-noise figure). Backends run in turn, `--repeats` times each (ABAB...: load drifts on a
@@ -153,7 +155,7 @@ def call_costs(checkpoint: str, export_dir: str, calls: int, seed: int = 0) -> d
 def run_backend(backend: str, checkpoint: str, export_dir: str, steps: int, domain: int, ns: str,
                 compose: bool) -> dict:
     """One lockstep run of the stack on `backend`; the raw figures."""
-    from cogol_ros.deploy.stack import PATIENT_TIMEOUTS, StackConfig, up
+    from cogol_bringup.stack import PATIENT_TIMEOUTS, StackConfig, up
     from cogol_ros.learn import checkpoint as ckpt
 
     _, meta = ckpt.load(checkpoint, kind="policy")
@@ -187,6 +189,30 @@ def run_backend(backend: str, checkpoint: str, export_dir: str, steps: int, doma
             "period_p50_ms": float(np.median(periods)) * 1e3 if len(periods) else None}
 
 
+def launcher_rss(path: str, domain: int, ns: str) -> dict:
+    """VmRSS (MB) of a `cogol up PATH` process over one lockstep episode, sampled while its nodes run."""
+    import subprocess
+
+    proc = subprocess.Popen([sys.executable, "-m", "cogol_ros.cli", "up", path, "--episodes", "1", "--domain-id",
+                             str(domain), "--namespace", ns, "--action-timeout", "10", "--input-timeout", "5"],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    samples = []
+    status = Path(f"/proc/{proc.pid}/status")
+    while proc.poll() is None:
+        try:
+            children = any(Path(f"/proc/{proc.pid}/task").glob("*/children")) and any(
+                (t / "children").read_text().split() for t in Path(f"/proc/{proc.pid}/task").iterdir())
+            kb = next(int(x.split()[1]) for x in status.read_text().splitlines() if x.startswith("VmRSS"))
+        except (OSError, StopIteration):
+            break
+        if children:
+            samples.append(kb / 1024)
+        time.sleep(0.1)
+    proc.wait()
+    return {"rss_mb": float(np.median(samples)) if samples else None, "max_mb": max(samples) if samples else None,
+            "returncode": proc.returncode}
+
+
 def summarise(runs: list[dict]) -> dict:
     """Medians per backend over the repeats, and onnx / torch ratios of them."""
     out: dict = {}
@@ -196,6 +222,7 @@ def summarise(runs: list[dict]) -> dict:
         out[b] = {"first_action_s": median_or_none([r["first_action_s"] for r in rs]),
                   "period_p50_ms": median_or_none([r["period_p50_ms"] for r in rs]),
                   "safe_actions": sum(r["safe_actions"] for r in rs),
+                  "launcher": next((r["launcher"] for r in rs if "launcher" in r), None),
                   "nodes": {n: {k: median_or_none([r["nodes"].get(n, {}).get(k) for r in rs])
                                 for k in ("rss_mb", "cpu_ms_per_step", "ready_s")} for n in names}}
 
@@ -237,6 +264,10 @@ def table(s: dict, meta: dict, calls: dict | None = None) -> str:
         lines.append(f"stack {b:7s} first action {f(s[b]['first_action_s'])} s after start, loop period p50 "
                      f"{f(s[b]['period_p50_ms'], '.3f')} ms, {s[b]['safe_actions']} safe actions")
     lines.append(f"onnx / torch: first action {f(r['first_action_s'], '.2f')}, loop period {f(r['period_p50_ms'], '.2f')}")
+    for b in BACKENDS:
+        la = s[b].get("launcher") or {}
+        lines.append(f"launcher `cogol up` on {b:5s}: RSS {f(la.get('rss_mb'), '.1f')} MB median, {f(la.get('max_mb'), '.1f')} "
+                     f"MB max while its nodes run (exit {la.get('returncode')})")
     lines.append(f"load average {meta['load_avg_1min_before']:.2f} -> {meta['load_avg_1min_after']:.2f} on "
                  f"{meta['cpus']} CPUs")
     return "\n".join(lines)
@@ -255,6 +286,9 @@ def main() -> None:
         ap.error("--steps must be >= 2 and --repeats >= 1")
     os.environ["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, os.environ.get("PYTHONPATH", "").split(
         os.pathsep))])  # the nodes run this working tree's code
+    from node_runtime.process import fast_discovery
+
+    fast_discovery()  # the monitor's participant too: the stack's Fast DDS profile, as cogol up's
     domain = a.domain if a.domain is not None else random.SystemRandom().randint(1, 101)
     from cogol_ros.deploy.onnx_export import export
 
@@ -267,6 +301,10 @@ def main() -> None:
             for b in BACKENDS:
                 runs.append(run_backend(b, a.checkpoint, export_dir, a.steps, domain,
                                         f"/bench_deploy_{os.getpid()}_{b}_{i}", a.compose))
+        for b in BACKENDS:
+            launched = launcher_rss(a.checkpoint if b == "torch" else export_dir, domain,
+                                    f"/bench_deploy_{os.getpid()}_{b}_launcher")
+            next(r for r in runs if r["backend"] == b)["launcher"] = launched
     meta = {"steps": runs[0]["steps"], "repeats": a.repeats, "compose": a.compose, "checkpoint": a.checkpoint,
             "calls": a.calls,
             "cpus": os.cpu_count(), "load_avg_1min_before": round(load0, 2),

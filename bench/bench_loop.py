@@ -1,12 +1,14 @@
-"""Lockstep loop rate of the node stack beside a bare rclpy ping-pong round trip, measured in one run.
+"""Lockstep loop rate of the node stack beside a bare rclpy pair's round trip, measured in one run.
 
-1. Ping-pong: this script re-invoked twice (`--role ping`, `--role pong`), two processes exchanging a
-   64-float Float64MultiArray with the control-loop QoS of the contract (reliable, keep-last 10), each
-   spun by a SingleThreadedExecutor, the next ping sent from the pong's callback (as the sim steps from
-   the action's). Half of `--pings` round trips run before the stack and half after (load drifts on a
-   shared machine); p50/p99 over both, and the pinger's CPU time per round trip: what one bare node
-   pays to take one message and publish one.
-2. The node stack, lockstep (sim + belief + policy as separate processes, `cogol_ros.deploy.stack.up`, no
+1. The bare pair (`bench/anchor_pair.py`, lockstep): two processes, a source stamping and publishing the sim's
+   `state` JointState and an echo publishing each back as the `action`, with the contract's QoS of those topics,
+   spun by the executor the nodes spin (`--executor`) and at their scheduling (`--rt-priority`), the next message
+   sent from the echo's callback (as the sim steps from the action's). Half of `--pings` round trips run before
+   the stack and half after (load drifts on a shared machine); p50/p99 over both, the pair's own period (send to
+   send) and the source's CPU time per round trip: what one bare node pays to take one message and publish one.
+   (Before issue 33 this was a 64-float Float64MultiArray ping-pong on the SingleThreadedExecutor whatever the
+   nodes ran: on the EventsExecutor the bare round trip is shorter, so the same loop shows a higher ratio.)
+2. The node stack, lockstep (sim + belief + policy as separate processes, `cogol_bringup.stack.up`, no
    recorder), for about `--steps` steps. The loop period is the difference of consecutive step stamps
    within an episode, read from the `reward` topic (the reward of step t carries the stamp the sim gave
    step t when it published s_t), so how late this process hears a reward does not enter it. Per-node
@@ -21,10 +23,12 @@
 
     .venv/bin/python bench/bench_loop.py [--steps 2000] [--pings 2000] [--checkpoint PATH] [--domain N]
                                          [--compose] [--executor events|single] [--backend torch|onnx]
+                                         [--rt-priority N]
 
 `--compose` runs belief and policy as one process (`policy_node agent`, `cogol up --compose`): the belief
 reaches the policy without a DDS hop. `--executor` picks the nodes' executor (COGOL_EXECUTOR; default
-events, rclpy's EventsExecutor); the ping-pong always uses the SingleThreadedExecutor, the bare rclpy baseline.
+events, rclpy's EventsExecutor), for the nodes and the bare pair alike; `--rt-priority N` runs the loop's nodes and
+the pair at SCHED_FIFO N (`cogol up --rt-priority`).
 `--backend onnx` exports the checkpoint (`cogol export`) into a temporary folder and runs the belief and policy
 nodes on it (onnxruntime); torch (default) runs the .safetensors, traced (`Policy.load(traced=...)`).
 
@@ -36,14 +40,12 @@ average is printed beside the numbers.
 from __future__ import annotations
 
 import argparse
-import array
 import contextlib
+import importlib.util
 import json
 import math
 import os
 import random
-import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -56,17 +58,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # this working tree's packages (main() points the nodes' PYTHONPATH here too)
 
 import rclpy  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.experimental import EventsExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.task import Future  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from msgs_doc.ros import msg_type, qos  # noqa: E402
 from node_runtime.messages import stamp_ns  # noqa: E402
 
 ASSET = REPO / "cogol_ros" / "assets" / "tracking_cogol.safetensors"
-FLOATS = 64
 WARMUP = 100
 """Round trips dropped at the start of each ping-pong run."""
 MIN_CPU_STEPS = 100
@@ -102,6 +99,16 @@ def episodes_for(steps: int, episode_length: int) -> tuple[int, int]:
     return round(steps / length), length
 
 
+def main_thread_wakes(status: str) -> int:
+    """The main thread's voluntary context switches from the text of /proc/<pid>/status (the thread group leader's
+    own count): each time it slept and was woken, so per step the executor's wakes (one per message taken
+    alone; fewer where several wait together)."""
+    for line in status.splitlines():
+        if line.startswith("voluntary_ctxt_switches:"):
+            return int(line.split()[1])
+    raise ValueError("no voluntary_ctxt_switches")
+
+
 def proc_cpu_s(stat: str) -> float:
     """utime + stime of all threads, in seconds, from the text of /proc/<pid>/stat."""
     fields = stat.rsplit(")", 1)[1].split()  # after "pid (comm)": fields 3.. ; utime is 14, stime 15
@@ -123,104 +130,20 @@ def finite_or_none(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-# -- ping-pong -----------------------------------------------------------------------------------------
-class Ponger(Node):
-    """Echoes every ping back as a pong."""
-
-    def __init__(self, **kw):
-        super().__init__("ponger", **kw)
-        self._pub = self.create_publisher(Float64MultiArray, "pong", qos("state"))
-        self.create_subscription(Float64MultiArray, "ping", self._on_ping, qos("state"))
-
-    def _on_ping(self, msg):
-        self._pub.publish(msg)
+# -- the bare pair ------------------------------------------------------------------------------------
+_spec = importlib.util.spec_from_file_location("anchor_pair", REPO / "bench" / "anchor_pair.py")
+anchor_pair = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(anchor_pair)
 
 
-class Pinger(Node):
-    """Sends a ping, times its pong, sends the next from the pong's callback; `done` after warm-up + n."""
-
-    def __init__(self, n: int, warmup: int, **kw):
-        super().__init__("pinger", **kw)
-        self._n, self._warmup = n, warmup
-        self._pub = self.create_publisher(Float64MultiArray, "ping", qos("state"))
-        self._sub = self.create_subscription(Float64MultiArray, "pong", self._on_pong, qos("state"))
-        self._msg = Float64MultiArray(data=array.array("d", bytes(8 * FLOATS)))
-        self._seq, self._sent = 0, -math.inf
-        self.rtt: list[float] = []
-        self.cpu0 = self.cpu_ms = 0.0
-        self.done = Future()
-        self._starter = self.create_timer(0.05, self._on_start)
-
-    def _on_start(self):
-        """Until the first pong: (re)send once both directions are matched. A ping sent before the
-        ponger's writer has matched our reader is answered into the void; the resend gets through."""
-        if self._pub.get_subscription_count() and self._sub.get_publisher_count() \
-                and time.perf_counter() - self._sent > 0.5:
-            self._send()
-
-    def _send(self):
-        self._seq += 1
-        self._msg.data[0] = float(self._seq)
-        self._sent = time.perf_counter()
-        self._pub.publish(self._msg)
-
-    def _on_pong(self, msg):
-        t = time.perf_counter()
-        if msg.data[0] != self._seq:
-            return  # the answer to a ping resent at start-up
-        if self._starter is not None:  # the first exchange: discovery is done, no timer from here on
-            self.destroy_timer(self._starter)
-            self._starter = None
-        else:
-            self.rtt.append(t - self._sent)
-        if len(self.rtt) == self._warmup:
-            self.cpu0 = time.process_time()
-        if len(self.rtt) >= self._warmup + self._n:
-            self.cpu_ms = (time.process_time() - self.cpu0) * 1e3 / self._n
-            self.done.set_result(True)
-        else:
-            self._send()
-
-
-def role_main(role: str, ns: str, n: int) -> None:
-    """The body of `--role ping|pong`; the pinger prints {"rtt_s": [...], "cpu_ms": ...} (warm-up dropped)."""
-    rclpy.init()
-    node = None
-    try:
-        if role == "pong":
-            node = Ponger(namespace=ns)
-            rclpy.spin(node)
-        else:
-            node = Pinger(n, WARMUP, namespace=ns)
-            rclpy.spin_until_future_complete(node, node.done, executor=SingleThreadedExecutor())
-            print(json.dumps({"rtt_s": node.rtt[WARMUP:], "cpu_ms": node.cpu_ms}), flush=True)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-
-
-def ping_pong(n: int, domain: int, ns: str, timeout: float = 60.0) -> tuple[np.ndarray, float]:
-    """(round-trip times in s, pinger CPU ms per round trip) of n pings between two fresh processes."""
-    env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
-    base = [sys.executable, str(Path(__file__).resolve()), "--ns", ns, "--pings", str(n)]
-    pong = subprocess.Popen(base + ["--role", "pong"], env=env, cwd=REPO, stdout=sys.stderr)
-    try:
-        ping = subprocess.run(base + ["--role", "ping"], env=env, cwd=REPO, stdout=subprocess.PIPE, text=True,
-                              timeout=timeout)
-    finally:
-        pong.send_signal(signal.SIGINT)
-        try:
-            pong.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            pong.kill()
-            pong.wait()
-    if ping.returncode != 0 or not ping.stdout.strip():
-        raise RuntimeError(f"pinger exited with code {ping.returncode} and no result")
-    out = json.loads(ping.stdout.strip().splitlines()[-1])
-    return np.asarray(out["rtt_s"]), float(out["cpu_ms"])
+def ping_pong(n: int, domain: int, ns: str, rt_priority: int = 0) -> tuple[np.ndarray, float, np.ndarray]:
+    """(round-trip times in s, the source's CPU ms per round trip, its send-to-send periods in s) of n lockstep
+    round trips of the bare pair (`anchor_pair`: the stack's QoS, executor and scheduling), warm-up dropped.
+    One more ping than n is sent so that period i (send i to send i+1) pairs with round trip i: each period holds
+    its round trip, so every percentile of the periods is at least the same percentile of the round trips."""
+    r = anchor_pair.run_pair("lockstep", n + WARMUP + 1, domain, ns, rt_priority=rt_priority)
+    sends = np.sort(np.asarray(list(r["states"]), dtype=np.int64))[WARMUP:WARMUP + n + 1]
+    return np.asarray(r["rtt_s"][WARMUP:WARMUP + n]), r["cpu_ms_per_msg"], np.diff(sends) * 1e-9
 
 
 # -- the node stack ------------------------------------------------------------------------------------
@@ -239,6 +162,8 @@ class Monitor:
         self.heard = 0
         self.cpu_first: dict[str, tuple[int, float]] = {}
         self.cpu_last: dict[str, tuple[int, float]] = {}
+        self.wakes_first: dict[str, tuple[int, int]] = {}
+        self.wakes_last: dict[str, tuple[int, int]] = {}
         self._pids: dict[str, int] = {}
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
@@ -282,6 +207,12 @@ class Monitor:
                 continue  # exited
             self.cpu_first.setdefault(name, (self.heard, cpu))
             self.cpu_last[name] = (self.heard, cpu)
+            try:
+                wakes = main_thread_wakes(Path(f"/proc/{pid}/status").read_text())
+            except (OSError, ValueError):
+                continue
+            self.wakes_first.setdefault(name, (self.heard, wakes))
+            self.wakes_last[name] = (self.heard, wakes)
 
     @staticmethod
     def _children() -> dict[str, int]:
@@ -303,6 +234,14 @@ class Monitor:
         for name, (n0, c0) in self.cpu_first.items():
             n1, c1 = self.cpu_last[name]
             out[name] = (c1 - c0) * 1e3 / (n1 - n0) if n1 - n0 >= MIN_CPU_STEPS else math.nan
+        return out
+
+    def wakes_per_step(self) -> dict[str, float]:
+        """Wakes of each process's main thread (the executor's) per step heard, as `cpu_ms_per_step`."""
+        out = {}
+        for name, (n0, w0) in self.wakes_first.items():
+            n1, w1 = self.wakes_last[name]
+            out[name] = (w1 - w0) / (n1 - n0) if n1 - n0 >= MIN_CPU_STEPS else math.nan
         return out
 
     def __enter__(self) -> "Monitor":
@@ -331,10 +270,11 @@ def stdout_to_stderr():
         os.close(saved)
 
 
-def run_stack(checkpoint: str, steps: int, domain: int, ns: str, compose: bool = False) -> dict:
+def run_stack(checkpoint: str, steps: int, domain: int, ns: str, compose: bool = False, rt_priority: int = 0,
+              realtime: bool = False) -> dict:
     """Run the lockstep stack for about `steps` steps while a Monitor listens; the raw measurements.
     `checkpoint`: a .safetensors (torch nodes) or an export (onnxruntime nodes)."""
-    from cogol_ros.deploy.stack import StackConfig, up
+    from cogol_bringup.stack import StackConfig, up
     from cogol_ros.learn.backends import read_meta, resolve
 
     meta = read_meta(checkpoint)
@@ -343,7 +283,8 @@ def run_stack(checkpoint: str, steps: int, domain: int, ns: str, compose: bool =
     if length != meta["episode_length"]:
         env_kwargs["episode_length"] = length
     cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="lockstep", namespace=ns,
-                      domain_id=domain, env_kwargs=env_kwargs, listeners={"reward": 1}, compose=compose)
+                      domain_id=domain, env_kwargs=env_kwargs, listeners={"reward": 1}, compose=compose,
+                      rt_priority=rt_priority, **({"realtime": True} if realtime else {}))
     with Monitor(domain, ns) as mon, stdout_to_stderr():
         t0 = time.monotonic()
         result = up(cfg, log=lambda s: print(s, file=sys.stderr), timeout=120 + 0.05 * episodes * length)
@@ -355,7 +296,8 @@ def run_stack(checkpoint: str, steps: int, domain: int, ns: str, compose: bool =
     sim = mon.status.get("sim", {})
     return {"env": meta["env"], "episodes": episodes, "steps": episodes * length, "rewards_heard": mon.heard,
             "periods": step_periods(mon.stamps), "wall_s": wall, "returns": result["returns"],
-            "status": mon.status, "cpu_ms_per_step": mon.cpu_ms_per_step(),
+            "status": mon.status, "cpu_ms_per_step": mon.cpu_ms_per_step(), "wakes_per_step": mon.wakes_per_step(),
+            "realtime": realtime,
             "safe_actions": sum(int(e.get("safe_actions", 0)) for e in result["episodes"]),
             "timeouts": int(sim.get("timeouts", -1)), "backend": resolve(checkpoint)}
 
@@ -377,33 +319,42 @@ def default_checkpoint(folder: Path) -> str:
 
 
 # -- report --------------------------------------------------------------------------------------------
-def summarise(pings: list[tuple[np.ndarray, float]], stack: dict, checkpoint: str, domain: int,
-              load: tuple[float, float]) -> dict:
+def summarise(pings: list[tuple[np.ndarray, float, np.ndarray]], stack: dict, checkpoint: str, domain: int,
+              load: tuple[float, float], rt_priority: int = 0) -> dict:
     """Every number of the run, JSON-ready (null where a number could not be measured)."""
-    rt = percentiles_ms(np.concatenate([r for r, _ in pings]))
+    rt = percentiles_ms(np.concatenate([r for r, _, _ in pings]))
+    pair_period = percentiles_ms(np.concatenate([p for _, _, p in pings]))
     loop = percentiles_ms(stack["periods"])
     cpu = stack["cpu_ms_per_step"]
+    wakes = stack.get("wakes_per_step", {})
     nodes = {k: {"latency_p50_ms": finite_or_none(float(v.get("latency_p50_ms", "nan"))),
                  "latency_p99_ms": finite_or_none(float(v.get("latency_p99_ms", "nan"))),
-                 "cpu_ms_per_step": finite_or_none(cpu.get(k, math.nan))}
+                 "cpu_ms_per_step": finite_or_none(cpu.get(k, math.nan)),
+                 "wakes_per_step": finite_or_none(wakes.get(k, math.nan))}
              for k, v in sorted(stack["status"].items(), key=lambda kv: list(NODES).index(kv[0]))
              if k in NODES}
     if "agent" in cpu:
         nodes["agent"] = {"latency_p50_ms": None, "latency_p99_ms": None,
-                          "cpu_ms_per_step": finite_or_none(cpu["agent"])}
+                          "cpu_ms_per_step": finite_or_none(cpu["agent"]),
+                          "wakes_per_step": finite_or_none(wakes.get("agent", math.nan))}
     return {"compose": "agent" in cpu, "executor": os.environ.get("COGOL_EXECUTOR", "events"),
             "backend": stack["backend"],
-            "pingpong": {"n": sum(len(r) for r, _ in pings), "rtt_p50_ms": rt["p50_ms"], "rtt_p99_ms": rt["p99_ms"],
+            "rt_priority": rt_priority, "realtime": bool(stack.get("realtime")),
+            "pingpong": {"n": sum(len(r) for r, _, _ in pings), "rtt_p50_ms": rt["p50_ms"], "rtt_p99_ms": rt["p99_ms"],
                          "rtt_p50_before_ms": percentiles_ms(pings[0][0])["p50_ms"],
                          "rtt_p50_after_ms": percentiles_ms(pings[-1][0])["p50_ms"],
-                         "pinger_cpu_ms_per_rtt": float(np.mean([c for _, c in pings]))},
+                         "period_p50_ms": pair_period["p50_ms"], "period_p99_ms": pair_period["p99_ms"],
+                         "pinger_cpu_ms_per_rtt": float(np.mean([c for _, c, _ in pings])),
+                         "what": "bare rclpy pair: the stack's QoS, executor and scheduling (bench/anchor_pair.py)"},
             "loop": {"env": stack["env"], "steps": stack["steps"], "episodes": stack["episodes"],
                      "rewards_heard": stack["rewards_heard"], "periods": len(stack["periods"]),
                      "period_p50_ms": loop["p50_ms"], "period_p99_ms": loop["p99_ms"],
                      "steps_per_s": 1e3 / loop["mean_ms"], "safe_actions": stack["safe_actions"],
                      "timeouts": stack["timeouts"], "wall_s": stack["wall_s"]},
             "nodes": nodes, "bench_cpu_ms_per_step": finite_or_none(cpu.get("bench", math.nan)),
-            "ratio_period_to_rtt_p50": loop["p50_ms"] / rt["p50_ms"], "checkpoint": checkpoint, "domain": domain,
+            "ratio_period_to_rtt_p50": loop["p50_ms"] / rt["p50_ms"],
+            "ratio_period_to_pair_period_p50": loop["p50_ms"] / pair_period["p50_ms"],
+            "ratio_period_to_rtt_p99": loop["p99_ms"] / rt["p99_ms"], "checkpoint": checkpoint, "domain": domain,
             "cpus": os.cpu_count(), "load_avg_1min_before": round(load[0], 2), "load_avg_1min_after": round(load[1], 2)}
 
 
@@ -412,22 +363,29 @@ def table(r: dict) -> str:
         return f"{x:{width}.3f}" if x is not None else f"{'-':>{width}s}"
 
     pp, lp = r["pingpong"], r["loop"]
-    lines = [f"{'':24s} {'p50 ms':>8s} {'p99 ms':>8s} {'CPU ms/step':>11s}",
-             f"{'ping-pong round trip':24s} {f(pp['rtt_p50_ms'])} {f(pp['rtt_p99_ms'])} "
-             f"{f(pp['pinger_cpu_ms_per_rtt'], 11)}   {pp['n']} round trips, {FLOATS} float64, reliable depth 10; "
-             f"p50 {pp['rtt_p50_before_ms']:.3f} before, {pp['rtt_p50_after_ms']:.3f} after the stack; CPU: pinger",
-             f"{'lockstep loop period':24s} {f(lp['period_p50_ms'])} {f(lp['period_p99_ms'])} {'':11s}   "
+    sched = f", SCHED_FIFO {r['rt_priority']}" if r.get("rt_priority") else ""
+    lines = [f"{'':24s} {'p50 ms':>8s} {'p99 ms':>8s} {'CPU ms/step':>11s} {'wakes/step':>10s}",
+             f"{'bare pair round trip':24s} {f(pp['rtt_p50_ms'])} {f(pp['rtt_p99_ms'])} "
+             f"{f(pp['pinger_cpu_ms_per_rtt'], 11)} {'':10s}   {pp['n']} round trips, state/action JointState, the stack's QoS "
+             f"and executor{sched}; p50 {pp['rtt_p50_before_ms']:.3f} before, {pp['rtt_p50_after_ms']:.3f} after "
+             f"the stack; CPU: source",
+             f"{'  its period':24s} {f(pp['period_p50_ms'])} {f(pp['period_p99_ms'])} {'':22s}   send to send (the pair's "
+             f"own lockstep loop)",
+             f"{'lockstep loop period':24s} {f(lp['period_p50_ms'])} {f(lp['period_p99_ms'])} {'':22s}   "
              f"{lp['steps_per_s']:.0f} steps/s, {lp['steps']} steps of {lp['env']} in {lp['episodes']} episode(s), "
              f"{lp['safe_actions']} safe actions"]
     lines += [f"{'  ' + k + ' latency':24s} {f(v['latency_p50_ms'])} {f(v['latency_p99_ms'])} "
-              f"{f(v['cpu_ms_per_step'], 11)}   {NODES[k]}" for k, v in r["nodes"].items()]
+              f"{f(v['cpu_ms_per_step'], 11)} {f(v.get('wakes_per_step'), 10)}   {NODES[k]}"
+              for k, v in r["nodes"].items()]
     lines.append(f"{'  this process':24s} {'':8s} {'':8s} {f(r['bench_cpu_ms_per_step'], 11)}   "
                  "the monitor (reward, /diagnostics) and cogol up")
     ratio = r["ratio_period_to_rtt_p50"]
     how = f"nodes on the {r['executor']} executor and {r['backend']}" + (", belief and policy in one process"
-                                                                        if r["compose"] else "")
+                                                                        if r["compose"] else "") \
+        + (", the real-time configuration (cogol up --realtime)" if r.get("realtime") else "")
     lines.append(f"loop period / round trip (p50): {ratio:.2f} ({'within' if ratio <= 3 else 'above'} the aim of 3; "
-                 f"{how})")
+                 f"{how}); p99: {r['ratio_period_to_rtt_p99']:.2f}; against the pair's own period (p50): "
+                 f"{r['ratio_period_to_pair_period_p50']:.2f}")
     busy = max(r["load_avg_1min_before"], r["load_avg_1min_after"]) > r["cpus"] - 0.5
     lines.append(f"load average {r['load_avg_1min_before']:.2f} -> {r['load_avg_1min_after']:.2f} on {r['cpus']} CPUs"
                  + (": other processes share the cores, the loop numbers are pessimistic" if busy else ""))
@@ -445,15 +403,26 @@ def main() -> None:
                     help="the nodes' executor (default: COGOL_EXECUTOR, else events)")
     ap.add_argument("--backend", choices=("torch", "onnx"), default="torch",
                     help="the belief and policy nodes' runtime (onnx: the checkpoint exported first)")
-    ap.add_argument("--role", choices=("ping", "pong"), help=argparse.SUPPRESS)
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="SCHED_FIFO priority of the loop's nodes and of the bare pair (0: the default scheduler)")
+    ap.add_argument("--realtime", action="store_true",
+                    help="the stack as `cogol up EXPORT --realtime` runs it: --compose --backend onnx, SCHED_FIFO 20 "
+                         "(or --rt-priority, also the pair's) and locked memory")
     ap.add_argument("--ns", default=f"/bench_loop_{os.getpid()}", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.realtime:
+        from cogol_bringup.stack import REALTIME_PRIORITY
+
+        a.compose, a.backend, a.rt_priority = True, "onnx", a.rt_priority or REALTIME_PRIORITY
     paths = [str(REPO), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
-    os.environ["PYTHONPATH"] = os.pathsep.join(paths)  # the nodes (and ping, pong) run this tree's code
+    os.environ["PYTHONPATH"] = os.pathsep.join(paths)  # the nodes (and the pair) run this tree's code
+    from node_runtime.process import fast_discovery
+
+    fast_discovery()  # the monitor's participant too: the stack's Fast DDS profile, as cogol up's
     if a.executor:
         os.environ["COGOL_EXECUTOR"] = a.executor
-    if a.role:
-        return role_main(a.role, a.ns, a.pings)
+    if not 0 <= a.rt_priority <= 99:
+        ap.error(f"--rt-priority must be 0-99, got {a.rt_priority}")
     if a.pings < 2:
         ap.error(f"--pings must be at least 2, got {a.pings}")
     if a.steps < 2:
@@ -468,10 +437,11 @@ def main() -> None:
             from cogol_ros.deploy.onnx_export import export
 
             checkpoint = str(export(checkpoint, Path(tmp) / "export").paths["actor"].parent)
-        pings = [ping_pong(a.pings // 2, domain, f"{a.ns}_pingpong")]
-        stack = run_stack(checkpoint, a.steps, domain, a.ns, compose=a.compose)
-        pings.append(ping_pong(a.pings - a.pings // 2, domain, f"{a.ns}_pingpong"))
-    r = summarise(pings, stack, checkpoint, domain, (load0, os.getloadavg()[0]))
+        pings = [ping_pong(a.pings // 2, domain, f"{a.ns}_pingpong", a.rt_priority)]
+        stack = run_stack(checkpoint, a.steps, domain, a.ns, compose=a.compose, rt_priority=a.rt_priority,
+                          realtime=a.realtime)
+        pings.append(ping_pong(a.pings - a.pings // 2, domain, f"{a.ns}_pingpong", a.rt_priority))
+    r = summarise(pings, stack, checkpoint, domain, (load0, os.getloadavg()[0]), a.rt_priority)
     print(table(r))
     print(json.dumps(r, allow_nan=False))
 

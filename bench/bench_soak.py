@@ -2,7 +2,7 @@
 measures a controller: missed deadlines, action latency and each node's CPU share, as ratios to the period.
 
 For each rate (`--rates`, Hz) and layout (`--layouts`: separate belief and policy processes, or `compose`d into
-one) the stack runs in real-time mode (`cogol_ros.deploy.stack.up`, mode realtime: the sim steps on its timer
+one) the stack runs in real-time mode (`cogol_bringup.stack.up`, mode realtime: the sim steps on its timer
 with the newest fresh action) for `--seconds`, while a monitor process-side node listens to `state` and `action`
 on the same QoS as the sim. Per step k (stamp t_k, the time the sim published s_k):
   latency     reception of the action for step k - t_k, from the middleware's reception timestamp of the
@@ -14,8 +14,16 @@ and per node process the CPU share over the soak (user + system time of all its 
 the fraction of one core it uses, which is its CPU per step as a ratio to the period.
 Aims (issue 21): at 100 Hz no missed deadline in 10 minutes and latency p99 below a quarter of the period.
 
+The anchor (issue 33): before the runs of each rate, the bare rclpy pair of `bench/anchor_pair.py` runs in real-time
+mode at that rate for `--anchor-seconds` (default `--seconds`) + the warm-up: a source publishing the sim's `state`
+JointState on a timer at the rate, an echo publishing each back as the `action`, the contract's QoS, the nodes'
+executor and the loop's scheduling (`--rt-priority`). Its figures are the same `step_figures` over (stamp, time the
+source's callback took the echo), with the same aims; each run reports its latency and late/missing counts beside
+the pair's, and the ratios stack / pair. Where the pair itself misses an aim, the machine (or rclpy) misses it
+before the stack does: the run says so.
+
     .venv/bin/python bench/bench_soak.py [--seconds 600] [--rates 50,100] [--layouts separate,compose]
-                                         [--checkpoint PATH] [--warmup 2] [--rt-priority N]
+                                         [--checkpoint PATH] [--warmup 2] [--rt-priority N] [--anchor-seconds S]
 
 The first `--warmup` seconds of each run are dropped (start-up). Node output goes to stderr; stdout holds a
 table per run and one JSON line at the end. The machine is often shared: the load average is printed per run.
@@ -30,6 +38,7 @@ import os
 import random
 import struct
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -44,6 +53,7 @@ import importlib.util  # noqa: E402
 _spec = importlib.util.spec_from_file_location("bench_loop", REPO / "bench" / "bench_loop.py")
 bench_loop = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bench_loop)
+anchor_pair = bench_loop.anchor_pair  # the bare rclpy pair (bench/anchor_pair.py)
 
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -223,9 +233,9 @@ class SoakMonitor:
 
 # -- one soak --------------------------------------------------------------------------------------------
 def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: float, domain: int, ns: str,
-         rt_priority: int = 0, stages: bool = False) -> dict:
+         rt_priority: int = 0, stages: bool = False, realtime: bool = False) -> dict:
     """Run the real-time stack at `rate` Hz for about `seconds` (+ warm-up); its figures."""
-    from cogol_ros.deploy.stack import StackConfig, up
+    from cogol_bringup.stack import StackConfig, up
     from cogol_ros.learn.backends import read_meta
 
     meta = read_meta(checkpoint)
@@ -233,7 +243,8 @@ def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: floa
     episodes = max(1, math.ceil((seconds + warmup) * rate / length))
     cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="realtime", rate=float(rate),
                       namespace=ns, domain_id=domain, env_kwargs=dict(meta.get("env_kwargs", {})),
-                      listeners={"state": 1, "action": 1}, compose=layout == "compose", rt_priority=rt_priority)
+                      listeners={"state": 1, "action": 1}, compose=layout == "compose", rt_priority=rt_priority,
+                      realtime=realtime)
     if stages:  # the monitor hears these too: their publishers wait for it (the belief where there is one)
         heard = {"situation": 1, **({"belief": 1} if cfg.uses_belief else {})}
         cfg = dataclasses.replace(cfg, listeners={**cfg.listeners, **heard})
@@ -248,7 +259,8 @@ def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: floa
     fig = step_figures(mon.states, mon.actions, 1.0 / rate, int(warmup * 1e9))
     share = mon.cpu_share(warmup)
     sim_missed = mon.sim_status.get("missed_deadlines")
-    fig.update({"rate_hz": rate, "layout": layout, "rt_priority": rt_priority, "episodes": episodes, "wall_s": wall,
+    fig.update({"rate_hz": rate, "layout": layout, "rt_priority": cfg.rt_priority, "realtime": cfg.realtime,
+                "episodes": episodes, "wall_s": wall,
                 "sim_missed_deadlines": int(sim_missed) if sim_missed is not None else None,
                 # the sim's own view: an action's stamp to the end of its callback, its last 1000 steps (/diagnostics)
                 "sim_latency_last_1000": {k: float(mon.sim_status[f"latency_{k}_ms"]) for k in ("p50", "p99")
@@ -264,6 +276,50 @@ def soak(checkpoint: str, rate: float, layout: str, seconds: float, warmup: floa
     return fig
 
 
+def anchor(rate: float, seconds: float, warmup: float, domain: int, ns: str, rt_priority: int = 0) -> dict:
+    """The bare pair in real-time mode at `rate` for `seconds` (+ warm-up): its `step_figures` and aims."""
+    load0 = os.getloadavg()
+    pair = anchor_pair.run_pair("realtime", max(2, math.ceil((seconds + warmup) * rate)), domain, ns, rate=rate,
+                                rt_priority=rt_priority)
+    fig = step_figures(pair["states"], pair["actions"], 1.0 / rate, int(warmup * 1e9))
+    fig.update({"rate_hz": rate, "rt_priority": rt_priority, "executor": pair["executor"],
+                "source_cpu_ms_per_msg": pair["cpu_ms_per_msg"], "wall_s": pair["wall_s"],
+                "load_avg": [round(load0[0], 2), round(os.getloadavg()[0], 2)]})
+    fig["aims"] = verdict(fig)
+    return fig
+
+
+def versus(f: dict, pair: dict) -> dict:
+    """The stack run `f` against the pair at its rate: latency ratios stack / pair, and both counts of misses."""
+    out: dict = {}
+    for k in ("p50_ms", "p99_ms", "max_ms"):
+        s, a = (f["latency"] or {}).get(k), (pair["latency"] or {}).get(k)
+        out[f"latency_{k[:-3]}_ratio"] = s / a if s is not None and a else None
+    s, a = (f["tick"] or {}).get("p99_ms"), (pair["tick"] or {}).get("p99_ms")
+    out["tick_p99_ratio"] = s / a if s is not None and a else None
+    for k in ("late", "missing"):
+        out[k] = {"stack": f[k], "pair": pair[k]}
+    out["pair_misses"] = [name for name, ok in pair["aims"].items() if not ok]
+    return out
+
+
+def anchor_table(a: dict) -> str:
+    lat, tick = a["latency"], a["tick"]
+
+    def r(d, k):
+        return f"{d[k]:.3f}" if d else "-"
+    sched = f", SCHED_FIFO {a['rt_priority']}" if a["rt_priority"] else ""
+    misses = [name for name, ok in a["aims"].items() if not ok]
+    return "\n".join([
+        f"{a['rate_hz']:g} Hz bare pair (anchor_pair.py: the stack's QoS, {a['executor']} executor{sched}): {a['steps']} "
+        f"messages in {a['wall_s']:.0f} s, load {a['load_avg'][0]:.2f} -> {a['load_avg'][1]:.2f}",
+        f"  late {a['late']}, missing {a['missing']}; latency / period: p50 {r(lat, 'p50_ratio')}, p99 "
+        f"{r(lat, 'p99_ratio')}, max {r(lat, 'max_ratio')} (p50 {r(lat, 'p50_ms')} ms, p99 {r(lat, 'p99_ms')} ms); "
+        f"tick / period p99 {r(tick, 'p99_ratio')}, max {r(tick, 'max_ratio')}; source CPU "
+        f"{a['source_cpu_ms_per_msg']:.3f} ms per message",
+        "  the pair meets the aims" if not misses else f"  THE PAIR ITSELF MISSES: {', '.join(misses)}"])
+
+
 def table(f: dict) -> str:
     def r(d, k):
         return f"{d[k]:.3f}" if d else "-"
@@ -271,7 +327,8 @@ def table(f: dict) -> str:
     lat, tick = f["latency"], f["tick"]
     cpu = ", ".join(f"{k} {v:.3f}" for k, v in f["cpu_share"].items() if v is not None)
     return "\n".join([
-        f"{f['rate_hz']:g} Hz {f['layout']}{' SCHED_FIFO ' + str(f['rt_priority']) if f['rt_priority'] else ''}: {f['steps']} steps in {f['wall_s']:.0f} s, load {f['load_avg'][0]:.2f} -> "
+        f"{f['rate_hz']:g} Hz {f['layout']}{' SCHED_FIFO ' + str(f['rt_priority']) if f['rt_priority'] else ''}"
+        f"{' (cogol up --realtime)' if f.get('realtime') else ''}: {f['steps']} steps in {f['wall_s']:.0f} s, load {f['load_avg'][0]:.2f} -> "
         f"{f['load_avg'][1]:.2f} on {os.cpu_count()} CPUs",
         f"  missed deadlines {f['missed_deadlines']} (late {f['late']}, missing {f['missing']}; the sim counted "
         f"{f['sim_missed_deadlines']} ticks without their step's action, over the whole run; its own latency over "
@@ -284,7 +341,17 @@ def table(f: dict) -> str:
         f"  CPU share of one core (= CPU per step / period): {cpu}",
         f"  aims: no missed deadline {'yes' if f['aims']['no_missed_deadline'] else 'NO'}, p99 < period/4 "
         f"{'yes' if f['aims']['p99_below_quarter_period'] else 'NO'}",
-        *(f"  stage {name}: p50 {v['p50_ms']:.2f} ms, p99 {v['p99_ms']:.2f} ms" for name, v in f.get("stages", {}).items())])
+        *(f"  stage {name}: p50 {v['p50_ms']:.2f} ms, p99 {v['p99_ms']:.2f} ms" for name, v in f.get("stages", {}).items()),
+        *([] if "vs_anchor" not in f else [_versus_line(f["vs_anchor"])])])
+
+
+def _versus_line(v: dict) -> str:
+    def x(k):
+        return f"{v[k]:.2f}x" if v[k] is not None else "-"
+    return (f"  against the bare pair: latency p50 {x('latency_p50_ratio')}, p99 {x('latency_p99_ratio')}, max "
+            f"{x('latency_max_ratio')}, tick p99 {x('tick_p99_ratio')}; late {v['late']['stack']} (pair "
+            f"{v['late']['pair']}), missing {v['missing']['stack']} (pair {v['missing']['pair']})"
+            + (f"; the pair itself misses {', '.join(v['pair_misses'])}" if v["pair_misses"] else ""))
 
 
 def main() -> None:
@@ -299,8 +366,18 @@ def main() -> None:
     ap.add_argument("--stages", action="store_true",
                     help="also time each stage of a step (sim, belief, policy) from the publishers' source stamps; "
                          "the monitor then hears situation and belief too, which costs their publishers a reader")
+    ap.add_argument("--anchor-seconds", type=float, default=None,
+                    help="length of the bare pair's run per rate (default: --seconds)")
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID, 0-101 (default: random)")
+    ap.add_argument("--realtime", action="store_true",
+                    help="the stack as `cogol up EXPORT --realtime` runs it: the composed agent on the export (the "
+                         "checkpoint exported first where it is none), SCHED_FIFO 20 (or --rt-priority, also the "
+                         "pair's) and locked memory; --layouts is compose")
     a = ap.parse_args()
+    if a.realtime:
+        from cogol_bringup.stack import REALTIME_PRIORITY
+
+        a.layouts, a.rt_priority = "compose", a.rt_priority or REALTIME_PRIORITY
     try:
         rates = [float(x) for x in a.rates.split(",") if x.strip()]
     except ValueError:
@@ -312,17 +389,35 @@ def main() -> None:
         ap.error(f"--layouts: of {', '.join(LAYOUTS)}")
     if a.seconds <= 1 or a.warmup < 0:
         ap.error("--seconds must be > 1 and --warmup >= 0")
+    anchor_s = a.seconds if a.anchor_seconds is None else a.anchor_seconds
+    if anchor_s <= 1:
+        ap.error("--anchor-seconds must be > 1")
     os.environ["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, os.environ.get("PYTHONPATH", "").split(
         os.pathsep))])  # the nodes run this working tree's code
+    from node_runtime.process import fast_discovery
+
+    fast_discovery()  # the monitor's participant too: the stack's Fast DDS profile, as cogol up's
     domain = a.domain if a.domain is not None else random.SystemRandom().randint(1, 101)
-    runs = []
+    runs, anchors = [], []
+    tmp = tempfile.TemporaryDirectory(prefix="bench-soak-")
+    from cogol_ros.learn.onnx_policy import is_export
+
+    if a.realtime and not is_export(a.checkpoint):
+        from cogol_ros.deploy.onnx_export import export
+
+        a.checkpoint = str(export(a.checkpoint, Path(tmp.name) / "export").paths["actor"].parent)
     for rate in rates:
+        pair = anchor(rate, anchor_s, a.warmup, domain, f"/bench_soak_{os.getpid()}_{int(rate)}_pair", a.rt_priority)
+        print(anchor_table(pair), flush=True)
+        anchors.append(pair)
         for layout in layouts:
             f = soak(a.checkpoint, rate, layout, a.seconds, a.warmup, domain,
-                     f"/bench_soak_{os.getpid()}_{int(rate)}_{layout}", a.rt_priority, a.stages)
+                     f"/bench_soak_{os.getpid()}_{int(rate)}_{layout}", a.rt_priority, a.stages, a.realtime)
+            f["vs_anchor"] = versus(f, pair)
             print(table(f), flush=True)
             runs.append(f)
-    print(json.dumps({"runs": runs, "domain": domain, "cpus": os.cpu_count()}, allow_nan=False))
+    tmp.cleanup()
+    print(json.dumps({"runs": runs, "anchors": anchors, "domain": domain, "cpus": os.cpu_count()}, allow_nan=False))
 
 
 if __name__ == "__main__":

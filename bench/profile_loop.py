@@ -112,8 +112,8 @@ def summarise_profile(path: str, steps: int, top: int) -> dict:
 
 
 def run(a, bench_loop, prof_dir: Path) -> dict:
-    from cogol_ros.deploy import stack
-    from cogol_ros.deploy.stack import StackConfig, up
+    from cogol_bringup import stack
+    from cogol_bringup.stack import StackConfig, up
     from cogol_ros.learn.backends import read_meta
 
     def executable(pkg: str, exe: str) -> list[str]:  # each node under this script's --wrap

@@ -36,7 +36,7 @@ def spinning(domain: int, timeout: float) -> bool:
 
 def one_run(k: int, domain: int, out: Path) -> str | None:
     """None when every node stopped cleanly, else what went wrong."""
-    from cogol_ros.deploy.stack import executable
+    from cogol_bringup.stack import executable
 
     sig = (signal.SIGINT, signal.SIGTERM)[k % 2]
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))

@@ -1,13 +1,20 @@
-"""`cogol`: the one command-line entry point (train, eval, situations, demo)."""
+"""`cogol`: the one command-line entry point. The library's subcommands (train, eval, situations, export, backtest,
+report) are here; packages above the library add theirs through the `cogol.commands` entry points, as ros2cli's
+extensions do (`cogol_bringup.commands`: up, demo; `lab.commands`: reproduce, stats), so the library imports
+neither."""
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from importlib.metadata import entry_points
 from pathlib import Path
 
+COMMANDS = "cogol.commands"
+"""The entry-point group of subcommands: each entry is a function that adds its subparser(s) to `cogol`'s."""
 
-def _parse_kv(items: list[str] | None) -> dict:
+
+def parse_kv(items: list[str] | None) -> dict:
     """`--env-arg num_skus=3` -> {"num_skus": 3} (values parsed as JSON where possible)."""
     out = {}
     for item in items or []:
@@ -30,7 +37,7 @@ def cmd_train(a: argparse.Namespace) -> int:
     except ValueError:
         raise ValueError(f"--hidden {a.hidden!r}: expected layer widths like 256,256") from None
     more = {} if a.reconstruction_steps is None else {"reconstruction_steps": a.reconstruction_steps}
-    vae = vae_settings(a.env, _parse_kv(a.env_arg), a.kl_weight, a.decoder, **more)
+    vae = vae_settings(a.env, parse_kv(a.env_arg), a.kl_weight, a.decoder, **more)
     if vae:
         from cogol_ros.learn.agent_input import algorithm
 
@@ -38,7 +45,7 @@ def cmd_train(a: argparse.Namespace) -> int:
             raise ValueError(f"--kl-weight/--decoder/--reconstruction-steps configure the context VAE, which {a.algo} "
                              "does not have")
     cfg = TrainConfig(env=a.env, algo=a.algo, total_steps=a.steps, seed=a.seed, num_envs=a.num_envs,
-                      offline_situations=a.offline_situations, env_kwargs=_parse_kv(a.env_arg),
+                      offline_situations=a.offline_situations, env_kwargs=parse_kv(a.env_arg),
                       learning_starts=min(a.learning_starts, a.steps), checkpoint_every_episodes=a.checkpoint_every,
                       vae_pretrain_steps=a.vae_pretrain_steps, vae_updates_per_episode=a.vae_updates_per_episode,
                       sac=SACConfig(hidden=hidden, batch_size=a.batch_size, gamma=a.gamma), vae=vae)
@@ -63,7 +70,7 @@ def cmd_eval(a: argparse.Namespace) -> int:
     from cogol_ros.envs.adapters import load
     from cogol_ros.learn.evaluate import evaluate_policy, format_table, z_rows_for
 
-    policy = _load_acting(a.checkpoint)
+    policy = load_acting(a.checkpoint)
     env = a.env or policy.meta["env"]
     env_kwargs = policy.meta.get("env_kwargs", {}) if env == policy.meta["env"] else {}
     z_rows = z_rows_for(env, a.z, env_kwargs)
@@ -81,7 +88,7 @@ def cmd_eval(a: argparse.Namespace) -> int:
     return 0
 
 
-def _load_acting(path: str):
+def load_acting(path: str):
     """A policy checkpoint (.safetensors), its export (`cogol export`), a classical rule's file (.json,
     `cogol_ros.inventory.rules`) or a hindsight policy checkpoint (`cogol_ros.inventory.agent_files`)."""
     from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
@@ -98,7 +105,7 @@ def cmd_situations_generate(a: argparse.Namespace) -> int:
     from cogol_ros.envs import get_spec
     from cogol_ros.learn.evaluate import z_rows_for
 
-    env_kwargs = _parse_kv(a.env_arg)
+    env_kwargs = parse_kv(a.env_arg)
     if Path(a.out).suffix not in (".npz", ".csv"):
         raise ValueError(f"--out {a.out}: expected a .npz or .csv file")
     z = z_rows_for(a.env, a.z, env_kwargs)
@@ -112,7 +119,7 @@ def cmd_situations_generate(a: argparse.Namespace) -> int:
 def cmd_situations_from_bag(a: argparse.Namespace) -> int:
     from cogol_ros.deploy.bag import situations_from_bag
 
-    d = situations_from_bag(a.bag, topic=a.topic, env=a.env, env_kwargs=_parse_kv(a.env_arg), out=a.out,
+    d = situations_from_bag(a.bag, topic=a.topic, env=a.env, env_kwargs=parse_kv(a.env_arg), out=a.out,
                             complete_only=a.complete_only)
     print(f"wrote {d.num_sequences} sequences x {d.length} steps of {', '.join(d.channel_names)} to {a.out}")
     return 0
@@ -128,7 +135,7 @@ def cmd_situations_from_history(a: argparse.Namespace) -> int:
                         skus=tuple(a.sku) if a.sku else None, fill=a.fill, outlier_factor=a.outlier_factor,
                         allow_outliers=a.allow_outliers, length=a.length, stride=a.stride,
                         stockout_column=a.stockout_column, onhand_column=a.onhand_column, cycle=a.cycle)
-    h = from_history(a.file, env=a.env, env_kwargs=_parse_kv(a.env_arg), config=cfg)
+    h = from_history(a.file, env=a.env, env_kwargs=parse_kv(a.env_arg), config=cfg)
     for warning in h.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     data.save(h.data, a.out)
@@ -149,37 +156,6 @@ def cmd_situations_from_history(a: argparse.Namespace) -> int:
     return 0
 
 
-def _stack_config(a: argparse.Namespace, checkpoint: str):
-    from cogol_ros.deploy.stack import StackConfig
-
-    meta = _load_acting(checkpoint).meta  # a policy checkpoint or an inventory rule file
-    try:
-        z = [float(v) for v in a.z.split(",")] if a.z else []
-    except ValueError:
-        raise ValueError(f"--z {a.z!r}: expected numbers separated by commas, e.g. --z 3.0") from None
-    env_kwargs = {**meta.get("env_kwargs", {}), **_parse_kv(a.env_arg)}  # the sim's instance: L, p, h ...
-    return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=env_kwargs, z=z,
-                       z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
-                       record=a.record, namespace=a.namespace, domain_id=a.domain_id,
-                       action_timeout=a.action_timeout, input_timeout=a.input_timeout, compose=a.compose,
-                       rt_priority=a.rt_priority)
-
-
-def cmd_up(a: argparse.Namespace) -> int:
-    """The stack's exit code: 0, the failing node's (the sim's when it failed), or 128 + a stop signal."""
-    from cogol_ros.deploy.stack import StackError, up
-
-    try:
-        result, code = up(_stack_config(a, a.checkpoint)), 0
-    except StackError as e:  # one message, no traceback
-        result, code = e.result, e.code
-        print(f"cogol up: {e}", file=sys.stderr)
-    returns = result["returns"]
-    print(f"{len(returns)} episodes, mean return {sum(returns) / max(len(returns), 1):.2f}"
-          + (f"; bag: {result['bag']}" if result["bag"] else ""))
-    return code
-
-
 def cmd_export(a: argparse.Namespace) -> int:
     from cogol_ros.deploy.onnx_export import export
 
@@ -192,64 +168,6 @@ def cmd_export(a: argparse.Namespace) -> int:
           + ", ".join(f"{k} {v:.2g}" for k, v in result.max_abs_diff.items()))
     print(f"run it: cogol up {a.out} (or -p checkpoint:={a.out} on the belief and policy nodes)")
     return 0
-
-
-def cmd_demo(a: argparse.Namespace) -> int:
-    """Each env's demo scenario (`cogol_ros.demo`): tracking at an unseen target speed, then the warehouse replaying
-    a demand history with the COGOL checkpoint and with the EWMA order-up-to rule."""
-    import dataclasses
-
-    from cogol_ros.demo import DemoConfig, demos
-
-    cfg = DemoConfig(**{f.name: getattr(a, f.name) for f in dataclasses.fields(DemoConfig)})
-    for name, run in demos().items():
-        if not getattr(a, _skip_dest(name)):
-            run(cfg)
-    return 0
-
-
-def _skip_dest(env: str) -> str:
-    return "skip_" + env.replace("-", "_")
-
-
-def cmd_reproduce(a: argparse.Namespace) -> int:
-    from cogol_ros.reproduce.experiments import EXPERIMENTS, reproduce
-
-    given = {"workers": a.workers, "eval_episodes": a.eval_episodes, "steps": a.steps,
-             "seeds": None if a.seeds is None else tuple(int(s) for s in a.seeds.split(",")),
-             "ray_address": a.ray, "env_kwargs": _parse_kv(a.env_arg) or None, "checkpoint": a.checkpoint}
-    result, out = reproduce(a.name, a.out, a.protocol, **{k: v for k, v in given.items() if v is not None})
-    for line in EXPERIMENTS[a.name].lines(result):
-        print(line)
-    print(f"wrote {out / (a.name + '.json')} and .png in {result.get('wall_seconds', 0):.0f} s")
-    return 0
-
-
-def _stack_args(p: argparse.ArgumentParser) -> None:
-    from cogol_ros.deploy.stack import MODES
-    from cogol_ros.deploy.stack import StackConfig as S  # its defaults are the nodes' (SimConfig, PolicyNodeConfig)
-
-    p.add_argument("--z", default=None, help="z of the sim, comma separated (default: drawn from --z-set)")
-    p.add_argument("--env-arg", action="append", metavar="NAME=VALUE",
-                   help="an env kwarg of the sim on top of the checkpoint's (e.g. lead_time=3 for a lost-sales instance)")
-    p.add_argument("--z-set", default=S.z_set)
-    p.add_argument("--seed", type=int, default=S.seed, help="episode k uses env seed SEED + k")
-    p.add_argument("--episodes", type=int, default=S.episodes)
-    p.add_argument("--mode", default=S.mode, choices=MODES)
-    p.add_argument("--rate", type=float, default=S.rate, help="realtime steps per second (0: 1/dt)")
-    p.add_argument("--feed", default=S.feed, help="'process' or 'file:PATH': an external situation feed node")
-    p.add_argument("--record", default=S.record, help="bag folder to record the loop topics into")
-    p.add_argument("--namespace", default=S.namespace, help="ROS namespace of every node (hd means /hd)")
-    p.add_argument("--domain-id", type=int, default=S.domain_id, help="ROS_DOMAIN_ID, 0..232")
-    p.add_argument("--action-timeout", type=float, default=S.action_timeout,
-                   help="seconds the sim waits for an action")
-    p.add_argument("--compose", action="store_true",
-                   help="belief and policy nodes in one process (policy_node agent): one DDS hop fewer per step")
-    p.add_argument("--input-timeout", type=float, default=S.input_timeout,
-                   help="seconds the policy node waits for a state's situation and belief")
-    p.add_argument("--rt-priority", type=int, default=S.rt_priority, metavar="N",
-                   help="SCHED_FIFO priority 1-99 of the loop's nodes (sim, belief, policy), as ros2_control runs "
-                        "its loop; needs CAP_SYS_NICE or `ulimit -r N` (else a warning); 0: the default scheduler")
 
 
 def cmd_report(a: argparse.Namespace) -> int:
@@ -275,30 +193,6 @@ def cmd_report(a: argparse.Namespace) -> int:
     for n in r["notes"]:
         print(f"  note: {n}")
     print(f"wrote {Path(a.out) / 'report.json'} and {r['figure']}")
-    return 0
-
-
-def cmd_stats(a: argparse.Namespace) -> int:
-    from cogol_ros.analysis.stats import experiment_summary, format_paired
-
-    path = Path(a.result)
-    result = json.loads(path.read_text())
-    if "runs" not in result or "test_z" not in result:
-        raise ValueError(f"{path}: not a per-z experiment result (tracking, cheetah): no runs/test_z")
-    summary = experiment_summary(result)
-    print(f"{path}: {summary['seeds']} seeds; a claim holds where both 95% intervals exclude 0")
-    print(format_paired(summary))
-    for name, per_algo in summary["iqm"].items():
-        print(f"IQM over the {name} z: " + ", ".join(f"{k} {v['iqm']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"
-                                                  for k, v in per_algo.items()))
-    from cogol_ros.reproduce.console import confirmatory_claims
-
-    for line in confirmatory_claims({"summary": summary}):  # a confirmatory protocol's claims, as listed before its run
-        print(line)
-    if a.write:
-        result["summary"] = summary
-        path.write_text(json.dumps(result, indent=1))
-        print(f"wrote the summary into {path}")
     return 0
 
 
@@ -342,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the context VAE's decoder (default gaussian; mixture for jump processes)")
     t.add_argument("--reconstruction-steps", type=int, default=None,
                    help="transitions per sequence whose NLL the VAE's loss averages (default 1, the paper's; more "
-                        "when the belief pays off only on rare steps: docs/results.md section 3)")
+                        "when the belief pays off only on rare steps: docs/results/cheetah.md section 3)")
     t.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every_episodes,
                    help="episode rounds between checkpoints")
     t.add_argument("--vae-pretrain-steps", type=int, default=d.vae_pretrain_steps,
@@ -415,45 +309,16 @@ def build_parser() -> argparse.ArgumentParser:
     fh.add_argument("--out", required=True, help=".npz or .csv")
     fh.set_defaults(func=cmd_situations_from_history)
 
-    u = sub.add_parser("up", help="start the node stack (sim, belief, policy, feed, recorder) as processes")
-    _stack_args(u)
-    u.add_argument("checkpoint", help="a policy .safetensors (or its export), an inventory rule .json or a lost-sales "
-                                      "hindsight policy (the policy node runs those two as rules)")
-    u.set_defaults(func=cmd_up)
-
     x = sub.add_parser("export", help="a policy checkpoint as ONNX graphs (encoder step, actor) for onnxruntime")
     x.add_argument("checkpoint", help="a policy .safetensors")
     x.add_argument("--out", required=True, help="folder for actor.onnx and encoder_step.onnx (created)")
     x.set_defaults(func=cmd_export)
 
-    r = sub.add_parser("reproduce", help="run an experiment of docs/results.md (JSON + PNG)")
-    r.add_argument("name", choices=["tracking", "belief", "cheetah", "inventory", "deploy", "theory", "lost-sales",
-                                    "lost-sales-learned", "lost-sales-offline"])
-    r.add_argument("--out", default="out/reproduce",
-                   help="results go into OUT/NAME/<protocol>/ (a protocol changed by --steps, --seeds ...: "
-                        "<protocol>+steps=N...)")
-    r.add_argument("--seeds", default=None, help="comma separated (default: the experiment's protocol)")
-    r.add_argument("--steps", type=int, default=None, help="training budget per run (default: the protocol's)")
-    r.add_argument("--protocol", default=None, metavar="NAME",
-                   help="one of the experiment's named protocols (VERSIONS of its class; default: the latest; "
-                        "docs/results.md names the one of each figure)")
-    r.add_argument("--workers", type=int, default=None, help="training runs in parallel (default 2)")
-    r.add_argument("--ray", default=None, metavar="ADDRESS|auto",
-                   help="run the training jobs as Ray tasks on this cluster (pip install 'cogol-ros[ray]')")
-    r.add_argument("--eval-episodes", type=int, default=None)
-    r.add_argument("--env-arg", action="append", metavar="NAME=VALUE",
-                   help="tracking, cheetah, inventory: an environment keyword argument (e.g. num_skus=3)")
-    r.add_argument("--checkpoint", default=None, help="belief, deploy: default the shipped tracking COGOL policy")
-    r.set_defaults(func=cmd_reproduce)
-
+    from cogol_ros.inventory.backtest import add_adapt_parser
     from cogol_ros.inventory.backtest import add_parser as add_backtest
 
     add_backtest(sub)
-
-    st = sub.add_parser("stats", help="paired per-seed differences and IQM of an experiment's result JSON")
-    st.add_argument("result", help="e.g. docs/figures/tracking/10-seeds/tracking.json")
-    st.add_argument("--write", action="store_true", help="store the summary in the result file")
-    st.set_defaults(func=cmd_stats)
+    add_adapt_parser(sub)
 
     from cogol_ros.deploy.report import PLOT_EPISODES
 
@@ -464,32 +329,27 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--plot-episodes", type=int, default=PLOT_EPISODES, help="episodes drawn in detail in the figure")
     rp.set_defaults(func=cmd_report)
 
-    from cogol_ros.demo import DemoConfig, demos
-
-    d, dd = sub.add_parser("demo", help="the main job: a short demonstration (each env's demo scenario)"), DemoConfig()
-    d.add_argument("--out", default=dd.out)
-    d.add_argument("--checkpoint", default=dd.checkpoint, help="default: the shipped tracking COGOL checkpoint")
-    d.add_argument("--z", type=float, default=dd.z, help="target speed (rad/s); training z are 0.5, 1, 2, 2.5")
-    d.add_argument("--episodes", type=int, default=dd.episodes)
-    d.add_argument("--seed", type=int, default=dd.seed)
-    for name in demos():
-        d.add_argument(f"--skip-{name}", dest=_skip_dest(name), action="store_true", help=f"skip the {name} part")
-    d.add_argument("--inventory-checkpoint", default=dd.inventory_checkpoint,
-                   help="default: the shipped inventory COGOL checkpoint")
-    d.add_argument("--inventory-rule", default=dd.inventory_rule, help="default: the shipped EWMA order-up-to rule file")
-    d.add_argument("--inventory-history", default=dd.inventory_history,
-                   help="a warehouse's long-format demand export (date, sku, quantity), converted by from-history")
-    d.add_argument("--inventory-sku", default=dd.inventory_sku,
-                   help="the SKU of the demand export to replay (the checkpoint has one SKU)")
-    d.add_argument("--inventory-episodes", type=int, default=dd.inventory_episodes,
-                   help="episodes per agent, each the same window")
-    d.set_defaults(func=cmd_demo)
+    for command in sorted(entry_points(group=COMMANDS), key=lambda ep: ep.name):
+        command.load()(sub)  # up, demo (cogol_bringup.commands), reproduce, stats (lab.commands)
     return p
+
+
+def command_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser for `cogol ARGV...`: an entry point's command (`cogol up`, ...) gets a parser of its own alone,
+    which needs none of the library's training configs (their defaults import torch): the launcher of a deploy-only
+    install, without torch, runs `cogol up EXPORT` (and stays small); any other command gets `build_parser()`."""
+    for command in entry_points(group=COMMANDS):
+        if argv[:1] == [command.name]:
+            p = argparse.ArgumentParser(prog="cogol", description=__doc__)
+            command.load()(p.add_subparsers(dest="command", required=True))
+            return p
+    return build_parser()
 
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        args = build_parser().parse_args(argv)  # seconds: the parser reads defaults from torch-importing configs
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = command_parser(argv).parse_args(argv)  # build_parser: seconds, its configs import torch
         return args.func(args)
     except (ValueError, FileNotFoundError) as e:
         print(f"cogol: error: {e}", file=sys.stderr)

@@ -5,7 +5,9 @@ and shut down in order; a watchdog armed by the first signal ends the process af
 non-zero code, should that order hang. A stop signal while the node is still being imported or built (torch can
 take many seconds to load) is taken when the build is done (the process then exits with 0 without spinning; a
 second signal meanwhile ends it at once with 128 + the signal): no KeyboardInterrupt traceback, because a node
-module run as a program installs these handlers before its heavy imports (`install_stop_signals`).
+module run as a program installs these handlers before its heavy imports (`install_stop_signals`). Once the node
+is destroyed and shut down, stop signals are ignored (`ignore_stop_signals`): a repeated Ctrl-C during the exit
+leaves the clean stop's code.
 
 A launcher that starts nodes as its children (`cogol up`, the launch file) puts its pid in PARENT_ENV: the
 node then stops when that process is gone (killed with -9 included), by the kernel's parent-death signal
@@ -82,7 +84,7 @@ def _arm_watchdog(signum: int) -> None:
     watchdog.daemon = True  # never keeps a finished process alive
     watchdog.start()
     # a backstop in C for a hang that holds the GIL (the timer above is Python and would wait for it):
-    # 2.5 s later, every thread's stack and exit code 1, still before a launcher's kill (deploy.stack.STOP_WAIT_S,
+    # 2.5 s later, every thread's stack and exit code 1, still before a launcher's kill (cogol_bringup.stack.STOP_WAIT_S,
     # 20 s), so the stacks of such a hang reach the log
     faulthandler.dump_traceback_later(STOP_GRACE_S + 2.5, exit=True, file=sys.stderr)
 
@@ -98,6 +100,19 @@ def _on_stop_signal(signum, frame) -> None:
         return
     _STOP["at"] = time.monotonic()
     request_stop(signum)
+
+
+def ignore_stop_signals() -> None:
+    """Ignore further stop signals: for a process whose node is destroyed and whose context is shut down, so that
+    all that is left is to exit. Why: Python's finalisation puts the default action back on every signal it
+    handled (SIGINT then kills the process, -2), and a Fast DDS teardown in the exit takes tens of ms, so a
+    second Ctrl-C 50-150 ms after the first (a user pressing twice, or the terminal's and the launcher's copy)
+    turned a clean stop into a death by signal. An ignored signal stays ignored through finalisation; the
+    watchdog armed by the first signal still ends an exit that hangs."""
+    import signal
+
+    for name in STOP_SIGNALS:
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
 
 
 def install_stop_signals() -> None:
@@ -188,6 +203,45 @@ def realtime_scheduling(logger=None) -> int:
     return prio
 
 
+DISCOVERY_PROFILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fastdds_profile.xml")
+"""The stack's Fast DDS profile: the defaults but 20 initial participant announcements (Fast DDS: 5)."""
+PROFILE_ENVS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def fast_discovery() -> None:
+    """Point Fast DDS at the stack's profile (`DISCOVERY_PROFILE`) unless a profile file is set already: with Fast
+    DDS's 5 initial announcements the sim was often matched with a reader created before it (a launcher's, a
+    monitor's) only at the next periodic announcement, 3 s later, which made the first action come at about 4 s
+    instead of 1-2 s (docs/benchmarks.md, "Issue 33, items 2-4"). Call before `rclpy.init`."""
+    if not any(os.environ.get(k) for k in PROFILE_ENVS) and os.path.isfile(DISCOVERY_PROFILE):
+        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = DISCOVERY_PROFILE
+
+
+LOCK_MEMORY_ENV = "COGOL_LOCK_MEMORY"
+"""What the launchers set ("1", `StackConfig.realtime`) for the control loop's nodes: lock the process's memory."""
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
+
+
+def lock_memory(logger=None) -> bool:
+    """With `COGOL_LOCK_MEMORY=1`: lock the process's pages in RAM, those mapped now and later, each once it is
+    touched (mlockall MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT), as real-time ROS 2 loops do: a page of the loop is
+    then never paged out and faulted back in the middle of a step. ONFAULT faults nothing in ahead, so the resident
+    memory stays what the process uses (without it every mapped library and thread stack would be made resident:
+    hundreds of MB). Where the process may not (no CAP_IPC_LOCK and a low RLIMIT_MEMLOCK, or a kernel without
+    ONFAULT) one warning, and the node runs unlocked. Returns whether the memory is locked."""
+    if os.environ.get(LOCK_MEMORY_ENV, "").strip() not in ("1", "true"):
+        return False
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) != 0:
+        err = ctypes.get_errno()
+        _warn(logger, f"cannot lock the memory ({os.strerror(err)}; it needs CAP_IPC_LOCK or `ulimit -l unlimited`): "
+                      "running unlocked")
+        return False
+    return True
+
+
 def _warn(logger, text: str) -> None:
     if logger is not None:
         logger.warning(text)
@@ -211,6 +265,8 @@ def init_node_process(args=None) -> None:
     from rclpy.logging import get_logger
 
     realtime_scheduling(get_logger("node_runtime"))
+    lock_memory(get_logger("node_runtime"))
+    fast_discovery()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except rclpy_implementation.RCLError as e:  # e.g. -p env_kwargs:={"a": 1} without the YAML quotes
@@ -332,6 +388,7 @@ def run_node(name: str, make_node, args=None, start_errors: tuple[type[Exception
         for n in _nodes(node) if node is not None else []:
             n.destroy_node()
         rclpy.try_shutdown()
+        ignore_stop_signals()  # the stop is done: a repeated Ctrl-C must not kill the exit (see there)
     if node is not None and exit_code is not None:  # after destroy: closing (a bag) can fail too
         code = int(exit_code(node))
     if code:

@@ -85,11 +85,12 @@ class MatchedPublisher:
         self._wait = WaitLog(node.get_logger(), f"holding the first {self.topic_name}")
 
     def publish(self, msg) -> None:
+        """Publish `msg` (a message, or its serialized bytes) now, or hold it until the subscribers are matched."""
         if self.open or self._ready():
             return self.pub.publish(msg)
         from rclpy.serialization import serialize_message
 
-        self._queue.append(serialize_message(msg))
+        self._queue.append(msg if isinstance(msg, bytes) else serialize_message(msg))
         self.held += 1
         if self._timer is None:
             self._timer = self.node.create_timer(0.01, self._on_timer)

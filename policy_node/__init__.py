@@ -79,10 +79,22 @@ def _check_backend(backend: str) -> None:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
 
 
-def _check_layout(path: str, meta: dict):
-    from cogol_ros.deploy.contract import layout
+def _check_layout(path: str, meta: dict, carried: dict | None = None):
+    """The message `Layout` of the agent's env, checked against its description: the one an export carries
+    (`carried`, written by `cogol export`: no env module, MuJoCo or gymnasium is imported for it) or else the
+    env's own (`cogol_ros.deploy.contract.layout`). A sim whose layout differs from a carried one is refused at
+    its begin event (`policy_node.sim_check`)."""
+    from cogol_ros.deploy.contract import ContractError, Layout, layout
 
-    lay = layout(meta["env"], **meta.get("env_kwargs", {}))
+    if carried is not None:
+        try:
+            lay = Layout.from_dict(carried)
+        except ContractError as e:
+            raise ValueError(f"{path}: {e}") from None
+        if lay.env != meta["env"]:
+            raise ValueError(f"{path}: its message layout is of {lay.env}, its policy of {meta['env']}")
+    else:
+        lay = layout(meta["env"], **meta.get("env_kwargs", {}))
     for what, names in (("state", lay.state_names), ("situation", lay.situation_names), ("action", lay.action_names)):
         if tuple(meta[f"{what}_names"]) != tuple(names):
             raise ValueError(f"{path}: {what} channels {meta[f'{what}_names']} differ from the "
@@ -99,7 +111,7 @@ def load_policy(path: str, backend: str = "auto", needs: tuple[str, ...] | None 
     if not path:
         raise ValueError("parameter checkpoint is required: --ros-args -p checkpoint:=/path/policy.safetensors")
     policy = backends.load(path, backend, threads=1, needs=needs)  # one small network per message
-    return policy, _check_layout(path, policy.meta)
+    return policy, _check_layout(path, policy.meta, getattr(policy, "message_layout", None))
 
 
 def load_agent(checkpoint: str, rule: str, backend: str = "auto"):

@@ -34,7 +34,8 @@ from cogol_ros.deploy.contract import ContractError, Rejected, belief_names, par
 from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import Diagnostics
 from node_runtime.managed import ManagedNode
-from node_runtime.messages import doubles, stamp_ns
+from node_runtime.cdr import JointStateCodec
+from node_runtime.messages import JointStateReader
 from node_runtime.params import declare_config
 from node_runtime.process import run_node
 from node_runtime.startup import MatchedPublisher, WaitLog, parse_wait_for
@@ -61,7 +62,8 @@ class BeliefNode(ManagedNode):
         self._gate_wait = WaitLog(self.get_logger(), "advertising belief")
         self.on_belief = None
         """Called with (header, b_t, c_t) for each belief, before it is published: a policy node in this
-        process (`policy_node.agent`) takes both without a DDS hop (c_t as this node read and checked it)."""
+        process (`policy_node.agent`) takes both without a DDS hop (c_t as this node read and checked it; the
+        header a `node_runtime.cdr.Stamped`)."""
         self.autostart()
 
     def _apply(self, cfg: BeliefNodeConfig):
@@ -75,13 +77,15 @@ class BeliefNode(ManagedNode):
         self.input = agent_input(self.policy)
         if not self.input.has("belief"):
             raise ValueError(f"{path}: a {self.input.algo!r} policy has no belief; run policy_node alone")
-        self._out = msg_type("belief")(name=belief_names(self.policy.belief_dim))  # reused: publish copies it
+        # the control loop's messages as bytes, packed and read without message objects (node_runtime.cdr)
+        self._out = JointStateCodec(belief_names(self.policy.belief_dim))
+        self._situation = JointStateReader(self.layout.situation_names)
 
     def _activate(self):
         self._order = StampOrder("situation")  # a fresh belief on the first situation after activation
         self._sub = self.create_subscription(msg_type("situation"), "situation", self._on_situation,
                                              subscriber_qos("situation"),
-                                             event_callbacks=self._diag.lost_events("situation"))
+                                             event_callbacks=self._diag.lost_events("situation"), raw=True)
         self._events = self.create_subscription(msg_type("episode"), "episode", self._on_episode, qos("episode"))
         self._gate = self.create_timer(0.05, self._on_gate)
 
@@ -127,12 +131,12 @@ class BeliefNode(ManagedNode):
             self.refuse(reason)
 
     # -- messages in -----------------------------------------------------------------------------
-    def _on_situation(self, msg):
+    def _on_situation(self, data: bytes):
         t0 = time.perf_counter()
-        h = msg.header
+        names, h, position, _, _ = self._situation.read(data)
         try:
-            c = self.layout.situation_from(msg.name, msg.position)  # Rejected with its kind
-            if self._order.admit(h.frame_id, stamp_ns(h)):
+            c = self.layout.situation_from(names, position)  # Rejected with its kind
+            if self._order.admit(h.frame_id, h.stamp):
                 self.policy.reset()
                 self._diag.count("resets")
                 self._diag.values["episode"] = h.frame_id
@@ -144,16 +148,13 @@ class BeliefNode(ManagedNode):
         if not np.all(np.isfinite(b)):  # only a broken checkpoint gets here; its history is poisoned
             self.policy.reset()
             return self._diag.reject("situation", Rejected("nonfinite_belief",
-                                                           f"situation of stamp {stamp_ns(h)} ns gave belief {b}"))
+                                                           f"situation of stamp {h.stamp} ns gave belief {b}"))
         self._diag.count("msgs_situation")
         if self.on_belief is not None:  # the action first: it is the loop's critical path
             self.on_belief(h, b, c)
         if self._pub is None:  # a situation came before the gate saw its publisher
             self._open()
-        out = self._out
-        out.header = h
-        out.position = doubles(b)
-        self._pub.publish(out)
+        self._pub.publish(self._out.pack(h.stamp, h.frame_id, position=b))
         self._diag.count("msgs_belief")
         self._diag.latency.add(time.perf_counter() - t0)
 

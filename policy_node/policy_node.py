@@ -31,12 +31,14 @@ if __name__ == "__main__":  # run as a program: a stop signal while the imports 
 import dataclasses
 import time
 
+import numpy as np
+
 from cogol_ros.deploy.contract import ContractError, Rejected, belief_names, by_name, parse_episode_event, safe_tag
-from cogol_ros.envs import adapter
 from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import LOG_THROTTLE_S, Diagnostics
 from node_runtime.managed import ManagedNode
-from node_runtime.messages import doubles, stamp_ns
+from node_runtime.cdr import JointStateCodec, float64_array
+from node_runtime.messages import JointStateReader
 from node_runtime.params import declare_config
 from node_runtime.process import run_node
 from node_runtime.startup import MatchedPublisher, WaitLog, parse_wait_for
@@ -86,16 +88,19 @@ class PolicyNode(ManagedNode):
         self.pairer = StampPairer(PairerConfig(self.input.topics, cfg.input_timeout, cfg.max_pending),
                                   counts=self._diag.counters)
         self._belief_names = belief_names(self.input.dim_of("belief")) if self.input.has("belief") else []
-        self._safe = doubles(self.policy.safe_action)
-        self._action = msg_type("action")(name=list(self.layout.action_joints))  # reused: publish copies it
-        self._cmd = msg_type("action_cmd")()
+        self._safe = np.asarray(self.policy.safe_action, dtype=np.float64)
+        # the control loop's messages as bytes, packed and read without message objects (node_runtime.cdr)
+        self._action = JointStateCodec(self.layout.action_joints)
+        self._read = {"state": JointStateReader(self.layout.joints),
+                      "situation": JointStateReader(self.layout.situation_names),
+                      "belief": JointStateReader(self._belief_names)}
 
     def _activate(self):
         parts = self.input.topics  # the state first: it times out, and the action copies its header
         topics = [t for t in parts[1:] if not (self.local_belief and t in LOCAL_PARTS)]
         self._diag.error = None
         self._subs = [self.create_subscription(msg_type(t), t, getattr(self, f"_on_{t}"), subscriber_qos(t),
-                                               event_callbacks=self._diag.lost_events(t)) for t in topics]
+                                               event_callbacks=self._diag.lost_events(t), raw=True) for t in topics]
         self._events = self.create_subscription(msg_type("episode"), "episode", self._on_episode, qos("episode"))
         self._timer = self.create_timer(self.pairer.cfg.timeout / 4, self._on_tick)
         self._gate = self.create_timer(0.05, self._on_gate)
@@ -140,7 +145,7 @@ class PolicyNode(ManagedNode):
         outputs = self.layout.policy_topics  # no action_cmd mirror where the sim publishes the orders
         self._pubs = {t: MatchedPublisher(self, msg_type(t), t, qos(t), self._want.get(t, 0)) for t in outputs}
         self._subs.append(self.create_subscription(msg_type("state"), "state", self._on_state, subscriber_qos("state"),
-                                                   event_callbacks=self._diag.lost_events("state")))
+                                                   event_callbacks=self._diag.lost_events("state"), raw=True))
 
     def _on_episode(self, msg):
         try:
@@ -153,33 +158,36 @@ class PolicyNode(ManagedNode):
             self.refuse(reason)
 
     # -- messages in -----------------------------------------------------------------------------
-    def _on_state(self, msg):
+    def _on_state(self, data: bytes):
         now = time.perf_counter()
-        lay = self.layout
+        names, h, position, velocity, _ = self._read["state"].read(data)
         try:
-            s = lay.joint_to_state(msg.name, msg.position, msg.velocity)
+            s = self.layout.joint_to_state(names, position, velocity)
         except Rejected as e:
             return self._diag.reject("state", e)
-        self._offer("state", msg.header, (s, msg.header), now)
+        self._offer("state", h, (s, h), now)
 
-    def _on_situation(self, msg):
+    def _on_situation(self, data: bytes):
         now = time.perf_counter()
+        names, h, position, _, _ = self._read["situation"].read(data)
         try:
-            v = self.layout.situation_from(msg.name, msg.position)
+            v = self.layout.situation_from(names, position)
         except Rejected as e:
             return self._diag.reject("situation", e)
-        self._offer("situation", msg.header, v, now)
+        self._offer("situation", h, v, now)
 
-    def _on_belief(self, msg):
+    def _on_belief(self, data: bytes):
         now = time.perf_counter()
+        names, h, position, _, _ = self._read["belief"].read(data)
         try:
-            v = by_name(self._belief_names, msg.name, msg.position, "belief")
+            v = by_name(self._belief_names, names, position, "belief")
         except Rejected as e:
             return self._diag.reject("belief", e)
-        self._offer("belief", msg.header, v, now)
+        self._offer("belief", h, v, now)
 
     def offer_belief(self, header, b, c) -> None:
-        """A belief b_t computed in this process (by a belief node beside it) from the situation c_t of `header`."""
+        """A belief b_t computed in this process (by a belief node beside it) from the situation c_t of `header`
+        (a `node_runtime.cdr.Stamped`)."""
         if self.active and self.pairer is not None:
             now = time.perf_counter()
             self._offer("situation", header, c, now)
@@ -187,7 +195,7 @@ class PolicyNode(ManagedNode):
 
     def _offer(self, part: str, header, value, now: float):
         try:
-            answer = self.pairer.offer(part, stamp_ns(header), header.frame_id, value, now)
+            answer = self.pairer.offer(part, header.stamp, header.frame_id, value, now)
         except Rejected as e:
             return self._diag.reject(part, e)
         self._diag.count(f"msgs_{part}")
@@ -218,21 +226,18 @@ class PolicyNode(ManagedNode):
         effort, reason = self._safe, "timeout" if answer.timed_out else None
         if not answer.timed_out:
             try:
-                effort = doubles(self._act(answer))
+                effort = self._act(answer)
             except FloatingPointError as e:  # the policy's output is non-finite
                 effort, reason = self._safe, self._unsafe("nonfinite", e)
             except ValueError as e:  # inputs finite in float64 but not in the network's float32
                 effort, reason = self._safe, self._unsafe("invalid", e)
-        action, cmd = self._action, self._cmd
-        action.header = header
+        tag = header.frame_id
         if reason is not None:  # the sim counts the policy's safe actions by this mark
-            action.header = type(header)(stamp=header.stamp, frame_id=safe_tag(header.frame_id, reason))
+            tag = safe_tag(tag, reason)
             self._diag.count("safe_actions")
-        action.effort = effort
-        cmd.data = effort
-        self._pubs["action"].publish(action)
+        self._pubs["action"].publish(self._action.pack(header.stamp, tag, effort=effort))
         if "action_cmd" in self._pubs:
-            self._pubs["action_cmd"].publish(cmd)
+            self._pubs["action_cmd"].publish(float64_array(effort))
         self._diag.count("msgs_action")
         if not answer.timed_out:  # a timeout's wait is no inference latency
             self._diag.latency.add(time.perf_counter() - answer.state_time)

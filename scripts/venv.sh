@@ -12,8 +12,8 @@ fi
 stamp="$venv/.cogol-installed"
 # A regular (not editable) install: only it puts the ROS package layout (ament index markers,
 # share/<pkg>/package.xml, lib/<pkg>/ executables) into the prefix. So the stamp covers the sources too.
-want="$(cd "$root" && find constraints.txt pyproject.toml setup.py scripts/venv.sh resource cogol_ros sim_node policy_node msgs_doc node_runtime \
-  -type f ! -name '*.pyc' ! -path '*/__pycache__/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
+want="$(cd "$root" && find constraints.txt pyproject.toml setup.py scripts/venv.sh resource cogol_ros sim_node policy_node msgs_doc node_runtime cogol_bringup lab \
+  -type f ! -name '*.pyc' ! -path '*/__pycache__/*' ! -path 'lab/results/*' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   "$venv/bin/python" -m pip install -q --disable-pip-version-check -c "$root/constraints.txt" pip setuptools wheel
   "$venv/bin/python" -m pip install -q --disable-pip-version-check -c "$root/constraints.txt" "$root[dev]"

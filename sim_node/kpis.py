@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from cogol_ros.deploy.contract import Rejected
-from cogol_ros.envs.inventory import WAREHOUSE_TERMS, warehouse_names  # the sim's message, defined with the env
+from cogol_ros.envs.warehouse_message import WAREHOUSE_TERMS, warehouse_names  # the sim's message
 from cogol_ros.inventory.kpi import COST_TERMS, InventoryKPI
 
 KPI_PER_SKU = ("fill_rate", "cycle_service_level")

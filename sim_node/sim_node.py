@@ -45,7 +45,8 @@ from cogol_ros.deploy.contract import Rejected, episode_event, ns_to_stamp
 from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import Diagnostics
 from node_runtime.flush import FLUSH_TIMEOUT, wait_all_acked
-from node_runtime.messages import StampClock, doubles, header, stamp_ns
+from node_runtime.cdr import JointStateCodec
+from node_runtime.messages import JointStateReader, StampClock, header, stamp_ns
 from node_runtime.params import declare_config
 from node_runtime.process import run_node
 from node_runtime.startup import WaitLog, parse_wait_for
@@ -84,18 +85,19 @@ class SimNode(Node):
         self._wait_for = parse_wait_for(self.get_parameter("wait_for").value, out)  # the topics this env's sim has
         self._msg = {t: msg_type(t) for t in out}
         self._pubs = {t: self.create_publisher(self._msg[t], t, qos(t)) for t in out}
-        # the messages of every step, built once and refilled (publish copies them): a JointState built per
-        # message cost more CPU than the sim's own step (bench/bench_loop.py, docs/benchmarks.md)
-        self._out = {t: self._msg[t]() for t in ("state", "situation", "reward")}
-        self._out["situation"].name = list(self.loop.layout.situation_names)
-        self._out["state"].name = list(self.loop.layout.joints)
+        # the control loop's messages as serialized bytes, packed and read once without message objects (a
+        # JointState built, converted and serialized per message cost more CPU than the sim's own step:
+        # node_runtime.cdr, docs/benchmarks.md); the reward's codec follows the env's reward terms
+        self._codec = {"state": JointStateCodec(self.loop.layout.joints),
+                       "situation": JointStateCodec(self.loop.layout.situation_names), "reward": JointStateCodec(())}
+        self._action = JointStateReader(self.loop.layout.action_joints)
         self._action_sub = self.create_subscription(msg_type("action"), "action", self._on_action,
                                                     subscriber_qos("action"),
-                                                    event_callbacks=self._diag.lost_events("action"))
-        if self.loop.external:
-            for topic, cb in (("situation_in", self._on_situation_in), ("situation_in_raw", self._on_situation_raw)):
-                self.create_subscription(msg_type(topic), topic, cb, subscriber_qos(topic),
-                                         event_callbacks=self._diag.lost_events(topic))
+                                                    event_callbacks=self._diag.lost_events("action"), raw=True)
+        self._feed_subs = [self.create_subscription(msg_type(topic), topic, cb, subscriber_qos(topic),
+                                                    event_callbacks=self._diag.lost_events(topic))
+                           for topic, cb in (("situation_in", self._on_situation_in),
+                                             ("situation_in_raw", self._on_situation_raw))] if self.loop.external else []
         self.finished = Future()
         self._phase = "start"
         self._stamps = StampClock(self.get_clock())
@@ -129,8 +131,14 @@ class SimNode(Node):
     def waiting_for(self) -> tuple[list[str], list[str]]:
         """(what the first step still needs, graph subscribers of the sim's topics not matched yet)."""
         need = []
-        if self._pubs["state"].get_subscription_count() == 0 or self._action_sub.get_publisher_count() == 0:
-            need.append("an active policy (a state subscriber and an action publisher)")
+        # by the resolved names (namespace and remaps applied): a policy remapped on one side only shows which
+        lacking = []
+        if self._pubs["state"].get_subscription_count() == 0:
+            lacking.append(f"subscriber of {self._pubs['state'].topic_name}")
+        if self._action_sub.get_publisher_count() == 0:
+            lacking.append(f"publisher of {self._action_sub.topic_name}")
+        if lacking:
+            need.append(f"an active policy (no {' and no '.join(lacking)} yet)")
         for t, n in self._wait_for.items():
             have = self._pubs[t].get_subscription_count()
             if have < n:
@@ -168,7 +176,8 @@ class SimNode(Node):
             self._feed_wait.done()
             self._begin()
         else:
-            self._feed_wait.waiting("the situation feed (situation_in / situation_in_raw)")
+            self._feed_wait.waiting("the situation feed (a value on "
+                                    + " or ".join(sub.topic_name for sub in self._feed_subs) + ")")
             if not self.loop.realtime:
                 self._arm_deadline()
 
@@ -225,14 +234,10 @@ class SimNode(Node):
         tag = self.loop.episode.tag
         self.loop.gate.open(stamp, tag)
         _, position, velocity = self.loop.layout.state_to_joint(self.loop.state)
-        situation, state = self._out["situation"], self._out["state"]
-        restamp(state.header, stamp, tag)
-        state.position, state.velocity = doubles(position), doubles(velocity)
-        situation.header, situation.position = state.header, doubles(self.loop.situation)
         # the state first: a composed agent then holds s_t when its belief of c_t is done and acts at once,
         # before it publishes that belief (the situation first made the action wait for the belief's publish)
-        self._pubs["state"].publish(state)
-        self._pubs["situation"].publish(situation)
+        self._pubs["state"].publish(self._codec["state"].pack(stamp, tag, position, velocity))
+        self._pubs["situation"].publish(self._codec["situation"].pack(stamp, tag, self.loop.situation))
         self._phase = "step"
         if not self.loop.realtime:
             self._arm_deadline()
@@ -251,13 +256,10 @@ class SimNode(Node):
                 self._step_times[-1] - self._step_times[0], 1e-9)
         if not result.done:
             self._open_step(self._stamps.next())  # the next state first: it is on the loop's critical path
-        reward = self._out["reward"]
-        names = ["reward", *result.terms]
-        if reward.name != names:  # the env's reward terms: the same every step, set once
-            reward.name = names
-        restamp(reward.header, stamp, tag)
-        reward.position = doubles([result.reward, *result.terms.values()])
-        self._pubs["reward"].publish(reward)
+        names = ("reward", *result.terms)
+        if self._codec["reward"].names != names:  # the env's reward terms: the same every step, made once
+            self._codec["reward"] = JointStateCodec(names)
+        self._pubs["reward"].publish(self._codec["reward"].pack(stamp, tag, [result.reward, *result.terms.values()]))
         for topic, values in result.topics.items():  # the env's step topics: a named vector, or values only
             names = self._step_names.get(topic)
             self._pubs[topic].publish(self._msg[topic](data=values.tolist()) if names is None else
@@ -315,15 +317,16 @@ class SimNode(Node):
         self._diag.wait_for_all_acked(max(0.5, timeout - (time.monotonic() - t0)))
 
     # -- messages in -----------------------------------------------------------------------------
-    def _on_action(self, msg):
+    def _on_action(self, data: bytes):
         now = self._now()
+        names, h, _, _, effort = self._action.read(data)
         try:
-            a = self.loop.read_action(msg.name, msg.effort)
-            self.loop.gate.offer(stamp_ns(msg.header), msg.header.frame_id, a, now)
+            a = self.loop.read_action(names, effort)
+            self.loop.gate.offer(h.stamp, h.frame_id, a, now)
         except Rejected as e:
             return self._diag.reject("action", e)
         self._diag.count("msgs_action")
-        stamp = stamp_ns(msg.header)
+        stamp = h.stamp
         self._answered = stamp
         self._diag.latency.add((now - stamp) * 1e-9)
         if not self.loop.realtime:
@@ -352,12 +355,6 @@ class SimNode(Node):
     def _publish_event(self, event: str, tag: str, stamp: int, **fields):
         data = episode_event(event, tag, ns_to_stamp(stamp), **fields)
         self._pubs["episode"].publish(self._msg["episode"](data=data))
-
-
-def restamp(h, stamp: int, tag: str) -> None:
-    """Set a reused message's header to `stamp` (ns) and `tag` in place (no Header or Time built per step)."""
-    h.stamp.sec, h.stamp.nanosec = ns_to_stamp(stamp)
-    h.frame_id = tag
 
 
 def main(args=None):

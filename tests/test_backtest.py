@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from cogol_ros.data.history import HistoryConfig, from_history
-from cogol_ros.inventory.backtest import backtest, label, paired, table
+from cogol_ros.inventory.backtest import backtest, label, table
+from cogol_ros.inventory.history_replay import paired
 from cogol_ros.inventory.base_stock import evaluate_on_history
 from cogol_ros.inventory.rules import make_rule
 

@@ -164,7 +164,7 @@ def test_cli_trains_seeds_into_one_folder_each(tmp_path):
 
 
 def test_reproduce_jobs_group_an_algorithms_seeds():
-    from cogol_ros.reproduce.runs import Protocol, seed_groups
+    from lab.reproduce.runs import Protocol, seed_groups
 
     assert seed_groups(Protocol()) == [(0, 1, 2, 3, 4)]  # 4 algos keep 2 workers busy
     assert seed_groups(Protocol(algos=("cogol",), workers=2)) == [(0, 1), (2, 3, 4)]

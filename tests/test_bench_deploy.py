@@ -51,6 +51,10 @@ def test_a_tiny_run_compares_the_backends():
     assert ratio == pytest.approx(r["onnx"]["nodes"]["belief"]["rss_mb"] / r["torch"]["nodes"]["belief"]["rss_mb"])
     assert ratio < 1.0  # a node without torch holds less
     assert "first action" in proc.stdout and "load average" in proc.stdout
+    for b in ("torch", "onnx"):  # `cogol up` itself, sampled while its nodes ran its one episode
+        launcher = r[b]["launcher"]
+        assert launcher["returncode"] == 0 and 20 < launcher["rss_mb"] <= launcher["max_mb"], (b, launcher)
+    assert "launcher `cogol up` on onnx" in proc.stdout
     calls = r["calls_us"]
     for name in ("torch", "traced", "onnx"):
         assert calls[name]["update_belief"] > 0 and calls[name]["act_from"] > 0

@@ -46,8 +46,11 @@ def test_proc_parsing(bench):
     assert bench.proc_cpu_s(Path("/proc/self/stat").read_text()) >= 0.0
     assert bench.node_of("/venv/bin/python\0-m\0policy_node.belief_node\0--ros-args\0") == "belief"
     assert bench.node_of("python\0-m\0sim_node.sim_node\0") == "sim"
-    assert bench.node_of("python\0bench/bench_loop.py\0--role\0ping\0") is None
+    assert bench.node_of("python\0bench/anchor_pair.py\0--role\0source\0") is None
     assert bench.node_of("python\0-m\0policy_node.agent\0") == "agent"  # --compose: belief + policy
+    assert bench.main_thread_wakes("Name:\tpython\nvoluntary_ctxt_switches:\t1234\n"
+                                   "nonvoluntary_ctxt_switches:\t5\n") == 1234
+    assert bench.main_thread_wakes(Path("/proc/self/status").read_text()) >= 0
 
 
 @pytest.mark.timeout(150)
@@ -59,7 +62,7 @@ def test_a_tiny_run_prints_its_numbers(backend):
     assert proc.returncode == 0, proc.stderr[-3000:]
     lines = proc.stdout.strip().splitlines()
     r = json.loads(lines[-1])
-    assert lines[1].startswith("ping-pong round trip") and lines[2].startswith("lockstep loop period")
+    assert lines[1].startswith("bare pair round trip") and lines[3].startswith("lockstep loop period")
     pp, loop = r["pingpong"], r["loop"]
     assert pp["n"] == 200 and 0 < pp["rtt_p50_ms"] <= pp["rtt_p99_ms"] and pp["pinger_cpu_ms_per_rtt"] > 0
     assert loop["steps"] == loop["rewards_heard"] == 50 and loop["periods"] == 49
@@ -68,5 +71,23 @@ def test_a_tiny_run_prints_its_numbers(backend):
     for name, v in r["nodes"].items():
         assert 0 < v["latency_p50_ms"] <= v["latency_p99_ms"], name
     assert r["ratio_period_to_rtt_p50"] == pytest.approx(loop["period_p50_ms"] / pp["rtt_p50_ms"])
+    # the pair runs on the nodes' executor; its own lockstep period is at least its round trip
+    assert pp["rtt_p50_ms"] <= pp["period_p50_ms"] and r["executor"] == "events" and r["rt_priority"] == 0
+    assert r["ratio_period_to_pair_period_p50"] == pytest.approx(loop["period_p50_ms"] / pp["period_p50_ms"])
     assert r["compose"] is False and r["executor"] in ("events", "single") and "aim of 3" in lines[-3]
     assert r["domain"] == domain and r["backend"] == backend and f"and {backend}" in lines[-3]
+
+
+@pytest.mark.timeout(150)
+def test_a_tiny_realtime_run_is_the_composed_agent_on_the_export():
+    """--realtime: the stack as `cogol up EXPORT --realtime` runs it (composed, onnxruntime, SCHED_FIFO 20 where
+    permitted, locked memory); the executor's wakes per step are reported for each process."""
+    domain = random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--steps", "50", "--pings", "200", "--domain", str(domain),
+                           "--realtime"], cwd=REPO, capture_output=True, text=True, timeout=140)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert r["realtime"] and r["compose"] and r["backend"] == "onnx" and r["rt_priority"] == 20
+    assert {"agent", "sim"} <= set(r["nodes"]) and r["loop"]["rewards_heard"] == 50
+    assert all(v["wakes_per_step"] is None or v["wakes_per_step"] >= 0 for v in r["nodes"].values())
+    assert "the real-time configuration" in proc.stdout

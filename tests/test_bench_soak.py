@@ -78,7 +78,8 @@ def test_a_short_soak_prints_its_figures():
                            "--warmup", "1", "--domain", str(domain), "--stages", "--rt-priority", "5"], cwd=REPO, capture_output=True, text=True,
                           timeout=220)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    r = json.loads(proc.stdout.strip().splitlines()[-1])["runs"]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    r, (pair,) = out["runs"], out["anchors"]
     assert len(r) == 1 and r[0]["rate_hz"] == 50 and r[0]["layout"] == "separate"
     f = r[0]
     assert f["steps"] >= 100 and f["actions"] + f["missing"] == f["steps"]  # 4 s at 50 Hz, one second dropped
@@ -89,3 +90,26 @@ def test_a_short_soak_prints_its_figures():
     assert "missed deadlines" in proc.stdout and "CPU share" in proc.stdout
     assert f["rt_priority"] == 5 and f["stages"]["step stamp to the action written"]["p50_ms"] > 0
     assert "stage the belief node wrote b_t" in proc.stdout
+    # the bare pair at the same rate and priority (anchor_pair.py), measured the same way, and the run against it
+    assert pair["rate_hz"] == 50 and pair["rt_priority"] == 5 and pair["executor"] == "events"
+    assert pair["steps"] >= 100 and pair["actions"] + pair["missing"] == pair["steps"]
+    assert pair["tick"]["p50_ratio"] == pytest.approx(1.0, abs=0.1) and pair["latency"]["p50_ms"] > 0
+    v = f["vs_anchor"]
+    assert v["latency_p50_ratio"] == pytest.approx(f["latency"]["p50_ms"] / pair["latency"]["p50_ms"])
+    assert v["late"] == {"stack": f["late"], "pair": pair["late"]}
+    assert v["pair_misses"] == [k for k, ok in pair["aims"].items() if not ok]
+    assert "bare pair (anchor_pair.py" in proc.stdout and "against the bare pair: latency p50" in proc.stdout
+
+
+@pytest.mark.timeout(240)
+def test_a_short_realtime_soak_runs_the_composed_agent_on_an_export():
+    """--realtime: the checkpoint is exported first, the layout is compose, SCHED_FIFO 20 for the stack and the pair."""
+    domain = random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--seconds", "2", "--rates", "50", "--warmup", "1",
+                           "--domain", str(domain), "--realtime"], cwd=REPO, capture_output=True, text=True, timeout=220)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    (f,), (pair,) = out["runs"], out["anchors"]
+    assert f["realtime"] and f["layout"] == "compose" and f["rt_priority"] == 20 and pair["rt_priority"] == 20
+    assert {"sim", "agent"} <= set(f["cpu_share"]) and f["steps"] >= 50
+    assert "(cogol up --realtime)" in proc.stdout

@@ -300,25 +300,33 @@ def test_cogol_as_a_process(tmp_path):
     assert bad.stderr.startswith("cogol: error: --z '1.5;x': ") and "Traceback" not in bad.stderr
 
 
-def test_the_demos_tracking_note_names_the_shipped_seeds_and_the_protocols_paired_result():
-    """What the demo prints beside its own episodes (demo.tracking_selection_note) comes from the shipped selection
-    record: each checkpoint's seed and rank, the protocol's seed count and every test z's paired result with
-    its verdict, so its one sample cannot be read as the conclusion."""
-    from cogol_ros import demo
+def test_the_demos_notes_name_the_shipped_seeds_and_quote_the_headline_claims_as_their_json_has_them():
+    """What the demo prints beside its own episodes comes from the shipped selection records: each checkpoint's seed
+    and rank and the protocol it comes from (the headline one, retrained: its scores beside the protocol's row), and
+    the headline protocol's listed claims, which equal those of the headline result (so its one sample cannot be
+    read as the conclusion, nor an exploratory result as the headline)."""
+    from cogol_bringup import demo
 
     sel = json.loads((demo.ASSETS / "tracking_selection.json").read_text())
-    z = float(sel["z_test"][1])
-    text = demo.tracking_selection_note(sel, z)
+    text = demo.tracking_selection_note(sel, 3.0)
     for algo, s in sel["algos"].items():
         assert f"{algo:>12}: seed {s['seed']}, rank {s['rank']}" in text
-    assert f"the protocol's {sel['seeds']} seeds" in text and sel["result"] in text
-    for key, r in sel["paired"].items():
-        verdict = {"above": "cogol better", "below": "situational better", "no": "not established"}[r["holds"]]
-        line = f"z = {key:>11}: {r['mean']:+8.1f} [{r['ci95'][0]:+.1f}, {r['ci95'][1]:+.1f}]  {verdict}"
-        assert line in text
-        assert (line + "  <- this demo's z" in text) == (float(key) == z)
-    if sel.get("protocol"):
-        assert f"protocol {sel['protocol']!r}" in text
+        if "reproduced" in s and not s["reproduced"]:  # a retrained seed says how far it is from its row
+            assert f"pooled test return {s['pooled_test_return_retrained']:.1f}, at most" in text
+    assert sel["protocol"] == sel["headline"]["protocol"] and f"the headline protocol {sel['protocol']!r} (" in text
+    inventory = json.loads((demo.ASSETS / "inventory_selection.json").read_text())
+    for sel, text, path in ((sel, text, "lab/results/tracking/confirmatory/tracking.json"),
+                            (inventory, demo.inventory_selection_note(inventory),
+                             "lab/results/inventory/6-confirmatory/inventory.json")):
+        result = json.loads((REPO / path).read_text())["summary"]["confirmatory"]
+        assert sel["headline"]["result"] == path and sel["headline"]["protocol"] == result["protocol"]
+        assert len(sel["headline"]["claims"]) == len(result["claims"])
+        for shipped, c in zip(sel["headline"]["claims"], result["claims"]):
+            assert shipped == {k: c[k] for k in shipped}
+            line = (f"{'holds' if c['holds'] else 'not established'}: {c['name']}: {c['mean']:+.1f} "
+                    f"[{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}], Holm p {c['p_holm']:.2g}")
+            assert line in text, line
+        assert "paired" not in sel or "cogol - situational per seed" not in text  # no exploratory comparison
 
 
 def test_an_import_that_ctrl_c_interrupts_exits_130_quietly(monkeypatch, capsys):

@@ -39,8 +39,8 @@ def _field_defaults(cls) -> dict[str, object]:
 
 def _sources():
     from cogol_ros.data.history import HistoryConfig
-    from cogol_ros.demo import DemoConfig
-    from cogol_ros.deploy.stack import StackConfig
+    from cogol_bringup.demo import DemoConfig
+    from cogol_bringup.stack import StackConfig
     from cogol_ros.learn.sac import SACConfig
     from cogol_ros.learn.trainer import TrainConfig
 
@@ -86,8 +86,8 @@ def test_eval_and_report_defaults_are_their_functions():
 def test_the_stacks_node_fields_default_to_the_node_configs():
     """StackConfig's sim and policy fields are the node configs' defaults; the long waits of the demo and of
     `cogol reproduce deploy` are one constant."""
-    from cogol_ros.deploy.stack import PATIENT_TIMEOUTS, StackConfig
-    from cogol_ros.reproduce.deploy import DeployExperiment
+    from cogol_bringup.stack import PATIENT_TIMEOUTS, StackConfig
+    from lab.reproduce.deploy import DeployExperiment
     from policy_node import PolicyNodeConfig
     from sim_node.loop import SimConfig
 

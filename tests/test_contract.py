@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from cogol_ros.deploy.contract import (ContractError, Rejected, belief_names, by_name, episode_event, finite_vector,
-                                       layout, load_contract, parse_episode_event)
+from cogol_ros.deploy.contract import (ContractError, Layout, Rejected, belief_names, by_name, episode_event,
+                                       finite_vector, layout, load_contract, parse_episode_event)
 
 
 def test_finite_vector_accepts_exactly_n_finite_values():
@@ -172,3 +172,18 @@ def test_the_contract_names_each_envs_declared_situation_ranges():
     np.testing.assert_array_equal(lay.situation_from(["target_cos", "target_sin"], [1.0, 0.0]), [1.0, 0.0])
     with pytest.raises(ContractError, match="off the unit circle"):
         lay.situation_from(["target_cos", "target_sin"], [5.0, -7.0])
+
+
+@pytest.mark.parametrize("env, kwargs", [("tracking", {}), ("cheetah-goal", {}), ("inventory", {"num_skus": 2}),
+                                         ("inventory", {"model": "lost_sales"})])
+def test_a_layout_round_trips_through_json(env, kwargs):
+    """What `cogol export` writes into an export (`cogol.layout`) reads back as the same layout."""
+    lay = layout(env, **kwargs)
+    assert Layout.from_dict(json.loads(json.dumps(lay.to_dict()))) == lay
+
+
+def test_a_layout_from_data_that_is_none_is_a_contract_error():
+    with pytest.raises(ContractError, match="not a message layout"):
+        Layout.from_dict({"env": "tracking", "state_names": "robot_cos"})
+    with pytest.raises(ContractError, match="not a message layout"):
+        Layout.from_dict({"env": "tracking", "wheels": []})

@@ -1,5 +1,5 @@
-"""The documents name only what is there: every docs/figures path they cite exists, every protocol they name is in
-its experiment's `VERSIONS`, every `cogol reproduce ... --out docs/figures` writes the folder whose result they
+"""The documents name only what is there: every lab/results path they cite exists, every protocol they name is in
+its experiment's `VERSIONS`, every `cogol reproduce ... --out lab/results` writes the folder whose result they
 quote, each summary row of docs/results.md quotes its experiment's `HEADLINE`, and each committed result lies in the
 folder of the protocol its JSON records (its rule files in the rule set's shared folder)."""
 import importlib.util
@@ -11,12 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from cogol_ros.reproduce.experiments import EXPERIMENTS, plan
+from lab.reproduce.experiments import EXPERIMENTS, plan
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = ["README.md", "docs/results.md", "docs/benchmarks.md", "docs/checkpoints.md", "docs/theory.md"]
-FIGURES = ROOT / "docs" / "figures"
-PATH = re.compile(r"docs/figures(?:/[^\s`'\")\]]*)?")
+DOCS = ["README.md", "docs/results.md", "docs/benchmarks.md", "docs/checkpoints.md", "docs/theory.md",
+        *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs" / "results").glob("*.md"))]
+FIGURES = ROOT / "lab" / "results"
+PATH = re.compile(r"lab/results(?:/[^\s`'\")\]]*)?")
 IMAGE = re.compile(r"\]\((figures/[^)\s]+)\)")
 REPRODUCE = re.compile(r"cogol reproduce [^`#\n]*")
 QUOTED = re.compile(r"[Pp]rotocols?\s+\**\"([^\"]+)\"")
@@ -28,7 +29,7 @@ def text(doc: str) -> str:
 
 
 def cited_paths() -> list[tuple[str, str]]:
-    """(document, path relative to the checkout) of every docs/figures path and figure link."""
+    """(document, path relative to the checkout) of every lab/results path and figure link."""
     out = []
     for doc in DOCS:
         body = text(doc)
@@ -61,12 +62,12 @@ def reproduce_commands() -> list[tuple[str, str]]:
 
 def command_plan(command: str):
     """(experiment, protocol, folder, --out) of a `cogol reproduce` command, read by the CLI's own parser."""
-    from cogol_ros.cli import _parse_kv, build_parser
+    from cogol_ros.cli import parse_kv, build_parser
 
     a = build_parser().parse_args(shlex.split(command)[1:])
     given = {"eval_episodes": a.eval_episodes, "steps": a.steps, "checkpoint": a.checkpoint,
              "seeds": None if a.seeds is None else tuple(int(s) for s in a.seeds.split(",")),
-             "env_kwargs": _parse_kv(a.env_arg) or None}
+             "env_kwargs": parse_kv(a.env_arg) or None}
     exp, folder = plan(a.name, a.out, a.protocol, **{k: v for k, v in given.items() if v is not None})
     return a.name, exp.version, folder, a.out
 
@@ -78,9 +79,9 @@ def test_every_reproduce_command_names_a_protocol_of_its_experiment_and_writes_w
         name, version, folder, out = command_plan(command)  # an unknown protocol or field raises here
         assert version in EXPERIMENTS[name].protocol.VERSIONS
         line = next(ln for ln in text(doc).splitlines() if command in ln)
-        if out == "docs/figures":  # a command that writes the committed results names the protocol it writes
-            assert "--protocol" in command, f"{doc}: `{command}` leaves its protocol to LATEST"
-        if out == "docs/figures" and "not kept" not in line:
+        if out == "lab/results":  # a command that writes the committed results names the protocol it writes
+            assert "--protocol" in command, f"{doc}: `{command}` leaves its protocol to the default"
+        if out == "lab/results" and "not kept" not in line:
             assert (ROOT / folder / f"{name}.json").is_file(), f"{doc}: `{command}` writes {folder}, which has no result"
 
 
@@ -113,10 +114,10 @@ def test_each_summary_row_quotes_its_experiments_headline_protocol():
 
 
 def test_the_result_tables_commands_run_on_the_files_they_name():
-    spec = importlib.util.spec_from_file_location("result_tables", ROOT / "scripts/result_tables.py")
+    spec = importlib.util.spec_from_file_location("result_tables", ROOT / "lab/scripts/result_tables.py")
     tables = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tables)
-    files = {m.group(1) for doc in DOCS for m in re.finditer(r"result_tables\.py\s+(docs/figures/\S+\.json)", text(doc))}
+    files = {m.group(1) for doc in DOCS for m in re.finditer(r"result_tables\.py\s+(lab/results/\S+\.json)", text(doc))}
     assert len(files) >= 5
     for f in sorted(files):
         result = json.loads((ROOT / f).read_text())
@@ -146,7 +147,7 @@ def committed_results() -> list[Path]:
 
 @pytest.mark.parametrize("path", committed_results(), ids=lambda p: str(p.relative_to(FIGURES)))
 def test_a_committed_result_lies_in_its_protocols_folder(path):
-    from cogol_ros.reproduce.experiments import protocol
+    from lab.reproduce.experiments import protocol
 
     name, folder = path.parent.parent.name, path.parent.name
     assert folder in EXPERIMENTS[name].protocol.VERSIONS, f"{folder} is not a protocol of {name}"
@@ -159,10 +160,10 @@ def test_a_committed_result_lies_in_its_protocols_folder(path):
 
 def test_the_committed_results_cover_every_experiment_and_each_inventory_result_finds_its_rule_files():
     from cogol_ros.inventory.rules import DEPLOYABLE, load_rule
-    from cogol_ros.reproduce.inventory import rules_folder
+    from lab.reproduce.inventory import rules_folder
 
     without = set(EXPERIMENTS) - {p.parent.parent.name for p in committed_results()}
-    assert not without, f"experiments without a committed result in docs/figures/<name>/<protocol>/: {without}"
+    assert not without, f"experiments without a committed result in lab/results/<name>/<protocol>/: {without}"
     checked = 0
     for path in (FIGURES / "inventory").glob("*/inventory.json"):
         result = json.loads(path.read_text())
@@ -177,3 +178,80 @@ def test_the_committed_results_cover_every_experiment_and_each_inventory_result_
         checked += 1
     assert checked == 8  # protocols 2-6 with one SKU, 2-4 with three: two rule sets between them
     assert {d.name for d in (FIGURES / "inventory" / "rules").iterdir()} == {"1-sku", "3-skus"}
+
+
+RESULTS_BUDGET = 8_000_000
+"""Bytes of tracked result files (lab/results): compact JSON, 64-colour figures, no plot data a command regenerates."""
+
+
+def test_the_tracked_results_stay_within_their_budget():
+    import subprocess
+
+    try:
+        listed = subprocess.run(["git", "ls-files", "-z", "lab/results"], cwd=ROOT, capture_output=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout")
+    files = [ROOT / f for f in listed.stdout.decode().split("\0") if f]
+    assert len(files) > 100
+    size = sum(f.stat().st_size for f in files if f.exists())
+    assert size <= RESULTS_BUDGET, f"tracked lab/results: {size} bytes, over {RESULTS_BUDGET}"
+    indented = [f for f in files if f.suffix == ".json" and f.stat().st_size > 20_000 and b"\n " in f.read_bytes()[:4000]]
+    assert not indented, f"result JSON written indented (write it compactly): {indented[:3]}"
+
+
+HEADLINE_CLAIMS = {"lab/results/tracking/confirmatory/tracking.json": 1, "lab/results/cheetah/confirmatory/cheetah.json": 1,
+                   "lab/results/inventory/6-confirmatory/inventory.json": 1,
+                   "lab/results/lost-sales-learned/lyu16-belief-seeds/lost-sales-learned.json": 3}
+"""The results whose listed claims the summary quotes, and the decimals it quotes them with."""
+
+
+def test_the_summary_quotes_every_listed_claim_as_its_result_json_has_it():
+    """Each listed claim of a confirmatory result appears in the summary of docs/results.md as "mean [lo, hi]" with
+    its Holm p, and the README's table quotes the same numbers wherever it quotes a claim."""
+    summary = text("docs/results.md").split("## Summary", 1)[1]
+    readme = text("README.md")
+    for path, places in HEADLINE_CLAIMS.items():
+        claims = json.loads((ROOT / path).read_text())["summary"]["confirmatory"]["claims"]
+        assert claims, path
+        for c in claims:
+            quoted = f"{c['mean']:+.{places}f} [{c['ci95'][0]:+.{places}f}, {c['ci95'][1]:+.{places}f}]"
+            assert quoted in summary, f"{path}: {c['name']}: {quoted} not in the summary"
+            assert f"Holm p {c['p_holm']:.2g}" in summary, f"{path}: {c['name']}: Holm p {c['p_holm']:.2g}"
+    intervals = re.findall(r"[+-]\d+\.\d+ \[[+-]\d+\.\d+, [+-]\d+\.\d+\]", readme.split("## Results", 1)[1].split("\n## ", 1)[0])
+    assert len(intervals) >= 5
+    for quoted in intervals:
+        assert quoted in summary, f"README quotes {quoted}, which the summary of docs/results.md does not"
+
+
+def test_the_results_summary_is_one_page():
+    assert len(text("docs/results.md").splitlines()) <= 150
+    rows = [ln for ln in text("docs/results.md").split("## Summary", 1)[1].splitlines() if ln.startswith("| ")]
+    assert all(len(r) <= 1000 for r in rows), max(len(r) for r in rows)
+
+
+def test_the_shipped_checkpoints_are_their_headline_protocols_and_the_page_quotes_their_cards():
+    """Each shipped selection record (cogol_ros/assets/*_selection.json) is of its experiment's HEADLINE protocol,
+    and docs/checkpoints.md quotes its seed, rank, training seconds and (retrained) its pooled score beside the
+    protocol's row as the card has them."""
+    assets = ROOT / "cogol_ros" / "assets"
+    page = text("docs/checkpoints.md")
+    tracking = json.loads((assets / "tracking_selection.json").read_text())
+    inventory = json.loads((assets / "inventory_selection.json").read_text())
+    for sel, name in ((tracking, "tracking"), (inventory, "inventory")):
+        assert sel["protocol"] == EXPERIMENTS[name].protocol.HEADLINE == sel["headline"]["protocol"]
+        assert sel["result"] == f"lab/results/{name}/{sel['protocol']}/{name}.json"
+    for algo, card in tracking["algos"].items():
+        row = (f"| `tracking_{algo}.safetensors` | {card['seed']}, {card['rank'].split(' (')[0]} | "
+               f"{card['train_seconds']:.0f} s |")
+        assert row in page, row
+        assert f"**seed {card['seed']}**" in page
+        if card["max_abs_difference"] > 1e-6:  # a difference that shows in the quoted digits
+            assert (f"pooled test {card['pooled_test_return_retrained']:.2f} against the row's "
+                    f"{card['pooled_test_return']:.2f}") in page
+            assert f"at most {card['max_abs_difference']:.2f} per z" in page
+        elif not card["reproduced"]:  # equal but for the last digits of the means
+            assert f"at most {card['max_abs_difference']:.1e} per z" in page
+    assert f"**seed {inventory['seed']}**" in page and f"trained for {inventory['train_seconds']:.0f} s" in page
+    if not inventory["reproduced"]:
+        assert (f"pooled test profit {inventory['pooled_test_profit_retrained']:.2f} against "
+                f"{inventory['pooled_test_profit']:.2f}") in page

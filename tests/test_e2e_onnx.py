@@ -10,7 +10,7 @@ import pytest
 from cogol_ros.deploy.bag import iter_messages
 from cogol_ros.deploy.contract import layout, stamp_to_ns
 from cogol_ros.deploy.onnx_export import export
-from cogol_ros.deploy.stack import StackConfig, plan, up
+from cogol_bringup.stack import StackConfig, plan, up
 from cogol_ros.learn.evaluate import evaluate_policy
 from cogol_ros.learn.onnx_policy import OnnxPolicy
 from cogol_ros.learn.policy import Policy
@@ -75,3 +75,82 @@ def test_lockstep_on_onnx_without_torch_equals_offline_eval_of_the_export(checkp
         worst["belief"] = max(worst["belief"], float(np.abs(b - s["belief"]).max()))
         worst["action"] = max(worst["action"], float(np.abs(a - s["action"]).max()))
     assert worst["belief"] <= 1e-5 and worst["action"] <= 1e-5, worst
+
+
+@pytest.mark.timeout(240)
+def test_cogol_up_on_an_export_never_imports_torch(exported, tmp_path):
+    """`cogol up EXPORT` where torch is not installed: the launcher (its parser, its reading of the export) and every
+    node run, the episode ends, exit 0; and no process of the stack even tries to import torch (the blocker logs
+    each attempt before it fails it), which also keeps the launcher free of torch's hundreds of MB."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    folder = exported.paths["actor"].parent
+    block, log = tmp_path / "block", tmp_path / "torch_imports.log"
+    (block / "torch").mkdir(parents=True)
+    (block / "torch" / "__init__.py").write_text(
+        "import os, sys\nwith open(os.environ['TORCH_IMPORT_LOG'], 'a') as f:\n    f.write(' '.join(sys.argv) + '\\n')\n"
+        "raise ImportError('torch is not installed (blocked by a test)')\n")
+    env = {**os.environ, "TORCH_IMPORT_LOG": str(log), "PYTHONPATH": os.pathsep.join(
+        filter(None, [str(block), os.environ.get("PYTHONPATH")]))}
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-m", "cogol_ros.cli", "up", str(folder), "--z", "3.0", "--episodes", "1",
+                           "--domain-id", str(domain()), "--namespace", f"/up_onnx_{os.getpid()}",
+                           "--action-timeout", "10", "--input-timeout", "5"],
+                          cwd=repo, env=env, capture_output=True, text=True, timeout=200)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-3000:])
+    assert "1 episodes, mean return" in proc.stdout and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    assert not log.exists(), log.read_text()
+
+
+IMPORT_LOGGER = """import json, os, sys
+
+
+class _LogHeavyImports:
+    \"\"\"Logs each process that looks for one of these modules (argv at the time), then lets the import go on.\"\"\"
+
+    def find_spec(self, name, path=None, target=None):
+        if name in ("gymnasium", "mujoco", "torch"):
+            with open(os.environ["HEAVY_IMPORT_LOG"], "a") as f:
+                f.write(json.dumps({"argv": sys.argv, "module": name}) + "\\n")
+        return None
+
+
+sys.meta_path.insert(0, _LogHeavyImports())
+"""
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("compose", [False, True], ids=["separate", "agent"])
+def test_belief_and_policy_nodes_on_an_export_import_neither_gymnasium_nor_mujoco_nor_torch(exported, tmp_path,
+                                                                                           compose):
+    """`cogol up EXPORT`: every process logs each time it looks for gymnasium, MuJoCo or torch (a sitecustomize on
+    PYTHONPATH, the imports themselves go on). The belief and policy nodes (or the composed agent) never look for
+    any of them: the message layout comes from the export (`cogol.layout`), not the env's module, and `import
+    cogol_ros` leaves gymnasium alone; the sim, which steps the MuJoCo env, logs both, so the logger works."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    folder = exported.paths["actor"].parent
+    hook, log = tmp_path / "hook", tmp_path / "heavy_imports.log"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(IMPORT_LOGGER)
+    env = {**os.environ, "HEAVY_IMPORT_LOG": str(log), "PYTHONPATH": os.pathsep.join(
+        filter(None, [str(hook), os.environ.get("PYTHONPATH")]))}
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-m", "cogol_ros.cli", "up", str(folder), "--z", "3.0", "--episodes", "1",
+                           "--domain-id", str(domain()), "--namespace", f"/lean_{os.getpid()}_{int(compose)}",
+                           "--action-timeout", "10", "--input-timeout", "5", *(["--compose"] if compose else [])],
+                          cwd=repo, env=env, capture_output=True, text=True, timeout=200)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-3000:])
+    entries = [json.loads(line) for line in log.read_text().splitlines()]
+    by_node: dict[str, set[str]] = {}
+    for e in entries:
+        script = Path(e["argv"][0]).stem if e["argv"] else ""
+        by_node.setdefault(script, set()).add(e["module"])
+    nodes = ("agent",) if compose else ("belief_node", "policy_node")
+    assert {n: by_node[n] for n in nodes if n in by_node} == {}, by_node
+    assert {"gymnasium", "mujoco"} <= by_node.get("sim_node", set()), by_node

@@ -14,7 +14,7 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 from helpers import stop_processes, wait_for_spinning
 from cogol_ros.learn.evaluate import evaluate_policy
 from cogol_ros.learn.policy import Policy
-from cogol_ros.deploy.stack import StackConfig, executable, plan, up
+from cogol_bringup.stack import StackConfig, executable, plan, up
 
 
 PATIENT = {"action_timeout": 10.0, "input_timeout": 5.0}
@@ -42,6 +42,9 @@ def test_ros_packages_are_where_ros2_run_looks():
     for pkg, exes in declared.items():
         prefix = Path(get_package_prefix(pkg))
         assert (Path(get_package_share_directory(pkg)) / "package.xml").is_file()
+        if not exes:  # the bringup: a launch file, no executable
+            assert (Path(get_package_share_directory(pkg)) / "launch" / "cogol.launch.py").is_file()
+            continue
         listed = sorted(p.name for p in (prefix / "lib" / pkg).iterdir() if os.access(p, os.X_OK))
         assert listed == sorted(exes)
         assert executable(pkg, exes[0]) == [str(prefix / "lib" / pkg / exes[0])]

@@ -216,7 +216,7 @@ def test_the_toy_runs_through_the_sim_loop_the_policy_and_the_report(toy, toy_ch
 
 
 def test_the_stack_describes_the_toys_nodes(toy, toy_checkpoint, tmp_path):
-    from cogol_ros.deploy.stack import StackConfig, processes
+    from cogol_bringup.stack import StackConfig, processes
 
     procs = {p.name: p for p in processes(StackConfig(toy_checkpoint, env="toy", record=str(tmp_path / "b")))}
     assert list(procs) == ["recorder", "policy_node", "sim_node"]

@@ -12,7 +12,7 @@ from cogol_ros.inventory.kaplan_meier import KaplanMeier
 from cogol_ros.inventory.lost_sales_benchmark import instance
 from cogol_ros.inventory.hindsight_po import (HISTORY_FEATURES, CensoredHistory, HindsightConfig, HindsightPolicy,
                                           LevelCapNet, TorchPlant, order_of, run_episode, train_hindsight)
-from cogol_ros.reproduce.lost_sales_learned import run_policy
+from lab.reproduce.lost_sales_learned import run_policy
 
 TINY = {"episodes": 3, "envs": 8, "episode_length": 30, "window": 10, "hidden": (8,), "support": 64,
         "save_every": 1, "belief": False}
@@ -139,7 +139,7 @@ def test_the_training_distribution_check_scores_cbs_as_the_rules_simulator_and_w
 
     from cogol_ros.inventory.lost_sales_rules import simulate_cbs
 
-    spec = importlib.util.spec_from_file_location("hindsight_check", Path(__file__).resolve().parents[1] / "scripts" /
+    spec = importlib.util.spec_from_file_location("hindsight_check", Path(__file__).resolve().parents[1] / "lab" / "scripts" /
                                                   "hindsight_check.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

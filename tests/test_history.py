@@ -15,7 +15,7 @@ from cogol_ros.data.history import HistoryConfig, calendar_channels, from_histor
 from cogol_ros.envs import inventory
 
 ROOT = Path(__file__).resolve().parent.parent
-SHIPPED = ROOT / "docs" / "figures" / "warehouse_history.csv"
+SHIPPED = ROOT / "cogol_ros" / "assets" / "warehouse_history.csv"
 START = dt.date(2024, 2, 26)  # 8 days over the leap day: 26 Feb .. 4 Mar 2024
 CFG = HistoryConfig(length=5)
 
@@ -112,7 +112,7 @@ def test_calendar_reads_as_the_env_calendar_day(year, repeats):
 
 def test_shipped_example_is_what_its_script_makes_and_converts():
     spec = importlib.util.spec_from_file_location("make_warehouse_history",
-                                                  ROOT / "scripts" / "make_warehouse_history.py")
+                                                  ROOT / "lab" / "scripts" / "make_warehouse_history.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
     expected = "date,sku,quantity\n" + "".join(f"{d},{s},{q}\n" for d, s, q in script.rows())

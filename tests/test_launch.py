@@ -1,4 +1,4 @@
-"""`cogol up` and the launch file come from one description (`cogol_ros.deploy.stack.processes`); start arguments
+"""`cogol up` and the launch file come from one description (`cogol_bringup.stack.processes`); start arguments
 are checked with a clear message. Tested without the launch package (not installable here)."""
 import dataclasses
 import importlib.util
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from cogol_ros.deploy.stack import LAUNCH_ONLY, StackConfig, check_namespace, launch_config, plan, processes
+from cogol_bringup.stack import LAUNCH_ONLY, StackConfig, check_namespace, launch_config, plan, processes
 
 REPO = Path(__file__).resolve().parents[1]
 ASSET = str(REPO / "cogol_ros" / "assets" / "tracking_cogol.safetensors")
@@ -16,7 +16,7 @@ SITUATIONAL = str(REPO / "cogol_ros" / "assets" / "tracking_situational.safetens
 
 @pytest.fixture(scope="module")
 def launch_file():
-    spec = importlib.util.spec_from_file_location("cogol_launch", REPO / "sim_node" / "launch" / "cogol.launch.py")
+    spec = importlib.util.spec_from_file_location("cogol_launch", REPO / "cogol_bringup" / "launch" / "cogol.launch.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)  # imports without the launch package
     return mod
@@ -111,7 +111,7 @@ RULE = str(REPO / "cogol_ros" / "assets" / "inventory_ewma.json")
 def test_the_launch_exits_with_the_sims_code(launch_file, name, rc, shutting_down, expected):
     """What `ros2 launch` does at a node's exit: the sim's exit shuts it down with the sim's code (0 after its
     episodes), another node's failure with that node's code, the same rule `cogol up` follows."""
-    from cogol_ros.deploy.stack import on_process_exit
+    from cogol_bringup.stack import on_process_exit
 
     plan = launch_file.launch_exit(name, rc, shutting_down)
     assert (plan.shutdown, plan.reason, plan.exit_code) == expected
@@ -151,10 +151,10 @@ def test_the_launch_description_starts_the_processes_cogol_up_runs(monkeypatch, 
     import os
     import types
 
-    from cogol_ros.deploy.stack import PARENT_ENV
+    from cogol_bringup.stack import PARENT_ENV
 
     FakeLaunch(monkeypatch)
-    spec = importlib.util.spec_from_file_location("cogol_launch_full", REPO / "sim_node" / "launch" / "cogol.launch.py")
+    spec = importlib.util.spec_from_file_location("cogol_launch_full", REPO / "cogol_bringup" / "launch" / "cogol.launch.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     desc = mod.generate_launch_description()
@@ -215,3 +215,75 @@ def test_a_composed_agent_takes_the_situation_from_its_belief_node():
     sep = {p.name: p for p in processes(StackConfig(ASSET))}["sim_node"].parameters["wait_for"]
     comp = {p.name: p for p in processes(StackConfig(ASSET, compose=True))}["sim_node"].parameters["wait_for"]
     assert "situation:2" in sep.split(",") and "situation:1" in comp.split(",")
+
+
+INVENTORY = str(REPO / "cogol_ros" / "assets" / "inventory_cogol.safetensors")
+
+
+@pytest.mark.parametrize("env_kwargs", [None, "{}"], ids=["checkpoints-kwargs", "empty-kwargs"])
+def test_a_checkpoint_of_another_env_is_refused_once_naming_the_env(env_kwargs):
+    """`ros2 launch ... checkpoint:=inventory_cogol.safetensors env:=tracking` (with or without env_kwargs:='{}'):
+    one ValueError naming both envs before any node starts (the launch then fails, non-zero), where the belief and
+    policy nodes refused the sim and the sim stepped on safe actions, or the sim refused the inventory kwargs
+    with a message about kwargs. The API and a rule file the same way."""
+    args = {"checkpoint": INVENTORY, "env": "tracking", **({"env_kwargs": env_kwargs} if env_kwargs else {})}
+    with pytest.raises(ValueError) as e:
+        launch_config(args)
+    text = str(e.value)
+    assert text.startswith("env mismatch:") and "is for the inventory env" in text and "would run tracking" in text
+    assert "kwargs" not in text, text
+    with pytest.raises(ValueError, match="env mismatch: checkpoint .* is for the inventory env"):
+        StackConfig(INVENTORY, env="tracking", env_kwargs={})
+    with pytest.raises(ValueError, match="env mismatch: rule file .* is for the inventory env"):
+        StackConfig(RULE, env="tracking")
+    assert launch_config({"checkpoint": INVENTORY}).env == "inventory"  # without env:=, the checkpoint's
+
+
+def test_env_kwargs_that_change_the_layout_are_refused_naming_the_channels():
+    """env_kwargs that give the sim other messages than the checkpoint's (three SKUs for a one-SKU policy): refused
+    before any start, naming what differs; env_kwargs the env refuses are left to the sim (its FATAL line)."""
+    with pytest.raises(ValueError, match=r"layout mismatch: with env_kwargs \{'num_skus': 3\}.*situation: the sim "
+                                         r"\['demand_0', 'demand_1', 'demand_2'"):
+        launch_config({"checkpoint": INVENTORY, "env_kwargs": '{"num_skus": 3}'})
+    assert StackConfig(ASSET, env_kwargs={"bogus": 1}).env_kwargs == {"bogus": 1}
+
+
+@pytest.mark.timeout(120)
+def test_cogol_up_refuses_a_layout_mismatch_at_once_and_exits_non_zero(tmp_path):
+    """`cogol up inventory_cogol.safetensors --env-arg num_skus=3`: exit 2 and one error line, within seconds and
+    without starting a node (before: the nodes refused the sim's first episode and the sim ran its episodes on safe
+    actions, exit 0)."""
+    import os
+    import subprocess
+
+    proc = subprocess.run([sys.executable, "-m", "cogol_ros.cli", "up", INVENTORY, "--env-arg", "num_skus=3",
+                           "--episodes", "1", "--record", str(tmp_path / "bag"), "--namespace", f"/mismatch_{os.getpid()}"],
+                          cwd=REPO, capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "ROS_DOMAIN_ID": str(150 + os.getpid() % 50)})
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
+    errors = [line for line in proc.stderr.splitlines() if "mismatch" in line]
+    assert len(errors) == 1 and errors[0].startswith("cogol: error: layout mismatch"), proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and "episode" not in proc.stdout and not (tmp_path / "bag").exists()
+
+
+def test_realtime_is_one_switch_for_the_loops_configuration(tmp_path):
+    """`realtime` (cogol up --realtime, launch realtime:=true): the composed agent on the export, SCHED_FIFO 20 (or
+    the rt_priority given) and locked memory on the loop's processes only; a .safetensors is refused with the
+    command that exports it; the launch argument gives the same processes as cogol up's option."""
+    from cogol_ros.deploy.onnx_export import export
+    from cogol_bringup.stack import REALTIME_PRIORITY
+    from node_runtime.process import LOCK_MEMORY_ENV, RT_PRIORITY_ENV
+
+    folder = str(export(ASSET, tmp_path / "export").paths["actor"].parent)
+    cfg = StackConfig(folder, realtime=True, record=str(tmp_path / "bag"))
+    assert cfg.compose and cfg.rt_priority == REALTIME_PRIORITY == 20
+    loop = {RT_PRIORITY_ENV: "20", LOCK_MEMORY_ENV: "1"}
+    assert {p.name: p.env for p in processes(cfg)} == {"recorder": {}, "agent": loop, "sim_node": loop}
+    assert StackConfig(folder, realtime=True, rt_priority=30).rt_priority == 30
+    from_launch = launch_config({"checkpoint": folder, "realtime": "true", "record": str(tmp_path / "bag")})
+    assert plan(from_launch) == plan(cfg)
+    assert not launch_config({"checkpoint": folder, "realtime": "False"}).realtime
+    with pytest.raises(ValueError, match=r"realtime runs .* ONNX export.*cogol export"):
+        StackConfig(ASSET, realtime=True)
+    with pytest.raises(ValueError, match="realtime:='fast' is not true or false"):
+        launch_config({"checkpoint": folder, "realtime": "fast"})

@@ -122,7 +122,7 @@ def test_ros2_lifecycle_set_on_a_node_process(ros, checkpoint):
     import signal
     import subprocess
 
-    from cogol_ros.deploy.stack import executable
+    from cogol_bringup.stack import executable
 
     ctx, ex, add = ros
     ns = f"/lc_proc_{os.getpid()}"

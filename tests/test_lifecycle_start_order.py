@@ -12,7 +12,7 @@ import pytest
 
 from helpers import stop_processes
 from cogol_ros.deploy.bag import bag_topics, iter_messages
-from cogol_ros.deploy.stack import StackConfig, plan
+from cogol_bringup.stack import StackConfig, plan
 
 LENGTH = 60
 

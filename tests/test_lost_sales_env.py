@@ -128,3 +128,16 @@ def test_the_inventory_env_selects_the_lost_sales_model_by_kwargs():
     assert reward == -10.0 * info["demand"]  # cold start, nothing on hand: all of it is lost
     with pytest.raises(ValueError, match="model must be one of"):
         make_vec("inventory", model="poisson")
+
+
+def test_a_wrong_env_kwarg_name_is_a_clear_error():
+    import pytest
+
+    from cogol_ros.envs.inventory import InventoryVec, make_spec
+
+    with pytest.raises(ValueError, match=r"unknown env kwarg\(s\) p; valid: model, lead_time, lost_sales_penalty"):
+        make_spec(model="lost_sales", p=10)
+    with pytest.raises(ValueError, match=r"unknown env kwarg\(s\) p; valid: model, num_envs, .*lost_sales_penalty"):
+        InventoryVec(num_envs=1, model="lost_sales", p=10)
+    with pytest.raises(ValueError, match=r"model=seasonal\): unknown env kwarg\(s\) lead; valid: model, num_skus"):
+        make_spec(lead=3)

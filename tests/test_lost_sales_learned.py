@@ -1,4 +1,4 @@
-"""The learned rows of the lost-sales benchmark (cogol_ros.reproduce.lost_sales_learned): the rules' own demand
+"""The learned rows of the lost-sales benchmark (lab.reproduce.lost_sales_learned): the rules' own demand
 matrices, a policy scored through the env exactly as the rules' simulator scores them, the paired summary."""
 import json
 
@@ -8,8 +8,8 @@ import torch
 
 from cogol_ros.inventory.lost_sales_benchmark import INSTANCES, instance
 from cogol_ros.inventory.lost_sales_rules import NO_LIMIT, simulate_cbs
-from cogol_ros.reproduce.lost_sales import LostSalesExperiment, _cold_start, _samples
-from cogol_ros.reproduce.lost_sales_learned import (LostSalesLearnedExperiment, cold_matrix, evaluate_instance,
+from lab.reproduce.lost_sales import LostSalesExperiment, _cold_start, _samples
+from lab.reproduce.lost_sales_learned import (LostSalesLearnedExperiment, cold_matrix, evaluate_instance,
                                                     long_run_matrix, rule_trajectories, run_policy, summary)
 
 SMALL = LostSalesExperiment(instances=("p5-L3-geometric",), trajectories=30, periods=400, warmup=20,
@@ -100,7 +100,7 @@ def test_paired_differences_and_the_cell_count(tmp_path, monkeypatch):
     cell = out["instances"][inst.id]["profit"]["120"]
     assert cell["cbs-acts"] == res["cold_start_profit"]["120"]["cbs-acts"] and "online_rule" in cell
     assert out["relative_to_cbs"]["cbs-acts"]["profit_at_T_mean_relative"] == pytest.approx(0.0, abs=1e-12)
-    from cogol_ros.reproduce.lost_sales_learned import markdown_table
+    from lab.reproduce.lost_sales_learned import markdown_table
 
     table = markdown_table({"summary": out})
     assert "| cbs-acts | 1 | +0.00% |" in table and "(of 2)" in table
@@ -129,7 +129,7 @@ def _tiny_rules(tmp_path, monkeypatch):
 
 @pytest.mark.timeout(300)
 def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it_tiny(tmp_path, monkeypatch):
-    from cogol_ros.reproduce.lost_sales_learned import run_lost_sales_learned
+    from lab.reproduce.lost_sales_learned import run_lost_sales_learned
 
     inst, rules_dir = _tiny_rules(tmp_path, monkeypatch)
     exp = LostSalesLearnedExperiment(instances=(inst.id,), episode_length=20, hidden=(16, 16), num_offline_per_z=2,
@@ -173,7 +173,7 @@ def test_the_protocol_trains_every_algorithm_over_the_distribution_and_scores_it
 
 
 def test_rows_are_paired_over_instances_against_the_online_rule_and_each_other():
-    from cogol_ros.reproduce.lost_sales_learned import paired_over_instances
+    from lab.reproduce.lost_sales_learned import paired_over_instances
 
     ids = ("p5-L1-poisson", "p5-L3-poisson", "p10-L1-poisson")
     exp = LostSalesLearnedExperiment(instances=ids)
@@ -198,7 +198,7 @@ def test_rows_are_paired_over_instances_against_the_online_rule_and_each_other()
 
 
 def test_seed_claims_pair_training_seeds_averaged_over_instances_with_holm():
-    from cogol_ros.reproduce.lost_sales_learned import seed_claims
+    from lab.reproduce.lost_sales_learned import seed_claims
 
     ids = ("p5-L1-poisson", "p10-L1-poisson")
     claims = ({"name": "belief, cold", "a": "hindsight", "b": "hindsight-no-belief", "T": 200},
@@ -231,7 +231,7 @@ def test_a_seeds_protocol_trains_each_seeds_belief_and_reports_its_claims_tiny(t
     """"lyu16-belief-seeds" in miniature: hindsight rows only, two seeds, each with its own belief of the protocol's
     settings, and summary.confirmatory over the seeds."""
     from cogol_ros.inventory.hindsight_po import HindsightPolicy
-    from cogol_ros.reproduce.lost_sales_learned import BELIEF_CLAIMS, run_lost_sales_learned
+    from lab.reproduce.lost_sales_learned import BELIEF_CLAIMS, run_lost_sales_learned
 
     inst, rules_dir = _tiny_rules(tmp_path, monkeypatch)
     claims = tuple({**c, "T": t} for c, t in zip(BELIEF_CLAIMS, (50, 120)))
@@ -241,7 +241,7 @@ def test_a_seeds_protocol_trains_each_seeds_belief_and_reports_its_claims_tiny(t
                                      hindsight={**HINDSIGHT_TINY, "belief_settings": belief}, long_run_trajectories=3,
                                      rules_dir=str(rules_dir), version="lyu16-belief-seeds")
     out = tmp_path / "out"
-    import cogol_ros.reproduce.lost_sales_learned as lsl
+    import lab.reproduce.lost_sales_learned as lsl
     train_runs, scored_before = lsl.train_runs, {}
 
     def watched(out_, exp_, rows=None, seeds=None):  # what is scored when each seed starts training
@@ -263,7 +263,7 @@ def test_a_seeds_protocol_trains_each_seeds_belief_and_reports_its_claims_tiny(t
 
 
 def test_the_relabel_check_measures_what_relabelled_sales_contradict():
-    from cogol_ros.analysis.lost_sales_relabel import summarise
+    from lab.checks.lost_sales_relabel import summarise
 
     shelf = np.array([10.0, 10.0, 4.0, 4.0])
     sales = np.array([6.0, 10.0, 4.0, 2.0])  # the real period: the second and third emptied their shelf
@@ -277,7 +277,7 @@ def test_the_relabel_check_measures_what_relabelled_sales_contradict():
 
 @pytest.mark.timeout(300)
 def test_the_relabel_check_runs_on_a_trained_cogol_run_tiny(tmp_path):
-    from cogol_ros.analysis.lost_sales_relabel import check
+    from lab.checks.lost_sales_relabel import check
     from cogol_ros.learn.trainer import train
 
     exp = LostSalesLearnedExperiment(episode_length=20, hidden=(16, 16), num_offline_per_z=2,

@@ -8,8 +8,8 @@ from cogol_ros.inventory.hindsight_po import HindsightPolicy
 from cogol_ros.inventory.lost_sales_benchmark import instance
 from cogol_ros.inventory.lost_sales_rules import simulate_cbs
 from cogol_ros.inventory.online_cbs import OnlineCBSConfig, run_online_cbs
-from cogol_ros.reproduce import lost_sales_offline as lso
-from cogol_ros.reproduce.experiments import EXPERIMENTS
+from lab.reproduce import lost_sales_offline as lso
+from lab.reproduce.experiments import EXPERIMENTS
 
 ONLINE = OnlineCBSConfig(paths=2, sim_periods=40, sim_warmup=10, first_rounds=2, rounds=1, retune_at=(10, 20))
 TINY = dict(offline_periods=12, trajectories=4, horizons=(10, 20), instances=("p5-L1-poisson", "p10-L3-geometric"),

@@ -1,11 +1,11 @@
-"""`cogol reproduce lost-sales` at CI size: the experiment's code path on tiny samples (cogol_ros.reproduce.lost_sales),
+"""`cogol reproduce lost-sales` at CI size: the experiment's code path on tiny samples (lab.reproduce.lost_sales),
 its summary block, its resume, and the published figures it is held against."""
 import json
 
 import pytest
 
 from cogol_ros.inventory.lost_sales_benchmark import PUBLISHED_ONLINE
-from cogol_ros.reproduce.lost_sales import Z95, LostSalesExperiment, run_lost_sales, summary
+from lab.reproduce.lost_sales import Z95, LostSalesExperiment, run_lost_sales, summary
 
 TINY = dict(instances=("p5-L1-poisson", "p10-L3-geometric"), trajectories=12, periods=300, warmup=20,
             tune_trajectories=6, horizons=(100, 200), myopic_trajectories=6, zipkin_check=False,
@@ -82,7 +82,7 @@ def test_bad_protocols_are_refused():
 
 
 def test_the_docs_tables_come_from_the_result(ran):
-    from cogol_ros.reproduce.lost_sales import markdown_tables
+    from lab.reproduce.lost_sales import markdown_tables
 
     _, result = ran
     text = markdown_tables(result)

@@ -147,7 +147,7 @@ def test_the_hindsight_policy_steps_one_streams_vectors_as_a_batch_does():
 
 
 def test_a_launch_of_the_hindsight_policy_runs_it_in_the_policy_node_without_a_belief_node():
-    from cogol_ros.deploy.stack import launch_config, processes
+    from cogol_bringup.stack import launch_config, processes
 
     inst = instance("p10-L3-geometric")
     cfg = launch_config({"checkpoint": str(HINDSIGHT), "env_kwargs": json.dumps(stack_env_kwargs(inst, 50)),
@@ -198,11 +198,12 @@ def test_the_lost_sales_demo_runs_an_instance_through_the_stack_as_offline(tmp_p
 
 
 def test_cogol_up_sets_the_instance_with_env_args_on_top_of_the_agents_kwargs():
-    from cogol_ros.cli import _stack_config, build_parser
+    from cogol_bringup.commands import stack_config
+    from cogol_ros.cli import build_parser
 
     a = build_parser().parse_args(["up", str(HINDSIGHT), "--env-arg", "lead_time=3", "--env-arg",
                                    "lost_sales_penalty=10", "--z", ",".join(map(str, z_row(instance("p10-L3-poisson"))))])
-    cfg = _stack_config(a, a.checkpoint)
+    cfg = stack_config(a, a.checkpoint)
     assert cfg.env_kwargs == {"model": "lost_sales", "observation": "censored", "max_order": 60, "max_lead_time": 10,
                               "lead_time": 3, "lost_sales_penalty": 10}
     assert cfg.is_rule and cfg.sim_config().env_kwargs["lead_time"] == 3

@@ -155,6 +155,57 @@ def test_rt_priority_is_taken_before_the_middleware_starts_its_threads(value):
         assert "cannot take SCHED_FIFO priority 7" in out.stderr
 
 
+LOCK_PROBE = """
+from node_runtime.process import init_node_process
+init_node_process()
+import rclpy
+node = rclpy.create_node("lock_probe")
+status = dict(line.split(":", 1) for line in open("/proc/self/status"))
+print(int(status["VmLck"].split()[0]), int(status["VmRSS"].split()[0]))
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+@pytest.mark.parametrize("value", ["1", ""])
+def test_lock_memory_locks_the_node_process_without_faulting_everything_in(value):
+    """COGOL_LOCK_MEMORY=1 (what `realtime` gives the loop's nodes): the node process's pages are locked
+    (VmLck > 0) once touched (MCL_ONFAULT: the resident set stays what it uses, under 200 MB, where locking every
+    mapping would make hundreds of MB resident); unset: nothing is locked. (Where the process may not lock, the
+    node warns and runs unlocked.)"""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), COGOL_LOCK_MEMORY=value)
+    out = subprocess.run([sys.executable, "-c", LOCK_PROBE], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    locked_kb, rss_kb = map(int, out.stdout.split())
+    if value != "1":
+        assert locked_kb == 0
+    elif "cannot lock the memory" not in out.stderr:
+        assert locked_kb > 0 and rss_kb < 200 * 1024, out.stdout
+
+
+def test_fast_discovery_points_fast_dds_at_the_stacks_profile_unless_one_is_set(monkeypatch):
+    """The stack's processes (node_runtime.process.init_node_process, cogol_bringup.stack.up) use the profile with
+    20 initial announcements; a profile the user set (either variable) is left as it is."""
+    import xml.etree.ElementTree as ET
+
+    from node_runtime.process import DISCOVERY_PROFILE, PROFILE_ENVS, fast_discovery
+
+    for k in PROFILE_ENVS:
+        monkeypatch.delenv(k, raising=False)
+    fast_discovery()
+    assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == DISCOVERY_PROFILE
+    ns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(DISCOVERY_PROFILE).getroot()
+    assert root.find(".//f:initialAnnouncements/f:count", ns).text == "20"
+    monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE")
+    monkeypatch.setenv("FASTDDS_DEFAULT_PROFILES_FILE", "/etc/mine.xml")
+    fast_discovery()
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ
+
+
 def acked_rewards(ros, name: str, n: int):
     """A reward publisher and a matched subscriber (its messages into the returned list) on one executor; `n`
     rewards published and acknowledged by the subscriber's DDS, none taken yet (nothing spun after)."""

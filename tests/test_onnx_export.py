@@ -12,7 +12,7 @@ import pytest
 
 from cogol_ros.cli import main as cogol
 from cogol_ros.deploy import onnx_export
-from cogol_ros.deploy.contract import belief_names, layout
+from cogol_ros.deploy.contract import Layout, belief_names, layout
 from cogol_ros.envs import get_spec, make_vec
 from cogol_ros.learn import backends
 from cogol_ros.learn import checkpoint as ckpt
@@ -94,6 +94,9 @@ def test_metadata_carries_the_contract_names_and_the_normaliser(exports):
     assert io["inputs"]["agent_input"]["channels"] == meta["obs_layout"]
     assert io["inputs"]["agent_input"]["topics"] == ["state", "situation", "belief"]
     assert io["outputs"]["action"]["joints"] == list(layout("tracking").action_joints)
+    # the message layout a node on the export parses with, without the env's module (tests/test_e2e_onnx.py)
+    assert Layout.from_dict(json.loads(actor["cogol.layout"])) == layout("tracking")
+    assert OnnxPolicy.load(out).message_layout == json.loads(enc["cogol.layout"]) == layout("tracking").to_dict()
     enc_io = json.loads(enc["cogol.io"])
     assert enc_io["outputs"]["belief"]["channels"] == belief_names(4)
     assert enc_io["inputs"]["situation"]["channels"] == meta["situation_names"]
@@ -231,9 +234,9 @@ print("torch imported:", "torch" in sys.modules and getattr(sys.modules["torch"]
 
 
 def test_the_launch_file_and_cogol_up_take_an_export(exports):
-    """`ros2 launch sim_node cogol.launch.py checkpoint:=DIR` and `cogol up DIR`: one description, the belief and
+    """`ros2 launch cogol_bringup cogol.launch.py checkpoint:=DIR` and `cogol up DIR`: one description, the belief and
     policy nodes given the export (which their backend auto runs on onnxruntime)."""
-    from cogol_ros.deploy.stack import StackConfig, launch_config, processes
+    from cogol_bringup.stack import StackConfig, launch_config, processes
 
     folder = str(exports["tracking_cogol"].paths["actor"].parent)
     cfg = launch_config({"checkpoint": folder, "z": "[3.0]"})
@@ -243,3 +246,32 @@ def test_the_launch_file_and_cogol_up_take_an_export(exports):
     assert processes(cfg) == processes(StackConfig(folder, z=[3.0]))
     situational = str(exports["tracking_situational"].paths["actor"].parent)
     assert "belief_node" not in {p.name for p in processes(launch_config({"checkpoint": situational}))}
+
+
+def test_a_launcher_reads_a_description_without_onnxruntime_or_torch(exports, tmp_path):
+    """What `cogol up` and the launch file read of an export or a checkpoint (env, layouts) comes from the files'
+    metadata alone: the same description as onnxruntime's view of each graph and as the checkpoint's full load, in a
+    process that imports neither runtime (the launcher's memory: onnxruntime alone is ~30 MB, torch hundreds)."""
+    export = exports["tracking_cogol"].paths["actor"].parent
+    code = f"""
+import json, sys
+from cogol_ros.learn.backends import read_meta
+from cogol_ros.learn.onnx_policy import metadata_props
+print(json.dumps({{"export": read_meta({str(export)!r}), "props": metadata_props({str(export / 'actor.onnx')!r}),
+                  "checkpoint": read_meta({str(ASSETS / 'tracking_cogol.safetensors')!r}),
+                  "imported": [m for m in ("onnxruntime", "onnx", "torch") if m in sys.modules]}}))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = json.loads(proc.stdout)
+    assert got["imported"] == []
+    from cogol_ros.learn.onnx_policy import load_graphs, metadata_props
+
+    sessions = load_graphs(export)
+    assert got["props"] == dict(sessions["actor"][0].get_modelmeta().custom_metadata_map)
+    assert got["export"] == sessions["actor"][1].meta == read_meta(export)
+    assert got["checkpoint"] == ckpt.load(ASSETS / "tracking_cogol.safetensors", kind="policy")[1]
+    bad = tmp_path / "actor.onnx"
+    bad.write_bytes(b"\x0a\xff\xff\xff")  # field 1, its length a varint cut short
+    with pytest.raises(ExportError, match="not a readable ONNX model"):
+        metadata_props(bad)

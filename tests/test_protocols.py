@@ -6,13 +6,14 @@ from dataclasses import asdict
 
 import pytest
 
-from cogol_ros.reproduce import CheetahExperiment, InventoryExperiment
-from cogol_ros.reproduce.runs import train_config, versioned
+from lab.reproduce import CheetahExperiment, InventoryExperiment
+from lab.reproduce.runs import train_config, versioned
 
 
-def test_the_latest_protocol_is_the_class_default_and_earlier_ones_are_named():
+def test_the_default_protocol_is_the_headline_and_the_others_are_named():
     latest = versioned(CheetahExperiment)
-    assert latest == CheetahExperiment() and latest.version == CheetahExperiment.LATEST
+    assert latest == versioned(CheetahExperiment, "confirmatory") and latest.version == CheetahExperiment.HEADLINE
+    assert CheetahExperiment() == versioned(CheetahExperiment, CheetahExperiment.BASE)
     old = versioned(CheetahExperiment, "60k", seeds=(0,))
     assert (old.steps, old.kl_weight, old.decoder, old.version, old.seeds) == (60_000, 0.3, None, "60k", (0,))
     with pytest.raises(ValueError, match="unknown protocol 'nope'; known: 60k, 300k-mixture"):
@@ -34,16 +35,18 @@ def test_a_class_without_named_protocols_refuses_a_name():
 def test_every_experiment_names_its_protocols_its_default_and_the_one_the_summary_quotes(capsys):
     import re
 
-    from cogol_ros.reproduce import EXPERIMENTS
+    from lab.reproduce import EXPERIMENTS
 
     assert set(EXPERIMENTS) == {"tracking", "belief", "cheetah", "inventory", "deploy", "theory", "lost-sales",
                                 "lost-sales-learned", "lost-sales-offline"}
     for name, entry in EXPERIMENTS.items():
         cls = entry.protocol
-        for mark in ("VERSIONS", "LATEST", "HEADLINE"):
+        for mark in ("VERSIONS", "BASE", "HEADLINE"):
             assert hasattr(cls, mark), f"{cls.__name__} has no {mark}"
-        assert cls.LATEST in cls.VERSIONS and cls.HEADLINE in cls.VERSIONS, name
-        assert versioned(cls) == cls() and cls().version == cls.LATEST  # the class's defaults are its LATEST
+        assert not hasattr(cls, "LATEST"), name  # one default: the headline
+        assert cls.BASE in cls.VERSIONS and cls.HEADLINE in cls.VERSIONS, name
+        assert cls.VERSIONS[cls.BASE] == {} and cls().version == cls.BASE  # the class's defaults are its BASE
+        assert versioned(cls) == versioned(cls, cls.HEADLINE)  # `cogol reproduce NAME` runs the headline
         for version in cls.VERSIONS:
             assert versioned(cls, version).version == version
     # `cogol reproduce NAME` offers exactly these
@@ -56,7 +59,7 @@ def test_every_experiment_names_its_protocols_its_default_and_the_one_the_summar
 
 
 def test_the_inventory_protocols_fix_what_each_changed():
-    from cogol_ros.reproduce.inventory import FIRST_LEARNING
+    from lab.reproduce.inventory import FIRST_LEARNING
 
     v = {name: versioned(InventoryExperiment, name) for name in InventoryExperiment.VERSIONS}
     assert v["5-residual-gamma-0.9"] == InventoryExperiment()
@@ -77,8 +80,8 @@ def test_the_inventory_confirmatory_vae_decodes_the_level_from_the_calendar_and_
     """6-confirmatory's decoder reads the calendar channels of c_t-1 (found by name, so a 3-SKU situation gets its
     own indices) and models the day's demand; protocols 1-5 keep the VAE config their runs were trained with."""
     from cogol_ros.envs import get_spec
-    from cogol_ros.reproduce.inventory import InventoryLearning
-    from cogol_ros.reproduce.runs import train_config
+    from lab.reproduce.inventory import InventoryLearning
+    from lab.reproduce.runs import train_config
 
     conf = train_config("cogol", 0, asdict(versioned(InventoryExperiment, "6-confirmatory")))
     names = get_spec("inventory").situation_names
@@ -94,7 +97,7 @@ def test_the_inventory_confirmatory_vae_decodes_the_level_from_the_calendar_and_
 
 
 def test_protocols_whose_rules_are_the_same_share_one_rule_set():
-    from cogol_ros.reproduce.inventory import rule_set
+    from lab.reproduce.inventory import rule_set
 
     sets = {name: rule_set(asdict(versioned(InventoryExperiment, name))) for name in InventoryExperiment.VERSIONS}
     assert {n for n, s in sets.items() if s == "1-sku"} == {n for n in sets if not n.endswith("-k3")}
@@ -109,8 +112,8 @@ def test_protocols_whose_rules_are_the_same_share_one_rule_set():
 def test_the_layout_keeps_each_protocol_and_each_variant_in_its_own_folder(tmp_path, monkeypatch):
     """`reproduce` runs an experiment into DIR/<name>/<protocol>/, a changed protocol into <protocol>+<changes>/,
     and hands the inventory its rule set's shared folder; operational settings keep the protocol's folder."""
-    from cogol_ros.reproduce import experiments
-    from cogol_ros.reproduce.results import write_result
+    from lab.reproduce import experiments
+    from lab.reproduce.results import write_result
 
     calls = []
 
@@ -126,11 +129,12 @@ def test_the_layout_keeps_each_protocol_and_each_variant_in_its_own_folder(tmp_p
         ("5-seeds", {}), (None, {}), ("10-seeds", {"workers": 8, "ray_address": "auto"}),
         ("10-seeds", {"steps": 400, "seeds": (0, 1)}), ("5-seeds", {"seeds": (0, 1, 2, 3, 4)}))]
     assert [f.relative_to(tmp_path).as_posix() for f in folders] == [
-        "tracking/5-seeds", "tracking/10-seeds", "tracking/10-seeds", "tracking/10-seeds+seeds=0,1+steps=400",
+        "tracking/5-seeds", "tracking/confirmatory", "tracking/10-seeds", "tracking/10-seeds+seeds=0,1+steps=400",
         "tracking/5-seeds"]
     assert calls[2][1].workers == 8 and calls[3][1].steps == 400
     assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("fake.json")) == [
-        "tracking/10-seeds+seeds=0,1+steps=400/fake.json", "tracking/10-seeds/fake.json", "tracking/5-seeds/fake.json"]
+        "tracking/10-seeds+seeds=0,1+steps=400/fake.json", "tracking/10-seeds/fake.json", "tracking/5-seeds/fake.json",
+        "tracking/confirmatory/fake.json"]
     _, out = experiments.reproduce("inventory", tmp_path, "4-residual-k3", env_kwargs={"num_skus": 3})
     assert out == tmp_path / "inventory/4-residual-k3" and calls[-1][1].env_kwargs["num_skus"] == 3
     assert calls[-1][2] == {"rules_dir": tmp_path / "inventory/rules/3-skus"}
@@ -144,7 +148,7 @@ def test_the_layout_keeps_each_protocol_and_each_variant_in_its_own_folder(tmp_p
 
 
 def test_the_protocols_decoder_and_kl_weight_reach_the_runs_with_a_vae():
-    exp = asdict(versioned(CheetahExperiment))
+    exp = asdict(versioned(CheetahExperiment, "300k-mixture"))
     cogol = train_config("cogol", 0, exp)
     assert cogol.vae.decoder == "mixture" and cogol.vae.kl_weight == 1.0
     assert train_config("situational", 0, exp).vae is None  # no VAE: the field stays the trainer's
@@ -152,18 +156,18 @@ def test_the_protocols_decoder_and_kl_weight_reach_the_runs_with_a_vae():
     assert old.vae.decoder == "gaussian" and old.vae.kl_weight == 0.3  # the first run's, as saved in its runs
     assert old.total_steps == 60_000
     # further VAE fields of a protocol reach its VAE runs too, over the decoder; a wrong one is refused
-    more = asdict(versioned(CheetahExperiment, vae_fields={"reconstruction_steps": 16}))
+    more = asdict(versioned(CheetahExperiment, "300k-mixture", vae_fields={"reconstruction_steps": 16}))
     assert train_config("cogol", 0, more).vae.reconstruction_steps == 16
     assert train_config("cogol", 0, more).vae.decoder == "mixture" and cogol.vae.reconstruction_steps == 1
     assert train_config("situational", 0, more).vae is None
     with pytest.raises(ValueError, match="not a VAEConfig field"):
-        train_config("cogol", 0, asdict(versioned(CheetahExperiment, vae_fields={"situation_dim": 3})))
+        train_config("cogol", 0, asdict(versioned(CheetahExperiment, "300k-mixture", vae_fields={"situation_dim": 3})))
 
 
 def test_the_tracking_protocols_discount_reaches_every_run_and_the_first_protocol_keeps_its_own():
-    from cogol_ros.reproduce import TrackingExperiment
+    from lab.reproduce import TrackingExperiment
 
-    latest = asdict(versioned(TrackingExperiment))
+    latest = asdict(versioned(TrackingExperiment, "10-seeds"))
     assert latest["seeds"] == tuple(range(10)) and latest["version"] == "10-seeds"
     for algo in ("situational", "cogol", "oracle"):
         assert train_config(algo, 0, latest).sac.gamma == 0.7
@@ -184,9 +188,9 @@ def test_every_experiment_prints_its_headline_from_each_committed_result():
     import json
     from pathlib import Path
 
-    from cogol_ros.reproduce import EXPERIMENTS
+    from lab.reproduce import EXPERIMENTS
 
-    figures = Path(__file__).resolve().parents[1] / "docs" / "figures"
+    figures = Path(__file__).resolve().parents[1] / "lab" / "results"
     for name, entry in EXPERIMENTS.items():
         results = sorted(figures.glob(f"{name}/*/{name}.json"))
         assert results, f"no committed result of {name}"

@@ -52,7 +52,7 @@ def test_ray_jobs_retry_a_killed_worker_and_equal_the_local_pool(tmp_path):
                             stderr=subprocess.DEVNULL)
     driver = None
     try:
-        code = (f"from cogol_ros.reproduce import TrackingExperiment, run_tracking\n"
+        code = (f"from lab.reproduce import TrackingExperiment, run_tracking\n"
                 f"run_tracking({str(tmp_path / 'ray')!r}, TrackingExperiment(ray_address='127.0.0.1:{port}', "
                 f"**{PROTOCOL!r}))\n")
         time.sleep(5)  # the head's GCS comes up; ray.init retries its connection meanwhile
@@ -85,7 +85,7 @@ def test_ray_jobs_retry_a_killed_worker_and_equal_the_local_pool(tmp_path):
     assert resumed and {n.split("_s")[0] for n in resumed} != set(PROTOCOL["algos"])
     assert all(0 < walls[n]["resumed_from_step"] < PROTOCOL["steps"] for n in resumed)
 
-    from cogol_ros.reproduce import TrackingExperiment, run_tracking
+    from lab.reproduce import TrackingExperiment, run_tracking
 
     local = run_tracking(tmp_path / "local", TrackingExperiment(**PROTOCOL))
     on_ray = json.loads((tmp_path / "ray" / "tracking.json").read_text())

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from cogol_ros import data
-from cogol_ros.analysis.belief_separation import belief_separation_of, belief_traces, separation
-from cogol_ros.analysis.relabel_check import relabel_check, train_vae
+from lab.checks.belief_separation import belief_separation_of, belief_traces, separation
+from lab.checks.relabel_check import relabel_check, train_vae
 from cogol_ros.learn.vae import ContextVAE, VAEConfig
 
 torch.set_num_threads(1)
@@ -106,7 +106,7 @@ def test_belief_traces_and_separation_of_an_env():
 
 
 def test_offline_fit_is_the_per_sequence_distance_to_what_each_sequence_did():
-    from cogol_ros.analysis.relabel_check import offline_fit
+    from lab.checks.relabel_check import offline_fit
 
     vae = _fixed_step_vae(0.4)  # imagines a step of 0.4 m every time
     seqs = data.generate("cheetah-goal", "test", 4, seed=5)
@@ -121,7 +121,7 @@ def test_offline_fit_is_the_per_sequence_distance_to_what_each_sequence_did():
 
 
 def test_lost_sales_sequences_are_inventory_situations_of_their_family():
-    from cogol_ros.analysis.belief_separation import lost_sales_separation, lost_sales_sequences
+    from lab.checks.belief_separation import lost_sales_separation, lost_sales_sequences
 
     seqs = lost_sales_sequences("geometric-10", 64, 100, seed=0)
     assert seqs.shape == (64, 100, 3) and np.all(seqs[..., 0] == np.rint(seqs[..., 0])) and seqs[..., 0].min() >= 0
@@ -141,32 +141,32 @@ def test_belief_separation_takes_the_kl_weight_the_protocol_trains_with(monkeypa
     import importlib.util
     from pathlib import Path
 
-    from cogol_ros.reproduce.runs import chosen_kl
-    from cogol_ros.reproduce.tracking import CONFIRMATORY_KL
+    from lab.reproduce.tuning import chosen_kl
+    from lab.reproduce.tracking import CONFIRMATORY_KL
 
     spec = importlib.util.spec_from_file_location("belief_separation_script", Path(__file__).resolve().parents[1] /
-                                                  "scripts" / "belief_separation.py")
+                                                  "lab" / "scripts" / "belief_separation.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert mod.protocol_kl("tracking", "confirmatory") == {"kl_weight": chosen_kl(CONFIRMATORY_KL)}
     assert mod.protocol_kl("tracking", "10-seeds") == {}  # its own weight stands
-    from cogol_ros.reproduce import runs
+    from lab.reproduce import tuning
 
     def unfinished(choice):
         raise ValueError(f"kl_choice {choice!r}: not complete")
 
-    monkeypatch.setattr(runs, "chosen_kl", unfinished)  # a sweep still running: say what to give instead
+    monkeypatch.setattr(tuning, "chosen_kl", unfinished)  # a sweep still running: say what to give instead
     with pytest.raises(SystemExit, match="kl_weight=W"):
         mod.protocol_kl("inventory", "6-confirmatory")
 
 
 def test_a_sweep_keeps_the_finished_rows_of_its_earlier_run_and_refuses_another_sweeps_file(tmp_path):
-    """scripts/relabel_check.py resumes: the rows a cut-off sweep wrote are kept, so a re-run trains only the rest."""
+    """lab/scripts/relabel_check.py resumes: the rows a cut-off sweep wrote are kept, so a re-run trains only the rest."""
     import importlib.util
     import json
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "relabel_check.py"
+    path = Path(__file__).resolve().parents[1] / "lab" / "scripts" / "relabel_check.py"
     spec = importlib.util.spec_from_file_location("relabel_check_script", path)
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
@@ -180,17 +180,17 @@ def test_a_sweep_keeps_the_finished_rows_of_its_earlier_run_and_refuses_another_
 
 
 def test_belief_separation_keeps_each_trained_seed_and_resumes_after_it(monkeypatch, tmp_path):
-    """scripts/belief_separation.py --env: a seed's row is written when its VAE is trained, so a cut-off run trains
+    """lab/scripts/belief_separation.py --env: a seed's row is written when its VAE is trained, so a cut-off run trains
     only the seeds still missing; a row of another measurement in the same folder is refused."""
     import argparse
     import importlib.util
     from pathlib import Path
 
-    from cogol_ros.analysis import relabel_check
+    from lab.checks import relabel_check
     from cogol_ros.envs import get_spec
 
     spec = importlib.util.spec_from_file_location("belief_separation_script", Path(__file__).resolve().parents[1] /
-                                                  "scripts" / "belief_separation.py")
+                                                  "lab" / "scripts" / "belief_separation.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     trained = []

@@ -15,8 +15,8 @@ from cogol_ros.inventory.kpi import InventoryKPI
 from cogol_ros.deploy.report import ReportError, build_report, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
-DEPLOY_BAG = ROOT / "docs" / "figures" / "deploy" / "test-z" / "deploy_bag"
-DEPLOY_JSON = ROOT / "docs" / "figures" / "deploy" / "test-z" / "deploy.json"
+DEPLOY_BAG = ROOT / "lab" / "results" / "deploy" / "test-z" / "deploy_bag"
+DEPLOY_JSON = ROOT / "lab" / "results" / "deploy" / "test-z" / "deploy.json"
 MS = 1_000_000
 
 
@@ -306,3 +306,31 @@ def test_cli_report_writes_json_and_png(tmp_path, rollouts, capsys):
     assert (tmp_path / "r" / "report.png").stat().st_size > 10_000
     out = capsys.readouterr().out
     assert "ep3.abc" in out and "fill rate" in out
+
+
+def test_a_hand_published_message_is_left_out_with_a_note_not_made_an_episode(tmp_path, capsys):
+    """`ros2 topic pub` by hand on a recorded run's topics (an action, then a state, default headers: stamp 0, no
+    episode tag): the report keeps the run's one episode as it was, says what it left out, and shows no `<untagged>`
+    episode with a latency paired from the two hand-made stamps (which came out negative: the action was first)."""
+    from cogol_ros import cli
+    from cogol_ros.deploy.bag import bag_topics
+
+    bag = tmp_path / "with_hand_published"
+    topics = {t: ty for t, (ty, _) in bag_topics(DEPLOY_BAG).items()}
+    by_name = {t.rsplit("/", 1)[-1]: t for t in topics}
+    with BagWriter(bag) as out:
+        for t, ty in topics.items():
+            out.add_topic(t, ty, [qos_profile()])
+        for k, m in enumerate(iter_messages(DEPLOY_BAG, list(topics), raw=True)):
+            out.write(m.topic, m.timestamp, m.msg)
+            if k == 300:  # mid-run: an action, then 2 ms later a state, as a user typing them would
+                out.write(by_name["action"], m.timestamp + 1, joint_cdr(["robot"], 0, "", effort=[0.5]))
+                out.write(by_name["state"], m.timestamp + 2 * MS, joint_cdr(["robot"], 0, "", [0.1], [0.0]))
+    original, _ = build_report(DEPLOY_BAG)
+    report = write_report(bag, tmp_path / "out")
+    assert [e["tag"] for e in report["episodes"]] == [e["tag"] for e in original["episodes"]]
+    assert report["episodes"][0]["latency_ms"] == original["episodes"][0]["latency_ms"]
+    assert report["episodes"][0]["return"] == original["episodes"][0]["return"]
+    assert any("2 message(s) without an episode tag" in n and "action 1, state 1" in n for n in report["notes"])
+    assert cli.main(["report", str(bag), "--out", str(tmp_path / "cli")]) == 0
+    assert "<untagged>" not in capsys.readouterr().out

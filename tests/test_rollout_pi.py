@@ -1,4 +1,4 @@
-"""The rollout policy-improvement learner under the belief (cogol_ros.learn.rollout_pi): snapshots continue as the
+"""The rollout policy-improvement learner under the belief (lab.rollout_pi): snapshots continue as the
 originals, candidates are scored on common random numbers, the labels improve on the teacher, and a tiny run
 trains, resumes and acts through the benchmark's evaluation."""
 import json
@@ -11,10 +11,10 @@ import torch
 from cogol_ros.envs.lost_sales_env import draw
 from cogol_ros.envs.lost_sales_problems import ProblemDistribution
 from cogol_ros.inventory.lost_sales_benchmark import instance
-from cogol_ros.learn.rollout_pi import (RolloutPIConfig, RolloutPolicy, Streams, Teacher, collect,
+from lab.rollout_pi import (RolloutPIConfig, RolloutPolicy, Streams, Teacher, collect,
                                         score_candidates, train_rollout_pi)
 from cogol_ros.learn.vae import ContextVAE, VAEConfig
-from cogol_ros.reproduce.lost_sales_learned import run_policy
+from lab.reproduce.lost_sales_learned import run_policy
 
 TINY = dict(iterations=2, envs=8, episode_length=30, states_per_iteration=24, chunk=8, window=5, rollouts=2,
             horizon=6, hidden=(16,), epochs=2, batch_size=8, vae={"decoder_target": "level", "hidden": 8},
@@ -92,7 +92,7 @@ def test_rollout_labels_improve_on_a_poor_teacher():
 
 
 def test_soft_labels_weigh_candidates_by_their_cost_at_the_noise_scale():
-    from cogol_ros.learn.rollout_pi import labels
+    from lab.rollout_pi import labels
 
     cand = np.array([[0, 0, 1, 2], [3, 4, 5, 6]])  # the first state's window clipped at 0: order 0 twice
     cost = np.array([[10.0, 10.0, 11.0, 14.0], [5.0, 4.0, 4.0, 9.0]])
@@ -144,7 +144,11 @@ def test_a_tiny_run_trains_resumes_and_acts_through_the_benchmarks_evaluation(tm
 
 
 def test_the_belief_is_reused_by_a_run_that_changes_only_the_learner_and_retrained_otherwise(tmp_path):
-    from cogol_ros.learn.rollout_pi import belief
+    from cogol_ros.learn.censored_belief import CensoredBeliefConfig
+    from cogol_ros.learn.censored_belief import belief as censored_belief
+
+    def belief(cfg, path):
+        return censored_belief(CensoredBeliefConfig.of(cfg), path)
 
     cfg = RolloutPIConfig(**TINY)
     first = belief(cfg, tmp_path / "belief.safetensors")
@@ -159,7 +163,7 @@ def test_the_belief_is_reused_by_a_run_that_changes_only_the_learner_and_retrain
 def test_the_rollout_check_script_runs_both_checks_on_a_tiny_config(tmp_path):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("rollout_check", Path(__file__).resolve().parents[1] / "scripts" /
+    spec = importlib.util.spec_from_file_location("rollout_check", Path(__file__).resolve().parents[1] / "lab" / "scripts" /
                                                   "rollout_check.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -1,4 +1,5 @@
-"""scripts/ship_checkpoints.py --inventory: the median-seed rule applied to an inventory result."""
+"""lab/scripts/ship_checkpoints.py: the median-seed rule applied to a tracking and an inventory result, shipping
+the protocol's own run or the seed retrained by lab/scripts/retrain_run.py (its scores set beside the row)."""
 import importlib.util
 import json
 from pathlib import Path
@@ -10,7 +11,7 @@ KW = {"action": "days_of_cover"}  # the agents' action (protocol 3); the rules' 
 
 
 def _ship():
-    spec = importlib.util.spec_from_file_location("ship_checkpoints", ROOT / "scripts/ship_checkpoints.py")
+    spec = importlib.util.spec_from_file_location("ship_checkpoints", ROOT / "lab/scripts/ship_checkpoints.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -72,6 +73,23 @@ def test_the_inventory_rule_ships_the_median_cogol_run_by_pooled_test_profit(tmp
     shifted = _result({0: [10, 20, 30], 1: [5, 5, 5], 2: [30, 30, 30], 3: [25, 25, 25], 4: [40, 40, 40]})
     with pytest.raises(SystemExit, match="cogol_s3/policy.safetensors is missing"):
         ship.select_inventory(shifted, tmp_path)
+    # the retrained seed: its card sets the retrain script's scores beside the result's row
+    save_rule(make_rule("ewma-order-up-to", {"alpha": 0.3, "theta": 1.2}, {"action": "order_up_to"}),
+              tmp_path / "rules/ewma-order-up-to.json")
+    result["protocol"]["version"] = "v"
+    report = {"protocol": "v", "policy": str(run / "policy.safetensors"), "equal": False,
+              "per_z_retrained": {"p0": 11.0, "p1": 20.0, "history": 30.0}, "per_z_committed": {"p0": 10, "p1": 20,
+                                                                                             "history": 30},
+              "pooled_test_retrained": 61 / 3, "max_abs_difference": 1.0}
+    (tmp_path / "retrain_cogol_s0.json").write_text(json.dumps(report))
+    (run / "wall.json").write_text(json.dumps({"train_seconds": 12.5}))
+    sel, policy, _ = ship.select_inventory(result, tmp_path, retrained=tmp_path)
+    assert policy == run / "policy.safetensors" and sel["seed"] == 0 and sel["protocol"] == "v"
+    assert (sel["reproduced"], sel["max_abs_difference"], sel["train_seconds"]) == (False, 1.0, 12.5)
+    assert sel["pooled_test_profit"] == 20.0 and sel["pooled_test_profit_retrained"] == 61 / 3  # rank by the row
+    (tmp_path / "retrain_cogol_s0.json").write_text(json.dumps({**report, "protocol": "other"}))
+    with pytest.raises(SystemExit, match="not "):
+        ship.select_inventory(result, tmp_path, retrained=tmp_path)
 
 
 def test_the_tracking_rule_ships_the_protocols_own_median_run_whose_returns_it_reproduces(tmp_path):
@@ -80,7 +98,7 @@ def test_the_tracking_rule_ships_the_protocols_own_median_run_whose_returns_it_r
     from cogol_ros.envs import get_spec
     from cogol_ros.learn.evaluate import evaluate_policy
     from cogol_ros.learn.policy import Policy
-    from cogol_ros.reproduce.runs import z_key
+    from lab.reproduce.runs import z_key
     from cogol_ros.learn.sac import SACConfig
     from cogol_ros.learn.trainer import TrainConfig, Trainer
 
@@ -115,6 +133,58 @@ def test_the_tracking_rule_ships_the_protocols_own_median_run_whose_returns_it_r
     next(r for r in wrong["runs"] if r["algo"] == "cogol" and r["seed"] == 1)["per_z"][test_z[0]] += 1e-9
     with pytest.raises(SystemExit, match="not the protocol's"):
         ship.select_tracking(wrong, tmp_path)
+    # a retrained seed (the protocol's runs not kept) is shipped with its returns beside the row and their difference
+    (tmp_path / "runs/tracking/cogol_s1/wall.json").write_text(json.dumps({"train_seconds": 7.0}))
+    sel, _ = ship.select_tracking(wrong, tmp_path, retrained=tmp_path)
+    cogol, situational = sel["algos"]["cogol"], sel["algos"]["situational"]
+    assert (cogol["reproduced"], cogol["train_seconds"], situational["reproduced"]) == (False, 7.0, True)
+    assert 0 < cogol["max_abs_difference"] < 1e-8 and situational["max_abs_difference"] == 0
+    assert cogol["per_z_protocol"][test_z[0]] == cogol["per_z"][test_z[0]] + 1e-9
+    assert situational["source"].startswith("retrained") and "source" in cogol
     shutil.copyfile(policies["situational"], policies["cogol"])
     with pytest.raises(SystemExit, match="a 'situational' policy, not 'cogol'"):
         ship.select_tracking(result, tmp_path)
+
+
+def _retrain():
+    spec = importlib.util.spec_from_file_location("retrain_run", ROOT / "lab/scripts/retrain_run.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_retrain_script_rebuilds_every_committed_headline_runs_config(tmp_path):
+    """lab/scripts/retrain_run.py trains a seed again only with the config its committed run result stores: the
+    protocol as written, its KL rule and its committed tuning result give exactly that config for every run of the
+    tracking and inventory headline protocols (the inventory one with its data written as `cogol reproduce` writes
+    them); a config that differs is refused before anything trains."""
+    from dataclasses import asdict
+
+    from lab.reproduce.runs import _eval_settings, _same_config, train_config
+
+    retrain = _retrain()
+    for name, version in (("tracking", "confirmatory"), ("inventory", "6-confirmatory")):
+        figures = ROOT / "lab/results" / name / version
+        exp = retrain.committed_protocol(name, version, figures)
+        if name == "inventory":
+            exp, held_out = retrain.inventory_data(exp, figures, tmp_path)
+            assert len(held_out) == exp.history_episodes - exp.history_episodes // 2
+        d = asdict(exp)
+        for algo in exp.algos:
+            for seed in exp.seeds:
+                stored = json.loads((figures / "run_results" / exp.env / f"{algo}_s{seed}.json").read_text())
+                assert _same_config(train_config(algo, seed, d), stored["config"]), (name, algo, seed)
+                assert stored["eval"] == _eval_settings(d)
+    with pytest.raises(SystemExit, match="not the committed run's; nothing trained"):  # seed 3's config, seed 4's row
+        bad = tmp_path / "results"
+        shutil_copy_tree(ROOT / "lab/results/tracking/confirmatory", bad, "cogol_s3.json", "cogol_s4.json")
+        retrain.main(["tracking", "confirmatory", "cogol", "3", "--results", str(bad), "--out", str(tmp_path / "o")])
+
+
+def shutil_copy_tree(src: Path, dst: Path, swap_from: str, swap_to: str) -> None:
+    """A copy of a committed protocol folder (its JSON files) where run result `swap_from` holds `swap_to`'s."""
+    import shutil
+
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("*.png"))
+    runs = dst / "run_results" / "tracking"
+    (runs / swap_from).write_text((runs / swap_to).read_text())

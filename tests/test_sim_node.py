@@ -531,13 +531,14 @@ def test_the_warehouse_demo_runs_both_agents_on_the_replayed_history_and_prints_
         assert k["profit"] == pytest.approx(ep["return"], abs=1e-6)
     if shipped:
         sel = json.loads((ROOT / "cogol_ros/assets/inventory_selection.json").read_text())
-        assert f"seed {sel['seed']}, rank {sel['rank']}" in text  # which seed, beside the multi-seed comparison
-        assert all(f"{pair:>22}: {r['mean']:+8.2f}" in text for pair, r in sel["paired"].items())
+        assert f"seed {sel['seed']}, rank {sel['rank']}" in text  # which seed, beside the headline's claims
+        assert f"the headline protocol {sel['headline']['protocol']!r}" in text
+        assert all(f"{c['name']}: {c['mean']:+.1f}" in text for c in sel["headline"]["claims"])
     else:
         assert "is not a shipped checkpoint chosen by the rule" in text
     # the rule's run equals the rule stepped offline on the same replayed window with the same seed
     env_kwargs = dict(Policy.load(checkpoint).meta.get("env_kwargs", {}))
-    h = from_history(ROOT / "docs/figures/warehouse_history.csv", env="inventory", env_kwargs=env_kwargs,
+    h = from_history(ROOT / "cogol_ros/assets/warehouse_history.csv", env="inventory", env_kwargs=env_kwargs,
                      config=HistoryConfig(skus=("ice-cone",)))
     seq = h.data.sequences[-1]
     agent = load_rule(rule)
@@ -618,3 +619,23 @@ def test_a_late_subscriber_gets_no_old_step_but_the_running_episodes_begin_event
     assert min(got["state"]) > joined - 10**8 and min(got["action"]) > joined - 10**8  # nothing from before it came
     assert got["episode"][0]["event"] == "begin" and got["episode"][0]["episode"] == f"ep0.{sim.loop.run}"
     assert got["episode"][0]["names"] == {"state": ["robot"], "situation": NAMES, "action": ["robot"]}
+
+
+@pytest.mark.parametrize("remapped", ["state", "action"])
+def test_the_start_wait_names_the_topic_a_policy_remapped_on_one_side_lacks(ros, remapped):
+    """A policy whose `state` (or `action`) is remapped and the sim's not (`-r state:=other_state` on one side only):
+    the sim's start wait says which of its topics has no peer, by its full name, and not the one that has."""
+    ctx, ex, add = ros
+    ns = namespace(f"remap_{remapped}")
+    policy = add(Node("remapped_policy", context=ctx, namespace=ns, use_global_arguments=False,
+                      cli_args=["--ros-args", "-r", f"{remapped}:=other_{remapped}"]))
+    policy.create_publisher(msg_type("action"), "action", qos("action"))
+    policy.create_subscription(msg_type("state"), "state", lambda m: None, qos("state"))
+    sim = add(make_sim(ctx, ns, z=[1.5], episodes=1))
+    present = {"state": f"publisher of {ns}/action", "action": f"subscriber of {ns}/state"}[remapped]
+    lacking = {"state": f"subscriber of {ns}/state", "action": f"publisher of {ns}/action"}[remapped]
+    # discovery of the side that does match takes a moment; the other side never matches
+    assert spin_until(ex, lambda: present not in "; ".join(sim.waiting_for()[0]), 10.0), sim.waiting_for()
+    need = "; ".join(sim.waiting_for()[0])
+    assert f"an active policy (no {lacking} yet)" in need, need
+    assert sim._phase == "start"  # it does not step for a policy it cannot hear

@@ -154,7 +154,7 @@ def test_a_node_whose_launcher_died_stops(tmp_path, path):
 def test_a_sim_that_cannot_start_ends_the_stack_with_its_code(situational, capfd):
     """env_kwargs the env does not take: the sim logs one FATAL line (no TypeError traceback) and exits 2; the stack
     stops with the sim's code (StackError.code, what `cogol up` exits with) and one message naming it."""
-    from cogol_ros.deploy.stack import StackConfig, StackError, up
+    from cogol_bringup.stack import StackConfig, StackError, up
 
     cfg = StackConfig(situational, env_kwargs={"bogus": 1}, domain_id=domain(), namespace=f"/stops_bad_{os.getpid()}")
     with pytest.raises(StackError) as e:
@@ -163,6 +163,19 @@ def test_a_sim_that_cannot_start_ends_the_stack_with_its_code(situational, capfd
     assert e.value.code == 2 and "sim_node exited with code 2 (it could not start" in str(e.value), str(e.value)
     assert "cannot start: env_kwargs {'bogus': 1} do not fit the tracking env" in err and "Traceback" not in err, err
     assert e.value.result["exit_codes"]["sim_node"] == 2
+
+
+@pytest.mark.timeout(120)
+def test_cogol_up_after_a_start_failure_prints_no_mean_of_no_episodes():
+    """`cogol up` whose sim cannot start (env_kwargs its env refuses): exit 2 with the sim's one message, and no
+    "0 episodes, mean return 0.00" summary (there is no episode to average)."""
+    ck = REPO / "cogol_ros" / "assets" / "tracking_situational.safetensors"
+    proc = subprocess.run([sys.executable, "-m", "cogol_ros.cli", "up", str(ck), "--env-arg", "bogus=1", "--episodes",
+                           "1", "--domain-id", str(domain()), "--namespace", f"/stops_nomean_{os.getpid()}"],
+                          cwd=REPO, capture_output=True, text=True, timeout=100)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-3000:])
+    assert "cogol up: sim_node exited with code 2 (it could not start" in proc.stderr, proc.stderr[-3000:]
+    assert "episodes, mean return" not in proc.stdout and "mean return 0.00" not in proc.stdout + proc.stderr
 
 
 def catches(pid: int, signum: int) -> bool:
@@ -180,7 +193,7 @@ def test_a_stop_signal_while_a_node_starts_is_a_quiet_exit(checkpoint, sig):
     first thing its module does), the signal is taken when the build is done (never raised inside it: an exception
     inside torch's C++ import code aborts the process, soak run 47) and the node exits with code 0 by itself,
     before its watchdog or a launcher's kill: no KeyboardInterrupt traceback, no abort, no forced stop."""
-    from cogol_ros.deploy.stack import executable
+    from cogol_bringup.stack import executable
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain()))
     p = subprocess.Popen(executable("policy_node", "belief_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}",
@@ -253,19 +266,20 @@ def test_a_second_stop_signal_while_a_node_starts_ends_it_at_once():
     assert time.monotonic() - t0 < 20 and "Traceback" not in proc.stderr
 
 
-def _loading_torch(pid: int) -> bool:
+def _loading_rclpy(pid: int) -> bool:
     try:
-        return "libtorch" in Path(f"/proc/{pid}/maps").read_text()
+        return "librcl.so" in Path(f"/proc/{pid}/maps").read_text()
     except OSError:
         return False
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("when", ["while torch loads", "3 s in"])
+@pytest.mark.parametrize("when", ["while rclpy loads", "3 s in"])
 def test_ctrl_c_while_cogol_up_still_loads_is_quiet_and_exits_130(when):
-    """Ctrl-C in the seconds `cogol up` spends building its parser (its defaults come from configs that import
-    torch and scipy: the signal is sent once torch's library is mapped, which only the parser's imports do) or
-    starting the stack: one line and the shell's 130, no KeyboardInterrupt traceback."""
+    """Ctrl-C while `cogol up` still loads (the signal is sent once rclpy's core library is mapped: `up` imports it
+    before it installs its stop handlers, and an interrupted pybind11 import re-raises as an ImportError) or while
+    it starts the stack: one line and the shell's 130, no KeyboardInterrupt traceback. (Its parser no longer reads
+    the training configs, so torch, which this test used to catch loading, is never imported by the launcher.)"""
     ck = REPO / "cogol_ros" / "assets" / "tracking_cogol.safetensors"
     proc = subprocess.Popen([sys.executable, "-m", "cogol_ros.cli", "up", str(ck), "--episodes", "1", "--domain-id",
                              str(domain()), "--namespace", f"/ctrlc_{os.getpid()}"], cwd=REPO, text=True,
@@ -274,8 +288,68 @@ def test_ctrl_c_while_cogol_up_still_loads_is_quiet_and_exits_130(when):
     if when == "3 s in":
         time.sleep(3.0)
     else:
-        wait_until(lambda: _loading_torch(proc.pid) or proc.poll() is not None, 60, "torch's import in cogol up")
+        wait_until(lambda: _loading_rclpy(proc.pid) or proc.poll() is not None, 60, "rclpy's import in cogol up")
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=90)
     assert proc.returncode == 130, (proc.returncode, out[-2000:], err[-3000:])
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-3000:]
+
+
+@pytest.mark.timeout(120)
+def test_a_stop_signal_repeated_while_nodes_stop_leaves_the_stop_clean():
+    """SIGINT or SIGTERM to spinning nodes, and the same signal again 50, 100 or 150 ms later (Ctrl-C pressed twice,
+    a supervisor's retry): the repeat lands while the node is destroyed or the interpreter exits, and must not turn
+    the clean stop into a death by the signal (Python's exit puts the default action back; the node ignores stop
+    signals once it is shut down). Every node exits 0, without a traceback or a forced stop."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain()))
+    cases = [(sig, delay) for sig in (signal.SIGINT, signal.SIGTERM) for delay in (0.05, 0.10, 0.15)]
+    procs = [subprocess.Popen([sys.executable, "-m", "sim_node.sim_node", "--ros-args", "-r",
+                               f"__ns:=/twice_{os.getpid()}_{k}"],
+                              env=env, cwd=REPO, stderr=subprocess.PIPE, text=True) for k in range(len(cases))]
+    try:
+        for p in procs:  # spinning: its start wait (no policy comes) is logged after a second
+            line = p.stderr.readline()
+            while line and "first step: waiting for" not in line:
+                line = p.stderr.readline()
+            assert line, f"a sim did not start (exit {p.wait()})"
+        t0 = time.monotonic()
+        for p, (sig, _) in zip(procs, cases):
+            p.send_signal(sig)
+        for (p, (sig, delay)) in sorted(zip(procs, cases), key=lambda pc: pc[1][1]):
+            time.sleep(max(0.0, t0 + delay - time.monotonic()))
+            if p.poll() is None:
+                p.send_signal(sig)
+        results = [(sig.name, delay, p.wait(timeout=30), p.stderr.read()) for p, (sig, delay) in zip(procs, cases)]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    bad = [(s, d, code, err[-500:]) for s, d, code, err in results
+           if code != 0 or "Traceback" in err or "did not finish within" in err]
+    assert not bad, bad
+
+
+def test_ctrl_c_twice_during_the_stop_is_still_a_clean_stop_of_cogol_up(situational, tmp_path):
+    """Ctrl-C, then Ctrl-C again 100 ms later, to the whole group (launcher and nodes) of a running `cogol up`: the
+    repeat is ignored as `ros2 launch` ignores it (said once), no node is killed, every node exits 0, and the
+    launcher's exit code is the one of a single Ctrl-C (130), the bag closed."""
+    proc = start_up(situational, tmp_path)
+    try:
+        first_episode(proc)
+        nodes = children(proc.pid)
+        assert len(nodes) == 3, nodes
+        os.killpg(proc.pid, signal.SIGINT)
+        time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, (proc.returncode, err[-3000:])
+    assert "killing it" not in err + out and "Traceback" not in err + out, err[-3000:]
+    final = [line for line in err.splitlines() if line.startswith("cogol up: stopped by SIGINT")]
+    assert final == ["cogol up: stopped by SIGINT: the nodes were stopped (recorder 0, policy_node 0, sim_node 0)"], \
+        err[-3000:]
+    assert not [p for p in nodes if alive(p)]
+    with Reader(tmp_path / "bag") as r:
+        assert r.message_count > 0

@@ -125,7 +125,7 @@ def test_cogol_stats_recomputes_a_confirmatory_result_and_prints_its_claims(tmp_
 
     from cogol_ros.cli import main
 
-    src = Path(__file__).resolve().parents[1] / "docs" / "figures" / "tracking" / "confirmatory" / "tracking.json"
+    src = Path(__file__).resolve().parents[1] / "lab" / "results" / "tracking" / "confirmatory" / "tracking.json"
     path = tmp_path / "tracking.json"
     shutil.copy(src, path)
     before = json.loads(path.read_text())["summary"]["confirmatory"]

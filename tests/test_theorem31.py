@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from cogol_ros.reproduce import TheoryExperiment, run_theory
+from lab.reproduce import TheoryExperiment, run_theory
 from cogol_ros.theory import (
     FiniteCSMDP,
     QLearningConfig,

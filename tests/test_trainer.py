@@ -270,7 +270,7 @@ def test_normalizer_warmup_off_skips_the_random_steps(tmp_path):
 
 
 def test_a_validation_run_trains_on_its_z_set_and_takes_its_offline_data_from_the_held_out_one(tmp_path):
-    """TrainConfig.z_set / offline_z_set (scripts/tracking_check.py --holdout): the envs draw only the named
+    """TrainConfig.z_set / offline_z_set (lab/scripts/tracking_check.py --holdout): the envs draw only the named
     training z, COGOL's generated offline sequences come from the held-out set; an unknown name is refused."""
     cfg = TrainConfig(env="tracking", algo="cogol", total_steps=10, num_envs=8, z_set="train_inner",
                       offline_z_set="val_extrap", num_offline_per_z=2, vae_pretrain_steps=0)

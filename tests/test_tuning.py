@@ -1,4 +1,4 @@
-"""The fair tuning rule (cogol_ros/reproduce/tuning.py): the same candidates, budget and coordinate search for every
+"""The fair tuning rule (lab/reproduce/tuning.py): the same candidates, budget and coordinate search for every
 algorithm, each on a held-out z of its own training set, and the protocol's per-algorithm settings it feeds."""
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import numpy as np
 
 import pytest
 
-from cogol_ros.reproduce import runs as runs_module
-from cogol_ros.reproduce.runs import train_config
-from cogol_ros.reproduce.tracking import TrackingExperiment
-from cogol_ros.reproduce.tuning import TuningRule, rule_of, tune
+from lab.reproduce import tuning as tuning_module
+from lab.reproduce.runs import train_config
+from lab.reproduce.tracking import TrackingExperiment
+from lab.reproduce.tuning import TuningRule, rule_of, tune
 
 BEST = {"cogol": (0.9, -3.0, 1.0), "oracle": (0.99, None, 0.5)}
 """The setting each fake algorithm scores best at: (gamma, target entropy, updates per step)."""
@@ -31,7 +31,7 @@ def fake_group(job):
 
 def test_every_algorithm_gets_the_same_search_and_its_own_best(tmp_path, monkeypatch):
     fake_group.jobs = []
-    monkeypatch.setattr(runs_module, "train_and_eval_group", fake_group)
+    monkeypatch.setattr(tuning_module, "train_and_eval_group", fake_group)
     rule = TuningRule(gammas=(0.99, 0.9, 0.7), target_entropies=(None, -3.0), updates_per_step=(0.5, 1.0),
                       seeds=(100, 101), steps=1234)
     exp = TrackingExperiment(algos=("cogol", "oracle"), workers=1)
@@ -59,7 +59,7 @@ def test_a_tie_keeps_the_first_candidate(tmp_path, monkeypatch):
         calls.append(job)
         return [{"algo": job[0], "seed": s, "per_z": {"2.5": -1.0}} for s in job[1]]
 
-    monkeypatch.setattr(runs_module, "train_and_eval_group", flat)
+    monkeypatch.setattr(tuning_module, "train_and_eval_group", flat)
     out = tune(TrackingExperiment(algos=("situational",), workers=1), tmp_path,
                TuningRule(gammas=(0.9, 0.7), target_entropies=(None,), updates_per_step=(0.5,)))
     assert out["chosen"]["situational"] == {"gamma": 0.9, "target_entropy": None, "updates_per_step": 0.5}
@@ -83,8 +83,8 @@ def test_per_algo_settings_reach_the_train_config_and_the_rule_survives_asdict()
 def test_a_kl_choice_reads_the_rules_pick_and_reaches_every_vae(tmp_path):
     from dataclasses import asdict
 
-    from cogol_ros.reproduce.inventory import InventoryExperiment
-    from cogol_ros.reproduce.runs import chosen_kl, tuned_protocol
+    from lab.reproduce.inventory import InventoryExperiment
+    from lab.reproduce.tuning import chosen_kl, tuned_protocol
 
     sweep = tmp_path / "relabel_check.json"
     sweep.write_text(json.dumps({"complete": True, "choice": {"by_offline_fit": "vae.kl_weight=0.1",
@@ -107,7 +107,7 @@ def test_a_kl_choice_reads_the_rules_pick_and_reaches_every_vae(tmp_path):
 def test_a_confirmatory_tracking_run_tunes_first_and_writes_its_claims(tmp_path):
     """The confirmatory path end to end at a tiny budget: tuning stage (each algorithm on its own split), the
     protocol's runs under the choices, `summary.confirmatory` in the issue's format with Holm over the claims."""
-    from cogol_ros.reproduce.tracking import run_tracking
+    from lab.reproduce.tracking import run_tracking
 
     tiny = {"num_envs": 2, "learning_starts": 200, "vae_pretrain_steps": 5, "vae_updates_per_episode": 1,
             "num_offline_per_z": 2, "sac": {"batch_size": 16}}
@@ -134,8 +134,8 @@ def test_a_confirmatory_tracking_run_tunes_first_and_writes_its_claims(tmp_path)
     assert set(rc) == {"1.5", "3", "3.5"} and all(np.isfinite(v["imagined_speed_mean"]) for v in rc.values())
     # a fresh clone has the committed scores, not the ignored checkpoints: the tuning re-trains nothing
     import shutil
-    from cogol_ros.reproduce.runs import result_path
-    from cogol_ros.reproduce.tuning import tune
+    from lab.reproduce.runs import result_path
+    from lab.reproduce.tuning import tune
 
     cands = sorted((tmp_path / "tuning").glob("*/*/runs"))
     assert cands and all(result_path(d).exists() for c in cands for d in c.iterdir())
@@ -174,7 +174,7 @@ def test_a_killed_reproduce_leaves_no_pool_worker_training_on(tmp_path):
 
     tell = tmp_path / "worker.pid"
     script = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
-              "from cogol_ros.reproduce.runs import process_pool\n"
+              "from lab.reproduce.runs import process_pool\n"
               "from test_tuning import _sleep_and_tell\n"
               "if __name__ == '__main__':\n"
               "    with process_pool(1) as pool:\n"
@@ -204,9 +204,9 @@ def test_every_committed_run_result_still_matches_a_config_of_the_current_code()
     from pathlib import Path
 
     from cogol_ros.learn.trainer import TrainConfig
-    from cogol_ros.reproduce.runs import _same_config
+    from lab.reproduce.runs import _same_config
 
-    figures = Path(__file__).resolve().parents[1] / "docs" / "figures"
+    figures = Path(__file__).resolve().parents[1] / "lab" / "results"
     files = sorted(figures.glob("**/run_results/**/*.json"))
     assert files
     for path in files:
@@ -222,7 +222,7 @@ def test_a_run_trained_in_another_clone_matches_by_its_offline_file_name_not_its
     """A committed COGOL result names the offline situations of the machine that trained it; a clone at another
     path must reuse it (the protocol writes that file into its own folder), and a different file must not."""
     from cogol_ros.learn.trainer import TrainConfig
-    from cogol_ros.reproduce.runs import _same_config
+    from lab.reproduce.runs import _same_config
 
     cfg = TrainConfig(env="tracking", algo="cogol", offline_situations="/here/clone/p/offline_test_situations.npz")
     saved = json.loads(json.dumps(cfg.to_dict(), default=str))
@@ -236,8 +236,8 @@ def test_a_written_result_names_its_input_files_relative_to_its_own_folder(tmp_p
     to the result's folder (a committed file names no folder of the machine that wrote it), the same run config
     still matches, and a field that is not a file path keeps its text."""
     from cogol_ros.learn.trainer import TrainConfig
-    from cogol_ros.reproduce.results import write_result
-    from cogol_ros.reproduce.runs import _same_config, result_path, store_result
+    from lab.reproduce.results import write_result
+    from lab.reproduce.runs import _same_config, result_path, store_result
 
     offline = tmp_path / "p" / "offline_test_situations.npz"
     cfg = TrainConfig(env="tracking", algo="cogol", offline_situations=str(offline))
@@ -255,7 +255,7 @@ def test_a_written_result_names_its_input_files_relative_to_its_own_folder(tmp_p
 
 
 def test_candidate_scores_read_the_committed_results_as_tune_scores_them(tmp_path, capsys):
-    from cogol_ros.reproduce.tuning import candidate_scores, main
+    from lab.reproduce.tuning import candidate_scores, main
 
     for seed, per_z in ((100, {"a": -10.0, "b": -20.0}), (101, {"a": -30.0, "b": -40.0})):
         f = tmp_path / "cogol" / "gamma=0.9_entropy=default_ups=0.5" / "run_results" / f"cogol_s{seed}.json"

@@ -17,7 +17,7 @@ from helpers import stop_processes
 from cogol_ros.deploy.bag import iter_messages
 from cogol_ros.learn.evaluate import evaluate_policy
 from cogol_ros.learn.policy import Policy
-from cogol_ros.deploy.stack import StackConfig, plan
+from cogol_bringup.stack import StackConfig, plan
 
 
 def _ip(*args, check=True):

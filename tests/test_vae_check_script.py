@@ -1,11 +1,11 @@
-"""scripts/vae_check.py's settings, file names and table (its training is `decoder_check.train_and_check`'s)."""
+"""lab/scripts/vae_check.py's settings, file names and table (its training is `decoder_check.train_and_check`'s)."""
 import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
-spec = importlib.util.spec_from_file_location("vae_check", Path(__file__).resolve().parents[1] / "scripts" / "vae_check.py")
+spec = importlib.util.spec_from_file_location("vae_check", Path(__file__).resolve().parents[1] / "lab" / "scripts" / "vae_check.py")
 vae_check = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(vae_check)
 

@@ -16,7 +16,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from cogol_ros.analysis.decoder_check import decoder_check
+from lab.checks.decoder_check import decoder_check
 from cogol_ros.envs.cheetah_goal import GoalJumpProcess
 from cogol_ros.learn.vae import ContextVAE, VAEConfig, VAETrainer, gaussian_nll, mixture_moments, mixture_nll
 
@@ -249,7 +249,7 @@ def test_belief_separation_on_known_beliefs():
     """Two patterns, belief means at (-1, 0) and (+1, 0) with within-pattern std 0.1 per dim: between
     variance 1, within 2 * 0.01, so the ratio is about 50 and the nearest centroid always right; the same
     beliefs for both patterns: ratio near 0, accuracy near chance. KL at mean m, variance 1: |m|^2 / 2."""
-    from cogol_ros.analysis.decoder_check import belief_separation
+    from lab.checks.decoder_check import belief_separation
 
     rng = np.random.default_rng(0)
     labels = np.repeat([[1.0, 0.1], [-1.0, 0.1]], 200, axis=0)

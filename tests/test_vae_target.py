@@ -53,7 +53,7 @@ def test_neither_target_imagines_the_test_dynamics_from_a_training_level():
     c = 20 (a training c under a test belief, as relabelling asks; the process itself would go to about 6.5):
     from its own level each decoder is right, but from the other level both carry c's level into the imagined
     next value, the level decoder too, since c_t-1 tells the level as well as z does wherever it has data.
-    (What docs/results.md section 7 reports for inventory: relabelling imagines the training level.)"""
+    (What docs/results/lost-sales.md section 7 reports for inventory: relabelling imagines the training level.)"""
     rng = np.random.default_rng(0)
     seqs = _reverting(np.array([5.0, 20.0]), 64, 30, rng)
     for target in ("residual", "level"):

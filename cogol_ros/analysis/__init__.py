@@ -1,1 +1,1 @@
-"""Analysis of results: paired comparisons over seeds, and checks of what the decoder imagines."""
+"""Statistics of comparisons over seeds: paired differences, IQM, Holm over a protocol's claims."""

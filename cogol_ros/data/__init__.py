@@ -9,7 +9,7 @@ raise `SituationDataError` naming the file and the line.
 """
 from cogol_ros.data.files import FORMAT_VERSION, load, load_csv, load_npz, save, save_csv, save_npz
 from cogol_ros.data.situations import SituationData, SituationDataError, concat, generate
-from cogol_ros.data.history import History, HistoryConfig, from_history
+from cogol_ros.data.history import DailyHistory, History, HistoryConfig, daily_history, from_history
 
-__all__ = ["FORMAT_VERSION", "History", "HistoryConfig", "SituationData", "SituationDataError", "concat",
-           "from_history", "generate", "load", "load_csv", "load_npz", "save", "save_csv", "save_npz"]
+__all__ = ["FORMAT_VERSION", "DailyHistory", "History", "HistoryConfig", "SituationData", "SituationDataError", "concat",
+           "daily_history", "from_history", "generate", "load", "load_csv", "load_npz", "save", "save_csv", "save_npz"]

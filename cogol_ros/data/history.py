@@ -426,3 +426,32 @@ def _warnings(path: PathLike, names: tuple[str, ...], told: bool, stockouts: int
         return (f"{path}: {stockouts} stock-out day(s): this env's demand channels carry their sales, lower bounds "
                 "on demand (an env with the censored observation keeps them apart: --env-arg model=lost_sales)",)
     return ()
+
+
+@dataclass(frozen=True)
+class DailyHistory:
+    """A long-format history as daily series over the SKUs' shared span (what a replay plant needs, uncut)."""
+
+    skus: tuple[str, ...]
+    dates: tuple[dt.date, ...]
+    quantity: np.ndarray
+    """(D, k) units sold per day (demand where the day did not sell out)."""
+    stockout: np.ndarray | None
+    """(D, k) whether the day sold out (its quantity a lower bound on demand); None without such a column."""
+    filled: dict[str, int]
+    outliers_kept: int
+
+
+def daily_history(path: PathLike, config: HistoryConfig | None = None, min_days: int = 2) -> DailyHistory:
+    """Read a long-format history (the columns, checks and options of `from_history`) as daily series."""
+    cfg = config or HistoryConfig()
+    rows = _parse_rows(path, cfg)
+    skus = _select(rows, cfg, path)
+    table = _by_sku(rows, skus, path)
+    start, end = _shared_span(table, cfg.length or min_days, path)
+    days = (end - start).days + 1
+    q, lines, filled, flags = _daily(table, skus, start, days, cfg.fill, path)
+    kept = _outliers(q, lines, skus, cfg, path, start)
+    told = cfg.stockout_column is not None or cfg.onhand_column is not None
+    dates = tuple(start + dt.timedelta(days=i) for i in range(days))
+    return DailyHistory(skus, dates, q, flags if told else None, filled, kept)

@@ -1,2 +1,2 @@
-"""Deploy tooling: the contract's message <-> vector conversions, the node stack's launcher, bags and
-reports of recorded runs, and the ament prefix the nodes are found by."""
+"""Deploy tooling: the contract's message <-> vector conversions, bags and reports of recorded runs, ONNX export,
+and the ament prefix the nodes are found by. The launcher that starts the nodes is `cogol_bringup.stack`, above them."""

@@ -2,7 +2,7 @@
 
 The ROS wheels install an ament prefix (`share/ament_index`, and this project's `lib/<pkg>/<exe>` node
 executables) into the Python environment, but nothing sets AMENT_PREFIX_PATH, which ament_index look-ups need:
-`cogol up` finds the node executables through it (`cogol_ros.deploy.stack.executable`; without it, `python -m`),
+`cogol up` finds the node executables through it (`cogol_bringup.stack.executable`; without it, `python -m`),
 the launch file's `Node` actions and `ros2 run` do too, and the node processes `cogol up` starts inherit it.
 rclpy itself does not need it (it creates nodes and publishes without it; `get_package_prefix` raises).
 

@@ -10,9 +10,9 @@ the values) and action (`effort`).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from importlib import resources
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -87,6 +87,8 @@ def finite_vector(values: Sequence[float], n: int, what: str) -> np.ndarray:
 def by_name(expected: Sequence[str], names: Sequence[str], values: Sequence[float], what: str) -> np.ndarray:
     """Reorder named values into `expected` order; every expected name exactly once, no strangers
     (Rejected "names"; "empty" for no values, "nonfinite" as `finite_vector`)."""
+    if len(values) == len(expected) and tuple(names) == tuple(expected):  # in order (a raw message's fast path)
+        return finite_vector(values, len(expected), what)
     names = list(names)
     if len(values) == 0:
         raise Rejected("empty", f"{what}: empty message")
@@ -176,6 +178,33 @@ class Layout:
     def action_from(self, names: Sequence[str], effort: Sequence[float]) -> np.ndarray:
         return by_name(self.action_joints, names, effort, "action")
 
+    def to_dict(self) -> dict[str, Any]:
+        """The layout as JSON-able data (`cogol export` writes it into an export, so a node on the export builds its
+        layout without the env's module, MuJoCo or gymnasium); `from_dict` reads it back equal."""
+        return {f.name: _listed(getattr(self, f.name)) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "Layout":
+        """The layout `to_dict` wrote; a ContractError for data that is not one."""
+        names = {f.name for f in fields(cls)}
+        try:
+            if not names >= set(data) or "env" not in data:
+                raise TypeError(f"fields {sorted(set(data) - names)} unknown or env missing")
+            return cls(**{k: v if k in ("env", "state_kind", "circle_tolerance") else _tupled(v)
+                          for k, v in data.items()})
+        except (TypeError, ValueError, AttributeError) as e:
+            raise ContractError(f"not a message layout: {e}") from None
+
+
+def _listed(v: Any) -> Any:
+    return [_listed(x) for x in v] if isinstance(v, (tuple, list)) else v
+
+
+def _tupled(v: Any) -> Any:
+    if not isinstance(v, (tuple, list)):
+        raise TypeError(f"expected a list, got {v!r}")
+    return tuple(_tupled(x) if isinstance(x, (tuple, list)) else x for x in v)
+
 
 def layout(env: str, **env_kwargs) -> Layout:
     """The message layout of an environment (its spec for these env_kwargs, its adapter's state kind and joint
@@ -188,14 +217,6 @@ def layout(env: str, **env_kwargs) -> Layout:
                   ad.action_joint_names(spec), ad.state_kind, situation_ranges=rules.ranges,
                   situation_circles=rules.circles, circle_tolerance=CIRCLE_TOLERANCE,
                   policy_topics=ad.policy_topics)
-
-
-def situation_checks(env: str, **env_kwargs) -> dict[str, list[str]]:
-    """The declared value rules of an env's situation channels in words (what contract.yaml lists)."""
-    lay = layout(env, **env_kwargs)
-    names = lay.situation_names
-    return {"ranges": [f"{names[j]} in [{lo:g}, {hi:g}]" for j, lo, hi in lay.situation_ranges],
-            "unit_circles": [f"({names[a]}, {names[b]})" for a, b in lay.situation_circles]}
 
 
 def episode_event(event: str, tag: str, stamp: tuple[int, int], **fields: Any) -> str:

@@ -12,7 +12,9 @@ its normaliser inside, so a consumer feeds the contract's raw values and gets th
 Each file's metadata (ONNX metadata_props) holds, as JSON: `cogol.meta` (the checkpoint's description:
 env, layouts, names, bounds, config), `cogol.io` (every input and output with its channel names and the
 contract topic it comes from or goes to), `cogol.normalizer` (the statistics the graph applies, and how),
-`cogol.source_sha256` (of the checkpoint). `cogol_ros.learn.onnx_policy.OnnxPolicy` runs an export.
+`cogol.source_sha256` (of the checkpoint), `cogol.layout` (the env's message layout, `contract.Layout.to_dict`:
+what a node on the export parses and checks messages with, so it needs neither the env's module nor MuJoCo nor
+gymnasium). `cogol_ros.learn.onnx_policy.OnnxPolicy` runs an export.
 
 The legacy TorchScript exporter (`dynamo=False`) traces these small modules without onnxscript. After
 writing, each graph is run by onnxruntime on probe inputs and compared with torch; a difference above
@@ -182,9 +184,12 @@ def export(checkpoint: str | Path, out_dir: str | Path, seed: int = 0) -> Export
     if out.exists() and not out.is_dir():
         raise ExportError(f"--out {out} exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
+    from cogol_ros.deploy.contract import layout
+
+    msg_layout = layout(policy.meta["env"], **policy.meta.get("env_kwargs", {}))
     base = {"cogol.format": FORMAT, "cogol.format_version": str(FORMAT_VERSION),
             "cogol.meta": json.dumps(policy.meta), "cogol.source_sha256": file_sha256(checkpoint),
-            "cogol.source": checkpoint.name}
+            "cogol.source": checkpoint.name, "cogol.layout": json.dumps(msg_layout.to_dict())}
     io_doc, norm_doc = _io_doc(policy), _normalizer_doc(policy)
     actor, encoder = _modules(policy)
     graphs = {"actor": (actor, (torch.zeros(1, policy.input.dim),), ["agent_input"], ["action"],

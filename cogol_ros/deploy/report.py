@@ -72,8 +72,12 @@ def _percentiles_ms(values_ns: Sequence[int]) -> dict[str, Any]:
     return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "n": int(v.size)}
 
 
-def read_bag(path: PathLike) -> tuple[dict[str, str | None], list[Episode], list[np.ndarray]]:
-    """({contract topic: bag topic or None}, episodes in order of appearance, action_cmd data in log order)."""
+def read_bag(path: PathLike) -> tuple[dict[str, str | None], list[Episode], list[np.ndarray], dict[str, int]]:
+    """({contract topic: bag topic or None}, episodes in order of appearance, action_cmd data in log order, {topic:
+    messages left out because they carry no episode tag}). The stack tags every step message with its episode
+    (header.frame_id); one without a tag was published by something else (`ros2 topic pub` by hand, a test tool)
+    and belongs to no episode: counting it into one would make an `<untagged>` episode of it, and pairing its
+    stamp (0 by default) with another such message a latency of anything, negative included."""
     try:
         available = bag_topics(path)
     except Exception as e:  # rosbags' own errors: no such bag, no metadata, not rosbag2
@@ -95,6 +99,7 @@ def read_bag(path: PathLike) -> tuple[dict[str, str | None], list[Episode], list
     episodes: dict[str, Episode] = {}
     cmds: list[np.ndarray] = []
     counts = {t: 0 for t in present}
+    untagged: dict[str, int] = {}
 
     def episode(tag: str, log_ns: int) -> Episode:
         if tag not in episodes:
@@ -119,6 +124,9 @@ def read_bag(path: PathLike) -> tuple[dict[str, str | None], list[Episode], list
             continue
         h = m.msg.header
         tag, mark = split_tag(h.frame_id) if t == "action" else (h.frame_id, None)
+        if not tag:
+            untagged[t] = untagged.get(t, 0) + 1
+            continue
         stamp = stamp_to_ns(h.stamp.sec, h.stamp.nanosec)
         rec = _Msg(m.timestamp, stamp, tuple(str(n) for n in m.msg.name), np.asarray(m.msg.position, np.float64),
                    np.asarray(m.msg.velocity, np.float64), np.asarray(m.msg.effort, np.float64), mark)
@@ -127,7 +135,7 @@ def read_bag(path: PathLike) -> tuple[dict[str, str | None], list[Episode], list
             per_stamp[stamp] = rec
     ordered = sorted(episodes.values(), key=lambda e: e.first_log_ns)
     # begin events come first when the recorder heard them; an episode seen only through its events is kept
-    return resolved, ordered, cmds
+    return resolved, ordered, cmds, untagged
 
 
 # -- the environment -----------------------------------------------------------------------------------
@@ -289,10 +297,14 @@ LOOP_NOTES = (("reward", "returns"), ("action", "latencies and the policy's safe
 
 
 def _build(bag: PathLike) -> tuple[dict[str, Any], list[dict[str, np.ndarray]], ReportSection | None]:
-    resolved, episodes, cmds = read_bag(bag)
+    resolved, episodes, cmds, untagged = read_bag(bag)
     env, env_kwargs = detect_env(episodes)
     missing = [t for t in TOPICS if resolved[t] is None and t != "action_cmd"]
     notes: list[str] = []
+    if untagged:
+        notes.append(f"{sum(untagged.values())} message(s) without an episode tag (header.frame_id empty: not from the "
+                     f"stack, e.g. published by hand) left out: "
+                     + ", ".join(f"{t} {n}" for t, n in sorted(untagged.items())))
     path = adapter(env, **env_kwargs).report_section
     section_cls = load(path) if path else None
     for t, what in (*LOOP_NOTES, *(section_cls.needs.items() if section_cls else ())):

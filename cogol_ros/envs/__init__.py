@@ -5,7 +5,11 @@ Short names (used by the CLI, checkpoints and nodes) map to gymnasium ids:
 `inventory` -> `cogol/Inventory-v0`. `gymnasium.make(id)` gives one environment,
 `gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")` the batched one.
 `import cogol_ros` registers the ids (entry-point strings: no environment module, MuJoCo or torch is
-imported until an id is made), as plugin packages such as gymnasium_robotics do.
+imported until an id is made), as plugin packages such as gymnasium_robotics do. Nor gymnasium itself: this
+module imports it only when it is already imported, or once something imports it later (a one-shot import
+hook registers the ids right after gymnasium's own import), so a process that never touches an env (a belief
+or policy node on an export) pays for neither. The CS-MDP classes this module re-exports from `csmdp`
+(`BatchedCSMDP`, `ReplaySource`, ...) are imported on first use of the name.
 
 Situations from outside (a ROS feed, a replayed recording) reach an environment through an injected
 `SituationSource` (`reset(options={"situation_source": ...})`), so `step(action)` keeps gymnasium's
@@ -16,13 +20,26 @@ A new env: its module (spec, situation process, plant, `ADAPTER`) and one `regis
 from __future__ import annotations
 
 import importlib
-from typing import NamedTuple
-
-import gymnasium as gym
+import importlib.util
+import sys
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from cogol_ros.envs.adapters import EnvAdapter
-from cogol_ros.envs.csmdp import (BatchedCSMDP, CSMDPSpec, FeedSource, ReplaySource, SingleCSMDPEnv,
-                                  SituationProcess, SituationSource)
+
+if TYPE_CHECKING:
+    from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, SituationProcess
+
+_CSMDP = ("BatchedCSMDP", "CSMDPSpec", "FeedSource", "ReplaySource", "SingleCSMDPEnv", "SituationProcess",
+          "SituationSource")
+"""Names of `csmdp` this package re-exports, imported on first use: csmdp imports gymnasium."""
+
+
+def __getattr__(name: str) -> Any:
+    if name in _CSMDP:
+        value = getattr(importlib.import_module("cogol_ros.envs.csmdp"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class EnvEntry(NamedTuple):
@@ -49,21 +66,63 @@ def register_env(name: str, entry: EnvEntry) -> None:
     if name in ENVS and ENVS[name] != entry:
         raise ValueError(f"environment {name!r} is already registered as {ENVS[name]}")
     ENVS[name] = entry
+    if "gymnasium" in sys.modules:  # else the import hook registers it once gymnasium is imported
+        _register_with_gymnasium(entry)
+
+
+def _register_with_gymnasium(entry: EnvEntry) -> None:
+    import gymnasium as gym
+
     if entry.gym_id not in gym.registry:
         gym.register(id=entry.gym_id, entry_point=f"{entry.module}:{entry.single}",
                      vector_entry_point=f"{entry.module}:{entry.vec}")
 
 
 def register() -> None:
-    """Register every id with gymnasium (idempotent: ids already registered are left as they are)."""
+    """Register every id with gymnasium, importing it (idempotent: ids already registered are left as they are)."""
     for name, entry in ENVS.items():
         register_env(name, entry)
+        _register_with_gymnasium(entry)
+
+
+class _AfterImport:
+    """A one-shot meta path finder: once `module` is imported (by anyone), `then()` runs. It finds the module
+    with the finders after it, and runs `then` right after the module's own code, inside the same import."""
+
+    def __init__(self, module: str, then):
+        self.module, self.then = module, then
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname != self.module:
+            return None
+        sys.meta_path.remove(self)  # one shot, and the look-up below does not come back here
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        loader, exec_module = spec.loader, spec.loader.exec_module
+
+        def exec_then(module):
+            try:
+                exec_module(module)
+            finally:
+                del loader.exec_module  # the loader's own method again
+            self.then()
+
+        loader.exec_module = exec_then
+        return spec
+
+
+def _when_gymnasium_is_imported() -> None:
+    """Register the ids once gymnasium is imported (`register_env` already did if it is)."""
+    if "gymnasium" not in sys.modules and not any(isinstance(f, _AfterImport) for f in sys.meta_path):
+        sys.meta_path.insert(0, _AfterImport("gymnasium", register))
 
 
 register_env("tracking", EnvEntry("cogol/Tracking1D-v0", "cogol_ros.envs.tracking", "Tracking1DEnv", "Tracking1DVec"))
 register_env("cheetah-goal", EnvEntry("cogol/CheetahGoal-v0", "cogol_ros.envs.cheetah_goal", "CheetahGoalEnv",
                                       "CheetahGoalVec"))
 register_env("inventory", EnvEntry("cogol/Inventory-v0", "cogol_ros.envs.inventory", "InventoryEnv", "InventoryVec"))
+_when_gymnasium_is_imported()
 
 
 def _module(name: str):

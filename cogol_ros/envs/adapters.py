@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
 
-from cogol_ros.envs.csmdp import CSMDPSpec
+if TYPE_CHECKING:  # annotations only: csmdp imports gymnasium, which a node on an export does without
+    from cogol_ros.envs.csmdp import CSMDPSpec
 
 LOOP_TOPICS = ("state", "situation", "action", "reward", "episode")
 """The control loop's own topics, every env's (msgs_doc/contract.yaml)."""
@@ -87,10 +88,10 @@ class EnvAdapter:
     """"module:function" of its `cogol eval` table, (policy, z_rows, episodes, seed, env_kwargs) -> (result dict,
     table text); "": per-z returns (`cogol_ros.learn.evaluate`)."""
     demo: str = ""
-    """"module:function" of its part of `cogol demo` (called with a `cogol_ros.demo.DemoConfig`); "": none."""
+    """"module:function" of its part of `cogol demo` (called with a `cogol_bringup.demo.DemoConfig`); "": none."""
     transition_quantities: Callable[[np.ndarray, np.ndarray, float], dict[str, np.ndarray]] | None = None
     """(situations c (N, dc), next situations c' (N, dc), the spec's dt) -> {quantity: values over the N transitions}:
-    what `cogol_ros.analysis.relabel_check` compares between relabelling's imagined c' and the test process's own
+    what `lab.checks.relabel_check` compares between relabelling's imagined c' and the test process's own
     (tracking: the target's speed); None: the env has no relabel check."""
     level_channels: Callable[[CSMDPSpec], int] | None = None
     """How many leading situation channels are levels whose decoder mean the relabel check also compares with the

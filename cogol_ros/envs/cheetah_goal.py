@@ -92,7 +92,7 @@ SPEC = CSMDPSpec(
     z_sets={
         "train": ((-0.5, 0.05), (-1.0, 0.03), (-1.5, 0.04), (-2.0, 0.02)),
         "test": ((0.5, 0.05), (1.0, 0.03), (1.5, 0.04), (2.0, 0.02)),
-        # a validation split of the training patterns (cogol_ros.reproduce.tuning): fit the three smaller
+        # a validation split of the training patterns (lab.reproduce.tuning): fit the three smaller
         # jumps, hold out the largest, as the test patterns leave the training patterns' direction
         "train_inner": ((-0.5, 0.05), (-1.0, 0.03), (-1.5, 0.04)),
         "val_extrap": ((-2.0, 0.02),),

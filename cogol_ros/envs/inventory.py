@@ -56,6 +56,7 @@ import numpy as np
 
 from cogol_ros.envs.adapters import KPI, EnvAdapter, Monitor, StepTopic
 from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, SituationProcess
+from cogol_ros.envs.warehouse_message import WAREHOUSE_TERMS, warehouse_names  # noqa: F401  (the sim's message)
 
 DAYS_PER_YEAR = 364
 EPISODE_LENGTH = 100
@@ -201,10 +202,24 @@ def _model(model: str):
     return None
 
 
+def check_kwargs(fn, kwargs: dict, model: str) -> None:
+    """A clear error for an env kwarg that `fn` does not take (a wrong --env-arg name), listing the valid ones."""
+    import inspect
+
+    names = [n for n, p in inspect.signature(fn).parameters.items()
+             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    unknown = sorted(set(kwargs) - set(names))
+    if unknown:
+        raise ValueError(f"inventory (model={model}): unknown env kwarg(s) {', '.join(unknown)}; valid: "
+                         f"{', '.join(['model'] + [n for n in names if n not in ('self', 'model')])}")
+
+
 def make_spec(*args, model: str = MODELS[0], **kwargs) -> CSMDPSpec:
     """The spec of the env `model` (seasonal: `seasonal_spec`; lost_sales: `lost_sales_env.make_spec`)."""
     other = _model(model)
-    return other.make_spec(*args, **kwargs) if other else seasonal_spec(*args, **kwargs)
+    fn = other.make_spec if other else seasonal_spec
+    check_kwargs(fn, kwargs, model)
+    return fn(*args, **kwargs)
 
 
 def seasonal_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_ORDER,
@@ -229,7 +244,7 @@ def seasonal_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_
             "test": Z_TEST_INTERP + Z_TEST_EXTRAP,
             "test_interp": Z_TEST_INTERP,
             "test_extrap": Z_TEST_EXTRAP,
-            # a validation split of the training patterns (cogol_ros.reproduce.tuning): fit the three milder
+            # a validation split of the training patterns (lab.reproduce.tuning): fit the three milder
             # ones, hold out the most seasonal and noisy, as the test patterns extrapolate in season and noise
             "train_inner": Z_TRAIN[:3],
             "val_extrap": Z_TRAIN[3:],
@@ -239,15 +254,6 @@ def seasonal_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_
 
 
 SPEC = make_spec()
-
-WAREHOUSE_TERMS = ("sales", "demand", "lost_units", "arrived", "ordered", "on_hand")
-"""The per-SKU terms of the sim's `warehouse` message after each day, in order (units; on_hand after the day)."""
-
-
-def warehouse_names(num_skus: int) -> list[str]:
-    """`sales.sku0 .. sales.sku{k-1}, demand.sku0, ..., on_hand.sku{k-1}`: term-major."""
-    return [f"{term}.sku{i}" for term in WAREHOUSE_TERMS for i in range(num_skus)]
-
 
 def warehouse_values(info, state: np.ndarray) -> np.ndarray:
     """A day's `warehouse` values from one env's step info (each term (k,)) and the state after it (onhand_i
@@ -293,7 +299,7 @@ ADAPTER = EnvAdapter(
           KPI("mean_on_hand", "mean on hand", ".1f"), KPI("days_of_cover", "days of cover", ".2f")),
     report_section="cogol_ros.deploy.report_sections:InventorySection",
     evaluation="cogol_ros.inventory.base_stock:kpi_evaluation",
-    demo="cogol_ros.demo:warehouse_demo",
+    demo="cogol_bringup.demo:warehouse_demo",
     transition_quantities=demand_step,
     level_channels=lambda spec: spec.situation_dim - 2,
 )
@@ -486,6 +492,7 @@ class InventoryVec(BatchedCSMDP):
     def __new__(cls, *args, model: str = MODELS[0], **kwargs):
         """`model="lost_sales"` makes a `lost_sales_env.LostSalesVec` (with its own kwargs) instead."""
         other = _model(model)
+        check_kwargs(other.LostSalesVec.__init__ if other else cls.__init__, kwargs, model)
         return other.LostSalesVec(*args, **kwargs) if other else super().__new__(cls)
 
     def __init__(self, num_envs: int = 1, z=None, z_set: str = "train", autoreset: bool = True,

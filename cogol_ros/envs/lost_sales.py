@@ -25,6 +25,9 @@ from typing import NamedTuple
 import numpy as np
 
 MAX_LEAD_TIME = 10
+"""The env's default padding of the pipeline (its state has max_lead_time + 3 channels)."""
+LEAD_TIME_LIMIT = 30
+"""The longest lead time the simulator takes (a batch's `max_lead_time` may be up to this)."""
 
 
 class Outcome(NamedTuple):
@@ -61,8 +64,8 @@ class LostSalesBatch:
     def __init__(self, n: int, lead_time, lost_sales_penalty, holding_cost=1.0, max_lead_time: int = MAX_LEAD_TIME):
         if int(n) != n or n < 1:
             raise ValueError(f"lost sales: the batch needs n >= 1 rows, got {n}")
-        if int(max_lead_time) != max_lead_time or not 0 <= max_lead_time <= MAX_LEAD_TIME:
-            raise ValueError(f"lost sales: max_lead_time must be an integer in 0..{MAX_LEAD_TIME}, got {max_lead_time}")
+        if int(max_lead_time) != max_lead_time or not 0 <= max_lead_time <= LEAD_TIME_LIMIT:
+            raise ValueError(f"lost sales: max_lead_time must be an integer in 0..{LEAD_TIME_LIMIT}, got {max_lead_time}")
         self.n, self.max_lead_time = int(n), int(max_lead_time)
         self.lead_time = _per_row(lead_time, self.n, "lead_time", integer=True)
         if np.any((self.lead_time < 0) | (self.lead_time > self.max_lead_time)):

@@ -36,9 +36,9 @@ import numpy as np
 from cogol_ros.envs.adapters import KPI, EnvAdapter, Monitor, StepTopic
 from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, SituationProcess
 from cogol_ros.envs.demand_families import FAMILIES, MAX_CYCLE, DemandModel
-from cogol_ros.envs.inventory import WAREHOUSE_TERMS, warehouse_names
 from cogol_ros.envs.lost_sales import MAX_LEAD_TIME, LostSalesBatch
 from cogol_ros.envs.lost_sales_problems import ProblemDistribution
+from cogol_ros.envs.warehouse_message import WAREHOUSE_TERMS, warehouse_names
 
 OBSERVATIONS = ("demand", "censored")
 EPISODE_LENGTH = 2000
@@ -334,7 +334,7 @@ class LostSalesEnv(SingleCSMDPEnv):
 
 
 def warehouse_values(info, state: np.ndarray) -> np.ndarray:
-    """A period's `warehouse` values (`cogol_ros.envs.inventory.WAREHOUSE_TERMS`, one SKU): sales, demand, lost
+    """A period's `warehouse` values (`cogol_ros.envs.warehouse_message.WAREHOUSE_TERMS`, one SKU): sales, demand, lost
     units, arrived, ordered, and the on hand at the period's end (what its holding cost counts)."""
     return np.array([float(np.asarray(info[t]).ravel()[0]) for t in WAREHOUSE_TERMS], dtype=np.float64)
 
@@ -362,7 +362,7 @@ ADAPTER = EnvAdapter(
           KPI("fill_rate", "fill rate"), KPI("cycle_service_level", "no stock-out"),
           KPI("mean_on_hand", "mean on hand", ".1f")),
     report_section="cogol_ros.deploy.report_sections:LostSalesSection",
-    demo="cogol_ros.demo:lost_sales_demo",
+    demo="cogol_bringup.demo:lost_sales_demo",
 )
 """The lost-sales model's deployment: as the seasonal warehouse's, the sim publishes the order it placed
 (`action_cmd`) and the period's terms (`warehouse`, one SKU), which `kpi_node` turns into live KPIs (profit in the

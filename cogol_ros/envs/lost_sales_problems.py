@@ -5,7 +5,7 @@ lost-sales penalty p and a holding cost h. The env (`LostSalesVec(problems=...)`
 every (auto)reset, so the agent meets a new problem each episode and has to infer its demand from what it
 observes (the belief), while L, p and h are state channels it is told. The 16 instances of Lyu, Zhang & Xin
 (2024) lie inside the support of the default distribution but are never singled out by it (see
-`cogol_ros.reproduce.lost_sales_learned` for why each range is what it is).
+`lab.reproduce.lost_sales_learned` for why each range is what it is).
 """
 from __future__ import annotations
 

@@ -20,7 +20,6 @@ dt = 0.05 s (5 MuJoCo steps of 0.01 s), 200 steps per episode (10 s).
 """
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
 from cogol_ros.envs.adapters import EnvAdapter
@@ -73,11 +72,11 @@ SPEC = CSMDPSpec(
         "test_interp": ((1.5,),),
         "test_extrap": ((3.0,), (3.5,)),
         # a validation split of the training z, for choosing a protocol without the test z: train on the
-        # inner three, validate extrapolation on the highest (scripts/tracking_check.py --holdout)
+        # inner three, validate extrapolation on the highest (lab/scripts/tracking_check.py --holdout)
         "train_inner": ((0.5,), (1.0,), (2.0,)),
         "val_extrap": ((2.5,),),
         # the same split of the oracle's own z (it trains on the test z): fit the inner two, hold out the
-        # highest (cogol_ros.reproduce.tuning: every algorithm is tuned on a held-out z of its own set)
+        # highest (lab.reproduce.tuning: every algorithm is tuned on a held-out z of its own set)
         "test_inner": ((1.5,), (3.0,)),
         "test_val": ((3.5,),),
     },
@@ -95,7 +94,7 @@ def target_speed(c: np.ndarray, nxt: np.ndarray, dt: float) -> dict[str, np.ndar
 
 ADAPTER = EnvAdapter(state_kind="angle", joints=("robot",), action_joints=("robot",),
                      report_section="cogol_ros.deploy.report_sections:TrackingSection",
-                     demo="cogol_ros.demo:tracking_demo", transition_quantities=target_speed)
+                     demo="cogol_bringup.demo:tracking_demo", transition_quantities=target_speed)
 """The robot is one hinge joint "robot" in messages (state: its angle and velocity; action: its torque); the
 report draws target and robot angles and the belief; `cogol demo` runs an unseen target speed; the relabel check
 compares target speeds."""
@@ -128,6 +127,8 @@ class Tracking1DVec(BatchedCSMDP):
 
     def __init__(self, num_envs: int = 1, z=None, z_set: str = "train", autoreset: bool = True,
                  episode_length: int | None = None):
+        import mujoco  # here: the spec and the adapter (a layout, a launcher's check) need no physics
+
         self.process = TargetOnCircle()
         self.model = mujoco.MjModel.from_xml_string(XML)
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
@@ -136,6 +137,8 @@ class Tracking1DVec(BatchedCSMDP):
         super().__init__(num_envs, z, z_set, autoreset, episode_length)
 
     def _reset_plant(self, idx, rng):
+        import mujoco
+
         for i, phi in zip(idx, rng.uniform(-np.pi, np.pi, size=len(idx))):
             d = self.datas[i]
             mujoco.mj_resetData(self.model, d)
@@ -147,6 +150,8 @@ class Tracking1DVec(BatchedCSMDP):
         return np.stack([np.cos(self._qpos), np.sin(self._qpos), self._qvel], axis=-1)
 
     def _plant_step(self, action, situation):
+        import mujoco
+
         theta = TargetOnCircle.angle(situation)
         distance = np.abs(wrap(theta - self._qpos))
         ctrl_cost = CTRL_COST * np.sum(action ** 2, axis=-1)

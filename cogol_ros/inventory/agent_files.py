@@ -13,23 +13,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-AGENT_KINDS = ("hindsight-policy",)
+from cogol_ros.inventory.agent_meta import situational_input, spec_meta  # noqa: F401  (the agents' header)
+
+AGENT_KINDS = ("hindsight-policy", "scaled-hindsight-policy")
 """The checkpoint kinds (cogol_ros.learn.checkpoint headers) that are memoryful agents, not `Policy` files."""
-
-
-def spec_meta(spec, env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """What a policy file's header says of an agent's env (the fields `_check_layout` and the stack read): the
-    env, its kwargs, the channel names and the action bounds of `spec`."""
-    return {"env": spec.name, "env_kwargs": dict(env_kwargs), "state_names": list(spec.state_names),
-            "situation_names": list(spec.situation_names), "action_names": list(spec.action_names),
-            "z_names": list(spec.z_names), "action_low": list(spec.action_low), "action_high": list(spec.action_high)}
-
-
-def situational_input(spec):
-    """The `AgentInput` of an agent acting on (s, c) of `spec` (a rule, or a policy with its own belief inside)."""
-    from cogol_ros.learn.agent_input import AgentInput
-
-    return AgentInput.build("situational", spec.state_names, spec.situation_names, spec.z_names)
 
 
 def checkpoint_kind(path: str | Path) -> str | None:
@@ -63,5 +50,9 @@ def load_agent_file(path: str | Path, num_streams: int = 1) -> Any:
         from cogol_ros.inventory.hindsight_po import HindsightPolicy
 
         return HindsightPolicy.load(path, num_streams)
+    if kind == "scaled-hindsight-policy":
+        from cogol_ros.inventory.scaled_hindsight import ScaledHindsightPolicy
+
+        return ScaledHindsightPolicy.load(path, num_streams)
     raise ValueError(f"{path}: neither a rule file (.json) nor a checkpoint of kind {', '.join(AGENT_KINDS)} "
                      f"(its kind: {kind!r})")

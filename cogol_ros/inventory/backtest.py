@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from cogol_ros.envs.csmdp import ReplaySource
 from cogol_ros.envs.inventory import Z_TRAIN, InventoryVec
+from cogol_ros.inventory.history_replay import paired
 from cogol_ros.inventory.kpi import InventoryKPI
 
 ACTION_KWARGS = ("action", "forecast_alpha", "base_cover")
@@ -81,19 +81,6 @@ def _per_sku(kpi: InventoryKPI, skus: tuple[str, ...]) -> dict[str, dict[str, fl
                     "lost_units": float(u["lost_units"][:, j].sum()), "demand": float(demand),
                     "ordered": float(u["ordered"][:, j].sum())}
     return out
-
-
-def paired(diff: np.ndarray) -> dict[str, Any]:
-    """Mean, standard error, 95% t interval and sign counts of per-window differences."""
-    d = np.asarray(diff, dtype=np.float64)
-    mean = float(d.mean())
-    if len(d) < 2:
-        return {"mean": mean, "se": None, "ci95": None, "windows_better": int((d > 0).sum()),
-                "windows_worse": int((d < 0).sum())}
-    se = float(d.std(ddof=1) / np.sqrt(len(d)))
-    half = float(stats.t.ppf(0.975, len(d) - 1) * se)
-    return {"mean": mean, "se": se, "ci95": [mean - half, mean + half], "windows_better": int((d > 0).sum()),
-            "windows_worse": int((d < 0).sum())}
 
 
 def backtest(policies: dict[str, Any], sequences: np.ndarray, skus: tuple[str, ...] | None = None,
@@ -163,46 +150,253 @@ def label(path: str | Path, taken: set[str]) -> str:
 
 def add_parser(sub) -> None:
     """The `backtest` verb on the CLI's subparsers."""
-    b = sub.add_parser("backtest", help="replay a converted history through each policy and rule file, paired, "
-                                        "with KPIs per SKU")
-    b.add_argument("history", help="a converted history (.npz or .csv of cogol situations from-history)")
+    from cogol_ros.inventory.history_replay import Economics
+
+    e = Economics()
+    b = sub.add_parser("backtest", help="replay a history through each policy and rule file, paired, with KPIs "
+                                        "per SKU")
+    b.add_argument("history", help="a warehouse's raw history (.csv with date, SKU, quantity and optionally a "
+                                   "stock-out or on-hand column, as from-history reads it), or a converted one "
+                                   "(.npz or .csv of cogol situations from-history)")
     b.add_argument("policies", nargs="+", help="policy .safetensors and rule .json files; the first is the reference")
     b.add_argument("--sku", action="append", default=None, metavar="NAME",
-                   help="the SKU of demand_j, in order (the names from-history printed); default demand_0 ...")
-    b.add_argument("--seed", type=int, default=0, help="the initial stock's draw (the same for every policy)")
+                   help="SKUs to take (raw history; default all), or the names of demand_j (converted history)")
+    b.add_argument("--lead-time", type=int, default=None,
+                   help=f"days from order to shelf (lost-sales models; default {e.lead_time}; a seasonal model's "
+                        "file fixes its own, which this must equal if given)")
+    b.add_argument("--holding-cost", type=float, default=e.holding_cost,
+                   help=f"cost per unit on hand at the end of a day (lost-sales models; default {e.holding_cost})")
+    b.add_argument("--penalty", type=float, default=e.penalty,
+                   help=f"cost per unit of demand lost (lost-sales models; default {e.penalty}: margin 0.4 + "
+                        "goodwill 0.2)")
+    b.add_argument("--warmup", type=int, default=e.warmup, help=f"days played before scoring (default {e.warmup})")
+    b.add_argument("--stockout-column", default=None, help="raw history: a 1/0 column marking sold-out days")
+    b.add_argument("--onhand-column", default=None, help="raw history: an on-hand column (0: the day sold out)")
+    b.add_argument("--fill", default="error", help="raw history: days without a row: error, zero or previous")
+    b.add_argument("--seed", type=int, default=0, help="the initial stock's draw (seasonal models; the same for "
+                                                       "every policy)")
     b.add_argument("--json", default=None, help="write the result here")
     b.set_defaults(func=cmd_backtest)
+
+
+KINDS = {"learned": "a policy checkpoint (.safetensors)", "rule": "a rule file (.json)"}
+
+
+def _load(path: str):
+    """(agent, kind, family) of a policy or rule file; family "lost_sales" or "seasonal"."""
+    from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"{path}: no such file (a policy .safetensors or a rule .json)")
+    if p.suffix not in (".json", ".safetensors"):
+        raise ValueError(f"{path}: not a policy or rule file; give {' or '.join(KINDS.values())}")
+    if is_agent_file(path):
+        agent = load_agent_file(path)
+    else:
+        from cogol_ros.learn.policy import Policy
+
+        agent = Policy.load(path)
+    if agent.meta.get("env") != "inventory":
+        raise ValueError(f"{path}: a policy for env {agent.meta.get('env')!r}; a backtest replays inventory "
+                         "(a lost-sales model or rule, or a seasonal warehouse's)")
+    family = (agent.meta.get("env_kwargs") or {}).get("model", "seasonal")
+    return agent, ("rule" if p.suffix == ".json" else "learned"), family
+
+
+def _is_raw(path: str) -> bool:
+    """A long-format history (a date column in its header) rather than a converted one."""
+    if Path(path).suffix != ".csv":
+        return False
+    from cogol_ros.data.files import _csv_rows
+
+    header, _ = _csv_rows(path)
+    return "date" in [c.strip() for c in header]
+
+
+def _summary(result: dict[str, Any]) -> dict[str, Any]:
+    """`summary.policies.<file name>.{profit_per_period, fill_rate, kind}` and `summary.paired.<file name>`."""
+    return {"reference": result["reference"], "policies": {
+        n: {"profit_per_period": r["profit_per_period"], "fill_rate": r["fill_rate"], "kind": r["kind"]}
+        for n, r in result["policies"].items()},
+        "paired": {n: r["paired_vs_reference"] for n, r in result["policies"].items() if n != result["reference"]}}
+
+
+def lost_sales_backtest(policies: dict[str, Any], kinds: dict[str, str], history, econ) -> dict[str, Any]:
+    """Every lost-sales policy over every SKU of a raw history (`data.history.DailyHistory`), paired."""
+    from cogol_ros.inventory import history_replay as hr
+
+    demand, imputed, rounded = hr.replay_demand(history.quantity, history.stockout)
+    if demand.shape[1] <= econ.warmup:
+        raise ValueError(f"backtest: the history has {demand.shape[1]} shared days, not more than --warmup "
+                         f"{econ.warmup}")
+    runs = {name: hr.replay(p, demand, econ) for name, p in policies.items()}
+    first = next(iter(policies))
+    out = {"plant": "lost_sales", "economics": {"lead_time": econ.lead_time, "holding_cost": econ.holding_cost,
+                                                "penalty": econ.penalty, "warmup": econ.warmup},
+           "skus": list(history.skus), "days": int(demand.shape[1]), "first_day": str(history.dates[0]),
+           "last_day": str(history.dates[-1]), "stockout_days_imputed": imputed, "quantities_rounded": rounded,
+           "reference": first, "policies": {}}
+    for name, run in runs.items():
+        k = hr.kpis(run, demand, history.skus, econ.warmup)
+        out["policies"][name] = {"kind": kinds[name], "algo": getattr(policies[name], "algo", name), **k,
+                                 "paired_vs_reference": None if name == first else hr.pair(run, runs[first], econ)}
+    return out
+
+
+def lost_sales_table(result: dict[str, Any]) -> str:
+    e = result["economics"]
+    lines = [f"{len(result['skus'])} SKU(s) x {result['days']} days ({result['first_day']}..{result['last_day']}), "
+             f"lost-sales plant L={e['lead_time']} h={e['holding_cost']:g} p={e['penalty']:g}, scored after "
+             f"{e['warmup']} days, paired against {result['reference']}:",
+             f"{'policy':>28} {'kind':>8} {'profit/day':>12} {'fill rate':>10} {'- reference':>12} {'95% interval':>24}"]
+    for name, r in result["policies"].items():
+        p = r["paired_vs_reference"]
+        ci = "" if p is None or p["ci95"] is None else f"[{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}]"
+        diff = "(reference)" if p is None else f"{p['mean']:+.3f}"
+        lines.append(f"{name:>28} {r['kind']:>8} {r['profit_per_period']:12.3f} {r['fill_rate']:10.3f} {diff:>12} "
+                     f"{ci:>24}")
+    lines.append(f"{'policy':>28} {'SKU':>14} {'profit/day':>12} {'fill rate':>10} {'on hand':>10} {'sold out':>9}")
+    for name, r in result["policies"].items():
+        for sku, k in r["per_sku"].items():
+            lines.append(f"{name:>28} {sku:>14} {k['profit_per_period']:12.3f} {k['fill_rate']:10.3f} "
+                         f"{k['mean_on_hand']:10.1f} {k['stockout_share']:9.3f}")
+    if result["stockout_days_imputed"]:
+        lines.append(f"{result['stockout_days_imputed']} sold-out day(s): their demand imputed from the censored "
+                     "estimate (a lower bound replayed as demand would flatter short stock)")
+    return "\n".join(lines)
 
 
 def cmd_backtest(a) -> int:
     import json
 
     from cogol_ros import data
-    from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
+    from cogol_ros.inventory.history_replay import Economics
 
-    hist = data.load(a.history)
-    policies = {}
+    loaded = {}
     for path in a.policies:
-        if is_agent_file(path):
-            policy = load_agent_file(path)
+        loaded[label(path, set(loaded))] = _load(path)
+    families = {n: fam for n, (_, _, fam) in loaded.items()}
+    if len(set(families.values())) > 1:
+        raise ValueError("backtest: compare models of one plant at a time; got "
+                         + ", ".join(f"{n}: {f}" for n, f in families.items())
+                         + " (lost_sales: the lost-sales models and rules; seasonal: the seasonal warehouse's)")
+    family = next(iter(families.values()))
+    policies = {n: agent for n, (agent, _, _) in loaded.items()}
+    kinds = {n: kind for n, (_, kind, _) in loaded.items()}
+    raw = _is_raw(a.history)
+    if family == "lost_sales":
+        if not raw:
+            raise ValueError(f"{a.history}: a lost-sales backtest replays a raw history (.csv with date, SKU and "
+                             "quantity columns, as from-history reads it)")
+        econ = Economics(lead_time=2 if a.lead_time is None else a.lead_time, holding_cost=a.holding_cost,
+                         penalty=a.penalty, warmup=a.warmup)
+        hist = data.daily_history(a.history, data.HistoryConfig(
+            skus=tuple(a.sku) if a.sku else None, stockout_column=a.stockout_column, onhand_column=a.onhand_column,
+            fill=a.fill), min_days=econ.warmup + 1)
+        result = lost_sales_backtest(policies, kinds, hist, econ)
+        text = lost_sales_table(result)
+    else:
+        if raw:
+            kw = dict(next(iter(policies.values())).meta.get("env_kwargs") or {})
+            hist = data.from_history(a.history, "inventory", {k: v for k, v in kw.items() if k != "model"},
+                                     data.HistoryConfig(skus=tuple(a.sku) if a.sku else None,
+                                                        stockout_column=a.stockout_column,
+                                                        onhand_column=a.onhand_column, fill=a.fill))
+            sequences, skus = hist.data.sequences, hist.skus
         else:
-            from cogol_ros.learn.policy import Policy
-
-            policy = Policy.load(path)
-        if policy.meta.get("env") != "inventory":
-            raise ValueError(f"{path}: a policy for env {policy.meta.get('env')!r}; a backtest replays inventory")
-        if policy.meta.get("env_kwargs", {}).get("model", "seasonal") != "seasonal":
-            raise ValueError(f"{path}: a policy of the {policy.meta['env_kwargs']['model']} model; a backtest replays "
-                             "the seasonal warehouse's demand histories")
-        policies[label(path, set(policies))] = policy
-    result = backtest(policies, hist.sequences, tuple(a.sku) if a.sku else None, a.seed)
+            sequences, skus = data.load(a.history).sequences, (tuple(a.sku) if a.sku else None)
+        for n, p in policies.items():
+            lead = int((p.meta.get("env_kwargs") or {}).get("lead_time", 2))
+            if a.lead_time is not None and a.lead_time != lead:
+                raise ValueError(f"{n}: a seasonal warehouse model with lead time {lead}; --lead-time {a.lead_time} "
+                                 "differs (its file fixes the plant it was trained for)")
+        result = backtest(policies, sequences, skus, a.seed)
+        for n, r in result["policies"].items():
+            r["kind"] = kinds[n]
+            r["profit_per_period"] = r["mean_profit"] / result["days_per_window"]
+            demand = sum(k["demand"] for k in r["per_sku"].values())
+            lost = sum(k["lost_units"] for k in r["per_sku"].values())
+            r["fill_rate"] = float((demand - lost) / demand) if demand > 0 else 1.0
+        result["plant"] = "seasonal"
+        text = table(result)
     result["history"] = str(a.history)
     result["files"] = dict(zip(policies, map(str, a.policies)))
-    print(table(result))
+    result["summary"] = _summary(result)
+    print(text)
     if a.json:
-        from pathlib import Path
-
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(result, indent=1))
+        Path(a.json).write_text(json.dumps(result, separators=(",", ":")))
         print(f"wrote {a.json}")
+    return 0
+
+
+# -- `cogol adapt` ------------------------------------------------------------------------------------------
+
+def add_adapt_parser(sub) -> None:
+    """The `adapt` verb: a shipped learned model fine-tuned on one warehouse's history, offline."""
+    from cogol_ros.inventory.history_replay import Economics
+    from cogol_ros.inventory.scaled_hindsight import AdaptConfig
+
+    e, c = Economics(), AdaptConfig()
+    b = sub.add_parser("adapt", help="fine-tune a learned lost-sales model on a warehouse's raw history (replayed "
+                                     "through the known plant; no interaction), writing the adapted model")
+    b.add_argument("history", help="a raw history (.csv: date, SKU, quantity, optionally a stock-out or on-hand "
+                                   "column)")
+    b.add_argument("model", help="a scale-free hindsight policy (.safetensors, kind scaled-hindsight-policy), e.g. "
+                                 "cogol_ros/assets/lost_sales_scaled.safetensors")
+    b.add_argument("--out", required=True, help="the adapted model's path (.safetensors)")
+    b.add_argument("--sku", action="append", default=None, metavar="NAME", help="SKUs to take (default all)")
+    b.add_argument("--lead-time", type=int, default=e.lead_time, help=f"days from order to shelf (default {e.lead_time})")
+    b.add_argument("--holding-cost", type=float, default=e.holding_cost,
+                   help=f"cost per unit on hand at the end of a day (default {e.holding_cost})")
+    b.add_argument("--penalty", type=float, default=e.penalty, help=f"cost per unit lost (default {e.penalty})")
+    b.add_argument("--until", default=None, metavar="YYYY-MM-DD",
+                   help="use only the days up to this date (the rest stays for a backtest of the adapted model)")
+    b.add_argument("--episodes", type=int, default=c.episodes, help=f"fine-tuning batches (default {c.episodes})")
+    b.add_argument("--stockout-column", default=None)
+    b.add_argument("--onhand-column", default=None)
+    b.add_argument("--fill", default="error", help="days without a row: error, zero or previous")
+    b.add_argument("--seed", type=int, default=c.seed)
+    b.set_defaults(func=cmd_adapt)
+
+
+def cmd_adapt(a) -> int:
+    import datetime as dt
+
+    from cogol_ros import data
+    from cogol_ros.inventory.agent_files import checkpoint_kind
+    from cogol_ros.inventory.history_replay import Economics, replay_demand
+    from cogol_ros.inventory.scaled_hindsight import AdaptConfig, ScaledHindsightPolicy, adapt
+
+    if not Path(a.model).is_file() or checkpoint_kind(a.model) != "scaled-hindsight-policy":
+        raise ValueError(f"{a.model}: adapt fine-tunes a scale-free hindsight policy (checkpoint kind "
+                         f"scaled-hindsight-policy); got kind {checkpoint_kind(a.model) if Path(a.model).is_file() else 'no file'!r}")
+    if Path(a.out).suffix != ".safetensors":
+        raise ValueError(f"--out {a.out}: the adapted model is a .safetensors checkpoint")
+    econ = Economics(lead_time=a.lead_time, holding_cost=a.holding_cost, penalty=a.penalty)
+    if a.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {a.episodes}")
+    hist = data.daily_history(a.history, data.HistoryConfig(
+        skus=tuple(a.sku) if a.sku else None, stockout_column=a.stockout_column, onhand_column=a.onhand_column,
+        fill=a.fill))
+    q, flags = hist.quantity, hist.stockout
+    if a.until is not None:
+        try:
+            until = dt.date.fromisoformat(a.until)
+        except ValueError:
+            raise ValueError(f"--until {a.until!r}: expected a date YYYY-MM-DD") from None
+        keep = np.array([d <= until for d in hist.dates])
+        if keep.sum() < 2:
+            raise ValueError(f"--until {a.until}: the history has {int(keep.sum())} day(s) up to then; adapt needs 2")
+        q, flags = q[keep], (None if flags is None else flags[keep])
+    demand, imputed, _ = replay_demand(q, flags)
+    policy = ScaledHindsightPolicy.load(a.model)
+    adapted, costs = adapt(policy, demand, econ.lead_time, econ.penalty, econ.holding_cost,
+                           AdaptConfig(episodes=a.episodes, seed=a.seed), progress=True)
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    adapted.save(Path(a.out))
+    print(f"adapted {a.model} on {len(hist.skus)} SKU(s) x {demand.shape[1]} days ({imputed} sold-out days imputed), "
+          f"L={econ.lead_time} h={econ.holding_cost:g} p={econ.penalty:g}: cost per unit of mean demand "
+          f"{costs[0]:.4f} -> {costs[-1]:.4f}; wrote {a.out}")
     return 0

@@ -45,10 +45,6 @@ class InventoryEvaluation:
     def mean_profit(self) -> float:
         return float(self.profit.mean())
 
-    @property
-    def mean_fill_rate(self) -> float:
-        return float(self.fill_rate.mean())
-
 
 def base_stock_action(state: np.ndarray, S, lead_time: int, max_order: float) -> np.ndarray:
     """The order of base-stock: clip(S - inventory position, 0, max_order) per SKU: (N, k (1 + L)) -> (N, k).

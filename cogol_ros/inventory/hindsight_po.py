@@ -4,7 +4,7 @@ control in networks via hindsight differentiable policy optimization", 2023), fo
 Why this learner: in a lost-sales system every cost is a piecewise-linear function of the orders once the demand
 path is fixed, so a simulated demand path (the "hindsight" of an episode) gives the exact gradient of the
 episode's cost with respect to the policy's parameters by backpropagation through the dynamics. That is a
-low-variance gradient where SAC's critic and the rollout learner's labels (`rollout_pi`) are noisy estimates,
+low-variance gradient where SAC's critic and the rollout learner's labels are noisy estimates,
 and it is what the field's strongest learned lost-sales policies use. The policy never sees the demand process:
 the simulator's knowledge enters only through the costs it differentiates.
 
@@ -62,7 +62,7 @@ class HindsightConfig:
 
     problems: dict[str, Any] = field(default_factory=lambda: ProblemDistribution().to_dict())
     belief: bool = True
-    """Feed COGOL's belief (the rollout learner's context VAE over censored sales, `rollout_pi.belief`)."""
+    """Feed COGOL's belief (the context VAE over censored sales, `learn.censored_belief`)."""
     belief_settings: dict[str, Any] = field(default_factory=dict)
     """`RolloutPIConfig` fields of that belief (its `BELIEF_FIELDS` but problems and seed, which are this
     config's), so a run shares the rollout learner's trained belief."""
@@ -88,7 +88,7 @@ class HindsightConfig:
         for name in ("episodes", "envs", "episode_length", "window", "save_every", "max_order"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"HindsightConfig.{name} must be >= 1, got {getattr(self, name)}")
-        from cogol_ros.learn.rollout_pi import BELIEF_FIELDS
+        from cogol_ros.learn.censored_belief import BELIEF_FIELDS
 
         extra = set(self.belief_settings) - (set(BELIEF_FIELDS) - {"problems", "seed"})
         if extra:
@@ -98,10 +98,10 @@ class HindsightConfig:
 
 
     def belief_config(self):
-        """The `RolloutPIConfig` whose belief this run feeds."""
-        from cogol_ros.learn.rollout_pi import RolloutPIConfig
+        """The settings of the censored-sales belief this run feeds."""
+        from cogol_ros.learn.censored_belief import CensoredBeliefConfig
 
-        return RolloutPIConfig(problems=self.problems, seed=self.seed, **self.belief_settings)
+        return CensoredBeliefConfig(problems=self.problems, seed=self.seed, **self.belief_settings)
 
 
 class CensoredHistory:
@@ -267,7 +267,7 @@ class HindsightPolicy:
 
     def __init__(self, net: LevelCapNet, vae: ContextVAE | None, cfg: HindsightConfig, num_streams: int = 1):
         from cogol_ros.envs.lost_sales_env import make_spec
-        from cogol_ros.inventory.agent_files import situational_input
+        from cogol_ros.inventory.agent_meta import situational_input
 
         self.net, self.vae, self.cfg, self.num_streams = net.eval(), vae, cfg, num_streams
         self.history = CensoredHistory(num_streams, cfg.support, cfg.prior_demand)
@@ -282,7 +282,7 @@ class HindsightPolicy:
     @property
     def meta(self) -> dict[str, Any]:
         """What a policy file's header says of a Policy: env, names, bounds; and the learner's settings."""
-        from cogol_ros.inventory.agent_files import spec_meta
+        from cogol_ros.inventory.agent_meta import spec_meta
 
         return {"algo": self.algo + ("" if self.vae is not None else "-no-belief"),
                 **spec_meta(self.spec, self.env_kwargs), "belief": self.vae is not None}
@@ -336,7 +336,7 @@ class HindsightPolicy:
 
     @classmethod
     def load(cls, path: str | Path, num_streams: int = 1) -> "HindsightPolicy":
-        from cogol_ros.learn.rollout_pi import SITUATION_DIM
+        from cogol_ros.learn.censored_belief import SITUATION_DIM
         from cogol_ros.learn.vae import VAEConfig
 
         tensors, meta = checkpoint.load(path, kind="hindsight-policy")
@@ -352,11 +352,11 @@ class HindsightPolicy:
 
 
 def the_belief(cfg: HindsightConfig, folder: Path, shared: Path | None) -> ContextVAE | None:
-    """COGOL's censored-sales belief (the rollout learner's, `rollout_pi.belief`: trained once, reused from
+    """COGOL's censored-sales belief (`learn.censored_belief.belief`: trained once, reused from
     `shared` when it holds one of the same settings), or None without one."""
     if not cfg.belief:
         return None
-    from cogol_ros.learn.rollout_pi import belief
+    from cogol_ros.learn.censored_belief import belief
 
     path = shared if shared is not None else folder / "belief.safetensors"
     return belief(cfg.belief_config(), path)
@@ -394,19 +394,71 @@ def run_episode(net: LevelCapNet, vae: ContextVAE | None, cfg: HindsightConfig, 
             cost, sales, stockout = plant.step(q, d)
             chunk.append(cost / norm)
             c = np.column_stack([sales.numpy(), stockout.numpy(), cycle, (t + 1) % cycle]).astype(np.float64)
-        loss = torch.stack(chunk).mean()
-        if opt is not None:
-            opt.zero_grad()
-            loss.backward()
-            nn.utils.clip_grad_norm_(net.parameters(), 10.0)
-            opt.step()
-        losses.append(float(loss.detach()) * len(chunk))
+        losses.append(window_step(chunk, net, opt))
         total += len(chunk)
     return float(sum(losses) / total)
 
 
+def window_step(chunk: list[torch.Tensor], net: nn.Module, opt: torch.optim.Optimizer | None) -> float:
+    """One window of truncated backpropagation through the plant: the mean of its per-period costs, a clipped
+    gradient step with `opt` (none without), and the window's summed cost (for the episode's mean)."""
+    loss = torch.stack(chunk).mean()
+    if opt is not None:
+        opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+        opt.step()
+    return float(loss.detach()) * len(chunk)
+
+
+def cosine_lr(lr: float, episode: int, episodes: int) -> float:
+    """Adam's step size at `episode`: a cosine from lr down to 5% of it over the episodes."""
+    return lr * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * episode / episodes)))
+
+
 def _lr_at(cfg: HindsightConfig, episode: int) -> float:
-    return cfg.lr * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * episode / cfg.episodes)))
+    return cosine_lr(cfg.lr, episode, cfg.episodes)
+
+
+def finished_run(out: Path, want: dict[str, Any], episodes: int) -> Path | None:
+    """The policy of a finished run of this config in `out` (its train.json says so), else None."""
+    done, policy_path = out / "train.json", out / "policy.safetensors"
+    if done.exists() and policy_path.exists():
+        saved = json.loads(done.read_text())
+        if saved["config"] == want and len(saved["history"]) >= episodes:
+            return policy_path
+    return None
+
+
+def train_episodes(out: Path, want: dict[str, Any], net: nn.Module, opt: torch.optim.Optimizer, episodes: int,
+                   save_every: int, seed: int, lr_at, episode, resume_kind: str, label: str,
+                   progress: bool = True) -> list[dict[str, float]]:
+    """The resumable loop both hindsight learners share: resume from out/resume.safetensors (when its config is
+    `want`), run `episode(rng)` (one batch with a gradient step, returning its cost) for the missing episodes with
+    each episode's own generator and learning rate `lr_at(ep)`, and save the resume file every `save_every`
+    episodes. Returns the cost history."""
+    resume_path = out / "resume.safetensors"
+    history: list[dict[str, float]] = []
+    if resume_path.exists():
+        groups, meta = checkpoint.load_groups(resume_path, kind=resume_kind)
+        if meta["config"] == want:
+            net.load_state_dict(groups["net"])
+            opt.load_state_dict(_unflatten_opt(groups["opt"], meta["opt_meta"]))
+            history = meta["history"]
+    t_start = time.perf_counter()
+    for ep in range(len(history), episodes):
+        for g in opt.param_groups:
+            g["lr"] = lr_at(ep)
+        cost = episode(np.random.default_rng([seed, ep]))
+        history.append({"episode": ep, "cost_per_mean_demand": cost, "seconds": time.perf_counter() - t_start})
+        if progress:
+            print(f"{label} ep {ep + 1}/{episodes}: cost {cost:.4f} per unit of mean demand "
+                  f"({time.perf_counter() - t_start:.0f} s)", flush=True)
+        if (ep + 1) % save_every == 0 or ep + 1 == episodes:
+            tensors, opt_meta = _flatten_opt(opt.state_dict())
+            checkpoint.save_groups(resume_path, {"net": net.state_dict(), "opt": tensors},
+                                   {"config": want, "opt_meta": opt_meta, "history": history}, kind=resume_kind)
+    return history
 
 
 def train_hindsight(cfg: HindsightConfig, out_dir: str | Path, shared_belief: Path | None = None,
@@ -415,42 +467,21 @@ def train_hindsight(cfg: HindsightConfig, out_dir: str | Path, shared_belief: Pa
     writes policy.safetensors and train.json (the cost per episode). Returns the policy path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    done, policy_path, resume_path = out / "train.json", out / "policy.safetensors", out / "resume.safetensors"
     want = json.loads(json.dumps(asdict(cfg), default=list))
-    if done.exists() and policy_path.exists():
-        saved = json.loads(done.read_text())
-        if saved["config"] == want and len(saved["history"]) >= cfg.episodes:
-            return policy_path
+    finished = finished_run(out, want, cfg.episodes)
+    if finished is not None:
+        return finished
     torch.manual_seed(cfg.seed)
     vae = the_belief(cfg, out, shared_belief)
     in_dim = 3 + HISTORY_FEATURES + (vae.belief_dim if vae is not None else 0)
     net = LevelCapNet(in_dim, cfg.hidden)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    history: list[dict[str, float]] = []
-    if resume_path.exists():
-        groups, meta = checkpoint.load_groups(resume_path, kind="hindsight-resume")
-        if meta["config"] == want:
-            net.load_state_dict(groups["net"])
-            opt.load_state_dict(_unflatten_opt(groups["opt"], meta["opt_meta"]))
-            history = meta["history"]
-    t_start = time.perf_counter()
-    for ep in range(len(history), cfg.episodes):
-        for g in opt.param_groups:
-            g["lr"] = _lr_at(cfg, ep)
-        rng = np.random.default_rng([cfg.seed, ep])
-        cost = run_episode(net, vae, cfg, rng, opt)
-        history.append({"episode": ep, "cost_per_mean_demand": cost, "seconds": time.perf_counter() - t_start})
-        if progress:
-            print(f"hindsight ep {ep + 1}/{cfg.episodes}: cost {cost:.4f} per unit of mean demand "
-                  f"({time.perf_counter() - t_start:.0f} s)", flush=True)
-        if (ep + 1) % cfg.save_every == 0 or ep + 1 == cfg.episodes:
-            tensors, opt_meta = _flatten_opt(opt.state_dict())
-            checkpoint.save_groups(resume_path, {"net": net.state_dict(), "opt": tensors},
-                                   {"config": want, "opt_meta": opt_meta, "history": history},
-                                   kind="hindsight-resume")
-    HindsightPolicy(net, vae, cfg).save(policy_path)
-    done.write_text(json.dumps({"config": want, "history": history}, indent=1))
-    return policy_path
+    history = train_episodes(out, want, net, opt, cfg.episodes, cfg.save_every, cfg.seed, lambda ep: _lr_at(cfg, ep),
+                             lambda rng: run_episode(net, vae, cfg, rng, opt), "hindsight-resume", "hindsight",
+                             progress)
+    HindsightPolicy(net, vae, cfg).save(out / "policy.safetensors")
+    (out / "train.json").write_text(json.dumps({"config": want, "history": history}, indent=1))
+    return out / "policy.safetensors"
 
 
 def _flatten_opt(state: dict) -> tuple[dict[str, torch.Tensor], dict]:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from cogol_ros.envs.lost_sales_env import make_spec
-from cogol_ros.inventory.agent_files import situational_input, spec_meta
+from cogol_ros.inventory.agent_meta import situational_input, spec_meta
 
 SPEC_KWARGS = ("observation", "max_order", "max_lead_time")
 """The lost-sales env_kwargs that shape what the rule sees and does (its file keeps these and `model`)."""
@@ -158,5 +158,62 @@ class LostSalesOnlineCBS(LostSalesCBS):
     __call__ = step
 
 
-RULES = {LostSalesCBS.name: LostSalesCBS, LostSalesOnlineCBS.name: LostSalesOnlineCBS}
+class LostSalesEstimatedCBS(LostSalesCBS):
+    """The scale-free online rule (`estimated_cbs.EstimatedCBS`) step by step on the env's messages: per stream a
+    forgetting estimate of demand from its sales and stock-outs, and CBS re-tuned by simulation from it. Streams
+    that share (L, p, h, cycle) share one batch of the rule; its parameters are `EstimatedCBSConfig` fields over
+    the defaults."""
+
+    name = "lost-sales-estimated-cbs"
+
+    def __init__(self, params: dict[str, Any], env_kwargs: dict[str, Any] | None = None, num_streams: int = 1,
+                 z: Any = None, name: str | None = None, info: dict[str, Any] | None = None):
+        super().__init__(params, env_kwargs, num_streams, z, name, info)
+        self.reset()
+
+    def _parameters(self, params: dict[str, Any]) -> dict[str, Any]:
+        from cogol_ros.inventory.estimated_cbs import EstimatedCBSConfig
+
+        self.cfg = EstimatedCBSConfig(**params)
+        return self.cfg.to_dict()
+
+    def reset(self, idx=None) -> None:
+        """A new episode on every stream (the streams of a group share its schedule)."""
+        if idx is not None and len(np.unique(np.asarray(idx))) != self.num_streams:
+            raise ValueError(f"{self.name}: its streams share one schedule; reset them all at once")
+        self.groups: dict[tuple, tuple[np.ndarray, Any]] = {}
+        self.t = 0
+
+    def act_from(self, state: Any, situation: Any, belief: Any = None, z: Any = None) -> np.ndarray:
+        raise ValueError(f"{self.name}: keeps an estimate of the sales seen; step it once per period")
+
+    def step(self, state: Any, situation: Any, z: Any = None) -> np.ndarray:
+        from cogol_ros.inventory.estimated_cbs import EstimatedCBS
+
+        s = self._check("state", state, self.spec.state_dim)
+        c = self._check("situation", situation, self.spec.situation_dim)
+        if np.any(c[:, 0] < 0):
+            raise ValueError(f"{self.name}: sales must be >= 0")
+        lead, pen, hold = np.rint(s[:, -3]).astype(np.int64), s[:, -2], s[:, -1]
+        cycle = np.maximum(np.rint(c[:, 2]).astype(np.int64), 1)
+        keys = list(zip(lead.tolist(), pen.tolist(), hold.tolist(), cycle.tolist()))
+        if self.t == 0:
+            for key in sorted(set(keys)):
+                rows = np.flatnonzero([k == key for k in keys])
+                cfg = type(self.cfg)(**{**self.cfg.to_dict(), "estimate": {**self.cfg.estimate, "cycle": key[3]}})
+                self.groups[key] = (rows, EstimatedCBS(len(rows), key[0], key[1], key[2], cfg))
+        q = np.zeros(self.num_streams)
+        phase = np.rint(c[:, 3]).astype(np.int64)
+        for key, (rows, rule) in self.groups.items():
+            if self.t > 0:  # c_t is the period just played: its sales and whether it stocked out
+                rule.observe(c[rows, 0], c[rows, 1] > 0.5, (phase[rows] - 1) % key[3])
+            q[rows] = rule.order(s[rows, :-3].sum(-1), phase[rows] % key[3])
+        self.t += 1
+        return np.clip(q, 0.0, self.max_order)[:, None]
+
+    __call__ = step
+
+
+RULES = {LostSalesCBS.name: LostSalesCBS, LostSalesOnlineCBS.name: LostSalesOnlineCBS,
+         LostSalesEstimatedCBS.name: LostSalesEstimatedCBS}
 """The lost-sales env's rules that a rule file can name (`cogol_ros.inventory.rules.make_rule` reads them)."""

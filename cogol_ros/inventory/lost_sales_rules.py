@@ -241,3 +241,81 @@ def tune_rules(model: DemandModel, lead_time: int, holding: float, penalty: floa
     s, r, c = _pick(demand_tune, demand_select, lead_time, holding, penalty, ls.ravel(), lr.ravel(), warmup, keep)
     out["capped_base_stock"] = Tuned("capped_base_stock", s, r, c, ls.size)
     return out
+
+
+def tune_cbs_at_scale(demand_tune, lead_time: int, holding: float, penalty: float, warmup: int,
+                      capped: bool = True, rounds: int = 60) -> tuple[int, int, float]:
+    """Capped base-stock (or, `capped=False`, base-stock) tuned on `demand_tune` (N, T) at any demand scale: a
+    pattern search from the newsvendor start (S the p / (p + h) fractile of L + 1 periods' demand, no cap) whose
+    steps start at a quarter of the mean lead-time demand and halve down to one unit, every candidate scored on
+    the same demand (common random numbers). The integer grid of `tune_rules` is the same search where demand
+    is small; at a mean of thousands it would be millions of candidates. Returns (S, r, cost per period)."""
+    d = _check(demand_tune, lead_time, holding, penalty, warmup)
+    frac = penalty / (penalty + holding)
+    lead_sums = np.lib.stride_tricks.sliding_window_view(d, lead_time + 1, axis=1).sum(-1)
+    level = int(np.quantile(lead_sums, frac))
+    mean = float(d.mean())
+    cap = int(NO_LIMIT)
+    if capped:
+        cap = max(int(np.ceil(np.quantile(d, frac))), 1)
+    step_s = max(int(round(0.25 * mean * (lead_time + 1))), 1)
+    step_r = max(int(round(0.25 * mean)), 1)
+
+    def cost_of(levels, caps):
+        return simulate_cbs(d, lead_time, holding, penalty, levels, caps, warmup).mean_cost
+
+    best = float(cost_of([level], [cap])[0])
+    for _ in range(rounds):
+        ds = np.array([-2, -1, 0, 1, 2]) * step_s
+        dr = np.array([-2, -1, 0, 1, 2]) * step_r if capped else np.array([0])
+        s_grid, r_grid = (a.ravel() for a in np.meshgrid(level + ds, (cap + dr) if capped else [cap], indexing="ij"))
+        keep = (s_grid >= 0) & (r_grid >= 0)
+        costs = cost_of(s_grid[keep], r_grid[keep])
+        j = int(np.argmin(costs))
+        if costs[j] < best - 1e-12:
+            best, level, cap = float(costs[j]), int(s_grid[keep][j]), int(r_grid[keep][j])
+        elif step_s == 1 and step_r == 1:
+            break
+        else:
+            step_s, step_r = max(step_s // 2, 1), max(step_r // 2, 1)
+    return level, cap, best
+
+
+def tune_lanes(demand_t: np.ndarray, paths: int, lead_time: int, holding: float, penalty: float, warmup: int,
+               level: np.ndarray, cap: np.ndarray, step_s: np.ndarray, step_r: np.ndarray, rounds: int,
+               capped: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The pattern search of `tune_cbs_at_scale` for N streams at once: `demand_t` (T, N x paths) holds each
+    stream's simulated paths side by side, (level, cap, step_s, step_r) are (N,) starts and first steps. Each
+    round scores a 5 x 5 stencil (5 x 1 without a cap) around every stream's (S, r) on its own paths, moves the
+    streams that improve and halves the steps of the others, until every step is one unit and nothing moves.
+    Returns the tuned (S, r) (N,)."""
+    lanes = demand_t.shape[1]
+    n = len(level)
+    if lanes != n * paths:
+        raise ValueError(f"lost-sales rules: {lanes} demand lanes for {n} streams x {paths} paths")
+    level, cap = np.asarray(level, np.int64).copy(), np.asarray(cap, np.int64).copy()
+    step_s, step_r = np.maximum(np.asarray(step_s, np.int64), 1), np.maximum(np.asarray(step_r, np.int64), 1)
+    if not capped:
+        cap = np.full(n, NO_LIMIT, dtype=np.int64)
+    ds, dr = (a.ravel() for a in np.meshgrid([-2, -1, 0, 1, 2], [-2, -1, 0, 1, 2] if capped else [0], indexing="ij"))
+    centre = int(np.flatnonzero((ds == 0) & (dr == 0))[0])
+    active = np.ones(n, dtype=bool)
+    for _ in range(rounds):
+        levels = np.maximum(level[None, :] + ds[:, None] * step_s[None, :], 0)
+        caps = np.maximum(cap[None, :] + dr[:, None] * step_r[None, :], 0) if capped else np.broadcast_to(cap, levels.shape)
+        run = run_lanes(demand_t, lead_time, holding, penalty, np.repeat(levels, paths, axis=1),
+                        np.repeat(caps, paths, axis=1), warmup)
+        cost = run.cost.reshape(len(ds), n, paths).mean(-1)
+        best = np.argmin(cost, axis=0)
+        rows = np.arange(n)
+        moved = active & (cost[best, rows] < cost[centre, rows] - 1e-12)
+        level = np.where(moved, levels[best, rows], level)
+        cap = np.where(moved, caps[best, rows], cap)
+        shrink = active & ~moved
+        finished = shrink & (step_s == 1) & (step_r == 1)
+        step_s = np.where(shrink, np.maximum(step_s // 2, 1), step_s)
+        step_r = np.where(shrink, np.maximum(step_r // 2, 1), step_r)
+        active &= ~finished
+        if not active.any():
+            break
+    return level, cap

@@ -136,7 +136,7 @@ class Rule:
     @property
     def meta(self) -> dict[str, Any]:
         """What a policy file's header says of a Policy: env, names, bounds; and the rule's parameters."""
-        from cogol_ros.inventory.agent_files import spec_meta
+        from cogol_ros.inventory.agent_meta import spec_meta
 
         return {"algo": self.name, "rule": self.name, "params": _jsonable(self.params),
                 **spec_meta(self.spec, self.env_kwargs),

@@ -16,6 +16,7 @@ says by itself what it needs. A new algorithm is one entry in `ALGORITHMS`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Mapping
 
 import numpy as np
@@ -132,12 +133,16 @@ class AgentInput:
     def algorithm(self) -> Algorithm:
         return algorithm(self.algo)
 
-    @property
+    @cached_property
     def part_names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.parts)
 
+    @cached_property
+    def _dims(self) -> dict[str, int]:
+        return {p.name: p.dim for p in self.parts}
+
     def has(self, name: str) -> bool:
-        return name in self.part_names
+        return name in self._dims
 
     def part(self, name: str) -> Part:
         for p in self.parts:
@@ -147,7 +152,7 @@ class AgentInput:
 
     def dim_of(self, name: str) -> int:
         """Channels of part `name`; 0 where the input has no such part."""
-        return self.part(name).dim if self.has(name) else 0
+        return self._dims.get(name, 0)
 
     @property
     def dim(self) -> int:

@@ -6,6 +6,7 @@ machine without torch runs an export with nothing else installed than numpy and 
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -53,11 +54,23 @@ def load(path: str | Path, backend: str = "auto", num_streams: int = 1, threads:
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:
-    """The checkpoint description of a checkpoint or an export (an export's without torch)."""
+    """The checkpoint description of a checkpoint or an export, read from the file's header or metadata: neither
+    torch nor onnxruntime is imported (a launcher reads it: `cogol up`, the launch file). A checkpoint whose header
+    is not a policy checkpoint's is loaded in full, for checkpoint.load's exact error."""
     if is_export(path):
         from cogol_ros.learn.onnx_policy import read_meta as export_meta
 
         return export_meta(path)
+    try:
+        with open(path, "rb") as f:
+            n = int.from_bytes(f.read(8), "little")
+            header = json.loads(f.read(n)).get("__metadata__") if 0 < n < 100_000_000 else None
+        if isinstance(header, dict) and header.get("kind") == "policy":
+            meta = json.loads(header["meta"])
+            if isinstance(meta, dict):
+                return meta
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        pass
     from cogol_ros.learn import checkpoint
 
     return checkpoint.load(path, kind="policy")[1]

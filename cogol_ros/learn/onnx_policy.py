@@ -51,6 +51,9 @@ class Graph:
     io: dict[str, Any]
     normalizer: dict[str, Any]
     source_sha256: str
+    layout: dict[str, Any] | None = None
+    """The env's message layout as `cogol export` wrote it (`cogol_ros.deploy.contract.Layout.to_dict`), or None
+    for an export written before exports carried it."""
 
 
 def _session(path: Path, threads: int | None):
@@ -71,7 +74,55 @@ def _session(path: Path, threads: int | None):
 
 def read_graph(session, path: Path) -> Graph:
     """The metadata of one loaded graph, checked: the format, a known kind, the description."""
-    props = session.get_modelmeta().custom_metadata_map
+    return _graph(session.get_modelmeta().custom_metadata_map, path)
+
+
+def metadata_props(path: str | Path) -> dict[str, str]:
+    """The metadata_props of an ONNX file (ModelProto field 14, StringStringEntryProto key 1, value 2), read from its
+    protobuf bytes without onnxruntime or onnx: what a launcher needs of an export (the checkpoint description), at
+    none of the 30 MB an onnxruntime import costs. ExportError for a file that is no protobuf message."""
+    data = Path(path).read_bytes()
+
+    def varint(i: int) -> tuple[int, int]:
+        out = shift = 0
+        while True:
+            if i >= len(data) or shift > 63:
+                raise ExportError(f"{path}: not a readable ONNX model (a truncated protobuf varint)")
+            b = data[i]
+            out |= (b & 0x7F) << shift
+            i, shift = i + 1, shift + 7
+            if not b & 0x80:
+                return out, i
+
+    def fields(start: int, end: int):
+        i = start
+        while i < end:
+            key, i = varint(i)
+            number, wire = key >> 3, key & 7
+            if wire == 0:
+                value, i = varint(i)
+            elif wire == 1:
+                value, i = None, i + 8
+            elif wire == 5:
+                value, i = None, i + 4
+            elif wire == 2:
+                n, i = varint(i)
+                value, i = (i, i + n), i + n
+            else:
+                raise ExportError(f"{path}: not a readable ONNX model (protobuf wire type {wire})")
+            if i > end:
+                raise ExportError(f"{path}: not a readable ONNX model (a protobuf field past the end)")
+            yield number, wire, value
+
+    props = {}
+    for number, wire, value in fields(0, len(data)):
+        if number == 14 and wire == 2:
+            entry = {n: data[v[0]:v[1]].decode("utf-8", "replace") for n, w, v in fields(*value) if w == 2}
+            props[entry.get(1, "")] = entry.get(2, "")
+    return props
+
+
+def _graph(props: dict[str, str], path: Path) -> Graph:
     if props.get("cogol.format") != FORMAT:
         raise ExportError(f"{path}: not a cogol-ros export (no cogol.format metadata; write one with "
                           f"`cogol export CHECKPOINT --out DIR`)")
@@ -84,9 +135,10 @@ def read_graph(session, path: Path) -> Graph:
     try:
         meta, io, norm = (json.loads(props[k]) for k in ("cogol.meta", "cogol.io", "cogol.normalizer"))
         sha = props["cogol.source_sha256"]
+        lay = json.loads(props["cogol.layout"]) if "cogol.layout" in props else None
     except (KeyError, json.JSONDecodeError) as e:
         raise ExportError(f"{path}: metadata incomplete or not JSON ({e})") from None
-    return Graph(path, kind, meta, io, norm, sha)
+    return Graph(path, kind, meta, io, norm, sha, lay)
 
 
 def _files(path: str | Path) -> dict[str, Path]:
@@ -121,9 +173,18 @@ def load_graphs(path: str | Path, threads: int | None = None) -> dict[str, tuple
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:
-    """The checkpoint description an export carries (what `checkpoint.load(...)[1]` gives for the original)."""
-    graphs = load_graphs(path)
-    return next(iter(graphs.values()))[1].meta
+    """The checkpoint description an export carries (what `checkpoint.load(...)[1]` gives for the original), with
+    load_graphs' checks (format, kinds, one source checkpoint), read from the files' metadata without onnxruntime."""
+    graphs: dict[str, Graph] = {}
+    for _, f in _files(path).items():
+        g = _graph(metadata_props(f), f)
+        if g.kind in graphs:
+            raise ExportError(f"{path}: two {g.kind} graphs ({graphs[g.kind].path}, {f})")
+        graphs[g.kind] = g
+    if len({g.source_sha256 for g in graphs.values()}) > 1:
+        raise ExportError(f"{path}: its graphs were exported from different checkpoints "
+                          f"({', '.join(f'{g.path.name}: {g.source_sha256[:12]}' for g in graphs.values())})")
+    return next(iter(graphs.values())).meta
 
 
 class OnnxPolicy(DeployedPolicy):
@@ -157,6 +218,11 @@ class OnnxPolicy(DeployedPolicy):
     def with_streams(self, num_streams: int) -> "OnnxPolicy":
         """The same graphs with `num_streams` fresh belief streams (batched evaluation)."""
         return OnnxPolicy(self.graphs, num_streams)
+
+    @property
+    def message_layout(self) -> dict[str, Any] | None:
+        """The message layout the export carries (`Graph.layout`), or None for an older export."""
+        return next(iter(self.graphs.values()))[1].layout
 
     @property
     def paths(self) -> dict[str, Path]:

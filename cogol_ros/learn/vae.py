@@ -85,7 +85,7 @@ class VAEConfig:
     """Transitions of each sequence whose NLL eq. 2 averages (drawn uniformly, with replacement), all decoded with
     the one z of its belief step. 1 is the paper's one random step. More steps lower the variance of the same
     objective's estimate: when the belief pays off only on rare steps (a goal that jumps 3% of the time), one step
-    per sequence shows the encoder almost none of them, and the KL term wins (docs/results.md, section 3)."""
+    per sequence shows the encoder almost none of them, and the KL term wins (docs/results/cheetah.md section 3)."""
     decoder_target: str = "residual"
     """What the decoder's distribution is over: "residual", the normalised step c_t - c_t-1 (the paper's; a
     process that moves from where it is: the target's angle, the goal), or "level", the normalised c_t itself
@@ -101,7 +101,7 @@ class VAEConfig:
     jumps); e.g. (2, 3) the lost-sales cycle position but not the last sales. Relabelling asks the decoder for a
     test pattern's dynamics from a *training* c; a decoder that reads c_t-1 can take the pattern from c's level (a
     goal far behind the start has been jumping backwards; yesterday's sales tell today's level) and ignore the
-    belief, so the belief need not carry the pattern either (docs/results.md sections 3 and 7)."""
+    belief, so the belief need not carry the pattern either (docs/results/cheetah.md section 3, docs/results/lost-sales.md section 7)."""
 
     def __post_init__(self):
         for name in ("situation_dim", "latent_dim", "hidden", "batch_size", "reconstruction_steps"):

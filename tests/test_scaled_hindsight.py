@@ -1,0 +1,81 @@
+"""The scale-free hindsight learner: its history family, a resumable run, and the deployed policy acting at any
+scale and lead time through the agent loader."""
+import numpy as np
+
+from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
+from cogol_ros.inventory.history_replay import Economics, replay
+from cogol_ros.inventory.scaled_hindsight import HistoryFamily, ScaledHindsightConfig, run_episode, train
+from cogol_ros.inventory.scaled_hindsight import make_net
+
+
+def test_family_covers_the_scales_and_shapes():
+    d = HistoryFamily().sample(400, 200, np.random.default_rng(0))
+    means = d["rate"].mean(-1)
+    assert means.min() < 0.2 and means.max() > 2000  # slow movers to fast ones
+    assert d["lead_time"].min() == 0 and d["lead_time"].max() == 30
+    assert np.issubdtype(d["demand"].dtype, np.integer) and np.all(d["demand"] >= 0)
+    assert np.mean(d["prior"] == 12.0) > 0.2
+
+
+def test_a_gradient_step_lowers_the_cost_on_the_same_demand():
+    import torch
+
+    torch.manual_seed(0)
+    cfg = ScaledHindsightConfig(envs=16, episode_length=60, window=20, lr=1e-2)
+    net = make_net(cfg.hidden)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    before = run_episode(net, cfg, np.random.default_rng(5))
+    for _ in range(8):
+        run_episode(net, cfg, np.random.default_rng(5), opt)
+    assert run_episode(net, cfg, np.random.default_rng(5)) < before
+
+
+def test_train_resume_and_deploy_at_any_scale(tmp_path):
+    cfg = ScaledHindsightConfig(episodes=2, envs=8, episode_length=40, window=20, save_every=1)
+    path = train(cfg, tmp_path / "run", progress=False)
+    assert train(cfg, tmp_path / "run", progress=False) == path  # a finished run returns at once
+    assert is_agent_file(path)
+    agent = load_agent_file(path)
+    assert agent.meta["algo"] == "scaled-hindsight" and agent.spec.state_dim == 33
+    rng = np.random.default_rng(1)
+    for mean, lead in ((0.05, 0), (40.0, 12), (8000.0, 30)):
+        demand = rng.poisson(mean, (3, 120))
+        run = replay(agent, demand, Economics(lead_time=lead, holding_cost=1.0, penalty=9.0, warmup=0))
+        assert np.all(np.isfinite(run["profit"])) and np.all(run["ordered"] >= 0)
+        if mean > 12:  # above the prior of 12 every period sells out at first: what it orders must grow
+            assert run["ordered"][:, -20:].mean() > 1.5 * run["ordered"][:, 1:21].mean()
+
+
+def test_cogol_adapt_fine_tunes_on_the_history_offline(tmp_path, capsys):
+    import datetime as dt
+    import json
+
+    from cogol_ros import cli
+
+    cfg = ScaledHindsightConfig(episodes=1, envs=8, episode_length=40, window=20)
+    model = train(cfg, tmp_path / "run", progress=False)
+    rng = np.random.default_rng(2)
+    path = tmp_path / "h.csv"
+    with open(path, "w") as f:
+        f.write("date,sku,quantity\n")
+        for i in range(90):
+            day = dt.date(2025, 3, 1) + dt.timedelta(days=i)
+            f.write(f"{day},a,{rng.poisson(400)}\n{day},b,{rng.poisson(3)}\n")
+    out = tmp_path / "adapted.safetensors"
+    assert cli.main(["adapt", str(path), str(model), "--out", str(out), "--episodes", "2", "--lead-time", "4",
+                     "--until", "2025-04-30"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    adapted = load_agent_file(out)
+    base = load_agent_file(model)
+    moved = [not np.allclose(a.detach().numpy(), b.detach().numpy())
+             for a, b in zip(adapted.net.parameters(), base.net.parameters())]
+    assert any(moved)  # fine-tuned, and the shipped file is untouched (it loads as it was)
+    # the adapted model backtests like any other
+    js = tmp_path / "bt.json"
+    assert cli.main(["backtest", str(path), str(model), str(out), "--lead-time", "4", "--json", str(js)]) == 0
+    assert set(json.loads(js.read_text())["summary"]["policies"]) == {"policy", "adapted"}
+    # bad arguments: one line each
+    assert cli.main(["adapt", str(path), "cogol_ros/assets/lost_sales_estimated.json", "--out", str(out)]) == 2
+    assert cli.main(["adapt", str(path), str(model), "--out", str(out), "--until", "March"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "scaled-hindsight-policy" in err[0] and "YYYY-MM-DD" in err[1]
