@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from cogol_ros.envs.lost_sales import LostSalesBatch
+from cogol_ros.envs.lost_sales import LostSalesBatch, capped_base_stock
 from cogol_ros.envs.lost_sales_env import draw, recording_levels
 from cogol_ros.envs.lost_sales_problems import ProblemDistribution
 from cogol_ros.learn import checkpoint
@@ -201,7 +201,7 @@ class Teacher:
 
     def orders(self, st: Streams) -> np.ndarray:
         level, cap = self.parameters(st)
-        return np.minimum(np.maximum(level - st.plant.position, 0), cap).astype(np.int64)
+        return capped_base_stock(level, st.plant.position, cap).astype(np.int64)
 
 
 class NetPolicy:

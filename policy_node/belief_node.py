@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from cogol_ros.deploy.contract import ContractError, Rejected, belief_names, parse_episode_event
+from cogol_ros.deploy.contract import Rejected, belief_names
 from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import Diagnostics
 from node_runtime.managed import ManagedNode
@@ -41,7 +41,7 @@ from node_runtime.process import run_node
 from node_runtime.startup import MatchedPublisher, WaitLog, parse_wait_for
 from policy_node import BeliefNodeConfig, agent_input, load_policy
 from policy_node.pairing import StampOrder
-from policy_node.sim_check import sim_mismatch
+from policy_node.sim_check import check_episode_event
 
 WAIT_FOR_DOC = ("Subscriber counts of belief to wait for before the first belief goes out, e.g. 'belief:2' (the "
                 "policy node and a recorder); entries for action and action_cmd (the policy node's, in a composed "
@@ -121,14 +121,7 @@ class BeliefNode(ManagedNode):
         self._pub = MatchedPublisher(self, msg_type("belief"), "belief", qos("belief"), self._want.get("belief", 0))
 
     def _on_episode(self, msg):
-        try:
-            ev = parse_episode_event(msg.data)
-        except ContractError as e:
-            return self._diag.reject("episode", Rejected("invalid", str(e)))
-        reason = sim_mismatch(ev, self.cfg.checkpoint, self.layout) if ev["event"] == "begin" else None
-        if reason is not None:
-            self._diag.error = reason
-            self.refuse(reason)
+        check_episode_event(self, msg.data, self.cfg.checkpoint)
 
     # -- messages in -----------------------------------------------------------------------------
     def _on_situation(self, data: bytes):

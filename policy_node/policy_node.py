@@ -33,7 +33,7 @@ import time
 
 import numpy as np
 
-from cogol_ros.deploy.contract import ContractError, Rejected, belief_names, by_name, parse_episode_event, safe_tag
+from cogol_ros.deploy.contract import Rejected, belief_names, by_name, safe_tag
 from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import LOG_THROTTLE_S, Diagnostics
 from node_runtime.managed import ManagedNode
@@ -44,7 +44,7 @@ from node_runtime.process import run_node
 from node_runtime.startup import MatchedPublisher, WaitLog, parse_wait_for
 from policy_node import PolicyNodeConfig, agent_input, load_agent
 from policy_node.pairing import PairerConfig, StampPairer
-from policy_node.sim_check import sim_mismatch
+from policy_node.sim_check import check_episode_event
 
 LIVE = {"input_timeout": "at once (the next state that waits)",
         "checkpoint": "at the next configure", "rule": "at the next configure", "backend": "at the next configure"}
@@ -148,14 +148,7 @@ class PolicyNode(ManagedNode):
                                                    event_callbacks=self._diag.lost_events("state"), raw=True))
 
     def _on_episode(self, msg):
-        try:
-            ev = parse_episode_event(msg.data)
-        except ContractError as e:
-            return self._diag.reject("episode", Rejected("invalid", str(e)))
-        reason = sim_mismatch(ev, self.cfg.rule or self.cfg.checkpoint, self.layout) if ev["event"] == "begin" else None
-        if reason is not None:
-            self._diag.error = reason
-            self.refuse(reason)
+        check_episode_event(self, msg.data, self.cfg.rule or self.cfg.checkpoint)
 
     # -- messages in -----------------------------------------------------------------------------
     def _on_state(self, data: bytes):

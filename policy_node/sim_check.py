@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from cogol_ros.deploy.contract import ContractError, Rejected, parse_episode_event
+
 
 def layout_names(lay) -> dict[str, list[str]]:
     """The names a begin event carries, of a message `Layout` (`cogol_ros.deploy.contract.layout`)."""
@@ -33,3 +35,17 @@ def sim_mismatch(event: dict[str, Any], source: str, lay) -> str | None:
         return None
     return (f"the sim runs {_describe(env, theirs)} but {source} is for {_describe(lay.env, ours)}: "
             f"not acting for it (start this node with a checkpoint of the sim's env and layout)")
+
+
+def check_episode_event(node, data: str, source: str) -> None:
+    """A belief or policy node's handling of an episode event (`node` has `_diag`, `layout` and `refuse`): a
+    malformed event is counted as rejected; a begin event of a sim this node cannot act for sets the node's
+    error and refuses once."""
+    try:
+        ev = parse_episode_event(data)
+    except ContractError as e:
+        return node._diag.reject("episode", Rejected("invalid", str(e)))
+    reason = sim_mismatch(ev, source, node.layout) if ev["event"] == "begin" else None
+    if reason is not None:
+        node._diag.error = reason
+        node.refuse(reason)

@@ -278,3 +278,28 @@ def test_the_benchmark_lists_the_16_instances_with_published_online_profits():
     assert len(TED_ORDER) == 16 and list(INSTANCES)[0] == "p5-L1-poisson" and list(INSTANCES)[-1] == "p10-L7-geometric"
     assert set(PUBLISHED_ONLINE) == set(INSTANCES)
     assert all(set(v) == {200, 500, 1000, 2000} for v in PUBLISHED_ONLINE.values())
+
+
+def test_capped_base_stock_orders_up_to_the_level_at_most_the_cap_and_keeps_integers():
+    from cogol_ros.envs.lost_sales import capped_base_stock
+
+    level, position = np.array([10, 10, 3]), np.array([4, 12, 0])
+    got = capped_base_stock(level, position, np.array([5, 5, 5]))
+    np.testing.assert_array_equal(got, [5, 0, 3])
+    assert got.dtype == np.int64
+    np.testing.assert_array_equal(capped_base_stock(level, position), [6, 0, 3])  # no cap: plain base-stock
+
+
+def test_read_state_names_the_parts_of_the_envs_state_by_its_names():
+    from cogol_ros.envs.lost_sales import read_state
+    from cogol_ros.envs.lost_sales_env import state_names
+
+    names = state_names(4)
+    s = np.arange(2 * len(names), dtype=np.float64).reshape(2, len(names))
+    st = read_state(s)
+    assert st.stock.shape == (2, 4) and names[:4] == ("onhand", "in_transit_1", "in_transit_2", "in_transit_3")
+    np.testing.assert_array_equal(st.position, s[:, :4].sum(-1))
+    np.testing.assert_array_equal(st.lead_time, s[:, names.index("lead_time")])
+    np.testing.assert_array_equal(st.penalty, s[:, names.index("penalty")])
+    np.testing.assert_array_equal(st.holding, s[:, names.index("holding")])
+    assert st.lead_time.dtype == np.int64

@@ -56,6 +56,7 @@ import numpy as np
 
 from cogol_ros.envs.adapters import KPI, EnvAdapter, Monitor, StepTopic
 from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, SituationProcess
+from cogol_ros.envs.lost_sales import capped_base_stock
 from cogol_ros.envs.warehouse_message import WAREHOUSE_TERMS, warehouse_names  # noqa: F401  (the sim's message)
 
 DAYS_PER_YEAR = 364
@@ -395,8 +396,9 @@ def inventory_position(state: np.ndarray, num_skus: int, lead_time: int) -> np.n
 
 
 def order_for_target(target: np.ndarray, position: np.ndarray, max_order: float) -> np.ndarray:
-    """The order placed for an order-up-to target: clip(target - position, 0, max_order), per SKU."""
-    return np.clip(np.asarray(target, dtype=np.float64) - position, 0.0, max_order)
+    """The order placed for an order-up-to target: clip(target - position, 0, max_order), per SKU (capped
+    base-stock with the cap max_order)."""
+    return capped_base_stock(np.asarray(target, dtype=np.float64), position, max_order)
 
 
 def check_z(z: np.ndarray) -> np.ndarray:

@@ -47,6 +47,38 @@ class Outcome(NamedTuple):
     """p x sales - h x onhand (= p x demand - cost)."""
 
 
+def capped_base_stock(level, position, cap=None):
+    """The order of capped base-stock (the literature's CBS: order up to `level`, at most `cap` a period):
+    min(max(level - position, 0), cap), elementwise; `cap` None: plain base-stock. Integer inputs give integer
+    orders. Every lost-sales rule and learned model of this project orders through it (the learners output the
+    level and the cap)."""
+    q = np.maximum(np.asarray(level) - np.asarray(position), 0)
+    return q if cap is None else np.minimum(q, cap)
+
+
+class LostSalesState(NamedTuple):
+    """The lost-sales env's state vector read by meaning (`lost_sales_env.state_names`: on hand, the padded
+    pipeline, then L, p, h), per row."""
+
+    stock: np.ndarray
+    """(n, max_lead_time) on hand, then every order in transit."""
+    lead_time: np.ndarray
+    """(n,) int64 L."""
+    penalty: np.ndarray
+    holding: np.ndarray
+
+    @property
+    def position(self) -> np.ndarray:
+        """(n,) inventory position: on hand plus everything in transit."""
+        return self.stock.sum(-1)
+
+
+def read_state(state) -> LostSalesState:
+    """The parts of a batch of lost-sales env states (n, max_lead_time + 3)."""
+    s = np.atleast_2d(np.asarray(state, dtype=np.float64))
+    return LostSalesState(s[:, :-3], np.rint(s[:, -3]).astype(np.int64), s[:, -2], s[:, -1])
+
+
 def _per_row(value, n: int, name: str, integer: bool = False) -> np.ndarray:
     arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,)).copy() if np.ndim(value) <= 1 else None
     if arr is None or not np.all(np.isfinite(arr)):

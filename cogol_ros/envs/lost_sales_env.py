@@ -36,7 +36,7 @@ import numpy as np
 from cogol_ros.envs.adapters import KPI, EnvAdapter, Monitor, StepTopic
 from cogol_ros.envs.csmdp import BatchedCSMDP, CSMDPSpec, SingleCSMDPEnv, SituationProcess
 from cogol_ros.envs.demand_families import FAMILIES, MAX_CYCLE, DemandModel
-from cogol_ros.envs.lost_sales import MAX_LEAD_TIME, LostSalesBatch
+from cogol_ros.envs.lost_sales import MAX_LEAD_TIME, LostSalesBatch, capped_base_stock
 from cogol_ros.envs.lost_sales_problems import ProblemDistribution
 from cogol_ros.envs.warehouse_message import WAREHOUSE_TERMS, warehouse_names
 
@@ -215,7 +215,7 @@ def recorded_situations(z, demand, lead_time, penalty, holding, max_lead_time: i
     cycle = z[:, 2]
     out[:, 0] = np.column_stack([np.zeros(n), np.ones(n), cycle, np.zeros(n)])
     for t in range(length):
-        got = plant.step(np.maximum(level - plant.position, 0), demand[:, t])
+        got = plant.step(capped_base_stock(level, plant.position), demand[:, t])
         out[:, t + 1] = np.column_stack([got.sales, got.stockout, cycle, (t + 1) % cycle])
     return out
 

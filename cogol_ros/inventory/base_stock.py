@@ -18,7 +18,8 @@ import numpy as np
 
 from cogol_ros.envs.csmdp import ReplaySource
 from cogol_ros.envs.inventory import (BASE_COVER, COVER_ACTIONS, FORECAST_ALPHA, Z_TRAIN, InventoryVec, action_for_target,
-                                      check_z, inventory_position, max_target)
+                                      check_z, inventory_position, max_target,
+                                      order_for_target)
 from cogol_ros.inventory.kpi import InventoryKPI
 
 Policy = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -59,7 +60,7 @@ def base_stock_action(state: np.ndarray, S, lead_time: int, max_order: float) ->
     S = np.asarray(S, dtype=np.float64)
     if not np.all(np.isfinite(S)) or S.ndim > 2:
         raise ValueError(f"base_stock_action: S must be finite, a scalar, (k,) or (N, k); got {S}")
-    return np.clip(S - inventory_position(state, num_skus, lead_time), 0.0, max_order)
+    return order_for_target(S, inventory_position(state, num_skus, lead_time), max_order)
 
 
 def _env(z: np.ndarray, num_episodes: int, env_kwargs: dict) -> tuple[InventoryVec, np.ndarray]:

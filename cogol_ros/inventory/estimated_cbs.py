@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from cogol_ros.envs.lost_sales import LostSalesBatch
+from cogol_ros.envs.lost_sales import LostSalesBatch, capped_base_stock
 from cogol_ros.inventory.demand_estimate import CensoredDemand, EstimateConfig
 from cogol_ros.inventory.lost_sales_rules import tune_lanes
 
@@ -137,7 +137,7 @@ class EstimatedCBS:
         drift = est.level / np.maximum(self.base, 1e-9)  # the level moved since the tuning: scale with it
         level = self.level * drift * season
         cap = self.cap * drift * now if self.cfg.capped else np.inf
-        q = np.minimum(np.maximum(level - np.asarray(position, dtype=np.float64), 0.0), cap)
+        q = capped_base_stock(level, np.asarray(position, dtype=np.float64), cap)
         return np.rint(q).astype(np.int64)
 
     def observe(self, sales, stockout, phase=0) -> None:

@@ -44,7 +44,7 @@ import torch
 from torch import nn
 
 from cogol_ros.envs.demand_families import MAX_CYCLE
-from cogol_ros.envs.lost_sales import MAX_LEAD_TIME
+from cogol_ros.envs.lost_sales import MAX_LEAD_TIME, capped_base_stock, read_state
 from cogol_ros.envs.lost_sales_env import MAX_ORDER, draw
 from cogol_ros.envs.lost_sales_problems import ProblemDistribution
 from cogol_ros.inventory.kaplan_meier import KaplanMeier
@@ -308,11 +308,12 @@ class HindsightPolicy:
         s = np.asarray(state, dtype=np.float64)
         b = self.update_belief(situation)
         belief = b if self.beliefs is not None else None
-        feats, m = self.history.features(situation, np.rint(s[:, -3]))
+        lead = read_state(s).lead_time.astype(np.float64)
+        feats, m = self.history.features(situation, lead)
         with torch.inference_mode():
             out = self.net(torch.from_numpy(policy_inputs(feats, s, belief)))
             level, cap = level_cap(out, torch.as_tensor(m, dtype=torch.float32),
-                                   torch.as_tensor(s[:, -3], dtype=torch.float32))
+                                   torch.as_tensor(lead, dtype=torch.float32))
         return level.numpy().astype(np.float64), cap.numpy().astype(np.float64)
 
     def step(self, state, situation, z=None) -> np.ndarray:
@@ -324,7 +325,7 @@ class HindsightPolicy:
             raise ValueError(f"hindsight policy: state must be finite ({self.num_streams}, {self.spec.state_dim}), "
                              f"got {s.shape}")
         level, cap = self.parameters(s, situation)
-        q = np.minimum(np.maximum(level - s[:, :-3].sum(-1), 0.0), cap)
+        q = capped_base_stock(level, read_state(s).position, cap)
         return np.rint(np.clip(q, 0.0, self.cfg.max_order))[:, None]
 
     def save(self, path: Path) -> None:

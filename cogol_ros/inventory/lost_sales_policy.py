@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from cogol_ros.envs.lost_sales import capped_base_stock, read_state
 from cogol_ros.envs.lost_sales_env import make_spec
 from cogol_ros.inventory.agent_meta import situational_input, spec_meta
 
@@ -84,8 +85,7 @@ class LostSalesCBS:
     def act_from(self, state: Any, situation: Any, belief: Any = None, z: Any = None) -> np.ndarray:
         s = self._check("state", state, self.spec.state_dim)
         self._check("situation", situation, self.spec.situation_dim)
-        position = s[:, :-3].sum(-1)  # on hand and every order in transit (the last three channels are L, p, h)
-        q = np.minimum(np.maximum(self.params["level"] - position, 0.0), self.params["cap"])
+        q = capped_base_stock(self.params["level"], read_state(s).position, self.params["cap"])
         return np.rint(np.clip(q, 0.0, self.max_order))[:, None]
 
     def step(self, state: Any, situation: Any, z: Any = None) -> np.ndarray:
@@ -138,7 +138,8 @@ class LostSalesOnlineCBS(LostSalesCBS):
 
         s = self._check("state", state, self.spec.state_dim)
         c = self._check("situation", situation, self.spec.situation_dim)
-        lead, pen, hold = np.rint(s[:, -3]).astype(np.int64), s[:, -2], s[:, -1]
+        st = read_state(s)
+        lead, pen, hold = st.lead_time, st.penalty, st.holding
         if self.t == 0:  # the prior's CBS: a deterministic demand of initial_demand a period
             self.level[:] = np.rint((lead + 1) * self.cfg.initial_demand)
             self.cap[:] = round(self.cfg.initial_demand)
@@ -152,7 +153,7 @@ class LostSalesOnlineCBS(LostSalesCBS):
                 retune_rows(self.km, rows, self.level, self.cap, self.tuned, key[0], key[2], key[1], self.cfg,
                             self.rng)
         self.t += 1
-        q = np.minimum(np.maximum(self.level - s[:, :-3].sum(-1), 0.0), self.cap)
+        q = capped_base_stock(self.level, st.position, self.cap)
         return np.rint(np.clip(q, 0.0, self.max_order))[:, None]
 
     __call__ = step
@@ -194,7 +195,8 @@ class LostSalesEstimatedCBS(LostSalesCBS):
         c = self._check("situation", situation, self.spec.situation_dim)
         if np.any(c[:, 0] < 0):
             raise ValueError(f"{self.name}: sales must be >= 0")
-        lead, pen, hold = np.rint(s[:, -3]).astype(np.int64), s[:, -2], s[:, -1]
+        st = read_state(s)
+        lead, pen, hold = st.lead_time, st.penalty, st.holding
         cycle = np.maximum(np.rint(c[:, 2]).astype(np.int64), 1)
         keys = list(zip(lead.tolist(), pen.tolist(), hold.tolist(), cycle.tolist()))
         if self.t == 0:
@@ -207,7 +209,7 @@ class LostSalesEstimatedCBS(LostSalesCBS):
         for key, (rows, rule) in self.groups.items():
             if self.t > 0:  # c_t is the period just played: its sales and whether it stocked out
                 rule.observe(c[rows, 0], c[rows, 1] > 0.5, (phase[rows] - 1) % key[3])
-            q[rows] = rule.order(s[rows, :-3].sum(-1), phase[rows] % key[3])
+            q[rows] = rule.order(st.position[rows], phase[rows] % key[3])
         self.t += 1
         return np.clip(q, 0.0, self.max_order)[:, None]
 

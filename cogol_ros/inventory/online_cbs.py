@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cogol_ros.envs.lost_sales import LostSalesBatch
+from cogol_ros.envs.lost_sales import LostSalesBatch, capped_base_stock
 from cogol_ros.inventory.kaplan_meier import KaplanMeier
 from cogol_ros.inventory.lost_sales_rules import run_lanes
 
@@ -149,7 +149,7 @@ def run_online_cbs(demand, lead_time: int, holding: float, penalty: float, horiz
     for t in range(horizons[-1]):
         if t in retune:
             retune_rows(km, np.arange(n), level, cap, tuned, lead_time, holding, penalty, cfg, rng)
-        placed[:, t] = np.minimum(np.maximum(level - batch.position, 0), cap)
+        placed[:, t] = capped_base_stock(level, batch.position, cap)
         out = batch.step(placed[:, t], d[:, t])
         km.add(out.sales, out.stockout)
         profit += out.profit

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cogol_ros.envs.lost_sales import LEAD_TIME_LIMIT
+from cogol_ros.envs.lost_sales import LEAD_TIME_LIMIT, capped_base_stock, read_state
 from cogol_ros.inventory.demand_estimate import FEATURES, CensoredDemand, EstimateConfig
 from cogol_ros.inventory.hindsight_po import (LevelCapNet, TorchPlant, cosine_lr, finished_run, order_of,
                                               train_episodes, window_step)
@@ -277,7 +277,8 @@ class ScaledHindsightPolicy:
         if c.shape != (self.num_streams, self.spec.situation_dim) or not np.all(np.isfinite(c)) or np.any(c[:, 0] < 0):
             raise ValueError(f"{self.algo}: situation must be finite ({self.num_streams}, "
                              f"{self.spec.situation_dim}) with sales >= 0, got {c.shape}")
-        lead = np.rint(s[:, -3]).astype(np.int64)
+        st = read_state(s)
+        lead = st.lead_time
         self.estimate.growth = self.estimate.cfg.growth / (lead + 1.0)
         started = self.t > 0
         if started.any():
@@ -285,14 +286,14 @@ class ScaledHindsightPolicy:
             sales = np.where(started, c[:, 0], 0.0)
             flags = np.where(started, c[:, 1] > 0.5, True)  # an empty-shelf flag teaches nothing
             self.estimate.observe(sales, flags, (self.t - 1) % WEEK)
-        pen, hold = s[:, -2], s[:, -1]
+        pen, hold = st.penalty, st.holding
         ph = self.t % WEEK
         with torch.inference_mode():
             out = self.net(torch.from_numpy(inputs(self.estimate, ph, lead, pen, hold)))
             level, cap = level_cap(out.double(), torch.from_numpy(forecasts(self.estimate, ph, lead)))
         level, cap = level.numpy(), cap.numpy()
         self.t += 1
-        q = np.minimum(np.maximum(level - s[:, :-3].sum(-1), 0.0), cap)
+        q = capped_base_stock(level, st.position, cap)
         return np.rint(q)[:, None]
 
     __call__ = step

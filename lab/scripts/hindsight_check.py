@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cogol_ros.envs.lost_sales import LostSalesBatch
+from cogol_ros.envs.lost_sales import LostSalesBatch, capped_base_stock
 from cogol_ros.envs.lost_sales_env import model_of, recording_levels
 from cogol_ros.envs.lost_sales_problems import ProblemDistribution
 from cogol_ros.inventory.online_cbs import OnlineCBSConfig, tune_cbs_under
@@ -56,7 +56,7 @@ def run(policy, demand, lead_time, penalty, holding, horizons, warmup):
     profit, cost, prefix = np.zeros(n), np.zeros(n), {}
     for t in range(length):
         if isinstance(policy, tuple):
-            q = np.minimum(np.maximum(policy[0] - plant.position, 0), policy[1])
+            q = capped_base_stock(policy[0], plant.position, policy[1])
         else:
             q = policy.step(plant.features(), c)[:, 0]
         out = plant.step(np.rint(np.clip(q, 0, 60)).astype(np.int64), demand[:, t])

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cogol_ros.envs.lost_sales import capped_base_stock
 from cogol_ros.learn.censored_belief import CensoredBeliefConfig
 from cogol_ros.learn.censored_belief import belief as _belief
 from lab.rollout_pi import NetPolicy, OrderNet, RolloutPIConfig, Teacher, collect, features, fit, train_rollout_pi
@@ -83,7 +84,7 @@ class LevelPolicy:
 
     def orders(self, st) -> np.ndarray:
         level, cap = self.parameters(st)
-        return np.minimum(np.maximum(level - st.plant.position, 0), cap).astype(np.int64)
+        return capped_base_stock(level, st.plant.position, cap).astype(np.int64)
 
 
 def level_inputs(st, skip: int, mean_sales: bool) -> np.ndarray:
@@ -106,7 +107,7 @@ def clone_level_check(belief_path: Path, fields: dict | None = None, scale: floa
     teacher = Teacher(cfg.teacher_cap_sd)
     snaps = collect(teacher, cfg, vae, np.random.default_rng(0))
     level, cap = teacher.parameters(snaps)
-    np.testing.assert_array_equal(np.minimum(np.maximum(level - snaps.plant.position, 0), cap), teacher.orders(snaps))
+    np.testing.assert_array_equal(capped_base_stock(level, snaps.plant.position, cap), teacher.orders(snaps))
     stock_columns = cfg.max_lead_time + 1  # the plant's max_lead_time stock columns, then the position (`features`)
     out = {"config": fields}
     for name, skip, mean_sales in (("all_features", 0, False), ("without_stock", stock_columns, False),

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from cogol_ros.envs.demand_families import DemandModel
-from cogol_ros.envs.lost_sales import LostSalesBatch
+from cogol_ros.envs.lost_sales import LostSalesBatch, capped_base_stock
 from cogol_ros.inventory.estimated_cbs import EstimatedCBS, run_estimated_cbs
 from cogol_ros.inventory.history_replay import paired
 from cogol_ros.inventory.lost_sales_rules import NO_LIMIT, simulate_cbs, tune_cbs_at_scale
@@ -44,7 +44,7 @@ def offline_history(model: DemandModel, lead: int, level: int, cap: int, n: int,
     batch = LostSalesBatch(n, lead, PENALTY, HOLDING, max_lead_time=max(lead, 1))
     sales, flags = np.zeros((n, periods)), np.zeros((n, periods))
     for t in range(periods):
-        q = np.minimum(np.maximum(level - batch.position, 0), cap)
+        q = capped_base_stock(level, batch.position, cap)
         out = batch.step(q, d[:, t])
         sales[:, t], flags[:, t] = out.sales, out.stockout
     return sales, flags
@@ -118,7 +118,7 @@ def level_shift(n: int, seed: int, lead: int = 3, before: float = 10.0, after: f
     oracle = np.zeros(n)
     for t in range(periods):
         s, r = (s0, r0) if t < at else (s1, r1)
-        oracle += batch.step(np.minimum(np.maximum(s - batch.position, 0), r), demand[:, t]).profit
+        oracle += batch.step(capped_base_stock(s, batch.position, r), demand[:, t]).profit
     oracle /= periods
     rule = EstimatedCBS(n, lead, PENALTY, HOLDING)
     batch = LostSalesBatch(n, lead, PENALTY, HOLDING, max_lead_time=max(lead, 1))
