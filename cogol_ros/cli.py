@@ -309,6 +309,10 @@ def build_parser() -> argparse.ArgumentParser:
     fh.add_argument("--out", required=True, help=".npz or .csv")
     fh.set_defaults(func=cmd_situations_from_history)
 
+    from cogol_ros.data.company import add_generate_parser
+
+    add_generate_parser(ssub)
+
     x = sub.add_parser("export", help="a policy checkpoint as ONNX graphs (encoder step, actor) for onnxruntime")
     x.add_argument("checkpoint", help="a policy .safetensors")
     x.add_argument("--out", required=True, help="folder for actor.onnx and encoder_step.onnx (created)")
