@@ -15,6 +15,9 @@ qos:
   # which the sim's reader is told (message-lost event) and counts as lost_<topic> on /diagnostics.
   feed:      {reliability: reliable, durability: volatile, history: keep_last, depth: 1000, subscriber_history: keep_all, burst: 1000}
   diagnostics: {reliability: reliable, durability: volatile, history: keep_last, depth: 10}
+  # fleet: the batches of a company's series (issue 34), megabytes each at 10,000 series: lockstep has one day in
+  # flight, so a short history bounds what a slow reader makes a publisher keep
+  fleet:     {reliability: reliable, durability: volatile, history: keep_last, depth: 8}
 topics:
   state:
     type: sensor_msgs/msg/JointState
@@ -101,6 +104,53 @@ topics:
     qos: feed
     late_joiner: 'nothing old'
     fields: data = values in the situation channel order, within the declared ranges; taken in arrival order
+  fleet_series:
+    type: std_msgs/msg/String
+    publisher: fleet_sim
+    subscriber: fleet_agent, recorder
+    qos: events
+    late_joiner: 'the last 10 series sets, so the current one'
+    rate: one at the first day, then one per day a series joins or leaves
+    fields: 'data = JSON {"fleet": 1, "version": v, "day": d, "ids": ["WH/SKU" per slot], "active": [slots], "warehouses": [...], "state_channels": [...], "situation_channels": [...], "joined": [slots], "left": [slots], "info": {date, days, lead_time, penalty, holding_cost, warmup}} (cogol_ros.deploy.fleet_contract.SeriesSet)'
+  fleet_state:
+    type: std_msgs/msg/Float64MultiArray
+    publisher: fleet_sim
+    subscriber: fleet_agent
+    qos: fleet
+    late_joiner: 'nothing old: the next day'
+    rate: one per day
+    fields: 'layout.dim = [{label: "series@<version>:<day>", size: slots, stride: slots x channels}, {label: "<state channels>,<situation channels>" comma separated, size: channels, stride: channels}]; data = slots x channels, row j = slot j of series set <version> (inactive slots too)'
+  fleet_action:
+    type: std_msgs/msg/Float64MultiArray
+    publisher: fleet_agent
+    subscriber: fleet_sim, recorder
+    qos: fleet
+    late_joiner: 'nothing old: the next day''s orders'
+    rate: one per fleet_state
+    fields: 'layout as fleet_state, channels "order,safe": the order per slot (whole units >= 0, 0 for inactive slots) and 1 where the agent held the slot on the safe order (bad input row, non-finite output)'
+  fleet_demand:
+    type: std_msgs/msg/Float64MultiArray
+    publisher: a fleet feed (the user's, or a test's)
+    subscriber: fleet_sim with demand_source:=feed
+    qos: fleet
+    late_joiner: 'nothing old'
+    fields: 'layout as fleet_state, channels "demand": the day''s demand per slot (whole units >= 0); a bad row holds that series for the day'
+  fleet_outcome:
+    type: std_msgs/msg/Float64MultiArray
+    publisher: fleet_sim
+    subscriber: recorder, cogol report
+    qos: fleet
+    late_joiner: 'nothing old: the next day''s terms'
+    rate: one per day, after the step
+    fields: 'layout as fleet_state, channels "sales,demand,lost_units,arrived,ordered,on_hand,profit,held" (cogol_ros.deploy.fleet_contract.OUTCOME_CHANNELS)'
+  fleet_kpi:
+    type: std_msgs/msg/Float64MultiArray
+    publisher: fleet_sim
+    subscriber: recorder, a company dashboard
+    qos: fleet
+    late_joiner: 'nothing old: the next day''s KPIs'
+    rate: one per day
+    fields: 'layout.dim[0].size = slots + warehouses + 1: one row per slot, then per warehouse (the series set''s order), then the total; channels "profit,profit_per_day,fill_rate,lost_units,stock_value,demand,sales,days,held_days" (KPI_CHANNELS), to date over scored days'
   /diagnostics:
     type: diagnostic_msgs/msg/DiagnosticArray
     publisher: every node
