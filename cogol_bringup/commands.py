@@ -33,7 +33,7 @@ def stack_config(a: argparse.Namespace, checkpoint: str):
                        z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
                        record=a.record, namespace=a.namespace, domain_id=a.domain_id,
                        action_timeout=a.action_timeout, input_timeout=a.input_timeout, compose=a.compose,
-                       rt_priority=a.rt_priority, realtime=a.realtime)
+                       rt_priority=a.rt_priority, realtime=a.realtime, fleet=a.fleet, fleet_days=a.fleet_days)
 
 
 def cmd_up(a: argparse.Namespace) -> int:
@@ -47,7 +47,12 @@ def cmd_up(a: argparse.Namespace) -> int:
         result, code = e.result, e.code
         print(f"cogol up: {e}", file=sys.stderr)
     returns = result["returns"]
-    if returns:  # none after a start failure or an early stop: no mean of nothing
+    if cfg.fleet is not None and result["episodes"]:  # one run of the company's days: its KPIs, not a mean return
+        k = result["episodes"][-1].get("kpi", {})
+        print(f"fleet: profit {k.get('profit', float('nan')):.1f}, profit per day {k.get('profit_per_day', float('nan')):.2f}, "
+              f"fill rate {k.get('fill_rate', float('nan')):.3f}, lost units {k.get('lost_units', float('nan')):.0f}, "
+              f"stock value {k.get('stock_value', float('nan')):.1f} units" + (f"; bag: {result['bag']}" if result["bag"] else ""))
+    elif returns:  # none after a start failure or an early stop: no mean of nothing
         print(f"{len(returns)} episodes, mean return {sum(returns) / len(returns):.2f}"
               + (f"; bag: {result['bag']}" if result["bag"] else ""))
     elif result["bag"]:
@@ -81,6 +86,11 @@ def stack_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=S.rt_priority, metavar="N",
                    help="SCHED_FIFO priority 1-99 of the loop's nodes (sim, belief, policy), as ros2_control runs "
                         "its loop; needs CAP_SYS_NICE or `ulimit -r N` (else a warning); 0: the default scheduler")
+    p.add_argument("--fleet", default=S.fleet, metavar="FILE",
+                   help="a company's series through one stack: a (date, warehouse, sku, quantity) CSV or "
+                        "generate:W,S,D[,SEED[,JOINS[,LEAVES]]]; CHECKPOINT is then the one lost-sales agent file "
+                        "every series runs (fleet_sim + fleet_agent); --env-arg lead_time=.. penalty=.. holding_cost=..")
+    p.add_argument("--fleet-days", type=int, default=S.fleet_days, help="days of the company to run (0: all)")
     p.add_argument("--realtime", action="store_true",
                    help="the real-time configuration of the loop (on an export): --compose, onnxruntime, SCHED_FIFO "
                         "20 (or --rt-priority) and locked memory where permitted; with --mode realtime --rate HZ "

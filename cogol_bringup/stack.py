@@ -125,6 +125,14 @@ class StackConfig:
     `rt_priority` where given) and with their memory locked (mlockall, where permitted: else a warning). The sim's
     mode is its own: `--mode realtime --rate 100` steps at 100 Hz, lockstep waits for each action
     (docs/benchmarks.md measures both)."""
+    fleet: str | None = None
+    """A company's series through one stack (`cogol up AGENT --fleet FILE`, launch `fleet:=FILE`): a company CSV
+    (date, warehouse, sku, quantity; `cogol_ros.data.company`) or generate:W,S,D[,SEED[,JOINS[,LEAVES]]]. The
+    stack is then the fleet sim (`sim_node fleet_sim`) and one fleet agent (`policy_node fleet_agent`) running the
+    checkpoint (a lost-sales agent file) for every series, plus the recorder with `record`; `episodes` is 1 (the
+    company's days), `seed`, `z`, `feed` and `compose` do not apply."""
+    fleet_days: int = 0
+    """Days of the company a fleet run steps (0: all)."""
     listeners: dict[str, int] = field(default_factory=dict)
     """Subscribers outside the stack (a monitor, a dashboard) per topic, e.g. {"reward": 1, "action": 1}: the node
     that publishes the topic waits for them too before its first message of it (the sim before its first step,
@@ -163,8 +171,38 @@ class StackConfig:
             raise ValueError(f"record: {self.record} exists; a bag is written into a new folder")
         if not Path(self.checkpoint).is_file() and not Path(self.checkpoint).is_dir():
             raise ValueError(f"checkpoint {self.checkpoint} is neither a file nor an export folder")
+        if self.fleet is not None:  # its own nodes and their checks (env_kwargs: the fleet's economics)
+            return self._check_fleet()
         self.sim_config(), self.policy_config(), self.feed_config()  # each node's own checks, before any start
         self._check_agent_fits_sim()
+
+    def fleet_config(self):
+        """The fleet sim's configuration of this run (`sim_node.fleet_loop.FleetSimConfig`), or None: no fleet."""
+        if self.fleet is None:
+            return None
+        from sim_node.fleet_loop import FleetSimConfig
+
+        kw = {k: v for k, v in self.env_kwargs.items() if k in ("lead_time", "holding_cost", "penalty", "warmup",
+                                                                  "max_lead_time", "cycle")}
+        if "lost_sales_penalty" in self.env_kwargs:
+            kw.setdefault("penalty", float(self.env_kwargs["lost_sales_penalty"]))
+        # a day of 10,000 series (and a rule's first tuning) takes longer than a robot's step: the fleet's own wait,
+        # unless one was given
+        timeout = FleetSimConfig.action_timeout if self.action_timeout == SimConfig.action_timeout else self.action_timeout
+        return FleetSimConfig(fleet=self.fleet, days=int(self.fleet_days), action_timeout=float(timeout), **kw)
+
+    def _check_fleet(self) -> None:
+        """A fleet runs one lost-sales agent file (a rule or learned checkpoint) on a company that exists."""
+        from cogol_ros.inventory.agent_files import is_agent_file
+
+        if self.feed is not None or self.compose or self.realtime:
+            raise ValueError("fleet: feed, compose and realtime are for the one-warehouse stack")
+        if not is_agent_file(self.checkpoint) or self.agent_meta.get("env_kwargs", {}).get("model") != "lost_sales":
+            raise ValueError(f"fleet: {self.checkpoint} is not a lost-sales agent file (a rule .json or a learned "
+                             "lost-sales checkpoint, e.g. cogol_ros/assets/lost_sales_scaled.safetensors)")
+        if not str(self.fleet).startswith("generate:") and not Path(self.fleet).is_file():
+            raise ValueError(f"fleet: {self.fleet} is no company file (a CSV, or generate:W,S,D[,SEED[,JOINS[,LEAVES]]])")
+        self.fleet_config()
 
     def sim_config(self) -> SimConfig:
         """The sim node's configuration of this run."""
@@ -261,9 +299,42 @@ class Process:
     """Environment variables the process gets beyond the launcher's (the loop's scheduling priority)."""
 
 
+FLEET_RECORDED = ("fleet_series", "fleet_action", "fleet_outcome", "fleet_kpi", "episode")
+"""What a fleet run's recorder keeps: everything `cogol report` reads of it (not the states: megabytes a day at
+10,000 series, and the outcomes say what the days did)."""
+
+
+def fleet_processes(cfg: StackConfig) -> list[Process]:
+    """The fleet stack: recorder (with `record`), the fleet agent and the fleet sim; the sim waits for every one."""
+    f = cfg.fleet_config()
+    out: list[Process] = []
+    rec = int(bool(cfg.record))
+    if rec:
+        out.append(Process("recorder", "sim_node", "recorder", {"bag": cfg.record, "topics": list(FLEET_RECORDED),
+                                                                 "after": ["fleet_action"]}))
+    outside = int(cfg.listeners.get("fleet_action", 0))
+    out.append(Process("fleet_agent", "policy_node", "fleet_agent",
+                       {"agent": cfg.checkpoint, "wait_for": f"fleet_action:{1 + rec + outside}"}))
+    wait = {"fleet_series": 1 + rec, "fleet_state": 1, "fleet_outcome": rec, "fleet_kpi": rec,
+            "episode": rec + int(cfg.listeners.get("episode", 0))}
+    for topic, n in cfg.listeners.items():
+        if topic not in ("fleet_action", "episode"):
+            wait[topic] = wait.get(topic, 0) + int(n)
+    sim = {"fleet": f.fleet, "days": f.days, "lead_time": f.lead_time, "holding_cost": f.holding_cost,
+           "penalty": f.penalty, "warmup": f.warmup, "max_lead_time": f.max_lead_time, "cycle": f.cycle,
+           "action_timeout": f.action_timeout, "wait_for": ",".join(f"{k}:{v}" for k, v in wait.items() if v)}
+    out.append(Process("sim_node", "sim_node", "fleet_sim", sim))  # named sim_node: its exit ends the stack
+    if cfg.rt_priority:
+        out = [dataclasses.replace(p, env={RT_PRIORITY_ENV: str(cfg.rt_priority)}) if p.name != "recorder" else p
+               for p in out]
+    return out
+
+
 def processes(cfg: StackConfig) -> list[Process]:
     """The stack's nodes and their parameters (recorder, belief, policy, feed, the env's monitors, sim: any start
-    order works), the parameters taken from each node's config of the run."""
+    order works), the parameters taken from each node's config of the run (a fleet run: `fleet_processes`)."""
+    if cfg.fleet is not None:
+        return fleet_processes(cfg)
     env_kwargs = json.dumps(cfg.env_kwargs) if cfg.env_kwargs else ""
     sim_cfg, policy_cfg, feed_cfg, env = cfg.sim_config(), cfg.policy_config(), cfg.feed_config(), adapter(cfg.env, **cfg.env_kwargs)
     out: list[Process] = []
@@ -410,9 +481,11 @@ def launch_config(args: dict[str, str]) -> StackConfig:
                 kw[name] = conv(a[name])
             except ValueError:
                 raise ValueError(f"launch argument {name}:={a[name]!r} is not a {conv.__name__}") from None
-    for name in ("feed", "record"):
+    for name in ("feed", "record", "fleet"):
         v = a.get(name, "")
         kw[name] = None if v.lower() in ("", "false", "none") else v
+    if a.get("fleet_days", "") != "":
+        kw["fleet_days"] = int(a["fleet_days"])
     for name in ("compose", "realtime"):
         flag = a.get(name, "").lower()
         if flag not in ("", "true", "false"):
