@@ -301,16 +301,21 @@ def tune_lanes(demand_t: np.ndarray, paths: int, lead_time: int, holding: float,
     centre = int(np.flatnonzero((ds == 0) & (dr == 0))[0])
     active = np.ones(n, dtype=bool)
     for _ in range(rounds):
-        levels = np.maximum(level[None, :] + ds[:, None] * step_s[None, :], 0)
-        caps = np.maximum(cap[None, :] + dr[:, None] * step_r[None, :], 0) if capped else np.broadcast_to(cap, levels.shape)
-        run = run_lanes(demand_t, lead_time, holding, penalty, np.repeat(levels, paths, axis=1),
+        # only the streams still searching are simulated (lanes are independent: the same costs, less work)
+        on = np.flatnonzero(active)
+        lanes_on = demand_t if len(on) == n else demand_t[:, (on[:, None] * paths + np.arange(paths)).ravel()]
+        levels = np.maximum(level[None, on] + ds[:, None] * step_s[None, on], 0)
+        caps = (np.maximum(cap[None, on] + dr[:, None] * step_r[None, on], 0) if capped
+                else np.broadcast_to(cap[on], levels.shape))
+        run = run_lanes(lanes_on, lead_time, holding, penalty, np.repeat(levels, paths, axis=1),
                         np.repeat(caps, paths, axis=1), warmup)
-        cost = run.cost.reshape(len(ds), n, paths).mean(-1)
+        cost = run.cost.reshape(len(ds), len(on), paths).mean(-1)
         best = np.argmin(cost, axis=0)
-        rows = np.arange(n)
-        moved = active & (cost[best, rows] < cost[centre, rows] - 1e-12)
-        level = np.where(moved, levels[best, rows], level)
-        cap = np.where(moved, caps[best, rows], cap)
+        rows = np.arange(len(on))
+        moved = np.zeros(n, dtype=bool)
+        moved[on] = cost[best, rows] < cost[centre, rows] - 1e-12
+        level[on] = np.where(moved[on], levels[best, rows], level[on])
+        cap[on] = np.where(moved[on], caps[best, rows], cap[on])
         shrink = active & ~moved
         finished = shrink & (step_s == 1) & (step_r == 1)
         step_s = np.where(shrink, np.maximum(step_s // 2, 1), step_s)
