@@ -285,8 +285,7 @@ def company_history(path: PathLike, config: CompanyConfig | None = None) -> Comp
         used["stockout"] = _column(cols, cfg.stockout_column.strip(), "--stockout-column", path)
     if cfg.onhand_column is not None:
         used["onhand"] = _column(cols, cfg.onhand_column.strip(), "--onhand-column", path)
-    order = sorted(used.values())
-    position = {name: order.index(j) for name, j in used.items()}
+    position = used  # every column is read (pandas checks a row's cell count only then)
 
     names: dict[tuple[str, str], int] = {}   # (warehouse, SKU) -> discovery id
     pair_id: dict[int, int] = {}             # warehouse code << 32 | SKU code -> discovery id
@@ -298,7 +297,7 @@ def company_history(path: PathLike, config: CompanyConfig | None = None) -> Comp
     blank_at = None  # line of a blank line seen (an error if data follows)
     rows_read = 0
     try:
-        reader = pd.read_csv(path, usecols=order, dtype=str, keep_default_na=False, na_filter=False,
+        reader = pd.read_csv(path, dtype=str, keep_default_na=False, na_filter=False,
                              skip_blank_lines=False, chunksize=cfg.chunk_rows, encoding="utf-8-sig", header=0,
                              engine="c")
         for chunk in reader:
