@@ -174,7 +174,13 @@ def cmd_report(a: argparse.Namespace) -> int:
     from cogol_ros.deploy.report import write_report
     from cogol_ros.envs import adapter
 
-    r = write_report(a.bag, a.out, plot_episodes=a.plot_episodes)
+    r = write_report(a.bag, a.out, plot_episodes=a.plot_episodes, series=a.series)
+    if r["env"] == "fleet":
+        from cogol_ros.deploy.report_sections import print_fleet
+
+        print_fleet(r)
+        print(f"wrote {Path(a.out) / 'report.json'} and {r['figure']}")
+        return 0
     kpis = adapter(r["env"], **r["env_kwargs"]).kpis  # the figures the env's report section adds per episode (inventory: KPIs)
     absent = [t + (" (an agent without a belief, as Situational RL, publishes none)" if t == "belief" else "")
               for t in r["missing"]]
@@ -331,6 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("bag", help="a rosbag2 folder recorded by the stack (cogol up --record, the recorder node)")
     rp.add_argument("--out", required=True, help="folder for report.json and report.png")
     rp.add_argument("--plot-episodes", type=int, default=PLOT_EPISODES, help="episodes drawn in detail in the figure")
+    rp.add_argument("--series", default=None, metavar="WH/SKU",
+                    help="a fleet bag (cogol up --fleet): this series day by day, beside the aggregate page")
     rp.set_defaults(func=cmd_report)
 
     for command in sorted(entry_points(group=COMMANDS), key=lambda ep: ep.name):

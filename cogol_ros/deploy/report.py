@@ -426,10 +426,29 @@ def _jsonable(o: Any) -> Any:
     return o
 
 
-def write_report(bag: PathLike, out_dir: PathLike, plot_episodes: int = PLOT_EPISODES) -> dict[str, Any]:
-    """`cogol report`: DIR/report.json and DIR/report.png of the run recorded in `bag`; returns the report."""
-    report, series, section = _build(bag)
+def write_report(bag: PathLike, out_dir: PathLike, plot_episodes: int = PLOT_EPISODES,
+                 series: str | None = None) -> dict[str, Any]:
+    """`cogol report`: DIR/report.json and DIR/report.png of the run recorded in `bag`; returns the report. A fleet
+    bag (`cogol up --fleet`) gets the fleet report (`report_sections.fleet_report`: the aggregate page, the worst
+    series, and `series` "WH/SKU" day by day): {"env": "fleet", "fleet": ...}."""
     out = Path(out_dir)
+    try:
+        available = bag_topics(bag)
+    except Exception as e:  # rosbags' own errors: no such bag, no metadata, not rosbag2
+        raise ReportError(f"not a readable rosbag2 bag ({e})") from None
+    from cogol_ros.deploy.report_sections import fleet_report, is_fleet_bag, plot_fleet
+
+    if is_fleet_bag(available):
+        fleet, draw = fleet_report(bag, series)
+        out.mkdir(parents=True, exist_ok=True)
+        plot_fleet(fleet, draw, out / "report.png")
+        report = {"env": "fleet", "bag": str(bag), "fleet": fleet, "figure": str(out / "report.png"),
+                  "notes": fleet["notes"]}
+        (out / "report.json").write_text(json.dumps(_jsonable(report), indent=1))
+        return report
+    if series is not None:
+        raise ReportError(f"{bag}: --series is for a fleet bag (cogol up --fleet); this one has no fleet_outcome")
+    report, series, section = _build(bag)
     out.mkdir(parents=True, exist_ok=True)
     report["plotted_episodes"] = plot_report(report, series, out / "report.png", plot_episodes, section)
     if len(report["plotted_episodes"]) < len(report["episodes"]) and section is not None:

@@ -330,3 +330,195 @@ def _tracking_series(ep: Episode, steps: list[int], belief_names_: tuple[str, ..
     if bel and belief_names_:
         series["belief"] = vectors(ep, "belief", belief_names_, "position", bel)
     return series
+
+
+# -- a fleet run (issue 34): a company's series through one stack ---------------------------------------------------
+
+FLEET_WORST = 10
+"""Series the fleet report lists as the worst (lowest profit per scored day)."""
+
+
+def is_fleet_bag(topics) -> bool:
+    """A bag the fleet stack recorded (it has fleet_outcome)."""
+    from cogol_ros.deploy.bag import resolve_topic
+
+    return resolve_topic(topics, "fleet_outcome") is not None
+
+
+def fleet_report(bag, series: str | None = None, worst: int = FLEET_WORST) -> tuple[dict[str, Any], dict[str, Any]]:
+    """`cogol report` of a fleet bag: (the report, what its figure draws). From the bag alone: the series sets
+    (`fleet_series`), each day's outcome per slot (`fleet_outcome`) and the sim's KPIs (`fleet_kpi`), rebuilt into
+    the KPIs per series, per warehouse and in total (`fleet_contract.FleetKPIs`, the sim's own rule, checked
+    against the last fleet_kpi message), the `worst` series by profit per scored day, and with `series` ("WH/SKU")
+    that series day by day."""
+    from cogol_ros.deploy.bag import bag_topics, iter_messages, resolve_topic
+    from cogol_ros.deploy.contract import ContractError, parse_episode_event
+    from cogol_ros.deploy.fleet_contract import (KPI_CHANNELS, OUTCOME_CHANNELS, FleetKPIs, SeriesSet, kpi_table,
+                                                 read_batch)
+
+    available = bag_topics(bag)
+    topics = {t: resolve_topic(available, t) for t in ("fleet_series", "fleet_outcome", "fleet_kpi", "fleet_action",
+                                                       "episode")}
+    if topics["fleet_series"] is None:
+        raise ReportError(f"{bag}: a fleet bag without fleet_series: which slot is which series is not recorded")
+    key = {b: t for t, b in topics.items() if b is not None}
+    sets: dict[int, SeriesSet] = {}
+    days: dict[int, tuple[int, np.ndarray]] = {}
+    safe: dict[int, np.ndarray] = {}
+    last_kpi, events, notes = None, {}, []
+    try:
+        for m in iter_messages(bag, list(key), raw=True):
+            t = key[m.topic]
+            if t in ("fleet_series", "episode"):
+                from rosbags.typesys import Stores, get_typestore
+
+                text = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(m.msg, "std_msgs/msg/String").data
+                if t == "fleet_series":
+                    s = SeriesSet.from_json(text)
+                    sets[s.version] = s
+                else:
+                    ev = parse_episode_event(text)
+                    events[ev["event"]] = ev
+                continue
+            b = read_batch(m.msg, t)
+            if t == "fleet_outcome":
+                days[b.day] = (b.version, b.values[:, [b.channels.index(c) for c in OUTCOME_CHANNELS]].copy())
+            elif t == "fleet_kpi":
+                last_kpi = b
+            else:
+                safe[b.day] = b.values[:, 1].copy()
+    except ContractError as e:
+        raise ReportError(f"{bag}: {e}") from None
+    if not days:
+        raise ReportError(f"{bag}: no fleet_outcome message: no day was recorded")
+    first = sets[min(sets)]
+    ids, warehouses = first.ids, first.warehouses
+    order = sorted(days)
+    missing = [v for v, _ in days.values() if v not in sets]
+    if missing:
+        raise ReportError(f"{bag}: days of series set(s) v{sorted(set(missing))} whose fleet_series is not in the bag")
+    if order != list(range(order[0], order[0] + len(order))):
+        notes.append(f"days {order[0]}..{order[-1]}: {order[-1] - order[0] + 1 - len(order)} missing in the bag")
+    n, d = len(ids), len(order)
+    outcome = np.stack([days[k][1] for k in order])  # (D, N, channels)
+    active = np.zeros((d, n), dtype=bool)
+    for i, k in enumerate(order):
+        active[i, list(sets[days[k][0]].active)] = True
+    kpis = FleetKPIs(n, first.warehouse_of(), len(warehouses), int(first.info.get("warmup", 0)))
+    prev = np.zeros(n, dtype=bool)
+    for i in range(d):
+        joined = active[i] & ~prev
+        if joined.any():
+            kpis.join(np.flatnonzero(joined))
+        kpis.add(np.flatnonzero(active[i]), {c: outcome[i, :, j] for j, c in enumerate(OUTCOME_CHANNELS)})
+        prev = active[i]
+    rows = kpis.rows()
+    table = kpi_table(rows, ids, warehouses)
+    if last_kpi is not None and last_kpi.day == order[-1]:
+        sim = last_kpi.values[:, [last_kpi.channels.index(c) for c in KPI_CHANNELS]]
+        if sim.shape == rows.shape and not np.allclose(sim, rows, rtol=1e-9, atol=1e-9):
+            notes.append("the KPIs rebuilt from the outcomes differ from the sim's last fleet_kpi: outcomes are missing")
+    scored = [(sid, k) for sid, k in table["series"].items() if k["days"] > 0]
+    ranked = sorted(scored, key=lambda item: item[1]["profit_per_day"])[:max(int(worst), 0)]
+    report: dict[str, Any] = {
+        "kind": "fleet", "bag": str(bag), "days": d, "first_day": order[0], "series": n,
+        "series_versions": len(sets), "joined": int(sum(len(s.joined) for s in sets.values()) - len(first.joined)),
+        "left": int(sum(len(s.left) for s in sets.values())), "economics": first.info,
+        "total": table["total"], "warehouses": table["warehouses"],
+        "worst": [{"id": sid, **k} for sid, k in ranked],
+        "safe_orders_by_agent": int(sum(v[active[i]].sum() for i, v in enumerate(safe[k] for k in order if k in safe))),
+        "end_event": events.get("end"), "notes": notes}
+    series_of = None
+    if series is not None:
+        if series not in ids:
+            near = [i for i in ids if i.startswith(series.split("/")[0] + "/")][:5] or list(ids[:5])
+            raise ReportError(f"{bag}: no series {series!r} in the fleet (e.g. {', '.join(near)})")
+        j = ids.index(series)
+        on = active[:, j]
+        series_of = {"id": series, "kpi": table["series"][series], "active": on.tolist(),
+                     "day_index": [order[i] for i in np.flatnonzero(on)],
+                     "days": {c: outcome[on, j, k].tolist() for k, c in enumerate(OUTCOME_CHANNELS)}}
+        report["one_series"] = series_of
+    draw = {"profit_per_day": (outcome[:, :, OUTCOME_CHANNELS.index("profit")] * active).sum(1),
+            "demand": (outcome[:, :, OUTCOME_CHANNELS.index("demand")] * active).sum(1),
+            "sales": (outcome[:, :, OUTCOME_CHANNELS.index("sales")] * active).sum(1),
+            "active": active.sum(1), "one": series_of}
+    return report, draw
+
+
+def plot_fleet(report: dict[str, Any], draw: dict[str, Any], path) -> None:
+    """The fleet figure: the company's profit and fill rate by day, each warehouse's KPIs, the worst series; with
+    one series asked for, its stock, orders, demand and sales by day."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    one = draw["one"]
+    fig, axes = plt.subplots(2 if one else 1, 3, figsize=(15, 7 if one else 3.6), squeeze=False)
+    ax = axes[0, 0]
+    x = np.arange(report["first_day"], report["first_day"] + report["days"])
+    ax.plot(x, draw["profit_per_day"], lw=1, label="profit")
+    ax2 = ax.twinx()
+    fill = np.divide(np.cumsum(draw["sales"]), np.cumsum(draw["demand"]), out=np.ones(len(x)),
+                     where=np.cumsum(draw["demand"]) > 0)
+    ax2.plot(x, fill, "g--", lw=1, label="fill rate to date (warm-up days too)")
+    ax2.set_ylim(0, 1.05)
+    ax.set(title=f"{report['series']} series: profit a day (all series)", xlabel="day")
+    ax.legend(loc="lower left", fontsize=7)
+    ax2.legend(loc="lower right", fontsize=7)
+    ax = axes[0, 1]
+    names = list(report["warehouses"])
+    xs = np.arange(len(names))
+    ax.bar(xs, [report["warehouses"][w]["profit_per_day"] for w in names])
+    for xi, w in zip(xs, names):
+        ax.text(xi, report["warehouses"][w]["profit_per_day"], f"{report['warehouses'][w]['fill_rate']:.2f}",
+                ha="center", va="bottom", fontsize=7)
+    ax.set(title="profit per day by warehouse (label: fill rate)", xticks=xs)
+    ax.set_xticklabels(names, rotation=30, fontsize=7)
+    ax = axes[0, 2]
+    worst = report["worst"]
+    if worst:
+        ax.barh(np.arange(len(worst)), [w["profit_per_day"] for w in worst])
+        ax.set_yticks(np.arange(len(worst)))
+        ax.set_yticklabels([w["id"] for w in worst], fontsize=6)
+        ax.invert_yaxis()
+        ax.set(title=f"the {len(worst)} worst series: profit per day")
+    else:
+        omitted(ax, "no series has a scored day (all still in warm-up)")
+    if one:
+        days = np.asarray(one["day_index"])
+        v = one["days"]
+        axes[1, 0].plot(days, v["on_hand"], lw=1)
+        axes[1, 0].set(title=f"{one['id']}: on hand at the day's end", xlabel="day")
+        axes[1, 1].bar(days, v["ordered"], width=1.0)
+        axes[1, 1].set(title=f"{one['id']}: orders placed", xlabel="day")
+        axes[1, 2].plot(days, v["demand"], lw=1, label="demand")
+        axes[1, 2].plot(days, v["sales"], lw=1, label="sales")
+        axes[1, 2].legend(fontsize=7)
+        axes[1, 2].set(title=f"{one['id']}: demand and sales", xlabel="day")
+    fig.suptitle(f"fleet run: {report['bag']}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def print_fleet(r: dict[str, Any]) -> None:
+    """The fleet report's page as `cogol report` prints it."""
+    f = r["fleet"]
+
+    def line(k: dict) -> str:
+        return (f"profit {k['profit']:.1f} ({k['profit_per_day']:.2f} a day), fill rate {k['fill_rate']:.3f}, "
+                f"lost units {k['lost_units']:.0f}, stock value {k['stock_value']:.1f} units")
+    print(f"{f['bag']}: fleet of {f['series']} series in {len(f['warehouses'])} warehouses, {f['days']} days "
+          f"({f['joined']} joined, {f['left']} left later)")
+    print(f"  total: {line(f['total'])}")
+    for name, k in f["warehouses"].items():
+        print(f"  {name}: {line(k)}")
+    for w in f["worst"][:5]:
+        print(f"  worst {w['id']}: {line(w)}")
+    one = f.get("one_series")
+    if one:
+        print(f"  series {one['id']}: {line(one['kpi'])}; {sum(one['active'])} active days")
+    for n in f["notes"]:
+        print(f"  note: {n}")
