@@ -9,7 +9,8 @@ on /diagnostics the totals and each warehouse's), then opens the next day. A day
 goes out with the safe order everywhere (counted). A feed row that is bad for one series holds that series for the
 day (`held`, logged); an order row that is not a whole number >= 0 holds its series too; no other series is touched.
 At the end it publishes an `episode` end event (return = total profit, steps = days) and exits 0 once the last
-messages are acknowledged.
+messages are acknowledged (the end event also says how long the days took: `step_ms`, state out to orders in,
+p50/p99 over the days).
 
     python -m sim_node.fleet_sim --ros-args -p fleet:=company.csv -p wait_for:="fleet_state:1"
     python -m sim_node.fleet_sim --ros-args -p fleet:=generate:3,200,120,0,5,5
@@ -175,7 +176,10 @@ class FleetSimNode(Node):
         total = kpi_table(self.loop.kpis.rows(), self.loop.ids, self.loop.company.warehouses)["total"]
         self.get_logger().info(f"ran {self.loop.days} days of {self.loop.capacity} series: profit {total['profit']:.1f}, "
                                f"fill rate {total['fill_rate']:.3f}")
-        self._event("end", steps=self.loop.days, safe_actions=self._diag.counters["held_slot_days"],
+        times = np.asarray(self.step_times) * 1e3
+        step_ms = {"p50": float(np.percentile(times, 50)), "p99": float(np.percentile(times, 99)),
+                   "n": int(times.size)} if times.size else {"p50": None, "p99": None, "n": 0}
+        self._event("end", steps=self.loop.days, safe_actions=self._diag.counters["held_slot_days"], step_ms=step_ms,
                     safe_actions_by={"sim": self._diag.counters["held_slot_days"],
                                      "policy": self._diag.counters["safe_orders"]},
                     kpi=total, **{"return": total["profit"]})
