@@ -546,6 +546,9 @@ def _finish(path, cfg: CompanyConfig, grid: _Grid, names: dict, problems: _Probl
     rank[perm] = np.arange(n)
     found = {int(rank[s]): v for s, v in problems.first.items()}  # column -> (line, message)
     given = line > 0
+    # a series with a bad row is reported for that row (as data.history checks values before days and outliers)
+    row_bad = np.zeros(n, dtype=bool)
+    row_bad[list(found)] = True
     has = given.any(0)
     first = np.where(has, given.argmax(0), 0)
     last = np.where(has, d_all - 1 - given[::-1].argmax(0), -1)
@@ -561,7 +564,7 @@ def _finish(path, cfg: CompanyConfig, grid: _Grid, names: dict, problems: _Probl
     if missing.any():
         counts = missing.sum(0)
         if cfg.fill == "error":
-            for j in np.flatnonzero(counts):
+            for j in np.flatnonzero(counts * ~row_bad):
                 i = int(np.argmax(missing[:, j]))
                 before = i - 1 - int(np.argmax(given[:i][::-1, j]))
                 after = i + int(np.argmax(given[i:, j]))
@@ -582,7 +585,7 @@ def _finish(path, cfg: CompanyConfig, grid: _Grid, names: dict, problems: _Probl
                 q = np.where(missing, 0.0, q)
                 flag = np.where(missing, False, flag)
             filled = {series[j]: int(counts[j]) for j in np.flatnonzero(counts)}
-    kept = _outliers(q, line, series, cfg, found, day_name)
+    kept = _outliers(q, np.where(row_bad[None, :], 0, line), series, cfg, found, day_name)
     if cfg.strict and found:
         j = min(found, key=lambda j: found[j])
         raise SituationDataError(found[j][1], path, found[j][0])

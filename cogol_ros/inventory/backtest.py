@@ -176,6 +176,16 @@ def add_parser(sub) -> None:
     b.add_argument("--seed", type=int, default=0, help="the initial stock's draw (seasonal models; the same for "
                                                        "every policy)")
     b.add_argument("--json", default=None, help="write the result here")
+    b.add_argument("--warehouse-column", default=None, metavar="NAME",
+                   help="a company's history: every (warehouse, SKU) of this column and the SKU column is its own "
+                        "series, run by each lost-sales policy (docs/fleet.md); KPIs per series, per warehouse and "
+                        "in total")
+    b.add_argument("--sku-column", default="sku", help="company history: the SKU column (default sku)")
+    b.add_argument("--strict", action="store_true",
+                   help="company history: refuse the file at a series' bad row (default: exclude and report it)")
+    b.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="company history: run the series' shards as Ray tasks on this cluster (auto: the one this "
+                        "machine belongs to); the result equals the local run's")
     b.set_defaults(func=cmd_backtest)
 
 
@@ -267,8 +277,99 @@ def lost_sales_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def fleet_backtest(files: dict[str, str], policies: dict[str, Any], kinds: dict[str, str], company, econ,
+                   ray: str | None = None, block: int | None = None) -> dict[str, Any]:
+    """Every lost-sales policy over every series of a company's history (`data.company.CompanyHistory`), paired
+    over the scored series against the first; locally in shards of whole blocks, or each shard a Ray task."""
+    from cogol_ros.inventory import fleet
+
+    block = block or fleet.DEFAULT_BLOCK
+    _, imputed, rounded = fleet.fleet_demand(company)
+    first = next(iter(policies))
+    out = {"plant": "lost_sales_fleet", "economics": {"lead_time": econ.lead_time, "holding_cost": econ.holding_cost,
+                                                      "penalty": econ.penalty, "warmup": econ.warmup},
+           "series": company.num_series, "warehouses": list(company.warehouses), "days": company.days,
+           "first_day": str(company.dates[0]), "last_day": str(company.dates[-1]),
+           "joined": int((company.first_day > 0).sum()),
+           "left": int(((company.last_day >= 0) & (company.last_day < company.days - 1)).sum()),
+           "excluded": {f"{w}/{s}": msg for (w, s), msg in company.problems.items()},
+           "stockout_days_imputed": imputed, "quantities_rounded": rounded, "block": block, "ray": ray,
+           "reference": first, "policies": {}}
+    sums = {}
+    for name, agent in policies.items():
+        if ray:
+            sums[name] = fleet.ray_series_sums(ray, files[name], company, econ, block)
+        else:
+            sums[name] = _local_sums(agent, company, econ, block)
+    scored = sums[first]["scored_days"] > 0
+    for name, s in sums.items():
+        k = fleet.kpis_from_sums(s, company)
+        per_day = np.where(scored, s["profit"] / np.maximum(s["scored_days"], 1), 0.0)
+        ref_day = np.where(scored, sums[first]["profit"] / np.maximum(sums[first]["scored_days"], 1), 0.0)
+        pair = None
+        if name != first and scored.any():
+            pair = paired(per_day[scored] - ref_day[scored])
+            pair["unit"] = "series"
+            t, r = k["total"]["profit_per_day"], fleet.kpis_from_sums(sums[first], company)["total"]["profit_per_day"]
+            pair["relative"] = float(t / r) if r != 0 else None
+        out["policies"][name] = {"kind": kinds[name], "algo": getattr(policies[name], "algo", name),
+                                 "profit_per_period": k["total"]["profit_per_day"], "fill_rate": k["total"]["fill_rate"],
+                                 **k, "paired_vs_reference": pair}
+    return out
+
+
+LOCAL_SHARD_BLOCKS = 8
+"""Blocks per shard of a local fleet backtest (bounds the memory of the per-day arrays; the result is the same)."""
+
+
+def _local_sums(agent, company, econ, block: int) -> dict[str, np.ndarray]:
+    from cogol_ros.inventory import fleet
+
+    blocks = len(np.unique(company.index // block))
+    parts = fleet.shard_blocks(company, block, -(-blocks // LOCAL_SHARD_BLOCKS))
+    sums = []
+    for p in parts:
+        sub = company.subset(p)
+        sums.append(fleet.series_sums(fleet.fleet_replay(agent, sub, econ, block=block), sub, econ))
+    order = np.concatenate(parts)
+    out = {}
+    for k in fleet.SUMS:
+        merged = np.concatenate([s[k] for s in sums])
+        out[k] = np.empty_like(merged)
+        out[k][order] = merged
+    return out
+
+
+def fleet_table(result: dict[str, Any]) -> str:
+    e = result["economics"]
+    lines = [f"{result['series']} series in {len(result['warehouses'])} warehouse(s) x {result['days']} days "
+             f"({result['first_day']}..{result['last_day']}; {result['joined']} joined later, {result['left']} left "
+             f"earlier, {len(result['excluded'])} excluded), lost-sales plant L={e['lead_time']} h={e['holding_cost']:g} "
+             f"p={e['penalty']:g}, each series scored after its first {e['warmup']} days, paired over series against "
+             f"{result['reference']}:",
+             f"{'policy':>28} {'kind':>8} {'profit/day':>12} {'fill rate':>10} {'lost units':>12} {'stock':>10} "
+             f"{'- reference':>12} {'95% interval':>24}"]
+    for name, r in result["policies"].items():
+        t, p = r["total"], r["paired_vs_reference"]
+        ci = "" if p is None or p["ci95"] is None else f"[{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}]"
+        diff = "(reference)" if name == result["reference"] else ("" if p is None else f"{p['mean']:+.4f}")
+        lines.append(f"{name:>28} {r['kind']:>8} {t['profit_per_day']:12.2f} {t['fill_rate']:10.3f} "
+                     f"{t['lost_units']:12.0f} {t['stock_value']:10.0f} {diff:>12} {ci:>24}")
+    lines.append(f"{'policy':>28} {'warehouse':>14} {'series':>7} {'profit/day':>12} {'fill rate':>10} {'stock':>10}")
+    for name, r in result["policies"].items():
+        for w, k in r["warehouses"].items():
+            lines.append(f"{name:>28} {w:>14} {k['scored_series']:>7} {k['profit_per_day']:12.2f} "
+                         f"{k['fill_rate']:10.3f} {k['stock_value']:10.0f}")
+    for key, msg in list(result["excluded"].items())[:5]:
+        lines.append(f"excluded {key}: {msg}")
+    if len(result["excluded"]) > 5:
+        lines.append(f"... and {len(result['excluded']) - 5} more excluded series (the JSON lists them all)")
+    return "\n".join(lines)
+
+
 def cmd_backtest(a) -> int:
     import json
+    import sys
 
     from cogol_ros import data
     from cogol_ros.inventory.history_replay import Economics
@@ -284,8 +385,27 @@ def cmd_backtest(a) -> int:
     family = next(iter(families.values()))
     policies = {n: agent for n, (agent, _, _) in loaded.items()}
     kinds = {n: kind for n, (_, kind, _) in loaded.items()}
-    raw = _is_raw(a.history)
-    if family == "lost_sales":
+    if a.warehouse_column is not None:
+        from cogol_ros.data.company import CompanyConfig, company_history
+
+        if family != "lost_sales":
+            raise ValueError("backtest --warehouse-column: a company's series run the lost-sales models and rules "
+                             "(one policy for every series, any scale); got seasonal warehouse models")
+        econ = Economics(lead_time=2 if a.lead_time is None else a.lead_time, holding_cost=a.holding_cost,
+                         penalty=a.penalty, warmup=a.warmup)
+        company = company_history(a.history, CompanyConfig(
+            warehouse_column=a.warehouse_column, sku_column=a.sku_column, stockout_column=a.stockout_column,
+            onhand_column=a.onhand_column, fill=a.fill, strict=a.strict))
+        for warning in company.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        result = fleet_backtest(dict(zip(policies, map(str, a.policies))), policies, kinds, company, econ, a.ray)
+        text = fleet_table(result)
+        raw = None
+    else:
+        raw = _is_raw(a.history)
+    if a.warehouse_column is not None:
+        pass
+    elif family == "lost_sales":
         if not raw:
             raise ValueError(f"{a.history}: a lost-sales backtest replays a raw history (.csv with date, SKU and "
                              "quantity columns, as from-history reads it)")

@@ -61,7 +61,7 @@ class FleetPlant:
         self.active[_rows(idx, self.n)] = False
 
     def state(self) -> np.ndarray:
-        """(N, width + 3): on hand, in transit padded to `width` slots, L, p, h (`history_replay._state`)."""
+        """(N, width + 4): on hand, in transit padded to `width` slots, L, p, h (`history_replay._state`)."""
         return hr._state(self.batch, self.width, self.econ)
 
     def step(self, orders, demand) -> Outcome:
