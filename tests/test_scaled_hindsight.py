@@ -79,3 +79,20 @@ def test_cogol_adapt_fine_tunes_on_the_history_offline(tmp_path, capsys):
     assert cli.main(["adapt", str(path), str(model), "--out", str(out), "--until", "March"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "scaled-hindsight-policy" in err[0] and "YYYY-MM-DD" in err[1]
+
+
+def test_a_stationary_share_draws_benchmark_like_paths_and_a_share_of_zero_changes_nothing():
+    import numpy as np
+    from cogol_ros.inventory.scaled_hindsight import HistoryFamily
+
+    base = HistoryFamily().sample(64, 50, np.random.default_rng(3))
+    zero = HistoryFamily(stationary_probability=0.0).sample(64, 50, np.random.default_rng(3))
+    assert all(np.array_equal(base[k], zero[k]) for k in base)
+    steady = HistoryFamily(stationary_probability=1.0).sample(400, 50, np.random.default_rng(3))
+    rate = steady["rate"]
+    assert np.all(rate == rate[:, :1])  # no profile, shift, trend or promotion
+    assert 4.0 <= rate.min() and rate.max() <= 20.0
+    assert steady["lead_time"].min() >= 0 and steady["lead_time"].max() <= 10
+    assert 2.0 <= steady["penalty"].min() and steady["penalty"].max() <= 20.0
+    over = steady["demand"].var(1).mean() / steady["demand"].mean(1).mean()
+    assert over > 2.0  # negative binomial paths as dispersed as geometric among them

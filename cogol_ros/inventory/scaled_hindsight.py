@@ -66,6 +66,11 @@ class HistoryFamily:
     lead_times: tuple[int, int] = (0, LEAD_TIME_LIMIT)
     ratio_range: tuple[float, float] = (1.5, 40.0)
     """p / h, log-uniform (h = 1)."""
+    stationary_probability: float = 0.0
+    """The share of paths drawn instead as the lost-sales benchmark family draws its problems
+    (`lost_sales_problems.ProblemDistribution`'s ranges: stationary, no promotion, mean 4-20, Poisson or negative
+    binomial with size 1-25 (1: as dispersed as geometric), L 0-10, p / h 2-20): the region where a steady heavy-tailed
+    demand rewards a tight cap, which the broad draws above visit in about 2% of paths."""
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -103,7 +108,25 @@ class HistoryFamily:
         penalty = np.exp(rng.uniform(*np.log(self.ratio_range), n))
         prior = np.where(rng.random(n) < self.protocol_prior_probability, 12.0,
                          base * np.exp(rng.normal(0.0, self.prior_sd, n)))
-        return {"demand": demand, "rate": rate, "lead_time": lead, "penalty": penalty, "prior": prior}
+        out = {"demand": demand, "rate": rate, "lead_time": lead, "penalty": penalty, "prior": prior}
+        if self.stationary_probability > 0:  # drawn after the broad paths: a share of 0 leaves them as they were
+            pick = rng.random(n) < self.stationary_probability
+            steady = self._stationary(n, length, rng)
+            for k in out:
+                out[k] = np.where(pick[:, None] if out[k].ndim == 2 else pick, steady[k], out[k])
+        return out
+
+    @staticmethod
+    def _stationary(n: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """n stationary paths of the benchmark family's ranges (`stationary_probability`)."""
+        base = np.exp(rng.uniform(np.log(4.0), np.log(20.0), n))
+        rate = np.repeat(base[:, None], length, axis=1)
+        size = np.exp(rng.uniform(0.0, np.log(25.0), n))
+        poisson = rng.random(n) < 1.0 / 3.0
+        lam = np.where(poisson[:, None], rate, rng.gamma(size[:, None] * np.ones((1, length)), 1.0) * rate / size[:, None])
+        prior = np.where(rng.random(n) < 0.5, 12.0, base * np.exp(rng.normal(0.0, 0.7, n)))
+        return {"demand": rng.poisson(lam).astype(np.int64), "rate": rate, "lead_time": rng.integers(0, 11, n),
+                "penalty": np.exp(rng.uniform(np.log(2.0), np.log(20.0), n)), "prior": prior}
 
 
 @dataclass
