@@ -143,4 +143,7 @@ def add_demo(sub) -> None:
                    help="the SKU of the demand export to replay (the checkpoint has one SKU)")
     d.add_argument("--inventory-episodes", type=int, default=dd.inventory_episodes,
                    help="episodes per agent, each the same window")
+    d.add_argument("--fleet-company", default=dd.fleet_company,
+                   help="the company the lost-sales part runs through one fleet stack (a CSV or generate:W,S,D,...; "
+                        "'' skips it)")
     d.set_defaults(func=cmd_demo)

@@ -44,6 +44,9 @@ highest-variance demand at the middle lead time, where the learned policy's lead
 in the protocol's tables)."""
 LOST_SALES_PERIODS = 200
 """Periods of the demo's cold-start episode: the benchmark's first horizon T."""
+FLEET_COMPANY = "generate:3,100,90,7,10,10"
+"""The company of the demo's fleet part (`cogol up --fleet`): 3 warehouses x 100 SKUs, 90 days, seed 7, 10 series
+joining late and 10 leaving early (`cogol_ros.data.company.generate_company`; fixed before any run)."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,8 @@ class DemoConfig:
     """Warehouse: the SKU of the export to replay (the shipped checkpoint has one SKU)."""
     inventory_episodes: int = 1
     """Warehouse: episodes per agent, each the same window."""
+    fleet_company: str = FLEET_COMPANY
+    """Fleet: the company the lost-sales part ends with, through one stack (a CSV or generate:W,S,D,...; "" skips)."""
 
 
 def demos() -> dict[str, Callable[[DemoConfig], None]]:
@@ -298,6 +303,48 @@ def lost_sales_demo(a: DemoConfig) -> None:
                   f"{live['profit'] / max(live['days'], 1.0):.2f}, fill rate {live['fill_rate']:.3f}")
         print(f"  report of {name}: {report_dir / 'report.json'} and {rep['figure']}")
     print(lost_sales_selection_note(sel))
+    if a.fleet_company:
+        fleet_demo(a)
+
+
+FLEET_AGENTS = {"learned": "lost_sales_scaled.safetensors", "rule": "lost_sales_estimated.json"}
+"""The fleet part's agents: the scale-free learner and the scale-free online rule (the same information)."""
+
+
+def fleet_demo(a: DemoConfig) -> None:
+    """A company's series through one stack (`cogol up AGENT --fleet COMPANY`: the fleet sim and one fleet agent for
+    every series), once with the shipped scale-free learner and once with the scale-free online rule; the aggregate
+    KPIs of both from `cogol report` of each bag, side by side, per warehouse and in total."""
+    import time
+
+    from cogol_ros.deploy.report import write_report
+    from cogol_bringup.stack import StackConfig, up
+
+    out = Path(a.out)
+    stamp = time.strftime("%Y%m%d_%H%M%S")
+    print(f"\ncogol demo, fleet: company {a.fleet_company} through one stack (fleet_sim + ONE fleet_agent serving "
+          "every series as one batch a day, each series its own stream; series join and leave without a restart)")
+    reports = {}
+    for name, file in FLEET_AGENTS.items():
+        bag = out / f"bag_fleet_{name}_{stamp}"
+        t0 = time.monotonic()
+        up(StackConfig(checkpoint=str(ASSETS / file), fleet=a.fleet_company, record=str(bag),
+                       namespace="/cogol_demo_fleet", action_timeout=120.0), log=lambda line: None)
+        rep = reports[name] = write_report(bag, out / f"report_fleet_{name}_{stamp}")["fleet"]
+        print(f"  {name}: {file}, {rep['series']} series x {rep['days']} days in {time.monotonic() - t0:.1f} s "
+              f"({rep['joined']} joined, {rep['left']} left); bag {bag}")
+    cols = (("profit/day", "profit_per_day", ".1f"), ("fill rate", "fill_rate", ".3f"), ("lost units", "lost_units", ".0f"),
+            ("stock (units)", "stock_value", ".0f"))
+    print(f"  {'':>14}" + "".join(f"{h:>16}" for h, _, _ in cols) + "   (scored days: after each series' warm-up)")
+    first = next(iter(reports.values()))
+    for row in ["total", *first["warehouses"]]:
+        for name, rep in reports.items():
+            k = rep["total"] if row == "total" else rep["warehouses"][row]
+            print(f"  {row + ' ' + name:>14}" + "".join(f"{k[key]:>16{fmt}}" for _, key, fmt in cols))
+    worst = first["worst"][0] if first["worst"] else None
+    if worst:
+        print(f"  worst series of the {next(iter(reports))} policy: {worst['id']} ({worst['profit_per_day']:.2f} a day); "
+              f"`cogol report BAG --series {worst['id']}` shows it day by day")
 
 
 def lost_sales_selection_note(sel: dict) -> str:
