@@ -170,10 +170,12 @@ def test_ray_shards_with_a_killed_worker_equal_the_local_run(tmp_path):
         return shard_sums(agent_file, company, econ, block, cycle)
 
     try:
-        got = fleet.ray_series_sums("local", RULE, c, ECON, block=4, task=dying_shard)
+        got = {RULE: fleet.ray_series_sums("local", RULE, c, ECON, block=4, task=dying_shard),
+               LEARNED: fleet.ray_series_sums("local", LEARNED, c, ECON, block=4)}  # tasks: one torch thread
     finally:
         ray.shutdown()
     assert marker.exists()
-    local = fleet.series_sums(fleet.fleet_replay(RULE, c, ECON, block=4), c, ECON)
-    for k in fleet.SUMS:
-        np.testing.assert_array_equal(got[k], local[k], err_msg=k)
+    for path, sums in got.items():
+        local = fleet.series_sums(fleet.fleet_replay(path, c, ECON, block=4), c, ECON)
+        for k in fleet.SUMS:
+            np.testing.assert_array_equal(sums[k], local[k], err_msg=f"{path}: {k}")

@@ -379,7 +379,8 @@ def _series_ids(wh: np.ndarray, sku: np.ndarray, lines, cols, used, wh_code, sku
             if not name:
                 row = int(np.argmax(local == i))
                 what = "warehouse" if key == "warehouse" else "SKU"
-                raise SituationDataError(f"empty {what} in column {cols[used[key]]!r}", path, int(lines[row]))
+                raise SituationDataError(f"empty {what} in column {cols[used[key]]!r} (or a row with fewer cells "
+                                         "than the header)", path, int(lines[row]))
             mapped[i] = table.setdefault(name, len(table))
         codes.append(mapped[local])
     pair = (codes[0] << 32) | codes[1]
@@ -538,10 +539,17 @@ def _finish(path, cfg: CompanyConfig, grid: _Grid, names: dict, problems: _Probl
     by_id = sorted(names, key=lambda k: names[k])
     perm = np.array(sorted(range(n), key=lambda i: by_id[i]), dtype=np.int64)  # column j <- discovery id perm[j]
     series = tuple(by_id[i] for i in perm)
-    d_all = grid.q.shape[0]
-    q = grid.q[:, perm] if d_all else np.zeros((0, n))
-    line = grid.line[:, perm] if d_all else np.zeros((0, n), dtype=np.int32)
-    flag = grid.flag[:, perm] if d_all else np.zeros((0, n), dtype=bool)
+    rows = np.flatnonzero(grid.line.any(1)) if grid.q.size else np.zeros(0, dtype=np.int64)
+    cut = slice(int(rows[0]), int(rows[-1]) + 1) if rows.size else slice(0, 0)  # the grid's slack days off
+    if rows.size:
+        grid.origin += cut.start
+    d_all = cut.stop - cut.start
+    q = grid.q[cut, perm] if d_all else np.zeros((0, n))
+    grid.q = None  # the permuted copies replace the grid (memory: a 100k-series file is ~1 GB of grid)
+    line = grid.line[cut, perm] if d_all else np.zeros((0, n), dtype=np.int32)
+    grid.line = None
+    flag = grid.flag[cut, perm] if d_all else np.zeros((0, n), dtype=bool)
+    grid.flag = None
     rank = np.empty(n, dtype=np.int64)
     rank[perm] = np.arange(n)
     found = {int(rank[s]): v for s, v in problems.first.items()}  # column -> (line, message)
@@ -585,7 +593,7 @@ def _finish(path, cfg: CompanyConfig, grid: _Grid, names: dict, problems: _Probl
                 q = np.where(missing, 0.0, q)
                 flag = np.where(missing, False, flag)
             filled = {series[j]: int(counts[j]) for j in np.flatnonzero(counts)}
-    kept = _outliers(q, np.where(row_bad[None, :], 0, line), series, cfg, found, day_name)
+    kept = _outliers(q, np.where(row_bad[None, :], 0, line) if row_bad.any() else line, series, cfg, found, day_name)
     if cfg.strict and found:
         j = min(found, key=lambda j: found[j])
         raise SituationDataError(found[j][1], path, found[j][0])
@@ -597,8 +605,11 @@ def _finish(path, cfg: CompanyConfig, grid: _Grid, names: dict, problems: _Probl
         raise SituationDataError(f"every series has a problem; the first: {found[j][1]}", path, found[j][0])
     live = np.flatnonzero(active.any(1))
     lo, hi = int(live[0]), int(live[-1]) + 1
-    q = np.where(active, q, 0.0)[lo:hi]
-    stockout = np.where(active, flag, False)[lo:hi] if cfg.told else None
+    del line, given, missing, span
+    q[~active] = 0.0
+    q = q[lo:hi].copy() if hi - lo < len(q) else q
+    flag[~active] = False
+    stockout = (flag[lo:hi].copy() if hi - lo < len(flag) else flag) if cfg.told else None
     dates = tuple(day_name(i) for i in range(lo, hi))
     report = {series[j]: str(SituationDataError(found[j][1], path, found[j][0])) for j in sorted(found)}
     warnings = []

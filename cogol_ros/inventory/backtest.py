@@ -295,12 +295,16 @@ def fleet_backtest(files: dict[str, str], policies: dict[str, Any], kinds: dict[
            "excluded": {f"{w}/{s}": msg for (w, s), msg in company.problems.items()},
            "stockout_days_imputed": imputed, "quantities_rounded": rounded, "block": block, "ray": ray,
            "reference": first, "policies": {}}
-    sums = {}
+    import time
+
+    sums, seconds = {}, {}
     for name, agent in policies.items():
+        start = time.perf_counter()
         if ray:
             sums[name] = fleet.ray_series_sums(ray, files[name], company, econ, block)
         else:
             sums[name] = _local_sums(agent, company, econ, block)
+        seconds[name] = time.perf_counter() - start
     scored = sums[first]["scored_days"] > 0
     for name, s in sums.items():
         k = fleet.kpis_from_sums(s, company)
@@ -314,7 +318,7 @@ def fleet_backtest(files: dict[str, str], policies: dict[str, Any], kinds: dict[
             pair["relative"] = float(t / r) if r != 0 else None
         out["policies"][name] = {"kind": kinds[name], "algo": getattr(policies[name], "algo", name),
                                  "profit_per_period": k["total"]["profit_per_day"], "fill_rate": k["total"]["fill_rate"],
-                                 **k, "paired_vs_reference": pair}
+                                 **k, "paired_vs_reference": pair, "seconds": seconds[name]}
     return out
 
 
@@ -354,7 +358,7 @@ def fleet_table(result: dict[str, Any]) -> str:
         ci = "" if p is None or p["ci95"] is None else f"[{p['ci95'][0]:+.3f}, {p['ci95'][1]:+.3f}]"
         diff = "(reference)" if name == result["reference"] else ("" if p is None else f"{p['mean']:+.4f}")
         lines.append(f"{name:>28} {r['kind']:>8} {t['profit_per_day']:12.2f} {t['fill_rate']:10.3f} "
-                     f"{t['lost_units']:12.0f} {t['stock_value']:10.0f} {diff:>12} {ci:>24}")
+                     f"{t['lost_units']:12.0f} {t['stock_value']:10.0f} {diff:>12} {ci:>24} {r['seconds']:8.1f} s")
     lines.append(f"{'policy':>28} {'warehouse':>14} {'series':>7} {'profit/day':>12} {'fill rate':>10} {'stock':>10}")
     for name, r in result["policies"].items():
         for w, k in r["warehouses"].items():
@@ -370,6 +374,7 @@ def fleet_table(result: dict[str, Any]) -> str:
 def cmd_backtest(a) -> int:
     import json
     import sys
+    import time
 
     from cogol_ros import data
     from cogol_ros.inventory.history_replay import Economics
@@ -393,12 +398,15 @@ def cmd_backtest(a) -> int:
                              "(one policy for every series, any scale); got seasonal warehouse models")
         econ = Economics(lead_time=2 if a.lead_time is None else a.lead_time, holding_cost=a.holding_cost,
                          penalty=a.penalty, warmup=a.warmup)
+        start = time.perf_counter()
         company = company_history(a.history, CompanyConfig(
             warehouse_column=a.warehouse_column, sku_column=a.sku_column, stockout_column=a.stockout_column,
             onhand_column=a.onhand_column, fill=a.fill, strict=a.strict))
+        read_seconds = time.perf_counter() - start
         for warning in company.warnings:
             print(f"warning: {warning}", file=sys.stderr)
         result = fleet_backtest(dict(zip(policies, map(str, a.policies))), policies, kinds, company, econ, a.ray)
+        result["read_seconds"] = read_seconds
         text = fleet_table(result)
         raw = None
     else:

@@ -327,6 +327,12 @@ def shard_sums(agent_file: tuple[str, bytes], company, econ: hr.Economics, block
     their `series_sums`."""
     import tempfile
 
+    try:  # a task has one CPU (num_cpus=1): one torch thread (the learned model's), as the reproduce jobs run
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
     name, data = agent_file
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / Path(name).name
