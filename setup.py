@@ -9,7 +9,7 @@ from pathlib import Path
 from setuptools import setup
 
 ROS_PACKAGES = {
-    "sim_node": ["sim_node", "situation_feed", "recorder", "kpi_node", "fleet_sim"],
+    "sim_node": ["sim_node", "situation_feed", "recorder", "kpi_node", "fleet_sim", "fleet_feed"],
     "policy_node": ["belief_node", "policy_node", "agent", "fleet_agent"],
     "cogol_bringup": [],  # the launch file only: `ros2 launch cogol_bringup cogol.launch.py`
 }

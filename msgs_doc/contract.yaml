@@ -130,7 +130,7 @@ topics:
     fields: 'layout as fleet_state, channels "order,safe": the order per slot (whole units >= 0, 0 for inactive slots) and 1 where the agent held the slot on the safe order (bad input row, non-finite output)'
   fleet_demand:
     type: std_msgs/msg/Float64MultiArray
-    publisher: a fleet feed (the user's, or a test's)
+    publisher: fleet_feed (ros2 run sim_node fleet_feed, replaying the company), or the user's
     subscriber: fleet_sim with demand_source:=feed
     qos: fleet
     late_joiner: 'nothing old'

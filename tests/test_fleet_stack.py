@@ -81,15 +81,18 @@ class Listener:
         return np.stack([self.outcome[d][:, k] for d in sorted(self.outcome)])
 
 
-def _stack(ros, company, agent, listener_kw=None, **sim):
+def _stack(ros, company, agent, listener_kw=None, feed_node=False, **sim):
     from rclpy.parameter import Parameter
 
     from policy_node.fleet_agent import FleetAgentNode
+    from sim_node.fleet_feed import FleetFeedNode
     from sim_node.fleet_sim import FleetSimNode
 
     ctx, ex, add = ros
     listen = Listener(ctx, **(listener_kw or {}))
     add(listen.node)
+    if feed_node:
+        add(FleetFeedNode(company=company, context=ctx, parameter_overrides=[Parameter("fleet", value="given")]))
     add(FleetAgentNode(context=ctx, parameter_overrides=[Parameter("agent", value=agent),
                                                          Parameter("wait_for", value="fleet_action:2")]))
     params = [Parameter("fleet", value="given"), Parameter("wait_for", value="fleet_outcome:1,fleet_kpi:1")]
@@ -131,6 +134,19 @@ def test_a_fleet_through_the_stack_equals_its_offline_replay_bit_for_bit(ros, co
             assert live["warehouses"][w][k] == pytest.approx(want["warehouses"][w][k], rel=1e-12, abs=1e-9), (w, k)
         for key in company.keys:
             assert live["series"][key][k] == pytest.approx(want["series"][key][k], rel=1e-12, abs=1e-9), (key, k)
+
+
+@pytest.mark.timeout(240)
+def test_the_fleet_feed_node_replays_the_history_the_sim_would_have_read(ros, company):
+    """With demand_source:=feed and the fleet feed node replaying the company, the run is the offline replay's."""
+    from cogol_ros.inventory.fleet import fleet_replay
+
+    sim, heard = _stack(ros, company, LEARNED, feed_node=True, demand_source="feed")
+    offline = fleet_replay(LEARNED, company, sim.loop.econ, cycle=sim.loop.cycle)
+    act = company.active
+    for ours, theirs in (("ordered", "ordered"), ("sales", "sales"), ("profit", "profit")):
+        assert np.array_equal(heard.run(ours)[act], np.asarray(offline[theirs]).T.astype(float)[act]), ours
+    assert sim._diag.counters.get("msgs_fleet_demand") == DAYS and not heard.run("held").any()
 
 
 @pytest.mark.timeout(240)
