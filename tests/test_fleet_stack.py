@@ -237,3 +237,25 @@ def test_cogol_up_fleet_records_a_bag_that_cogol_report_reads(tmp_path):
     one = fleet["one_series"]
     assert one["id"] == "W1/SKU00002" and len(one["days"]["sales"]) == sum(one["active"])
     assert "W1/SKU00002" in rep.stdout and (out / "report.png").is_file()
+
+
+def test_the_fleet_flag_plans_the_fleet_nodes_for_cogol_up_and_the_launch_file(tmp_path):
+    """`cogol up AGENT --fleet FILE` and `ros2 launch ... fleet:=FILE` describe the same processes: a recorder (with
+    record), one fleet agent and the fleet sim (its exit ends the stack), the economics from --env-arg; a fleet of
+    a non-lost-sales agent or a missing company is refused before anything starts."""
+    from cogol_bringup.stack import StackConfig, launch_config, plan
+
+    bag = str(tmp_path / "bag")
+    cfg = StackConfig(LEARNED, fleet="generate:2,3,30", record=bag, env_kwargs={"lead_time": 3, "penalty": 0.9})
+    steps = dict(plan(cfg))
+    assert list(steps) == ["recorder", "fleet_agent", "sim_node"]
+    sim = " ".join(steps["sim_node"])
+    assert "fleet_sim" in sim and "-p fleet:=generate:2,3,30" in sim and "lead_time:=3" in sim and "penalty:=0.9" in sim
+    assert "agent:=" + LEARNED in " ".join(steps["fleet_agent"]) and "wait_for:=fleet_action:2" in steps["fleet_agent"]
+    launched = launch_config({"checkpoint": LEARNED, "fleet": "generate:2,3,30", "record": bag,
+                              "env_kwargs": '{"lead_time": 3, "penalty": 0.9}'})
+    assert dict(plan(launched)) == steps
+    with pytest.raises(ValueError, match="not a lost-sales agent"):
+        StackConfig(str(ASSETS / "inventory_ewma.json"), fleet="generate:2,3,30")
+    with pytest.raises(ValueError, match="no company file"):
+        StackConfig(LEARNED, fleet=str(tmp_path / "none.csv"))
