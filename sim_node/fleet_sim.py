@@ -47,6 +47,8 @@ SHOWN_IDS = 5
 
 class FleetSimNode(Node):
     def __init__(self, company=None, **node_kwargs):
+        """`company`: a `CompanyHistory` to run instead of reading the `fleet` parameter's (a test or a benchmark
+        that builds the nodes in its own process; `fleet` is then only its name)."""
         super().__init__("fleet_sim", **node_kwargs)
         self.cfg = declare_config(self, FleetSimConfig, extra={"wait_for": ("", WAIT_FOR_DOC)})
         self._want = parse_wait_for(self.get_parameter("wait_for").value, OUT)
