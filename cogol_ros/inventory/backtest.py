@@ -398,6 +398,12 @@ def cmd_backtest(a) -> int:
                              "(one policy for every series, any scale); got seasonal warehouse models")
         econ = Economics(lead_time=2 if a.lead_time is None else a.lead_time, holding_cost=a.holding_cost,
                          penalty=a.penalty, warmup=a.warmup)
+        if any(kinds[n] == "learned" for n in policies):
+            import torch
+
+            # the learned model's batches are small (2,048 series x 12 inputs): a second torch thread costs more than
+            # it gives (2 vs 9-35 ms a batch measured on this 2-core machine under load, docs/fleet.md)
+            torch.set_num_threads(1)
         start = time.perf_counter()
         company = company_history(a.history, CompanyConfig(
             warehouse_column=a.warehouse_column, sku_column=a.sku_column, stockout_column=a.stockout_column,
