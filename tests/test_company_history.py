@@ -150,3 +150,10 @@ def test_generate_company_command_writes_a_readable_file(tmp_path):
                  "--leaves", "1", "--out", str(out)]) == 0
     h = company_history(out)
     assert h.num_series == 6 and h.days == 20 and (h.first_day > 0).sum() == 1
+
+
+def test_a_mistyped_year_refuses_the_file_with_its_line(tmp_path):
+    path = _write(tmp_path / "c.csv", HEAD + _rows(5, [("W", "a")]) + "2204-01-06,W,a,1\n")
+    with pytest.raises(SituationDataError) as e:
+        company_history(path, CompanyConfig(chunk_rows=2))
+    assert e.value.row == 7 and "mistyped year" in str(e.value)
