@@ -285,7 +285,6 @@ def company_history(path: PathLike, config: CompanyConfig | None = None) -> Comp
         used["stockout"] = _column(cols, cfg.stockout_column.strip(), "--stockout-column", path)
     if cfg.onhand_column is not None:
         used["onhand"] = _column(cols, cfg.onhand_column.strip(), "--onhand-column", path)
-    position = used  # every column is read (pandas checks a row's cell count only then)
 
     names: dict[tuple[str, str], int] = {}   # (warehouse, SKU) -> discovery id
     pair_id: dict[int, int] = {}             # warehouse code << 32 | SKU code -> discovery id
@@ -297,6 +296,7 @@ def company_history(path: PathLike, config: CompanyConfig | None = None) -> Comp
     blank_at = None  # line of a blank line seen (an error if data follows)
     rows_read = 0
     try:
+        # every column is read: pandas checks a row's cell count only then
         reader = pd.read_csv(path, dtype=str, keep_default_na=False, na_filter=False,
                              skip_blank_lines=False, chunksize=cfg.chunk_rows, encoding="utf-8-sig", header=0,
                              engine="c")
@@ -306,16 +306,18 @@ def company_history(path: PathLike, config: CompanyConfig | None = None) -> Comp
                 continue
             lines = np.arange(rows_read + 2, rows_read + 2 + n, dtype=np.int64)
             rows_read += n
-            arr = [chunk.iloc[:, position[k]].to_numpy(dtype=object) for k in
-                   ("date", "warehouse", "sku", "quantity")]
+            arr = [chunk.iloc[:, used[k]].to_numpy(dtype=object) for k in ("date", "warehouse", "sku", "quantity")]
             flag_cells = None
             for k in ("stockout", "onhand"):
-                if k in position:
-                    flag_cells = chunk.iloc[:, position[k]].to_numpy(dtype=object)
-            # blank lines: every used cell empty
+                if k in used:
+                    flag_cells = chunk.iloc[:, used[k]].to_numpy(dtype=object)
+            # blank lines: every cell empty (the used ones first, the rest only where those are)
             empty = np.ones(n, dtype=bool)
             for a in arr + ([] if flag_cells is None else [flag_cells]):
                 empty &= a == ""
+            if empty.any():
+                rest = chunk.iloc[np.flatnonzero(empty)].to_numpy(dtype=object)
+                empty[np.flatnonzero(empty)] = (rest == "").all(1)
             if blank_at is not None and not empty.all():
                 raise SituationDataError("blank line inside the data", path, blank_at)
             if empty.any():
