@@ -180,7 +180,10 @@ def add_parser(sub) -> None:
                    help="a company's history: every (warehouse, SKU) of this column and the SKU column is its own "
                         "series, run by each lost-sales policy (docs/fleet.md); KPIs per series, per warehouse and "
                         "in total")
-    b.add_argument("--sku-column", default="sku", help="company history: the SKU column (default sku)")
+    from cogol_ros.data.company import CompanyConfig
+
+    b.add_argument("--sku-column", default=CompanyConfig().sku_column,
+                   help=f"company history: the SKU column (default {CompanyConfig().sku_column})")
     b.add_argument("--strict", action="store_true",
                    help="company history: refuse the file at a series' bad row (default: exclude and report it)")
     b.add_argument("--ray", default=None, metavar="ADDRESS",

@@ -347,7 +347,10 @@ def ray_series_sums(address: str, agent_path: str | Path, company, econ: hr.Econ
     """`series_sums` of the agent over the company, its shards as Ray tasks (one CPU each, a dead worker's task
     rerun up to RAY_MAX_RETRIES times) on the cluster at `address` ("auto": the one this machine belongs to); equal
     to the local run's. `task` replaces `shard_sums` (a test's)."""
-    import ray
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--ray needs Ray: pip install -c constraints.txt '.[ray]' (docs/ray.md)") from None
 
     import cogol_ros
 
