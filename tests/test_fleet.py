@@ -179,3 +179,23 @@ def test_ray_shards_with_a_killed_worker_equal_the_local_run(tmp_path):
         local = fleet.series_sums(fleet.fleet_replay(path, c, ECON, block=4), c, ECON)
         for k in fleet.SUMS:
             np.testing.assert_array_equal(sums[k], local[k], err_msg=f"{path}: {k}")
+
+
+def test_a_stream_that_joins_again_starts_cold_in_its_new_batch(agent):
+    econ = hr.Economics()
+    fa = fleet.FleetAgent(agent, 3, block=8)
+    plant = fleet.FleetPlant(3, econ, hr.agent_lead_slots(agent) - 1)
+    fa.join([0, 1, 2])
+    plant.join([0, 1, 2])
+    situation = fleet.first_situation(3)
+    for t in range(12):
+        o = plant.step(fa.step(plant.state(), situation), np.array([5, 9, 2]))
+        situation = fleet.next_situation(o, t)
+    fa.leave([0])
+    fa.join([0])
+    plant.join([0])
+    situation[0] = fleet.first_situation(1)[0]
+    fresh = agent.with_streams(1)
+    fresh.reset()
+    assert fa.step(plant.state(), situation)[0] == fresh.step(plant.state()[:1], situation[:1])[0, 0]
+    assert fa.step(plant.state(), situation)[1] > 0  # the others go on

@@ -116,12 +116,19 @@ class FleetAgent:
         self.blocks = [np.flatnonzero(blocks == b) for b in np.unique(blocks)]
         self.active = np.zeros(self.n, dtype=bool)
         self.units: list[list] = []
-        """[rows, agent] pairs: per block (per_stream) or per (block, first day)."""
+        """[rows, agent, id] per block (per_stream) or per (block, first day)."""
+        self.owner = np.full(self.n, -1, dtype=np.int64)
+        """The id of the unit whose orders a stream takes (a stream that joins again belongs to its new batch)."""
+        self._ids = 0
         if self.per_stream:
             for rows in self.blocks:
-                a = agent.with_streams(len(rows))
-                a.reset()
-                self.units.append([rows, a])
+                self._add(rows, agent.with_streams(len(rows)))
+
+    def _add(self, rows: np.ndarray, agent) -> None:
+        agent.reset()
+        self.units.append([rows, agent, self._ids])
+        self.owner[rows] = self._ids
+        self._ids += 1
 
     def join(self, idx) -> None:
         """Streams `idx` start afresh (their first step carries no period)."""
@@ -131,7 +138,7 @@ class FleetAgent:
         mark = np.zeros(self.n, dtype=bool)
         mark[idx] = True
         if self.per_stream:
-            for rows, a in self.units:
+            for rows, a, _ in self.units:
                 local = np.flatnonzero(mark[rows])
                 if local.size:
                     a.reset(local)
@@ -139,25 +146,25 @@ class FleetAgent:
             for rows in self.blocks:
                 new = rows[mark[rows]]
                 if new.size:
-                    a = self.agent.with_streams(len(new))
-                    a.reset()
-                    self.units.append([new, a])
+                    self._add(new, self.agent.with_streams(len(new)))
         self.active[idx] = True
 
     def leave(self, idx) -> None:
         """Streams `idx` stop (their orders are 0); an agent batch with no active stream left is dropped (a rule's)."""
         self.active[_rows(idx, self.n)] = False
         if not self.per_stream:
-            self.units = [u for u in self.units if self.active[u[0]].any()]
+            self.units = [u for u in self.units if (self.active[u[0]] & (self.owner[u[0]] == u[2])).any()]
 
     def step(self, state, situation) -> np.ndarray:
         """Orders (N,) of every active stream (0 elsewhere); blocks without an active stream are not stepped."""
         s, c = np.asarray(state, dtype=np.float64), np.asarray(situation, dtype=np.float64)
         q = np.zeros(self.n)
-        for rows, a in self.units:
-            if not self.active[rows].any():
+        for rows, a, uid in self.units:
+            mine = self.active[rows] & (self.owner[rows] == uid)
+            if not mine.any():
                 continue
-            q[rows] = np.asarray(a.step(s[rows], c[rows]), dtype=np.float64).reshape(len(rows))
+            out = np.asarray(a.step(s[rows], c[rows]), dtype=np.float64).reshape(len(rows))
+            q[rows[mine]] = out[mine]
         return np.where(self.active, q, 0.0)
 
 
