@@ -129,6 +129,11 @@ def cmd_situations_from_history(a: argparse.Namespace) -> int:
     from cogol_ros import data
     from cogol_ros.data.history import HistoryConfig, from_history
 
+    if a.warehouse_column is not None:  # a company: every (warehouse, SKU) series its own sequences
+        from cogol_ros.data.company import cmd_from_history
+
+        return cmd_from_history(a)
+
     if Path(a.out).suffix.lower() not in (".npz", ".csv"):
         raise ValueError(f"--out {a.out}: expected a .npz or .csv file")
     cfg = HistoryConfig(date_column=a.date_column, sku_column=a.sku_column, quantity_column=a.quantity_column,
@@ -298,6 +303,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a SKU to take, repeated; SKU j is demand_j (default: all SKUs, sorted)")
     fh.add_argument("--date-column", default=hc.date_column)
     fh.add_argument("--sku-column", default=hc.sku_column)
+    fh.add_argument("--warehouse-column", default=None, metavar="NAME",
+                    help="a company's history: every (warehouse, SKU) series its own one-SKU sequences (windows from "
+                         "its own first day), named in OUT.series.json (docs/fleet.md)")
     fh.add_argument("--quantity-column", default=hc.quantity_column)
     fh.add_argument("--stockout-column", default=hc.stockout_column,
                     help="a column flagging the days that sold out (1/0, true/false, yes/no): their sales are censored")

@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cogol_ros.data.history import FILLS, FLAGS, ISO_DATE, HistoryConfig, _column
-from cogol_ros.data.situations import SituationDataError
+from cogol_ros.data.history import FLAGS, ISO_DATE, HistoryConfig, _column
+from cogol_ros.data.situations import SituationData, SituationDataError
 
 PathLike = str | os.PathLike
 
@@ -662,6 +662,94 @@ def _outliers(q: np.ndarray, line: np.ndarray, series, cfg: CompanyConfig, found
                  f"{bound[jj]:g} = {cfg.outlier_factor:g} x its median daily quantity {median[jj]:g} (over its days "
                  f"with demand); {len(rows)} such row(s) in it: fix them, or keep them (--allow-outliers)")
     return kept if cfg.allow_outliers else 0
+
+
+# -- situation sequences (`cogol situations from-history --warehouse-column`) ------------------------------------
+
+@dataclass(frozen=True)
+class CompanySituations:
+    """Every series' windows as situation sequences of a one-SKU env, and which series and days each window is."""
+
+    data: SituationData
+    """(M, T, channels): the windows of every series, series by series, in series order."""
+    env_kwargs: dict
+    window_series: tuple[str, ...]
+    """"warehouse/SKU" of window m."""
+    window_starts: tuple[dt.date, ...]
+    """First day of window m."""
+    too_short: tuple[str, ...]
+    """Series with fewer active days than one window (no window)."""
+
+
+def company_situations(company: CompanyHistory, env: str = "inventory", env_kwargs: dict | None = None,
+                       cycle: int = 1, length: int | None = None, stride: int | None = None,
+                       path: PathLike | None = None) -> CompanySituations:
+    """Each active series as a one-SKU history cut into windows of `length` days every `stride` days from its own
+    first day (the channels `data.history.from_history` fills: sales, stock-out, cycle, calendar or demand_0). The
+    env is a one-item env (model=lost_sales) or num_skus=1; excluded series have no windows."""
+    from cogol_ros.data.history import _channel_values, _env
+
+    if isinstance(cycle, bool) or not isinstance(cycle, int) or not 1 <= cycle <= 7:
+        raise ValueError(f"cycle must be an integer 1..7 (days), got {cycle!r}")
+    spec, kwargs = _env(env, dict(env_kwargs or {}), ("series",), path)
+    length = length or spec.episode_length
+    stride = stride or length
+    first, last = company.first_day, company.last_day
+    flags_all = company.stockout if company.stockout is not None else np.zeros(company.quantity.shape, dtype=bool)
+    windows, keys, starts, short = [], [], [], []
+    for j, key in enumerate(company.keys):
+        if first[j] < 0:
+            continue
+        a, b = int(first[j]), int(last[j]) + 1
+        if b - a < length:
+            short.append(key)
+            continue
+        dates = company.dates[a:b]
+        channels = _channel_values(company.quantity[a:b, j:j + 1], flags_all[a:b, j:j + 1], dates, cycle)
+        daily = np.column_stack([channels[n] for n in spec.situation_names])
+        for i in range(0, b - a - length + 1, stride):
+            windows.append(daily[i:i + length])
+            keys.append(key)
+            starts.append(dates[i])
+    if not windows:
+        longest = int((last - first + 1)[first >= 0].max()) if (first >= 0).any() else 0
+        raise SituationDataError(f"no series has a window of {length} days (the longest has {longest} active days): "
+                                 "give a shorter --length", path)
+    data = SituationData(np.stack(windows), spec.situation_names, None, env)
+    return CompanySituations(data, kwargs, tuple(keys), tuple(starts), tuple(short))
+
+
+def cmd_from_history(a) -> int:
+    """`cogol situations from-history FILE --warehouse-column NAME`: every series' windows, and a JSON beside the
+    output naming each window's series and first day."""
+    import json
+    import sys
+
+    from cogol_ros import data
+    from cogol_ros.cli import parse_kv
+
+    if a.sku:
+        raise ValueError("--sku: a company history takes every series (its problems are reported, not chosen)")
+    company = company_history(a.file, CompanyConfig(
+        date_column=a.date_column, warehouse_column=a.warehouse_column, sku_column=a.sku_column,
+        quantity_column=a.quantity_column, stockout_column=a.stockout_column, onhand_column=a.onhand_column,
+        fill=a.fill, outlier_factor=a.outlier_factor, allow_outliers=a.allow_outliers))
+    for warning in company.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    cs = company_situations(company, a.env, parse_kv(a.env_arg), a.cycle, a.length, a.stride, a.file)
+    data.save(cs.data, a.out)
+    side = Path(str(a.out) + ".series.json")
+    side.write_text(json.dumps({"windows": [{"series": k, "first_day": str(d)} for k, d in
+                                            zip(cs.window_series, cs.window_starts)],
+                                "excluded": {f"{w}/{s}": m for (w, s), m in company.problems.items()},
+                                "too_short": list(cs.too_short), "env_kwargs": cs.env_kwargs}, indent=1))
+    d = cs.data
+    print(f"{a.file}: {company.num_series} series in {len(company.warehouses)} warehouse(s), {company.days} days "
+          f"{company.dates[0]}..{company.dates[-1]}; {len(company.problems)} excluded, {len(cs.too_short)} shorter "
+          f"than a window")
+    print(f"wrote {d.num_sequences} sequences x {d.length} days of {d.env} to {a.out}, and which series and days each "
+          f"is to {side}")
+    return 0
 
 
 # -- a generated company ------------------------------------------------------------------------------------------
