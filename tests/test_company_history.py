@@ -113,7 +113,8 @@ def test_outliers_exclude_a_series_unless_allowed(tmp_path):
     path = _write(tmp_path / "c.csv", HEAD + _rows(8, [("W", "a")], lambda t, j: 2) + "2024-01-09,W,a,500\n"
                   + _rows(9, [("W", "b")]))
     h = company_history(path)
-    assert list(h.problems) == [("W", "a")] and "line 10" in h.problems[("W", "a")] and "outlier" in h.problems[("W", "a")]
+    why = h.problems[("W", "a")]
+    assert list(h.problems) == [("W", "a")] and "line 10" in why and "outlier" in why
     kept = company_history(path, CompanyConfig(allow_outliers=True))
     assert not kept.problems and kept.outliers_kept == 1 and kept.quantity[8, 0] == 500
 

@@ -455,7 +455,8 @@ def _flags(cells: np.ndarray | None, cfg: CompanyConfig, n: int) -> tuple[np.nda
     return flag[local], bad[local]
 
 
-def _row_problems(problems: _Problems, sid, lines, day, q, qbad, fbad, arr, flag_cells, cols, used, names) -> np.ndarray:
+def _row_problems(problems: _Problems, sid, lines, day, q, qbad, fbad, arr, flag_cells, cols, used,
+                  names) -> np.ndarray:
     """Mark the rows whose values are bad; the first of each series is its problem. Returns the bad rows."""
     label = None
 

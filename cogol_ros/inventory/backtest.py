@@ -320,7 +320,8 @@ def fleet_backtest(files: dict[str, str], policies: dict[str, Any], kinds: dict[
             t, r = k["total"]["profit_per_day"], fleet.kpis_from_sums(sums[first], company)["total"]["profit_per_day"]
             pair["relative"] = float(t / r) if r != 0 else None
         out["policies"][name] = {"kind": kinds[name], "algo": getattr(policies[name], "algo", name),
-                                 "profit_per_period": k["total"]["profit_per_day"], "fill_rate": k["total"]["fill_rate"],
+                                 "profit_per_period": k["total"]["profit_per_day"],
+                                 "fill_rate": k["total"]["fill_rate"],
                                  **k, "paired_vs_reference": pair, "seconds": seconds[name]}
     return out
 
@@ -351,7 +352,8 @@ def fleet_table(result: dict[str, Any]) -> str:
     e = result["economics"]
     lines = [f"{result['series']} series in {len(result['warehouses'])} warehouse(s) x {result['days']} days "
              f"({result['first_day']}..{result['last_day']}; {result['joined']} joined later, {result['left']} left "
-             f"earlier, {len(result['excluded'])} excluded), lost-sales plant L={e['lead_time']} h={e['holding_cost']:g} "
+             f"earlier, {len(result['excluded'])} excluded), lost-sales plant L={e['lead_time']} "
+             f"h={e['holding_cost']:g} "
              f"p={e['penalty']:g}, each series scored after its first {e['warmup']} days, paired over series against "
              f"{result['reference']}:",
              f"{'policy':>28} {'kind':>8} {'profit/day':>12} {'fill rate':>10} {'lost units':>12} {'stock':>10} "

@@ -99,7 +99,8 @@ def first_situation(n: int, cycle: int = 1) -> np.ndarray:
 def next_situation(outcome: Outcome, t: int, cycle: int = 1) -> np.ndarray:
     """The situation after day t: its sales and stock-out flags, the cycle and the next day's phase."""
     n = len(outcome.sales)
-    return np.column_stack([outcome.sales, outcome.stockout, np.full(n, float(cycle)), np.full(n, float((t + 1) % cycle))])
+    return np.column_stack([outcome.sales, outcome.stockout, np.full(n, float(cycle)),
+                            np.full(n, float((t + 1) % cycle))])
 
 
 class FleetAgent:
@@ -297,7 +298,8 @@ def kpis_from_sums(sums: dict[str, np.ndarray], company) -> dict[str, Any]:
                         "held_days": int(s["held"][j])}
             continue
         d = float(s["demand"][j])
-        per[key] = {"scored_days": days, "profit": float(s["profit"][j]), "profit_per_day": float(s["profit"][j] / days),
+        per[key] = {"scored_days": days, "profit": float(s["profit"][j]),
+                    "profit_per_day": float(s["profit"][j] / days),
                     "fill_rate": float(s["sales"][j] / d) if d > 0 else 1.0, "lost_units": float(s["lost"][j]),
                     "stock_value": float(s["onhand"][j] / days), "stockout_share": float(s["stockout"][j] / days),
                     "demand": d, "held_days": int(s["held"][j])}
