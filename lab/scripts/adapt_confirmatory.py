@@ -15,29 +15,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from cogol_ros.analysis.stats import holm, paired_difference
 from cogol_ros.cli import main as cogol
 from cogol_ros.data.company import generate_company
+from lab.protocols import ROOT, committed_as_is, claim_tests
 
-ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/adapt-confirmatory/protocol.json"
-
-
-def committed_as_is(path: Path) -> bool:
-    """Whether `path` is tracked by git and has no change against HEAD."""
-    try:
-        rel = str(path.resolve().relative_to(ROOT))
-    except ValueError:  # outside the repository
-        return False
-    tracked = subprocess.run(["git", "ls-files", "--error-unmatch", rel], cwd=ROOT, capture_output=True).returncode == 0
-    clean = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", rel], cwd=ROOT).returncode == 0
-    return tracked and clean
 
 
 def warehouse_files(protocol: dict, folder: Path) -> dict[str, Path]:
@@ -96,15 +83,7 @@ def evaluate(per_target: dict[str, dict], protocol: dict) -> dict:
             keys.append(f"{target}/{sku}")
             for role in values:
                 values[role].append(roles[role][sku]["profit_per_period"] / (p * mean_demand))
-    claims = []
-    for c in protocol["claims"]:
-        r = paired_difference(values[c["a"]], values[c["b"]])
-        claims.append({"name": c["name"], "a": c["a"], "b": c["b"], "mean": r["mean"], "ci95": r["ci95"],
-                       "ci95_bootstrap": r["ci95_bootstrap"], "p": r["p"], "n": r["n"],
-                       "series_better": int(np.sum(np.asarray(r["diffs"]) > 0)), "diffs": r["diffs"]})
-    for c, ph in zip(claims, holm([c["p"] for c in claims])):
-        c["p_holm"] = ph
-        c["holds"] = bool(c["mean"] > 0 and c["ci95"][0] > 0 and c["ci95_bootstrap"][0] > 0 and ph < 0.05)
+    claims = claim_tests([(dict(c), values[c["a"]], values[c["b"]]) for c in protocol["claims"]])
     return {"series": keys, "left_out_no_demand": left_out, "share_of_max_profit": values, "claims": claims}
 
 
@@ -127,7 +106,7 @@ def main(argv=None) -> int:
     out.write_text(json.dumps(result, separators=(",", ":")))
     for c in result["claims"]:
         print(f"{c['name']}: mean {c['mean']:+.4f} of the most a series could earn, 95% [{c['ci95'][0]:+.4f}, "
-              f"{c['ci95'][1]:+.4f}], {c['series_better']} of {c['n']} series better, Holm p {c['p_holm']:.3g}: "
+              f"{c['ci95'][1]:+.4f}], {c['units_better']} of {c['n']} series better, Holm p {c['p_holm']:.3g}: "
               f"{'holds' if c['holds'] else 'not established'}")
     print(f"wrote {out}")
     return 0

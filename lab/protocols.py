@@ -1,0 +1,39 @@
+"""What every confirmatory script of the lab does the same way: refuse a protocol file that is not committed as it
+is (claims fixed before their results), and test a list of claims with Holm over them."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from cogol_ros.analysis.stats import holm, paired_difference
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def committed_as_is(path: Path) -> bool:
+    """Whether `path` is tracked by git and has no change against HEAD (False outside the repository)."""
+    try:
+        rel = str(Path(path).resolve().relative_to(ROOT))
+    except ValueError:
+        return False
+    tracked = subprocess.run(["git", "ls-files", "--error-unmatch", rel], cwd=ROOT, capture_output=True).returncode == 0
+    clean = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", rel], cwd=ROOT).returncode == 0
+    return tracked and clean
+
+
+def claim_tests(pairs: Sequence[tuple[dict[str, Any], Sequence[float], Sequence[float]]]) -> list[dict[str, Any]]:
+    """Each (claim, a values, b values) as "a > b", paired over its units: mean difference, 95% t and bootstrap
+    intervals, two-sided p; Holm over the claims; a claim holds when the mean is > 0, both intervals exclude 0
+    and its Holm-adjusted p < 0.05."""
+    out = []
+    for claim, a, b in pairs:
+        r = paired_difference(a, b)
+        out.append({**claim, "mean": r["mean"], "ci95": r["ci95"], "ci95_bootstrap": r["ci95_bootstrap"], "p": r["p"],
+                    "n": r["n"], "units_better": int(np.sum(np.asarray(r["diffs"]) > 0)), "diffs": r["diffs"]})
+    for c, ph in zip(out, holm([c["p"] for c in out])):
+        c["p_holm"] = ph
+        c["holds"] = bool(c["mean"] > 0 and c["ci95"][0] > 0 and c["ci95_bootstrap"][0] > 0 and ph < 0.05)
+    return out
