@@ -10,17 +10,15 @@ import numpy as np
 
 from cogol_ros.analysis.stats import holm, paired_difference
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
 def committed_as_is(path: Path) -> bool:
-    """Whether `path` is tracked by git and has no change against HEAD (False outside the repository)."""
-    try:
-        rel = str(Path(path).resolve().relative_to(ROOT))
-    except ValueError:
+    """Whether `path` is tracked by the git repository it lies in and has no change against HEAD (False outside a
+    repository)."""
+    p = Path(path).resolve()
+    if not p.is_file():
         return False
-    tracked = subprocess.run(["git", "ls-files", "--error-unmatch", rel], cwd=ROOT, capture_output=True).returncode == 0
-    clean = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", rel], cwd=ROOT).returncode == 0
+    git = ["git", "-C", str(p.parent)]
+    tracked = subprocess.run(git + ["ls-files", "--error-unmatch", str(p)], capture_output=True).returncode == 0
+    clean = subprocess.run(git + ["diff", "--quiet", "HEAD", "--", str(p)], capture_output=True).returncode == 0
     return tracked and clean
 
 

@@ -49,3 +49,12 @@ def test_a_tiny_protocol_tests_each_claim_against_98_percent_of_the_oracle(tmp_p
         assert c["p_holm"] >= c["p"] and c["n"] == 3
     tuning = r["scenarios"]["level-shift"]["oracle_tuning"]
     assert [t["mean"] for t in tuning] == [10.0, 20.0] and tuning[1]["level"] > tuning[0]["level"]
+
+
+def test_the_committed_protocols_pass_the_check_and_a_file_outside_git_does_not(tmp_path):
+    from lab.protocols import committed_as_is
+
+    assert committed_as_is(PROTOCOL) and committed_as_is(PROTOCOL.with_name("..") / "adapt-confirmatory" / "protocol.json")
+    copy = tmp_path / "protocol.json"
+    copy.write_text(PROTOCOL.read_text())
+    assert not committed_as_is(copy) and not committed_as_is(tmp_path / "missing.json")

@@ -22,8 +22,9 @@ import numpy as np
 
 from cogol_ros.cli import main as cogol
 from cogol_ros.data.company import generate_company
-from lab.protocols import ROOT, committed_as_is, claim_tests
+from lab.protocols import claim_tests, committed_as_is
 
+ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/adapt-confirmatory/protocol.json"
 
 

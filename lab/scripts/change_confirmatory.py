@@ -22,8 +22,9 @@ from cogol_ros.envs.lost_sales import LostSalesBatch, capped_base_stock
 from cogol_ros.inventory.agent_files import load_agent_file
 from cogol_ros.inventory.history_replay import Economics, replay
 from cogol_ros.inventory.lost_sales_rules import tune_cbs_at_scale
-from lab.protocols import ROOT, claim_tests, committed_as_is
+from lab.protocols import claim_tests, committed_as_is
 
+ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/change-confirmatory/protocol.json"
 TREND_BLOCK = 100
 
