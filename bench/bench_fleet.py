@@ -9,12 +9,13 @@ two-year backtest, and the memory a series costs, measured in one run.
    its last /diagnostics status. Peak resident memory (VmHWM) of the sim and the agent, here and in a second run of
    `--baseline-series` series: `rss_mb_per_1k_series` = (peak at N - peak at the baseline) / (N - baseline) x 1000,
    both processes together (what a series adds, not the interpreters and libraries).
-2. The same policy per series in a Python loop, in this process: `--loop-series` one-stream copies of the agent
+2. The same policy per series in a Python loop, in this process (on `--threads` torch threads, the agent node's 1): `--loop-series` one-stream copies of the agent
    (`with_streams(1)`) each stepped on its own series' state and situation for `--loop-days` days; its time per
    day scaled to N series (`loop_ms_per_day`), and `ratio_vs_loop` = that / `step_ms_10k`.
 3. `backtest_s_10k_730`: the offline evaluation (`cogol_ros.inventory.fleet.fleet_replay`) of the agent on
    `generate_company` of `--backtest-series` series x `--backtest-days` days (default 10,000 x 730), in this process;
-   the JSON names the size it ran (`backtest_series`, `backtest_days`) so a shorter run says so.
+   the JSON names the size it ran (`backtest_series`, `backtest_days`) so a shorter run says so; one torch thread,
+   as `cogol backtest` runs it.
 
     .venv/bin/python bench/bench_fleet.py [--series 10000] [--days 20] [--agent PATH] [--backtest-days 730]
 
@@ -174,11 +175,16 @@ def main(argv=None) -> dict:
     ap.add_argument("--loop-days", type=int, default=3)
     ap.add_argument("--backtest-series", type=int, default=10_000)
     ap.add_argument("--backtest-days", type=int, default=730, help="days of the backtest (730: two years)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads of the loop and the backtest in this process (the agent node's default: 1)")
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: random)")
     a = ap.parse_args(argv)
     if a.series % a.warehouses or a.baseline_series % a.warehouses or a.baseline_series >= a.series:
         raise SystemExit("--series and --baseline-series must be multiples of --warehouses, baseline < series")
     domain = a.domain if a.domain is not None else random.SystemRandom().randint(1, 101)
+    import torch
+
+    torch.set_num_threads(a.threads)  # the loop and the backtest on the agent node's threads (its `threads`: 1)
     timeout = 120 + 2.0 * a.days * max(a.series / 1000, 1)
     big = run_stack(a.agent, a.warehouses, a.series // a.warehouses, a.days, domain, timeout)
     base = run_stack(a.agent, a.warehouses, a.baseline_series // a.warehouses, a.days, domain, timeout)
@@ -193,7 +199,7 @@ def main(argv=None) -> dict:
          "backtest_s_10k_730": bt, "backtest_series": a.backtest_series, "backtest_days": a.backtest_days,
          "rss_mb": rss, "rss_mb_baseline": rss0, "baseline_series": a.baseline_series,
          "rss_mb_by_process": big["peak_rss_mb"],
-         "rss_mb_per_1k_series": (rss - rss0) / (a.series - a.baseline_series) * 1000,
+         "threads": a.threads, "rss_mb_per_1k_series": (rss - rss0) / (a.series - a.baseline_series) * 1000,
          "loadavg": " ".join(f"{v:.2f}" for v in os.getloadavg())}
     print(table(r))
     print(json.dumps(r, allow_nan=False))
