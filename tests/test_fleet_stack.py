@@ -50,6 +50,11 @@ class Listener:
         self.node.create_subscription(Float64MultiArray, "fleet_outcome", self._on_outcome, qos("fleet_outcome"), raw=True)
         self.node.create_subscription(Float64MultiArray, "fleet_kpi", self._on_kpi, qos("fleet_kpi"), raw=True)
         self.node.create_subscription(Float64MultiArray, "fleet_action", self._on_action, qos("fleet_action"), raw=True)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.status = {}
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: self.status.update(
+            {st.hardware_id: {kv.key: kv.value for kv in st.values} for st in m.status}), qos("/diagnostics"))
         self.demand, self.corrupt = demand, corrupt or {}
         if demand is not None:
             self.feed = self.node.create_publisher(Float64MultiArray, "fleet_demand", qos("fleet_demand"))
@@ -128,6 +133,14 @@ def test_a_fleet_through_the_stack_equals_its_offline_replay_bit_for_bit(ros, co
     assert [len(s.joined) for s in heard.series] == [5, 1, 0] and [len(s.left) for s in heard.series] == [0, 0, 1]
     live = kpi_table(heard.kpi, company.keys, company.warehouses)
     want = fleet_kpis(offline, company, sim.loop.econ)
+    from helpers import spin_until
+
+    _, ex, _ = ros  # the totals and each warehouse's on /diagnostics too (1 Hz: the next status has the last day)
+    assert spin_until(ex, lambda: heard.status.get("fleet_sim", {}).get("day") == str(DAYS - 1), 5.0)
+    diag = heard.status["fleet_sim"]
+    assert float(diag["total.profit"]) == pytest.approx(want["total"]["profit"], abs=1e-3)
+    for w in company.warehouses:
+        assert float(diag[f"{w}.fill_rate"]) == pytest.approx(want["warehouses"][w]["fill_rate"], abs=1e-4)
     for k in ("profit", "profit_per_day", "fill_rate", "lost_units", "stock_value"):
         assert live["total"][k] == pytest.approx(want["total"][k], rel=1e-12, abs=1e-9), k
         for w in company.warehouses:
