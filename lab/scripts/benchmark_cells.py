@@ -6,8 +6,8 @@ same trajectories as the committed rules, common random numbers), through the lo
 in the layout the agent file names (the scale-free files: lead times to 30, no order cap). A cell counts when the
 agent's 95% lower bound of mean profit per period over the first T periods is above the published figure; beside it
 the ratio to CBS tuned with the true demand (the committed lyu16 rule rows, the same trajectories). One JSON per
-(agent, instance) under `--out`/parts is reused while its config matches (resumable), and `--out`/cells.json sums
-them up.
+(agent, instance) under `--out`/parts is reused while its config matches (resumable; a local cache, git-ignored), and
+`--out`/cells.json sums them up, keeping the agents an earlier run summed.
 
     python lab/scripts/benchmark_cells.py --agent scaled=cogol_ros/assets/lost_sales_scaled.safetensors \\
         --agent estimated-rule=cogol_ros/assets/lost_sales_estimated.json --out lab/results/lost-sales-scale/benchmark
@@ -83,7 +83,9 @@ def main(argv=None) -> int:
                 print(f"{name} {iid}: {saved['wall_seconds']:.0f} s", flush=True)
     summary = {"command": "python lab/scripts/benchmark_cells.py --agent NAME=FILE (one per agent; --trajectories)",
                "agents": {}}
-    for folder in sorted((out / "parts").iterdir()):  # every agent scored into this folder, by earlier runs too
+    if (out / "cells.json").exists():  # agents summed up by earlier runs (their parts are a local cache, not kept)
+        summary["agents"].update(json.loads((out / "cells.json").read_text())["agents"])
+    for folder in sorted((out / "parts").iterdir()):  # every agent scored into this folder
         parts = [json.loads(f.read_text()) for f in sorted(folder.glob("*.json"))]
         rows = {p["instance"]: p["cells"] for p in parts}
         every = [c for cells in rows.values() for c in cells.values()]
