@@ -65,13 +65,25 @@ def problem(family: str, mean: float, lead: int, n: int, periods: int, seed: int
         runs["online-km-cbs"] = run_online_cbs(demand, lead, HOLDING, PENALTY, horizons).profit_prefix
         runs["online-km-cbs-offline"] = run_online_cbs(demand, lead, HOLDING, PENALTY, horizons, history=hist).profit_prefix
     out = {"family": family, "mean": mean, "lead_time": lead, "cbs_true": {"level": s, "cap": r}, "horizons": {},
-           "trajectories": {name: {str(t): v[t].round(6).tolist() for t in horizons} for name, v in runs.items()}}
+           "trajectories": {name: {str(t): v[t].round(4).tolist() for t in horizons} for name, v in runs.items()}}
     fill_rows(out)
     return out
 
 
 PAIRS = (("estimated-cbs", "online-km-cbs"), ("estimated-cbs-offline", "online-km-cbs-offline"),
          ("estimated-cbs", "cbs-true"))
+
+
+def compact(x):
+    """Derived figures (means, intervals) at 6 significant digits and per-trajectory profits at 4 decimals: the
+    result file stays small (tracked results are budgeted) and every table figure is unchanged."""
+    if isinstance(x, float):
+        return float(f"{x:.6g}")
+    if isinstance(x, list):
+        return [compact(v) for v in x]
+    if isinstance(x, dict):
+        return {k: compact(v) for k, v in x.items()}
+    return x
 
 
 def fill_rows(out: dict, agents: tuple[str, ...] = ()) -> None:
@@ -84,7 +96,7 @@ def fill_rows(out: dict, agents: tuple[str, ...] = ()) -> None:
         for a, b in pairs:
             if a in runs and b in runs:
                 row[f"{a} - {b}"] = paired(runs[a][t] - runs[b][t])
-        out["horizons"][t] = row
+        out["horizons"][t] = compact(row)
 
 
 def agent_runs(path: str, family: str, mean: float, lead: int, n: int, periods: int, seed: int) -> dict:
@@ -103,7 +115,7 @@ def agent_runs(path: str, family: str, mean: float, lead: int, n: int, periods: 
                                                            warmup=0))
     cum = np.cumsum(run["profit"], axis=1)
     horizons = tuple(h for h in HORIZONS if h <= periods) or (periods,)
-    return {str(t): (cum[:, t - 1] / t).round(6).tolist() for t in horizons}
+    return {str(t): (cum[:, t - 1] / t).round(4).tolist() for t in horizons}
 
 
 def level_shift(n: int, seed: int, lead: int = 3, before: float = 10.0, after: float = 20.0, at: int = 500,
@@ -187,7 +199,7 @@ def main(argv=None) -> int:
                 print(f"{key}: " + ", ".join(f"{k} {v['relative']:.3f}" for k, v in row.items() if "relative" in v)
                       + f" ({time.time() - t0:.0f} s)", flush=True)
     if "level_shift" not in doc and a.periods >= 2000:
-        doc["level_shift"] = level_shift(a.trajectories, a.seed, agents=tuple(a.agent))
+        doc["level_shift"] = compact(level_shift(a.trajectories, a.seed, agents=tuple(a.agent)))
         print("level shift:", json.dumps(doc["level_shift"]["relative_to_oracle"]), doc["level_shift"]["detection_delay"])
     doc["command"] = "python lab/scripts/scale_sweep.py --out " + str(a.out)
     path.write_text(json.dumps(doc, separators=(",", ":")))
