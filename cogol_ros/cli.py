@@ -132,7 +132,7 @@ def cmd_situations_from_history(a: argparse.Namespace) -> int:
     if a.warehouse_column is not None:  # a company: every (warehouse, SKU) series its own sequences
         from cogol_ros.data.company import cmd_from_history
 
-        return cmd_from_history(a)
+        return cmd_from_history(a, parse_kv(a.env_arg))
 
     if Path(a.out).suffix.lower() not in (".npz", ".csv"):
         raise ValueError(f"--out {a.out}: expected a .npz or .csv file")
@@ -171,7 +171,7 @@ def cmd_export(a: argparse.Namespace) -> int:
         print(f"removed {path} (an encoder of another checkpoint: this one has no belief)")
     print("max |onnxruntime - torch| on probe inputs: "
           + ", ".join(f"{k} {v:.2g}" for k, v in result.max_abs_diff.items()))
-    print(f"run it: cogol up {a.out} (or -p checkpoint:={a.out} on the belief and policy nodes)")
+    print(f"run it: cogol up {a.out} (or -p agent:={a.out} on the belief and policy nodes)")
     return 0
 
 

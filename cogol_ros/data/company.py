@@ -720,14 +720,13 @@ def company_situations(company: CompanyHistory, env: str = "inventory", env_kwar
     return CompanySituations(data, kwargs, tuple(keys), tuple(starts), tuple(short))
 
 
-def cmd_from_history(a) -> int:
+def cmd_from_history(a, env_kwargs: dict) -> int:
     """`cogol situations from-history FILE --warehouse-column NAME`: every series' windows, and a JSON beside the
     output naming each window's series and first day."""
     import json
     import sys
 
     from cogol_ros import data
-    from cogol_ros.cli import parse_kv
 
     if a.sku:
         raise ValueError("--sku: a company history takes every series (its problems are reported, not chosen)")
@@ -737,7 +736,7 @@ def cmd_from_history(a) -> int:
         fill=a.fill, outlier_factor=a.outlier_factor, allow_outliers=a.allow_outliers))
     for warning in company.warnings:
         print(f"warning: {warning}", file=sys.stderr)
-    cs = company_situations(company, a.env, parse_kv(a.env_arg), a.cycle, a.length, a.stride, a.file)
+    cs = company_situations(company, a.env, env_kwargs, a.cycle, a.length, a.stride, a.file)
     data.save(cs.data, a.out)
     side = Path(str(a.out) + ".series.json")
     side.write_text(json.dumps({"windows": [{"series": k, "first_day": str(d)} for k, d in
