@@ -40,8 +40,8 @@ def one_run(k: int, domain: int, out: Path) -> str | None:
 
     sig = (signal.SIGINT, signal.SIGTERM)[k % 2]
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    cmds = {"belief_node": executable("policy_node", "belief_node") + ["--ros-args", "-p", f"checkpoint:={CHECKPOINT}"],
-            "policy_node": executable("policy_node", "policy_node") + ["--ros-args", "-p", f"checkpoint:={CHECKPOINT}"],
+    cmds = {"belief_node": executable("policy_node", "belief_node") + ["--ros-args", "-p", f"agent:={CHECKPOINT}"],
+            "policy_node": executable("policy_node", "policy_node") + ["--ros-args", "-p", f"agent:={CHECKPOINT}"],
             "sim_node": executable("sim_node", "sim_node"), "situation_feed": executable("sim_node", "situation_feed")}
     logs = {n: tempfile.TemporaryFile(mode="w+") for n in cmds}
     procs = {n: subprocess.Popen(c, env=env, cwd=REPO, stderr=logs[n]) for n, c in cmds.items()}

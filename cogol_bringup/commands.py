@@ -19,17 +19,17 @@ def acting_meta(path: str) -> dict:
     return load_agent_file(path).meta if is_agent_file(path) else read_meta(path)
 
 
-def stack_config(a: argparse.Namespace, checkpoint: str):
-    """The `StackConfig` of `cogol up`'s options: the checkpoint's env and env_kwargs, the options on top."""
+def stack_config(a: argparse.Namespace, agent: str):
+    """The `StackConfig` of `cogol up`'s options: the agent's env and env_kwargs, the options on top."""
     from cogol_bringup.stack import StackConfig
 
-    meta = acting_meta(checkpoint)  # read, not loaded: the launcher needs no networks (and no torch for an export)
+    meta = acting_meta(agent)  # read, not loaded: the launcher needs no networks (and no torch for an export)
     try:
         z = [float(v) for v in a.z.split(",")] if a.z else []
     except ValueError:
         raise ValueError(f"--z {a.z!r}: expected numbers separated by commas, e.g. --z 3.0") from None
     env_kwargs = {**meta.get("env_kwargs", {}), **parse_kv(a.env_arg)}  # the sim's instance: L, p, h ...
-    return StackConfig(checkpoint=checkpoint, env=meta["env"], env_kwargs=env_kwargs, z=z,
+    return StackConfig(agent=agent, env=meta["env"], env_kwargs=env_kwargs, z=z,
                        z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
                        record=a.record, namespace=a.namespace, domain_id=a.domain_id,
                        action_timeout=a.action_timeout, input_timeout=a.input_timeout, compose=a.compose,
@@ -40,7 +40,7 @@ def cmd_up(a: argparse.Namespace) -> int:
     """The stack's exit code: 0, the failing node's (the sim's when it failed), or 128 + a stop signal."""
     from cogol_bringup.stack import StackError, up
 
-    cfg = stack_config(a, a.checkpoint)
+    cfg = stack_config(a, a.agent)
     try:
         result, code = up(cfg, ignore_signals_after=True), 0  # after the stop a Ctrl-C has nothing left to stop
     except StackError as e:  # one message, no traceback
@@ -98,11 +98,12 @@ def stack_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_up(sub) -> None:
-    """`cogol up CHECKPOINT`: the node stack as processes."""
+    """`cogol up AGENT`: the node stack as processes."""
     u = sub.add_parser("up", help="start the node stack (sim, belief, policy, feed, recorder) as processes")
     stack_args(u)
-    u.add_argument("checkpoint", help="a policy .safetensors (or its export), an inventory rule .json or a lost-sales "
-                                      "hindsight policy (the policy node runs those two as rules)")
+    u.add_argument("agent", metavar="AGENT", help="the file the stack acts with, by its kind: a policy .safetensors (or "
+                                                 "its export), an inventory rule .json or a lost-sales hindsight policy "
+                                                 "(the policy node runs those two alone, stepped)")
     u.set_defaults(func=cmd_up)
 
 

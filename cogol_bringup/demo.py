@@ -101,7 +101,7 @@ def tracking_demo(a: DemoConfig) -> None:
     z = [float(a.z)]
     print(f"cogol demo: {checkpoint}\n  tracking, target speed z = {z[0]} rad/s (not a training z), {a.episodes} "
           f"lockstep episodes, situation from a feed node, recording {bag}")
-    result = up(StackConfig(checkpoint=checkpoint, env="tracking", z=z, seed=a.seed, episodes=a.episodes,
+    result = up(StackConfig(agent=checkpoint, env="tracking", z=z, seed=a.seed, episodes=a.episodes,
                             feed="process", record=str(bag), namespace="/cogol_demo", **PATIENT_TIMEOUTS))
     returns = np.asarray(result["returns"], dtype=float)
     print(f"node stack: mean return {returns.mean():.2f} over {len(returns)} episodes")
@@ -192,7 +192,7 @@ def _run_and_report(agents: dict[str, str], out: Path, prefix: str, **stack) -> 
     for name, agent in agents.items():
         bag = out / f"bag_{prefix}_{name}_{stamp}"
         print(f"  {name}: {agent}, recording {bag}")
-        up(StackConfig(checkpoint=agent, record=str(bag), **stack, **PATIENT_TIMEOUTS),
+        up(StackConfig(agent=agent, record=str(bag), **stack, **PATIENT_TIMEOUTS),
            log=lambda line: print(f"    {line}"))
         report_dir = out / f"report_{prefix}_{name}_{stamp}"
         rows[name] = (write_report(bag, report_dir), report_dir)
@@ -328,7 +328,7 @@ def fleet_demo(a: DemoConfig) -> None:
     for name, file in FLEET_AGENTS.items():
         bag = out / f"bag_fleet_{name}_{stamp}"
         t0 = time.monotonic()
-        up(StackConfig(checkpoint=str(ASSETS / file), fleet=a.fleet_company, record=str(bag),
+        up(StackConfig(agent=str(ASSETS / file), fleet=a.fleet_company, record=str(bag),
                        namespace="/cogol_demo_fleet", action_timeout=120.0), log=lambda line: None)
         rep = reports[name] = write_report(bag, out / f"report_fleet_{name}_{stamp}")["fleet"]
         print(f"  {name}: {file}, {rep['series']} series x {rep['days']} days in {time.monotonic() - t0:.1f} s "

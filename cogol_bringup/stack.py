@@ -1,7 +1,7 @@
 """`cogol up` and `ros2 launch cogol_bringup cogol.launch.py`: the node stack, from one description.
 
 `processes(cfg)` is the one description of the stack: which nodes run (a pure function of a `StackConfig`
-and the checkpoint's input layout), from which package and executable, with which parameters. `plan`
+and the agent's input layout), from which package and executable, with which parameters. `plan`
 turns it into the argv lists `cogol up` starts (what `ros2 run <pkg> <exe> --ros-args ...` runs: each
 executable is looked up through the ament index, `<prefix>/lib/<pkg>/<exe>`, else `python -m`), and the
 launch file `cogol_bringup/launch/cogol.launch.py` into launch_ros `Node` actions (`launch_config` reads its
@@ -73,12 +73,13 @@ machine a late answer slows the loop instead of turning into a safe action. The 
 class StackConfig:
     """One run of the node stack (the launch file's arguments have the same names)."""
 
-    checkpoint: str
-    """Policy checkpoint or its export (`cogol export`: the nodes run it on onnxruntime) (its env and layouts
-    configure every node; its input layout says which nodes run),
-    or an inventory rule file (.json, `cogol_ros.inventory.rules`: the policy node runs it with `rule:=FILE`)."""
+    agent: str
+    """The file the stack acts with, by its kind (the nodes' `agent` parameter): a policy checkpoint or its export
+    (`cogol export`: the nodes run it on onnxruntime), or an agent with its own memory (a rule file, .json, or a
+    hindsight policy checkpoint: the policy node runs it alone). Its env and layouts configure every node; its input
+    layout says which nodes run."""
     env: str = SimConfig.env
-    """The env of the sim (the checkpoint's)."""
+    """The env of the sim (the agent's)."""
     z: list[float] = field(default_factory=list)
     """z of the sim (empty: drawn from `z_set` per episode)."""
     z_set: str = SimConfig.z_set
@@ -109,7 +110,7 @@ class StackConfig:
     domain_id: int | None = None
     """ROS_DOMAIN_ID of the processes (None: the environment's)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Constructor arguments of the env (the checkpoint's)."""
+    """Constructor arguments of the env (the agent's)."""
     compose: bool = False
     """Run the belief and policy nodes in one process (`policy_node agent`): the belief goes to the policy
     without a DDS hop (a checkpoint without a belief runs the policy node alone either way)."""
@@ -129,7 +130,7 @@ class StackConfig:
     """A company's series through one stack (`cogol up AGENT --fleet FILE`, launch `fleet:=FILE`): a company CSV
     (date, warehouse, sku, quantity; `cogol_ros.data.company`) or generate:W,S,D[,SEED[,JOINS[,LEAVES]]]. The
     stack is then the fleet sim (`sim_node fleet_sim`) and one fleet agent (`policy_node fleet_agent`) running the
-    checkpoint (a lost-sales agent file) for every series, plus the recorder with `record`; `episodes` is 1 (the
+    agent (a lost-sales agent file) for every series, plus the recorder with `record`; `episodes` is 1 (the
     company's days), `seed`, `z`, `feed` and `compose` do not apply."""
     fleet_days: int = 0
     """Days of the company a fleet run steps (0: all)."""
@@ -154,9 +155,9 @@ class StackConfig:
         if self.realtime:
             from cogol_ros.learn.onnx_policy import is_export
 
-            if not is_export(self.checkpoint) and not self.is_rule:
+            if not is_export(self.agent) and not self.is_rule:
                 raise ValueError(f"realtime runs the belief and policy nodes on the checkpoint's ONNX export, and "
-                                 f"{self.checkpoint} is none: `cogol export {self.checkpoint} --out DIR`, then give DIR")
+                                 f"{self.agent} is none: `cogol export {self.agent} --out DIR`, then give DIR")
             self.compose, self.rt_priority = True, self.rt_priority or REALTIME_PRIORITY
         for name in ("rate", "action_timeout", "input_timeout"):  # the node configs check the values
             if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), (int, float)):
@@ -169,8 +170,8 @@ class StackConfig:
             raise ValueError(f"feed must be 'process' or 'file:PATH', got {self.feed!r}")
         if self.record is not None and Path(self.record).exists():
             raise ValueError(f"record: {self.record} exists; a bag is written into a new folder")
-        if not Path(self.checkpoint).is_file() and not Path(self.checkpoint).is_dir():
-            raise ValueError(f"checkpoint {self.checkpoint} is neither a file nor an export folder")
+        if not Path(self.agent).is_file() and not Path(self.agent).is_dir():
+            raise ValueError(f"agent {self.agent} is neither a file nor an export folder")
         if self.fleet is not None:  # its own nodes and their checks (env_kwargs: the fleet's economics)
             return self._check_fleet()
         self.sim_config(), self.policy_config(), self.feed_config()  # each node's own checks, before any start
@@ -197,8 +198,8 @@ class StackConfig:
 
         if self.feed is not None or self.compose or self.realtime:
             raise ValueError("fleet: feed, compose and realtime are for the one-warehouse stack")
-        if not is_agent_file(self.checkpoint) or self.agent_meta.get("env_kwargs", {}).get("model") != "lost_sales":
-            raise ValueError(f"fleet: {self.checkpoint} is not a lost-sales agent file (a rule .json or a learned "
+        if not is_agent_file(self.agent) or self.agent_meta.get("env_kwargs", {}).get("model") != "lost_sales":
+            raise ValueError(f"fleet: {self.agent} is not a lost-sales agent file (a rule .json or a learned "
                              "lost-sales checkpoint, e.g. cogol_ros/assets/lost_sales_scaled.safetensors)")
         if not str(self.fleet).startswith("generate:") and not Path(self.fleet).is_file():
             raise ValueError(f"fleet: {self.fleet} is no company file (a CSV, or generate:W,S,D[,SEED[,JOINS[,LEAVES]]])")
@@ -212,9 +213,8 @@ class StackConfig:
                          env_kwargs=dict(self.env_kwargs))
 
     def policy_config(self) -> PolicyNodeConfig:
-        """The policy node's configuration of this run (a rule file is its `rule`)."""
-        return PolicyNodeConfig(**{"rule" if self.is_rule else "checkpoint": self.checkpoint},
-                                input_timeout=float(self.input_timeout))
+        """The policy node's configuration of this run."""
+        return PolicyNodeConfig(agent=self.agent, input_timeout=float(self.input_timeout))
 
     def feed_config(self) -> FeedConfig | None:
         """The situation feed node's configuration of this run (None: no feed, the sim's own process)."""
@@ -233,7 +233,7 @@ class StackConfig:
         if self.is_rule:
             from cogol_ros.inventory.agent_files import load_agent_file
 
-            return load_agent_file(self.checkpoint).input  # a rule acts on (state, situation)
+            return load_agent_file(self.agent).input  # a rule acts on (state, situation)
         return AgentInput.from_meta(self.agent_meta)  # a checkpoint, or its export (`cogol export`)
 
     @cached_property
@@ -243,10 +243,10 @@ class StackConfig:
         if self.is_rule:
             from cogol_ros.inventory.agent_files import load_agent_file
 
-            return load_agent_file(self.checkpoint).meta
+            return load_agent_file(self.agent).meta
         from cogol_ros.learn.backends import read_meta
 
-        return read_meta(self.checkpoint)
+        return read_meta(self.agent)
 
     def _check_agent_fits_sim(self) -> None:
         """The agent was made for the env and the message layout the sim will run, else one ValueError naming both,
@@ -260,7 +260,7 @@ class StackConfig:
 
         meta, what = self.agent_meta, "rule file" if self.is_rule else "checkpoint"
         if meta["env"] != self.env:
-            raise ValueError(f"env mismatch: {what} {self.checkpoint} is for the {meta['env']} env, but the sim would "
+            raise ValueError(f"env mismatch: {what} {self.agent} is for the {meta['env']} env, but the sim would "
                              f"run {self.env}: give a {self.env} {what}, or env {meta['env']} (the {what}'s, what `cogol up` and the "
                              f"launch file take when env is not given)")
         try:
@@ -271,16 +271,16 @@ class StackConfig:
         if sim != ours:
             diff = "; ".join(f"{k}: the sim {sim[k]}, the {what} {ours[k]}" for k in sim if sim[k] != ours[k])
             raise ValueError(f"layout mismatch: with env_kwargs {self.env_kwargs} the {self.env} sim's messages are not "
-                             f"the ones {what} {self.checkpoint} was made for ({diff}): run it with its own env_kwargs "
+                             f"the ones {what} {self.agent} was made for ({diff}): run it with its own env_kwargs "
                              f"({meta.get('env_kwargs', {})}) or give a {what} of that layout")
 
     @property
     def is_rule(self) -> bool:
         """The agent keeps its own memory (a classical rule file, .json, or a hindsight policy checkpoint:
-        `cogol_ros.inventory.agent_files`), not a `Policy` checkpoint: the policy node runs it as its `rule`."""
-        from cogol_ros.inventory.agent_files import is_agent_file
+        `cogol_ros.inventory.agent_files`), not a `Policy` checkpoint: the policy node runs it alone, stepped."""
+        from policy_node import agent_kind
 
-        return is_agent_file(self.checkpoint)
+        return agent_kind(self.agent) == "rule"
 
     @property
     def uses_belief(self) -> bool:
@@ -314,7 +314,7 @@ def fleet_processes(cfg: StackConfig) -> list[Process]:
                                                                  "after": ["fleet_action"]}))
     outside = int(cfg.listeners.get("fleet_action", 0))
     out.append(Process("fleet_agent", "policy_node", "fleet_agent",
-                       {"agent": cfg.checkpoint, "wait_for": f"fleet_action:{1 + rec + outside}"}))
+                       {"agent": cfg.agent, "wait_for": f"fleet_action:{1 + rec + outside}"}))
     wait = {"fleet_series": 1 + rec, "fleet_state": 1, "fleet_outcome": rec, "fleet_kpi": rec,
             "episode": rec + int(cfg.listeners.get("episode", 0))}
     for topic, n in cfg.listeners.items():
@@ -346,7 +346,7 @@ def processes(cfg: StackConfig) -> list[Process]:
                   *(t for m in env.monitors for t in m.publishes)]
         out.append(Process("recorder", "sim_node", "recorder", {"bag": cfg.record, "topics": topics,
                                                                  "after": agent_out}))
-    policy = {"rule" if cfg.is_rule else "checkpoint": cfg.checkpoint, "input_timeout": policy_cfg.input_timeout}
+    policy = {"agent": policy_cfg.agent, "input_timeout": policy_cfg.input_timeout}
     # the volatile control topics: the first belief and action wait for the subscribers that must hear them
     rec = int(bool(cfg.record))
     outside = {t: int(cfg.listeners.get(t, 0)) for t in agent_out}  # the launcher's listeners of the agent's topics
@@ -357,7 +357,7 @@ def processes(cfg: StackConfig) -> list[Process]:
     else:
         if cfg.uses_belief:
             out.append(Process("belief_node", "policy_node", "belief_node",
-                               {"checkpoint": cfg.checkpoint, "wait_for": f"belief:{1 + rec + outside['belief']}"}))
+                               {"agent": cfg.agent, "wait_for": f"belief:{1 + rec + outside['belief']}"}))
         out.append(Process("policy_node", "policy_node", "policy_node", policy))
     if feed_cfg is not None:
         f = feed_cfg
@@ -451,25 +451,37 @@ def plan(cfg: StackConfig) -> list[tuple[str, list[str]]]:
 LAUNCH_ONLY = ("domain_id", "listeners")
 """StackConfig fields that are no launch arguments (the launch's environment sets ROS_DOMAIN_ID)."""
 
+LAUNCH_ALIASES = {"checkpoint": "agent"}
+"""Deprecated launch arguments and the argument each stands for (`checkpoint:=FILE` is `agent:=FILE`)."""
 
-def launch_config(args: dict[str, str]) -> StackConfig:
+
+def launch_config(args: dict[str, str], warn: Callable[[str], None] | None = None) -> StackConfig:
     """A StackConfig from launch arguments (all strings, as `ros2 launch ... name:=value` gives them):
     z "[3.0]" or "3.0,1.0" or "" ; record "" or "false" for none; feed "" for none; env and env_kwargs
-    default to the checkpoint's (or the rule file's: checkpoint:=rule.json, as `cogol up RULE.json`; or the
-    export's: checkpoint:=DIR of `cogol export`, the nodes on onnxruntime)."""
+    default to the agent's (a policy checkpoint's; a rule file's: agent:=rule.json, as `cogol up RULE.json`; or an
+    export's: agent:=DIR of `cogol export`, the nodes on onnxruntime). A deprecated alias (`LAUNCH_ALIASES`) is
+    read as its argument, with one warning through `warn` (default: stderr); given with it, it is a ValueError."""
     from cogol_ros.learn.backends import read_meta
 
     a = {k: v for k, v in args.items() if v is not None}
-    if not a.get("checkpoint"):
-        raise ValueError("launch argument checkpoint:=PATH is required")
+    for old, new in LAUNCH_ALIASES.items():
+        if a.get(old, "") != "":
+            if a.get(new, "") != "":
+                raise ValueError(f"give {new}:=FILE only: {old}:= is its deprecated alias, and both were given")
+            (warn or (lambda m: print(m, file=sys.stderr)))(f"launch argument {old}:= is deprecated: give "
+                                                             f"{new}:={a[old]}")
+            a[new] = a[old]
+        a.pop(old, None)
+    if not a.get("agent"):
+        raise ValueError("launch argument agent:=FILE is required (a policy checkpoint, its export or a rule file)")
     from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
 
-    if is_agent_file(a["checkpoint"]):  # a rule file (or hindsight policy), as `cogol up` takes it: the policy node runs it
-        meta = load_agent_file(a["checkpoint"]).meta
+    if is_agent_file(a["agent"]):  # a rule file (or hindsight policy), as `cogol up` takes it: the policy node runs it
+        meta = load_agent_file(a["agent"]).meta
     else:
-        meta = read_meta(a["checkpoint"])  # a checkpoint, or its export
+        meta = read_meta(a["agent"])  # a checkpoint, or its export
     z_text = a.get("z", "").strip().strip("[]")
-    kw: dict[str, Any] = {"checkpoint": a["checkpoint"], "env": a.get("env") or meta["env"],
+    kw: dict[str, Any] = {"agent": a["agent"], "env": a.get("env") or meta["env"],
                           "z": [float(v) for v in z_text.split(",") if v.strip()],
                           "env_kwargs": json.loads(a["env_kwargs"]) if a.get("env_kwargs") else
                           dict(meta.get("env_kwargs", {}))}

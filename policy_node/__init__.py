@@ -1,8 +1,9 @@
 """The belief node and the policy node of cogol-ros (an ament_python-style ROS package).
 
 `policy_node.pairing` holds the ROS-free stamp pairing; `policy_node.belief_node` and
-`policy_node.policy_node` are thin rclpy lifecycle adapters over `cogol_ros.learn.policy.Policy` (or a classical
-rule of `cogol_ros.inventory.rules`), run by `node_runtime`. Which topics a node pairs follows the agent's
+`policy_node.policy_node` are thin rclpy lifecycle adapters over `cogol_ros.learn.policy.Policy` (or an agent with
+its own memory: `cogol_ros.inventory.agent_files`), run by `node_runtime`. One parameter, `agent`, names the file
+a node acts with; `load_agent` loads it by its kind (`agent_kind`). Which topics a node pairs follows the agent's
 `AgentInput` (its parts), never the algorithm's name. The nodes' parameters are the fields of
 `PolicyNodeConfig` and `BeliefNodeConfig` (defaults, descriptions, ranges: one source).
 """
@@ -11,27 +12,57 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+MISSING_AGENT = "parameter agent is required: --ros-args -p agent:=FILE (a policy checkpoint, its export or a rule file)"
+"""What a node without an agent says, in one line."""
+
+
+def _resolve_agent(cfg, aliases: tuple[str, ...]) -> None:
+    """`cfg.agent` from a deprecated alias (`checkpoint`, `rule`) where only that was given; the alias's name is
+    kept as `cfg.alias` (for the node's one warning) and the alias field cleared, so a config of `checkpoint:=X`
+    equals one of `agent:=X`. `agent` with an alias, or two aliases, is a ValueError saying to give agent alone."""
+    given = [a for a in aliases if getattr(cfg, a)]
+    if given and (cfg.agent or len(given) > 1):
+        names = (["agent"] if cfg.agent else []) + given
+        what = "is its deprecated alias" if len(aliases) == 1 else "are its deprecated aliases"
+        raise ValueError(f"give the agent once, as agent:=FILE: {', '.join(names[:-1])} and {names[-1]} were given "
+                         f"({', '.join(aliases)} {what})")
+    object.__setattr__(cfg, "alias", given[0] if given else None)
+    if given:
+        object.__setattr__(cfg, "agent", getattr(cfg, given[0]))
+        object.__setattr__(cfg, given[0], "")
+
+
+def deprecation(cfg) -> str | None:
+    """The one warning a node logs when its agent came by a deprecated alias, else None."""
+    if getattr(cfg, "alias", None) is None:
+        return None
+    return f"parameter {cfg.alias} is deprecated: give -p agent:={cfg.agent} (the file the node acts with, by its kind)"
+
 
 @dataclass(frozen=True)
 class PolicyNodeConfig:
     """The policy node's parameters."""
 
-    checkpoint: str = ""
-    """Policy checkpoint (.safetensors), or its `cogol export` folder or actor.onnx, loaded at configure."""
+    agent: str = ""
+    """The file the node acts with, by its kind (`agent_kind`): a policy checkpoint (.safetensors), its `cogol
+    export` folder or actor.onnx (run on `backend`), or an agent with its own memory: a rule file (.json) or a
+    (scaled-)hindsight policy checkpoint (cogol_ros.inventory.agent_files). Loaded at configure."""
     backend: str = "auto"
-    """Inference runtime: torch (a .safetensors checkpoint), onnx (an export, onnxruntime, no torch) or auto (by
-    what checkpoint is)."""
-    rule: str = ""
-    """An agent with its own memory to act with instead of a checkpoint: a classical rule file (JSON of
-    cogol_ros.inventory.rules.save_rule) or a lost-sales hindsight policy (cogol_ros.inventory.agent_files)."""
+    """Inference runtime of a policy checkpoint: torch (a .safetensors checkpoint), onnx (an export, onnxruntime, no
+    torch) or auto (by what agent is)."""
     input_timeout: float = 0.25
     """Seconds a state waits for its situation (and belief) before it is answered with the safe action."""
     max_pending: int = 32
     """Most incomplete steps held at once; the oldest is evicted beyond it."""
     autostart: bool = True
     """Configure and activate at start (true), or wait unconfigured for `ros2 lifecycle set` (false)."""
+    checkpoint: str = ""
+    """Deprecated alias of agent (a policy checkpoint): give agent."""
+    rule: str = ""
+    """Deprecated alias of agent (a rule file or hindsight policy): give agent."""
 
     RANGES = {"input_timeout": (0.001, 3600.0), "max_pending": (1, 1_000_000)}
+    ALIASES = ("checkpoint", "rule")
 
     def __post_init__(self):
         if not isinstance(self.input_timeout, (int, float)) or not math.isfinite(self.input_timeout) \
@@ -39,8 +70,7 @@ class PolicyNodeConfig:
             raise ValueError(f"input_timeout must be finite and > 0, got {self.input_timeout!r}")
         if isinstance(self.max_pending, bool) or not isinstance(self.max_pending, int) or self.max_pending < 1:
             raise ValueError(f"max_pending must be an integer >= 1, got {self.max_pending!r}")
-        if self.checkpoint and self.rule:
-            raise ValueError("give either checkpoint or rule, not both")
+        _resolve_agent(self, self.ALIASES)
         _check_backend(self.backend)
 
     @classmethod
@@ -55,16 +85,22 @@ class PolicyNodeConfig:
 class BeliefNodeConfig:
     """The belief node's parameters."""
 
-    checkpoint: str = ""
-    """Policy checkpoint (.safetensors), or its `cogol export` folder or encoder_step.onnx, whose context
-    encoder runs, loaded at configure."""
+    agent: str = ""
+    """The policy checkpoint (.safetensors), its `cogol export` folder or encoder_step.onnx, whose context encoder
+    runs: the policy node's agent (an agent with its own memory, a rule file, has no belief node). Loaded at
+    configure."""
     backend: str = "auto"
     """Inference runtime: torch (a .safetensors checkpoint), onnx (an export, onnxruntime, no torch) or auto (by
-    what checkpoint is)."""
+    what agent is)."""
     autostart: bool = True
     """Configure and activate at start (true), or wait unconfigured for `ros2 lifecycle set` (false)."""
+    checkpoint: str = ""
+    """Deprecated alias of agent: give agent."""
+
+    ALIASES = ("checkpoint",)
 
     def __post_init__(self):
+        _resolve_agent(self, self.ALIASES)
         _check_backend(self.backend)
 
     @classmethod
@@ -109,23 +145,32 @@ def load_policy(path: str, backend: str = "auto", needs: tuple[str, ...] | None 
     from cogol_ros.learn import backends
 
     if not path:
-        raise ValueError("parameter checkpoint is required: --ros-args -p checkpoint:=/path/policy.safetensors")
+        raise ValueError(MISSING_AGENT)
     policy = backends.load(path, backend, threads=1, needs=needs)  # one small network per message
     return policy, _check_layout(path, policy.meta, getattr(policy, "message_layout", None))
 
 
-def load_agent(checkpoint: str, rule: str, backend: str = "auto"):
-    """What the policy node acts with: a checkpoint's `Policy` or the agent of `rule` (a rule file or a hindsight
-    policy: cogol_ros.inventory.agent_files), and its message `Layout`."""
-    if rule:
+def agent_kind(path: str) -> str:
+    """What kind of agent a file is: "rule" (it keeps its own memory and is stepped: a rule file, .json, or a
+    checkpoint of a kind in `agent_files.AGENT_KINDS`; read from its header, no torch) or "policy" (a policy
+    checkpoint or its export: a `Policy` that acts on the paired inputs)."""
+    from cogol_ros.inventory.agent_files import is_agent_file
+
+    return "rule" if is_agent_file(path) else "policy"
+
+
+def load_agent(path: str, backend: str = "auto"):
+    """What the policy node acts with, by the file's kind (`agent_kind`): the agent of a rule file or hindsight
+    policy (cogol_ros.inventory.agent_files), else the checkpoint's (or export's) `Policy` on `backend`; and its
+    message `Layout`. An empty path is the one-line ValueError `MISSING_AGENT`."""
+    if not path:
+        raise ValueError(MISSING_AGENT)
+    if agent_kind(path) == "rule":
         from cogol_ros.inventory.agent_files import load_agent_file
 
-        agent = load_agent_file(rule)
-        return agent, _check_layout(rule, agent.meta)
-    if not checkpoint:
-        raise ValueError("parameter checkpoint (or rule) is required: "
-                         "--ros-args -p checkpoint:=/path/policy.safetensors")
-    return load_policy(checkpoint, backend, needs=("actor",))
+        agent = load_agent_file(path)
+        return agent, _check_layout(path, agent.meta)
+    return load_policy(path, backend, needs=("actor",))
 
 
 def agent_input(policy):

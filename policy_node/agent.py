@@ -5,10 +5,10 @@ Both keep their names, parameters, lifecycle and diagnostics (`ros2 lifecycle se
 still works on each), the belief is still published on `belief` (for a recorder), and the policy node
 pairs it by stamp exactly as from the topic, so a lockstep rollout is the same. What changes is the loop:
 one DDS hop (belief -> policy) and one wake of the policy process fewer per step. Parameters given on the
-command line (`-p checkpoint:=...`) reach both nodes; each takes the ones it declares (`wait_for:="belief:1,action:2"`:
+command line (`-p agent:=...`) reach both nodes; each takes the ones it declares (`wait_for:="belief:1,action:2"`:
 each node the entries of its own outputs).
 
-    python -m policy_node.agent --ros-args -p checkpoint:=/path/policy.safetensors -p input_timeout:=0.25
+    python -m policy_node.agent --ros-args -p agent:=/path/policy.safetensors -p input_timeout:=0.25
 """
 from __future__ import annotations
 

@@ -1,12 +1,12 @@
 """The belief node: the context encoder run on the situation stream, one GRU step per message.
 
-A managed (lifecycle) node: configure loads the checkpoint, activate subscribes `situation` and `episode`
-and, once a situation publisher is matched, advertises `belief` (see `_on_gate`); deactivate and cleanup undo
-that. With `autostart` (default) it comes up active by itself. The first beliefs are held until the belief's
-subscribers are matched (`wait_for:="belief:N"`, and every one the graph shows: `node_runtime.startup`), so
-the policy and a recorder hear the first one although `belief` is volatile. A sim whose begin event names
-another env or layout than the checkpoint's is refused with one message (`policy_node.sim_check`): the node
-deactivates.
+A managed (lifecycle) node: configure loads its `agent` (a policy checkpoint or its export), activate subscribes
+`situation` and `episode` and, once a situation publisher is matched, advertises `belief` (see `_on_gate`);
+deactivate and cleanup undo that. With `autostart` (default) it comes up active by itself. The first beliefs are
+held until the belief's subscribers are matched (`wait_for:="belief:N"`, and every one the graph shows:
+`node_runtime.startup`), so the policy and a recorder hear the first one although `belief` is volatile. A sim
+whose begin event names another env or layout than the agent's is refused with one message
+(`policy_node.sim_check`): the node deactivates.
 
 Each accepted `situation` c_t yields `belief` b_t = q(z | c_1:t) (names b.mean*, b.var*, position =
 values) with the situation's header (stamp and episode tag), so the policy node pairs it with s_t and
@@ -15,9 +15,11 @@ messages (NaN, wrong names or length, empty, values outside the channels' declar
 or older stamp within an episode) are rejected before they touch the belief: counted, logged at a
 limited rate, the node keeps running.
 
-    python -m policy_node.belief_node --ros-args -p checkpoint:=/path/policy.safetensors
+    python -m policy_node.belief_node --ros-args -p agent:=/path/policy.safetensors
 
-A checkpoint without a belief (situational, oracle) is refused at configure: its policy node runs alone.
+A checkpoint without a belief (situational, oracle), or an agent with its own memory (a rule file), is refused at
+configure: its policy node runs alone. `checkpoint:=` is still read, as a deprecated alias of `agent:=` (one warning
+at start); both together is a start error.
 """
 from __future__ import annotations
 
@@ -39,7 +41,7 @@ from node_runtime.messages import JointStateReader
 from node_runtime.params import declare_config
 from node_runtime.process import run_node
 from node_runtime.startup import MatchedPublisher, WaitLog, parse_wait_for
-from policy_node import BeliefNodeConfig, agent_input, load_policy
+from policy_node import BeliefNodeConfig, agent_input, agent_kind, deprecation, load_policy
 from policy_node.pairing import StampOrder
 from policy_node.sim_check import check_episode_event
 
@@ -51,9 +53,11 @@ WAIT_FOR_DOC = ("Subscriber counts of belief to wait for before the first belief
 class BeliefNode(ManagedNode):
     def __init__(self, **node_kwargs):
         super().__init__("belief_node", **node_kwargs)
-        self.cfg = declare_config(self, BeliefNodeConfig, live={"checkpoint": "at the next configure",
+        self.cfg = declare_config(self, BeliefNodeConfig, live={"agent": "at the next configure",
                                                                 "backend": "at the next configure"},
                                   apply=self._apply, extra={"wait_for": ("", WAIT_FOR_DOC)})
+        if deprecation(self.cfg):
+            self.get_logger().warning(deprecation(self.cfg))
         self._want = parse_wait_for(self.get_parameter("wait_for").value, ("belief",), ("action", "action_cmd"))
         self._diag = Diagnostics(self, "belief")
         self._diag.values["lifecycle"] = "unconfigured"
@@ -71,7 +75,10 @@ class BeliefNode(ManagedNode):
 
     # -- lifecycle -------------------------------------------------------------------------------
     def _configure(self):
-        path = self.cfg.checkpoint
+        path = self.cfg.agent
+        if path and agent_kind(path) == "rule":
+            raise ValueError(f"{path}: an agent with its own memory (a rule file or hindsight policy) has no belief; "
+                             "run policy_node alone")
         self.policy, self.layout = load_policy(path, self.cfg.backend, needs=("encoder_step",))
         self._diag.values["backend"] = self.policy.backend
         self.input = agent_input(self.policy)
@@ -121,7 +128,7 @@ class BeliefNode(ManagedNode):
         self._pub = MatchedPublisher(self, msg_type("belief"), "belief", qos("belief"), self._want.get("belief", 0))
 
     def _on_episode(self, msg):
-        check_episode_event(self, msg.data, self.cfg.checkpoint)
+        check_episode_event(self, msg.data, self.cfg.agent)
 
     # -- messages in -----------------------------------------------------------------------------
     def _on_situation(self, data: bytes):

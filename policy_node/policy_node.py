@@ -1,14 +1,15 @@
 """The policy node: the deterministic action for each step's (s_t, c_t, b_t), paired by exact stamp.
 
-A managed (lifecycle) node. Configure loads the checkpoint (or, with `rule:=FILE`, a classical rule of
-`cogol_ros.inventory.rules`); activate subscribes one topic per part of its input (`AgentInput.topics`: `situation`
+A managed (lifecycle) node. Configure loads its `agent` by the file's kind (`policy_node.load_agent`: a policy
+checkpoint or its export, or an agent with its own memory, a rule file or hindsight policy, stepped and reset per
+episode); activate subscribes one topic per part of its input (`AgentInput.topics`: `situation`
 and, for an input with a belief, `belief`) and, once those have publishers (see `_on_gate`), advertises
 `action`/`action_cmd` and subscribes `state`: a sim waiting for a state subscriber and an action publisher
 waits for an *active* policy. Deactivate and cleanup undo that. With `autostart` (default) it comes up
 active by itself. The first actions are held until the action's subscribers are matched
 (`wait_for:="action:N"`, and every one the graph shows: `node_runtime.startup`), so the sim and a recorder
 hear the first one although `action` is volatile. A sim whose begin event (`episode`) names another env or
-layout than the checkpoint's (or rule's) is refused with one message (`policy_node.sim_check`): the node
+layout than the agent's is refused with one message (`policy_node.sim_check`): the node
 deactivates.
 
 As soon as every part of a stamp is in (`policy_node.pairing`) it publishes `action` (JointState effort,
@@ -19,7 +20,10 @@ whose action comes out non-finite or invalid: no NaN ever reaches an actuator. A
 is the episode tag with `|safe:<reason>` (timeout, nonfinite, invalid), so the sim counts it as the
 policy's safe action.
 
-    python -m policy_node.policy_node --ros-args -p checkpoint:=/path/policy.safetensors -p input_timeout:=0.25
+    python -m policy_node.policy_node --ros-args -p agent:=/path/policy.safetensors -p input_timeout:=0.25
+
+`checkpoint:=` and `rule:=` are still read, as deprecated aliases of `agent:=` (one warning at start); either with
+`agent:=` is a start error.
 """
 from __future__ import annotations
 
@@ -42,12 +46,12 @@ from node_runtime.messages import JointStateReader
 from node_runtime.params import declare_config
 from node_runtime.process import run_node
 from node_runtime.startup import MatchedPublisher, WaitLog, parse_wait_for
-from policy_node import PolicyNodeConfig, agent_input, load_agent
+from policy_node import PolicyNodeConfig, agent_input, agent_kind, deprecation, load_agent
 from policy_node.pairing import PairerConfig, StampPairer
 from policy_node.sim_check import check_episode_event
 
-LIVE = {"input_timeout": "at once (the next state that waits)",
-        "checkpoint": "at the next configure", "rule": "at the next configure", "backend": "at the next configure"}
+LIVE = {"input_timeout": "at once (the next state that waits)", "agent": "at the next configure",
+        "backend": "at the next configure"}
 WAIT_FOR_DOC = ("Subscriber counts of the outputs to wait for before the first action goes out, e.g. 'action:2' "
                 "(the sim and a recorder); a belief entry (the belief node's, in a composed agent) is skipped.")
 
@@ -65,6 +69,8 @@ class PolicyNode(ManagedNode):
         self.local_belief = local_belief
         self.cfg = declare_config(self, PolicyNodeConfig, live=LIVE, apply=self._apply,
                                   extra={"wait_for": ("", WAIT_FOR_DOC)})
+        if deprecation(self.cfg):
+            self.get_logger().warning(deprecation(self.cfg))
         self._want = parse_wait_for(self.get_parameter("wait_for").value, ("action", "action_cmd"), ("belief",))
         self._diag = Diagnostics(self, "policy")
         self._diag.values["lifecycle"] = "unconfigured"
@@ -76,14 +82,14 @@ class PolicyNode(ManagedNode):
     # -- lifecycle -------------------------------------------------------------------------------
     def _configure(self):
         cfg = self.cfg
-        self.policy, self.layout = load_agent(cfg.checkpoint, cfg.rule, cfg.backend)
-        self._diag.values["backend"] = "rule" if cfg.rule else self.policy.backend
+        self.policy, self.layout = load_agent(cfg.agent, cfg.backend)
+        self._is_rule = agent_kind(cfg.agent) == "rule"
+        self._diag.values["backend"] = "rule" if self._is_rule else self.policy.backend
         self.input = agent_input(self.policy)
         if not self.input.deployable:
             missing = [n for n in self.input.part_names if n not in self.input.topics]
-            raise ValueError(f"{cfg.rule or cfg.checkpoint}: a {self.input.algo!r} policy acts on "
+            raise ValueError(f"{cfg.agent}: a {self.input.algo!r} policy acts on "
                              f"{', '.join(missing)}, which no topic carries: it is not deployable")
-        self._is_rule = bool(cfg.rule)
         self._rule_tag = None
         self.pairer = StampPairer(PairerConfig(self.input.topics, cfg.input_timeout, cfg.max_pending),
                                   counts=self._diag.counters)
@@ -148,7 +154,7 @@ class PolicyNode(ManagedNode):
                                                    event_callbacks=self._diag.lost_events("state"), raw=True))
 
     def _on_episode(self, msg):
-        check_episode_event(self, msg.data, self.cfg.rule or self.cfg.checkpoint)
+        check_episode_event(self, msg.data, self.cfg.agent)
 
     # -- messages in -----------------------------------------------------------------------------
     def _on_state(self, data: bytes):

@@ -187,8 +187,8 @@ def test_nodes_exit_cleanly_on_signals(checkpoint, sig):
 
     dom = domain()
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
-    cmds = {"belief_node": executable("policy_node", "belief_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
-            "policy_node": executable("policy_node", "policy_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
+    cmds = {"belief_node": executable("policy_node", "belief_node") + ["--ros-args", "-p", f"agent:={checkpoint}"],
+            "policy_node": executable("policy_node", "policy_node") + ["--ros-args", "-p", f"agent:={checkpoint}"],
             "sim_node": executable("sim_node", "sim_node"),  # both wait for ever for their partners
             "situation_feed": executable("sim_node", "situation_feed")}
     procs = {n: subprocess.Popen(c, env=env, stderr=subprocess.PIPE, text=True) for n, c in cmds.items()}
@@ -226,7 +226,7 @@ def test_sigusr1_prints_a_running_nodes_stacks_and_it_goes_on(checkpoint):
 
     dom = domain()
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
-    p = subprocess.Popen(executable("policy_node", "policy_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}"],
+    p = subprocess.Popen(executable("policy_node", "policy_node") + ["--ros-args", "-p", f"agent:={checkpoint}"],
                          env=env, stderr=subprocess.PIPE, text=True)
     try:
         wait_for_nodes(dom, {"policy_node"}, timeout=90)

@@ -140,7 +140,7 @@ def _run_and_record(checkpoint, bag_path, episodes=2, name_env=True):
     from policy_node import agent_input, load_agent
     from sim_node.loop import SimConfig, SimLoop
 
-    policy, lay = load_agent(checkpoint, "")
+    policy, lay = load_agent(checkpoint)
     assert agent_input(policy).topics == ("state", "situation")
     loop = SimLoop(SimConfig(env="toy", z=(0.1,), seed=3, episodes=episodes))
     clock, out = 10**18, []

@@ -265,7 +265,7 @@ def test_the_fleet_flag_plans_the_fleet_nodes_for_cogol_up_and_the_launch_file(t
     sim = " ".join(steps["sim_node"])
     assert "fleet_sim" in sim and "-p fleet:=generate:2,3,30" in sim and "lead_time:=3" in sim and "penalty:=0.9" in sim
     assert "agent:=" + LEARNED in " ".join(steps["fleet_agent"]) and "wait_for:=fleet_action:2" in steps["fleet_agent"]
-    launched = launch_config({"checkpoint": LEARNED, "fleet": "generate:2,3,30", "record": bag,
+    launched = launch_config({"agent": LEARNED, "fleet": "generate:2,3,30", "record": bag,
                               "env_kwargs": '{"lead_time": 3, "penalty": 0.9}'})
     assert dict(plan(launched)) == steps
     with pytest.raises(ValueError, match="not a lost-sales agent"):

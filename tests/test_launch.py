@@ -24,15 +24,15 @@ def launch_file():
 
 def test_the_launch_arguments_are_the_stack_config_fields(launch_file):
     args = {name: (default, doc) for name, default, doc in launch_file.launch_arguments()}
-    assert set(args) == {f.name for f in dataclasses.fields(StackConfig)} - set(LAUNCH_ONLY)
-    assert args["checkpoint"][0] is None  # required
+    assert set(args) == {f.name for f in dataclasses.fields(StackConfig)} - set(LAUNCH_ONLY) | {"checkpoint"}
+    assert args["agent"][0] == "" and args["checkpoint"][0] == ""  # required: agent:= (or its deprecated alias)
     assert args["record"][0] == "" and args["episodes"][0] == "1" and args["namespace"][0] == "/cogol"
     assert all(doc for _, doc in args.values()), [n for n, (_, d) in args.items() if not d]
 
 
 def test_launch_arguments_give_the_processes_cogol_up_starts(tmp_path):
     bag = str(tmp_path / "bag")
-    from_launch = launch_config({"checkpoint": ASSET, "z": "[3.0]", "episodes": "2", "seed": "4", "record": bag,
+    from_launch = launch_config({"agent": ASSET, "z": "[3.0]", "episodes": "2", "seed": "4", "record": bag,
                                  "feed": "process", "namespace": "hd", "env": "", "env_kwargs": "", "mode": "lockstep"})
     direct = StackConfig(ASSET, z=[3.0], episodes=2, seed=4, record=bag, feed="process", namespace="/hd")
     assert processes(from_launch) == processes(direct)
@@ -44,12 +44,26 @@ def test_launch_arguments_give_the_processes_cogol_up_starts(tmp_path):
     assert procs["recorder"].parameters["after"] == ["belief", "action"]
     assert "start_delay" not in procs["sim_node"].parameters and "settle" not in procs["sim_node"].parameters
     # recording off is the default; "false" reads as off too
-    no_rec = launch_config({"checkpoint": SITUATIONAL, "record": "false"})
+    no_rec = launch_config({"agent": SITUATIONAL, "record": "false"})
     assert [p.name for p in processes(no_rec)] == ["policy_node", "sim_node"]
-    with pytest.raises(ValueError, match="checkpoint:=PATH is required"):
+    with pytest.raises(ValueError, match="agent:=FILE is required"):
         launch_config({"z": "1"})
     with pytest.raises(ValueError, match="episodes:='two' is not a int"):
-        launch_config({"checkpoint": ASSET, "episodes": "two"})
+        launch_config({"agent": ASSET, "episodes": "two"})
+
+
+def test_the_deprecated_checkpoint_launch_argument_is_agent_with_one_warning():
+    """`checkpoint:=FILE` (the old launch argument) starts what `agent:=FILE` starts, warning once that agent is its
+    name now; both together are refused, so no run silently picks one."""
+    warned = []
+    old = launch_config({"checkpoint": ASSET, "z": "[3.0]"}, warn=warned.append)
+    assert plan(old) == plan(launch_config({"agent": ASSET, "z": "[3.0]"}, warn=warned.append))
+    assert warned == [f"launch argument checkpoint:= is deprecated: give agent:={ASSET}"]
+    names = {p.name: p.parameters for p in processes(old)}
+    assert names["belief_node"]["agent"] == ASSET and names["policy_node"]["agent"] == ASSET
+    assert not any(k in ("checkpoint", "rule") for params in names.values() for k in params)
+    with pytest.raises(ValueError, match="give agent:=FILE only: checkpoint:= is its deprecated alias"):
+        launch_config({"agent": ASSET, "checkpoint": SITUATIONAL})
 
 
 def test_generate_launch_description_without_the_launch_package_says_what_to_use(launch_file):
@@ -75,9 +89,9 @@ def test_bad_namespaces_are_refused_with_a_clear_message(ns):
     ("episodes", 0, "episodes must be an integer >= 1"), ("seed", -1, "seed must be"),
     ("mode", "fast", "mode must be lockstep or realtime"), ("action_timeout", 0.0, "action_timeout must be"),
     ("rate", float("inf"), "rate must be"), ("domain_id", 300, "domain_id must be"),
-    ("feed", "udp", "feed must be"), ("checkpoint", "/nonexistent.safetensors", "checkpoint /nonexistent.safetensors is")])
+    ("feed", "udp", "feed must be"), ("agent", "/nonexistent.safetensors", "agent /nonexistent.safetensors is")])
 def test_bad_start_arguments_are_refused(field, value, words):
-    kw = {"checkpoint": ASSET, field: value}
+    kw = {"agent": ASSET, field: value}
     with pytest.raises(ValueError, match=words):
         StackConfig(**kw)
 
@@ -147,7 +161,7 @@ class FakeLaunch:
 def test_the_launch_description_starts_the_processes_cogol_up_runs(monkeypatch, tmp_path):
     """With launch and launch_ros present (faked here: not installable), the launch file's nodes are
     `processes(cfg)` of its arguments (package, executable, namespace, parameters), each with the launcher's pid
-    for the parent watch, each with an exit handler; a rule file is a valid checkpoint:= as for `cogol up`."""
+    for the parent watch, each with an exit handler; a rule file is a valid agent:= as for `cogol up`."""
     import os
     import types
 
@@ -162,11 +176,11 @@ def test_the_launch_description_starts_the_processes_cogol_up_runs(monkeypatch, 
     assert set(args) == {n for n, _, _ in mod.launch_arguments()}
     bag = str(tmp_path / "bag")
     for checkpoint, extra in ((ASSET, {"z": "[3.0]", "record": bag, "feed": "process"}), (RULE, {"episodes": "2"})):
-        context = types.SimpleNamespace(launch_configurations={"checkpoint": checkpoint, **extra})
+        context = types.SimpleNamespace(launch_configurations={"agent": checkpoint, **extra})
         entities = desc.args[0][-1].function(context)
         nodes = [e for e in entities if type(e).__name__ == "Node"]
         handlers = [e for e in entities if type(e).__name__ == "RegisterEventHandler"]
-        cfg = launch_config({"checkpoint": checkpoint, **extra})
+        cfg = launch_config({"agent": checkpoint, **extra})
         want = processes(cfg)
         assert [(n.package, n.executable, n.namespace, n.parameters) for n in nodes] == \
             [(p.package, p.executable, cfg.namespace, [p.parameters]) for p in want]
@@ -174,7 +188,7 @@ def test_the_launch_description_starts_the_processes_cogol_up_runs(monkeypatch, 
         assert [h.args[0].target_action for h in handlers] == nodes
         if checkpoint == RULE:
             assert [p.name for p in want] == ["policy_node", "kpi_node", "sim_node"]
-            assert want[0].parameters["rule"] == RULE and cfg.env == "inventory"
+            assert want[0].parameters["agent"] == RULE and cfg.env == "inventory"
     # the sim's handler: a failed sim logs, shuts down, and makes the launch's exit code the sim's
     sim_handler = handlers[-1].args[0].on_exit
     exits = []
@@ -186,14 +200,14 @@ def test_the_launch_description_starts_the_processes_cogol_up_runs(monkeypatch, 
 
 
 def test_launch_arguments_take_a_rule_file_as_cogol_up_does():
-    cfg = launch_config({"checkpoint": RULE, "record": "false"})
+    cfg = launch_config({"agent": RULE, "record": "false"})
     assert cfg.is_rule and cfg.env == "inventory" and [p.name for p in processes(cfg)][0] == "policy_node"
 
 
 def test_rt_priority_schedules_the_loop_processes_only(tmp_path):
     from node_runtime.process import RT_PRIORITY_ENV
 
-    from_launch = launch_config({"checkpoint": ASSET, "rt_priority": "20", "record": str(tmp_path / "bag"),
+    from_launch = launch_config({"agent": ASSET, "rt_priority": "20", "record": str(tmp_path / "bag"),
                                  "feed": "process", "mode": "realtime"})
     assert from_launch.rt_priority == 20
     envs = {p.name: p.env for p in processes(from_launch)}
@@ -206,7 +220,7 @@ def test_rt_priority_schedules_the_loop_processes_only(tmp_path):
         with pytest.raises(ValueError, match="rt_priority must be an integer 0..99"):
             StackConfig(ASSET, rt_priority=bad)
     with pytest.raises(ValueError, match="rt_priority:='high' is not a int"):
-        launch_config({"checkpoint": ASSET, "rt_priority": "high"})
+        launch_config({"agent": ASSET, "rt_priority": "high"})
 
 
 def test_a_composed_agent_takes_the_situation_from_its_belief_node():
@@ -222,11 +236,11 @@ INVENTORY = str(REPO / "cogol_ros" / "assets" / "inventory_cogol.safetensors")
 
 @pytest.mark.parametrize("env_kwargs", [None, "{}"], ids=["checkpoints-kwargs", "empty-kwargs"])
 def test_a_checkpoint_of_another_env_is_refused_once_naming_the_env(env_kwargs):
-    """`ros2 launch ... checkpoint:=inventory_cogol.safetensors env:=tracking` (with or without env_kwargs:='{}'):
+    """`ros2 launch ... agent:=inventory_cogol.safetensors env:=tracking` (with or without env_kwargs:='{}'):
     one ValueError naming both envs before any node starts (the launch then fails, non-zero), where the belief and
     policy nodes refused the sim and the sim stepped on safe actions, or the sim refused the inventory kwargs
     with a message about kwargs. The API and a rule file the same way."""
-    args = {"checkpoint": INVENTORY, "env": "tracking", **({"env_kwargs": env_kwargs} if env_kwargs else {})}
+    args = {"agent": INVENTORY, "env": "tracking", **({"env_kwargs": env_kwargs} if env_kwargs else {})}
     with pytest.raises(ValueError) as e:
         launch_config(args)
     text = str(e.value)
@@ -236,7 +250,7 @@ def test_a_checkpoint_of_another_env_is_refused_once_naming_the_env(env_kwargs):
         StackConfig(INVENTORY, env="tracking", env_kwargs={})
     with pytest.raises(ValueError, match="env mismatch: rule file .* is for the inventory env"):
         StackConfig(RULE, env="tracking")
-    assert launch_config({"checkpoint": INVENTORY}).env == "inventory"  # without env:=, the checkpoint's
+    assert launch_config({"agent": INVENTORY}).env == "inventory"  # without env:=, the agent's
 
 
 def test_env_kwargs_that_change_the_layout_are_refused_naming_the_channels():
@@ -244,7 +258,7 @@ def test_env_kwargs_that_change_the_layout_are_refused_naming_the_channels():
     before any start, naming what differs; env_kwargs the env refuses are left to the sim (its FATAL line)."""
     with pytest.raises(ValueError, match=r"layout mismatch: with env_kwargs \{'num_skus': 3\}.*situation: the sim "
                                          r"\['demand_0', 'demand_1', 'demand_2'"):
-        launch_config({"checkpoint": INVENTORY, "env_kwargs": '{"num_skus": 3}'})
+        launch_config({"agent": INVENTORY, "env_kwargs": '{"num_skus": 3}'})
     assert StackConfig(ASSET, env_kwargs={"bogus": 1}).env_kwargs == {"bogus": 1}
 
 
@@ -280,10 +294,10 @@ def test_realtime_is_one_switch_for_the_loops_configuration(tmp_path):
     loop = {RT_PRIORITY_ENV: "20", LOCK_MEMORY_ENV: "1"}
     assert {p.name: p.env for p in processes(cfg)} == {"recorder": {}, "agent": loop, "sim_node": loop}
     assert StackConfig(folder, realtime=True, rt_priority=30).rt_priority == 30
-    from_launch = launch_config({"checkpoint": folder, "realtime": "true", "record": str(tmp_path / "bag")})
+    from_launch = launch_config({"agent": folder, "realtime": "true", "record": str(tmp_path / "bag")})
     assert plan(from_launch) == plan(cfg)
-    assert not launch_config({"checkpoint": folder, "realtime": "False"}).realtime
+    assert not launch_config({"agent": folder, "realtime": "False"}).realtime
     with pytest.raises(ValueError, match=r"realtime runs .* ONNX export.*cogol export"):
         StackConfig(ASSET, realtime=True)
     with pytest.raises(ValueError, match="realtime:='fast' is not true or false"):
-        launch_config({"checkpoint": folder, "realtime": "fast"})
+        launch_config({"agent": folder, "realtime": "fast"})

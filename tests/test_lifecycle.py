@@ -59,7 +59,7 @@ def test_a_policy_node_goes_through_its_lifecycle_by_the_services(ros, checkpoin
     ctx, ex, add = ros
     ns = f"/lc_policy_{os.getpid()}"
     pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=[
-        Parameter("checkpoint", value=checkpoint), Parameter("autostart", value=False)]))
+        Parameter("agent", value=checkpoint), Parameter("autostart", value=False)]))
     mgr = add(Manager(ctx, ns))
     # a sim's situation and a belief publisher are there: only the lifecycle decides what the node shows
     feeder = add(Node("feeder", context=ctx, namespace=ns))
@@ -80,10 +80,10 @@ def test_a_policy_node_goes_through_its_lifecycle_by_the_services(ros, checkpoin
     assert mgr.change(ex, "policy_node", Transition.TRANSITION_CLEANUP)
     assert mgr.state(ex, "policy_node") == "unconfigured" and pn.policy is None
     # a configure that cannot load is refused and leaves the node unconfigured, alive
-    pn.set_parameters([Parameter("checkpoint", value="/nonexistent.safetensors")])
+    pn.set_parameters([Parameter("agent", value="/nonexistent.safetensors")])
     assert not mgr.change(ex, "policy_node", Transition.TRANSITION_CONFIGURE)
     assert mgr.state(ex, "policy_node") == "unconfigured" and "nonexistent" in pn.configure_error
-    pn.set_parameters([Parameter("checkpoint", value=checkpoint)])  # a checkpoint change applies at configure
+    pn.set_parameters([Parameter("agent", value=checkpoint)])  # a checkpoint change applies at configure
     assert mgr.change(ex, "policy_node", Transition.TRANSITION_CONFIGURE)
     assert mgr.change(ex, "policy_node", Transition.TRANSITION_INACTIVE_SHUTDOWN)
     assert mgr.state(ex, "policy_node") == "finalized"
@@ -98,8 +98,8 @@ def test_a_policy_node_goes_through_its_lifecycle_by_the_services(ros, checkpoin
 def test_nodes_started_with_nothing_else_come_up_active(ros, checkpoint):
     ctx, ex, add = ros
     ns = f"/lc_auto_{os.getpid()}"
-    add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=[Parameter("checkpoint", value=checkpoint)]))
-    add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=[Parameter("checkpoint", value=checkpoint)]))
+    add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=[Parameter("agent", value=checkpoint)]))
+    add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=[Parameter("agent", value=checkpoint)]))
     mgr = add(Manager(ctx, ns))
     assert mgr.state(ex, "belief_node") == "active" and mgr.state(ex, "policy_node") == "active"
     # active and waiting for a sim: subscribed to the situation, nothing advertised before a publisher is there
@@ -129,7 +129,7 @@ def test_ros2_lifecycle_set_on_a_node_process(ros, checkpoint):
     mgr = add(Manager(ctx, ns))
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN))
     proc = subprocess.Popen(executable("policy_node", "policy_node") + [
-        "--ros-args", "-r", f"__ns:={ns}", "-p", f"checkpoint:={checkpoint}", "-p", "autostart:=false"],
+        "--ros-args", "-r", f"__ns:={ns}", "-p", f"agent:={checkpoint}", "-p", "autostart:=false"],
         env=env, stderr=subprocess.PIPE, text=True)
     try:
         assert mgr.state(ex, "policy_node") == "unconfigured"

@@ -150,11 +150,11 @@ def test_a_launch_of_the_hindsight_policy_runs_it_in_the_policy_node_without_a_b
     from cogol_bringup.stack import launch_config, processes
 
     inst = instance("p10-L3-geometric")
-    cfg = launch_config({"checkpoint": str(HINDSIGHT), "env_kwargs": json.dumps(stack_env_kwargs(inst, 50)),
+    cfg = launch_config({"agent": str(HINDSIGHT), "env_kwargs": json.dumps(stack_env_kwargs(inst, 50)),
                          "z": ",".join(map(str, z_row(inst))), "record": ""})
     assert cfg.is_rule and not cfg.uses_belief
     nodes = {p.name: p for p in processes(cfg)}
-    assert "belief_node" not in nodes and nodes["policy_node"].parameters["rule"] == str(HINDSIGHT)
+    assert "belief_node" not in nodes and nodes["policy_node"].parameters["agent"] == str(HINDSIGHT)
     assert "kpi_node" in nodes  # the lost-sales adapter's monitor
 
 
@@ -203,7 +203,7 @@ def test_cogol_up_sets_the_instance_with_env_args_on_top_of_the_agents_kwargs():
 
     a = build_parser().parse_args(["up", str(HINDSIGHT), "--env-arg", "lead_time=3", "--env-arg",
                                    "lost_sales_penalty=10", "--z", ",".join(map(str, z_row(instance("p10-L3-poisson"))))])
-    cfg = stack_config(a, a.checkpoint)
+    cfg = stack_config(a, a.agent)
     assert cfg.env_kwargs == {"model": "lost_sales", "observation": "censored", "max_order": 60, "max_lead_time": 10,
                               "lead_time": 3, "lost_sales_penalty": 10}
     assert cfg.is_rule and cfg.sim_config().env_kwargs["lead_time"] == 3

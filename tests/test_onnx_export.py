@@ -234,18 +234,18 @@ print("torch imported:", "torch" in sys.modules and getattr(sys.modules["torch"]
 
 
 def test_the_launch_file_and_cogol_up_take_an_export(exports):
-    """`ros2 launch cogol_bringup cogol.launch.py checkpoint:=DIR` and `cogol up DIR`: one description, the belief and
+    """`ros2 launch cogol_bringup cogol.launch.py agent:=DIR` and `cogol up DIR`: one description, the belief and
     policy nodes given the export (which their backend auto runs on onnxruntime)."""
     from cogol_bringup.stack import StackConfig, launch_config, processes
 
     folder = str(exports["tracking_cogol"].paths["actor"].parent)
-    cfg = launch_config({"checkpoint": folder, "z": "[3.0]"})
+    cfg = launch_config({"agent": folder, "z": "[3.0]"})
     assert cfg.env == "tracking" and cfg.uses_belief
     params = {p.name: p.parameters for p in processes(cfg)}
-    assert params["belief_node"]["checkpoint"] == folder and params["policy_node"]["checkpoint"] == folder
+    assert params["belief_node"]["agent"] == folder and params["policy_node"]["agent"] == folder
     assert processes(cfg) == processes(StackConfig(folder, z=[3.0]))
     situational = str(exports["tracking_situational"].paths["actor"].parent)
-    assert "belief_node" not in {p.name for p in processes(launch_config({"checkpoint": situational}))}
+    assert "belief_node" not in {p.name for p in processes(launch_config({"agent": situational}))}
 
 
 def test_a_launcher_reads_a_description_without_onnxruntime_or_torch(exports, tmp_path):

@@ -180,11 +180,11 @@ def test_z_set_while_the_sim_runs_applies_from_the_next_episode(ros):
 def test_policy_input_timeout_set_at_runtime_takes_effect(ros, checkpoint):
     ctx, ex, add = ros
     ns = f"/par_policy_{os.getpid()}"
-    add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=[Parameter("checkpoint", value=checkpoint)]))
+    add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=[Parameter("agent", value=checkpoint)]))
     cli = add(ParamClient(ctx, ns))
-    d = cli.describe(ex, "policy_node", ["input_timeout", "max_pending", "checkpoint", "autostart"])
+    d = cli.describe(ex, "policy_node", ["input_timeout", "max_pending", "agent", "autostart"])
     assert not d["input_timeout"].read_only and d["max_pending"].read_only and d["autostart"].read_only
-    assert "at the next configure" in d["checkpoint"].description
+    assert "at the next configure" in d["agent"].description
     [ro] = cli.set(ex, "policy_node", max_pending=4)
     assert not ro.successful and "read-only" in ro.reason
     [bad] = cli.set(ex, "policy_node", input_timeout=0.0)

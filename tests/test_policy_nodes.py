@@ -133,8 +133,8 @@ def reference_state(angle, vel):
 def test_belief_and_action_equal_the_policy_on_the_same_inputs(ros, checkpoints):
     ctx, ex, add = ros
     ns = f"/pn_exact_{os.getpid()}"
-    bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"])))
-    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
+    bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(agent=checkpoints["cogol"])))
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(agent=checkpoints["cogol"],
                                                                               input_timeout=5.0)))
     drv = add(Driver(ctx, ns))
     connect(ex, drv, bn, pn)
@@ -180,7 +180,7 @@ def test_belief_and_action_equal_the_policy_on_the_same_inputs(ros, checkpoints)
 def test_a_missing_belief_gives_the_safe_action_after_the_timeout(ros, checkpoints):
     ctx, ex, add = ros
     ns = f"/pn_timeout_{os.getpid()}"
-    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(agent=checkpoints["cogol"],
                                                                               input_timeout=0.3)))
     watch = add(Node("watch", context=ctx, namespace=ns))
     spin_until(ex, lambda: False, 0.3)  # no input publishers yet: the policy does not show itself to a sim
@@ -220,8 +220,8 @@ def test_a_missing_belief_gives_the_safe_action_after_the_timeout(ros, checkpoin
 def test_bad_inputs_are_rejected_counted_and_no_nan_is_ever_published(ros, checkpoints):
     ctx, ex, add = ros
     ns = f"/pn_bad_{os.getpid()}"
-    bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"])))
-    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"],
+    bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(agent=checkpoints["cogol"])))
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(agent=checkpoints["cogol"],
                                                                               input_timeout=0.3)))
     watch = add(Node("watch", context=ctx, namespace=ns))
     spin_until(ex, lambda: False, 0.3)  # nothing publishes situations yet: neither node shows its output
@@ -283,10 +283,15 @@ def test_bad_inputs_are_rejected_counted_and_no_nan_is_ever_published(ros, check
 
 
 @pytest.mark.timeout(60)
-def test_a_policy_without_belief_pairs_state_and_situation(ros, checkpoints):
+@pytest.mark.parametrize("name", ["agent", "checkpoint"], ids=["agent", "deprecated-checkpoint"])
+def test_a_policy_without_belief_pairs_state_and_situation(ros, checkpoints, capfd, name):
+    """`agent:=` a policy checkpoint: the node acts with its policy; the deprecated `checkpoint:=` the same, with one
+    warning naming agent."""
     ctx, ex, add = ros
-    ns = f"/pn_situational_{os.getpid()}"
-    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["situational"])))
+    ns = f"/pn_situational_{name}_{os.getpid()}"
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(**{name: checkpoints["situational"]})))
+    warned = capfd.readouterr().err.count(f"parameter checkpoint is deprecated: give -p agent:={checkpoints['situational']}")
+    assert warned == (name == "checkpoint") and pn.cfg.agent == checkpoints["situational"]
     drv = add(Driver(ctx, ns))
     connect(ex, drv, None, pn)
     assert sorted(s.topic_name for s in pn.subscriptions) == [f"{ns}/episode", f"{ns}/situation", f"{ns}/state"]
@@ -304,11 +309,19 @@ def test_a_policy_without_belief_pairs_state_and_situation(ros, checkpoints):
 @pytest.mark.timeout(60)
 def test_nodes_refuse_to_start_with_a_clear_error(checkpoints, tmp_path):
     env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)}
-    runs = {what: subprocess.Popen([sys.executable, "-m", module, "--ros-args", "-p", f"checkpoint:={path}"],
+    runs = {what: subprocess.Popen([sys.executable, "-m", module, "--ros-args", "-p", f"agent:={path}"],
                                    env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             for what, module, path in (("no belief", "policy_node.belief_node", checkpoints["situational"]),
                                        ("missing", "policy_node.policy_node", tmp_path / "none.safetensors"),
                                        ("told z", "policy_node.policy_node", checkpoints["oracle"]))}
+    sit = checkpoints["situational"]  # the agent twice: as agent and by a deprecated alias; no agent at all
+    runs.update({what: subprocess.Popen([sys.executable, "-m", module, "--ros-args", *args], env=env,
+                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                 for what, module, args in (
+                     ("agent and checkpoint", "policy_node.policy_node", ["-p", f"agent:={sit}", "-p", f"checkpoint:={sit}"]),
+                     ("agent and checkpoint, belief", "policy_node.belief_node",
+                      ["-p", f"agent:={checkpoints['cogol']}", "-p", f"checkpoint:={checkpoints['cogol']}"]),
+                     ("no agent", "policy_node.policy_node", []))})
     try:
         out = {what: p.communicate(timeout=45)[0] for what, p in runs.items()}
     finally:
@@ -317,6 +330,30 @@ def test_nodes_refuse_to_start_with_a_clear_error(checkpoints, tmp_path):
     assert runs["no belief"].returncode == 2 and "'situational' policy has no belief" in out["no belief"]
     assert runs["missing"].returncode == 2 and "no such checkpoint file" in out["missing"]
     assert runs["told z"].returncode == 2 and "'oracle' policy acts on z, which no topic carries" in out["told z"]
+    for what in ("agent and checkpoint", "agent and checkpoint, belief"):
+        assert runs[what].returncode == 2, out[what]
+        assert "give the agent once, as agent:=FILE: agent and checkpoint were given" in out[what], out[what]
+    assert runs["no agent"].returncode == 2 and out["no agent"].count("-p agent:=FILE") == 1, out["no agent"]
+
+
+def test_the_agent_parameter_and_its_deprecated_aliases():
+    """One `agent`: a deprecated alias gives the same config (and says which alias it was); agent with an alias, or
+    both aliases, is refused naming what was given."""
+    from policy_node import BeliefNodeConfig, PolicyNodeConfig, deprecation
+
+    for name in ("checkpoint", "rule"):
+        cfg = PolicyNodeConfig(**{name: "x.safetensors"})
+        assert cfg == PolicyNodeConfig(agent="x.safetensors") and cfg.alias == name
+        assert deprecation(cfg) == f"parameter {name} is deprecated: give -p agent:=x.safetensors " \
+                                   "(the file the node acts with, by its kind)"
+    assert deprecation(PolicyNodeConfig(agent="x")) is None and BeliefNodeConfig(checkpoint="x") == BeliefNodeConfig(agent="x")
+    for kw, given in (({"agent": "a", "checkpoint": "b"}, "agent and checkpoint"), ({"agent": "a", "rule": "b"}, "agent and rule"),
+                      ({"checkpoint": "a", "rule": "b"}, "checkpoint and rule"),
+                      ({"agent": "a", "checkpoint": "b", "rule": "c"}, "agent, checkpoint and rule")):
+        with pytest.raises(ValueError, match=f"give the agent once, as agent:=FILE: {given} were given"):
+            PolicyNodeConfig(**kw)
+    with pytest.raises(ValueError, match="agent and checkpoint were given"):
+        BeliefNodeConfig(agent="a", checkpoint="b")
 
 
 def test_rejections_are_logged_once_per_kind_within_the_throttle(ros, capfd):
@@ -338,15 +375,18 @@ def test_rejections_are_logged_once_per_kind_within_the_throttle(ros, capfd):
 
 
 @pytest.mark.timeout(60)
-def test_a_policy_node_runs_a_classical_rule_file(ros, tmp_path):
-    """`-p rule:=FILE` instead of a checkpoint: the node acts with the rule (memory reset per episode tag),
-    equal to the rule stepped offline on the same inputs."""
+@pytest.mark.parametrize("name", ["agent", "rule"], ids=["agent", "deprecated-rule"])
+def test_a_policy_node_runs_a_classical_rule_file(ros, tmp_path, capfd, name):
+    """`-p agent:=FILE` with a rule file: the node acts with the rule (memory reset per episode tag),
+    equal to the rule stepped offline on the same inputs; the deprecated `rule:=FILE` the same, with one warning."""
     from cogol_ros.inventory.rules import load_rule, make_rule, save_rule
 
     ctx, ex, add = ros
-    ns = f"/pn_rule_{os.getpid()}"
+    ns = f"/pn_rule_{name}_{os.getpid()}"
     path = save_rule(make_rule("ewma-order-up-to", {"alpha": 0.3, "theta": 1.5}), tmp_path / "rule.json")
-    add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(rule=str(path), input_timeout=5.0)))
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(**{name: str(path)}, input_timeout=5.0)))
+    assert capfd.readouterr().err.count(f"parameter rule is deprecated: give -p agent:={path}") == (name == "rule")
+    assert pn.active and pn._diag.values["backend"] == "rule"
     lay = layout("inventory")
     drv = add(Node("rule_driver", context=ctx, namespace=ns))
     pubs = {t: drv.create_publisher(msg_type(t), t, qos(t)) for t in ("state", "situation")}
@@ -400,8 +440,8 @@ def test_nodes_refuse_a_sim_of_another_env_with_one_message_each(ros, checkpoint
 
     ctx, ex, add = ros
     ns = f"/pn_mismatch_{os.getpid()}"
-    bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"])))
-    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["cogol"])))
+    bn = add(BeliefNode(context=ctx, namespace=ns, parameter_overrides=params(agent=checkpoints["cogol"])))
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(agent=checkpoints["cogol"])))
     sim = add(sim_node(ctx, ns, env="inventory", episodes=1, env_kwargs="", action_timeout=0.05,
                        z=[30.0, 0.8, 364.0, 0.8, 0.4]))
     assert spin_until(ex, lambda: not bn.active and not pn.active, 30.0), (bn.active, pn.active)
@@ -432,7 +472,7 @@ def test_a_normal_run_logs_no_warning_and_the_sim_logs_its_safe_action_holds(ros
     watch = add(Node("watch", context=ctx, namespace=ns))
     watch.create_subscription(msg_type("episode"), "episode", lambda m: events.append(__import__("json").loads(m.data)),
                               qos("episode"))
-    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(checkpoint=checkpoints["situational"],
+    pn = add(PolicyNode(context=ctx, namespace=ns, parameter_overrides=params(agent=checkpoints["situational"],
                                                                               input_timeout=5.0)))
     sim = add(sim_node(ctx, ns, z=[1.5], episodes=2, length=60, action_timeout=10.0))  # a loaded machine only waits
     assert spin_until(ex, lambda: len(events) >= 2, 30.0)  # the first episode ran on the policy

@@ -196,7 +196,7 @@ def test_a_stop_signal_while_a_node_starts_is_a_quiet_exit(checkpoint, sig):
     from cogol_bringup.stack import executable
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain()))
-    p = subprocess.Popen(executable("policy_node", "belief_node") + ["--ros-args", "-p", f"checkpoint:={checkpoint}",
+    p = subprocess.Popen(executable("policy_node", "belief_node") + ["--ros-args", "-p", f"agent:={checkpoint}",
                                                                       "-r", f"__ns:=/start_stop_{os.getpid()}"],
                          env=env, cwd=REPO, stderr=subprocess.PIPE, text=True)
     try:

@@ -1,9 +1,10 @@
-"""The cogol-ros node stack for full ROS 2 installs: `ros2 launch cogol_bringup cogol.launch.py checkpoint:=PATH`.
+"""The cogol-ros node stack for full ROS 2 installs: `ros2 launch cogol_bringup cogol.launch.py agent:=FILE`.
 
 The processes and their parameters are `cogol_bringup.stack.processes`, the one description `cogol up` starts
 too; the launch arguments are StackConfig's fields (`launch_arguments`, e.g. `z:=[3.0] episodes:=2
-record:=out/bag feed:=process namespace:=/cogol`), read by `cogol_bringup.stack.launch_config` (checkpoint:=
-takes a policy checkpoint or an inventory rule file, as `cogol up` does). What a node's exit does is
+record:=out/bag feed:=process namespace:=/cogol`), read by `cogol_bringup.stack.launch_config` (agent:=
+takes a policy checkpoint, its export or an inventory rule file, as `cogol up` does; `checkpoint:=` is its deprecated
+alias, read with a warning). What a node's exit does is
 `launch_exit`, a pure function of the exit event, the one `cogol up` follows (`stack.on_process_exit`): the
 sim's exit shuts the launch down, with the sim's exit code (0 after its episodes); another node failing shuts it
 down with that node's code; `ros2 launch` then exits with that code. The nodes get the launch process's pid
@@ -26,23 +27,27 @@ except ImportError:  # the launch package is part of a full ROS install, not of 
 
 def launch_arguments() -> list[tuple[str, str, str]]:
     """(name, default as text or None for a required one, description) of each launch argument: the fields
-    of StackConfig ("" for env and env_kwargs means the checkpoint's)."""
+    of StackConfig ("" for env and env_kwargs means the agent's), then the deprecated aliases (`LAUNCH_ALIASES`);
+    the argument an alias stands for defaults to "" (one of the two is required: `launch_config` says so)."""
     import dataclasses
 
-    from cogol_bringup.stack import LAUNCH_ONLY, StackConfig
+    from cogol_bringup.stack import LAUNCH_ALIASES, LAUNCH_ONLY, StackConfig
     from node_runtime.params import field_docs
 
     docs, out = field_docs(StackConfig), []
     for f in dataclasses.fields(StackConfig):
         if f.name in LAUNCH_ONLY:
             continue
-        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+        if f.name in LAUNCH_ALIASES.values():
+            default = ""  # required, but given by its alias too
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             default = None  # required
         elif f.name == "env" or f.default is None or f.default_factory is not dataclasses.MISSING:
-            default = ""  # none, or the checkpoint's
+            default = ""  # none, or the agent's
         else:
             default = str(f.default)
         out.append((f.name, default, docs.get(f.name, "")))
+    out += [(old, "", f"Deprecated alias of {new}: give {new}:=FILE.") for old, new in LAUNCH_ALIASES.items()]
     return out
 
 
@@ -107,9 +112,11 @@ def _nodes(context):
 
     from cogol_bringup.stack import PARENT_ENV, launch_config, processes
 
-    cfg = launch_config({name: context.launch_configurations.get(name) for name, _, _ in launch_arguments()})
+    warnings = []
+    cfg = launch_config({name: context.launch_configurations.get(name) for name, _, _ in launch_arguments()},
+                        warn=warnings.append)
     # no `name`: it would rename every node of a process (the agent runs two); each executable names its own
-    out = []
+    out = [LogInfo(msg=w) for w in warnings]
     for p in processes(cfg):
         node = Node(package=p.package, executable=p.executable, namespace=cfg.namespace, parameters=[p.parameters],
                     output="screen", additional_env={PARENT_ENV: str(os.getpid()), **p.env})
@@ -119,7 +126,7 @@ def _nodes(context):
 
 def generate_launch_description():
     if LaunchDescription is None:
-        raise RuntimeError("the ROS 2 launch package is not installed: use `cogol up CHECKPOINT ...`, which "
+        raise RuntimeError("the ROS 2 launch package is not installed: use `cogol up AGENT ...`, which "
                            "starts the same processes (cogol_bringup.stack.processes)")
     args = [DeclareLaunchArgument(name, description=doc) if default is None else
             DeclareLaunchArgument(name, default_value=default, description=doc)

@@ -176,7 +176,7 @@ def export(checkpoint: str | Path, out_dir: str | Path, seed: int = 0) -> Export
     checkpoint = Path(checkpoint)
     if checkpoint.suffix == ".json":
         raise ExportError(f"{checkpoint}: a classical rule file has no network to export; the policy node runs "
-                          f"it as it is (rule:=FILE)")
+                          f"it as it is (agent:=FILE)")
     policy = Policy.load(checkpoint)
     if not policy.input.deployable:
         raise ExportError(f"{checkpoint}: a {policy.algo!r} policy acts on z, which no topic carries: not deployable")
