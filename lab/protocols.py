@@ -35,3 +35,11 @@ def claim_tests(pairs: Sequence[tuple[dict[str, Any], Sequence[float], Sequence[
         c["p_holm"] = ph
         c["holds"] = bool(c["mean"] > 0 and c["ci95"][0] > 0 and c["ci95_bootstrap"][0] > 0 and ph < 0.05)
     return out
+
+
+def print_claims(claims: list[dict[str, Any]], measure: str, units: str, digits: int = 3) -> None:
+    """One line per tested claim: its mean difference (`measure` says of what), interval, units better, Holm p."""
+    for c in claims:
+        print(f"{c['name']}: {measure} {c['mean']:+.{digits}f}, 95% [{c['ci95'][0]:+.{digits}f}, "
+              f"{c['ci95'][1]:+.{digits}f}], {c['units_better']} of {c['n']} {units} better, Holm p {c['p_holm']:.3g}: "
+              f"{'holds' if c['holds'] else 'not established'}")

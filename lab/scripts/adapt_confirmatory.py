@@ -22,7 +22,7 @@ import numpy as np
 
 from cogol_ros.cli import main as cogol
 from cogol_ros.data.company import generate_company
-from lab.protocols import claim_tests, committed_as_is
+from lab.protocols import claim_tests, committed_as_is, print_claims
 
 ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/adapt-confirmatory/protocol.json"
@@ -105,10 +105,7 @@ def main(argv=None) -> int:
     result = {"protocol": protocol["protocol"], "protocol_file": str(path.relative_to(ROOT)) if a.out is None else str(path),
               "per_target": per_target, **evaluate(per_target, protocol)}
     out.write_text(json.dumps(result, separators=(",", ":")))
-    for c in result["claims"]:
-        print(f"{c['name']}: mean {c['mean']:+.4f} of the most a series could earn, 95% [{c['ci95'][0]:+.4f}, "
-              f"{c['ci95'][1]:+.4f}], {c['units_better']} of {c['n']} series better, Holm p {c['p_holm']:.3g}: "
-              f"{'holds' if c['holds'] else 'not established'}")
+    print_claims(result["claims"], "mean difference as a share of the most a series could earn", "series", 4)
     print(f"wrote {out}")
     return 0
 

@@ -22,7 +22,7 @@ from cogol_ros.envs.lost_sales import LostSalesBatch, capped_base_stock
 from cogol_ros.inventory.agent_files import load_agent_file
 from cogol_ros.inventory.history_replay import Economics, replay
 from cogol_ros.inventory.lost_sales_rules import tune_cbs_at_scale
-from lab.protocols import claim_tests, committed_as_is
+from lab.protocols import claim_tests, committed_as_is, print_claims
 
 ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/change-confirmatory/protocol.json"
@@ -98,10 +98,7 @@ def main(argv=None) -> int:
     out.write_text(json.dumps(result, separators=(",", ":")))
     for name, s in scenarios.items():
         print(f"{name}: " + ", ".join(f"{k} {v:.3f} of the oracle" for k, v in s["relative_to_oracle"].items()))
-    for c in result["claims"]:
-        print(f"{c['name']}: profit - 0.98 x oracle's {c['mean']:+.3f} per period, 95% [{c['ci95'][0]:+.3f}, "
-              f"{c['ci95'][1]:+.3f}], {c['units_better']} of {c['n']} trajectories, Holm p {c['p_holm']:.3g}: "
-              f"{'holds' if c['holds'] else 'not established'}")
+    print_claims(result["claims"], "profit - 0.98 x the oracle's, per period,", "trajectories")
     print(f"wrote {out}")
     return 0
 
