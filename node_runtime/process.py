@@ -41,10 +41,6 @@ EXIT_FAILED = 1
 PR_SET_PDEATHSIG = 1
 
 
-EXIT_GRACE_S = 10.0
-"""Seconds the exit after a finished stop may take before the C backstop prints every stack and exits with 1."""
-
-
 def forced_exit_code(signum: int) -> int:
     """The exit code of a stop the watchdog forced: 128 + the signal, as if the signal had killed the
     process (the shell's convention), so a supervisor tells it from a clean stop (0) or a start error (2)."""
@@ -113,18 +109,10 @@ def ignore_stop_signals() -> None:
     second Ctrl-C 50-150 ms after the first (a user pressing twice, or the terminal's and the launcher's copy)
     turned a clean stop into a death by signal. An ignored signal stays ignored through finalisation; the
     watchdog armed by the first signal still ends an exit that hangs."""
-    import faulthandler
     import signal
-    import sys
 
     for name in STOP_SIGNALS:
         signal.signal(getattr(signal, name), signal.SIG_IGN)
-    if _STOP["armed"]:
-        # the stop itself is done: the exit (Python's finalisation, where the daemon watchdog thread no longer
-        # runs, and the DDS teardown in it) gets its own deadline for the C backstop instead of what the stop left
-        # of STOP_GRACE_S + 2.5 (a stop that took 12 s on a loaded machine left a normal exit 5 s: exit code 1)
-        faulthandler.cancel_dump_traceback_later()
-        faulthandler.dump_traceback_later(EXIT_GRACE_S, exit=True, file=sys.stderr)
 
 
 def install_stop_signals() -> None:
