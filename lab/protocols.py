@@ -2,6 +2,8 @@
 is (claims fixed before their results), and test a list of claims with Holm over them."""
 from __future__ import annotations
 
+import argparse
+import json
 import subprocess
 from pathlib import Path
 from typing import Any, Sequence
@@ -43,3 +45,17 @@ def print_claims(claims: list[dict[str, Any]], measure: str, units: str, digits:
         print(f"{c['name']}: {measure} {c['mean']:+.{digits}f}, 95% [{c['ci95'][0]:+.{digits}f}, "
               f"{c['ci95'][1]:+.{digits}f}], {c['units_better']} of {c['n']} {units} better, Holm p {c['p_holm']:.3g}: "
               f"{'holds' if c['holds'] else 'not established'}")
+
+
+def open_protocol(description: str, default: Path, argv=None) -> tuple[Path, dict[str, Any], Path]:
+    """A confirmatory script's command line: (protocol path, protocol, result path). `--protocol` defaults to
+    `default`; without `--out` (tests: a tiny protocol elsewhere) the result goes beside the protocol, which must be
+    committed as it is (claims fixed before the results)."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--protocol", default=str(default))
+    ap.add_argument("--out", default=None, help="result file (default result.json beside the protocol)")
+    a = ap.parse_args(argv)
+    path = Path(a.protocol)
+    if a.out is None and not committed_as_is(path):
+        raise SystemExit(f"{path}: commit the protocol as it is before its run (claims fixed before the results)")
+    return path, json.loads(path.read_text()), Path(a.out) if a.out else path.with_name("result.json")

@@ -13,7 +13,6 @@ run a protocol file that is not committed as it is (a claim changed after the fa
 """
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 from pathlib import Path
@@ -22,7 +21,7 @@ import numpy as np
 
 from cogol_ros.cli import main as cogol
 from cogol_ros.data.company import generate_company
-from lab.protocols import claim_tests, committed_as_is, print_claims
+from lab.protocols import claim_tests, open_protocol, print_claims
 
 ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/adapt-confirmatory/protocol.json"
@@ -89,20 +88,12 @@ def evaluate(per_target: dict[str, dict], protocol: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--protocol", default=str(PROTOCOL))
-    ap.add_argument("--out", default=None, help="result file (default result.json beside the protocol)")
-    a = ap.parse_args(argv)
-    path = Path(a.protocol)
-    if a.out is None and not committed_as_is(path):
-        raise SystemExit(f"{path}: commit the protocol as it is before its run (claims fixed before the results)")
-    protocol = json.loads(path.read_text())
-    out = Path(a.out) if a.out else path.with_name("result.json")
+    path, protocol, out = open_protocol(__doc__.splitlines()[0], PROTOCOL, argv)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         per_target = {name: run_target(name, hist, protocol, folder)
                       for name, hist in warehouse_files(protocol, folder).items()}
-    result = {"protocol": protocol["protocol"], "protocol_file": str(path.relative_to(ROOT)) if a.out is None else str(path),
+    result = {"protocol": protocol["protocol"], "protocol_file": str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
               "per_target": per_target, **evaluate(per_target, protocol)}
     out.write_text(json.dumps(result, separators=(",", ":")))
     print_claims(result["claims"], "mean difference as a share of the most a series could earn", "series", 4)

@@ -11,7 +11,6 @@ writes elsewhere and skips that check.
 """
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -22,7 +21,7 @@ from cogol_ros.envs.lost_sales import LostSalesBatch, capped_base_stock
 from cogol_ros.inventory.agent_files import load_agent_file
 from cogol_ros.inventory.history_replay import Economics, replay
 from cogol_ros.inventory.lost_sales_rules import tune_cbs_at_scale
-from lab.protocols import claim_tests, committed_as_is, print_claims
+from lab.protocols import claim_tests, open_protocol, print_claims
 
 ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/change-confirmatory/protocol.json"
@@ -80,21 +79,13 @@ def run_scenario(name: str, spec: dict, protocol: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--protocol", default=str(PROTOCOL))
-    ap.add_argument("--out", default=None, help="result file (default result.json beside the protocol)")
-    a = ap.parse_args(argv)
-    path = Path(a.protocol)
-    if a.out is None and not committed_as_is(path):
-        raise SystemExit(f"{path}: commit the protocol as it is before its run (claims fixed before the results)")
-    protocol = json.loads(path.read_text())
+    path, protocol, out = open_protocol(__doc__.splitlines()[0], PROTOCOL, argv)
     scenarios = {name: run_scenario(name, spec, protocol) for name, spec in protocol["scenarios"].items()}
     pairs = []
     for c in protocol["claims"]:
         prof = scenarios[c["scenario"]]["profit_per_period"]
         pairs.append((dict(c), prof[c["agent"]], [0.98 * x for x in prof["oracle"]]))
     result = {"protocol": protocol["protocol"], "scenarios": scenarios, "claims": claim_tests(pairs)}
-    out = Path(a.out) if a.out else path.with_name("result.json")
     out.write_text(json.dumps(result, separators=(",", ":")))
     for name, s in scenarios.items():
         print(f"{name}: " + ", ".join(f"{k} {v:.3f} of the oracle" for k, v in s["relative_to_oracle"].items()))
