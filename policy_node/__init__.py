@@ -48,8 +48,9 @@ class PolicyNodeConfig:
     export` folder or actor.onnx (run on `backend`), or an agent with its own memory: a rule file (.json) or a
     (scaled-)hindsight policy checkpoint (cogol_ros.inventory.agent_files). Loaded at configure."""
     backend: str = "auto"
-    """Inference runtime of a policy checkpoint: torch (a .safetensors checkpoint), onnx (an export, onnxruntime, no
-    torch) or auto (by what agent is)."""
+    """Inference runtime of a policy checkpoint: torch (a .safetensors checkpoint), onnx (an export on onnxruntime, no
+    torch), numpy (an export on numpy alone, ~30 MB less resident) or auto (torch for a checkpoint; for an export onnx
+    where onnxruntime is installed, else numpy)."""
     input_timeout: float = 0.25
     """Seconds a state waits for its situation (and belief) before it is answered with the safe action."""
     max_pending: int = 32
@@ -90,8 +91,9 @@ class BeliefNodeConfig:
     runs: the policy node's agent (an agent with its own memory, a rule file, has no belief node). Loaded at
     configure."""
     backend: str = "auto"
-    """Inference runtime: torch (a .safetensors checkpoint), onnx (an export, onnxruntime, no torch) or auto (by
-    what agent is)."""
+    """Inference runtime: torch (a .safetensors checkpoint), onnx (an export on onnxruntime, no torch), numpy (an
+    export on numpy alone, ~30 MB less resident) or auto (torch for a checkpoint; for an export onnx where
+    onnxruntime is installed, else numpy)."""
     autostart: bool = True
     """Configure and activate at start (true), or wait unconfigured for `ros2 lifecycle set` (false)."""
     checkpoint: str = ""
@@ -139,8 +141,8 @@ def _check_layout(path: str, meta: dict, carried: dict | None = None):
 
 
 def load_policy(path: str, backend: str = "auto", needs: tuple[str, ...] | None = None):
-    """The checkpoint's (or export's) policy on its backend (`cogol_ros.learn.backends`: torch `Policy` or
-    onnxruntime `OnnxPolicy`, one thread) and the message `Layout` of its env, or ValueError when they
+    """The checkpoint's (or export's) policy on its backend (`cogol_ros.learn.backends`: torch `Policy`,
+    onnxruntime `OnnxPolicy` or numpy `NumpyPolicy`, one thread) and the message `Layout` of its env, or ValueError when they
     disagree (a checkpoint of an env whose channels changed since it was trained)."""
     from cogol_ros.learn import backends
 

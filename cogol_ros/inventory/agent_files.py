@@ -1,6 +1,7 @@
 """Agents that keep their own memory of the situations, read from their files: a classical rule file (JSON,
 `rules.load_rule`, the seasonal warehouse's rules and the lost-sales CBS) or a hindsight policy checkpoint
-(`hindsight_po.HindsightPolicy`, kind "hindsight-policy").
+(`hindsight_po.HindsightPolicy`, kind "hindsight-policy"; `scaled_hindsight.ScaledHindsightPolicy`; the seasonal
+warehouse's `seasonal_hindsight.SeasonalHindsightPolicy`).
 
 Why one reader: the policy node, `cogol up`, the launch file and `cogol eval` run such an agent the same way (on
 (state, situation), stepped once per step and reset per episode, no belief node), so each asks `is_agent_file`
@@ -15,7 +16,7 @@ from typing import Any
 
 from cogol_ros.inventory.agent_meta import situational_input, spec_meta  # noqa: F401  (the agents' header)
 
-AGENT_KINDS = ("hindsight-policy", "scaled-hindsight-policy")
+AGENT_KINDS = ("hindsight-policy", "scaled-hindsight-policy", "seasonal-hindsight-policy")
 """The checkpoint kinds (cogol_ros.learn.checkpoint headers) that are memoryful agents, not `Policy` files."""
 
 
@@ -54,5 +55,9 @@ def load_agent_file(path: str | Path, num_streams: int = 1) -> Any:
         from cogol_ros.inventory.scaled_hindsight import ScaledHindsightPolicy
 
         return ScaledHindsightPolicy.load(path, num_streams)
+    if kind == "seasonal-hindsight-policy":
+        from cogol_ros.inventory.seasonal_hindsight import SeasonalHindsightPolicy
+
+        return SeasonalHindsightPolicy.load(path, num_streams)
     raise ValueError(f"{path}: neither a rule file (.json) nor a checkpoint of kind {', '.join(AGENT_KINDS)} "
                      f"(its kind: {kind!r})")

@@ -1,45 +1,68 @@
-"""Which runtime a deployed policy acts on: torch (`Policy`, a .safetensors checkpoint) or onnxruntime
-(`OnnxPolicy`, a `cogol export` folder or graph).
+"""Which runtime a deployed policy acts on: torch (`Policy`, a .safetensors checkpoint), onnxruntime (`OnnxPolicy`,
+a `cogol export` folder or graph) or numpy alone (`NumpyPolicy`, the same export evaluated without onnxruntime).
 
-The nodes ask here (`backend:=auto|torch|onnx`), so a node given an export never imports torch, and a
-machine without torch runs an export with nothing else installed than numpy and onnxruntime.
+The nodes ask here (`backend:=auto|torch|onnx|numpy`), so a node given an export never imports torch, and a
+machine without torch runs an export with nothing else installed than numpy (and onnxruntime, for backend onnx).
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 from typing import Any
 
 from cogol_ros.learn.onnx_policy import is_export
 
-BACKENDS = ("auto", "torch", "onnx")
-"""auto: onnx for an export, torch for a checkpoint."""
+BACKENDS = ("auto", "torch", "onnx", "numpy")
+"""auto: torch for a checkpoint; for an export onnx where onnxruntime is installed, else numpy."""
+EXPORT_BACKENDS = ("onnx", "numpy")
+"""The backends that run an export (`cogol export`); torch runs the checkpoint."""
+
+
+def onnxruntime_installed() -> bool:
+    """Whether onnxruntime can be found here (looked up, not imported: an import costs a node ~20 MB)."""
+    try:
+        return importlib.util.find_spec("onnxruntime") is not None
+    except (ImportError, ValueError):
+        return False
 
 
 def resolve(path: str | Path, backend: str = "auto") -> str:
-    """The backend ("torch" or "onnx") that runs `path`, or a ValueError saying what to give instead."""
+    """The backend ("torch", "onnx" or "numpy") that runs `path`, or a ValueError saying what to give instead."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     export = is_export(path)
     if backend == "auto":
-        return "onnx" if export else "torch"
-    if backend == "onnx" and not export:
-        raise ValueError(f"backend onnx runs an export, and {path} is none: write one with "
+        return ("onnx" if onnxruntime_installed() else "numpy") if export else "torch"
+    if backend in EXPORT_BACKENDS and not export:
+        raise ValueError(f"backend {backend} runs an export, and {path} is none: write one with "
                          f"`cogol export {path} --out DIR` and give DIR (or its actor.onnx)")
     if backend == "torch" and export:
-        raise ValueError(f"{path} is an ONNX export: backend torch runs the .safetensors checkpoint it came from")
+        raise ValueError(f"{path} is an ONNX export: backend torch runs the .safetensors checkpoint it came from "
+                         f"(backends {' and '.join(EXPORT_BACKENDS)} run the export)")
     return backend
 
 
 def load(path: str | Path, backend: str = "auto", num_streams: int = 1, threads: int | None = None,
          needs: tuple[str, ...] | None = None) -> Any:
-    """The policy of `path` on its backend (`resolve`). `threads` caps the runtime's threads (a node: 1);
-    `needs`: the onnx graphs the caller runs ("actor", "encoder_step"; default what the input needs)."""
+    """The policy of `path` on its backend (`resolve`; auto falls back to numpy where onnxruntime is found but does
+    not import). `threads` caps the runtime's threads (a node: 1; numpy's BLAS threads nothing this small);
+    `needs`: the export's graphs the caller runs ("actor", "encoder_step"; default what the input needs)."""
     kind = resolve(path, backend)
     if kind == "onnx":
         from cogol_ros.learn.onnx_policy import OnnxPolicy
 
-        return OnnxPolicy.load(path, num_streams, threads=threads, needs=needs)
+        try:
+            return OnnxPolicy.load(path, num_streams, threads=threads, needs=needs)
+        except ImportError as e:  # found but not importable (a broken or blocked install)
+            if backend != "auto":
+                raise ValueError(f"{path}: onnxruntime cannot be imported here ({e}): run the export with "
+                                 f"backend:=numpy, or install onnxruntime") from None
+            kind = "numpy"
+    if kind == "numpy":
+        from cogol_ros.learn.numpy_policy import NumpyPolicy
+
+        return NumpyPolicy.load(path, num_streams, threads=threads, needs=needs)
     try:
         import torch
     except ImportError:
