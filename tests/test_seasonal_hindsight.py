@@ -134,3 +134,20 @@ def test_averages_start_at_the_first_demand():
     avg = DemandAverages(2)
     avg.observe(np.array([3.0, 300.0]))
     assert np.allclose(avg.avg, [[3.0] * 4, [300.0] * 4]) and np.allclose(avg.base, [3.0, 300.0])
+
+
+def test_with_cogols_belief_it_saves_whole_and_stays_scale_free(tmp_path):
+    cfg = SeasonalHindsightConfig(episodes=1, envs=8, episode_length=30, window=15,
+                                  belief="cogol_ros/assets/inventory_cogol.safetensors")
+    path = train(cfg, tmp_path / "run", progress=False)
+    agent = SeasonalHindsightPolicy.load(path, num_streams=8, max_order=1e9)
+    assert agent.vae is not None and agent.net.net[0].in_features == IN_DIM + agent.vae.belief_dim
+    with torch.no_grad():
+        for p in agent.net.parameters():
+            p.add_(0.3 * torch.randn_like(p))  # read the belief, not the start's zeros
+    small, orders_small, _ = _episode(agent)
+    _, orders_large, _ = _episode(agent, scale=1000.0)
+    assert np.allclose(orders_small, orders_large, rtol=1e-4, atol=1e-6)
+    agent.save(tmp_path / "again.safetensors")
+    again = SeasonalHindsightPolicy.load(tmp_path / "again.safetensors", num_streams=8, max_order=1e9)
+    assert np.allclose(_episode(again)[1], orders_small)

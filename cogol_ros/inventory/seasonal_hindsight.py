@@ -182,6 +182,39 @@ class ResidualNet(nn.Module):
         return self.net(x)[:, 0].clamp(-3.0, 3.0)
 
 
+def belief_vae(path: str | Path):
+    """The context VAE of a COGOL policy file of the 1-SKU seasonal warehouse (situation: demand, calendar)."""
+    from cogol_ros.learn.policy import Policy
+
+    vae = Policy.load(path).vae
+    if vae is None or vae.config.situation_dim != 3:
+        raise ValueError(f"{path}: a belief needs a COGOL policy file of the 1-SKU seasonal warehouse (a VAE over "
+                         f"demand_0, calendar_cos, calendar_sin)")
+    return vae.eval()
+
+
+class Beliefs:
+    """COGOL's streaming belief per SKU stream, fed the demand in units of the stream's slow average x `level`."""
+
+    def __init__(self, vae, n: int, level: float):
+        from cogol_ros.learn.belief import StreamingBelief
+
+        self.stream, self.level = StreamingBelief(vae, n), float(level)
+
+    @property
+    def dim(self) -> int:
+        return self.stream.dim
+
+    def reset(self, idx=None) -> None:
+        self.stream.reset(idx)
+
+    def update(self, demand: np.ndarray, averages: "DemandAverages", today: np.ndarray) -> np.ndarray:
+        """The beliefs (n, dim) after today's demand (`averages` has observed it)."""
+        scaled = np.maximum(demand, 0.0) * self.level / (averages.avg[:, 0] + TINY)
+        angle = 2 * np.pi * np.asarray(today) / DAYS_PER_YEAR
+        return self.stream.update(np.column_stack([scaled, np.cos(angle), np.sin(angle)])).astype(np.float32)
+
+
 @dataclass
 class SeasonalHindsightConfig:
     """One training run (every field saved in its checkpoint)."""
@@ -197,10 +230,17 @@ class SeasonalHindsightConfig:
     lr: float = 2e-3
     save_every: int = 10
     seed: int = 0
+    belief: str | None = None
+    """A COGOL policy file of the 1-SKU seasonal warehouse (e.g. cogol_ros/assets/inventory_cogol.safetensors): its
+    VAE streams a belief per SKU from the situation with the demand in units of the SKU's slow average x
+    `belief_level` (so the belief sees every scale as its training levels), and the belief is an input."""
+    belief_level: float = 15.0
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
         SeasonFamily.of(self.family)
+        if not self.belief_level > 0:
+            raise ValueError(f"SeasonalHindsightConfig.belief_level must be > 0, got {self.belief_level}")
         for name in ("episodes", "envs", "episode_length", "window", "save_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SeasonalHindsightConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -242,9 +282,11 @@ class SeasonalPlant:
 
 
 def run_episode(net: ResidualNet, cfg: SeasonalHindsightConfig, rng: np.random.Generator,
-                opt: torch.optim.Optimizer | None = None, drawn: dict[str, np.ndarray] | None = None) -> float:
-    """One batch of episodes (of the family, or the given `drawn` paths); with `opt`, a gradient step every `window`
-    days. Returns the mean loss: minus the profit per day, in units of each path's level."""
+                opt: torch.optim.Optimizer | None = None, drawn: dict[str, np.ndarray] | None = None,
+                vae=None) -> float:
+    """One batch of episodes (of the family, or the given `drawn` paths; with `vae`, its belief an input); with `opt`,
+    a gradient step every `window` days. Returns the mean loss: minus the profit per day, in units of each path's
+    level."""
     if drawn is None:
         drawn = SeasonFamily.of(cfg.family).sample(cfg.envs, cfg.episode_length, rng)
     n, length = drawn["demand"].shape
@@ -253,6 +295,7 @@ def run_episode(net: ResidualNet, cfg: SeasonalHindsightConfig, rng: np.random.G
     lead = drawn["lead_time"]
     ratio = (1.0 - drawn["unit_cost"] + drawn["goodwill"]) / drawn["holding"]
     norm = torch.as_tensor(drawn["level"], dtype=torch.float32)
+    beliefs = Beliefs(vae, n, cfg.belief_level) if vae is not None else None
     total, losses = 0, []
     for t0 in range(0, length, cfg.window):
         plant.detach()
@@ -260,7 +303,10 @@ def run_episode(net: ResidualNet, cfg: SeasonalHindsightConfig, rng: np.random.G
         for t in range(t0, min(t0 + cfg.window, length)):
             d = drawn["demand"][:, t]
             avg.observe(d)
-            x = torch.from_numpy(avg.inputs((drawn["day0"] + t + 1) % DAYS_PER_YEAR, lead, ratio))
+            x = avg.inputs((drawn["day0"] + t + 1) % DAYS_PER_YEAR, lead, ratio)
+            if beliefs is not None:
+                x = np.column_stack([x, beliefs.update(d, avg, (drawn["day0"] + t) % DAYS_PER_YEAR)])
+            x = torch.from_numpy(x)
             target = torch.as_tensor((lead + 1) * avg.base, dtype=torch.float32) * torch.exp(net(x))
             q = torch.relu(target - plant.position)
             chunk.append(-plant.step(q, torch.as_tensor(d, dtype=torch.float32)) / norm)
@@ -279,12 +325,14 @@ def train(cfg: SeasonalHindsightConfig, out_dir: str | Path, progress: bool = Tr
     if finished is not None:
         return finished
     torch.manual_seed(cfg.seed)
-    net = ResidualNet(IN_DIM, cfg.hidden, cfg.theta0)
+    vae = belief_vae(cfg.belief) if cfg.belief else None
+    net = ResidualNet(IN_DIM + (vae.belief_dim if vae is not None else 0), cfg.hidden, cfg.theta0)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     history = train_episodes(out, want, net, opt, cfg.episodes, cfg.save_every, cfg.seed,
-                             lambda ep: cosine_lr(cfg.lr, ep, cfg.episodes), lambda rng: run_episode(net, cfg, rng, opt),
+                             lambda ep: cosine_lr(cfg.lr, ep, cfg.episodes),
+                             lambda rng: run_episode(net, cfg, rng, opt, vae=vae),
                              "seasonal-hindsight-resume", "seasonal hindsight", progress)
-    SeasonalHindsightPolicy(net, cfg).save(out / "policy.safetensors")
+    SeasonalHindsightPolicy(net, cfg, vae=vae).save(out / "policy.safetensors")
     (out / "train.json").write_text(json.dumps({"config": want, "history": history}, separators=(",", ":")))
     return out / "policy.safetensors"
 
@@ -297,8 +345,8 @@ class SeasonalHindsightPolicy:
     algo = "seasonal-hindsight"
 
     def __init__(self, net: ResidualNet, cfg: SeasonalHindsightConfig, num_streams: int = 1, num_skus: int = 1,
-                 lead_time: int = 2, max_order: float = MAX_ORDER, config: InventoryConfig | None = None):
-        self.net, self.cfg = net.eval(), cfg
+                 lead_time: int = 2, max_order: float = MAX_ORDER, config: InventoryConfig | None = None, vae=None):
+        self.net, self.cfg, self.vae = net.eval(), cfg, vae
         self.num_streams, self.num_skus, self.lead_time = int(num_streams), int(num_skus), int(lead_time)
         self.economics = config or InventoryConfig()
         self.env_kwargs = {"action": "order_quantity", "num_skus": self.num_skus, "lead_time": self.lead_time,
@@ -323,14 +371,19 @@ class SeasonalHindsightPolicy:
 
     def with_streams(self, n: int) -> "SeasonalHindsightPolicy":
         return SeasonalHindsightPolicy(self.net, self.cfg, n, self.num_skus, self.lead_time,
-                                       self.env_kwargs["max_order"], self.economics)
+                                       self.env_kwargs["max_order"], self.economics, self.vae)
 
     def reset(self, idx=None) -> None:
+        n = self.num_streams * self.num_skus
         if idx is None:
-            self.averages = DemandAverages(self.num_streams * self.num_skus)
+            self.averages = DemandAverages(n)
+            self.beliefs = Beliefs(self.vae, n, self.cfg.belief_level) if self.vae is not None else None
             return
         rows = np.arange(self.num_streams)[idx]
-        self.averages.reset((rows[:, None] * self.num_skus + np.arange(self.num_skus)[None, :]).ravel())
+        streams = (rows[:, None] * self.num_skus + np.arange(self.num_skus)[None, :]).ravel()
+        self.averages.reset(streams)
+        if self.beliefs is not None:
+            self.beliefs.reset(streams)
 
     def update_belief(self, situation) -> np.ndarray:
         return np.zeros((self.num_streams, 0))
@@ -344,10 +397,14 @@ class SeasonalHindsightPolicy:
             raise ValueError(f"{self.algo}: state must be finite ({n}, {self.spec.state_dim}), got {s.shape}")
         if c.shape != (n, self.spec.situation_dim) or not np.all(np.isfinite(c)):
             raise ValueError(f"{self.algo}: situation must be finite ({n}, {self.spec.situation_dim}), got {c.shape}")
-        self.averages.observe(np.maximum(c[:, :k], 0.0).ravel())
-        tomorrow = np.repeat((calendar_day(c) + 1) % DAYS_PER_YEAR, k)
+        demand = np.maximum(c[:, :k], 0.0).ravel()
+        self.averages.observe(demand)
+        today = np.repeat(calendar_day(c), k)
         lead = np.full(n * k, self.lead_time)
-        x = torch.from_numpy(self.averages.inputs(tomorrow, lead, np.full(n * k, self.ratio)))
+        x = self.averages.inputs((today + 1) % DAYS_PER_YEAR, lead, np.full(n * k, self.ratio))
+        if self.beliefs is not None:
+            x = np.column_stack([x, self.beliefs.update(demand, self.averages, today)])
+        x = torch.from_numpy(x)
         with torch.inference_mode():
             o = self.net(x).double().numpy()
         target = (self.lead_time + 1) * self.averages.base * np.exp(o)
@@ -357,9 +414,14 @@ class SeasonalHindsightPolicy:
     __call__ = step
 
     def save(self, path: Path) -> None:
-        checkpoint.save(path, {f"net.{k}": v for k, v in self.net.state_dict().items()},
-                        {"algo": self.algo, "config": json.loads(json.dumps(asdict(self.cfg), default=list)),
-                         "in_dim": IN_DIM, "env_kwargs": self.env_kwargs}, kind="seasonal-hindsight-policy")
+        """The network and, with a belief, the VAE (the file is the whole agent)."""
+        tensors = {f"net.{k}": v for k, v in self.net.state_dict().items()}
+        meta = {"algo": self.algo, "config": json.loads(json.dumps(asdict(self.cfg), default=list)),
+                "in_dim": self.net.net[0].in_features, "env_kwargs": self.env_kwargs}
+        if self.vae is not None:
+            tensors.update({f"vae.{k}": v for k, v in self.vae.state_dict().items()})
+            meta["vae"] = json.loads(json.dumps(asdict(self.vae.config), default=list))
+        checkpoint.save(path, tensors, meta, kind="seasonal-hindsight-policy")
 
     @classmethod
     def load(cls, path: str | Path, num_streams: int = 1, **env_kwargs) -> "SeasonalHindsightPolicy":
@@ -368,8 +430,15 @@ class SeasonalHindsightPolicy:
         cfg = SeasonalHindsightConfig(**meta["config"])
         net = ResidualNet(int(meta["in_dim"]), cfg.hidden, cfg.theta0)
         net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+        vae = None
+        if "vae" in meta:
+            from cogol_ros.learn.vae import ContextVAE, VAEConfig
+
+            vae = ContextVAE(VAEConfig(**meta["vae"]))
+            vae.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("vae.")})
+            vae.eval()
         saved = {k: v for k, v in meta.get("env_kwargs", {}).items() if k in ("num_skus", "lead_time", "max_order")}
-        return cls(net, cfg, num_streams, **{**saved, **env_kwargs})
+        return cls(net, cfg, num_streams, **{**saved, **env_kwargs}, vae=vae)
 
 
 def replay_paths(demand: np.ndarray, days: np.ndarray, episodes: int, length: int, lead_time: int,
@@ -403,7 +472,7 @@ def adapt(policy: SeasonalHindsightPolicy, demand: np.ndarray, days: np.ndarray,
     for ep in range(episodes):
         rng = np.random.default_rng([seed, ep])
         drawn = replay_paths(demand, days, envs, run_cfg.episode_length, policy.lead_time, policy.economics, rng)
-        losses.append(run_episode(net, run_cfg, rng, opt, drawn))
+        losses.append(run_episode(net, run_cfg, rng, opt, drawn, policy.vae))
     out = policy.with_streams(policy.num_streams)
     out.net = net.eval()
     return out, losses
