@@ -1,9 +1,12 @@
-"""The belief and policy nodes on torch against onnxruntime, in one run: resident memory, start-up time to the
-first action, CPU per step.
+"""The belief and policy nodes on torch, onnxruntime and numpy alone, in one run: resident memory, start-up time to
+the first action, CPU per step.
 
 For each backend the lockstep stack (`cogol_bringup.stack.up`, shipped tracking COGOL checkpoint, or its
-`cogol export` for onnx) runs about `--steps` steps while a monitor (bench_loop's, plus this script's samples)
-listens. Per node process:
+`cogol export` for onnx and numpy) runs about `--steps` steps while a monitor (bench_loop's, plus this script's
+samples) listens. The numpy run is the stack on a machine without onnxruntime: its processes see an `onnxruntime`
+that fails to import (a PYTHONPATH entry), so the nodes' backend auto runs the export on numpy (`NumpyPolicy`);
+each node's /proc/<pid>/maps is read while it steps, and the libraries of torch and onnxruntime it has mapped are
+reported (`mapped`: none for numpy), so a run on the wrong runtime shows. Per node process:
   rss_mb      resident set size (VmRSS of /proc/<pid>/status), the median of the samples taken while it steps
   ready_s     seconds from the processes' start to the node's output on the ROS graph (belief node: `belief`
               advertised; policy node: `action` advertised): import, checkpoint load, configure, activate
@@ -13,9 +16,12 @@ decides it), and the loop period p50. Per backend once more, the launcher as a u
 a process of its own) on the checkpoint or the export for one episode, its VmRSS sampled every 0.1 s while its nodes
 run (`launcher_rss_mb`: median and max; issue 33's aim for the export: <= 100 MB). Before the stacks, in this process: the cost of one `update_belief` and one
 `act_from` call (one stream, the inputs of a recorded tracking episode) on torch's modules (`Policy.load`), traced
-(`Policy.load(traced=True)`, what a torch node runs) and onnxruntime (`OnnxPolicy`), `--calls` of each, taken in
-turn call by call, p50 of the wall time per call (on a shared machine the minimum-noise figure). Backends run in turn, `--repeats` times each (ABAB...: load drifts on a
-shared machine); each figure is the median over the repeats, and every ratio onnx / torch is of those medians.
+(`Policy.load(traced=True)`, what a torch node runs), onnxruntime (`OnnxPolicy`) and numpy (`NumpyPolicy`), `--calls`
+of each, taken in turn call by call, p50 of the wall time per call (on a shared machine the minimum-noise figure).
+Backends run in turn, `--repeats` times each (ABCABC...: load drifts on a shared machine); each figure is the median
+over the repeats, and every ratio (onnx / torch, numpy / torch, numpy / onnx) is of those medians. Last, the anchor:
+the bare `python -c 'import rclpy, numpy; rclpy.init(); n = rclpy.create_node("x")'` process's VmRSS (`anchor_mb`,
+median of `--repeats` processes), what any rclpy node with numpy holds before its own code.
 
     .venv/bin/python bench/bench_deploy.py [--steps 2000] [--repeats 2] [--calls 3000] [--compose] [--checkpoint PATH]
 
@@ -42,7 +48,12 @@ _spec = importlib.util.spec_from_file_location("bench_loop", REPO / "bench" / "b
 bench_loop = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bench_loop)
 
-BACKENDS = ("torch", "onnx")
+BACKENDS = ("torch", "onnx", "numpy")
+RATIOS = (("onnx", "torch"), ("numpy", "torch"), ("numpy", "onnx"))
+RUNTIME_LIBS = {"torch": "libtorch", "onnxruntime": "onnxruntime"}
+"""Runtime -> a name part of its shared libraries in /proc/<pid>/maps."""
+ANCHOR = 'import rclpy, numpy; rclpy.init(); n = rclpy.create_node("x")'
+"""The bare rclpy node with numpy: the floor under any node's memory."""
 OUTPUT = {"belief": "belief", "policy": "action"}
 """The topic whose advertisement says a node is up (configured, active, its gate passed)."""
 GRAPH_NAMES = {"belief": "belief_node", "policy": "policy_node"}
@@ -71,6 +82,7 @@ class DeployMonitor(bench_loop.Monitor):
         self.first_action: float | None = None
         self.ready: dict[str, float] = {}
         self.rss: dict[str, list[int]] = {}
+        self.mapped: dict[str, list[str]] = {}
         self.node.create_subscription(bench_loop.msg_type("action"), "action", self._on_action,
                                       bench_loop.qos("action"))
 
@@ -108,8 +120,54 @@ class DeployMonitor(bench_loop.Monitor):
                 continue
             try:
                 self.rss.setdefault(name, []).append(rss_kb(Path(f"/proc/{pid}/status").read_text()))
+                if name not in self.mapped:
+                    self.mapped[name] = mapped_runtimes(Path(f"/proc/{pid}/maps").read_text())
             except OSError:
                 continue
+
+
+def mapped_runtimes(maps: str) -> list[str]:
+    """The runtimes (`RUNTIME_LIBS`) whose shared libraries a /proc/<pid>/maps text shows mapped."""
+    return sorted(rt for rt, lib in RUNTIME_LIBS.items() if lib in maps)
+
+
+def anchor_rss(repeats: int) -> float | None:
+    """Median VmRSS (MB) of `ANCHOR` processes, read by each of itself once its node exists."""
+    import subprocess
+
+    code = ANCHOR + "; print(open('/proc/self/status').read())"
+    values = []
+    for _ in range(repeats):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+        if out.returncode == 0:
+            values.append(rss_kb(out.stdout) / 1024)
+    return median_or_none(values)
+
+
+def onnxruntime_blocker(folder: Path) -> str:
+    """A PYTHONPATH entry under which `import onnxruntime` fails: the processes of a machine without it."""
+    (folder / "onnxruntime").mkdir(parents=True, exist_ok=True)
+    (folder / "onnxruntime" / "__init__.py").write_text("raise ImportError('onnxruntime is not installed here "
+                                                         "(bench_deploy: the numpy run)')\n")
+    return str(folder)
+
+
+class without_onnxruntime:
+    """The environment's PYTHONPATH with `onnxruntime_blocker` first, while the numpy run's processes start."""
+
+    def __init__(self, folder: Path | None):
+        self.folder = folder
+
+    def __enter__(self):
+        self.saved = os.environ.get("PYTHONPATH")
+        if self.folder is not None:
+            os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [onnxruntime_blocker(self.folder), self.saved]))
+
+    def __exit__(self, *exc):
+        if self.saved is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = self.saved
 
 
 def call_costs(checkpoint: str, export_dir: str, calls: int, seed: int = 0) -> dict:
@@ -118,12 +176,13 @@ def call_costs(checkpoint: str, export_dir: str, calls: int, seed: int = 0) -> d
     import torch
 
     from cogol_ros.envs import make_vec
+    from cogol_ros.learn.numpy_policy import NumpyPolicy
     from cogol_ros.learn.onnx_policy import OnnxPolicy
     from cogol_ros.learn.policy import Policy
 
     torch.set_num_threads(1)
     runtimes = {"torch": Policy.load(checkpoint), "traced": Policy.load(checkpoint, traced=True),
-                "onnx": OnnxPolicy.load(export_dir, threads=1)}
+                "onnx": OnnxPolicy.load(export_dir, threads=1), "numpy": NumpyPolicy.load(export_dir)}
     ref = runtimes["torch"]
     env = make_vec(ref.meta["env"], num_envs=1, z=[3.0], autoreset=False, **ref.meta.get("env_kwargs", {}))
     obs, _ = env.reset(seed=seed)
@@ -148,13 +207,14 @@ def call_costs(checkpoint: str, export_dir: str, calls: int, seed: int = 0) -> d
     out = {name: {what: float(np.percentile(times[(name, what)], 50)) / 1e3 for what in ("update_belief", "act_from")
                   if times[(name, what)]} for name in runtimes}
     out["ratio_to_torch"] = {name: {w: out[name][w] / out["torch"][w] for w in out[name]}
-                             for name in ("traced", "onnx")}
+                             for name in ("traced", "onnx", "numpy")}
+    out["ratio_to_onnx"] = {"numpy": {w: out["numpy"][w] / out["onnx"][w] for w in out["numpy"]}}
     return out
 
 
 def run_backend(backend: str, checkpoint: str, export_dir: str, steps: int, domain: int, ns: str,
-                compose: bool) -> dict:
-    """One lockstep run of the stack on `backend`; the raw figures."""
+                compose: bool, block: Path | None = None) -> dict:
+    """One lockstep run of the stack on `backend` (numpy: with onnxruntime blocked under `block`); the raw figures."""
     from cogol_bringup.stack import PATIENT_TIMEOUTS, StackConfig, up
     from cogol_ros.learn import checkpoint as ckpt
 
@@ -168,7 +228,8 @@ def run_backend(backend: str, checkpoint: str, export_dir: str, steps: int, doma
                       listeners={"reward": 1, "action": 1}, compose=compose,  # the monitor hears both
                       **PATIENT_TIMEOUTS)  # a late answer waits
     t0 = time.monotonic()
-    with DeployMonitor(domain, ns, t0) as mon, bench_loop.stdout_to_stderr():
+    with DeployMonitor(domain, ns, t0) as mon, bench_loop.stdout_to_stderr(), \
+            without_onnxruntime(block if backend == "numpy" else None):
         result = up(cfg, log=lambda s: print(s, file=sys.stderr), timeout=180 + 0.05 * episodes * length)
         end = time.monotonic() + 3.0
         while mon.heard < episodes * length and time.monotonic() < end:
@@ -179,7 +240,7 @@ def run_backend(backend: str, checkpoint: str, export_dir: str, steps: int, doma
         if name not in cpu and name not in mon.rss:
             continue
         rss = mon.rss.get(name, [])
-        nodes[name] = {"rss_mb": float(np.median(rss)) / 1024 if rss else None,
+        nodes[name] = {"rss_mb": float(np.median(rss)) / 1024 if rss else None, "mapped": mon.mapped.get(name),
                        "cpu_ms_per_step": bench_loop.finite_or_none(cpu.get(name, math.nan)),
                        "ready_s": mon.ready.get(name) if name in OUTPUT else None}
     periods = bench_loop.step_periods(mon.stamps)
@@ -189,13 +250,16 @@ def run_backend(backend: str, checkpoint: str, export_dir: str, steps: int, doma
             "period_p50_ms": float(np.median(periods)) * 1e3 if len(periods) else None}
 
 
-def launcher_rss(path: str, domain: int, ns: str) -> dict:
-    """VmRSS (MB) of a `cogol up PATH` process over one lockstep episode, sampled while its nodes run."""
+def launcher_rss(path: str, domain: int, ns: str, block: Path | None = None) -> dict:
+    """VmRSS (MB) of a `cogol up PATH` process over one lockstep episode, sampled while its nodes run (with
+    onnxruntime blocked under `block`, where given)."""
     import subprocess
 
+    with without_onnxruntime(block):
+        env = dict(os.environ)
     proc = subprocess.Popen([sys.executable, "-m", "cogol_ros.cli", "up", path, "--episodes", "1", "--domain-id",
                              str(domain), "--namespace", ns, "--action-timeout", "10", "--input-timeout", "5"],
-                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     samples = []
     status = Path(f"/proc/{proc.pid}/status")
     while proc.poll() is None:
@@ -214,7 +278,7 @@ def launcher_rss(path: str, domain: int, ns: str) -> dict:
 
 
 def summarise(runs: list[dict]) -> dict:
-    """Medians per backend over the repeats, and onnx / torch ratios of them."""
+    """Medians per backend over the repeats, and the `RATIOS` of them (`ratio_<a>_to_<b>`)."""
     out: dict = {}
     for b in BACKENDS:
         rs = [r for r in runs if r["backend"] == b]
@@ -223,18 +287,21 @@ def summarise(runs: list[dict]) -> dict:
                   "period_p50_ms": median_or_none([r["period_p50_ms"] for r in rs]),
                   "safe_actions": sum(r["safe_actions"] for r in rs),
                   "launcher": next((r["launcher"] for r in rs if "launcher" in r), None),
-                  "nodes": {n: {k: median_or_none([r["nodes"].get(n, {}).get(k) for r in rs])
-                                for k in ("rss_mb", "cpu_ms_per_step", "ready_s")} for n in names}}
+                  "nodes": {n: {**{k: median_or_none([r["nodes"].get(n, {}).get(k) for r in rs])
+                                   for k in ("rss_mb", "cpu_ms_per_step", "ready_s")},
+                                "mapped": sorted({m for r in rs for m in (r["nodes"].get(n, {}).get("mapped") or [])})}
+                            for n in names}}
 
     def ratio(a, b):
         return a / b if a is not None and b else None
 
-    t, o = out["torch"], out["onnx"]
-    out["ratio_onnx_to_torch"] = {
-        "first_action_s": ratio(o["first_action_s"], t["first_action_s"]),
-        "period_p50_ms": ratio(o["period_p50_ms"], t["period_p50_ms"]),
-        "nodes": {n: {k: ratio(o["nodes"].get(n, {}).get(k), v) for k, v in t["nodes"][n].items()}
-                  for n in t["nodes"]}}
+    for a, b in RATIOS:
+        x, y = out[a], out[b]
+        out[f"ratio_{a}_to_{b}"] = {
+            "first_action_s": ratio(x["first_action_s"], y["first_action_s"]),
+            "period_p50_ms": ratio(x["period_p50_ms"], y["period_p50_ms"]),
+            "nodes": {n: {k: ratio(x["nodes"].get(n, {}).get(k), v) for k, v in y["nodes"][n].items() if k != "mapped"}
+                      for n in y["nodes"]}}
     return out
 
 
@@ -245,29 +312,35 @@ def table(s: dict, meta: dict, calls: dict | None = None) -> str:
     lines = []
     if calls:
         lines.append(f"per call, one stream, p50 us ({meta['calls']} calls each):  " + "   ".join(
-            f"{name}: " + ", ".join(f"{w} {v:.0f}" for w, v in calls[name].items()) for name in ("torch", "traced", "onnx")))
+            f"{name}: " + ", ".join(f"{w} {v:.0f}" for w, v in calls[name].items())
+            for name in ("torch", "traced", "onnx", "numpy")))
         lines.append("  ratio to torch's modules: " + "   ".join(
             f"{name}: " + ", ".join(f"{w} {v:.2f}" for w, v in calls["ratio_to_torch"][name].items())
-            for name in ("traced", "onnx")))
+            for name in ("traced", "onnx", "numpy")) + "   numpy / onnx: " + ", ".join(
+            f"{w} {v:.2f}" for w, v in calls["ratio_to_onnx"]["numpy"].items()))
     lines += [f"{'':10s} {'':7s} {'RSS MB':>8s} {'ready s':>8s} {'CPU ms':>8s}   (CPU ms per step; medians of "
-             f"{meta['repeats']} runs of {meta['steps']} lockstep steps each)"]
-    r = s["ratio_onnx_to_torch"]
+             f"{meta['repeats']} runs of {meta['steps']} lockstep steps each; runtimes mapped)"]
     for name in s["torch"]["nodes"]:
         for b in BACKENDS:
             v = s[b]["nodes"].get(name, {})
             lines.append(f"{name:10s} {b:7s} {f(v.get('rss_mb'))} {f(v.get('ready_s'))} "
-                         f"{f(v.get('cpu_ms_per_step'), '8.3f')}")
-        rv = r["nodes"].get(name, {})
-        lines.append(f"{'':10s} {'onnx/t':7s} {f(rv.get('rss_mb'))} {f(rv.get('ready_s'))} "
-                     f"{f(rv.get('cpu_ms_per_step'), '8.3f')}")
+                         f"{f(v.get('cpu_ms_per_step'), '8.3f')}   {','.join(v.get('mapped') or []) or '-'}")
+        for a, b in RATIOS:
+            rv = s[f"ratio_{a}_to_{b}"]["nodes"].get(name, {})
+            lines.append(f"{'':10s} {a[0] + '/' + b[0]:7s} {f(rv.get('rss_mb'))} {f(rv.get('ready_s'))} "
+                         f"{f(rv.get('cpu_ms_per_step'), '8.3f')}")
     for b in BACKENDS:
         lines.append(f"stack {b:7s} first action {f(s[b]['first_action_s'])} s after start, loop period p50 "
                      f"{f(s[b]['period_p50_ms'], '.3f')} ms, {s[b]['safe_actions']} safe actions")
-    lines.append(f"onnx / torch: first action {f(r['first_action_s'], '.2f')}, loop period {f(r['period_p50_ms'], '.2f')}")
+    for a, b in RATIOS:
+        r = s[f"ratio_{a}_to_{b}"]
+        lines.append(f"{a} / {b}: first action {f(r['first_action_s'], '.2f')}, loop period "
+                     f"{f(r['period_p50_ms'], '.2f')}")
     for b in BACKENDS:
         la = s[b].get("launcher") or {}
         lines.append(f"launcher `cogol up` on {b:5s}: RSS {f(la.get('rss_mb'), '.1f')} MB median, {f(la.get('max_mb'), '.1f')} "
                      f"MB max while its nodes run (exit {la.get('returncode')})")
+    lines.append(f"anchor `python -c '{ANCHOR}'`: RSS {f(meta.get('anchor_mb'), '.1f')} MB")
     lines.append(f"load average {meta['load_avg_1min_before']:.2f} -> {meta['load_avg_1min_after']:.2f} on "
                  f"{meta['cpus']} CPUs")
     return "\n".join(lines)
@@ -295,18 +368,19 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     runs = []
     with tempfile.TemporaryDirectory(prefix="bench-deploy-") as tmp:
+        block = Path(tmp) / "no-onnxruntime"
         export_dir = str(export(a.checkpoint, Path(tmp) / "export").paths["actor"].parent)
         calls = call_costs(a.checkpoint, export_dir, a.calls) if a.calls > 0 else None
         for i in range(a.repeats):
             for b in BACKENDS:
                 runs.append(run_backend(b, a.checkpoint, export_dir, a.steps, domain,
-                                        f"/bench_deploy_{os.getpid()}_{b}_{i}", a.compose))
+                                        f"/bench_deploy_{os.getpid()}_{b}_{i}", a.compose, block))
         for b in BACKENDS:
             launched = launcher_rss(a.checkpoint if b == "torch" else export_dir, domain,
-                                    f"/bench_deploy_{os.getpid()}_{b}_launcher")
+                                    f"/bench_deploy_{os.getpid()}_{b}_launcher", block if b == "numpy" else None)
             next(r for r in runs if r["backend"] == b)["launcher"] = launched
     meta = {"steps": runs[0]["steps"], "repeats": a.repeats, "compose": a.compose, "checkpoint": a.checkpoint,
-            "calls": a.calls,
+            "calls": a.calls, "anchor_mb": anchor_rss(max(3, a.repeats)),
             "cpus": os.cpu_count(), "load_avg_1min_before": round(load0, 2),
             "load_avg_1min_after": round(os.getloadavg()[0], 2)}
     s = summarise(runs)

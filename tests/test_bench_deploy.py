@@ -1,4 +1,4 @@
-"""bench/bench_deploy.py: its /proc parsing, and one tiny run of torch against onnxruntime as a process."""
+"""bench/bench_deploy.py: its /proc parsing, and one tiny run of torch, onnxruntime and numpy as a process."""
 import importlib.util
 import json
 import os
@@ -27,6 +27,8 @@ def test_rss_and_medians(bench):
     assert bench.rss_kb(Path("/proc/self/status").read_text()) > 1000
     assert bench.median_or_none([3.0, None, 1.0, float("nan"), 2.0]) == 2.0
     assert bench.median_or_none([None]) is None
+    maps = "7f00-7f10 r-xp 0 08:01 1 /venv/lib/python3.11/site-packages/onnxruntime/capi/libonnxruntime.so.1\n"
+    assert bench.mapped_runtimes(maps) == ["onnxruntime"] and bench.mapped_runtimes("") == []
 
 
 @pytest.mark.timeout(300)
@@ -39,8 +41,8 @@ def test_a_tiny_run_compares_the_backends():
                           cwd=REPO, capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert [run["backend"] for run in r["runs"]] == ["torch", "onnx"]
-    for b in ("torch", "onnx"):
+    assert [run["backend"] for run in r["runs"]] == ["torch", "onnx", "numpy"]
+    for b in ("torch", "onnx", "numpy"):
         assert r[b]["first_action_s"] > 0 and r[b]["safe_actions"] == 0
         for name in ("belief", "policy"):
             node = r[b]["nodes"][name]
@@ -50,13 +52,17 @@ def test_a_tiny_run_compares_the_backends():
     ratio = r["ratio_onnx_to_torch"]["nodes"]["belief"]["rss_mb"]
     assert ratio == pytest.approx(r["onnx"]["nodes"]["belief"]["rss_mb"] / r["torch"]["nodes"]["belief"]["rss_mb"])
     assert ratio < 1.0  # a node without torch holds less
+    for name in ("belief", "policy"):  # each ran the runtime it is said to
+        assert [r[b]["nodes"][name]["mapped"] for b in ("torch", "onnx", "numpy")] == [["torch"], ["onnxruntime"], []]
+        assert r["ratio_numpy_to_onnx"]["nodes"][name]["rss_mb"] < 1.0  # and without onnxruntime, less again
+    assert r["anchor_mb"] > 20 and "anchor `python -c" in proc.stdout
     assert "first action" in proc.stdout and "load average" in proc.stdout
-    for b in ("torch", "onnx"):  # `cogol up` itself, sampled while its nodes ran its one episode
+    for b in ("torch", "onnx", "numpy"):  # `cogol up` itself, sampled while its nodes ran its one episode
         launcher = r[b]["launcher"]
         assert launcher["returncode"] == 0 and 20 < launcher["rss_mb"] <= launcher["max_mb"], (b, launcher)
     assert "launcher `cogol up` on onnx" in proc.stdout
     calls = r["calls_us"]
-    for name in ("torch", "traced", "onnx"):
+    for name in ("torch", "traced", "onnx", "numpy"):
         assert calls[name]["update_belief"] > 0 and calls[name]["act_from"] > 0
     assert calls["ratio_to_torch"]["onnx"]["act_from"] == pytest.approx(calls["onnx"]["act_from"]
                                                                         / calls["torch"]["act_from"])
