@@ -78,12 +78,12 @@ class DemoConfig:
 
 
 def demos() -> dict[str, Callable[[DemoConfig], None]]:
-    """{name: its demo scenario} of every registered env (and each other model of an env: inventory's
-    "lost-sales") that has one, in registration order."""
-    from cogol_ros.envs import ENVS, adapters
+    """{name: its demo scenario} of every registered env that has one, in registration order (named as on the
+    command line, `--skip-NAME`: lost_sales is "lost-sales")."""
+    from cogol_ros.envs import ENVS, adapter
     from cogol_ros.envs.adapters import load
 
-    return {label: load(a.demo) for name in ENVS for label, a in adapters(name).items() if a.demo}
+    return {name.replace("_", "-"): load(a.demo) for name in ENVS if (a := adapter(name)).demo}
 
 
 def tracking_demo(a: DemoConfig) -> None:
@@ -291,7 +291,7 @@ def lost_sales_demo(a: DemoConfig) -> None:
           f"of mean {inst.mean:g}, lead time {inst.lead_time}, p = {inst.penalty:g}, h = {inst.holding:g}), "
           f"{sel['periods']} periods from a cold start; the agent sees sales and stock-outs only (censored demand)")
     rows = _run_and_report({"hindsight": str(policy), "online-rule": str(online), "cbs-true": str(rule)}, out,
-                           "lost_sales", env="inventory",
+                           "lost_sales", env="lost_sales",
                            env_kwargs=env_kwargs, z=z, seed=a.seed, episodes=1, namespace="/cogol_demo_ls")
     _print_kpis(rows, 12, (("profit/period", "profit_per_period", 13, ".2f"), ("cost/period", "cost_per_period", 11, ".2f"),
                            ("fill rate", "fill_rate", 9, ".3f"), ("no stock-out", "cycle_service_level", 12, ".3f")),

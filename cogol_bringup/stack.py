@@ -32,7 +32,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
 
-from cogol_ros.envs import adapter
+from cogol_ros.envs import adapter, resolve_env
 from cogol_ros.learn.agent_input import AgentInput
 from policy_node import PolicyNodeConfig
 from sim_node.feed import FeedConfig
@@ -142,6 +142,7 @@ class StackConfig:
 
     def __post_init__(self):
         self.namespace = check_namespace(self.namespace)
+        self.env, self.env_kwargs = resolve_env(self.env, self.env_kwargs)  # the old spelling: model=lost_sales
         for name, low in (("episodes", 1), ("feed_sequence", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
@@ -198,7 +199,7 @@ class StackConfig:
 
         if self.feed is not None or self.compose or self.realtime:
             raise ValueError("fleet: feed, compose and realtime are for the one-warehouse stack")
-        if not is_agent_file(self.agent) or self.agent_meta.get("env_kwargs", {}).get("model") != "lost_sales":
+        if not is_agent_file(self.agent) or self.agent_meta.get("env") != "lost_sales":
             raise ValueError(f"fleet: {self.agent} is not a lost-sales agent file (a rule .json or a learned "
                              "lost-sales checkpoint, e.g. cogol_ros/assets/lost_sales_scaled.safetensors)")
         if not str(self.fleet).startswith("generate:") and not Path(self.fleet).is_file():
@@ -372,7 +373,7 @@ def processes(cfg: StackConfig) -> list[Process]:
             feed["rate"] = f.rate
         out.append(Process("situation_feed", "sim_node", "situation_feed", feed))
     for m in env.monitors:  # e.g. inventory's live KPIs from the sim's warehouse and reward topics
-        out.append(Process(m.name, m.package, m.executable, {"env_kwargs": env_kwargs}))
+        out.append(Process(m.name, m.package, m.executable, {"env": cfg.env, "env_kwargs": env_kwargs}))
     s = sim_cfg
     rec, bel, feed_n = int(bool(cfg.record)), int(cfg.uses_belief), int(feed_cfg is not None)
     composed = int(cfg.uses_belief and cfg.compose)  # its policy node takes c_t from the belief node beside it

@@ -28,6 +28,14 @@ def parse_kv(items: list[str] | None) -> dict:
     return out
 
 
+def env_args(a: argparse.Namespace) -> tuple[str | None, dict]:
+    """`--env` and `--env-arg`s as (env, env_kwargs), the old spelling `--env inventory --env-arg model=lost_sales`
+    read as `--env lost_sales` (`cogol_ros.envs.resolve_env`)."""
+    from cogol_ros.envs import resolve_env
+
+    return resolve_env(a.env, parse_kv(a.env_arg))
+
+
 def cmd_train(a: argparse.Namespace) -> int:
     from cogol_ros.learn.sac import SACConfig
     from cogol_ros.learn.trainer import TrainConfig, parse_seeds, train, vae_settings
@@ -37,7 +45,8 @@ def cmd_train(a: argparse.Namespace) -> int:
     except ValueError:
         raise ValueError(f"--hidden {a.hidden!r}: expected layer widths like 256,256") from None
     more = {} if a.reconstruction_steps is None else {"reconstruction_steps": a.reconstruction_steps}
-    vae = vae_settings(a.env, parse_kv(a.env_arg), a.kl_weight, a.decoder, **more)
+    a.env, env_kwargs = env_args(a)
+    vae = vae_settings(a.env, env_kwargs, a.kl_weight, a.decoder, **more)
     if vae:
         from cogol_ros.learn.agent_input import algorithm
 
@@ -45,7 +54,7 @@ def cmd_train(a: argparse.Namespace) -> int:
             raise ValueError(f"--kl-weight/--decoder/--reconstruction-steps configure the context VAE, which {a.algo} "
                              "does not have")
     cfg = TrainConfig(env=a.env, algo=a.algo, total_steps=a.steps, seed=a.seed, num_envs=a.num_envs,
-                      offline_situations=a.offline_situations, env_kwargs=parse_kv(a.env_arg),
+                      offline_situations=a.offline_situations, env_kwargs=env_kwargs,
                       learning_starts=min(a.learning_starts, a.steps), checkpoint_every_episodes=a.checkpoint_every,
                       vae_pretrain_steps=a.vae_pretrain_steps, vae_updates_per_episode=a.vae_updates_per_episode,
                       sac=SACConfig(hidden=hidden, batch_size=a.batch_size, gamma=a.gamma), vae=vae)
@@ -105,7 +114,7 @@ def cmd_situations_generate(a: argparse.Namespace) -> int:
     from cogol_ros.envs import get_spec
     from cogol_ros.learn.evaluate import z_rows_for
 
-    env_kwargs = parse_kv(a.env_arg)
+    a.env, env_kwargs = env_args(a)
     if Path(a.out).suffix not in (".npz", ".csv"):
         raise ValueError(f"--out {a.out}: expected a .npz or .csv file")
     z = z_rows_for(a.env, a.z, env_kwargs)
@@ -119,7 +128,8 @@ def cmd_situations_generate(a: argparse.Namespace) -> int:
 def cmd_situations_from_bag(a: argparse.Namespace) -> int:
     from cogol_ros.deploy.bag import situations_from_bag
 
-    d = situations_from_bag(a.bag, topic=a.topic, env=a.env, env_kwargs=parse_kv(a.env_arg), out=a.out,
+    env, env_kwargs = env_args(a)
+    d = situations_from_bag(a.bag, topic=a.topic, env=env, env_kwargs=env_kwargs, out=a.out,
                             complete_only=a.complete_only)
     print(f"wrote {d.num_sequences} sequences x {d.length} steps of {', '.join(d.channel_names)} to {a.out}")
     return 0
@@ -129,10 +139,11 @@ def cmd_situations_from_history(a: argparse.Namespace) -> int:
     from cogol_ros import data
     from cogol_ros.data.history import HistoryConfig, from_history
 
+    a.env, env_kwargs = env_args(a)
     if a.warehouse_column is not None:  # a company: every (warehouse, SKU) series its own sequences
         from cogol_ros.data.company import cmd_from_history
 
-        return cmd_from_history(a, parse_kv(a.env_arg))
+        return cmd_from_history(a, env_kwargs)
 
     if Path(a.out).suffix.lower() not in (".npz", ".csv"):
         raise ValueError(f"--out {a.out}: expected a .npz or .csv file")
@@ -140,7 +151,7 @@ def cmd_situations_from_history(a: argparse.Namespace) -> int:
                         skus=tuple(a.sku) if a.sku else None, fill=a.fill, outlier_factor=a.outlier_factor,
                         allow_outliers=a.allow_outliers, length=a.length, stride=a.stride,
                         stockout_column=a.stockout_column, onhand_column=a.onhand_column, cycle=a.cycle)
-    h = from_history(a.file, env=a.env, env_kwargs=parse_kv(a.env_arg), config=cfg)
+    h = from_history(a.file, env=a.env, env_kwargs=env_kwargs, config=cfg)
     for warning in h.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     data.save(h.data, a.out)
@@ -312,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     fh.add_argument("--onhand-column", default=hc.onhand_column,
                     help="a column of the units left at the end of the day (0: sold out, its sales censored)")
     fh.add_argument("--cycle", type=int, default=hc.cycle,
-                    help="the demand cycle of an env with cycle channels (model=lost_sales; 7: the weekday)")
+                    help="the demand cycle of an env with cycle channels (lost_sales; 7: the weekday)")
     fh.add_argument("--fill", default=hc.fill, choices=FILLS,
                     help="a day without a row for a SKU: an error, zero demand, or the day before's")
     fh.add_argument("--length", type=int, default=hc.length, help="days per sequence (default: the episode length)")

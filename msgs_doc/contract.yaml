@@ -53,10 +53,10 @@ topics:
     fields: name = actuated joints (layouts.<env>.action), effort = values in action units
   action_cmd:
     type: std_msgs/msg/Float64MultiArray
-    publisher: policy_node (tracking, cheetah-goal); sim_node (inventory, where the policy node publishes none)
+    publisher: policy_node (tracking, cheetah-goal); sim_node (inventory, lost_sales, where the policy node publishes none)
     qos: control
     late_joiner: 'nothing old: the next command or order'
-    rate: one per action (policy_node); one per step, after the step (sim_node, inventory)
+    rate: one per action (policy_node); one per step, after the step (sim_node, inventory, lost_sales)
     fields: data = the same values as action.effort, in layouts.<env>.action order (ros2_control forward_command_controller); inventory = layouts.inventory.action_cmd (the order placed per SKU)
   reward:
     type: sensor_msgs/msg/JointState
@@ -68,7 +68,7 @@ topics:
     fields: name = [reward, <reward terms>], position = values
   warehouse:
     type: sensor_msgs/msg/JointState
-    publisher: sim_node (inventory only)
+    publisher: sim_node (inventory and lost_sales only)
     subscriber: kpi_node, recorder, a warehouse dashboard
     qos: control
     late_joiner: 'nothing old: the next day''s terms'
@@ -77,7 +77,7 @@ topics:
     fields: name = <term>.sku<i> term-major (layouts.inventory.warehouse), position = units of that day
   kpi:
     type: sensor_msgs/msg/JointState
-    publisher: kpi_node (inventory only)
+    publisher: kpi_node (inventory and lost_sales only)
     qos: control
     late_joiner: 'nothing old: the next day''s KPIs'
     rate: one per step (once the warehouse and reward messages of the day are both in)
@@ -177,8 +177,8 @@ layouts:
     action_cmd: 'the order placed per SKU (order_*, units; clip(target - position, 0, max_order) for a target), published by sim_node, one per step: what a warehouse system receives'
     warehouse: '[sales.sku<i>, demand.sku<i>, lost_units.sku<i>, arrived.sku<i>, ordered.sku<i>, on_hand.sku<i>] (each term for every SKU i < k, then the next term; units of the day, on_hand after it; sim_node.kpis.warehouse_names)'
     kpi: '[fill_rate.sku<i>, cycle_service_level.sku<i>, profit, fill_rate, cycle_service_level, mean_on_hand, days] (per SKU, then pooled over the SKUs; episode to date; sim_node.kpis.kpi_names)'
-  lost-sales:
-    env: inventory with env_kwargs model=lost_sales (its own adapter, cogol_ros.envs.lost_sales_env.ADAPTER)
+  lost_sales:
+    env: lost_sales (cogol_ros.envs.lost_sales_env; files of before name it as inventory with env_kwargs model=lost_sales, read as lost_sales)
     state: {joints: [onhand, in_transit_1, .., in_transit_9, lead_time, penalty, holding], position: all, velocity: none}
     situation: 'last period''s [sales, stockout, cycle_length, cycle_position] (observation=censored, the default; sales = demand only where stock was left) or [demand, cycle_length, cycle_position] (observation=demand)'
     situation_ranges: {}

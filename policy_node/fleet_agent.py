@@ -92,7 +92,7 @@ class FleetAgentNode(ManagedNode):
         if "torch" in sys.modules:  # a learned agent: its batch on the threads it is given
             sys.modules["torch"].set_num_threads(self.cfg.threads)
         names = tuple(one.spec.state_names) + tuple(one.spec.situation_names)
-        if one.meta.get("env_kwargs", {}).get("model") != "lost_sales" or "onhand" not in names:
+        if one.meta.get("env") != "lost_sales" or "onhand" not in names:
             raise ValueError(f"{self.cfg.agent}: not a lost-sales agent (its state: {list(names)[:4]}...): a fleet "
                              "runs lost-sales agents")
         self._names, self._state_dim = names, int(one.spec.state_dim)

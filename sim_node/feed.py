@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from cogol_ros.envs import SituationProcess, get_spec, situation_process
+from cogol_ros.envs import SituationProcess, get_spec, resolve_env, situation_process
 from sim_node.loop import episode_z_index, parse_json_object
 
 
@@ -97,6 +97,9 @@ class FeedConfig:
     RANGES = {"seed": (0, 2**62), "sequence": (0, 2**62), "rate": (0.0, 1e6), "start_timeout": (0.0, 1e9)}
 
     def __post_init__(self):
+        env, env_kwargs = resolve_env(self.env, self.env_kwargs)  # the old spelling: inventory, model=lost_sales
+        object.__setattr__(self, "env", env)
+        object.__setattr__(self, "env_kwargs", env_kwargs)
         for name, allowed in (("source", ("process", "file", "bag")), ("form", ("stamped", "raw")),
                               ("pace", ("rate", "state"))):
             if getattr(self, name) not in allowed:

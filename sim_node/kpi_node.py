@@ -22,7 +22,7 @@ from typing import Any
 from rclpy.node import Node
 
 from cogol_ros.deploy.contract import Rejected
-from cogol_ros.envs import get_spec
+from cogol_ros.envs import get_spec, resolve_env
 from msgs_doc.ros import msg_type, qos, subscriber_qos
 from node_runtime.diagnostics import Diagnostics
 from node_runtime.messages import header, stamp_ns
@@ -32,22 +32,32 @@ from sim_node.kpis import LiveKPI, kpi_names, read_money, read_warehouse
 from sim_node.loop import parse_json_object
 
 
+WAREHOUSE_ENVS = ("inventory", "lost_sales")
+"""The envs whose sim publishes the `warehouse` terms this node reads."""
+
+
 @dataclass(frozen=True)
 class KPINodeConfig:
     """The KPI node's parameters (read-only)."""
 
+    env: str = "inventory"
+    """The sim's env: a warehouse (inventory, or lost_sales: one SKU)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Constructor arguments of the sim's inventory env, a JSON object (its num_skus sets the names)."""
+    """Constructor arguments of the sim's env, a JSON object (inventory's num_skus sets the names)."""
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> KPINodeConfig:
-        cfg = cls(env_kwargs=parse_json_object(params.get("env_kwargs"), "env_kwargs"))
-        get_spec("inventory", **cfg.env_kwargs)  # ValueError for kwargs the env refuses
+        env, env_kwargs = resolve_env(params.get("env", cls.env),  # the old spelling: inventory, model=lost_sales
+                                      parse_json_object(params.get("env_kwargs"), "env_kwargs"))
+        if env not in WAREHOUSE_ENVS:
+            raise ValueError(f"env must be one of {', '.join(WAREHOUSE_ENVS)} (the KPIs are a warehouse's), got {env!r}")
+        cfg = cls(env=env, env_kwargs=env_kwargs)
+        get_spec(env, **cfg.env_kwargs)  # ValueError for kwargs the env refuses
         return cfg
 
     @property
     def num_skus(self) -> int:
-        return get_spec("inventory", **self.env_kwargs).action_dim
+        return get_spec(self.env, **self.env_kwargs).action_dim
 
 
 class KPINode(Node):

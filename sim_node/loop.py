@@ -24,7 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from cogol_ros.deploy.contract import Rejected, layout, split_tag
-from cogol_ros.envs import FeedSource, adapter, get_spec, make_vec
+from cogol_ros.envs import FeedSource, adapter, get_spec, make_vec, resolve_env
 
 MODES = ("lockstep", "realtime")
 SOURCES = ("internal", "external")
@@ -68,6 +68,9 @@ class SimConfig:
               "queue_size": (1, 10**7), "max_stamp_ahead": (0.0, 1e9), "start_timeout": (0.0, 1e9)}
 
     def __post_init__(self):
+        env, env_kwargs = resolve_env(self.env, self.env_kwargs)  # the old spelling: inventory, model=lost_sales
+        object.__setattr__(self, "env", env)
+        object.__setattr__(self, "env_kwargs", env_kwargs)
         spec = get_spec(self.env, **self.env_kwargs)
         object.__setattr__(self, "z", tuple(float(v) for v in self.z))
         if self.z and (len(self.z) != spec.z_dim or not np.all(np.isfinite(self.z))):

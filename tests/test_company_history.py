@@ -161,7 +161,9 @@ def test_a_mistyped_year_refuses_the_file_with_its_line(tmp_path):
     assert e.value.row == 7 and "mistyped year" in str(e.value)
 
 
-def test_from_history_with_a_warehouse_column_cuts_each_series_as_from_history_cuts_one_sku(tmp_path):
+def test_from_history_with_a_warehouse_column_cuts_each_series_as_from_history_cuts_one_sku(tmp_path, monkeypatch):
+    """(The command line in the old spelling `--env-arg model=lost_sales`, with its warning; the library in the new.)"""
+    from cogol_ros import envs
     from cogol_ros.cli import main
     from cogol_ros.data import from_history, load
 
@@ -170,13 +172,16 @@ def test_from_history_with_a_warehouse_column_cuts_each_series_as_from_history_c
         for t in range(30) for j, s in enumerate(("a", "b")) if not (s == "b" and t < 4))  # b joins on day 4
     path = _write(tmp_path / "c.csv", text)
     out = tmp_path / "sit.npz"
-    assert main(["situations", "from-history", str(path), "--warehouse-column", "warehouse", "--stockout-column", "so",
-                 "--env-arg", "model=lost_sales", "--length", "10", "--cycle", "7", "--out", str(out)]) == 0
+    monkeypatch.setattr(envs, "_warned", set())
+    with pytest.warns(FutureWarning, match="old spelling of env 'lost_sales'"):
+        assert main(["situations", "from-history", str(path), "--warehouse-column", "warehouse", "--stockout-column",
+                     "so", "--env-arg", "model=lost_sales", "--length", "10", "--cycle", "7", "--out", str(out)]) == 0
     got = load(out)
+    assert got.env == "lost_sales"
     side = json.loads((tmp_path / "sit.npz.series.json").read_text())
     assert [w["series"] for w in side["windows"]] == ["W/a"] * 3 + ["W/b"] * 2
     assert [w["first_day"] for w in side["windows"]][3] == "2024-01-05"
     for sku, rows in (("a", slice(0, 3)), ("b", slice(3, 5))):
-        one = from_history(path, "inventory", {"model": "lost_sales"},
+        one = from_history(path, "lost_sales", {},
                            HistoryConfig(skus=(sku,), stockout_column="so", length=10, cycle=7))
         np.testing.assert_array_equal(got.sequences[rows], one.data.sequences)

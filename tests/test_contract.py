@@ -175,7 +175,7 @@ def test_the_contract_names_each_envs_declared_situation_ranges():
 
 
 @pytest.mark.parametrize("env, kwargs", [("tracking", {}), ("cheetah-goal", {}), ("inventory", {"num_skus": 2}),
-                                         ("inventory", {"model": "lost_sales"})])
+                                         ("lost_sales", {})])
 def test_a_layout_round_trips_through_json(env, kwargs):
     """What `cogol export` writes into an export (`cogol.layout`) reads back as the same layout."""
     lay = layout(env, **kwargs)

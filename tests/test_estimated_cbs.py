@@ -35,7 +35,7 @@ def test_deployed_rule_orders_as_the_batch_rule():
     lead, p = 2, 6.0
     demand = DemandModel.stationary("geometric", 9.0).sample((3, 60), np.random.default_rng(4))
     agent = make_rule("lost-sales-estimated-cbs", EstimatedCBSConfig().to_dict(),
-                      {"model": "lost_sales", "observation": "censored", "max_order": 10 ** 6}, num_streams=3)
+                      {"observation": "censored", "max_order": 10 ** 6}, num_streams=3)
     ref = EstimatedCBS(3, lead, p, 1.0)
     a, b = LostSalesBatch(3, lead, p, 1.0), LostSalesBatch(3, lead, p, 1.0)
     situation = np.column_stack([np.zeros(3), np.ones(3), np.ones(3), np.zeros(3)])  # a cold start's

@@ -283,7 +283,7 @@ def censored_rows(skus=("a",), n=8, out=(), column="stockout", skip=()):
     return lines
 
 
-LOST_SALES = {"model": "lost_sales", "observation": "censored"}
+LOST_SALES = {"observation": "censored"}
 
 
 @pytest.mark.parametrize("column", ["stockout", "on_hand"])
@@ -291,7 +291,7 @@ def test_stock_out_days_become_censored_observations(tmp_path, column):
     path = write(tmp_path, censored_rows(out={("a", 1), ("a", 4), ("a", 6)}, column=column),
                  header=f"date,sku,quantity,{column}")
     cfg = HistoryConfig(length=4, **({"stockout_column": column} if column == "stockout" else {"onhand_column": column}))
-    h = from_history(path, env_kwargs=LOST_SALES, config=cfg)
+    h = from_history(path, "lost_sales", LOST_SALES, config=cfg)
     assert h.data.channel_names == ("sales", "stockout", "cycle_length", "cycle_position")
     np.testing.assert_array_equal(h.censored[:, :, 0], [[0, 1, 0, 0], [1, 0, 1, 0]])
     np.testing.assert_array_equal(h.data.sequences[:, :, 1], h.censored[:, :, 0])
@@ -313,20 +313,20 @@ def test_demand_channels_carry_censored_sales_with_a_warning_counting_them(tmp_p
                  header="date,sku,quantity,stockout")
     h = from_history(path, config=HistoryConfig(length=5, stockout_column="stockout"))
     assert h.data.channel_names[:2] == ("demand_0", "demand_1") and h.stockout_days == {"a": 1, "b": 2}
-    assert len(h.warnings) == 1 and "3 stock-out day(s)" in h.warnings[0] and "model=lost_sales" in h.warnings[0]
+    assert len(h.warnings) == 1 and "3 stock-out day(s)" in h.warnings[0] and "--env lost_sales" in h.warnings[0]
     np.testing.assert_array_equal(h.censored[0].T, [[0, 0, 1, 0, 0], [1, 0, 0, 1, 0]])
 
 
 @pytest.mark.parametrize("fill, flag", [("zero", 0), ("previous", 1)])
 def test_a_filled_day_is_no_stock_out_with_zero_and_the_day_befores_with_previous(tmp_path, fill, flag):
     path = write(tmp_path, censored_rows(out={("a", 2)}, skip={("a", 3)}), header="date,sku,quantity,stockout")
-    h = from_history(path, env_kwargs=LOST_SALES, config=HistoryConfig(length=5, fill=fill, stockout_column="stockout"))
+    h = from_history(path, "lost_sales", LOST_SALES, config=HistoryConfig(length=5, fill=fill, stockout_column="stockout"))
     assert h.censored[0, 3, 0] == flag and h.censored[0, 2, 0]
 
 
 def test_a_weekly_cycle_position_is_the_weekday(tmp_path):
     path = write(tmp_path, censored_rows(n=9), header="date,sku,quantity,stockout")
-    h = from_history(path, env_kwargs=LOST_SALES, config=HistoryConfig(length=9, stockout_column="stockout", cycle=7))
+    h = from_history(path, "lost_sales", LOST_SALES, config=HistoryConfig(length=9, stockout_column="stockout", cycle=7))
     np.testing.assert_array_equal(h.data.sequences[0, :, 2], 7)
     want = [(START + dt.timedelta(days=i)).weekday() for i in range(9)]  # 26 Feb 2024 is a Monday
     np.testing.assert_array_equal(h.data.sequences[0, :, 3], want)
@@ -356,8 +356,8 @@ def test_censored_options_refused_when_they_cannot_hold(tmp_path):
     with pytest.raises(ValueError, match="cycle must be"):
         HistoryConfig(cycle=8)
     path = write(tmp_path, censored_rows(skus=("a", "b")), header="date,sku,quantity,stockout")
-    with pytest.raises(SituationDataError, match="model=lost_sales has one item: select one SKU"):
-        from_history(path, env_kwargs=LOST_SALES, config=HistoryConfig(length=5, stockout_column="stockout"))
+    with pytest.raises(SituationDataError, match="env lost_sales has one item: select one SKU"):
+        from_history(path, "lost_sales", LOST_SALES, config=HistoryConfig(length=5, stockout_column="stockout"))
     with pytest.raises(SituationDataError, match=r"no column 'flag' in the header.*--stockout-column"):
         from_history(path, config=HistoryConfig(length=5, stockout_column="flag"))
 
@@ -366,7 +366,7 @@ def test_cli_from_history_marks_stock_outs_and_warns_when_a_file_cannot_tell(tmp
     path = write(tmp_path, censored_rows(out={("a", 1)}), header="date,sku,quantity,stockout")
     out = tmp_path / "h.npz"
     assert main(["situations", "from-history", str(path), "--stockout-column", "stockout", "--length", "4",
-                 "--cycle", "7", "--env-arg", "model=lost_sales", "--out", str(out)]) == 0
+                 "--cycle", "7", "--env", "lost_sales", "--out", str(out)]) == 0
     printed = capsys.readouterr()
     assert "stock-out days (censored sales): a 1" in printed.out and "warning" not in printed.err
     d = data.load(out)

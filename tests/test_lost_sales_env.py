@@ -1,5 +1,7 @@
 """The lost-sales problem as a CS-MDP env (cogol_ros.envs.lost_sales_env): cold starts, what the agent sees
 (last period's demand, or sales and a stock-out flag), the plant's dynamics through the gym API, and replays."""
+import warnings
+
 import numpy as np
 import pytest
 
@@ -110,34 +112,57 @@ def test_the_single_env_passes_gymnasiums_checker():
     check_env(LostSalesEnv(), skip_render_check=True)
 
 
-def test_the_inventory_env_selects_the_lost_sales_model_by_kwargs():
+def test_lost_sales_is_its_own_env_by_name_and_gym_id():
     import gymnasium as gym
 
     import cogol_ros  # noqa: F401  (registers the ids)
-    from cogol_ros.envs import get_spec, make_vec
+    from cogol_ros.envs import ENVS, get_spec, make_vec
     from cogol_ros.envs.inventory import InventoryVec
 
-    vec = make_vec("inventory", num_envs=2, model="lost_sales", lead_time=5, observation="demand")
+    assert ENVS["lost_sales"].gym_id == "cogol/LostSales-v0"
+    vec = make_vec("lost_sales", num_envs=2, lead_time=5, observation="demand")
     assert isinstance(vec, LostSalesVec) and vec.plant.lead_time.tolist() == [5, 5]
-    assert get_spec("inventory", model="lost_sales").situation_names == ("sales", "stockout", "cycle_length",
-                                                                           "cycle_position")
-    assert type(make_vec("inventory", num_envs=2)) is InventoryVec  # the seasonal warehouse stays the default
-    env = gym.make("cogol/Inventory-v0", model="lost_sales", z_set="test", lost_sales_penalty=10.0)
+    spec = get_spec("lost_sales")
+    assert spec.name == "lost_sales" and spec.situation_names == ("sales", "stockout", "cycle_length", "cycle_position")
+    assert type(make_vec("inventory", num_envs=2)) is InventoryVec
+    env = gym.make("cogol/LostSales-v0", z_set="test", lost_sales_penalty=10.0)
     obs, _ = env.reset(seed=0)
     _, reward, _, _, info = env.step(np.array([0.0]))
     assert reward == -10.0 * info["demand"]  # cold start, nothing on hand: all of it is lost
-    with pytest.raises(ValueError, match="model must be one of"):
+    with pytest.raises(TypeError):  # the seasonal warehouse has no model kwarg any more: no LostSalesVec from it
+        gym.make("cogol/Inventory-v0", model="lost_sales")
+
+
+def test_the_old_spelling_inventory_model_lost_sales_makes_the_lost_sales_env_with_a_warning(monkeypatch):
+    from cogol_ros import envs
+    from cogol_ros.envs import get_spec, make_vec, resolve_env
+
+    monkeypatch.setattr(envs, "_warned", set())
+    with pytest.warns(FutureWarning, match="old spelling of env 'lost_sales'"):
+        vec = make_vec("inventory", num_envs=2, model="lost_sales", lead_time=5, observation="demand")
+    assert isinstance(vec, LostSalesVec) and vec.plant.lead_time.tolist() == [5, 5]
+    assert get_spec("inventory", model="lost_sales") == get_spec("lost_sales")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per process: the second read says nothing
+        assert resolve_env("inventory", {"model": "lost_sales", "lead_time": 3}) == ("lost_sales", {"lead_time": 3})
+    with pytest.warns(FutureWarning, match="old spelling of env 'inventory'"):
+        assert resolve_env("inventory", {"model": "seasonal", "num_skus": 2}) == ("inventory", {"num_skus": 2})
+    assert resolve_env("inventory", {"num_skus": 2}) == ("inventory", {"num_skus": 2})  # the new spelling as it is
+    with pytest.raises(ValueError, match="model='poisson' is not an env; the envs are tracking, cheetah-goal, "
+                                         "inventory, lost_sales"):
         make_vec("inventory", model="poisson")
+    with pytest.raises(ValueError, match="model='seasonal' names the inventory env"):
+        get_spec("lost_sales", model="seasonal")
 
 
 def test_a_wrong_env_kwarg_name_is_a_clear_error():
-    import pytest
+    from cogol_ros.envs import get_spec, make_vec
 
-    from cogol_ros.envs.inventory import InventoryVec, make_spec
-
-    with pytest.raises(ValueError, match=r"unknown env kwarg\(s\) p; valid: model, lead_time, lost_sales_penalty"):
-        make_spec(model="lost_sales", p=10)
-    with pytest.raises(ValueError, match=r"unknown env kwarg\(s\) p; valid: model, num_envs, .*lost_sales_penalty"):
-        InventoryVec(num_envs=1, model="lost_sales", p=10)
-    with pytest.raises(ValueError, match=r"model=seasonal\): unknown env kwarg\(s\) lead; valid: model, num_skus"):
-        make_spec(lead=3)
+    with pytest.raises(ValueError, match=r"^lost_sales: unknown env kwarg\(s\) p; valid: lead_time, lost_sales_penalty"):
+        get_spec("lost_sales", p=10)
+    with pytest.raises(ValueError, match=r"^lost_sales: unknown env kwarg\(s\) p; valid: z, z_set, .*lost_sales_penalty"):
+        make_vec("lost_sales", num_envs=1, p=10)
+    with pytest.raises(ValueError, match=r"^inventory: unknown env kwarg\(s\) lead; valid: num_skus, lead_time"):
+        get_spec("inventory", lead=3)
+    with pytest.raises(ValueError, match=r"^inventory: unknown env kwarg\(s\) observation; valid: z, z_set"):
+        make_vec("inventory", observation="censored")  # a lost-sales kwarg on the seasonal warehouse

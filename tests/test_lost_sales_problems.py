@@ -50,7 +50,7 @@ def test_the_distribution_round_trips_through_json_and_refuses_bad_ranges():
 
 def test_each_env_draws_its_own_problem_at_every_reset_and_the_state_says_L_p_h():
     problems = ProblemDistribution().to_dict()
-    env = make_vec("inventory", model="lost_sales", num_envs=256, problems=problems, episode_length=5)
+    env = make_vec("lost_sales", num_envs=256, problems=problems, episode_length=5)
     obs, info = env.reset(seed=3)
     s = obs["state"]
     lead, pen, hold = s[:, -3], s[:, -2], s[:, -1]
@@ -67,7 +67,7 @@ def test_each_env_draws_its_own_problem_at_every_reset_and_the_state_says_L_p_h(
 
 
 def test_a_drawn_problem_steps_as_the_plant_with_its_L_p_h():
-    env = make_vec("inventory", model="lost_sales", num_envs=64, problems=ProblemDistribution().to_dict(),
+    env = make_vec("lost_sales", num_envs=64, problems=ProblemDistribution().to_dict(),
                    autoreset=False, episode_length=40)
     obs, info = env.reset(seed=5)
     plant = LostSalesBatch(64, env.plant.lead_time.copy(), env.plant.penalty.copy(), env.plant.holding.copy())
@@ -81,12 +81,12 @@ def test_a_drawn_problem_steps_as_the_plant_with_its_L_p_h():
 
 
 def test_a_fixed_z_or_another_z_set_keeps_its_demand_and_still_draws_L_and_p():
-    test = get_spec("inventory", model="lost_sales").z_set("test")
-    env = make_vec("inventory", model="lost_sales", num_envs=50, z=test[0], problems=ProblemDistribution().to_dict())
+    test = get_spec("lost_sales").z_set("test")
+    env = make_vec("lost_sales", num_envs=50, z=test[0], problems=ProblemDistribution().to_dict())
     obs, info = env.reset(seed=1)
     np.testing.assert_array_equal(info["z"], np.tile(test[0], (50, 1)))
     assert len(np.unique(obs["state"][:, -2])) == 50
-    oracle = make_vec("inventory", model="lost_sales", num_envs=50, z_set="test",
+    oracle = make_vec("lost_sales", num_envs=50, z_set="test",
                       problems=ProblemDistribution().to_dict())  # the oracle trains on the test z
     obs, info = oracle.reset(seed=2)
     assert {tuple(r) for r in info["z"]} == {tuple(r) for r in test}
@@ -94,26 +94,26 @@ def test_a_fixed_z_or_another_z_set_keeps_its_demand_and_still_draws_L_and_p():
 
 
 def test_the_spec_has_a_train_sample_and_refuses_lead_times_past_the_padding():
-    spec = get_spec("inventory", model="lost_sales", problems=ProblemDistribution().to_dict())
+    spec = get_spec("lost_sales", problems=ProblemDistribution().to_dict())
     train = spec.z_set("train")
     assert train.shape == (64, spec.z_dim) and "test" in spec.z_sets
-    assert "train" not in get_spec("inventory", model="lost_sales").z_sets
+    assert "train" not in get_spec("lost_sales").z_sets
     with pytest.raises(ValueError, match="max_lead_time"):
-        get_spec("inventory", model="lost_sales", max_lead_time=5, problems=ProblemDistribution().to_dict())
+        get_spec("lost_sales", max_lead_time=5, problems=ProblemDistribution().to_dict())
 
 
 def test_the_base_stock_recorder_gives_the_sales_the_env_shows_under_that_rule():
     from cogol_ros.envs.csmdp import ReplaySource
     from cogol_ros.envs.lost_sales_env import draw, recording_levels
 
-    z = get_spec("inventory", model="lost_sales").z_set("test")
-    env_kw = dict(model="lost_sales", lead_time=3, lost_sales_penalty=10.0, recorder="base_stock")
-    seqs = make_vec("inventory", num_envs=1, **env_kw).process.sample(z, 80, np.random.default_rng(7))
+    z = get_spec("lost_sales").z_set("test")
+    env_kw = dict(lead_time=3, lost_sales_penalty=10.0, recorder="base_stock")
+    seqs = make_vec("lost_sales", num_envs=1, **env_kw).process.sample(z, 80, np.random.default_rng(7))
     rng = np.random.default_rng(7)
     demand = np.stack([draw(z, np.full(2, t), rng) for t in range(79)], axis=1)
     level = recording_levels(z, np.array([3, 3]), np.array([10.0, 10.0]), np.array([1.0, 1.0]))
     assert level.tolist() == [48, 68]  # 40 + 1.335 sd: Poisson sd sqrt(40), geometric sqrt(440)
-    env = make_vec("inventory", num_envs=2, z=z, autoreset=False, episode_length=79,
+    env = make_vec("lost_sales", num_envs=2, z=z, autoreset=False, episode_length=79,
                    **{k: v for k, v in env_kw.items() if k != "recorder"})
     obs, _ = env.reset(seed=0, options={"situation_source": ReplaySource(demand[:, :, None])})
     np.testing.assert_array_equal(seqs[:, 0], obs["situation"])
@@ -126,7 +126,7 @@ def test_the_base_stock_recorder_gives_the_sales_the_env_shows_under_that_rule()
 
 def test_without_a_recorder_censored_sequences_are_still_refused_and_unknown_recorders_too():
     with pytest.raises(ValueError, match="depend on the orders"):
-        make_vec("inventory", model="lost_sales").process.sample(np.array([[0, 0, 1] + [10] * 7]), 5,
+        make_vec("lost_sales").process.sample(np.array([[0, 0, 1] + [10] * 7]), 5,
                                                                  np.random.default_rng(0))
     with pytest.raises(ValueError, match="recorder"):
-        get_spec("inventory", model="lost_sales", recorder="magic")
+        get_spec("lost_sales", recorder="magic")

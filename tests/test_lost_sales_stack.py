@@ -1,4 +1,4 @@
-"""The lost-sales model deployed: its own adapter (selected by env_kwargs), its period terms, CBS as a rule file, the
+"""The lost-sales env deployed: its own adapter, its period terms, CBS as a rule file, the
 hindsight policy as an agent the policy node runs, and one benchmark instance through the stack (`cogol demo`)."""
 import json
 import os
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cogol_ros.deploy.contract import layout
-from cogol_ros.envs import ReplaySource, adapter, adapters, make_vec
+from cogol_ros.envs import ReplaySource, adapter, make_vec
 from cogol_ros.envs import inventory, lost_sales_env
 from cogol_ros.inventory.agent_files import checkpoint_kind, is_agent_file, load_agent_file
 from cogol_ros.inventory.lost_sales_benchmark import instance, stack_env_kwargs, z_row
@@ -24,28 +24,39 @@ HINDSIGHT = ASSETS / "lost_sales_hindsight.safetensors"
 DOMAIN = random.SystemRandom().randint(1, 101)
 
 
-def test_each_inventory_model_has_its_own_adapter_chosen_by_env_kwargs():
+def test_each_warehouse_env_has_its_own_adapter():
+    from cogol_bringup.demo import demos
+
     assert adapter("inventory") is inventory.ADAPTER
-    assert adapter("inventory", model="lost_sales", lead_time=3) is lost_sales_env.ADAPTER
-    assert adapters("inventory") == {"inventory": inventory.ADAPTER, "lost-sales": lost_sales_env.ADAPTER}
-    assert adapters("tracking") == {"tracking": adapter("tracking")}
+    assert adapter("lost_sales", lead_time=3) is lost_sales_env.ADAPTER
+    assert list(demos()) == ["tracking", "inventory", "lost-sales"]  # `cogol demo --skip-lost-sales` as before
     # the sim publishes the orders it placed: the policy node mirrors nothing on action_cmd
-    assert layout("inventory", model="lost_sales").policy_topics == ("action",)
+    assert layout("lost_sales").policy_topics == ("action",)
     assert layout("tracking").policy_topics == ("action", "action_cmd")
-    # a recording's names tell the model apart, each adapter's hook answering only for its own
+    # a recording's names tell the env apart, each adapter's hook answering only for its own
     spec = lost_sales_env.make_spec(observation="censored")
     names = (spec.state_names, spec.situation_names, ("order",))
-    assert lost_sales_env.kwargs_from_names(*names) == {"model": "lost_sales", "observation": "censored",
+    assert lost_sales_env.kwargs_from_names(*names) == {"observation": "censored",
                                                         "max_lead_time": lost_sales_env.MAX_LEAD_TIME}
     assert inventory.kwargs_from_names(*names) is None
     seasonal = inventory.make_spec()
     assert lost_sales_env.kwargs_from_names(seasonal.state_names, seasonal.situation_names, None) is None
 
 
+def test_the_old_spelling_inventory_model_lost_sales_gives_the_lost_sales_adapter_and_layout(monkeypatch):
+    from cogol_ros import envs
+
+    monkeypatch.setattr(envs, "_warned", set())
+    with pytest.warns(FutureWarning, match="old spelling"):
+        assert adapter("inventory", model="lost_sales", lead_time=3) is lost_sales_env.ADAPTER
+    lay = layout("inventory", model="lost_sales")
+    assert lay == layout("lost_sales") and lay.env == "lost_sales"
+
+
 def test_period_terms_conserve_units_and_give_the_literatures_profit_and_cost():
     rng = np.random.default_rng(3)
     for lead in (0, 1, 4):
-        env = make_vec("inventory", model="lost_sales", num_envs=3, z=np.array(z_row(instance("p5-L1-poisson"))),
+        env = make_vec("lost_sales", num_envs=3, z=np.array(z_row(instance("p5-L1-poisson"))),
                        autoreset=False, lead_time=lead, lost_sales_penalty=7.0, holding_cost=0.5, episode_length=40)
         env.reset(seed=lead)
         arrived = sold = ordered = 0.0
@@ -69,14 +80,15 @@ def test_the_cbs_rule_file_acts_as_the_literatures_simulator_scores_it(tmp_path)
     `simulate_cbs` (the benchmark's vectorised simulator) gives for the same demand matrix and (S, r)."""
     inst = instance("p10-L3-geometric")
     demand = np.random.default_rng(0).geometric(1 / 11, size=(20, 120)) - 1
-    path = save_rule(LostSalesCBS({"level": 41, "cap": 9}, {"model": "lost_sales", "observation": "censored"}),
-                     tmp_path / "cbs.json")
+    path = save_rule(LostSalesCBS({"level": 41, "cap": 9}, {"observation": "censored"}), tmp_path / "cbs.json")
     assert is_agent_file(path)
+    assert json.loads(path.read_text())["env"] == "lost_sales"
     rule = load_agent_file(path, num_streams=20)
     assert isinstance(rule, LostSalesCBS) and rule.params == {"level": 41.0, "cap": 9.0}
-    assert load_rule(path).meta["env_kwargs"] == {"model": "lost_sales", "observation": "censored"}
-    kw = {k: v for k, v in stack_env_kwargs(inst, 120).items() if k != "model"}
-    env = make_vec("inventory", model="lost_sales", num_envs=20, z=np.array(z_row(inst)), autoreset=False, **kw)
+    assert load_rule(path).meta["env"] == "lost_sales"
+    assert load_rule(path).meta["env_kwargs"] == {"observation": "censored"}
+    kw = stack_env_kwargs(inst, 120)
+    env = make_vec("lost_sales", num_envs=20, z=np.array(z_row(inst)), autoreset=False, **kw)
     obs, _ = env.reset(seed=0, options={"situation_source": ReplaySource(demand[:, :, None])})
     profit = np.zeros(20)
     for _ in range(120):
@@ -84,10 +96,35 @@ def test_the_cbs_rule_file_acts_as_the_literatures_simulator_scores_it(tmp_path)
         profit += info["profit"]
     want = simulate_cbs(demand, inst.lead_time, inst.holding, inst.penalty, [41], [9], horizons=(120,))
     assert np.allclose(profit / 120, want.profit_prefix[120][0])
-    with pytest.raises(ValueError, match="lost-sales env"):
+    with pytest.raises(ValueError, match="model='seasonal' names the inventory env"):
         LostSalesCBS({"level": 1, "cap": 1}, {"model": "seasonal"})
+    with pytest.raises(ValueError, match="its env_kwargs are among observation, max_order, max_lead_time"):
+        LostSalesCBS({"level": 1, "cap": 1}, {"num_skus": 2})
     with pytest.raises(ValueError, match="level and cap"):
         LostSalesCBS({"level": 1}, {})
+
+
+def test_a_rule_file_of_before_env_inventory_model_lost_sales_loads_as_the_lost_sales_env(tmp_path, monkeypatch):
+    """The shipped rule files keep the old spelling (env "inventory", env_kwargs model=lost_sales): they load as the
+    lost_sales env with one FutureWarning, and act as the same rule written in the new spelling."""
+    from cogol_ros import envs
+
+    doc = json.loads((ASSETS / "lost_sales_cbs.json").read_text())
+    assert doc["env"] == "inventory" and doc["env_kwargs"] == {"model": "lost_sales", "observation": "censored"}
+    monkeypatch.setattr(envs, "_warned", set())
+    with pytest.warns(FutureWarning, match="old spelling of env 'lost_sales'"):
+        old = load_rule(ASSETS / "lost_sales_cbs.json", num_streams=4)
+    assert old.meta["env"] == "lost_sales" and old.meta["env_kwargs"] == {"observation": "censored"}
+    new = load_rule(save_rule(old, tmp_path / "new.json"), num_streams=4)
+    assert new.meta == old.meta
+    s = np.zeros((4, len(old.spec.state_names)))
+    s[:, 0] = [0, 10, 40, 80]
+    c = np.zeros((4, len(old.spec.situation_names)))
+    assert np.array_equal(old.step(s, c), new.step(s, c))
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**json.loads((ASSETS / "inventory_ewma.json").read_text()), "env": "lost_sales"}))
+    with pytest.raises(ValueError, match="acts on the inventory env, but the file says lost_sales"):
+        load_rule(bad)
 
 
 def test_the_online_rule_stepped_on_the_env_orders_as_the_batch_online_rule(tmp_path):
@@ -99,11 +136,11 @@ def test_the_online_rule_stepped_on_the_env_orders_as_the_batch_online_rule(tmp_
     inst = instance("p10-L3-geometric")
     demand = np.random.default_rng(5).geometric(1 / 11, size=(12, 90)) - 1
     params = {"paths": 2, "sim_periods": 60, "sim_warmup": 10, "retune_at": [10, 20, 40, 80]}
-    path = save_rule(LostSalesOnlineCBS(params, {"model": "lost_sales"}), tmp_path / "online.json")
+    path = save_rule(LostSalesOnlineCBS(params, {}), tmp_path / "online.json")
     rule = load_agent_file(path, num_streams=12)
     assert isinstance(rule, LostSalesOnlineCBS) and rule.cfg.retune_at == (10, 20, 40, 80)
-    kw = {k: v for k, v in stack_env_kwargs(inst, 90).items() if k != "model"}
-    env = make_vec("inventory", model="lost_sales", num_envs=12, z=np.array(z_row(inst)), autoreset=False, **kw)
+    kw = stack_env_kwargs(inst, 90)
+    env = make_vec("lost_sales", num_envs=12, z=np.array(z_row(inst)), autoreset=False, **kw)
     obs, _ = env.reset(seed=0, options={"situation_source": ReplaySource(demand[:, :, None])})
     rule.reset()
     orders = []
@@ -127,14 +164,14 @@ def test_agent_files_tell_a_hindsight_policy_from_a_policy_checkpoint(tmp_path):
     with pytest.raises(ValueError, match="'policy'"):
         load_agent_file(ASSETS / "tracking_cogol.safetensors")
     policy = load_agent_file(HINDSIGHT)
-    assert policy.meta["env"] == "inventory" and policy.meta["env_kwargs"]["model"] == "lost_sales"
+    assert policy.meta["env"] == "lost_sales" and "model" not in policy.meta["env_kwargs"]
     assert policy.input.part_names == ("state", "situation")  # its belief streams inside it: no belief topic
 
 
 def test_the_hindsight_policy_steps_one_streams_vectors_as_a_batch_does():
     inst = instance("p5-L5-geometric")
-    kw = {k: v for k, v in stack_env_kwargs(inst, 60).items() if k != "model"}
-    env = make_vec("inventory", model="lost_sales", num_envs=3, z=np.array(z_row(inst)), autoreset=False, **kw)
+    kw = stack_env_kwargs(inst, 60)
+    env = make_vec("lost_sales", num_envs=3, z=np.array(z_row(inst)), autoreset=False, **kw)
     obs, _ = env.reset(seed=1)
     batch, solo = load_agent_file(HINDSIGHT, num_streams=3), [load_agent_file(HINDSIGHT) for _ in range(3)]
     for _ in range(60):
@@ -177,14 +214,14 @@ def test_the_lost_sales_demo_runs_an_instance_through_the_stack_as_offline(tmp_p
         (path,) = sorted(out.glob(f"report_lost_sales_{name}_*/report.json"))
         rep = json.loads(path.read_text())
         (ep,) = rep["episodes"]
-        assert rep["env_kwargs"]["model"] == "lost_sales" and ep["steps"] == sel["periods"] and ep["safe_actions"] == 0
+        assert rep["env"] == "lost_sales" and "model" not in rep["env_kwargs"] and ep["steps"] == sel["periods"] and ep["safe_actions"] == 0
         k = ep["kpis"]
         row = (f"{name:>12}  {k['profit_per_period']:13.2f}  {k['cost_per_period']:11.2f}  {k['fill_rate']:9.3f}  "
                f"{k['cycle_service_level']:12.3f}")
         assert row in text, (row, text)
         assert k["cost_per_period"] * ep["steps"] == pytest.approx(-ep["return"], abs=1e-6)
         policy = load_agent_file(agent)
-        sim = make_vec("inventory", num_envs=1, z=np.array(z_row(inst)), autoreset=False, **kw)
+        sim = make_vec("lost_sales", num_envs=1, z=np.array(z_row(inst)), autoreset=False, **kw)
         obs, _ = sim.reset(seed=0)
         policy.reset()
         profit = 0.0
@@ -204,6 +241,7 @@ def test_cogol_up_sets_the_instance_with_env_args_on_top_of_the_agents_kwargs():
     a = build_parser().parse_args(["up", str(HINDSIGHT), "--env-arg", "lead_time=3", "--env-arg",
                                    "lost_sales_penalty=10", "--z", ",".join(map(str, z_row(instance("p10-L3-poisson"))))])
     cfg = stack_config(a, a.agent)
-    assert cfg.env_kwargs == {"model": "lost_sales", "observation": "censored", "max_order": 60, "max_lead_time": 10,
+    assert cfg.env == "lost_sales"
+    assert cfg.env_kwargs == {"observation": "censored", "max_order": 60, "max_lead_time": 10,
                               "lead_time": 3, "lost_sales_penalty": 10}
     assert cfg.is_rule and cfg.sim_config().env_kwargs["lead_time"] == 3

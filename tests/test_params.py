@@ -146,7 +146,7 @@ def test_lossless_spellings_are_taken_as_the_declared_type(ros, capfd):
                                         ("z_set:=bogus", "z_set 'bogus' is not a z set of tracking"),
                                         ("env_kwargs:={bad", "the command line's ROS arguments"),
                                         ("env_kwargs:='{\"bogus\": 1}'",
-                                         "env_kwargs {'bogus': 1} do not fit the tracking env")])
+                                         "tracking: unknown env kwarg(s) bogus; valid: z, z_set, autoreset")])
 def test_a_wrong_value_on_the_command_line_is_one_fatal_line(arg, words):
     """The sim process started with a bad -p: exit code 2 and one FATAL line in parameter terms, no traceback."""
     import subprocess

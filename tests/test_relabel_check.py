@@ -55,7 +55,7 @@ def test_relabel_check_tracking_speed_and_bad_input():
     with pytest.raises(ValueError, match="situations"):
         relabel_check(vae, "tracking", offline.sequences, offline.z, situations[:, :1])
     with pytest.raises(ValueError, match="names no transition quantities"):  # the lost-sales model has no check
-        relabel_check(vae, "inventory", offline.sequences, offline.z, situations, env_kwargs={"model": "lost_sales"})
+        relabel_check(vae, "lost_sales", offline.sequences, offline.z, situations)
 
 
 def test_train_vae_follows_the_trainer_schedule():

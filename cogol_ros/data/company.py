@@ -687,12 +687,12 @@ def company_situations(company: CompanyHistory, env: str = "inventory", env_kwar
                        path: PathLike | None = None) -> CompanySituations:
     """Each active series as a one-SKU history cut into windows of `length` days every `stride` days from its own
     first day (the channels `data.history.from_history` fills: sales, stock-out, cycle, calendar or demand_0). The
-    env is a one-item env (model=lost_sales) or num_skus=1; excluded series have no windows."""
+    env is a one-item env (lost_sales) or num_skus=1; excluded series have no windows."""
     from cogol_ros.data.history import _channel_values, _env
 
     if isinstance(cycle, bool) or not isinstance(cycle, int) or not 1 <= cycle <= 7:
         raise ValueError(f"cycle must be an integer 1..7 (days), got {cycle!r}")
-    spec, kwargs = _env(env, dict(env_kwargs or {}), ("series",), path)
+    env, spec, kwargs = _env(env, dict(env_kwargs or {}), ("series",), path)
     length = length or spec.episode_length
     stride = stride or length
     first, last = company.first_day, company.last_day

@@ -25,7 +25,7 @@ demand channels and a calendar (inventory):
   stock-out column (1/0, true/false, yes/no) or an on-hand column (units left at the end of the day; 0: sold
   out) marks those days: `History.censored` is True on them (a filled day is not a stock-out with fill
   "zero", and copies the day before with "previous"). An env whose situation is the censored observation
-  (`--env-arg model=lost_sales`, one SKU: channels sales, stockout, cycle_length, cycle_position, the cycle
+  (`--env lost_sales`, one SKU: channels sales, stockout, cycle_length, cycle_position, the cycle
   position counted from 1 January of year 1, so that a 7-day `cycle` is the weekday) gets the flags; an env
   whose channels are demand gets the sales, and a warning says how many days of them are lower bounds. A file
   with neither column cannot tell: `History.warnings` says so (sales then understate demand on unseen
@@ -51,7 +51,7 @@ import numpy as np
 
 from cogol_ros.data.files import _csv_rows
 from cogol_ros.data.situations import SituationData, SituationDataError
-from cogol_ros.envs import get_spec
+from cogol_ros.envs import get_spec, resolve_env
 
 PathLike = str | os.PathLike
 FILLS = ("error", "zero", "previous")
@@ -256,19 +256,21 @@ def _select(rows: list[_Row], cfg: HistoryConfig, path: PathLike) -> tuple[str, 
     return cfg.skus
 
 
-SINGLE_ITEM_MODELS = ("lost_sales",)
-"""Env `model` kwargs of one item (no num_skus): a history for them has one SKU."""
+SINGLE_ITEM_ENVS = ("lost_sales",)
+"""Envs of one item (no num_skus): a history for them has one SKU."""
 
 
 def _env(env: str, env_kwargs: dict, skus: tuple[str, ...], path: PathLike):
+    """(env, its spec, its kwargs) of a history of `skus` (the old spelling resolved: `envs.resolve_env`)."""
+    env, env_kwargs = resolve_env(env, env_kwargs)
     k = len(skus)
-    if env_kwargs.get("model") in SINGLE_ITEM_MODELS:
+    if env in SINGLE_ITEM_ENVS:
         if k != 1:
-            raise SituationDataError(f"{k} SKUs selected ({', '.join(skus)}) but model={env_kwargs['model']} has one "
+            raise SituationDataError(f"{k} SKUs selected ({', '.join(skus)}) but env {env} has one "
                                      "item: select one SKU (--sku)", path)
         spec = get_spec(env, **env_kwargs)
         _channels_fillable(spec, k, env)
-        return spec, dict(env_kwargs)
+        return env, spec, dict(env_kwargs)
     if "num_skus" in env_kwargs and env_kwargs["num_skus"] != k:
         raise SituationDataError(f"{k} SKUs selected ({', '.join(skus)}) but the env kwargs say num_skus="
                                  f"{env_kwargs['num_skus']}: select {env_kwargs['num_skus']} SKUs (--sku) or "
@@ -276,7 +278,7 @@ def _env(env: str, env_kwargs: dict, skus: tuple[str, ...], path: PathLike):
     kwargs = {**env_kwargs, "num_skus": k}
     spec = get_spec(env, **kwargs)
     _channels_fillable(spec, k, env)
-    return spec, kwargs
+    return env, spec, kwargs
 
 
 def _fillable(k: int) -> tuple[str, ...]:
@@ -387,7 +389,7 @@ def from_history(path: PathLike, env: str = "inventory", env_kwargs: dict | None
     cfg = config or HistoryConfig()
     rows = _parse_rows(path, cfg)
     skus = _select(rows, cfg, path)
-    spec, kwargs = _env(env, dict(env_kwargs or {}), skus, path)
+    env, spec, kwargs = _env(env, dict(env_kwargs or {}), skus, path)
     length = cfg.length or spec.episode_length
     stride = cfg.stride or length
     table = _by_sku(rows, skus, path)
@@ -424,7 +426,7 @@ def _warnings(path: PathLike, names: tuple[str, ...], told: bool, stockouts: int
                 "sold out its quantity is the sales, a lower bound on demand, and nothing marks such days",)
     if stockouts and "stockout" not in names:
         return (f"{path}: {stockouts} stock-out day(s): this env's demand channels carry their sales, lower bounds "
-                "on demand (an env with the censored observation keeps them apart: --env-arg model=lost_sales)",)
+                "on demand (an env with the censored observation keeps them apart: --env lost_sales)",)
     return ()
 
 

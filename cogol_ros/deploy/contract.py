@@ -16,7 +16,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from cogol_ros.envs import adapter, get_spec
+from cogol_ros.envs import adapter, get_spec, resolve_env
 
 
 class ContractError(ValueError):
@@ -211,6 +211,7 @@ def layout(env: str, **env_kwargs) -> Layout:
     names), with the value ranges its situation channels declare."""
     from cogol_ros.data.checks import CIRCLE_TOLERANCE, rules_for
 
+    env, env_kwargs = resolve_env(env, env_kwargs)  # the old spelling: inventory, model=lost_sales
     spec, ad = get_spec(env, **env_kwargs), adapter(env, **env_kwargs)
     rules = rules_for(tuple(spec.situation_names), env)
     return Layout(env, spec.state_names, spec.situation_names, spec.action_names, ad.state_joints(spec),

@@ -30,7 +30,7 @@ import numpy as np
 
 from cogol_ros.deploy.bag import PathLike, bag_topics, iter_messages, resolve_topic
 from cogol_ros.deploy.contract import ContractError, by_name, parse_episode_event, split_tag, stamp_to_ns
-from cogol_ros.envs import ENVS, adapter, adapters, get_spec
+from cogol_ros.envs import ENVS, adapter, get_spec, resolve_env
 from cogol_ros.envs.adapters import load
 
 TOPICS = ("state", "situation", "action", "action_cmd", "reward", "belief", "episode")
@@ -160,6 +160,10 @@ def detect_env(episodes: list[Episode]) -> tuple[str, dict]:
         env = named.pop()
         if env not in ENVS:
             raise ReportError(f"the episode events name environment {env!r}; known: {', '.join(sorted(ENVS))}")
+        try:
+            env, kwargs = resolve_env(env, kwargs)  # a bag of before: env inventory, env_kwargs model=lost_sales
+        except ValueError as e:
+            raise ReportError(str(e)) from None
     else:
         found = [n for n in ENVS if _names_kwargs(n, *names) is not None]
         if len(found) != 1:
@@ -180,9 +184,9 @@ def detect_env(episodes: list[Episode]) -> tuple[str, dict]:
 
 def _names_kwargs(env: str, state, situation, action) -> dict | None:
     """The env_kwargs that a recording's names imply for `env`, or None when they are not its names."""
-    hooks = [a.kwargs_from_names for a in adapters(env).values() if a.kwargs_from_names is not None]
-    if hooks:  # one per model (inventory: seasonal, lost sales): the first whose names these are
-        return next((kw for kw in (h(state, situation, action) for h in hooks) if kw is not None), None)
+    hook = adapter(env).kwargs_from_names
+    if hook is not None:
+        return hook(state, situation, action)
     if state is None and situation is None and action is None:
         return None
     from cogol_ros.deploy.contract import layout

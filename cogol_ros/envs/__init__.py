@@ -2,7 +2,8 @@
 
 Short names (used by the CLI, checkpoints and nodes) map to gymnasium ids:
 `tracking` -> `cogol/Tracking1D-v0`, `cheetah-goal` -> `cogol/CheetahGoal-v0`,
-`inventory` -> `cogol/Inventory-v0`. `gymnasium.make(id)` gives one environment,
+`inventory` -> `cogol/Inventory-v0` (the seasonal warehouse), `lost_sales` -> `cogol/LostSales-v0` (the literature's
+standard lost-sales problem). `gymnasium.make(id)` gives one environment,
 `gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")` the batched one.
 `import cogol_ros` registers the ids (entry-point strings: no environment module, MuJoCo or torch is
 imported until an id is made), as plugin packages such as gymnasium_robotics do. Nor gymnasium itself: this
@@ -16,12 +17,19 @@ Situations from outside (a ROS feed, a replayed recording) reach an environment 
 signature and the wrappers `gymnasium.make` adds work on that path too.
 
 A new env: its module (spec, situation process, plant, `ADAPTER`) and one `register_env` line here.
+
+Files written before lost sales was its own env name it as env "inventory" with env_kwargs {"model": "lost_sales"}
+(checkpoints, rule files, bags, command lines): `resolve_env` turns that spelling into ("lost_sales", {...}), once,
+for every loader; the look-ups here (`get_spec`, `make_vec`, `make`, `adapter`) take it too.
 """
 from __future__ import annotations
 
 import importlib
 import importlib.util
+import inspect
 import sys
+import warnings
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from cogol_ros.envs.adapters import EnvAdapter
@@ -122,7 +130,50 @@ register_env("tracking", EnvEntry("cogol/Tracking1D-v0", "cogol_ros.envs.trackin
 register_env("cheetah-goal", EnvEntry("cogol/CheetahGoal-v0", "cogol_ros.envs.cheetah_goal", "CheetahGoalEnv",
                                       "CheetahGoalVec"))
 register_env("inventory", EnvEntry("cogol/Inventory-v0", "cogol_ros.envs.inventory", "InventoryEnv", "InventoryVec"))
+register_env("lost_sales", EnvEntry("cogol/LostSales-v0", "cogol_ros.envs.lost_sales_env", "LostSalesEnv",
+                                    "LostSalesVec"))
 _when_gymnasium_is_imported()
+
+
+OLD_MODELS = {"seasonal": "inventory", "lost_sales": "lost_sales"}
+"""The env kwarg `model` of files written before lost sales was its own env -> the env it names."""
+_warned: set[str] = set()
+"""The old spellings already warned of in this process (one warning each)."""
+
+
+def resolve_env(name: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
+    """The registered env and its kwargs that (name, env_kwargs) mean: the old spelling env "inventory" with
+    env_kwargs {"model": "lost_sales", ...} is ("lost_sales", {...}) and {"model": "seasonal", ...} is
+    ("inventory", {...}), with a FutureWarning once per process; anything else comes back as it is (the kwargs a
+    copy). The one place the old spelling is read: checkpoints, rule files, bags, the nodes' env parameter and the
+    CLI all go through it."""
+    kwargs = dict(env_kwargs or {})
+    if "model" not in kwargs or name not in ("inventory", "lost_sales"):
+        return name, kwargs
+    model = kwargs.pop("model")
+    target = OLD_MODELS.get(model) if isinstance(model, str) else None
+    if target is None:
+        raise ValueError(f"{name}: env kwarg model={model!r} is not an env; the envs are "
+                         f"{', '.join(ENVS)} (the old model=seasonal is inventory, model=lost_sales is lost_sales)")
+    if name == "lost_sales" and target != "lost_sales":
+        raise ValueError(f"lost_sales: env kwarg model={model!r} names the {target} env; give env {target} instead")
+    key = f"{name}:{model}"
+    if key not in _warned:
+        _warned.add(key)
+        warnings.warn(f"env {name!r} with env_kwargs model={model!r} is the old spelling of env {target!r} "
+                      f"(its own env now): read as env {target!r} without model", FutureWarning, stacklevel=3)
+    return target, kwargs
+
+
+def resolve_meta(meta: Mapping[str, Any]) -> dict[str, Any]:
+    """A file's description (a checkpoint's header, an export's or a rule file's meta) with its "env" and
+    "env_kwargs" read through `resolve_env` (a copy; a meta without "env" as it is)."""
+    meta = dict(meta)
+    if isinstance(meta.get("env"), str):
+        env, kwargs = resolve_env(meta["env"], meta.get("env_kwargs"))
+        if env != meta["env"] or "env_kwargs" in meta:
+            meta["env"], meta["env_kwargs"] = env, kwargs
+    return meta
 
 
 def _module(name: str):
@@ -131,27 +182,27 @@ def _module(name: str):
     return importlib.import_module(ENVS[name].module)
 
 
+def check_kwargs(name: str, fn, kwargs: Mapping[str, Any], skip: tuple[str, ...] = ()) -> None:
+    """One clear error for an env kwarg that `fn` (the env's spec function or class) does not take (a wrong
+    --env-arg name), listing the valid ones (less `skip`, those the caller sets itself)."""
+    names = [n for n, p in inspect.signature(fn).parameters.items()
+             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and n not in ("self", *skip)]
+    if any(p.kind == p.VAR_KEYWORD for p in inspect.signature(fn).parameters.values()):
+        return
+    unknown = sorted(set(kwargs) - set(names))
+    if unknown:
+        raise ValueError(f"{name}: unknown env kwarg(s) {', '.join(unknown)}; valid: {', '.join(names)}")
+
+
 def adapter(name: str, **env_kwargs) -> EnvAdapter:
-    """The env's `EnvAdapter` for these env_kwargs: its module's `adapter_for(**env_kwargs)` where it has one (an
-    env whose kwargs select another model, as inventory's `model="lost_sales"`, has one adapter per model), else its
-    `ADAPTER`. A module with neither is a plain env: named vectors in messages, nothing beyond the loop's topics."""
-    mod = _module(name)
-    found = mod.adapter_for(**env_kwargs) if hasattr(mod, "adapter_for") else getattr(mod, "ADAPTER", PLAIN)
+    """The env's `EnvAdapter` (its module's `ADAPTER`; an env_kwargs' old `model` names the env: `resolve_env`).
+    A module without one is a plain env: named vectors in messages, nothing beyond the loop's topics."""
+    name, _ = resolve_env(name, env_kwargs)
+    found = getattr(_module(name), "ADAPTER", PLAIN)
     if not isinstance(found, EnvAdapter):
         raise TypeError(f"environment {name!r}: {ENVS[name].module} gives a {type(found).__name__}, "
                         "not an EnvAdapter")
     return found
-
-
-def adapters(name: str) -> dict[str, EnvAdapter]:
-    """Every adapter of the env, for what runs once per model (`cogol demo`): {name: its adapter}, the default
-    model's under the env's name and each other model of its module's `model_adapters()` under the model's name
-    (inventory: "inventory", "lost-sales")."""
-    mod = _module(name)
-    if not hasattr(mod, "model_adapters"):
-        return {name: adapter(name)}
-    models = list(mod.model_adapters().items())
-    return {name: models[0][1], **{m.replace("_", "-"): a for m, a in models[1:]}}
 
 
 PLAIN = EnvAdapter()
@@ -160,17 +211,25 @@ PLAIN = EnvAdapter()
 
 def get_spec(name: str, **kwargs) -> CSMDPSpec:
     """The CSMDPSpec of an environment (some, like inventory, depend on constructor kwargs)."""
+    name, kwargs = resolve_env(name, kwargs)
     mod = _module(name)
-    return mod.make_spec(**kwargs) if hasattr(mod, "make_spec") else mod.SPEC
+    if not hasattr(mod, "make_spec"):
+        return mod.SPEC
+    check_kwargs(name, mod.make_spec, kwargs)
+    return mod.make_spec(**kwargs)
 
 
 def make_vec(name: str, num_envs: int = 1, **kwargs) -> BatchedCSMDP:
     """N environments stepped as one batch (same-step autoreset)."""
-    return getattr(_module(name), ENVS[name].vec)(num_envs=num_envs, **kwargs)
+    name, kwargs = resolve_env(name, kwargs)
+    cls = getattr(_module(name), ENVS[name].vec)
+    check_kwargs(name, cls.__init__, kwargs, skip=("num_envs",))
+    return cls(num_envs=num_envs, **kwargs)
 
 
 def make(name: str, **kwargs) -> SingleCSMDPEnv:
     """One environment with the gymnasium Env API."""
+    name, kwargs = resolve_env(name, kwargs)
     return getattr(_module(name), ENVS[name].single)(**kwargs)
 
 
@@ -180,5 +239,5 @@ def situation_process(name: str, **kwargs) -> SituationProcess:
 
 
 __all__ = ["ENVS", "BatchedCSMDP", "CSMDPSpec", "EnvAdapter", "EnvEntry", "FeedSource", "ReplaySource",
-           "SingleCSMDPEnv", "SituationProcess", "SituationSource", "adapter", "adapters", "get_spec", "make", "make_vec",
-           "register", "register_env", "situation_process"]
+           "SingleCSMDPEnv", "SituationProcess", "SituationSource", "adapter", "check_kwargs", "get_spec", "make",
+           "make_vec", "register", "register_env", "resolve_env", "resolve_meta", "situation_process"]

@@ -42,7 +42,8 @@ class StepTopic:
 
 @dataclass(frozen=True)
 class Monitor:
-    """A node the stack runs beside the loop for this env (inventory: `kpi_node`), with the env_kwargs parameter."""
+    """A node the stack runs beside the loop for this env (inventory: `kpi_node`), with the env and env_kwargs
+    parameters."""
 
     name: str
     package: str

@@ -188,44 +188,9 @@ ADVANCING_CIRCLES = UNIT_CIRCLES
 """The calendar moves forward within every sequence (a day per step)."""
 
 
-MODELS = ("seasonal", "lost_sales")
-"""The env kwarg `model`: this module's seasonal warehouse, or the literature's standard lost-sales problem
-(`cogol_ros.envs.lost_sales_env`, with its own kwargs: lead_time, lost_sales_penalty, holding_cost, observation)."""
-
-
-def _model(model: str):
-    if model not in MODELS:
-        raise ValueError(f"inventory: model must be one of {', '.join(MODELS)}, got {model!r}")
-    if model == "lost_sales":
-        from cogol_ros.envs import lost_sales_env
-
-        return lost_sales_env
-    return None
-
-
-def check_kwargs(fn, kwargs: dict, model: str) -> None:
-    """A clear error for an env kwarg that `fn` does not take (a wrong --env-arg name), listing the valid ones."""
-    import inspect
-
-    names = [n for n, p in inspect.signature(fn).parameters.items()
-             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
-    unknown = sorted(set(kwargs) - set(names))
-    if unknown:
-        raise ValueError(f"inventory (model={model}): unknown env kwarg(s) {', '.join(unknown)}; valid: "
-                         f"{', '.join(['model'] + [n for n in names if n not in ('self', 'model')])}")
-
-
-def make_spec(*args, model: str = MODELS[0], **kwargs) -> CSMDPSpec:
-    """The spec of the env `model` (seasonal: `seasonal_spec`; lost_sales: `lost_sales_env.make_spec`)."""
-    other = _model(model)
-    fn = other.make_spec if other else seasonal_spec
-    check_kwargs(fn, kwargs, model)
-    return fn(*args, **kwargs)
-
-
-def seasonal_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_ORDER,
-                  action: str = ACTIONS[0], forecast_alpha: float = FORECAST_ALPHA,
-                  base_cover: float = BASE_COVER) -> CSMDPSpec:
+def make_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_ORDER,
+              action: str = ACTIONS[0], forecast_alpha: float = FORECAST_ALPHA,
+              base_cover: float = BASE_COVER) -> CSMDPSpec:
     """The spec of an inventory with `num_skus` SKUs, `lead_time` days and an `action` of ACTIONS (its
     names and action bounds depend on them)."""
     _check_sizes(num_skus, lead_time, max_order, action, forecast_alpha, base_cover)
@@ -255,6 +220,7 @@ def seasonal_spec(num_skus: int = 1, lead_time: int = 2, max_order: float = MAX_
 
 
 SPEC = make_spec()
+
 
 def warehouse_values(info, state: np.ndarray) -> np.ndarray:
     """A day's `warehouse` values from one env's step info (each term (k,)) and the state after it (onhand_i
@@ -309,17 +275,6 @@ warehouse system receives, so the policy node does not mirror its targets there)
 (`warehouse`); `kpi_node` turns them into live KPIs (`kpi`). The report rebuilds the days and their KPIs,
 `cogol eval` prints the KPIs per pattern, `cogol demo` replays a warehouse's demand history; the relabel check
 compares the demand (also its conditional mean) and the calendar's step."""
-
-
-def adapter_for(model: str = MODELS[0], **_) -> EnvAdapter:
-    """The adapter of the env `model` (seasonal: `ADAPTER`; lost_sales: `lost_sales_env.ADAPTER`)."""
-    other = _model(model)
-    return other.ADAPTER if other else ADAPTER
-
-
-def model_adapters() -> dict[str, EnvAdapter]:
-    """{model: its adapter}, in MODELS order (the default first)."""
-    return {m: adapter_for(m) for m in MODELS}
 
 
 def split_state(state: np.ndarray, num_skus: int, lead_time: int) -> tuple[np.ndarray, np.ndarray]:
@@ -491,17 +446,11 @@ class InventoryVec(BatchedCSMDP):
 
     spec_ = SPEC
 
-    def __new__(cls, *args, model: str = MODELS[0], **kwargs):
-        """`model="lost_sales"` makes a `lost_sales_env.LostSalesVec` (with its own kwargs) instead."""
-        other = _model(model)
-        check_kwargs(other.LostSalesVec.__init__ if other else cls.__init__, kwargs, model)
-        return other.LostSalesVec(*args, **kwargs) if other else super().__new__(cls)
-
     def __init__(self, num_envs: int = 1, z=None, z_set: str = "train", autoreset: bool = True,
                  episode_length: int | None = None, num_skus: int = 1, lead_time: int = 2,
                  max_order: float = MAX_ORDER, config: InventoryConfig | None = None, action: str = ACTIONS[0],
-                 forecast_alpha: float = FORECAST_ALPHA, base_cover: float = BASE_COVER, model: str = MODELS[0]):
-        self.spec_ = seasonal_spec(num_skus, lead_time, max_order, action, forecast_alpha, base_cover)
+                 forecast_alpha: float = FORECAST_ALPHA, base_cover: float = BASE_COVER):
+        self.spec_ = make_spec(num_skus, lead_time, max_order, action, forecast_alpha, base_cover)
         self.num_skus, self.lead_time, self.max_order = int(num_skus), int(lead_time), float(max_order)
         self.action = action
         """One of ACTIONS: the position after ordering (units or days of cover), or the order itself."""

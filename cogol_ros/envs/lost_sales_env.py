@@ -1,4 +1,4 @@
-"""The standard lost-sales problem as a CS-MDP env: `make_vec("inventory", model="lost_sales", ...)`.
+"""The standard lost-sales problem as a CS-MDP env: `make_vec("lost_sales", ...)` (gym id `cogol/LostSales-v0`).
 
 The plant is `cogol_ros.envs.lost_sales.LostSalesBatch` (its docstring has the period's timing); this module
 gives it the gymnasium/CS-MDP face the trainer, evaluation and nodes use. The order is placed before the
@@ -123,7 +123,7 @@ def make_spec(lead_time: int = 1, lost_sales_penalty: float = 5.0, holding_cost:
             raise ValueError(f"lost sales: the problems' lead times reach {problems.max_lead_time}, above "
                              f"max_lead_time {max_lead_time}")
         z_sets["train"] = tuple(map(tuple, problems.sample(TRAIN_Z_SAMPLE, np.random.default_rng(0))["z"]))
-    return CSMDPSpec(name="inventory", state_names=state_names(max_lead_time),
+    return CSMDPSpec(name="lost_sales", state_names=state_names(max_lead_time),
                      situation_names=situation_names(observation), action_names=("order",), z_names=Z_NAMES,
                      action_low=(0.0,), action_high=(float(max_order),), episode_length=int(episode_length),
                      z_sets=z_sets, dt=1.0)
@@ -311,11 +311,11 @@ class LostSalesVec(BatchedCSMDP):
     def step(self, actions):
         """As `BatchedCSMDP.step`, but c_{t+1} is what the period just played shows (not a draw of p_z)."""
         if self._needs_reset:
-            raise RuntimeError("inventory (lost sales): call reset() before step()")
+            raise RuntimeError("lost sales: call reset() before step()")
         a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 1) if np.size(actions) == self.num_envs \
             else None
         if a is None or not np.all(np.isfinite(a)):
-            raise ValueError(f"inventory (lost sales): action must be {self.num_envs} finite orders, "
+            raise ValueError(f"lost sales: action must be {self.num_envs} finite orders, "
                              f"got {np.shape(actions)}")
         reward, terminated, terms = self._plant_step(a, self.c)
         seen = terms["demand"] if self.observation == "demand" else terms["sales"]
@@ -340,12 +340,12 @@ def warehouse_values(info, state: np.ndarray) -> np.ndarray:
 
 
 def kwargs_from_names(state, situation, action) -> dict | None:
-    """The env_kwargs a recording's channel names imply (the model, the observation mode, the pipeline's padding),
-    or None when they are not the lost-sales env's."""
+    """The env_kwargs a recording's channel names imply (the observation mode, the pipeline's padding), or None when
+    they are not the lost-sales env's."""
     state, situation = tuple(state or ()), tuple(situation or ())
     if not ({"lead_time", "penalty", "holding"} <= set(state) or "cycle_position" in situation):
         return None
-    kw: dict = {"model": "lost_sales"}
+    kw: dict = {}
     if situation:
         kw["observation"] = "censored" if "stockout" in situation else "demand"
     if state:
@@ -364,7 +364,7 @@ ADAPTER = EnvAdapter(
     report_section="cogol_ros.deploy.report_sections:LostSalesSection",
     demo="cogol_bringup.demo:lost_sales_demo",
 )
-"""The lost-sales model's deployment: as the seasonal warehouse's, the sim publishes the order it placed
+"""The lost-sales env's deployment: as the seasonal warehouse's, the sim publishes the order it placed
 (`action_cmd`) and the period's terms (`warehouse`, one SKU), which `kpi_node` turns into live KPIs (profit in the
 literature's form, fill rate, share of periods without a lost sale). Its reward message carries every period term
 (`period_terms`), from which `cogol report` gives the literature's figures per period; `cogol demo` runs one of the

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from cogol_ros.envs import resolve_env
 from cogol_ros.envs.csmdp import ReplaySource
 from cogol_ros.envs.inventory import Z_TRAIN, InventoryVec
 from cogol_ros.inventory.history_replay import paired
@@ -49,8 +50,9 @@ def replay(policy, sequences: np.ndarray, env_kwargs: dict, seed: int = 0) -> tu
     seqs = np.asarray(sequences, dtype=np.float64)
     if seqs.ndim != 3 or len(seqs) == 0:
         raise ValueError(f"backtest: expected (M, T, dc) windows, got shape {seqs.shape}")
-    if env_kwargs.get("model", "seasonal") != "seasonal":
-        raise ValueError(f"backtest: replays the seasonal warehouse's demand; model={env_kwargs['model']} is not "
+    name, env_kwargs = resolve_env("inventory", env_kwargs)  # an old spelling's model= names the env
+    if name != "inventory":
+        raise ValueError(f"backtest: replays the seasonal warehouse's demand; the {name} env is not "
                          "supported (censored sales are not demand)")
     # z only names the process the replay replaces (as in base_stock.evaluate_on_history: the same initial stock)
     env = InventoryVec(num_envs=len(seqs), z=np.array(Z_TRAIN[0]), autoreset=False, episode_length=seqs.shape[1],
@@ -210,10 +212,10 @@ def _load(path: str):
         from cogol_ros.learn.policy import Policy
 
         agent = Policy.load(path)
-    if agent.meta.get("env") != "inventory":
-        raise ValueError(f"{path}: a policy for env {agent.meta.get('env')!r}; a backtest replays inventory "
-                         "(a lost-sales model or rule, or a seasonal warehouse's)")
-    family = (agent.meta.get("env_kwargs") or {}).get("model", "seasonal")
+    if agent.meta.get("env") not in ("inventory", "lost_sales"):
+        raise ValueError(f"{path}: a policy for env {agent.meta.get('env')!r}; a backtest replays lost_sales or "
+                         "inventory (a lost-sales model or rule, or a seasonal warehouse's)")
+    family = "lost_sales" if agent.meta["env"] == "lost_sales" else "seasonal"
     return agent, ("rule" if p.suffix == ".json" else "learned"), family
 
 
@@ -438,7 +440,7 @@ def cmd_backtest(a) -> int:
     else:
         if raw:
             kw = dict(next(iter(policies.values())).meta.get("env_kwargs") or {})
-            hist = data.from_history(a.history, "inventory", {k: v for k, v in kw.items() if k != "model"},
+            hist = data.from_history(a.history, "inventory", kw,
                                      data.HistoryConfig(skus=tuple(a.sku) if a.sku else None,
                                                         stockout_column=a.stockout_column,
                                                         onhand_column=a.onhand_column, fill=a.fill))

@@ -272,9 +272,9 @@ class HindsightPolicy:
         self.net, self.vae, self.cfg, self.num_streams = net.eval(), vae, cfg, num_streams
         self.history = CensoredHistory(num_streams, cfg.support, cfg.prior_demand)
         self.beliefs = StreamingBelief(vae.eval(), num_streams) if vae is not None else None
-        self.env_kwargs = {"model": "lost_sales", "observation": "censored", "max_order": int(cfg.max_order),
+        self.env_kwargs = {"observation": "censored", "max_order": int(cfg.max_order),
                            "max_lead_time": int(cfg.max_lead_time)}
-        self.spec = make_spec(**{k: v for k, v in self.env_kwargs.items() if k != "model"})
+        self.spec = make_spec(**self.env_kwargs)
         self.safe_action = self.spec.safe_action()
         self.input = situational_input(self.spec)
         """(s, c): the belief, where it has one, is its own (streamed from c inside), not a topic."""

@@ -108,9 +108,9 @@ ZIPKIN_2008 = {
 
 
 def stack_env_kwargs(inst: Instance, periods: int) -> dict:
-    """The env_kwargs that run `inst` as a warehouse in the node stack (or any env of it): the lost-sales model,
+    """The env_kwargs of the lost_sales env that run `inst` as a warehouse in the node stack (or any env of it):
     censored sales, its L, p, h, `periods` per episode (cold start)."""
-    return {"model": "lost_sales", "observation": "censored", "lead_time": int(inst.lead_time),
+    return {"observation": "censored", "lead_time": int(inst.lead_time),
             "lost_sales_penalty": float(inst.penalty), "holding_cost": float(inst.holding), "episode_length": int(periods)}
 
 

@@ -9,7 +9,7 @@ instance with the true demand (`lost_sales_rules.tune_rules`, committed by `cogo
 reference with more information than an agent, so its file says where its parameters come from (`info`).
 
 Its file is a rule file (`cogol_ros.inventory.rules.save_rule` / `load_rule`: JSON with the rule's name
-`lost-sales-cbs`, its parameters, env "inventory" and the lost-sales env_kwargs).
+`lost-sales-cbs`, its parameters, env "lost_sales" and its env_kwargs).
 """
 from __future__ import annotations
 
@@ -17,12 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from cogol_ros.envs import resolve_env
 from cogol_ros.envs.lost_sales import capped_base_stock, read_state
 from cogol_ros.envs.lost_sales_env import make_spec
 from cogol_ros.inventory.agent_meta import situational_input, spec_meta
 
 SPEC_KWARGS = ("observation", "max_order", "max_lead_time")
-"""The lost-sales env_kwargs that shape what the rule sees and does (its file keeps these and `model`)."""
+"""The lost-sales env_kwargs that shape what the rule sees and does (its file keeps these)."""
 
 
 class LostSalesCBS:
@@ -34,14 +35,12 @@ class LostSalesCBS:
 
     def __init__(self, params: dict[str, Any], env_kwargs: dict[str, Any] | None = None, num_streams: int = 1,
                  z: Any = None, name: str | None = None, info: dict[str, Any] | None = None):
-        kw = dict(env_kwargs or {})
-        if kw.pop("model", "lost_sales") != "lost_sales":
-            raise ValueError(f"{self.name}: acts on the lost-sales env (env_kwargs model=\"lost_sales\")")
+        _, kw = resolve_env("lost_sales", env_kwargs)  # the old spelling's model=lost_sales is dropped
         unknown = set(kw) - set(SPEC_KWARGS)
         if unknown:
-            raise ValueError(f"{self.name}: its env_kwargs are model and {', '.join(SPEC_KWARGS)}; got {sorted(unknown)}")
+            raise ValueError(f"{self.name}: its env_kwargs are among {', '.join(SPEC_KWARGS)}; got {sorted(unknown)}")
         self.params = self._parameters(dict(params))
-        self.env_kwargs = {"model": "lost_sales", **kw}
+        self.env_kwargs = kw
         self.spec = make_spec(**kw)
         self.num_streams = int(num_streams)
         if self.num_streams < 1:

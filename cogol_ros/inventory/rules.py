@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from cogol_ros.learn.agent_input import AgentInput
+from cogol_ros.envs import resolve_env
 from cogol_ros.envs.csmdp import ReplaySource, SituationSource
 from cogol_ros.envs.inventory import (BASE_COVER, DAYS_PER_YEAR, FORECAST_ALPHA, MAX_ORDER, DemandProcess,
                                       InventoryVec, action_for_target, calendar_day, check_z, inventory_position,
@@ -359,10 +360,14 @@ def save_rule(rule: Rule, path: str | Path) -> Path:
     """A rule file: JSON with the rule's name, parameters, env, env_kwargs (and z for a rule told z)."""
     m = rule.meta
     doc = {"format": FILE_FORMAT, "version": FILE_VERSION, "rule": rule.name, "params": m["params"],
-           "env": "inventory", "env_kwargs": m["env_kwargs"], "z": m["z"], "info": _jsonable(rule.info)}
+           "env": m["env"], "env_kwargs": m["env_kwargs"], "z": m["z"], "info": _jsonable(rule.info)}
     path = Path(path)
     path.write_text(json.dumps(doc, indent=1))
     return path
+
+
+RULE_ENVS = ("inventory", "lost_sales")
+"""The envs a rule file is for: the seasonal warehouse's rules (`RULES`) and the lost-sales ones."""
 
 
 def load_rule(path: str | Path, num_streams: int = 1) -> Rule:
@@ -373,14 +378,17 @@ def load_rule(path: str | Path, num_streams: int = 1) -> Rule:
         raise ValueError(f"{path}: not a rule file (JSON): {e}") from None
     if not isinstance(doc, dict) or doc.get("format") != FILE_FORMAT:
         raise ValueError(f"{path}: not a rule file (format {FILE_FORMAT!r})")
-    if doc.get("version") != FILE_VERSION or doc.get("env") != "inventory":
+    if doc.get("version") != FILE_VERSION or doc.get("env") not in RULE_ENVS:
         raise ValueError(f"{path}: rule file version {doc.get('version')} for env {doc.get('env')!r}; "
-                         f"this reads version {FILE_VERSION} for inventory")
+                         f"this reads version {FILE_VERSION} for {' or '.join(RULE_ENVS)}")
+    env, env_kwargs = resolve_env(doc["env"], doc.get("env_kwargs"))  # a file of before: env inventory, model=lost_sales
     try:
-        return make_rule(doc["rule"], doc["params"], doc.get("env_kwargs") or {}, num_streams, doc.get("z"),
-                         doc.get("info"))
+        rule = make_rule(doc["rule"], doc["params"], env_kwargs, num_streams, doc.get("z"), doc.get("info"))
     except KeyError as e:
         raise ValueError(f"{path}: rule file lacks {e}") from None
+    if rule.meta["env"] != env:
+        raise ValueError(f"{path}: rule {rule.name!r} acts on the {rule.meta['env']} env, but the file says {env}")
+    return rule
 
 
 # -- tuning --------------------------------------------------------------------------------------------

@@ -262,9 +262,8 @@ class ScaledHindsightPolicy:
         from cogol_ros.inventory.agent_meta import situational_input
 
         self.net, self.cfg, self.num_streams = net.eval(), cfg, int(num_streams)
-        self.env_kwargs = {"model": "lost_sales", "observation": "censored", "max_order": NO_CAP,
-                           "max_lead_time": LEAD_TIME_LIMIT}
-        self.spec = make_spec(**{k: v for k, v in self.env_kwargs.items() if k != "model"})
+        self.env_kwargs = {"observation": "censored", "max_order": NO_CAP, "max_lead_time": LEAD_TIME_LIMIT}
+        self.spec = make_spec(**self.env_kwargs)
         self.safe_action = self.spec.safe_action()
         self.input = situational_input(self.spec)
         self.reset()

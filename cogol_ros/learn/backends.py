@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from cogol_ros.envs import resolve_meta
 from cogol_ros.learn.onnx_policy import is_export
 
 BACKENDS = ("auto", "torch", "onnx", "numpy")
@@ -91,7 +92,7 @@ def read_meta(path: str | Path) -> dict[str, Any]:
         if isinstance(header, dict) and header.get("kind") == "policy":
             meta = json.loads(header["meta"])
             if isinstance(meta, dict):
-                return meta
+                return resolve_meta(meta)  # a file of before: env inventory, model=lost_sales
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         pass
     from cogol_ros.learn import checkpoint

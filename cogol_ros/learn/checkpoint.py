@@ -28,6 +28,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
+from cogol_ros.envs import resolve_meta
+
 FORMAT = "cogol-ros-checkpoint"
 FORMAT_VERSION = 1
 
@@ -99,7 +101,7 @@ def load(path: str | os.PathLike, kind: str) -> tuple[dict[str, torch.Tensor], d
     for name, t in tensors.items():
         if t.is_floating_point() and not torch.isfinite(t).all():
             raise CheckpointError(f"{path}: tensor {name!r} holds NaN or Inf")
-    return tensors, meta
+    return tensors, resolve_meta(meta) if isinstance(meta, dict) else meta  # a file of before: model=lost_sales
 
 
 def save_groups(path: str | os.PathLike, groups: dict[str, dict[str, torch.Tensor]], meta: dict[str, Any],

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from cogol_ros.envs import resolve_meta
 from cogol_ros.learn.inputs import DeployedPolicy, check_part, finite_action, network_input, situation32
 
 ACTOR_FILE = "actor.onnx"
@@ -138,7 +139,10 @@ def _graph(props: dict[str, str], path: Path) -> Graph:
         lay = json.loads(props["cogol.layout"]) if "cogol.layout" in props else None
     except (KeyError, json.JSONDecodeError) as e:
         raise ExportError(f"{path}: metadata incomplete or not JSON ({e})") from None
-    return Graph(path, kind, meta, io, norm, sha, lay)
+    resolved = resolve_meta(meta) if isinstance(meta, dict) else meta  # an export of before: model=lost_sales
+    if isinstance(lay, dict) and isinstance(meta, dict) and lay.get("env") == meta.get("env") != resolved.get("env"):
+        lay = {**lay, "env": resolved["env"]}  # its layout names the old spelling's env too
+    return Graph(path, kind, resolved, io, norm, sha, lay)
 
 
 def _files(path: str | Path) -> dict[str, Path]:

@@ -38,7 +38,7 @@ from cogol_ros.learn import checkpoint
 from cogol_ros.learn import policy as policy_file
 from cogol_ros.learn.agent_input import ALGORITHMS, AgentInput, Algorithm, algorithm
 from cogol_ros.learn.belief import StreamingBelief
-from cogol_ros.envs import get_spec, make_vec
+from cogol_ros.envs import get_spec, make_vec, resolve_env
 from cogol_ros.learn.offdyn import full_sequence_beliefs, relabel
 from cogol_ros.learn.replay import ReplayBuffer, sample_seeds
 from cogol_ros.learn.sac import SAC, SACConfig
@@ -52,7 +52,7 @@ class TrainConfig:
     """One training run. Every field is saved in the checkpoint."""
 
     env: str = "tracking"
-    """Short environment name (tracking, cheetah-goal, inventory)."""
+    """Short environment name (tracking, cheetah-goal, inventory, lost_sales)."""
     algo: str = "cogol"
     """An entry of cogol_ros.learn.agent_input.ALGORITHMS (cogol, cogol-no-offdyn, situational, oracle)."""
     total_steps: int = 40_000
@@ -95,6 +95,7 @@ class TrainConfig:
 
     def __post_init__(self):
         algorithm(self.algo)  # a clear error for an unknown name
+        self.env, self.env_kwargs = resolve_env(self.env, self.env_kwargs)  # the old spelling: model=lost_sales
         for name, low in (("total_steps", 1), ("num_envs", 1), ("learning_starts", 0), ("buffer_size", 1),
                           ("checkpoint_every_episodes", 1), ("vae_pretrain_steps", 0), ("vae_updates_per_episode", 0),
                           ("num_offline_per_z", 1)):

@@ -138,8 +138,8 @@ class LostSalesLearnedExperiment:
         return LostSalesExperiment()
 
     def env_kwargs(self) -> dict[str, Any]:
-        """The training env: the lost-sales model over the distribution, censored, with the recorder."""
-        return {"model": "lost_sales", "problems": ProblemDistribution.of(self.problems).to_dict(),
+        """The training env's kwargs (lost_sales): the distribution, censored, with the recorder."""
+        return {"problems": ProblemDistribution.of(self.problems).to_dict(),
                 "observation": "censored", "recorder": "base_stock", "episode_length": self.episode_length}
 
     def rollout_config(self, seed: int = 0):
@@ -169,8 +169,8 @@ class LostSalesLearnedExperiment:
         from cogol_ros.envs import get_spec
 
         kw = self.env_kwargs()
-        spec = get_spec("inventory", **kw)
-        base = {"env": "inventory", "algo": algo, "total_steps": self.steps, "num_envs": self.num_envs,
+        spec = get_spec("lost_sales", **kw)
+        base = {"env": "lost_sales", "algo": algo, "total_steps": self.steps, "num_envs": self.num_envs,
                 "seed": int(seed), "learning_starts": self.learning_starts, "updates_per_step": self.updates_per_step,
                 "env_kwargs": kw, "num_offline_per_z": self.num_offline_per_z,
                 "vae_pretrain_steps": self.vae_pretrain_steps, "vae_updates_per_episode": self.vae_updates_per_episode,
@@ -243,8 +243,8 @@ def _instance_env(inst: Instance, demand: np.ndarray, env_kwargs: dict[str, Any]
     from cogol_ros.envs import make_vec
     from cogol_ros.envs.csmdp import ReplaySource
 
-    kw = {k: v for k, v in env_kwargs.items() if k not in ("problems", "recorder", "episode_length", "model")}
-    env = make_vec("inventory", model="lost_sales", num_envs=len(demand), z=np.array(z_of(inst.demand)),
+    kw = {k: v for k, v in env_kwargs.items() if k not in ("problems", "recorder", "episode_length")}
+    env = make_vec("lost_sales", num_envs=len(demand), z=np.array(z_of(inst.demand)),
                    autoreset=False, episode_length=demand.shape[1], lead_time=inst.lead_time,
                    lost_sales_penalty=inst.penalty, holding_cost=inst.holding, **kw)
     return env, ReplaySource(demand[:, :, None])

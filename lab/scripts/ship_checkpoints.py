@@ -179,11 +179,11 @@ def ship_lost_sales() -> int:
     cbs = json.loads(rules_file.read_text())["result"]["tuned"]["capped_base_stock"]
     assets = ROOT / "cogol_ros/assets"
     shutil.copyfile(run / "policy.safetensors", assets / "lost_sales_hindsight.safetensors")
-    save_rule(LostSalesCBS({"level": cbs["level"], "cap": cbs["cap"]}, {"model": "lost_sales", "observation": "censored"},
+    save_rule(LostSalesCBS({"level": cbs["level"], "cap": cbs["cap"]}, {"observation": "censored"},
                            info={"instance": LOST_SALES_INSTANCE, "tuned": "with the true demand distribution "
                                  "(a reference with more information than the agent)", "source": _shown(rules_file)}),
               assets / "lost_sales_cbs.json")
-    save_rule(LostSalesOnlineCBS(LostSalesExperiment().online, {"model": "lost_sales", "observation": "censored"},
+    save_rule(LostSalesOnlineCBS(LostSalesExperiment().online, {"observation": "censored"},
                                  info={"config": "the lyu16 protocol's online rule (lab/results/lost-sales/lyu16)",
                                        "information": "what the agent sees: sales, stock-outs, L, p, h"}),
               assets / "lost_sales_online.json")
