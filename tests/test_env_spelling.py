@@ -135,3 +135,23 @@ def test_the_stack_and_training_configs_read_the_old_spelling(fresh_warning):
     assert stack.sim_config().env == "lost_sales" and stack.agent_meta["env"] == "lost_sales"
     train = TrainConfig(env="inventory", algo="situational", env_kwargs={"model": "lost_sales"})
     assert (train.env, train.env_kwargs) == ("lost_sales", {})
+
+
+def test_a_situation_file_of_before_that_names_inventory_over_lost_sales_channels_reads_as_lost_sales(
+        tmp_path, fresh_warning):
+    """A situation .npz keeps the env's name, not its kwargs: `from-history --env-arg model=lost_sales` wrote
+    "inventory" over the lost-sales channels, and `cogol train --offline-situations` of lost_sales reads it."""
+    from cogol_ros import data
+
+    names = make_spec(observation="censored").situation_names
+    seqs = np.zeros((2, 5, len(names)))
+    seqs[:, :, names.index("cycle_length")] = 1.0
+    data.save(data.SituationData(seqs, names, None, "inventory"), tmp_path / "old.npz")
+    with old_spelling():
+        got = data.load(tmp_path / "old.npz", env="lost_sales")
+    assert got.env == "lost_sales" and got.channel_names == names
+    seasonal = data.generate("inventory", "test", 1, 5, seed=0)
+    data.save(seasonal, tmp_path / "seasonal.npz")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FutureWarning)
+        assert data.load(tmp_path / "seasonal.npz", env="inventory").env == "inventory"  # the warehouse's own

@@ -32,7 +32,7 @@ import numpy as np
 from cogol_ros.data.checks import check_values
 from cogol_ros.data.situations import (RESERVED_COLUMNS, Z_COLUMN, SituationData, SituationDataError,
                                        _check_channel_names)
-from cogol_ros.envs import get_spec
+from cogol_ros.envs import get_spec, resolve_recorded_env
 
 FORMAT_VERSION = 1
 """Version of the .npz layout; a reader refuses files from a newer version."""
@@ -109,6 +109,7 @@ def load_npz(path: PathLike, expected_channels: Sequence[str] | None = None, env
             sequences = _npz_array(npz, "sequences", "fiu", 3, path)
             names = tuple(str(n) for n in _npz_array(npz, "channel_names", "U", 1, path))
             stored_env = str(_npz_array(npz, "env", "U", 0, path)) if "env" in keys else None
+            stored_env = resolve_recorded_env(stored_env, names)  # a file of before: inventory for lost_sales
             z = _npz_array(npz, "z", "fiu", 2, path) if "z" in keys else None
         except SituationDataError:
             raise

@@ -33,7 +33,7 @@ from cogol_ros.deploy.contract import (NS_PER_S, ContractError, by_name, episode
                                 stamp_to_ns)
 from cogol_ros.data import SituationData, SituationDataError, save
 from cogol_ros.data.checks import check_values
-from cogol_ros.envs import get_spec
+from cogol_ros.envs import get_spec, resolve_env
 
 PathLike = str | os.PathLike
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -502,6 +502,8 @@ def read_situations(bag_path: PathLike, topic: str = "situation", *, env: str | 
     episode; values must be finite and within the ranges the env declares (`cogol_ros.data.checks`: demand
     >= 0, calendars on the unit circle and advancing). Raises `SituationDataError` naming the bag and the message.
     """
+    if env is not None:
+        env, env_kwargs = resolve_env(env, env_kwargs)  # the old spelling: inventory, model=lost_sales
     if expected_channels is None and env is not None:
         expected_channels = get_spec(env, **(env_kwargs or {})).situation_names
     expected = None if expected_channels is None else tuple(expected_channels)

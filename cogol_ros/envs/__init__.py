@@ -157,12 +157,26 @@ def resolve_env(name: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple
                          f"{', '.join(ENVS)} (the old model=seasonal is inventory, model=lost_sales is lost_sales)")
     if name == "lost_sales" and target != "lost_sales":
         raise ValueError(f"lost_sales: env kwarg model={model!r} names the {target} env; give env {target} instead")
-    key = f"{name}:{model}"
+    _warn_once(f"{name}:{model}", f"env {name!r} with env_kwargs model={model!r} is the old spelling of env "
+                                  f"{target!r} (its own env now): read as env {target!r} without model")
+    return target, kwargs
+
+
+def resolve_recorded_env(name: str | None, situation_names) -> str | None:
+    """The env of a file that keeps an env's name but not its kwargs (a situation .npz): one written before lost
+    sales was its own env says "inventory" over the lost_sales env's channels, and means lost_sales (with the
+    warning of `resolve_env`); anything else as it is."""
+    if name != "inventory" or adapter("lost_sales").kwargs_from_names(None, tuple(situation_names), None) is None:
+        return name
+    _warn_once("inventory:lost_sales", "env 'inventory' with env_kwargs model='lost_sales' is the old spelling of "
+                                       "env 'lost_sales' (its own env now): read as env 'lost_sales' without model")
+    return "lost_sales"
+
+
+def _warn_once(key: str, message: str) -> None:
     if key not in _warned:
         _warned.add(key)
-        warnings.warn(f"env {name!r} with env_kwargs model={model!r} is the old spelling of env {target!r} "
-                      f"(its own env now): read as env {target!r} without model", FutureWarning, stacklevel=3)
-    return target, kwargs
+        warnings.warn(message, FutureWarning, stacklevel=4)
 
 
 def resolve_meta(meta: Mapping[str, Any]) -> dict[str, Any]:
@@ -240,4 +254,5 @@ def situation_process(name: str, **kwargs) -> SituationProcess:
 
 __all__ = ["ENVS", "BatchedCSMDP", "CSMDPSpec", "EnvAdapter", "EnvEntry", "FeedSource", "ReplaySource",
            "SingleCSMDPEnv", "SituationProcess", "SituationSource", "adapter", "check_kwargs", "get_spec", "make",
-           "make_vec", "register", "register_env", "resolve_env", "resolve_meta", "situation_process"]
+           "make_vec", "register", "register_env", "resolve_env", "resolve_meta", "resolve_recorded_env",
+           "situation_process"]
