@@ -155,3 +155,16 @@ def test_a_situation_file_of_before_that_names_inventory_over_lost_sales_channel
     with warnings.catch_warnings():
         warnings.simplefilter("error", FutureWarning)
         assert data.load(tmp_path / "seasonal.npz", env="inventory").env == "inventory"  # the warehouse's own
+
+
+def test_cogol_eval_with_the_old_env_name_evaluates_a_lost_sales_file_as_its_own_env(capsys):
+    """`cogol eval FILE --env inventory` on a lost-sales file (before: its env "inventory", model=lost_sales) prints
+    the table `--env lost_sales` prints."""
+    from cogol_ros import cli
+
+    rule = "cogol_ros/assets/lost_sales_cbs.json"
+    tables = []
+    for env in ("inventory", "lost_sales"):
+        assert cli.main(["eval", rule, "--env", env, "--episodes", "2"]) == 0
+        tables.append(capsys.readouterr().out)
+    assert tables[0] == tables[1] and "pooled" in tables[0]
