@@ -253,3 +253,22 @@ def test_belief_and_policy_nodes_with_backend_numpy_publish_the_exports_beliefs_
         np.testing.assert_allclose(effort, torch_ref.act_from(s, c, b)[0], rtol=0, atol=TOL)
     assert spin_until(ex, lambda: drv.status("policy").get("backend") == drv.status("belief").get("backend")
                       == "numpy", 3.0), drv.diags[-2:]
+
+
+@pytest.mark.timeout(240)
+def test_lockstep_on_a_machine_without_onnxruntime_equals_offline_eval_on_numpy(exports, tmp_path, monkeypatch):
+    """`cogol up EXPORT`'s stack where neither torch nor onnxruntime imports: the nodes' backend auto runs the export
+    on numpy, the episode returns exactly what the offline evaluation of `NumpyPolicy` gets, with no safe action."""
+    from cogol_bringup.stack import StackConfig, up
+    from test_onnx_export import torch_blocker
+
+    folder = exports["tracking_cogol"]
+    block = [torch_blocker(tmp_path / "no-torch"), blocker(tmp_path / "no-ort", "onnxruntime")]
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [*block, os.environ.get("PYTHONPATH")])))
+    cfg = StackConfig(str(folder), z=[3.0], seed=5, episodes=1, domain_id=random.SystemRandom().randint(1, 100),
+                      namespace=f"/numpy_stack_{os.getpid()}", action_timeout=10.0, input_timeout=5.0)
+    result = up(cfg, log=print, timeout=200)
+    assert result["exit_codes"]["sim_node"] == 0 and len(result["returns"]) == 1
+    assert result["episodes"][0]["safe_actions"] == 0
+    offline = evaluate_policy(NumpyPolicy.load(folder), "tracking", [[3.0]], episodes=1, seed=5)
+    assert result["returns"][0] == pytest.approx(offline["per_z"][0]["mean"], abs=1e-9)
