@@ -32,7 +32,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
 
-from cogol_ros.envs import adapter, resolve_env
+from cogol_ros.envs import adapter, resolve_asked_env, resolve_env
 from cogol_ros.learn.agent_input import AgentInput
 from policy_node import PolicyNodeConfig
 from sim_node.feed import FeedConfig
@@ -482,7 +482,7 @@ def launch_config(args: dict[str, str], warn: Callable[[str], None] | None = Non
     else:
         meta = read_meta(a["agent"])  # a checkpoint, or its export
     z_text = a.get("z", "").strip().strip("[]")
-    kw: dict[str, Any] = {"agent": a["agent"], "env": a.get("env") or meta["env"],
+    kw: dict[str, Any] = {"agent": a["agent"], "env": resolve_asked_env(a.get("env") or meta["env"], meta["env"]),
                           "z": [float(v) for v in z_text.split(",") if v.strip()],
                           "env_kwargs": json.loads(a["env_kwargs"]) if a.get("env_kwargs") else
                           dict(meta.get("env_kwargs", {}))}

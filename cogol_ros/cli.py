@@ -75,14 +75,12 @@ def cmd_train(a: argparse.Namespace) -> int:
 
 
 def cmd_eval(a: argparse.Namespace) -> int:
-    from cogol_ros.envs import adapter, resolve_env
+    from cogol_ros.envs import adapter, resolve_asked_env
     from cogol_ros.envs.adapters import load
     from cogol_ros.learn.evaluate import evaluate_policy, format_table, z_rows_for
 
     policy = load_acting(a.checkpoint)
-    env = a.env or policy.meta["env"]
-    if env == "inventory" and policy.meta["env"] == "lost_sales":  # `--env inventory` of before named its model so
-        env, _ = resolve_env(env, {"model": "lost_sales"})
+    env = resolve_asked_env(a.env or policy.meta["env"], policy.meta["env"])  # `--env inventory` of before too
     env_kwargs = policy.meta.get("env_kwargs", {}) if env == policy.meta["env"] else {}
     z_rows = z_rows_for(env, a.z, env_kwargs)
     table = adapter(env, **env_kwargs).evaluation  # the env's own table (inventory: warehouse KPIs), else per-z returns

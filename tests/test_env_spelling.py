@@ -168,3 +168,17 @@ def test_cogol_eval_with_the_old_env_name_evaluates_a_lost_sales_file_as_its_own
         assert cli.main(["eval", rule, "--env", env, "--episodes", "2"]) == 0
         tables.append(capsys.readouterr().out)
     assert tables[0] == tables[1] and "pooled" in tables[0]
+
+
+def test_the_launch_files_env_argument_of_before_names_the_lost_sales_env(fresh_warning):
+    """`ros2 launch ... agent:=<a lost-sales file> env:=inventory` ran the lost-sales sim before: it still does."""
+    from cogol_bringup.stack import launch_config
+
+    agent = "cogol_ros/assets/lost_sales_hindsight.safetensors"
+    with old_spelling():
+        old = launch_config({"agent": agent, "env": "inventory", "record": ""})
+    new = launch_config({"agent": agent, "env": "lost_sales", "record": ""})
+    assert old.env == new.env == "lost_sales" and old.env_kwargs == new.env_kwargs
+    assert old.sim_config() == new.sim_config()
+    with pytest.raises(ValueError, match="env mismatch"):  # a file of another env stays refused
+        launch_config({"agent": "cogol_ros/assets/tracking_cogol.safetensors", "env": "inventory", "record": ""})

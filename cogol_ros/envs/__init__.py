@@ -173,6 +173,15 @@ def resolve_recorded_env(name: str | None, situation_names) -> str | None:
     return "lost_sales"
 
 
+def resolve_asked_env(asked: str, file_env: str) -> str:
+    """The env that a command line's `--env` (`cogol eval`, the launch file's `env:=`) names for a file of `file_env`:
+    before lost sales was its own env, `inventory` named it too, so inventory asked of a lost_sales file is lost_sales
+    (with the warning of `resolve_env`); anything else as it is."""
+    if asked == "inventory" and file_env == "lost_sales":
+        return resolve_env(asked, {"model": "lost_sales"})[0]
+    return asked
+
+
 def _warn_once(key: str, message: str) -> None:
     if key not in _warned:
         _warned.add(key)
@@ -254,5 +263,5 @@ def situation_process(name: str, **kwargs) -> SituationProcess:
 
 __all__ = ["ENVS", "BatchedCSMDP", "CSMDPSpec", "EnvAdapter", "EnvEntry", "FeedSource", "ReplaySource",
            "SingleCSMDPEnv", "SituationProcess", "SituationSource", "adapter", "check_kwargs", "get_spec", "make",
-           "make_vec", "register", "register_env", "resolve_env", "resolve_meta", "resolve_recorded_env",
-           "situation_process"]
+           "make_vec", "register", "register_env", "resolve_asked_env", "resolve_env", "resolve_meta",
+           "resolve_recorded_env", "situation_process"]
