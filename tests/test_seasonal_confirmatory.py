@@ -1,0 +1,44 @@
+"""lab/scripts/seasonal_confirmatory.py on a tiny protocol: the rules' rows, each arm per seed, the claims' pairing."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PROTOCOL = ROOT / "lab/results/inventory/seasonal-hindsight-confirmatory/protocol.json"
+
+
+@pytest.mark.timeout(300)
+def test_a_tiny_protocol_pairs_each_claim_per_seed(tmp_path):
+    protocol = json.loads(PROTOCOL.read_text())
+    protocol.update(seeds=[0, 1], eval_episodes=3, patterns=["5,0,7,0.1,0.05", "history"])
+    for arm in protocol["arms"].values():
+        arm.update(episodes=1, envs=8, episode_length=30, window=15)
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps(protocol))
+    proc = subprocess.run([sys.executable, "lab/scripts/seasonal_confirmatory.py", "--protocol", str(path), "--out",
+                           str(tmp_path / "r.json")], cwd=ROOT, capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["patterns"] == protocol["patterns"] and set(r["references"]) == {"ewma", "holt_winters", "told_z"}
+    assert [c["name"] for c in r["claims"]] == [c["name"] for c in protocol["claims"]]
+    for c in r["claims"]:
+        a, b = r["pooled"][c["arm"]], r["pooled"][c["reference"]]
+        b = b if isinstance(b, list) else [b] * len(a)
+        assert c["diffs"] == pytest.approx([x - c.get("factor", 1.0) * y for x, y in zip(a, b)])
+        assert c["n"] == 2 and c["p_holm"] >= c["p"]
+    for rows in r["arms"].values():
+        assert [row["seed"] for row in rows] == [0, 1]
+        assert all(np.isfinite(list(row["profit"].values())).all() for row in rows)
+    assert (tmp_path / "runs" / "learned-s1" / "policy.safetensors").is_file()
+
+
+def test_the_script_refuses_an_uncommitted_protocol(tmp_path):
+    copy = tmp_path / "protocol.json"
+    copy.write_text(PROTOCOL.read_text())
+    proc = subprocess.run([sys.executable, "lab/scripts/seasonal_confirmatory.py", "--protocol", str(copy)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "commit the protocol" in proc.stderr
