@@ -145,8 +145,9 @@ def resolve_env(name: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple
     """The registered env and its kwargs that (name, env_kwargs) mean: the old spelling env "inventory" with
     env_kwargs {"model": "lost_sales", ...} is ("lost_sales", {...}) and {"model": "seasonal", ...} is
     ("inventory", {...}), with a FutureWarning once per process; anything else comes back as it is (the kwargs a
-    copy). The one place the old spelling is read: checkpoints, rule files, bags, the nodes' env parameter and the
-    CLI all go through it."""
+    copy). The one place the old spelling is read: checkpoints, exports, rule files, bags, situation files, the nodes'
+    env parameters, the stack, training and the CLI all go through it (`resolve_meta`, `resolve_recorded_env`,
+    `resolve_asked_env`)."""
     kwargs = dict(env_kwargs or {})
     if "model" not in kwargs or name not in ("inventory", "lost_sales"):
         return name, kwargs
@@ -157,8 +158,10 @@ def resolve_env(name: str, env_kwargs: Mapping[str, Any] | None = None) -> tuple
                          f"{', '.join(ENVS)} (the old model=seasonal is inventory, model=lost_sales is lost_sales)")
     if name == "lost_sales" and target != "lost_sales":
         raise ValueError(f"lost_sales: env kwarg model={model!r} names the {target} env; give env {target} instead")
-    _warn_once(f"{name}:{model}", f"env {name!r} with env_kwargs model={model!r} is the old spelling of env "
-                                  f"{target!r} (its own env now): read as env {target!r} without model")
+    if f"{name}:{model}" not in _warned:
+        _warned.add(f"{name}:{model}")
+        warnings.warn(f"env {name!r} with env_kwargs model={model!r} is the old spelling of env {target!r} (its own "
+                      f"env now): read as env {target!r} without model", FutureWarning, stacklevel=3)
     return target, kwargs
 
 
@@ -168,9 +171,7 @@ def resolve_recorded_env(name: str | None, situation_names) -> str | None:
     warning of `resolve_env`); anything else as it is."""
     if name != "inventory" or adapter("lost_sales").kwargs_from_names(None, tuple(situation_names), None) is None:
         return name
-    _warn_once("inventory:lost_sales", "env 'inventory' with env_kwargs model='lost_sales' is the old spelling of "
-                                       "env 'lost_sales' (its own env now): read as env 'lost_sales' without model")
-    return "lost_sales"
+    return resolve_env(name, {"model": "lost_sales"})[0]
 
 
 def resolve_asked_env(asked: str, file_env: str) -> str:
@@ -182,20 +183,12 @@ def resolve_asked_env(asked: str, file_env: str) -> str:
     return asked
 
 
-def _warn_once(key: str, message: str) -> None:
-    if key not in _warned:
-        _warned.add(key)
-        warnings.warn(message, FutureWarning, stacklevel=4)
-
-
 def resolve_meta(meta: Mapping[str, Any]) -> dict[str, Any]:
-    """A file's description (a checkpoint's header, an export's or a rule file's meta) with its "env" and
-    "env_kwargs" read through `resolve_env` (a copy; a meta without "env" as it is)."""
+    """A file's description (a checkpoint's header, an export's) with its "env" and "env_kwargs" read through
+    `resolve_env` (a copy; a meta without them as it is)."""
     meta = dict(meta)
-    if isinstance(meta.get("env"), str):
-        env, kwargs = resolve_env(meta["env"], meta.get("env_kwargs"))
-        if env != meta["env"] or "env_kwargs" in meta:
-            meta["env"], meta["env_kwargs"] = env, kwargs
+    if isinstance(meta.get("env"), str) and isinstance(meta.get("env_kwargs"), Mapping):
+        meta["env"], meta["env_kwargs"] = resolve_env(meta["env"], meta["env_kwargs"])
     return meta
 
 
@@ -208,10 +201,11 @@ def _module(name: str):
 def check_kwargs(name: str, fn, kwargs: Mapping[str, Any], skip: tuple[str, ...] = ()) -> None:
     """One clear error for an env kwarg that `fn` (the env's spec function or class) does not take (a wrong
     --env-arg name), listing the valid ones (less `skip`, those the caller sets itself)."""
-    names = [n for n, p in inspect.signature(fn).parameters.items()
-             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and n not in ("self", *skip)]
-    if any(p.kind == p.VAR_KEYWORD for p in inspect.signature(fn).parameters.values()):
+    params = inspect.signature(fn).parameters.values()
+    if any(p.kind == p.VAR_KEYWORD for p in params):
         return
+    names = [p.name for p in params
+             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in ("self", *skip)]
     unknown = sorted(set(kwargs) - set(names))
     if unknown:
         raise ValueError(f"{name}: unknown env kwarg(s) {', '.join(unknown)}; valid: {', '.join(names)}")
