@@ -147,7 +147,8 @@ def test_operators_off_the_shipped_graphs_path_match_onnxruntime(tmp_path):
         helper.make_node("Gather", ["x", "idx"], ["rows"], axis=1),
         helper.make_node("MatMul", ["x", "M"], ["mm"]),
         helper.make_node("Mul", ["mm", "mm"], ["mm2"]),
-        helper.make_node("Sigmoid", ["mm2"], ["sig"]),
+        helper.make_node("Sub", ["mm", "mm2"], ["far"]),  # down to about -1e5: exp(-x) overflows float32
+        helper.make_node("Sigmoid", ["far"], ["sig"]),
         helper.make_node("Shape", ["x"], ["shape"]),
         helper.make_node("Mul", ["shape", "seven"], ["shape7"]),
         helper.make_node("Div", ["shape7", "two"], ["half"]),

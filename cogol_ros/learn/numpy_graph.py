@@ -6,8 +6,8 @@ node's memory, for two graphs of a few dozen small operators (an MLP actor; a GR
 its normaliser). `NumpyGraph` reads one .onnx file (graph, initializers, metadata_props), folds every node whose
 inputs are all constant once at load, and runs the rest per call with numpy float32 operations, to ONNX's
 semantics for the operators the exporter emits for these networks (`OPS`). A graph with any other operator, or
-with an attribute outside what is evaluated here (a GRU in reverse, a Slice with negative steps is fine), is
-refused at load with one line that names the backend that runs it (onnx), never mis-evaluated.
+with an attribute outside what is evaluated here (a GRU run in reverse, say), is refused at load with one line that
+names the backend that runs it (onnx), never mis-evaluated.
 
 `NumpyGraph.run(output_names, feeds)` is onnxruntime's `InferenceSession.run`, so `OnnxPolicy`'s belief and
 action code runs on it unchanged (`cogol_ros.learn.numpy_policy.NumpyPolicy`).
@@ -124,11 +124,18 @@ def read_tensor(data: bytes, where: str) -> tuple[str, np.ndarray]:
     return name, arr.astype(DTYPES[dtype], copy=True).reshape(dims)
 
 
+ATTRIBUTE_FIELDS = {1: "f", 2: "i", 3: "s", 4: "t", 6: "floats", 7: "ints", 8: "strings"}
+"""AttributeProto.type -> the field holding its value (5 GRAPH, 10 GRAPHS, 11+ sparse and type protos: not read)."""
+
+
 def _attribute(data: bytes, where: str) -> tuple[str, Any]:
-    name, out = "", {}
+    """(name, value) of an AttributeProto: a number, a string, an array, or a list of them."""
+    name, kind, out = "", None, {}
     for number, wire, value in _fields(data, where):
         if number == 1:
             name = value.decode()
+        elif number == 20:
+            kind = value
         elif number == 2:
             out["f"] = _floats(wire, value)[0]
         elif number == 3:
@@ -143,10 +150,13 @@ def _attribute(data: bytes, where: str) -> tuple[str, Any]:
             out.setdefault("ints", []).extend(_ints(wire, value, where))
         elif number == 9:
             out.setdefault("strings", []).append(value.decode())
-        elif number == 6:
-            raise GraphError(f"{where}: attribute {name!r} holds a subgraph, which the numpy backend does not run")
-    values = [v for k, v in out.items()]
-    return name, values[0] if len(values) == 1 else (out.get("ints") or out.get("floats") or out.get("strings") or [])
+        elif number in (6, 11):
+            kind = 5
+    field = ATTRIBUTE_FIELDS.get(kind) if kind is not None else next(iter(out), None)
+    if field is None:
+        raise GraphError(f"{where}: attribute {name!r} is of a kind the numpy backend does not read (a subgraph?); "
+                         f"run this export with backend:=onnx (onnxruntime)")
+    return name, out.get(field, [] if field in ("floats", "ints", "strings") else None)
 
 
 class Node:
@@ -177,24 +187,22 @@ def _value_name(data: bytes, where: str) -> str:
     return next((v.decode() for n, w, v in _fields(data, where) if n == 1), "")
 
 
-def read_model(path: str | Path) -> tuple[list[Node], dict[str, np.ndarray], list[str], list[str], dict[str, str], int]:
-    """(nodes, initializers, input names, output names, metadata_props, default-domain opset) of an .onnx file."""
+def read_model(path: str | Path) -> tuple[list[Node], dict[str, np.ndarray], list[str], list[str], dict[str, str]]:
+    """(nodes, initializers, input names, output names, metadata_props) of an .onnx file. The operators are read in
+    both forms their opsets gave them (Slice's, Clip's, Squeeze's and Unsqueeze's parameters as attributes or as
+    inputs), so the opset itself is not needed."""
     where = str(path)
     try:
         data = Path(path).read_bytes()
     except OSError as e:
         raise GraphError(f"{where}: cannot read ({e.strerror})") from None
-    graph, props, opset = None, {}, 0
+    graph, props = None, {}
     for number, wire, value in _fields(data, where):
         if number == 7 and wire == 2:
             graph = value
         elif number == 14 and wire == 2:
             entry = {n: v.decode("utf-8", "replace") for n, w, v in _fields(value, where) if w == 2}
             props[entry.get(1, "")] = entry.get(2, "")
-        elif number == 8 and wire == 2:
-            entry = dict((n, v) for n, w, v in _fields(value, where))
-            if entry.get(1, b"") in (b"", b"ai.onnx"):
-                opset = int(entry.get(2, 0))
     if graph is None:
         raise GraphError(f"{where}: not a readable ONNX model (no graph)")
     nodes, inits, inputs, outputs = [], {}, [], []
@@ -208,7 +216,7 @@ def read_model(path: str | Path) -> tuple[list[Node], dict[str, np.ndarray], lis
             inputs.append(_value_name(value, where))
         elif number == 12:
             outputs.append(_value_name(value, where))
-    return nodes, inits, [i for i in inputs if i not in inits], outputs, props, opset
+    return nodes, inits, [i for i in inputs if i not in inits], outputs, props
 
 
 # -- operators --------------------------------------------------------------------------------------------------
@@ -381,7 +389,7 @@ class NumpyGraph:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        nodes, values, self.inputs, self.outputs, self.metadata, self.opset = read_model(path)
+        nodes, values, self.inputs, self.outputs, self.metadata = read_model(path)
         for node in nodes:
             why = None
             if node.domain not in ("", "ai.onnx"):
@@ -425,7 +433,7 @@ class NumpyGraph:
         missing = [o for o in self.outputs if o not in kind]
         if missing:
             raise GraphError(f"{path}: graph outputs {missing} are computed by no node")
-        self.constants, self.kind = values, kind
+        self.constants, self.kind, self.static = values, kind, static
         self._plans: dict[tuple, tuple[dict[str, np.ndarray], list]] = {}
 
     @staticmethod
@@ -443,7 +451,7 @@ class NumpyGraph:
         for node in self.nodes:
             self._store(values, node.outputs, OPS[node.op](*(values[i] if i else None for i in node.inputs),
                                                            **node.attrs))
-        fixed = {k: v for k, v in values.items() if self.kind[k] != DATA}
+        fixed = {k: v for k, v in values.items() if self.kind.get(k, DATA) != DATA}
         steps = []
         for node in self.nodes:
             if self.kind[node.outputs[0]] == DATA:
@@ -451,10 +459,11 @@ class NumpyGraph:
         return fixed, steps
 
     def _bind(self, node: Node, fixed: dict[str, np.ndarray], values: dict[str, np.ndarray]):
-        """(callable of the node's data inputs, their names, the outputs)."""
+        """(callable of the node's data inputs, their names, the outputs). What is bound from this call's values (a
+        shape, an index resolved against one) is bound only where that shape follows from the inputs' shapes."""
         fn, attrs = OPS[node.op], node.attrs
         data = [i for i in node.inputs if i and i not in fixed]
-        if node.op == "Slice" and len(data) == 1 and node.inputs[0] == data[0]:
+        if node.op == "Slice" and data == node.inputs[:1] and self.static[data[0]]:
             x = values[data[0]]
             params = [fixed[i] if i else None for i in node.inputs[1:]]
             index = _resolve_index(_slice_index(x.ndim, *([attrs.get("starts"), attrs.get("ends"),
@@ -465,7 +474,7 @@ class NumpyGraph:
         if node.op == "Gather" and data == node.inputs[:1] and fixed[node.inputs[1]].ndim == 0:
             at = (slice(None),) * (attrs.get("axis", 0) % values[data[0]].ndim) + (int(fixed[node.inputs[1]]),)
             return (lambda v: v[at]), data, node.outputs
-        if node.op in ("Unsqueeze", "Squeeze") and data == node.inputs[:1]:
+        if node.op in ("Unsqueeze", "Squeeze") and data == node.inputs[:1] and self.static[node.outputs[0]]:
             shape = values[node.outputs[0]].shape
             return (lambda v: v.reshape(shape)), data, node.outputs
         slots = [fixed[i] if i in fixed else (None if not i else _DATA_SLOT) for i in node.inputs]
