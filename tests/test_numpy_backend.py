@@ -273,3 +273,24 @@ def test_lockstep_on_a_machine_without_onnxruntime_equals_offline_eval_on_numpy(
     assert result["episodes"][0]["safe_actions"] == 0
     offline = evaluate_policy(NumpyPolicy.load(folder), "tracking", [[3.0]], episodes=1, seed=5)
     assert result["returns"][0] == pytest.approx(offline["per_z"][0]["mean"], abs=1e-9)
+
+
+@pytest.mark.timeout(180)
+def test_other_network_shapes_and_no_observation_normaliser_run_as_on_torch(tmp_path):
+    """A checkpoint unlike the shipped ones (cogol-no-offdyn, three hidden layers of odd widths, no observation
+    normaliser, a 3-d latent and a 10-unit GRU): its export on numpy within 1e-5 of torch on the exporter's own probe
+    inputs (streamed beliefs over 64 steps, actions far outside the training scale too)."""
+    from cogol_ros.learn.sac import SACConfig
+    from cogol_ros.learn.trainer import TrainConfig, Trainer
+
+    cfg = TrainConfig(env="tracking", algo="cogol-no-offdyn", total_steps=300, num_envs=2, learning_starts=200,
+                      vae_pretrain_steps=5, vae_updates_per_episode=2,
+                      sac=SACConfig(hidden=(12, 8, 6), batch_size=16, normalize_obs=False),
+                      vae={"situation_dim": 2, "latent_dim": 3, "hidden": 10})
+    ckpt = Trainer(cfg, tmp_path / "run").run(progress=False, tensorboard=False)
+    folder = onnx_export.export(ckpt, tmp_path / "export").paths["actor"].parent
+    torch_policy, numpy_policy = Policy.load(ckpt), NumpyPolicy.load(folder)
+    assert numpy_policy.belief_dim == 6 and torch_policy.meta["config"]["sac"]["normalize_obs"] is False
+    diffs = onnx_export.compare(torch_policy, numpy_policy,
+                                *onnx_export._probe_inputs(torch_policy, np.random.default_rng(3)))
+    assert set(diffs) == {"belief", "action"} and max(diffs.values()) <= TOL, diffs
