@@ -325,8 +325,8 @@ def _gru(x, w, r, b=None, sequence_lens=None, initial_h=None, *, hidden_size, li
     for xt in x:
         gx = xt @ w.T + wb
         gh = h @ r.T + rb
-        z = _sigmoid(gx[:, :h_dim] + gh[:, :h_dim])
-        rt = _sigmoid(gx[:, h_dim:2 * h_dim] + gh[:, h_dim:2 * h_dim])
+        zr = _sigmoid(gx[:, :2 * h_dim] + gh[:, :2 * h_dim])  # the update and reset gates in one pass
+        z, rt = zr[:, :h_dim], zr[:, h_dim:]
         if linear_before_reset:
             cand = np.tanh(gx[:, 2 * h_dim:] + rt * gh[:, 2 * h_dim:])
         else:
