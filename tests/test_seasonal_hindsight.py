@@ -151,3 +151,36 @@ def test_with_cogols_belief_it_saves_whole_and_stays_scale_free(tmp_path):
     agent.save(tmp_path / "again.safetensors")
     again = SeasonalHindsightPolicy.load(tmp_path / "again.safetensors", num_streams=8, max_order=1e9)
     assert np.allclose(_episode(again)[1], orders_small)
+
+
+def test_cogol_adapt_and_backtest_a_seasonal_model_on_a_raw_history(tmp_path, capsys):
+    import datetime as dt
+    import json
+
+    from cogol_ros import cli
+
+    cfg = SeasonalHindsightConfig(episodes=1, envs=8, episode_length=40, window=20)
+    model = train(cfg, tmp_path / "run", progress=False)
+    rng = np.random.default_rng(2)
+    path = tmp_path / "h.csv"
+    with open(path, "w") as f:
+        f.write("date,sku,quantity\n")
+        for i in range(260):
+            day = dt.date(2025, 1, 1) + dt.timedelta(days=i)
+            f.write(f"{day},a,{rng.poisson(40 * (1.5 + np.sin(i / 20)))}\n")
+    out = tmp_path / "adapted.safetensors"
+    assert cli.main(["adapt", str(path), str(model), "--out", str(out), "--episodes", "2",
+                     "--until", "2025-06-30"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    adapted, base = load_agent_file(out), load_agent_file(model)
+    assert any(not torch.allclose(a, b) for a, b in zip(adapted.net.parameters(), base.net.parameters()))
+    assert adapted.economics == base.economics and adapted.lead_time == 2
+    js = tmp_path / "bt.json"
+    assert cli.main(["backtest", str(path), "cogol_ros/assets/inventory_ewma.json", str(model), str(out),
+                     "--json", str(js)]) == 0
+    summary = json.loads(js.read_text())["summary"]
+    assert set(summary["policies"]) == {"inventory_ewma", "policy", "adapted"}
+    assert summary["policies"]["adapted"]["kind"] == "learned"
+    # the penalty is the margin (0.4) plus goodwill: below the margin is refused in one line
+    assert cli.main(["adapt", str(path), str(model), "--out", str(out), "--penalty", "0.1"]) == 2
+    assert "margin" in capsys.readouterr().err

@@ -484,8 +484,9 @@ def add_adapt_parser(sub) -> None:
                                      "through the known plant; no interaction), writing the adapted model")
     b.add_argument("history", help="a raw history (.csv: date, SKU, quantity, optionally a stock-out or on-hand "
                                    "column)")
-    b.add_argument("model", help="a scale-free hindsight policy (.safetensors, kind scaled-hindsight-policy), e.g. "
-                                 "cogol_ros/assets/lost_sales_scaled.safetensors")
+    b.add_argument("model", help="a hindsight policy (.safetensors): the scale-free lost-sales one (kind "
+                                 "scaled-hindsight-policy, e.g. cogol_ros/assets/lost_sales_scaled.safetensors) or the "
+                                 "seasonal warehouse's (kind seasonal-hindsight-policy)")
     b.add_argument("--out", required=True, help="the adapted model's path (.safetensors)")
     b.add_argument("--sku", action="append", default=None, metavar="NAME", help="SKUs to take (default all)")
     b.add_argument("--lead-time", type=int, default=e.lead_time, help=f"days from order to shelf (default {e.lead_time})")
@@ -502,6 +503,30 @@ def add_adapt_parser(sub) -> None:
     b.set_defaults(func=cmd_adapt)
 
 
+ADAPTABLE = ("scaled-hindsight-policy", "seasonal-hindsight-policy")
+"""The checkpoint kinds `cogol adapt` fine-tunes: the lost-sales learner's and the seasonal warehouse's."""
+
+
+def _adapt_seasonal(a, demand: np.ndarray, dates, econ):
+    """The seasonal warehouse's learner fine-tuned on the history through its plant, at --lead-time, with holding
+    --holding-cost and goodwill --penalty minus the margin (price 1 - unit cost 0.6: the env's economics)."""
+    from dataclasses import replace
+
+    from cogol_ros.data.history import calendar_channels
+    from cogol_ros.envs.inventory import calendar_day
+    from cogol_ros.inventory.seasonal_hindsight import SeasonalHindsightPolicy, adapt as adapt_seasonal
+
+    policy = SeasonalHindsightPolicy.load(a.model)
+    margin = policy.economics.price - policy.economics.unit_cost
+    if econ.penalty < margin or econ.lead_time < 1:
+        raise ValueError(f"a seasonal warehouse model needs --lead-time >= 1 and --penalty >= its margin {margin:g} "
+                         f"(the penalty is margin + goodwill); got {econ.lead_time} and {econ.penalty:g}")
+    economics = replace(policy.economics, holding_cost=econ.holding_cost, lost_sales_cost=round(econ.penalty - margin, 12))
+    policy = SeasonalHindsightPolicy.load(a.model, lead_time=econ.lead_time, config=economics)
+    days = calendar_day(calendar_channels(dates))
+    return adapt_seasonal(policy, demand, days, episodes=a.episodes, seed=a.seed)
+
+
 def cmd_adapt(a) -> int:
     import datetime as dt
 
@@ -510,9 +535,10 @@ def cmd_adapt(a) -> int:
     from cogol_ros.inventory.history_replay import Economics, replay_demand
     from cogol_ros.inventory.scaled_hindsight import AdaptConfig, ScaledHindsightPolicy, adapt
 
-    if not Path(a.model).is_file() or checkpoint_kind(a.model) != "scaled-hindsight-policy":
-        raise ValueError(f"{a.model}: adapt fine-tunes a scale-free hindsight policy (checkpoint kind "
-                         f"scaled-hindsight-policy); got kind {checkpoint_kind(a.model) if Path(a.model).is_file() else 'no file'!r}")
+    kind = checkpoint_kind(a.model) if Path(a.model).is_file() else None
+    if kind not in ADAPTABLE:
+        raise ValueError(f"{a.model}: adapt fine-tunes a hindsight policy (checkpoint kind {' or '.join(ADAPTABLE)}); "
+                         f"got kind {kind if Path(a.model).is_file() else 'no file'!r}")
     if Path(a.out).suffix != ".safetensors":
         raise ValueError(f"--out {a.out}: the adapted model is a .safetensors checkpoint")
     econ = Economics(lead_time=a.lead_time, holding_cost=a.holding_cost, penalty=a.penalty)
@@ -532,9 +558,13 @@ def cmd_adapt(a) -> int:
             raise ValueError(f"--until {a.until}: the history has {int(keep.sum())} day(s) up to then; adapt needs 2")
         q, flags = q[keep], (None if flags is None else flags[keep])
     demand, imputed, _ = replay_demand(q, flags)
-    policy = ScaledHindsightPolicy.load(a.model)
-    adapted, costs = adapt(policy, demand, econ.lead_time, econ.penalty, econ.holding_cost,
-                           AdaptConfig(episodes=a.episodes, seed=a.seed), progress=True)
+    if kind == "seasonal-hindsight-policy":
+        adapted, costs = _adapt_seasonal(a, demand, [d for d, k in zip(hist.dates, keep) if k] if a.until else hist.dates,
+                                         econ)
+    else:
+        policy = ScaledHindsightPolicy.load(a.model)
+        adapted, costs = adapt(policy, demand, econ.lead_time, econ.penalty, econ.holding_cost,
+                               AdaptConfig(episodes=a.episodes, seed=a.seed), progress=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     adapted.save(Path(a.out))
     print(f"adapted {a.model} on {len(hist.skus)} SKU(s) x {demand.shape[1]} days ({imputed} sold-out days imputed), "

@@ -48,6 +48,8 @@ TINY = 1e-9
 IN_DIM = 4 + 1 + 2 * len(CALENDAR_PERIODS) + 1 + 3
 """log ratios (3 averages and today's demand), the error, the calendar, days seen, and L / 30, 1 / (L + 1), log(p / h)."""
 LEAD_LIMIT = 30
+DEFAULT_SIZES = {"num_skus": 1, "lead_time": 2, "max_order": MAX_ORDER}
+"""The seasonal env's defaults of the sizes an agent's file records."""
 
 
 @dataclass(frozen=True)
@@ -349,8 +351,10 @@ class SeasonalHindsightPolicy:
         self.net, self.cfg, self.vae = net.eval(), cfg, vae
         self.num_streams, self.num_skus, self.lead_time = int(num_streams), int(num_skus), int(lead_time)
         self.economics = config or InventoryConfig()
-        self.env_kwargs = {"action": "order_quantity", "num_skus": self.num_skus, "lead_time": self.lead_time,
-                           "max_order": float(max_order)}
+        sizes = {"num_skus": self.num_skus, "lead_time": self.lead_time, "max_order": float(max_order)}
+        self.max_order = sizes["max_order"]
+        # the env's kwargs as a rule file writes them: the defaults left out (a paired backtest compares them)
+        self.env_kwargs = {"action": "order_quantity", **{k: v for k, v in sizes.items() if v != DEFAULT_SIZES[k]}}
         self.spec = make_spec(**self.env_kwargs)
         self.safe_action = self.spec.safe_action()
         from cogol_ros.inventory.agent_meta import situational_input
@@ -371,7 +375,7 @@ class SeasonalHindsightPolicy:
 
     def with_streams(self, n: int) -> "SeasonalHindsightPolicy":
         return SeasonalHindsightPolicy(self.net, self.cfg, n, self.num_skus, self.lead_time,
-                                       self.env_kwargs["max_order"], self.economics, self.vae)
+                                       self.max_order, self.economics, self.vae)
 
     def reset(self, idx=None) -> None:
         n = self.num_streams * self.num_skus
@@ -409,7 +413,7 @@ class SeasonalHindsightPolicy:
             o = self.net(x).double().numpy()
         target = (self.lead_time + 1) * self.averages.base * np.exp(o)
         position = inventory_position(s, k, self.lead_time).ravel()
-        return np.clip(target - position, 0.0, self.env_kwargs["max_order"]).reshape(n, k)
+        return np.clip(target - position, 0.0, self.max_order).reshape(n, k)
 
     __call__ = step
 
@@ -417,7 +421,8 @@ class SeasonalHindsightPolicy:
         """The network and, with a belief, the VAE (the file is the whole agent)."""
         tensors = {f"net.{k}": v for k, v in self.net.state_dict().items()}
         meta = {"algo": self.algo, "config": json.loads(json.dumps(asdict(self.cfg), default=list)),
-                "in_dim": self.net.net[0].in_features, "env_kwargs": self.env_kwargs}
+                "in_dim": self.net.net[0].in_features, "env_kwargs": self.env_kwargs,
+                "economics": asdict(self.economics)}
         if self.vae is not None:
             tensors.update({f"vae.{k}": v for k, v in self.vae.state_dict().items()})
             meta["vae"] = json.loads(json.dumps(asdict(self.vae.config), default=list))
@@ -425,7 +430,8 @@ class SeasonalHindsightPolicy:
 
     @classmethod
     def load(cls, path: str | Path, num_streams: int = 1, **env_kwargs) -> "SeasonalHindsightPolicy":
-        """The policy of a checkpoint, for num_skus / lead_time / max_order / config given (else the saved ones)."""
+        """The policy of a checkpoint, for num_skus / lead_time / max_order / config (economics) given, else the
+        saved ones."""
         tensors, meta = checkpoint.load(path, kind="seasonal-hindsight-policy")
         cfg = SeasonalHindsightConfig(**meta["config"])
         net = ResidualNet(int(meta["in_dim"]), cfg.hidden, cfg.theta0)
@@ -438,6 +444,8 @@ class SeasonalHindsightPolicy:
             vae.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("vae.")})
             vae.eval()
         saved = {k: v for k, v in meta.get("env_kwargs", {}).items() if k in ("num_skus", "lead_time", "max_order")}
+        if "economics" in meta:
+            saved["config"] = InventoryConfig(**meta["economics"])
         return cls(net, cfg, num_streams, **{**saved, **env_kwargs}, vae=vae)
 
 
