@@ -4,6 +4,7 @@ with one FutureWarning; the new spelling loads as it is, without one. (Rule file
 tests/test_lost_sales_stack.py, tests/test_company_history.py, tests/test_history.py.)"""
 import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -182,3 +183,17 @@ def test_the_launch_files_env_argument_of_before_names_the_lost_sales_env(fresh_
     assert old.sim_config() == new.sim_config()
     with pytest.raises(ValueError, match="env mismatch"):  # a file of another env stays refused
         launch_config({"agent": "cogol_ros/assets/tracking_cogol.safetensors", "env": "inventory", "record": ""})
+
+
+@pytest.mark.parametrize("name", ["lost_sales_cbs.json", "lost_sales_online.json", "lost_sales_estimated.json"])
+def test_the_shipped_lost_sales_rule_files_are_in_the_new_spelling(fresh_warning, name):
+    """Issue 32: a `cogol demo`, `cogol backtest` or fleet run of a shipped rule file prints no FutureWarning."""
+    from cogol_ros.inventory.rules import load_rule
+
+    path = Path(__file__).resolve().parents[1] / "cogol_ros/assets" / name
+    doc = json.loads(path.read_text())
+    assert doc["env"] == "lost_sales" and "model" not in doc["env_kwargs"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FutureWarning)
+        rule = load_rule(path)
+    assert rule.meta["env"] == "lost_sales"

@@ -105,18 +105,27 @@ def test_the_cbs_rule_file_acts_as_the_literatures_simulator_scores_it(tmp_path)
 
 
 def test_a_rule_file_of_before_env_inventory_model_lost_sales_loads_as_the_lost_sales_env(tmp_path, monkeypatch):
-    """The shipped rule files keep the old spelling (env "inventory", env_kwargs model=lost_sales): they load as the
-    lost_sales env with one FutureWarning, and act as the same rule written in the new spelling."""
+    """A rule file of before (env "inventory", env_kwargs model=lost_sales: the shipped CBS file as it was until
+    issue 32, written here) loads as the lost_sales env with one FutureWarning, and acts as the shipped file, which
+    is in the new spelling and loads without a warning."""
+    import warnings
+
     from cogol_ros import envs
 
-    doc = json.loads((ASSETS / "lost_sales_cbs.json").read_text())
-    assert doc["env"] == "inventory" and doc["env_kwargs"] == {"model": "lost_sales", "observation": "censored"}
+    shipped = json.loads((ASSETS / "lost_sales_cbs.json").read_text())
+    assert shipped["env"] == "lost_sales" and shipped["env_kwargs"] == {"observation": "censored"}
+    before = tmp_path / "lost_sales_cbs_before.json"
+    before.write_text(json.dumps({**shipped, "env": "inventory",
+                                  "env_kwargs": {"model": "lost_sales", **shipped["env_kwargs"]}}, indent=1))
     monkeypatch.setattr(envs, "_warned", set())
     with pytest.warns(FutureWarning, match="old spelling of env 'lost_sales'"):
-        old = load_rule(ASSETS / "lost_sales_cbs.json", num_streams=4)
+        old = load_rule(before, num_streams=4)
     assert old.meta["env"] == "lost_sales" and old.meta["env_kwargs"] == {"observation": "censored"}
-    new = load_rule(save_rule(old, tmp_path / "new.json"), num_streams=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FutureWarning)
+        new = load_rule(ASSETS / "lost_sales_cbs.json", num_streams=4)
     assert new.meta == old.meta
+    assert json.loads(save_rule(old, tmp_path / "new.json").read_text()) == shipped
     s = np.zeros((4, len(old.spec.state_names)))
     s[:, 0] = [0, 10, 40, 80]
     c = np.zeros((4, len(old.spec.situation_names)))

@@ -38,6 +38,12 @@ lost_sales_selection.json the instance, its committed cold-start profits (the le
 rule's, the published online method's) and where they come from.
 
     python lab/scripts/ship_checkpoints.py --lost-sales
+
+`--lost-sales-rules` rewrites only the three shipped lost-sales rule files (lost_sales_cbs.json,
+lost_sales_online.json, lost_sales_estimated.json) in the env's own spelling (env "lost_sales", no model kwarg),
+through `load_rule` and `save_rule`, and refuses if a parameter, z or info would change.
+
+    python lab/scripts/ship_checkpoints.py --lost-sales-rules
 """
 from __future__ import annotations
 
@@ -200,6 +206,29 @@ def ship_lost_sales() -> int:
     return 0
 
 
+LOST_SALES_RULES = ("lost_sales_cbs.json", "lost_sales_online.json", "lost_sales_estimated.json")
+
+
+def respell_lost_sales_rules() -> int:
+    """The shipped lost-sales rule files, read and written again by `load_rule` / `save_rule`: a file of the old
+    spelling (env "inventory", env_kwargs model=lost_sales) comes out as env "lost_sales"; nothing else changes."""
+    from cogol_ros.inventory.rules import load_rule, save_rule
+
+    assets = ROOT / "cogol_ros/assets"
+    for name in LOST_SALES_RULES:
+        path = assets / name
+        before = json.loads(path.read_text())
+        rule = load_rule(path)
+        after = json.loads(save_rule(rule, path).read_text())
+        kept = {k: v for k, v in before["env_kwargs"].items() if not (k == "model" and v == "lost_sales")}
+        same = {k: before.get(k) for k in ("format", "version", "rule", "params", "z", "info")}
+        if ({k: after.get(k) for k in same} != same or after["env"] != "lost_sales" or after["env_kwargs"] != kept):
+            path.write_text(json.dumps(before, indent=1))
+            raise SystemExit(f"{path}: rewriting it would change more than its env spelling; left as it was")
+        print(f"wrote {_shown(path)} (env {before['env']!r} -> 'lost_sales', env_kwargs {after['env_kwargs']})")
+    return 0
+
+
 def select_tracking(result: dict, figures: Path, retrained: Path | None = None) -> tuple[dict, dict[str, Path]]:
     """The selection record (`tracking_selection.json`) and, per shipped algo, the chosen run's policy file,
     evaluated here as the protocol evaluates its runs. Without `retrained`: the protocol's own run
@@ -304,7 +333,11 @@ def main() -> int:
                    help="ship the inventory COGOL checkpoint and EWMA rule by the inventory rule")
     p.add_argument("--lost-sales", action="store_true",
                    help="ship the lost-sales hindsight policy, the demo instance's CBS and their committed figures")
+    p.add_argument("--lost-sales-rules", action="store_true",
+                   help="only rewrite the shipped lost-sales rule files in the env's own spelling (env lost_sales)")
     a = p.parse_args()
+    if a.lost_sales_rules:
+        return respell_lost_sales_rules()
     if a.headlines:
         return write_headlines()
     if a.lost_sales:
