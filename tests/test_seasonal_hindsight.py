@@ -184,3 +184,32 @@ def test_cogol_adapt_and_backtest_a_seasonal_model_on_a_raw_history(tmp_path, ca
     # the penalty is the margin (0.4) plus goodwill: below the margin is refused in one line
     assert cli.main(["adapt", str(path), str(model), "--out", str(out), "--penalty", "0.1"]) == 2
     assert "margin" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(300)
+def test_cogol_up_runs_the_seasonal_learner_as_its_policy_node_and_equals_it_offline(tmp_path):
+    import os
+    import re
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = SeasonalHindsightConfig(episodes=2, envs=8, episode_length=40, window=20)
+    model = train(cfg, tmp_path / "run", progress=False)
+    z = "30,0.8,364,0.8,0.4"
+    env = {**os.environ, "ROS_DOMAIN_ID": "57"}
+    proc = subprocess.run([str(root / ".venv/bin/cogol"), "up", str(model), "--z", z, "--episodes", "1",
+                           "--namespace", "seasonal_up"], cwd=root, env=env,
+                          capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    (line,) = [m for m in re.findall(r"return (-?[0-9.]+) over 100 steps, 0 safe actions", proc.stdout)]
+    agent = load_agent_file(model)
+    sim = InventoryVec(num_envs=1, z=np.array([float(v) for v in z.split(",")]), autoreset=False,
+                       **agent.meta["env_kwargs"])
+    obs, _ = sim.reset(seed=0)
+    agent.reset()
+    ret = 0.0
+    for _ in range(100):
+        obs, r, *_ = sim.step(agent.step(obs["state"], obs["situation"]))
+        ret += float(r[0])
+    assert float(line) == pytest.approx(ret, abs=0.01)
