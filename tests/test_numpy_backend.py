@@ -75,13 +75,15 @@ def test_offline_evaluation_on_numpy_equals_the_checkpoint(exports):
     assert b["per_z"][0]["mean"] == pytest.approx(a["per_z"][0]["mean"], abs=1e-3)
 
 
-def test_backend_choice_and_refusals(exports, tmp_path):
+def test_backend_choice_and_refusals(exports, tmp_path, monkeypatch):
     """numpy runs an export and only an export; auto picks onnx where onnxruntime is installed; an unknown
     backend and a graph file of another format are refused with what to do."""
     folder, ckpt = exports["tracking_cogol"], ASSETS / "tracking_cogol.safetensors"
     assert backends.resolve(folder, "numpy") == "numpy"
     assert backends.resolve(folder) == ("onnx" if backends.onnxruntime_installed() else "numpy")
     assert backends.load(folder, "numpy").backend == "numpy"
+    monkeypatch.setattr(backends, "onnxruntime_installed", lambda: False)  # as where it is not installed at all
+    assert backends.resolve(folder) == "numpy" and backends.load(folder).backend == "numpy"
     with pytest.raises(ValueError, match="backend numpy runs an export.*cogol export"):
         backends.resolve(ckpt, "numpy")
     with pytest.raises(ValueError, match="backends onnx and numpy run the export"):
@@ -193,8 +195,14 @@ bn = BeliefNode(namespace="/numpy_imports", parameter_overrides=params)
 pn = PolicyNode(namespace="/numpy_imports", parameter_overrides=params)
 b = bn.policy.update_belief([1.0, 0.0])
 a = pn.policy.act_from(np.zeros(3), [1.0, 0.0], b)
+imported = [m for m in ("torch", "onnxruntime", "onnx") if m in sys.modules]
+refused = None
+try:  # after the look at sys.modules: where onnxruntime is installed, this imports it
+    backends.load(folder, "onnx")
+except ValueError as e:
+    refused = str(e)
 print(json.dumps({"backends": [bn.policy.backend, pn.policy.backend], "active": [bn.active, pn.active],
-                  "action": a.tolist(), "imported": [m for m in ("torch", "onnxruntime", "onnx") if m in sys.modules]}))
+                  "action": a.tolist(), "refused": refused, "imported": imported}))
 bn.destroy_node(); pn.destroy_node(); rclpy.try_shutdown()
 """
 
@@ -206,7 +214,7 @@ def test_belief_and_policy_node_processes_on_numpy_import_neither_torch_nor_onnx
                                                                                         blocked):
     """A process that configures and activates a belief node and a policy node on the export with backend:=numpy
     (or auto where onnxruntime is not importable) acts as the checkpoint does, and torch, onnxruntime and onnx are
-    never in its sys.modules."""
+    never in its sys.modules; where onnxruntime does not import, backend:=onnx is refused naming backend:=numpy."""
     folder = exports["tracking_cogol"]
     path = [blocker(tmp_path / "block", *blocked)] if blocked else []
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([*path, str(REPO)]), "ROS_DOMAIN_ID": str(os.getpid() % 90 + 5)}
@@ -216,6 +224,10 @@ def test_belief_and_policy_node_processes_on_numpy_import_neither_torch_nor_onnx
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     assert got["backends"] == ["numpy", "numpy"] and got["active"] == [True, True]
     assert got["imported"] == []
+    if blocked:
+        assert "onnxruntime cannot be imported here" in got["refused"] and "backend:=numpy" in got["refused"]
+    else:
+        assert got["refused"] is None
     ref = Policy.load(ASSETS / "tracking_cogol.safetensors")
     want = ref.act_from(np.zeros(3), [1.0, 0.0], ref.update_belief([1.0, 0.0]))
     np.testing.assert_allclose(got["action"], want, rtol=0, atol=TOL)
