@@ -213,3 +213,39 @@ def test_cogol_up_runs_the_seasonal_learner_as_its_policy_node_and_equals_it_off
         obs, r, *_ = sim.step(agent.step(obs["state"], obs["situation"]))
         ret += float(r[0])
     assert float(line) == pytest.approx(ret, abs=0.01)
+
+
+def test_imagined_paths_follow_the_calendar_and_the_records_scale():
+    from cogol_ros import data
+    from cogol_ros.inventory.seasonal_hindsight import belief_vae, imagined_paths
+
+    vae = belief_vae("cogol_ros/assets/inventory_cogol.safetensors")
+    record = data.generate("inventory", np.array([[20.0, 0.5, 28.0, 0.7, 0.3]]), 4, seed=3).sequences
+    demand, days = imagined_paths(vae, record, 32, 60, np.random.default_rng(0))
+    assert demand.shape == days.shape == (32, 60) and np.all(demand >= 0) and np.all(np.isfinite(demand))
+    assert np.all(np.diff(days, axis=1) % 364 == 1)
+    assert 0.5 < demand.mean() / record[:, :, 0].mean() < 2.0  # the decoder imagines this warehouse's level
+    again, _ = imagined_paths(vae, record, 32, 60, np.random.default_rng(0))
+    assert np.array_equal(demand, again)
+    with pytest.raises(ValueError, match="expected"):
+        imagined_paths(vae, record[:, :, :2], 4, 10, np.random.default_rng(0))
+
+
+@pytest.mark.timeout(300)
+def test_the_adapt_check_scores_the_three_ways_on_a_target(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    model = train(SeasonalHindsightConfig(episodes=1, envs=8, episode_length=40, window=20), tmp_path / "run",
+                  progress=False)
+    proc = subprocess.run([sys.executable, "lab/scripts/seasonal_adapt_check.py", "--model", str(model), "--out",
+                           str(tmp_path / "out"), "--episodes", "1", "--eval-episodes", "4", "--only", "history"],
+                          cwd=root, capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = json.loads((tmp_path / "out" / "seasonal_adapt_check.json").read_text())["targets"]
+    assert list(rows) == ["history"] and set(rows["history"]["profit"]) == {"none", "plant", "imagined"}
+    p = rows["history"]["paired"]["plant-none"]
+    assert p["mean"] == pytest.approx(rows["history"]["profit"]["plant"] - rows["history"]["profit"]["none"])

@@ -451,21 +451,51 @@ class SeasonalHindsightPolicy:
 
 def replay_paths(demand: np.ndarray, days: np.ndarray, episodes: int, length: int, lead_time: int,
                  economics: InventoryConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Windows of a warehouse's own history (k SKUs x D days of demand, `days` the calendar day of each) as training
-    paths at its economics: the off-dynamics data of a target warehouse (no interaction with it)."""
+    """Windows of a warehouse's own history (k series x D days of demand, `days` the calendar day of each: (D,) shared
+    or (k, D) per series) as training paths at its economics: the off-dynamics data of a target warehouse (no
+    interaction with it)."""
     d = np.asarray(demand, dtype=np.float64)
     k, total = d.shape
+    days = np.broadcast_to(np.asarray(days), (k, total))
     length = min(length, total)
     sku = rng.integers(0, k, episodes)
     start = rng.integers(0, total - length + 1, episodes)
     paths = np.stack([d[j, s:s + length] for j, s in zip(sku, start)])
     level = np.maximum(d.mean(-1), 1e-3)[sku]
-    return {"demand": paths, "day0": np.asarray(days)[start] % DAYS_PER_YEAR, "level": level,
+    return {"demand": paths, "day0": days[sku, start] % DAYS_PER_YEAR, "level": level,
             "lead_time": np.full(episodes, int(lead_time)), "unit_cost": np.full(episodes, economics.unit_cost),
             "goodwill": np.full(episodes, economics.lost_sales_cost),
             "holding": np.full(episodes, economics.holding_cost),
             "onhand": level * rng.uniform(0.0, 4.0, episodes),
             "pipeline": level[:, None] * rng.uniform(0.0, 2.0, (episodes, LEAD_LIMIT))}
+
+
+@torch.inference_mode()
+def imagined_paths(vae, sequences: np.ndarray, paths: int, length: int, rng: np.random.Generator
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's off-dynamics data as COGOL makes it: demand paths imagined by the VAE's decoder,
+    c~_t+1 ~ p_theta(c | c~_t, z~), with z~ drawn from the belief q_phi(z | c_1:T) after each of the target's recorded
+    sequences (M, T, 3: demand, calendar) and the calendar advanced a day a step. Returns demand (paths, length) and
+    the calendar day of each (paths, length)."""
+    seqs = np.asarray(sequences, dtype=np.float64)
+    if seqs.ndim != 3 or seqs.shape[2] != 3 or len(seqs) == 0:
+        raise ValueError(f"imagined paths: expected (M, T, 3) sequences (demand_0, calendar_cos, calendar_sin), got "
+                         f"{seqs.shape}")
+    mean, logvar = vae.beliefs(seqs)
+    pick = rng.integers(0, len(seqs), paths)
+    mu, sd = mean[pick, -1], torch.exp(0.5 * logvar[pick, -1])
+    z = mu + sd * torch.as_tensor(rng.standard_normal(tuple(mu.shape)), dtype=mu.dtype)
+    start = seqs[pick, rng.integers(0, seqs.shape[1], paths)]
+    day = calendar_day(start)
+    c = torch.as_tensor(start, dtype=torch.float32)
+    demand, days = np.empty((paths, length)), np.empty((paths, length), dtype=np.int64)
+    for t in range(length):
+        demand[:, t], days[:, t] = np.maximum(c[:, 0].double().numpy(), 0.0), day
+        day = (day + 1) % DAYS_PER_YEAR
+        nxt = vae.sample_next(c, z, rng)
+        angle = torch.as_tensor(2 * np.pi * day / DAYS_PER_YEAR, dtype=torch.float32)
+        c = torch.stack([nxt[:, 0].clamp(min=0.0), torch.cos(angle), torch.sin(angle)], dim=1)
+    return demand, days
 
 
 def adapt(policy: SeasonalHindsightPolicy, demand: np.ndarray, days: np.ndarray, episodes: int = 30,
