@@ -42,3 +42,21 @@ def test_the_script_refuses_an_uncommitted_protocol(tmp_path):
     proc = subprocess.run([sys.executable, "lab/scripts/seasonal_confirmatory.py", "--protocol", str(copy)], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "commit the protocol" in proc.stderr
+
+
+@pytest.mark.timeout(300)
+def test_a_tiny_adapt_protocol_pairs_the_ways_per_model_seed(tmp_path):
+    protocol = json.loads((ROOT / "lab/results/inventory/seasonal-adapt-confirmatory/protocol.json").read_text())
+    protocol.update(seeds=[0, 1], eval_episodes=3, only=["history"],
+                    tiny_models={"episodes": 1, "envs": 8, "episode_length": 30, "window": 15})
+    protocol["adapt"]["episodes"] = 1
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps(protocol))
+    proc = subprocess.run([sys.executable, "lab/scripts/seasonal_adapt_confirmatory.py", "--protocol", str(path),
+                           "--out", str(tmp_path / "r.json")], cwd=ROOT, capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["targets"] == ["history"] and [s["seed"] for s in r["per_seed"]] == [0, 1]
+    for c in r["claims"]:
+        assert c["diffs"] == pytest.approx([a - b for a, b in zip(r["pooled"][c["arm"]], r["pooled"][c["reference"]])])
+    assert (tmp_path / "runs" / "learned-s1" / "policy.safetensors").is_file()

@@ -47,13 +47,26 @@ def targets(exp: InventoryExperiment) -> dict[str, tuple[np.ndarray, np.ndarray 
     return out
 
 
-def score(policy, z, held_out, episodes: int) -> np.ndarray:
+def score(policy, z, held_out, episodes: int, seed: int = EVAL_SEED) -> np.ndarray:
     """Profit per evaluation episode (N,)."""
     kw = {"action": "order_quantity"}
     if z is not None:
-        return bs.evaluate_policy_inventory(policy.with_streams(episodes), z, num_episodes=episodes, seed=EVAL_SEED,
+        return bs.evaluate_policy_inventory(policy.with_streams(episodes), z, num_episodes=episodes, seed=seed,
                                             **kw).episode_profit[0]
-    return bs.evaluate_on_history(policy.with_streams(len(held_out)), held_out, seed=EVAL_SEED, **kw).episode_profit[0]
+    return bs.evaluate_on_history(policy.with_streams(len(held_out)), held_out, seed=seed, **kw).episode_profit[0]
+
+
+def three_ways(base, vae, record: np.ndarray, z, held_out, episodes: int, eval_episodes: int, seed: int = EVAL_SEED
+               ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Profit per evaluation episode of the base policy not adapted, adapted through the plant on the record and
+    adapted on 256 paths imagined from it ({way: (N,)}), and the imagined demand."""
+    rng = np.random.default_rng(7)
+    demand, days = record[:, :, 0], calendar_day(record.reshape(-1, 3)).reshape(record.shape[:2])
+    plant, _ = adapt(base, demand, days, episodes=episodes, seed=1)
+    dream, dream_days = imagined_paths(vae, record, 256, record.shape[1], rng)
+    imagined, _ = adapt(base, dream, dream_days, episodes=episodes, seed=1)
+    return {name: score(p, z, held_out, eval_episodes, seed)
+            for name, p in (("none", base), ("plant", plant), ("imagined", imagined))}, dream
 
 
 def main(argv=None) -> int:
@@ -74,15 +87,9 @@ def main(argv=None) -> int:
     for key, (record, z, held_out) in targets(exp).items():
         if a.only and key not in a.only:
             continue
-        rng = np.random.default_rng(7)
-        demand, days = record[:, :, 0], calendar_day(record.reshape(-1, 3)).reshape(record.shape[:2])
-        plant, _ = adapt(base, demand, days, episodes=a.episodes, seed=1)
-        dream, dream_days = imagined_paths(vae, record, 256, record.shape[1], rng)
-        imagined, _ = adapt(base, dream, dream_days, episodes=a.episodes, seed=1)
-        profit = {name: score(p, z, held_out, a.eval_episodes)
-                  for name, p in (("none", base), ("plant", plant), ("imagined", imagined))}
+        profit, dream = three_ways(base, vae, record, z, held_out, a.episodes, a.eval_episodes)
         rows[key] = {"profit": {k: float(v.mean()) for k, v in profit.items()},
-                     "record_mean_demand": float(demand.mean()), "imagined_mean_demand": float(dream.mean()),
+                     "record_mean_demand": float(record[:, :, 0].mean()), "imagined_mean_demand": float(dream.mean()),
                      "paired": {f"{x}-{y}": {k: v for k, v in paired_difference(profit[x], profit[y]).items()
                                              if k != "diffs"}
                                 for x, y in (("plant", "none"), ("imagined", "none"), ("plant", "imagined"))}}
