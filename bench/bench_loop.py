@@ -22,15 +22,16 @@
    one JSON line.
 
     .venv/bin/python bench/bench_loop.py [--steps 2000] [--pings 2000] [--checkpoint PATH] [--domain N]
-                                         [--compose] [--executor events|single] [--backend torch|onnx]
+                                         [--compose] [--executor events|single] [--backend torch|onnx|numpy]
                                          [--rt-priority N]
 
 `--compose` runs belief and policy as one process (`policy_node agent`, `cogol up --compose`): the belief
 reaches the policy without a DDS hop. `--executor` picks the nodes' executor (COGOL_EXECUTOR; default
 events, rclpy's EventsExecutor), for the nodes and the bare pair alike; `--rt-priority N` runs the loop's nodes and
 the pair at SCHED_FIFO N (`cogol up --rt-priority`).
-`--backend onnx` exports the checkpoint (`cogol export`) into a temporary folder and runs the belief and policy
-nodes on it (onnxruntime); torch (default) runs the .safetensors, traced (`Policy.load(traced=...)`).
+`--backend onnx` (or numpy) exports the checkpoint (`cogol export`) into a temporary folder and runs the belief and
+policy nodes on it on onnxruntime (or numpy alone, `backend:=numpy`); torch (default) runs the .safetensors, traced
+(`Policy.load(traced=...)`).
 
 Without --checkpoint the shipped cogol_ros/assets/tracking_cogol.safetensors is used, else a tiny one
 is trained into a temporary folder. The nodes run this working tree's code (PYTHONPATH). Node output
@@ -271,9 +272,9 @@ def stdout_to_stderr():
 
 
 def run_stack(checkpoint: str, steps: int, domain: int, ns: str, compose: bool = False, rt_priority: int = 0,
-              realtime: bool = False) -> dict:
+              realtime: bool = False, backend: str = "auto") -> dict:
     """Run the lockstep stack for about `steps` steps while a Monitor listens; the raw measurements.
-    `checkpoint`: a .safetensors (torch nodes) or an export (onnxruntime nodes)."""
+    `checkpoint`: a .safetensors (torch nodes) or an export (onnxruntime or numpy nodes: `backend`)."""
     from cogol_bringup.stack import StackConfig, up
     from cogol_ros.learn.backends import read_meta, resolve
 
@@ -284,7 +285,7 @@ def run_stack(checkpoint: str, steps: int, domain: int, ns: str, compose: bool =
         env_kwargs["episode_length"] = length
     cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="lockstep", namespace=ns,
                       domain_id=domain, env_kwargs=env_kwargs, listeners={"reward": 1}, compose=compose,
-                      rt_priority=rt_priority, **({"realtime": True} if realtime else {}))
+                      rt_priority=rt_priority, backend=backend, **({"realtime": True} if realtime else {}))
     with Monitor(domain, ns) as mon, stdout_to_stderr():
         t0 = time.monotonic()
         result = up(cfg, log=lambda s: print(s, file=sys.stderr), timeout=120 + 0.05 * episodes * length)
@@ -299,7 +300,7 @@ def run_stack(checkpoint: str, steps: int, domain: int, ns: str, compose: bool =
             "status": mon.status, "cpu_ms_per_step": mon.cpu_ms_per_step(), "wakes_per_step": mon.wakes_per_step(),
             "realtime": realtime,
             "safe_actions": sum(int(e.get("safe_actions", 0)) for e in result["episodes"]),
-            "timeouts": int(sim.get("timeouts", -1)), "backend": resolve(checkpoint)}
+            "timeouts": int(sim.get("timeouts", -1)), "backend": resolve(checkpoint, backend)}
 
 
 def default_checkpoint(folder: Path) -> str:
@@ -330,7 +331,8 @@ def summarise(pings: list[tuple[np.ndarray, float, np.ndarray]], stack: dict, ch
     nodes = {k: {"latency_p50_ms": finite_or_none(float(v.get("latency_p50_ms", "nan"))),
                  "latency_p99_ms": finite_or_none(float(v.get("latency_p99_ms", "nan"))),
                  "cpu_ms_per_step": finite_or_none(cpu.get(k, math.nan)),
-                 "wakes_per_step": finite_or_none(wakes.get(k, math.nan))}
+                 "wakes_per_step": finite_or_none(wakes.get(k, math.nan)),
+                 **({"backend": v["backend"]} if "backend" in v else {})}  # what the node says it runs on
              for k, v in sorted(stack["status"].items(), key=lambda kv: list(NODES).index(kv[0]))
              if k in NODES}
     if "agent" in cpu:
@@ -401,19 +403,21 @@ def main() -> None:
     ap.add_argument("--compose", action="store_true", help="belief and policy nodes in one process")
     ap.add_argument("--executor", choices=("events", "single"), default=None,
                     help="the nodes' executor (default: COGOL_EXECUTOR, else events)")
-    ap.add_argument("--backend", choices=("torch", "onnx"), default="torch",
-                    help="the belief and policy nodes' runtime (onnx: the checkpoint exported first)")
+    ap.add_argument("--backend", choices=("torch", "onnx", "numpy"), default="torch",
+                    help="the belief and policy nodes' runtime (onnx, numpy: the checkpoint exported first)")
     ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
                     help="SCHED_FIFO priority of the loop's nodes and of the bare pair (0: the default scheduler)")
     ap.add_argument("--realtime", action="store_true",
-                    help="the stack as `cogol up EXPORT --realtime` runs it: --compose --backend onnx, SCHED_FIFO 20 "
+                    help="the stack as `cogol up EXPORT --realtime` runs it: --compose, an export (--backend onnx "
+                         "unless numpy is given), SCHED_FIFO 20 "
                          "(or --rt-priority, also the pair's) and locked memory")
     ap.add_argument("--ns", default=f"/bench_loop_{os.getpid()}", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.realtime:
         from cogol_bringup.stack import REALTIME_PRIORITY
 
-        a.compose, a.backend, a.rt_priority = True, "onnx", a.rt_priority or REALTIME_PRIORITY
+        a.compose, a.rt_priority = True, a.rt_priority or REALTIME_PRIORITY
+        a.backend = "onnx" if a.backend == "torch" else a.backend  # an export's graphs
     paths = [str(REPO), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
     os.environ["PYTHONPATH"] = os.pathsep.join(paths)  # the nodes (and the pair) run this tree's code
     from node_runtime.process import fast_discovery
@@ -433,13 +437,13 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         checkpoint = a.checkpoint or default_checkpoint(Path(tmp))
-        if a.backend == "onnx":
+        if a.backend in ("onnx", "numpy"):
             from cogol_ros.deploy.onnx_export import export
 
             checkpoint = str(export(checkpoint, Path(tmp) / "export").paths["actor"].parent)
         pings = [ping_pong(a.pings // 2, domain, f"{a.ns}_pingpong", a.rt_priority)]
         stack = run_stack(checkpoint, a.steps, domain, a.ns, compose=a.compose, rt_priority=a.rt_priority,
-                          realtime=a.realtime)
+                          realtime=a.realtime, backend=a.backend)
         pings.append(ping_pong(a.pings - a.pings // 2, domain, f"{a.ns}_pingpong", a.rt_priority))
     r = summarise(pings, stack, checkpoint, domain, (load0, os.getloadavg()[0]), a.rt_priority)
     print(table(r))

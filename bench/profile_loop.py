@@ -9,7 +9,7 @@ are not in it; the table gives their share as the process's CPU per step minus t
 process total comes from /proc, over the same window). Profiling slows Python code (the CPU per step is
 about twice bench_loop's): read the shares, not the milliseconds.
 
-    .venv/bin/python bench/profile_loop.py [--steps 3000] [--skip 200] [--compose] [--backend torch|onnx]
+    .venv/bin/python bench/profile_loop.py [--steps 3000] [--skip 200] [--compose] [--backend torch|onnx|numpy]
                                            [--top 8] [--out DIR]
 
 stdout: per node, the CPU ms per profiled step in each group and its share, then the top functions by own
@@ -36,8 +36,10 @@ GROUPS = (
     ("messages built (sent and received)", r"/(sensor_msgs|std_msgs|builtin_interfaces|diagnostic_msgs)/msg/"),
     ("executor (wait, take, callbacks' C side)", r"_rclpy_pybind11\.spin_once|rclpy/(executors|context|timer|"
                                                   r"task|clock|time)\.py"),
-    ("network call (torch, onnxruntime)", r"torch/|onnxruntime|_call_impl|method 'run' of|built-in method torch"),
-    ("policy inputs (checks, layout)", r"cogol_ros/learn/(inputs|agent_input|policy|onnx_policy|belief)\.py"),
+    ("network call (torch, onnxruntime, numpy graph)", r"torch/|onnxruntime|_call_impl|method 'run' of|"
+                                                        r"built-in method torch|cogol_ros/learn/numpy_graph\.py"),
+    ("policy inputs (checks, layout)", r"cogol_ros/learn/(inputs|agent_input|policy|onnx_policy|numpy_policy|"
+                                       r"belief)\.py"),
     ("contract conversion and checks", r"cogol_ros/deploy/contract\.py|node_runtime/messages\.py"),
     ("environment step (sim)", r"cogol_ros/envs/|mujoco"),
     ("pairing, loop, gate", r"policy_node/pairing\.py|sim_node/loop\.py"),
@@ -122,7 +124,7 @@ def run(a, bench_loop, prof_dir: Path) -> dict:
 
     stack.executable = executable
     checkpoint = a.checkpoint
-    if a.backend == "onnx":
+    if a.backend in ("onnx", "numpy"):
         from cogol_ros.deploy.onnx_export import export
 
         checkpoint = str(export(checkpoint, prof_dir / "export").paths["actor"].parent)
@@ -135,7 +137,7 @@ def run(a, bench_loop, prof_dir: Path) -> dict:
     ns = f"/profile_loop_{os.getpid()}"
     cfg = StackConfig(checkpoint, env=meta["env"], episodes=episodes, mode="lockstep", namespace=ns, domain_id=domain,
                       env_kwargs=dict(meta.get("env_kwargs", {})), listeners={"reward": 1}, compose=a.compose,
-                      **stack.PATIENT_TIMEOUTS)
+                      backend=a.backend, **stack.PATIENT_TIMEOUTS)
 
     class Toggler(bench_loop.Monitor):
         """bench_loop's monitor; at the window's first and last reward it signals every node (SIGUSR2) and
@@ -195,7 +197,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3000, help="lockstep steps (about)")
     ap.add_argument("--skip", type=int, default=200, help="steps left out at the start and at the end")
     ap.add_argument("--compose", action="store_true", help="belief and policy nodes in one process")
-    ap.add_argument("--backend", choices=("torch", "onnx"), default="torch")
+    ap.add_argument("--backend", choices=("torch", "onnx", "numpy"), default="torch",
+                    help="the belief and policy nodes' runtime (onnx, numpy: the checkpoint exported first)")
     ap.add_argument("--checkpoint", default=str(bench_loop.ASSET))
     ap.add_argument("--top", type=int, default=8, help="functions listed per node")
     ap.add_argument("--out", default=None, help="keep the .prof files here")

@@ -33,7 +33,8 @@ def stack_config(a: argparse.Namespace, agent: str):
                        z_set=a.z_set, seed=a.seed, episodes=a.episodes, mode=a.mode, rate=a.rate, feed=a.feed,
                        record=a.record, namespace=a.namespace, domain_id=a.domain_id,
                        action_timeout=a.action_timeout, input_timeout=a.input_timeout, compose=a.compose,
-                       rt_priority=a.rt_priority, realtime=a.realtime, fleet=a.fleet, fleet_days=a.fleet_days)
+                       rt_priority=a.rt_priority, realtime=a.realtime, backend=a.backend, fleet=a.fleet,
+                       fleet_days=a.fleet_days)
 
 
 def cmd_up(a: argparse.Namespace) -> int:
@@ -63,6 +64,7 @@ def cmd_up(a: argparse.Namespace) -> int:
 def stack_args(p: argparse.ArgumentParser) -> None:
     """The options of a stack run, with `StackConfig`'s defaults (its node fields' are the nodes' own)."""
     from cogol_bringup.stack import MODES
+    from cogol_ros.learn.backends import BACKENDS
     from cogol_bringup.stack import StackConfig as S  # its defaults are the nodes' (SimConfig, PolicyNodeConfig)
 
     p.add_argument("--z", default=None, help="z of the sim, comma separated (default: drawn from --z-set)")
@@ -86,15 +88,19 @@ def stack_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=S.rt_priority, metavar="N",
                    help="SCHED_FIFO priority 1-99 of the loop's nodes (sim, belief, policy), as ros2_control runs "
                         "its loop; needs CAP_SYS_NICE or `ulimit -r N` (else a warning); 0: the default scheduler")
+    p.add_argument("--backend", default=S.backend, choices=BACKENDS,
+                   help="the belief and policy nodes' runtime: torch (a .safetensors), onnx or numpy (an export, "
+                        "`cogol export`; numpy needs neither torch nor onnxruntime), auto: torch for a checkpoint, "
+                        "for an export onnx where onnxruntime is installed, else numpy")
     p.add_argument("--fleet", default=S.fleet, metavar="FILE",
                    help="a company's series through one stack: a (date, warehouse, sku, quantity) CSV or "
                         "generate:W,S,D[,SEED[,JOINS[,LEAVES]]]; CHECKPOINT is then the one lost-sales agent file "
                         "every series runs (fleet_sim + fleet_agent); --env-arg lead_time=.. penalty=.. holding_cost=..")
     p.add_argument("--fleet-days", type=int, default=S.fleet_days, help="days of the company to run (0: all)")
     p.add_argument("--realtime", action="store_true",
-                   help="the real-time configuration of the loop (on an export): --compose, onnxruntime, SCHED_FIFO "
-                        "20 (or --rt-priority) and locked memory where permitted; with --mode realtime --rate HZ "
-                        "for a loop at HZ")
+                   help="the real-time configuration of the loop (on an export): --compose, the export's graphs "
+                        "(--backend), SCHED_FIFO 20 (or --rt-priority) and locked memory where permitted; with "
+                        "--mode realtime --rate HZ for a loop at HZ")
 
 
 def add_up(sub) -> None:

@@ -75,9 +75,9 @@ class StackConfig:
 
     agent: str
     """The file the stack acts with, by its kind (the nodes' `agent` parameter): a policy checkpoint or its export
-    (`cogol export`: the nodes run it on onnxruntime), or an agent with its own memory (a rule file, .json, or a
-    hindsight policy checkpoint: the policy node runs it alone). Its env and layouts configure every node; its input
-    layout says which nodes run."""
+    (`cogol export`: the nodes run it on numpy or onnxruntime, `backend`), or an agent with its own memory (a rule
+    file, .json, or a hindsight policy checkpoint: the policy node runs it alone). Its env and layouts configure every
+    node; its input layout says which nodes run."""
     env: str = SimConfig.env
     """The env of the sim (the agent's)."""
     z: list[float] = field(default_factory=list)
@@ -119,10 +119,15 @@ class StackConfig:
     runs its loop thread; 0: the default scheduler. For a real-time stack on a shared machine: the loop then
     preempts every ordinary task. It needs CAP_SYS_NICE or an rtprio limit (`ulimit -r`); a node without it
     warns and runs on the default scheduler."""
+    backend: str = PolicyNodeConfig.backend
+    """The belief and policy nodes' inference runtime (their `backend` parameter; the composed agent's too): torch
+    (a .safetensors checkpoint), onnx (an export on onnxruntime), numpy (an export on numpy alone) or auto (torch
+    for a checkpoint; for an export onnx where onnxruntime is installed, else numpy). One that cannot run the agent
+    is refused before any node starts (a rule file runs on its own: auto only)."""
     realtime: bool = False
     """The stack's real-time configuration, one switch (`cogol up EXPORT --realtime`, launch `realtime:=true`): the
-    belief and policy nodes in one process (`compose`), on the export's graphs (onnxruntime; a .safetensors is
-    refused with the command that exports it), the loop's processes on SCHED_FIFO `REALTIME_PRIORITY` (or
+    belief and policy nodes in one process (`compose`), on the export's graphs (`backend`: numpy alone or
+    onnxruntime; a .safetensors is refused with the command that exports it), the loop's processes on SCHED_FIFO `REALTIME_PRIORITY` (or
     `rt_priority` where given) and with their memory locked (mlockall, where permitted: else a warning). The sim's
     mode is its own: `--mode realtime --rate 100` steps at 100 Hz, lockstep waits for each action
     (docs/benchmarks.md measures both)."""
@@ -176,6 +181,7 @@ class StackConfig:
         if self.fleet is not None:  # its own nodes and their checks (env_kwargs: the fleet's economics)
             return self._check_fleet()
         self.sim_config(), self.policy_config(), self.feed_config()  # each node's own checks, before any start
+        self._check_backend()
         self._check_agent_fits_sim()
 
     def fleet_config(self):
@@ -197,14 +203,30 @@ class StackConfig:
         """A fleet runs one lost-sales agent file (a rule or learned checkpoint) on a company that exists."""
         from cogol_ros.inventory.agent_files import is_agent_file
 
-        if self.feed is not None or self.compose or self.realtime:
-            raise ValueError("fleet: feed, compose and realtime are for the one-warehouse stack")
+        if self.feed is not None or self.compose or self.realtime or self.backend != "auto":
+            raise ValueError("fleet: feed, compose, realtime and backend are for the one-warehouse stack")
         if not is_agent_file(self.agent) or self.agent_meta.get("env") != "lost_sales":
             raise ValueError(f"fleet: {self.agent} is not a lost-sales agent file (a rule .json or a learned "
                              "lost-sales checkpoint, e.g. cogol_ros/assets/lost_sales_scaled.safetensors)")
         if not str(self.fleet).startswith("generate:") and not Path(self.fleet).is_file():
             raise ValueError(f"fleet: {self.fleet} is no company file (a CSV, or generate:W,S,D[,SEED[,JOINS[,LEAVES]]])")
         self.fleet_config()
+
+    def _check_backend(self) -> None:
+        """The backend runs the agent here, else one ValueError saying what to give (the nodes would each fail at
+        configure with it, exit 2): an export's backend on an export, torch on a checkpoint, onnx where
+        onnxruntime is installed; an agent with its own memory (a rule file) takes none."""
+        from cogol_ros.learn import backends
+
+        if self.backend == "auto":
+            return
+        if self.is_rule:
+            raise ValueError(f"backend {self.backend}: {self.agent} is an agent with its own memory, which the policy "
+                             f"node runs itself: give no backend (auto)")
+        kind = backends.resolve(self.agent, self.backend)  # ValueError naming the file to give instead
+        if kind == "onnx" and not backends.onnxruntime_installed():
+            raise ValueError(f"backend onnx: onnxruntime is not installed here: give backend numpy (the same export "
+                             f"on numpy alone), or install onnxruntime")
 
     def sim_config(self) -> SimConfig:
         """The sim node's configuration of this run."""
@@ -215,7 +237,7 @@ class StackConfig:
 
     def policy_config(self) -> PolicyNodeConfig:
         """The policy node's configuration of this run."""
-        return PolicyNodeConfig(agent=self.agent, input_timeout=float(self.input_timeout))
+        return PolicyNodeConfig(agent=self.agent, backend=self.backend, input_timeout=float(self.input_timeout))
 
     def feed_config(self) -> FeedConfig | None:
         """The situation feed node's configuration of this run (None: no feed, the sim's own process)."""
@@ -347,7 +369,7 @@ def processes(cfg: StackConfig) -> list[Process]:
                   *(t for m in env.monitors for t in m.publishes)]
         out.append(Process("recorder", "sim_node", "recorder", {"bag": cfg.record, "topics": topics,
                                                                  "after": agent_out}))
-    policy = {"agent": policy_cfg.agent, "input_timeout": policy_cfg.input_timeout}
+    policy = {"agent": policy_cfg.agent, "backend": policy_cfg.backend, "input_timeout": policy_cfg.input_timeout}
     # the volatile control topics: the first belief and action wait for the subscribers that must hear them
     rec = int(bool(cfg.record))
     outside = {t: int(cfg.listeners.get(t, 0)) for t in agent_out}  # the launcher's listeners of the agent's topics
@@ -358,7 +380,8 @@ def processes(cfg: StackConfig) -> list[Process]:
     else:
         if cfg.uses_belief:
             out.append(Process("belief_node", "policy_node", "belief_node",
-                               {"agent": cfg.agent, "wait_for": f"belief:{1 + rec + outside['belief']}"}))
+                               {"agent": cfg.agent, "backend": policy_cfg.backend,
+                                "wait_for": f"belief:{1 + rec + outside['belief']}"}))
         out.append(Process("policy_node", "policy_node", "policy_node", policy))
     if feed_cfg is not None:
         f = feed_cfg
@@ -460,8 +483,9 @@ def launch_config(args: dict[str, str], warn: Callable[[str], None] | None = Non
     """A StackConfig from launch arguments (all strings, as `ros2 launch ... name:=value` gives them):
     z "[3.0]" or "3.0,1.0" or "" ; record "" or "false" for none; feed "" for none; env and env_kwargs
     default to the agent's (a policy checkpoint's; a rule file's: agent:=rule.json, as `cogol up RULE.json`; or an
-    export's: agent:=DIR of `cogol export`, the nodes on onnxruntime). A deprecated alias (`LAUNCH_ALIASES`) is
-    read as its argument, with one warning through `warn` (default: stderr); given with it, it is a ValueError."""
+    export's: agent:=DIR of `cogol export`, the nodes on numpy or onnxruntime: backend:=). A deprecated alias
+    (`LAUNCH_ALIASES`) is read as its argument, with one warning through `warn` (default: stderr); given with it, it
+    is a ValueError."""
     from cogol_ros.learn.backends import read_meta
 
     a = {k: v for k, v in args.items() if v is not None}
@@ -488,7 +512,7 @@ def launch_config(args: dict[str, str], warn: Callable[[str], None] | None = Non
                           dict(meta.get("env_kwargs", {}))}
     for name, conv in (("z_set", str), ("seed", int), ("episodes", int), ("mode", str), ("rate", float),
                        ("action_timeout", float), ("input_timeout", float), ("feed_sequence", int),
-                       ("namespace", str), ("rt_priority", int)):
+                       ("namespace", str), ("rt_priority", int), ("backend", str)):
         if a.get(name, "") != "":
             try:
                 kw[name] = conv(a[name])

@@ -106,7 +106,7 @@ def load_acting(path: str):
         return load_agent_file(path)
     from cogol_ros.learn import backends
 
-    return backends.load(path)  # a .safetensors on torch, a `cogol export` folder or .onnx on onnxruntime
+    return backends.load(path)  # a .safetensors on torch, a `cogol export` folder or .onnx on onnxruntime, else numpy
 
 
 def cmd_situations_generate(a: argparse.Namespace) -> int:

@@ -54,7 +54,7 @@ def test_proc_parsing(bench):
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.parametrize("backend", ["torch", "onnx"])
+@pytest.mark.parametrize("backend", ["torch", "onnx", "numpy"])
 def test_a_tiny_run_prints_its_numbers(backend):
     domain = random.Random(os.getpid() + int.from_bytes(os.urandom(2), "little")).randint(1, 100)
     proc = subprocess.run([sys.executable, str(SCRIPT), "--steps", "50", "--pings", "200", "--domain", str(domain),
@@ -76,6 +76,7 @@ def test_a_tiny_run_prints_its_numbers(backend):
     assert r["ratio_period_to_pair_period_p50"] == pytest.approx(loop["period_p50_ms"] / pp["period_p50_ms"])
     assert r["compose"] is False and r["executor"] in ("events", "single") and "aim of 3" in lines[-3]
     assert r["domain"] == domain and r["backend"] == backend and f"and {backend}" in lines[-3]
+    assert r["nodes"]["belief"]["backend"] == r["nodes"]["policy"]["backend"] == backend  # the nodes' diagnostics
 
 
 @pytest.mark.timeout(150)

@@ -57,4 +57,4 @@ def test_a_short_profiled_run_covers_every_node():
         assert 0 < node["profiled_ms_per_step"] < node["process_ms_per_step"] * 2, name  # the window was profiled
         assert node["groups"], name
     assert r["nodes"]["sim_node"]["groups"]["environment step (sim)"]["ms_per_step"] > 0
-    assert "network call (torch, onnxruntime)" in r["nodes"]["belief_node"]["groups"]
+    assert "network call (torch, onnxruntime, numpy graph)" in r["nodes"]["belief_node"]["groups"]
