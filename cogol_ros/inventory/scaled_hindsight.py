@@ -308,6 +308,8 @@ class ScaledHindsightPolicy:
             sales = np.where(started, c[:, 0], 0.0)
             flags = np.where(started, c[:, 1] > 0.5, True)  # an empty-shelf flag teaches nothing
             self.estimate.observe(sales, flags, (self.t - 1) % WEEK)
+            if not started.all():  # a stream at its first step saw no period: it stays cold, as when it steps alone
+                self.estimate.reset(np.flatnonzero(~started))
         pen, hold = st.penalty, st.holding
         ph = self.t % WEEK
         with torch.inference_mode():
