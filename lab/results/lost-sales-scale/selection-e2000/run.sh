@@ -5,7 +5,9 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 tmp="$(mktemp -d)"
 cogol situations generate-company --warehouses 4 --skus 250 --days 730 --joins 10 --leaves 10 --seed 20261228 \
   --out "$tmp/company.csv"
-cp cogol_ros/assets/lost_sales_scaled.safetensors "$tmp/shipped_e750.safetensors"
+# the 750-batch run as shipped when the protocol ran (sha256 7cfcdfb7...); the 2000-batch run replaced it in the
+# assets after the result, so it is read from the commit of the result
+git show ab42362:cogol_ros/assets/lost_sales_scaled.safetensors > "$tmp/shipped_e750.safetensors"
 cp lab/runs/scaled-hindsight/stationary50-e2000-s0/policy.safetensors "$tmp/candidate_e2000.safetensors"
 cogol backtest "$tmp/company.csv" cogol_ros/assets/lost_sales_estimated.json "$tmp/shipped_e750.safetensors" \
   "$tmp/candidate_e2000.safetensors" --warehouse-column warehouse --json "$tmp/bt.json"
