@@ -4,7 +4,8 @@ The processes and their parameters are `cogol_bringup.stack.processes`, the one 
 too; the launch arguments are StackConfig's fields (`launch_arguments`, e.g. `z:=[3.0] episodes:=2
 record:=out/bag feed:=process namespace:=/cogol`), read by `cogol_bringup.stack.launch_config` (agent:=
 takes a policy checkpoint, its export or an inventory rule file, as `cogol up` does; `checkpoint:=` is its deprecated
-alias, read with a warning). What a node's exit does is
+alias, read with a warning; `backend:=numpy` runs an export's belief and policy nodes on numpy alone, as `cogol up
+--backend numpy`). What a node's exit does is
 `launch_exit`, a pure function of the exit event, the one `cogol up` follows (`stack.on_process_exit`): the
 sim's exit shuts the launch down, with the sim's exit code (0 after its episodes); another node failing shuts it
 down with that node's code; `ros2 launch` then exits with that code. The nodes get the launch process's pid
