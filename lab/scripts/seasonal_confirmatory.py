@@ -89,7 +89,8 @@ def main(argv=None) -> int:
     exp, test, held_out = evaluation_set(protocol)
     keys = [*test, *([HISTORY] if held_out is not None else [])]
     refs = rule_rows(protocol, exp, test, held_out)
-    runs = ROOT / "lab/runs/seasonal-hindsight" / protocol["protocol"] if path.resolve() == PROTOCOL.resolve() \
+    committed = path.resolve().parent.parent == PROTOCOL.resolve().parent.parent  # lab/results/inventory/<protocol>
+    runs = ROOT / "lab/runs/seasonal-hindsight" / protocol.get("runs_of", protocol["protocol"]) if committed \
         else out.parent / "runs"
     arms = {arm: learner_rows(protocol, arm, exp, test, held_out, runs) for arm in protocol["arms"]}
     pooled = {arm: [float(np.mean([r["profit"][k] for k in keys])) for r in rows] for arm, rows in arms.items()}
