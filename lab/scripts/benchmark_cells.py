@@ -61,6 +61,17 @@ def _digest(path: str) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
+def _compact(x):
+    """Figures at 6 significant digits: the summary stays small (tracked results are budgeted), the table unchanged."""
+    if isinstance(x, float):
+        return float(f"{x:.6g}")
+    if isinstance(x, dict):
+        return {k: _compact(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_compact(v) for v in x]
+    return x
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agent", action="append", required=True, help="NAME=FILE (a lost-sales rule or model file)")
@@ -100,7 +111,7 @@ def main(argv=None) -> int:
               f"cells ({s['instances']} instances, {s['trajectories']} trajectories); profit / CBS-true min "
               f"{s['relative_to_cbs_true']['min']:.3f}, mean {s['relative_to_cbs_true']['mean']:.3f}")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "cells.json").write_text(json.dumps(summary, separators=(",", ":")))
+    (out / "cells.json").write_text(json.dumps(_compact(summary), separators=(",", ":")))
     return 0
 
 
