@@ -127,8 +127,8 @@ class StackConfig:
     realtime: bool = False
     """The stack's real-time configuration, one switch (`cogol up EXPORT --realtime`, launch `realtime:=true`): the
     belief and policy nodes in one process (`compose`), on the export's graphs (`backend`: numpy alone or
-    onnxruntime; a .safetensors is refused with the command that exports it), the loop's processes on SCHED_FIFO `REALTIME_PRIORITY` (or
-    `rt_priority` where given) and with their memory locked (mlockall, where permitted: else a warning). The sim's
+    onnxruntime; a .safetensors is refused with the command that exports it), the loop's processes on SCHED_FIFO
+    `REALTIME_PRIORITY` (or `rt_priority` where given) and with their memory locked (mlockall, where permitted: else a warning). The sim's
     mode is its own: `--mode realtime --rate 100` steps at 100 Hz, lockstep waits for each action
     (docs/benchmarks.md measures both)."""
     fleet: str | None = None
@@ -213,8 +213,8 @@ class StackConfig:
         self.fleet_config()
 
     def _check_backend(self) -> None:
-        """The backend runs the agent here, else one ValueError saying what to give (the nodes would each fail at
-        configure with it, exit 2): an export's backend on an export, torch on a checkpoint, onnx where
+        """The backend runs the agent here, else one ValueError saying what to give, before any node starts (the
+        nodes would refuse it at configure, each on its own): an export's backend on an export, torch on a checkpoint, onnx where
         onnxruntime is installed; an agent with its own memory (a rule file) takes none."""
         from cogol_ros.learn import backends
 
