@@ -128,9 +128,9 @@ class StackConfig:
     """The stack's real-time configuration, one switch (`cogol up EXPORT --realtime`, launch `realtime:=true`): the
     belief and policy nodes in one process (`compose`), on the export's graphs (`backend`: numpy alone or
     onnxruntime; a .safetensors is refused with the command that exports it), the loop's processes on SCHED_FIFO
-    `REALTIME_PRIORITY` (or `rt_priority` where given) and with their memory locked (mlockall, where permitted: else a warning). The sim's
-    mode is its own: `--mode realtime --rate 100` steps at 100 Hz, lockstep waits for each action
-    (docs/benchmarks.md measures both)."""
+    `REALTIME_PRIORITY` (or `rt_priority` where given) and with their memory locked (mlockall, where permitted: else
+    a warning). The sim's mode is its own: `--mode realtime --rate 100` steps at 100 Hz, lockstep waits for each
+    action (docs/benchmarks.md measures both)."""
     fleet: str | None = None
     """A company's series through one stack (`cogol up AGENT --fleet FILE`, launch `fleet:=FILE`): a company CSV
     (date, warehouse, sku, quantity; `cogol_ros.data.company`) or generate:W,S,D[,SEED[,JOINS[,LEAVES]]]. The
