@@ -21,7 +21,9 @@ PATH = re.compile(r"lab/results(?:/[^\s`'\")\]]*)?")
 IMAGE = re.compile(r"\]\((figures/[^)\s]+)\)")
 REPRODUCE = re.compile(r"cogol reproduce [^`#\n]*")
 QUOTED = re.compile(r"[Pp]rotocols?\s+\**\"([^\"]+)\"")
-ALL_PROTOCOLS = {v for e in EXPERIMENTS.values() for v in e.protocol.VERSIONS}
+SCRIPT_PROTOCOLS = {json.loads(f.read_text())["protocol"] for f in (ROOT / "lab" / "results").glob("**/protocol.json")}
+"""The protocols of the lab's confirmatory scripts: a protocol.json committed before its run (`lab.protocols`)."""
+ALL_PROTOCOLS = {v for e in EXPERIMENTS.values() for v in e.protocol.VERSIONS} | SCRIPT_PROTOCOLS
 
 
 def text(doc: str) -> str:
@@ -86,8 +88,8 @@ def test_every_reproduce_command_names_a_protocol_of_its_experiment_and_writes_w
 
 
 def test_every_protocol_the_docs_name_is_one():
-    named = [(doc, m.group(1)) for doc in DOCS for m in re.finditer(r"--protocol\s+([\w.-]+)", text(doc))
-             if m.group(1) != "NAME"]
+    named = [(doc, m.group(1)) for doc in DOCS for m in re.finditer(r"--protocol\s+([\w.-]+)(?![\w.-]*/)", text(doc))
+             if m.group(1) != "NAME"]  # (a path after --protocol is a script's protocol file, checked as a path)
     quoted = [(doc, m.group(1)) for doc in DOCS for m in QUOTED.finditer(text(doc))]
     assert len(named) > 15 and len(quoted) > 10
     unknown = sorted({f"{doc}: {p}" for doc, p in named + quoted if p not in ALL_PROTOCOLS})
@@ -108,6 +110,8 @@ def test_each_summary_row_quotes_its_experiments_headline_protocol():
         name = next((n for key, n in SUMMARY.items() if label.startswith(key)), None)
         assert name, f"a summary row of no experiment SUMMARY knows: {label}"
         first = QUOTED.search(label)
+        if first and first.group(1) in SCRIPT_PROTOCOLS:  # a lab script's confirmatory protocol, not an experiment's
+            continue
         assert first and first.group(1) == EXPERIMENTS[name].protocol.HEADLINE, row[:120]
         seen.add(name)
     assert seen == set(EXPERIMENTS), f"experiments without a summary row: {sorted(set(EXPERIMENTS) - seen)}"
