@@ -183,21 +183,27 @@ def policy_inputs(history_feats: np.ndarray, state: np.ndarray, belief: np.ndarr
     return np.concatenate(parts, axis=1).astype(np.float32)
 
 
+def tanh_mlp(in_dim: int, hidden: tuple[int, ...], start: tuple[float, ...]) -> nn.Sequential:
+    """Tanh layers, then a linear head with zero weights and the bias `start`: every hindsight network's outputs start
+    at the rule they are a correction of, whatever the inputs."""
+    layers, d = [], in_dim
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.Tanh()]
+        d = h
+    last = nn.Linear(d, len(start))
+    nn.init.zeros_(last.weight)
+    with torch.no_grad():
+        last.bias.copy_(torch.tensor(start, dtype=torch.float32))
+    return nn.Sequential(*layers, last)
+
+
 class LevelCapNet(nn.Module):
     """(o_1, o_2) from the inputs; the last layer starts at an order-up-to of the mean lead-time demand + 10%, the
     cap at 1.5 means."""
 
     def __init__(self, in_dim: int, hidden: tuple[int, ...]):
         super().__init__()
-        layers, d = [], in_dim
-        for h in hidden:
-            layers += [nn.Linear(d, h), nn.Tanh()]
-            d = h
-        last = nn.Linear(d, 2)
-        nn.init.zeros_(last.weight)
-        with torch.no_grad():
-            last.bias.copy_(torch.tensor([math.log(1.1), math.log(1.5)]))
-        self.net = nn.Sequential(*layers, last)
+        self.net = tanh_mlp(in_dim, hidden, (math.log(1.1), math.log(1.5)))
 
     def forward(self, x):
         return self.net(x)
@@ -429,6 +435,29 @@ def finished_run(out: Path, want: dict[str, Any], episodes: int) -> Path | None:
         if saved["config"] == want and len(saved["history"]) >= episodes:
             return policy_path
     return None
+
+
+def train_run(cfg, out_dir: str | Path, build, episode, save, resume_kind: str, label: str,
+              progress: bool = True) -> Path:
+    """One resumable training run of a hindsight learner whose config has episodes, lr, save_every and seed: a
+    finished run of the same config in out_dir returns at once; else torch is seeded, `build()` makes the network,
+    Adam with a cosine learning rate runs `episode(net, opt, rng)` per batch (`train_episodes`), and `save(net, path)`
+    writes out_dir/policy.safetensors beside train.json (the config and the cost per batch). Returns the policy path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    want = json.loads(json.dumps(asdict(cfg), default=list))
+    finished = finished_run(out, want, cfg.episodes)
+    if finished is not None:
+        return finished
+    torch.manual_seed(cfg.seed)
+    net = build()
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    history = train_episodes(out, want, net, opt, cfg.episodes, cfg.save_every, cfg.seed,
+                             lambda ep: cosine_lr(cfg.lr, ep, cfg.episodes), lambda rng: episode(net, opt, rng),
+                             resume_kind, label, progress)
+    save(net, out / "policy.safetensors")
+    (out / "train.json").write_text(json.dumps({"config": want, "history": history}, separators=(",", ":")))
+    return out / "policy.safetensors"
 
 
 def train_episodes(out: Path, want: dict[str, Any], net: nn.Module, opt: torch.optim.Optimizer, episodes: int,

@@ -30,8 +30,7 @@ import torch
 
 from cogol_ros.envs.lost_sales import LEAD_TIME_LIMIT, capped_base_stock, read_state
 from cogol_ros.inventory.demand_estimate import FEATURES, CensoredDemand, EstimateConfig
-from cogol_ros.inventory.hindsight_po import (LevelCapNet, TorchPlant, cosine_lr, finished_run, order_of,
-                                              train_episodes, window_step)
+from cogol_ros.inventory.hindsight_po import LevelCapNet, TorchPlant, order_of, train_run, window_step
 from cogol_ros.learn import checkpoint
 
 WEEK = 7
@@ -233,21 +232,9 @@ def run_episode(net: LevelCapNet, cfg: ScaledHindsightConfig, rng: np.random.Gen
 def train(cfg: ScaledHindsightConfig, out_dir: str | Path, progress: bool = True) -> Path:
     """Train into out_dir (resuming its resume file; a finished run of the same config returns at once); writes
     policy.safetensors and train.json. Returns the policy path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    want = json.loads(json.dumps(asdict(cfg), default=list))
-    finished = finished_run(out, want, cfg.episodes)
-    if finished is not None:
-        return finished
-    torch.manual_seed(cfg.seed)
-    net = make_net(cfg.hidden)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    history = train_episodes(out, want, net, opt, cfg.episodes, cfg.save_every, cfg.seed, lambda ep: cosine_lr(cfg.lr, ep, cfg.episodes),
-                             lambda rng: run_episode(net, cfg, rng, opt), "scaled-hindsight-resume",
-                             "scaled hindsight", progress)
-    ScaledHindsightPolicy(net, cfg).save(out / "policy.safetensors")
-    (out / "train.json").write_text(json.dumps({"config": want, "history": history}, separators=(",", ":")))
-    return out / "policy.safetensors"
+    return train_run(cfg, out_dir, lambda: make_net(cfg.hidden), lambda net, opt, rng: run_episode(net, cfg, rng, opt),
+                     lambda net, path: ScaledHindsightPolicy(net, cfg).save(path), "scaled-hindsight-resume",
+                     "scaled hindsight", progress)
 
 
 class ScaledHindsightPolicy:

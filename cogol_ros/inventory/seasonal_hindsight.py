@@ -30,7 +30,7 @@ from torch import nn
 
 from cogol_ros.envs.inventory import (DAYS_PER_YEAR, EPISODE_LENGTH, InventoryConfig, MAX_ORDER, calendar_day,
                                       inventory_position, make_spec)
-from cogol_ros.inventory.hindsight_po import cosine_lr, finished_run, train_episodes, window_step
+from cogol_ros.inventory.hindsight_po import tanh_mlp, train_run, window_step
 from cogol_ros.learn import checkpoint
 
 CALENDAR_PERIODS = (7, 14, 28, 91, 182, 364)
@@ -170,15 +170,7 @@ class ResidualNet(nn.Module):
 
     def __init__(self, in_dim: int, hidden: tuple[int, ...], theta0: float):
         super().__init__()
-        layers, d = [], in_dim
-        for h in hidden:
-            layers += [nn.Linear(d, h), nn.Tanh()]
-            d = h
-        last = nn.Linear(d, 1)
-        nn.init.zeros_(last.weight)
-        with torch.no_grad():
-            last.bias.fill_(float(np.log(theta0)))
-        self.net = nn.Sequential(*layers, last)
+        self.net = tanh_mlp(in_dim, hidden, (float(np.log(theta0)),))
 
     def forward(self, x):
         return self.net(x)[:, 0].clamp(-3.0, 3.0)
@@ -320,23 +312,15 @@ def run_episode(net: ResidualNet, cfg: SeasonalHindsightConfig, rng: np.random.G
 def train(cfg: SeasonalHindsightConfig, out_dir: str | Path, progress: bool = True) -> Path:
     """Train into out_dir (resuming its resume file; a finished run of the same config returns at once); writes
     policy.safetensors and train.json. Returns the policy path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    want = json.loads(json.dumps(asdict(cfg), default=list))
-    finished = finished_run(out, want, cfg.episodes)
-    if finished is not None:
-        return finished
-    torch.manual_seed(cfg.seed)
-    vae = belief_vae(cfg.belief) if cfg.belief else None
-    net = ResidualNet(IN_DIM + (vae.belief_dim if vae is not None else 0), cfg.hidden, cfg.theta0)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    history = train_episodes(out, want, net, opt, cfg.episodes, cfg.save_every, cfg.seed,
-                             lambda ep: cosine_lr(cfg.lr, ep, cfg.episodes),
-                             lambda rng: run_episode(net, cfg, rng, opt, vae=vae),
-                             "seasonal-hindsight-resume", "seasonal hindsight", progress)
-    SeasonalHindsightPolicy(net, cfg, vae=vae).save(out / "policy.safetensors")
-    (out / "train.json").write_text(json.dumps({"config": want, "history": history}, separators=(",", ":")))
-    return out / "policy.safetensors"
+    parts: dict[str, Any] = {}
+
+    def build() -> ResidualNet:  # the VAE first: loading it draws from torch's seeded generator before the network
+        parts["vae"] = vae = belief_vae(cfg.belief) if cfg.belief else None
+        return ResidualNet(IN_DIM + (vae.belief_dim if vae is not None else 0), cfg.hidden, cfg.theta0)
+
+    return train_run(cfg, out_dir, build, lambda net, opt, rng: run_episode(net, cfg, rng, opt, vae=parts["vae"]),
+                     lambda net, path: SeasonalHindsightPolicy(net, cfg, vae=parts["vae"]).save(path),
+                     "seasonal-hindsight-resume", "seasonal hindsight", progress)
 
 
 class SeasonalHindsightPolicy:
