@@ -62,9 +62,9 @@ def test_policies_for_another_warehouse_are_refused(tmp_path):
     b = make_rule("base-stock-tuned", {"S": 40.0}, {**h.env_kwargs, "lead_time": 4})
     with pytest.raises(ValueError, match="another warehouse"):
         backtest({"a": a, "b": b}, h.data.sequences)
-    one_sku = make_rule("base-stock-tuned", {"S": 40.0}, {"num_skus": 1})
+    three = make_rule("base-stock-tuned", {"S": 40.0}, {"num_skus": 3})  # (1-SKU files replay each SKU: below)
     with pytest.raises(ValueError, match="channels"):
-        backtest({"one": one_sku}, h.data.sequences)
+        backtest({"three": three}, h.data.sequences)
 
 
 def test_paired_statistics_and_labels():
@@ -110,3 +110,20 @@ def test_cogol_backtest_is_a_verb_of_the_cli(tmp_path, capsys):
     assert main(["backtest", str(tmp_path / "h.npz"), str(tmp_path / "current.json")]) == 0
     assert "(reference)" in capsys.readouterr().out
     assert main(["backtest", str(tmp_path / "h.npz"), str(tmp_path / "missing.json")]) == 2
+
+
+def test_one_sku_policies_replay_each_sku_of_a_warehouse_history(tmp_path):
+    """1-SKU files (the seasonal rules and learners) on a 2-SKU history: every SKU is replayed, its KPIs are its own
+    demand's, and a window's profit is the sum over its SKUs."""
+    h = history(tmp_path)
+    seqs = h.data.sequences
+    rule = make_rule("base-stock-tuned", {"S": 30.0}, {})
+    res = backtest({"one": rule}, seqs, h.skus, seed=3)
+    per = res["policies"]["one"]["per_sku"]
+    assert set(per) == {"ice", "salt"} and res["windows"] == len(seqs)
+    for j, sku in enumerate(h.skus):
+        assert per[sku]["demand"] == pytest.approx(seqs[:, :, j].sum())
+    split = np.concatenate([seqs[:, :, [j, 2, 3]] for j in range(2)])
+    each = evaluate_on_history(rule.with_streams(len(split)), split, seed=3, episode_length=20).episode_profit[0]
+    np.testing.assert_allclose(res["policies"]["one"]["profit_per_window"], each.reshape(2, -1).sum(0))
+    assert per["salt"]["fill_rate"] != per["ice"]["fill_rate"]  # each SKU its own stock and demand

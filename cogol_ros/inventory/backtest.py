@@ -85,6 +85,22 @@ def _per_sku(kpi: InventoryKPI, skus: tuple[str, ...]) -> dict[str, dict[str, fl
     return out
 
 
+def _one_sku_each(seqs: np.ndarray) -> np.ndarray:
+    """(M, T, k + 2) windows of k SKUs -> (k M, T, 3): each SKU's demand with the calendar, SKU-major."""
+    k = seqs.shape[2] - 2
+    return np.concatenate([seqs[:, :, [j, k, k + 1]] for j in range(k)])
+
+
+def _merged(profit: np.ndarray, kpi: InventoryKPI, k: int) -> tuple[np.ndarray, InventoryKPI]:
+    """The (k M,) window profits and KPIs of `_one_sku_each`'s windows as M windows of k SKUs."""
+    m = len(profit) // k
+    out = InventoryKPI(m, k)
+    out.days = kpi.days
+    out.units = {key: v.reshape(k, m).T.copy() for key, v in kpi.units.items()}
+    out.money = {key: v.reshape(k, m).sum(0) for key, v in kpi.money.items()}
+    return profit.reshape(k, m).sum(0), out
+
+
 def backtest(policies: dict[str, Any], sequences: np.ndarray, skus: tuple[str, ...] | None = None,
              seed: int = 0) -> dict[str, Any]:
     """Every policy (name -> a loaded policy or rule; the first is the reference) over every window."""
@@ -97,15 +113,22 @@ def backtest(policies: dict[str, Any], sequences: np.ndarray, skus: tuple[str, .
             raise ValueError(f"backtest: {name} is for another warehouse than {first} ({_warehouse(kw)} against "
                              f"{_warehouse(kwargs[first])}): a paired replay needs the same SKUs, lead time, "
                              "order cap and costs")
+    seqs = np.asarray(sequences, dtype=np.float64)
+    k = seqs.shape[2] - 2 if seqs.ndim == 3 else 1
+    # a k-SKU history and 1-SKU policies (the seasonal files, rules and learners alike): each SKU's windows are
+    # replayed as a warehouse of its own, then summed per window (SKUs share nothing but the calendar)
+    split = k > 1 and all(int(kw.get("num_skus", 1)) == 1 for kw in kwargs.values())
     runs = {}
     for name, p in policies.items():
-        profit, kpi = replay(p, sequences, kwargs[name], seed)
+        if split:
+            profit, kpi = _merged(*replay(p, _one_sku_each(seqs), kwargs[name], seed), k)
+        else:
+            profit, kpi = replay(p, sequences, kwargs[name], seed)
         runs[name] = Replay(name, profit, kpi)
     k = runs[first].kpi.num_skus
     skus = tuple(skus) if skus else tuple(f"demand_{j}" for j in range(k))
     if len(skus) != k:
         raise ValueError(f"backtest: {len(skus)} SKU names for {k} SKUs")
-    seqs = np.asarray(sequences)
     out = {"windows": int(seqs.shape[0]), "days_per_window": int(seqs.shape[1]), "seed": seed, "reference": first,
            "skus": list(skus), "policies": {}}
     for name, r in runs.items():
