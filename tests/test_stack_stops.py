@@ -161,7 +161,7 @@ def test_a_sim_that_cannot_start_ends_the_stack_with_its_code(situational, capfd
         up(cfg, log=print, timeout=90)
     err = capfd.readouterr().err
     assert e.value.code == 2 and "sim_node exited with code 2 (it could not start" in str(e.value), str(e.value)
-    assert "cannot start: env_kwargs {'bogus': 1} do not fit the tracking env" in err and "Traceback" not in err, err
+    assert "cannot start: tracking: unknown env kwarg(s) bogus; valid: " in err and "Traceback" not in err, err
     assert e.value.result["exit_codes"]["sim_node"] == 2
 
 
