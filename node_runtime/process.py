@@ -80,6 +80,7 @@ def _arm_watchdog(signum: int) -> None:
     if _STOP["armed"]:
         return
     _STOP["armed"] = True
+    leave_realtime()  # first: the watchdogs below inherit the main thread's scheduler
     watchdog = threading.Timer(STOP_GRACE_S, _force_exit, args=(signum,))
     watchdog.daemon = True  # never keeps a finished process alive
     watchdog.start()
@@ -174,6 +175,28 @@ RT_PRIORITY_ENV = "COGOL_RT_PRIORITY"
 node process takes before `rclpy.init`, so that the middleware's threads, created there, inherit it."""
 
 
+def leave_realtime() -> None:
+    """Every thread of the process back on the default scheduler (a stop's work is not time-critical). A SCHED_FIFO
+    thread is never preempted by one of equal priority, so a thread spinning at the stop could starve the stop
+    watchdogs, which would inherit its priority, until the launcher's SIGKILL (exit 137 at the stop in a soak with
+    --rt-priority, where neither watchdog fired)."""
+    if not _RT["priority"]:
+        return
+    _RT["priority"] = 0
+    try:
+        for tid in sorted(int(t) for t in os.listdir("/proc/self/task")):
+            try:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            except ProcessLookupError:
+                pass
+    except OSError:  # going down in priority needs no privilege; nothing else to do if it still fails
+        pass
+
+
+_RT = {"priority": 0}
+"""The SCHED_FIFO priority `realtime_scheduling` took (0: none)."""
+
+
 def realtime_scheduling(logger=None) -> int:
     """Take SCHED_FIFO at the priority `COGOL_RT_PRIORITY` asks (1-99; unset or 0: the default scheduler), as a
     ros2_control loop thread does: the loop's processes then preempt every ordinary and idle-priority task on
@@ -200,6 +223,7 @@ def realtime_scheduling(logger=None) -> int:
         _warn(logger, f"cannot take SCHED_FIFO priority {prio} ({e.strerror or e}; it needs CAP_SYS_NICE or an "
                       f"rtprio limit of {prio}): running on the default scheduler")
         return 0
+    _RT["priority"] = prio
     return prio
 
 

@@ -155,6 +155,41 @@ def test_rt_priority_is_taken_before_the_middleware_starts_its_threads(value):
         assert "cannot take SCHED_FIFO priority 7" in out.stderr
 
 
+RT_STOP_PROBE = """
+import os, signal
+from node_runtime import process
+import rclpy
+process.init_node_process([])
+node = rclpy.create_node("rt_stop_probe")
+tids = lambda: [int(t) for t in os.listdir("/proc/self/task")]
+before = sorted({os.sched_getscheduler(t) for t in tids()})
+process._STOP["spinning"] = True  # as inside spin_node: a stop arms the watchdogs
+process.request_stop(signal.SIGINT)
+print(before, sorted({os.sched_getscheduler(t) for t in tids()}), len(tids()))
+node.destroy_node()
+rclpy.shutdown()
+os._exit(0)  # the armed watchdog's timer would end the process 15 s later
+"""
+
+
+def test_a_stop_leaves_real_time_before_its_watchdogs_start():
+    """A node on SCHED_FIFO (COGOL_RT_PRIORITY) that is asked to stop puts every thread back on the default scheduler
+    before it arms its stop watchdogs (which inherit the main thread's): a FIFO thread spinning at the stop cannot
+    starve them (a soak's policy node once ran 20 s past SIGINT until the launcher killed it)."""
+    import subprocess
+    import sys
+
+    may = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, "
+                                                "os.sched_param(7))"], capture_output=True).returncode == 0
+    if not may:
+        pytest.skip("this machine gives no SCHED_FIFO")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), COGOL_RT_PRIORITY="7")
+    out = subprocess.run([sys.executable, "-c", RT_STOP_PROBE], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    before, after = out.stdout.split("] ")[0] + "]", out.stdout.split("] ")[1] + "]"
+    assert before == f"[{os.SCHED_FIFO}]" and after == f"[{os.SCHED_OTHER}]", out.stdout
+
+
 LOCK_PROBE = """
 from node_runtime.process import init_node_process
 init_node_process()
