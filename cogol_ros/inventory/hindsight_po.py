@@ -423,10 +423,6 @@ def cosine_lr(lr: float, episode: int, episodes: int) -> float:
     return lr * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * episode / episodes)))
 
 
-def _lr_at(cfg: HindsightConfig, episode: int) -> float:
-    return cosine_lr(cfg.lr, episode, cfg.episodes)
-
-
 def finished_run(out: Path, want: dict[str, Any], episodes: int) -> Path | None:
     """The policy of a finished run of this config in `out` (its train.json says so), else None."""
     done, policy_path = out / "train.json", out / "policy.safetensors"
@@ -495,23 +491,15 @@ def train_hindsight(cfg: HindsightConfig, out_dir: str | Path, shared_belief: Pa
                     progress: bool = True) -> Path:
     """Train into out_dir (resuming its resume file; a finished run with the same config returns at once);
     writes policy.safetensors and train.json (the cost per episode). Returns the policy path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    want = json.loads(json.dumps(asdict(cfg), default=list))
-    finished = finished_run(out, want, cfg.episodes)
-    if finished is not None:
-        return finished
-    torch.manual_seed(cfg.seed)
-    vae = the_belief(cfg, out, shared_belief)
-    in_dim = 3 + HISTORY_FEATURES + (vae.belief_dim if vae is not None else 0)
-    net = LevelCapNet(in_dim, cfg.hidden)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    history = train_episodes(out, want, net, opt, cfg.episodes, cfg.save_every, cfg.seed, lambda ep: _lr_at(cfg, ep),
-                             lambda rng: run_episode(net, vae, cfg, rng, opt), "hindsight-resume", "hindsight",
-                             progress)
-    HindsightPolicy(net, vae, cfg).save(out / "policy.safetensors")
-    (out / "train.json").write_text(json.dumps({"config": want, "history": history}, indent=1))
-    return out / "policy.safetensors"
+    parts: dict[str, Any] = {}
+
+    def build() -> LevelCapNet:  # the belief first (trained once, or read), then the network, as seeded
+        parts["vae"] = vae = the_belief(cfg, Path(out_dir), shared_belief)
+        return LevelCapNet(3 + HISTORY_FEATURES + (vae.belief_dim if vae is not None else 0), cfg.hidden)
+
+    return train_run(cfg, out_dir, build, lambda net, opt, rng: run_episode(net, parts["vae"], cfg, rng, opt),
+                     lambda net, path: HindsightPolicy(net, parts["vae"], cfg).save(path), "hindsight-resume",
+                     "hindsight", progress)
 
 
 def _flatten_opt(state: dict) -> tuple[dict[str, torch.Tensor], dict]:
