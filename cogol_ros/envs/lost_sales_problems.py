@@ -9,11 +9,12 @@ observes (the belief), while L, p and h are state channels it is told. The 16 in
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from cogol_ros.config_json import to_json
 from cogol_ros.envs.demand_families import FAMILIES, MAX_CYCLE
 from cogol_ros.envs.lost_sales import MAX_LEAD_TIME
 
@@ -75,7 +76,7 @@ class ProblemDistribution:
         return cls(**value)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return to_json(self)
 
     @property
     def max_lead_time(self) -> int:

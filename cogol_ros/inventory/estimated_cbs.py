@@ -19,11 +19,12 @@ by this period's profile.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from cogol_ros.config_json import to_json
 from cogol_ros.envs.lost_sales import LostSalesBatch, capped_base_stock
 from cogol_ros.inventory.demand_estimate import CensoredDemand, EstimateConfig
 from cogol_ros.inventory.lost_sales_rules import tune_lanes
@@ -58,7 +59,7 @@ class EstimatedCBSConfig:
             raise ValueError("EstimatedCBSConfig: sim_warmup must be in 0..sim_periods - 1")
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return to_json(self)
 
 
 def sample_counts(mean: np.ndarray, var: np.ndarray, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:

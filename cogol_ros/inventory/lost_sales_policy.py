@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from cogol_ros.config_json import from_json, to_json
 from cogol_ros.envs import resolve_env
 from cogol_ros.envs.lost_sales import capped_base_stock, read_state
 from cogol_ros.envs.lost_sales_env import make_spec
@@ -108,13 +109,11 @@ class LostSalesOnlineCBS(LostSalesCBS):
         self.reset()
 
     def _parameters(self, params: dict[str, Any]) -> dict[str, Any]:
-        from dataclasses import asdict
-
         from cogol_ros.inventory.online_cbs import OnlineCBSConfig
 
-        self.cfg = OnlineCBSConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in params.items()})
+        self.cfg = from_json(OnlineCBSConfig, params)
         self._retune_at = frozenset(self.cfg.retune_at)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self.cfg).items()}
+        return to_json(self.cfg)
 
     def reset(self, idx=None) -> None:
         """A new episode on every stream: the estimate, the schedule and the generator start afresh (the batch

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from cogol_ros.config_json import from_json, to_json
 from cogol_ros.envs.lost_sales import LEAD_TIME_LIMIT, capped_base_stock, read_state
 from cogol_ros.inventory.demand_estimate import FEATURES, CensoredDemand, EstimateConfig
 from cogol_ros.inventory.hindsight_po import LevelCapNet, TorchPlant, order_of, train_run, window_step
@@ -72,13 +73,11 @@ class HistoryFamily:
     demand rewards a tight cap, which the broad draws above visit in about 2% of paths."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return to_json(self)
 
     @classmethod
     def of(cls, value: "HistoryFamily | dict[str, Any]") -> "HistoryFamily":
-        if isinstance(value, cls):
-            return value
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+        return from_json(cls, value)
 
     def sample(self, n: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """n paths: integer demand (n, T), their mean rates (n, T), L, p (h = 1)."""

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from cogol_ros.config_json import from_json, to_json
 from cogol_ros.envs.inventory import (DAYS_PER_YEAR, EPISODE_LENGTH, InventoryConfig, MAX_ORDER, calendar_day,
                                       inventory_position, make_spec)
 from cogol_ros.inventory.hindsight_po import tanh_mlp, train_run, window_step
@@ -76,13 +77,11 @@ class SeasonFamily:
     """The share of paths at the env's own economics (price 1, unit cost 0.6, holding 0.05, goodwill 0.2, L = 2)."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return to_json(self)
 
     @classmethod
     def of(cls, value: "SeasonFamily | dict[str, Any]") -> "SeasonFamily":
-        if isinstance(value, cls):
-            return value
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+        return from_json(cls, value)
 
     def sample(self, n: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """n paths: demand (n, T), calendar day of day 0 (n,), level (n,), lead time, economics, initial stock."""

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from cogol_ros.config_json import from_json
 from lab.reproduce.runs import Protocol, process_pool, train_and_eval_group
 
 
@@ -155,7 +156,7 @@ def rule_of(value: TuningRule | dict[str, Any] | None) -> TuningRule | None:
         return value
     d = dict(value)
     d["splits"] = {k: tuple(v) for k, v in d.get("splits", {}).items()} or TuningRule().splits
-    return TuningRule(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+    return from_json(TuningRule, d)
 
 
 def _merged(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
