@@ -1,5 +1,5 @@
 """The exported ONNX graphs evaluated in numpy: what `cogol export` writes, run without onnxruntime (and without
-the onnx package: the model is read from its protobuf bytes here).
+the onnx package: the model is read from its protobuf bytes, `cogol_ros.learn.onnx_wire`).
 
 Why: onnxruntime costs a node about 30 MB resident (20 on import, 10 for its first session), a third of a lean
 node's memory, for two graphs of a few dozen small operators (an MLP actor; a GRU step of the belief encoder with
@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from cogol_ros.learn.onnx_policy import ExportError
+from cogol_ros.learn.onnx_wire import ExportError, fields, ints, props_of, signed
 
 DTYPES = {1: np.float32, 2: np.uint8, 3: np.int8, 4: np.uint16, 5: np.int16, 6: np.int32, 7: np.int64, 9: np.bool_,
           10: np.float16, 11: np.float64, 12: np.uint32, 13: np.uint64}
@@ -34,54 +34,6 @@ class GraphError(ExportError):
 
 
 # -- protobuf ---------------------------------------------------------------------------------------------------
-def _varint(data: bytes, i: int, where: str) -> tuple[int, int]:
-    out = shift = 0
-    while True:
-        if i >= len(data) or shift > 63:
-            raise GraphError(f"{where}: not a readable ONNX model (a truncated protobuf varint)")
-        b = data[i]
-        out |= (b & 0x7F) << shift
-        i, shift = i + 1, shift + 7
-        if not b & 0x80:
-            return out, i
-
-
-def _fields(data: bytes, where: str, start: int = 0, end: int | None = None):
-    """(field number, wire type, value) of a protobuf message: an int (varint), bytes (length-delimited, fixed)."""
-    i, end = start, len(data) if end is None else end
-    while i < end:
-        key, i = _varint(data, i, where)
-        number, wire = key >> 3, key & 7
-        if wire == 0:
-            value, i = _varint(data, i, where)
-        elif wire in (1, 5):
-            n = 8 if wire == 1 else 4
-            value, i = data[i:i + n], i + n
-        elif wire == 2:
-            n, i = _varint(data, i, where)
-            value, i = data[i:i + n], i + n
-        else:
-            raise GraphError(f"{where}: not a readable ONNX model (protobuf wire type {wire})")
-        if i > end:
-            raise GraphError(f"{where}: not a readable ONNX model (a protobuf field past the end)")
-        yield number, wire, value
-
-
-def _signed(v: int) -> int:
-    return v - (1 << 64) if v >= 1 << 63 else v
-
-
-def _ints(wire: int, value, where: str) -> list[int]:
-    """A repeated int64 field's entries: one varint, or a packed run of them."""
-    if wire == 0:
-        return [_signed(value)]
-    out, i = [], 0
-    while i < len(value):
-        v, i = _varint(value, i, where)
-        out.append(_signed(v))
-    return out
-
-
 def _floats(wire: int, value, fmt: str = "f") -> list[float]:
     size = struct.calcsize(fmt)
     return list(struct.unpack(f"<{len(value) // size}{fmt}", value))
@@ -92,9 +44,9 @@ def read_tensor(data: bytes, where: str) -> tuple[str, np.ndarray]:
     dims: list[int] = []
     dtype, name, raw = 1, "", None
     typed: dict[int, list] = {}
-    for number, wire, value in _fields(data, where):
+    for number, wire, value in fields(data, where):
         if number == 1:
-            dims += _ints(wire, value, where)
+            dims += ints(wire, value, where)
         elif number == 2:
             dtype = value
         elif number == 8:
@@ -106,7 +58,7 @@ def read_tensor(data: bytes, where: str) -> tuple[str, np.ndarray]:
         elif number == 10:
             typed.setdefault(10, []).extend(_floats(wire, value, "d"))
         elif number in (5, 7, 11):
-            typed.setdefault(number, []).extend(_ints(wire, value, where))
+            typed.setdefault(number, []).extend(ints(wire, value, where))
         elif number == 14 and value == 1:
             raise GraphError(f"{where}: tensor {name!r} keeps its data in an external file, which is not read here")
     if dtype not in DTYPES:
@@ -131,7 +83,7 @@ ATTRIBUTE_FIELDS = {1: "f", 2: "i", 3: "s", 4: "t", 6: "floats", 7: "ints", 8: "
 def _attribute(data: bytes, where: str) -> tuple[str, Any]:
     """(name, value) of an AttributeProto: a number, a string, an array, or a list of them."""
     name, kind, out = "", None, {}
-    for number, wire, value in _fields(data, where):
+    for number, wire, value in fields(data, where):
         if number == 1:
             name = value.decode()
         elif number == 20:
@@ -139,7 +91,7 @@ def _attribute(data: bytes, where: str) -> tuple[str, Any]:
         elif number == 2:
             out["f"] = _floats(wire, value)[0]
         elif number == 3:
-            out["i"] = _signed(value)
+            out["i"] = signed(value)
         elif number == 4:
             out["s"] = value.decode()
         elif number == 5:
@@ -147,7 +99,7 @@ def _attribute(data: bytes, where: str) -> tuple[str, Any]:
         elif number == 7:
             out.setdefault("floats", []).extend(_floats(wire, value))
         elif number == 8:
-            out.setdefault("ints", []).extend(_ints(wire, value, where))
+            out.setdefault("ints", []).extend(ints(wire, value, where))
         elif number == 9:
             out.setdefault("strings", []).append(value.decode())
         elif number in (6, 11):
@@ -167,7 +119,7 @@ class Node:
         self.outputs: list[str] = []
         self.name = self.op = self.domain = ""
         self.attrs: dict[str, Any] = {}
-        for number, wire, value in _fields(data, where):
+        for number, wire, value in fields(data, where):
             if number == 1:
                 self.inputs.append(value.decode())
             elif number == 2:
@@ -184,7 +136,7 @@ class Node:
 
 
 def _value_name(data: bytes, where: str) -> str:
-    return next((v.decode() for n, w, v in _fields(data, where) if n == 1), "")
+    return next((v.decode() for n, w, v in fields(data, where) if n == 1), "")
 
 
 def read_model(path: str | Path) -> tuple[list[Node], dict[str, np.ndarray], list[str], list[str], dict[str, str]]:
@@ -196,17 +148,12 @@ def read_model(path: str | Path) -> tuple[list[Node], dict[str, np.ndarray], lis
         data = Path(path).read_bytes()
     except OSError as e:
         raise GraphError(f"{where}: cannot read ({e.strerror})") from None
-    graph, props = None, {}
-    for number, wire, value in _fields(data, where):
-        if number == 7 and wire == 2:
-            graph = value
-        elif number == 14 and wire == 2:
-            entry = {n: v.decode("utf-8", "replace") for n, w, v in _fields(value, where) if w == 2}
-            props[entry.get(1, "")] = entry.get(2, "")
+    props = props_of(data, where)
+    graph = next((value for number, wire, value in fields(data, where) if number == 7 and wire == 2), None)
     if graph is None:
         raise GraphError(f"{where}: not a readable ONNX model (no graph)")
     nodes, inits, inputs, outputs = [], {}, [], []
-    for number, wire, value in _fields(graph, where):
+    for number, wire, value in fields(graph, where):
         if number == 1:
             nodes.append(Node(value, where))
         elif number == 5:

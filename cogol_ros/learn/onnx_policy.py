@@ -17,12 +17,13 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from cogol_ros.envs import resolve_meta
 from cogol_ros.learn.inputs import DeployedPolicy, check_part, finite_action, network_input, situation32
+from cogol_ros.learn.onnx_wire import ExportError, metadata_props
 
 ACTOR_FILE = "actor.onnx"
 ENCODER_FILE = "encoder_step.onnx"
@@ -30,10 +31,6 @@ FORMAT = "cogol-ros-onnx"
 FORMAT_VERSION = 1
 GRAPHS = {"actor": ACTOR_FILE, "encoder_step": ENCODER_FILE}
 """Graph kind (metadata "cogol.graph") -> its file name in an export folder."""
-
-
-class ExportError(ValueError):
-    """An export that cannot be used: missing graph, another format, graphs of two checkpoints."""
 
 
 def is_export(path: str | Path) -> bool:
@@ -78,51 +75,6 @@ def read_graph(session, path: Path) -> Graph:
     return _graph(session.get_modelmeta().custom_metadata_map, path)
 
 
-def metadata_props(path: str | Path) -> dict[str, str]:
-    """The metadata_props of an ONNX file (ModelProto field 14, StringStringEntryProto key 1, value 2), read from its
-    protobuf bytes without onnxruntime or onnx: what a launcher needs of an export (the checkpoint description), at
-    none of the 30 MB an onnxruntime import costs. ExportError for a file that is no protobuf message."""
-    data = Path(path).read_bytes()
-
-    def varint(i: int) -> tuple[int, int]:
-        out = shift = 0
-        while True:
-            if i >= len(data) or shift > 63:
-                raise ExportError(f"{path}: not a readable ONNX model (a truncated protobuf varint)")
-            b = data[i]
-            out |= (b & 0x7F) << shift
-            i, shift = i + 1, shift + 7
-            if not b & 0x80:
-                return out, i
-
-    def fields(start: int, end: int):
-        i = start
-        while i < end:
-            key, i = varint(i)
-            number, wire = key >> 3, key & 7
-            if wire == 0:
-                value, i = varint(i)
-            elif wire == 1:
-                value, i = None, i + 8
-            elif wire == 5:
-                value, i = None, i + 4
-            elif wire == 2:
-                n, i = varint(i)
-                value, i = (i, i + n), i + n
-            else:
-                raise ExportError(f"{path}: not a readable ONNX model (protobuf wire type {wire})")
-            if i > end:
-                raise ExportError(f"{path}: not a readable ONNX model (a protobuf field past the end)")
-            yield number, wire, value
-
-    props = {}
-    for number, wire, value in fields(0, len(data)):
-        if number == 14 and wire == 2:
-            entry = {n: data[v[0]:v[1]].decode("utf-8", "replace") for n, w, v in fields(*value) if w == 2}
-            props[entry.get(1, "")] = entry.get(2, "")
-    return props
-
-
 def _graph(props: dict[str, str], path: Path) -> Graph:
     if props.get("cogol.format") != FORMAT:
         raise ExportError(f"{path}: not a cogol-ros export (no cogol.format metadata; write one with "
@@ -160,35 +112,36 @@ def _files(path: str | Path) -> dict[str, Path]:
     return files
 
 
-def load_graphs(path: str | Path, threads: int | None = None) -> dict[str, tuple[Any, Graph]]:
-    """kind -> (onnxruntime session, its Graph) of an export path; the graphs must come from one checkpoint."""
+def collect_graphs(path: str | Path, open_graph: Callable[[Path], tuple[Any, Graph]]) -> dict[str, tuple[Any, Graph]]:
+    """kind -> `open_graph(file)` (a runner of the graph, its Graph) of each graph an export path names, checked:
+    one graph a kind, all from one checkpoint. The backends differ only in `open_graph`."""
     out: dict[str, tuple[Any, Graph]] = {}
-    for _, f in _files(path).items():
-        sess = _session(f, threads)
-        g = read_graph(sess, f)
+    for f in _files(path).values():
+        runner, g = open_graph(f)
         if g.kind in out:
             raise ExportError(f"{path}: two {g.kind} graphs ({out[g.kind][1].path}, {f})")
-        out[g.kind] = (sess, g)
-    shas = {g.source_sha256 for _, g in out.values()}
-    if len(shas) > 1:
+        out[g.kind] = (runner, g)
+    if len({g.source_sha256 for _, g in out.values()}) > 1:
         raise ExportError(f"{path}: its graphs were exported from different checkpoints "
                           f"({', '.join(f'{g.path.name}: {g.source_sha256[:12]}' for _, g in out.values())})")
     return out
 
 
+def _onnxruntime_graph(f: Path, threads: int | None) -> tuple[Any, Graph]:
+    sess = _session(f, threads)
+    return sess, read_graph(sess, f)
+
+
+def load_graphs(path: str | Path, threads: int | None = None) -> dict[str, tuple[Any, Graph]]:
+    """kind -> (onnxruntime session, its Graph) of an export path; the graphs must come from one checkpoint."""
+    return collect_graphs(path, lambda f: _onnxruntime_graph(f, threads))
+
+
 def read_meta(path: str | Path) -> dict[str, Any]:
     """The checkpoint description an export carries (what `checkpoint.load(...)[1]` gives for the original), with
     load_graphs' checks (format, kinds, one source checkpoint), read from the files' metadata without onnxruntime."""
-    graphs: dict[str, Graph] = {}
-    for _, f in _files(path).items():
-        g = _graph(metadata_props(f), f)
-        if g.kind in graphs:
-            raise ExportError(f"{path}: two {g.kind} graphs ({graphs[g.kind].path}, {f})")
-        graphs[g.kind] = g
-    if len({g.source_sha256 for g in graphs.values()}) > 1:
-        raise ExportError(f"{path}: its graphs were exported from different checkpoints "
-                          f"({', '.join(f'{g.path.name}: {g.source_sha256[:12]}' for g in graphs.values())})")
-    return next(iter(graphs.values())).meta
+    graphs = collect_graphs(path, lambda f: (None, _graph(metadata_props(f), f)))
+    return next(iter(graphs.values()))[1].meta
 
 
 class OnnxPolicy(DeployedPolicy):
@@ -212,16 +165,21 @@ class OnnxPolicy(DeployedPolicy):
         """The graphs of an export (a folder, or one of its files and its sibling); `threads` caps
         onnxruntime's threads (a node passes 1). `needs`: the graphs the caller runs (default: all the
         input needs, the actor and, with a belief, the encoder step); a missing one is an ExportError."""
-        policy = cls(load_graphs(path, threads), num_streams)
+        policy = cls(cls.open_graphs(path, threads), num_streams)
         if needs is None:
             needs = ("actor", "encoder_step") if policy.uses_belief else ("actor",)
         for kind in needs:
             policy._need(kind)
         return policy
 
+    @staticmethod
+    def open_graphs(path: str | Path, threads: int | None) -> dict[str, tuple[Any, Graph]]:
+        """The graphs `load` runs: onnxruntime sessions (a subclass runs them on another backend)."""
+        return load_graphs(path, threads)
+
     def with_streams(self, num_streams: int) -> "OnnxPolicy":
         """The same graphs with `num_streams` fresh belief streams (batched evaluation)."""
-        return OnnxPolicy(self.graphs, num_streams)
+        return type(self)(self.graphs, num_streams)
 
     @property
     def message_layout(self) -> dict[str, Any] | None:
