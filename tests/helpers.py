@@ -50,3 +50,79 @@ def wait_for_spinning(domain_id: int, roles: set[str], timeout: float) -> None:
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def write_history(path, series: dict, start=None, stockout: dict | None = None) -> str:
+    """A raw history CSV as `cogol situations from-history` reads it (date, sku, quantity, and a stockout column
+    where `stockout` is given): one row a day and SKU of `series` (SKU -> daily quantities), from `start`
+    (default 2024-01-01). Returns the path as a string."""
+    import datetime as dt
+
+    start = start or dt.date(2024, 1, 1)
+    with open(path, "w") as f:
+        f.write("date,sku,quantity" + (",stockout" if stockout else "") + "\n")
+        for i in range(len(next(iter(series.values())))):
+            day = start + dt.timedelta(days=i)
+            for sku, q in series.items():
+                f.write(f"{day},{sku},{q[i]:g}" + (f",{int(stockout[sku][i])}" if stockout else "") + "\n")
+    return str(path)
+
+
+LOOKUP_LOGGER = """import json, os, sys
+
+
+class _LogLookups:
+    \"\"\"Logs each process that looks for one of the modules named in LOOKUP_MODULES (argv at the time), then lets
+    the import go on.\"\"\"
+
+    modules = set(os.environ["LOOKUP_MODULES"].split(","))
+
+    def find_spec(self, name, path=None, target=None):
+        if name in self.modules:
+            with open(os.environ["LOOKUP_LOG"], "a") as f:
+                f.write(json.dumps({"argv": sys.argv, "module": name}) + "\\n")
+        return None
+
+
+sys.meta_path.insert(0, _LogLookups())
+"""
+
+
+def lookup_logging_env(folder, modules) -> tuple[dict[str, str], object]:
+    """(environment, log path): every Python process started with the environment logs each time it looks for one of
+    `modules` (a sitecustomize on PYTHONPATH; the imports themselves go on)."""
+    import os
+    from pathlib import Path
+
+    hook, log = Path(folder) / "hook", Path(folder) / "lookups.log"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(LOOKUP_LOGGER)
+    env = {**os.environ, "LOOKUP_LOG": str(log), "LOOKUP_MODULES": ",".join(modules),
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(hook), os.environ.get("PYTHONPATH")]))}
+    return env, log
+
+
+def lookups_by_script(log) -> dict[str, set[str]]:
+    """script name (argv[0]'s stem) -> the modules its process looked for, from a `lookup_logging_env` log."""
+    import json
+    from pathlib import Path
+
+    looked: dict[str, set[str]] = {}
+    for e in (json.loads(line) for line in (log.read_text().splitlines() if Path(log).exists() else [])):
+        looked.setdefault(Path(e["argv"][0]).stem if e["argv"] else "", set()).add(e["module"])
+    return looked
+
+
+def run_protocol(script: str, protocol: dict, folder, timeout: float = 280, name: str = "p.json") -> dict:
+    """Run lab script `script` (a path from the repository root) on `protocol`, written to folder/name (its runs go
+    beside it), with --out folder/r.json; the result it wrote."""
+    import json
+    import sys
+    from pathlib import Path
+
+    path, out = Path(folder) / name, Path(folder) / "r.json"
+    path.write_text(json.dumps(protocol))
+    proc = subprocess.run([sys.executable, script, "--protocol", str(path), "--out", str(out)],
+                          cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(out.read_text())

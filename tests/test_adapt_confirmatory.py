@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import run_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = "lab/scripts/adapt_confirmatory.py"
@@ -17,12 +18,7 @@ def test_a_tiny_protocol_adapts_backtests_and_tests_its_claims(tmp_path):
     protocol["targets"]["generated"].update(warehouses=1, skus=3)
     del protocol["targets"]["csv"]
     protocol["episodes"] = 1
-    path = tmp_path / "protocol.json"
-    path.write_text(json.dumps(protocol))
-    proc = subprocess.run([sys.executable, SCRIPT, "--protocol", str(path), "--out", str(tmp_path / "r.json")],
-                          cwd=ROOT, capture_output=True, text=True, timeout=280)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    r = json.loads((tmp_path / "r.json").read_text())
+    r = run_protocol(SCRIPT, protocol, tmp_path, name="protocol.json")
     assert set(r["per_target"]) == {"W1"} and set(r["per_target"]["W1"]) == {"shipped", "adapted", "rule"}
     n = len(r["series"])
     assert n + len(r["left_out_no_demand"]) == 3 and n >= 2

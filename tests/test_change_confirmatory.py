@@ -1,11 +1,11 @@
 """lab/scripts/change_confirmatory.py on a tiny protocol: the mean paths, the oracle's blocks, the claims' tests."""
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/change-confirmatory/protocol.json"
@@ -36,12 +36,7 @@ def test_a_tiny_protocol_tests_each_claim_against_98_percent_of_the_oracle(tmp_p
     protocol = json.loads(PROTOCOL.read_text())
     protocol.update(periods=200, trajectories=3)
     protocol["scenarios"]["level-shift"]["mean_path"]["at"] = 80
-    path = tmp_path / "p.json"
-    path.write_text(json.dumps(protocol))
-    proc = subprocess.run([sys.executable, "lab/scripts/change_confirmatory.py", "--protocol", str(path), "--out",
-                           str(tmp_path / "r.json")], cwd=ROOT, capture_output=True, text=True, timeout=280)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    r = json.loads((tmp_path / "r.json").read_text())
+    r = run_protocol("lab/scripts/change_confirmatory.py", protocol, tmp_path)
     assert [c["name"] for c in r["claims"]] == [c["name"] for c in protocol["claims"]]
     for c in r["claims"]:
         prof = r["scenarios"][c["scenario"]]["profit_per_period"]

@@ -14,6 +14,7 @@ from cogol_bringup.stack import StackConfig, plan, up
 from cogol_ros.learn.evaluate import evaluate_policy
 from cogol_ros.learn.onnx_policy import OnnxPolicy
 from cogol_ros.learn.policy import Policy
+from helpers import lookup_logging_env, lookups_by_script
 from test_onnx_export import torch_blocker
 
 PATIENT = {"action_timeout": 10.0, "input_timeout": 5.0}
@@ -104,23 +105,6 @@ def test_cogol_up_on_an_export_never_imports_torch(exported, tmp_path):
     assert not log.exists(), log.read_text()
 
 
-IMPORT_LOGGER = """import json, os, sys
-
-
-class _LogHeavyImports:
-    \"\"\"Logs each process that looks for one of these modules (argv at the time), then lets the import go on.\"\"\"
-
-    def find_spec(self, name, path=None, target=None):
-        if name in ("gymnasium", "mujoco", "torch"):
-            with open(os.environ["HEAVY_IMPORT_LOG"], "a") as f:
-                f.write(json.dumps({"argv": sys.argv, "module": name}) + "\\n")
-        return None
-
-
-sys.meta_path.insert(0, _LogHeavyImports())
-"""
-
-
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("compose", [False, True], ids=["separate", "agent"])
 def test_belief_and_policy_nodes_on_an_export_import_neither_gymnasium_nor_mujoco_nor_torch(exported, tmp_path,
@@ -129,28 +113,19 @@ def test_belief_and_policy_nodes_on_an_export_import_neither_gymnasium_nor_mujoc
     PYTHONPATH, the imports themselves go on). The belief and policy nodes (or the composed agent) never look for
     any of them: the message layout comes from the export (`cogol.layout`), not the env's module, and `import
     cogol_ros` leaves gymnasium alone; the sim, which steps the MuJoCo env, logs both, so the logger works."""
-    import json
     import subprocess
     import sys
     from pathlib import Path
 
     folder = exported.paths["actor"].parent
-    hook, log = tmp_path / "hook", tmp_path / "heavy_imports.log"
-    hook.mkdir()
-    (hook / "sitecustomize.py").write_text(IMPORT_LOGGER)
-    env = {**os.environ, "HEAVY_IMPORT_LOG": str(log), "PYTHONPATH": os.pathsep.join(
-        filter(None, [str(hook), os.environ.get("PYTHONPATH")]))}
+    env, log = lookup_logging_env(tmp_path, ("gymnasium", "mujoco", "torch"))
     repo = Path(__file__).resolve().parents[1]
     proc = subprocess.run([sys.executable, "-m", "cogol_ros.cli", "up", str(folder), "--z", "3.0", "--episodes", "1",
                            "--domain-id", str(domain()), "--namespace", f"/lean_{os.getpid()}_{int(compose)}",
                            "--action-timeout", "10", "--input-timeout", "5", *(["--compose"] if compose else [])],
                           cwd=repo, env=env, capture_output=True, text=True, timeout=200)
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-3000:])
-    entries = [json.loads(line) for line in log.read_text().splitlines()]
-    by_node: dict[str, set[str]] = {}
-    for e in entries:
-        script = Path(e["argv"][0]).stem if e["argv"] else ""
-        by_node.setdefault(script, set()).add(e["module"])
+    by_node = lookups_by_script(log)
     nodes = ("agent",) if compose else ("belief_node", "policy_node")
     assert {n: by_node[n] for n in nodes if n in by_node} == {}, by_node
     assert {"gymnasium", "mujoco"} <= by_node.get("sim_node", set()), by_node

@@ -1,10 +1,10 @@
 """`cogol backtest` of lost-sales models and rules on a raw history: the plant replay, KPIs, the JSON summary and
 its one-line errors."""
-import datetime as dt
 import json
 
 import numpy as np
 import pytest
+from helpers import write_history
 
 from cogol_ros import cli
 from cogol_ros.inventory.history_replay import Economics, replay_demand
@@ -12,19 +12,9 @@ from cogol_ros.inventory.history_replay import Economics, replay_demand
 ASSETS = "cogol_ros/assets"
 
 
-def _history(path, series: dict[str, np.ndarray], stockout: dict[str, np.ndarray] | None = None):
-    with open(path, "w") as f:
-        f.write("date,sku,quantity" + (",stockout" if stockout else "") + "\n")
-        for i in range(len(next(iter(series.values())))):
-            day = dt.date(2024, 1, 1) + dt.timedelta(days=i)
-            for sku, q in series.items():
-                f.write(f"{day},{sku},{q[i]:g}" + (f",{int(stockout[sku][i])}" if stockout else "") + "\n")
-    return str(path)
-
-
-def test_backtest_lost_sales_models_on_a_raw_history(tmp_path, capsys):
+def test_backtest_lost_sales_models_on_a_rawwrite_history(tmp_path, capsys):
     rng = np.random.default_rng(0)
-    path = _history(tmp_path / "h.csv", {"fast": rng.poisson(300, 160), "slow": rng.poisson(2, 160)})
+    path = write_history(tmp_path / "h.csv", {"fast": rng.poisson(300, 160), "slow": rng.poisson(2, 160)})
     out = tmp_path / "r.json"
     rc = cli.main(["backtest", path, f"{ASSETS}/lost_sales_estimated.json", f"{ASSETS}/lost_sales_online.json",
                    "--lead-time", "3", "--penalty", "9", "--holding-cost", "1", "--json", str(out)])
@@ -45,7 +35,7 @@ def test_backtest_lost_sales_models_on_a_raw_history(tmp_path, capsys):
 
 
 def test_profit_is_what_the_plant_counts(tmp_path):
-    path = _history(tmp_path / "h.csv", {"a": np.full(60, 5.0)})
+    path = write_history(tmp_path / "h.csv", {"a": np.full(60, 5.0)})
     out = tmp_path / "r.json"
     assert cli.main(["backtest", path, f"{ASSETS}/lost_sales_estimated.json", "--lead-time", "0", "--warmup", "30",
                      "--penalty", "2", "--holding-cost", "0.5", "--json", str(out)]) == 0
@@ -69,14 +59,14 @@ def test_sold_out_days_are_imputed_above_their_sales():
     (["--holding-cost", "-1"], "--holding-cost must be a finite number > 0"),
 ])
 def test_bad_arguments_one_line(tmp_path, capsys, args, message):
-    path = _history(tmp_path / "h.csv", {"a": np.full(40, 3.0)})
+    path = write_history(tmp_path / "h.csv", {"a": np.full(40, 3.0)})
     assert cli.main(["backtest", path, f"{ASSETS}/lost_sales_estimated.json", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
 
 
 def test_one_plant_at_a_time_and_known_files(tmp_path, capsys):
-    path = _history(tmp_path / "h.csv", {"a": np.full(40, 3.0)})
+    path = write_history(tmp_path / "h.csv", {"a": np.full(40, 3.0)})
     assert cli.main(["backtest", path, f"{ASSETS}/lost_sales_estimated.json", f"{ASSETS}/inventory_ewma.json"]) == 2
     assert "one plant at a time" in capsys.readouterr().err
     (tmp_path / "x.txt").write_text("x")

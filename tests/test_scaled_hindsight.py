@@ -1,6 +1,7 @@
 """The scale-free hindsight learner: its history family, a resumable run, and the deployed policy acting at any
 scale and lead time through the agent loader."""
 import numpy as np
+from helpers import write_history
 
 from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
 from cogol_ros.inventory.history_replay import Economics, replay
@@ -55,12 +56,8 @@ def test_cogol_adapt_fine_tunes_on_the_history_offline(tmp_path, capsys):
     cfg = ScaledHindsightConfig(episodes=1, envs=8, episode_length=40, window=20)
     model = train(cfg, tmp_path / "run", progress=False)
     rng = np.random.default_rng(2)
-    path = tmp_path / "h.csv"
-    with open(path, "w") as f:
-        f.write("date,sku,quantity\n")
-        for i in range(90):
-            day = dt.date(2025, 3, 1) + dt.timedelta(days=i)
-            f.write(f"{day},a,{rng.poisson(400)}\n{day},b,{rng.poisson(3)}\n")
+    path = write_history(tmp_path / "h.csv", {"a": rng.poisson(400, 90), "b": rng.poisson(3, 90)},
+                         start=dt.date(2025, 3, 1))
     out = tmp_path / "adapted.safetensors"
     assert cli.main(["adapt", str(path), str(model), "--out", str(out), "--episodes", "2", "--lead-time", "4",
                      "--until", "2025-04-30"]) == 0

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOL = ROOT / "lab/results/inventory/seasonal-hindsight-confirmatory/protocol.json"
@@ -17,12 +18,7 @@ def test_a_tiny_protocol_pairs_each_claim_per_seed(tmp_path):
     protocol.update(seeds=[0, 1], eval_episodes=3, patterns=["5,0,7,0.1,0.05", "history"])
     for arm in protocol["arms"].values():
         arm.update(episodes=1, envs=8, episode_length=30, window=15)
-    path = tmp_path / "p.json"
-    path.write_text(json.dumps(protocol))
-    proc = subprocess.run([sys.executable, "lab/scripts/seasonal_confirmatory.py", "--protocol", str(path), "--out",
-                           str(tmp_path / "r.json")], cwd=ROOT, capture_output=True, text=True, timeout=280)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    r = json.loads((tmp_path / "r.json").read_text())
+    r = run_protocol("lab/scripts/seasonal_confirmatory.py", protocol, tmp_path)
     assert r["patterns"] == protocol["patterns"] and set(r["references"]) == {"ewma", "holt_winters", "told_z"}
     assert [c["name"] for c in r["claims"]] == [c["name"] for c in protocol["claims"]]
     for c in r["claims"]:
@@ -50,12 +46,7 @@ def test_a_tiny_adapt_protocol_pairs_the_ways_per_model_seed(tmp_path):
     protocol.update(seeds=[0, 1], eval_episodes=3, only=["history"],
                     tiny_models={"episodes": 1, "envs": 8, "episode_length": 30, "window": 15})
     protocol["adapt"]["episodes"] = 1
-    path = tmp_path / "p.json"
-    path.write_text(json.dumps(protocol))
-    proc = subprocess.run([sys.executable, "lab/scripts/seasonal_adapt_confirmatory.py", "--protocol", str(path),
-                           "--out", str(tmp_path / "r.json")], cwd=ROOT, capture_output=True, text=True, timeout=280)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    r = json.loads((tmp_path / "r.json").read_text())
+    r = run_protocol("lab/scripts/seasonal_adapt_confirmatory.py", protocol, tmp_path)
     assert r["targets"] == ["history"] and [s["seed"] for s in r["per_seed"]] == [0, 1]
     for c in r["claims"]:
         assert c["diffs"] == pytest.approx([a - b for a, b in zip(r["pooled"][c["arm"]], r["pooled"][c["reference"]])])

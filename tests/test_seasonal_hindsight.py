@@ -3,6 +3,7 @@ it is scale-free, it trains, resumes and deploys through the agent loader, and i
 import numpy as np
 import pytest
 import torch
+from helpers import write_history
 
 from cogol_ros.envs.inventory import InventoryVec
 from cogol_ros.inventory import rules
@@ -162,12 +163,8 @@ def test_cogol_adapt_and_backtest_a_seasonal_model_on_a_raw_history(tmp_path, ca
     cfg = SeasonalHindsightConfig(episodes=1, envs=8, episode_length=40, window=20)
     model = train(cfg, tmp_path / "run", progress=False)
     rng = np.random.default_rng(2)
-    path = tmp_path / "h.csv"
-    with open(path, "w") as f:
-        f.write("date,sku,quantity\n")
-        for i in range(260):
-            day = dt.date(2025, 1, 1) + dt.timedelta(days=i)
-            f.write(f"{day},a,{rng.poisson(40 * (1.5 + np.sin(i / 20)))}\n")
+    path = write_history(tmp_path / "h.csv", {"a": rng.poisson(40 * (1.5 + np.sin(np.arange(260) / 20)))},
+                         start=dt.date(2025, 1, 1))
     out = tmp_path / "adapted.safetensors"
     assert cli.main(["adapt", str(path), str(model), "--out", str(out), "--episodes", "2",
                      "--until", "2025-06-30"]) == 0

@@ -2,7 +2,6 @@
 the composed agent) as their `backend` parameter, a backend that cannot run the agent file is refused before any
 node starts with one line saying what to give, and `cogol up EXPORT --backend numpy` runs its episode on numpy."""
 import importlib.util
-import json
 import os
 import random
 import re
@@ -12,6 +11,7 @@ import types
 from pathlib import Path
 
 import pytest
+from helpers import lookup_logging_env, lookups_by_script
 
 from cogol_bringup.stack import StackConfig, launch_config, plan, processes
 from cogol_ros.deploy.onnx_export import export
@@ -115,24 +115,6 @@ def test_cogol_up_refuses_numpy_on_a_checkpoint_before_starting_anything(capsys)
     assert e.value.code == 2 and "invalid choice: 'tensorrt'" in capsys.readouterr().err
 
 
-LOOKUP_LOGGER = """import json, os, sys
-
-
-class _LogRuntimes:
-    \"\"\"Logs each process that looks for torch, onnxruntime or the numpy backend (argv at the time), then lets the
-    import go on.\"\"\"
-
-    def find_spec(self, name, path=None, target=None):
-        if name in ("torch", "onnxruntime", "cogol_ros.learn.numpy_policy"):
-            with open(os.environ["RUNTIME_LOOKUP_LOG"], "a") as f:
-                f.write(json.dumps({"argv": sys.argv, "module": name}) + "\\n")
-        return None
-
-
-sys.meta_path.insert(0, _LogRuntimes())
-"""
-
-
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("compose", [False, True], ids=["separate", "agent"])
 def test_cogol_up_backend_numpy_runs_the_episode_on_numpy(folder, tmp_path, compose):
@@ -143,11 +125,7 @@ def test_cogol_up_backend_numpy_runs_the_episode_on_numpy(folder, tmp_path, comp
     from cogol_ros.learn.evaluate import evaluate_policy
     from cogol_ros.learn.numpy_policy import NumpyPolicy
 
-    hook, log = tmp_path / "hook", tmp_path / "lookups.log"
-    hook.mkdir()
-    (hook / "sitecustomize.py").write_text(LOOKUP_LOGGER)
-    env = {**os.environ, "RUNTIME_LOOKUP_LOG": str(log), "PYTHONPATH": os.pathsep.join(
-        filter(None, [str(hook), os.environ.get("PYTHONPATH")]))}
+    env, log = lookup_logging_env(tmp_path, ("torch", "onnxruntime", "cogol_ros.learn.numpy_policy"))
     domain = random.SystemRandom().randint(1, 100)
     proc = subprocess.run([sys.executable, "-m", "cogol_ros.cli", "up", folder, "--backend", "numpy", "--z", "3.0",
                            "--seed", "5", "--episodes", "1", "--domain-id", str(domain),
@@ -161,8 +139,6 @@ def test_cogol_up_backend_numpy_runs_the_episode_on_numpy(folder, tmp_path, comp
     assert safe == 0 and steps == 200
     offline = evaluate_policy(NumpyPolicy.load(folder), "tracking", [[3.0]], episodes=1, seed=5)
     assert ret == pytest.approx(offline["per_z"][0]["mean"], abs=0.006)  # printed to 2 decimals
-    looked = {}
-    for e in (json.loads(line) for line in (log.read_text().splitlines() if log.exists() else [])):
-        looked.setdefault(Path(e["argv"][0]).stem if e["argv"] else "", set()).add(e["module"])
+    looked = lookups_by_script(log)
     nodes = ("agent",) if compose else ("belief_node", "policy_node")
     assert {n: looked.get(n) for n in nodes} == dict.fromkeys(nodes, {"cogol_ros.learn.numpy_policy"}), looked
