@@ -36,7 +36,20 @@ def env_args(a: argparse.Namespace) -> tuple[str | None, dict]:
     return resolve_env(a.env, parse_kv(a.env_arg))
 
 
+SAC_ONLY = ("env_arg", "offline_situations", "steps", "device", "num_envs", "learning_starts", "hidden", "batch_size",
+            "gamma", "kl_weight", "decoder", "reconstruction_steps", "checkpoint_every", "vae_pretrain_steps",
+            "vae_updates_per_episode", "no_tensorboard")
+"""`cogol train` options of the SAC family's trainer, which a hindsight learner does not read."""
+
+
 def cmd_train(a: argparse.Namespace) -> int:
+    from cogol_ros.learners import LEARNERS
+
+    if a.algo in LEARNERS:
+        return train_hindsight_learner(a, LEARNERS[a.algo])
+    if a.settings:
+        raise ValueError(f"--set configures a hindsight learner ({', '.join(LEARNERS)}); {a.algo} takes its own "
+                         "options (cogol train --help)")
     from cogol_ros.learn.sac import SACConfig
     from cogol_ros.learn.trainer import TrainConfig, parse_seeds, train, vae_settings
 
@@ -45,6 +58,7 @@ def cmd_train(a: argparse.Namespace) -> int:
     except ValueError:
         raise ValueError(f"--hidden {a.hidden!r}: expected layer widths like 256,256") from None
     more = {} if a.reconstruction_steps is None else {"reconstruction_steps": a.reconstruction_steps}
+    a.env = a.env or TrainConfig().env
     a.env, env_kwargs = env_args(a)
     vae = vae_settings(a.env, env_kwargs, a.kl_weight, a.decoder, **more)
     if vae:
@@ -71,6 +85,35 @@ def cmd_train(a: argparse.Namespace) -> int:
                   device=a.device)
     for s, path in zip(seeds, paths):
         print(f"policy checkpoint{'' if a.seeds is None else f' (seed {s})'}: {path}")
+    return 0
+
+
+def train_hindsight_learner(a: argparse.Namespace, learner) -> int:
+    """`cogol train --algo <hindsight learner>`: its config from --set (and --seed), one run folder a seed."""
+    from cogol_ros.learn.trainer import parse_seeds
+    from cogol_ros.learners import parse_setting
+
+    defaults = a.parser_defaults
+    given = [name for name in SAC_ONLY if getattr(a, name) != defaults[name]]
+    if given:
+        raise ValueError(f"--{given[0].replace('_', '-')} is an option of the SAC family's trainer; {learner.name} "
+                         f"takes --set NAME=VALUE for its config")
+    if a.env is not None and a.env != learner.env:
+        raise ValueError(f"--env {a.env}: {learner.name} learns on env {learner.env}")
+    settings = dict(parse_setting(s) for s in a.settings)
+    if a.threads is not None:
+        import torch
+
+        if a.threads < 1:
+            raise ValueError(f"--threads must be >= 1, got {a.threads}")
+        torch.set_num_threads(a.threads)
+    seeds = parse_seeds(a.seeds) if a.seeds is not None else [settings.pop("seed", a.seed)]
+    if a.seeds is not None and "seed" in settings:
+        raise ValueError("--set seed=... and --seeds: give the seeds once")
+    configs = [learner.config({**settings, "seed": s}) for s in seeds]  # every config checked before any run
+    for s, cfg in zip(seeds, configs):
+        path = learner.train(cfg, Path(a.out) / f"s{s}" if a.seeds is not None else Path(a.out), progress=not a.quiet)
+        print(f"policy file{'' if a.seeds is None else f' (seed {s})'}: {path}")
     return 0
 
 
@@ -219,11 +262,12 @@ def cmd_report(a: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from cogol_ros.learn.agent_input import ALGORITHMS
     from cogol_ros.envs import ENVS
+    from cogol_ros.learn.agent_input import ALGORITHMS
     from cogol_ros.learn.sac import SACConfig
     from cogol_ros.learn.trainer import TrainConfig
     from cogol_ros.learn.vae import DECODERS
+    from cogol_ros.learners import LEARNERS
 
     envs = sorted(ENVS)
     p = argparse.ArgumentParser(prog="cogol", description=__doc__)
@@ -231,9 +275,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train COGOL or a baseline, writing a self-describing checkpoint")
     d, dsac = TrainConfig(), SACConfig()  # the one source of every default
-    t.add_argument("--env", default=d.env, choices=envs)
-    t.add_argument("--algo", default=d.algo, choices=list(ALGORITHMS),
-                   help="; ".join(f"{a.name}: {a.summary}" for a in ALGORITHMS.values()))
+    t.add_argument("--env", default=None, choices=envs,
+                   help=f"the env to train on (default {d.env}; a hindsight learner's is its own)")
+    t.add_argument("--algo", default=d.algo, choices=list(ALGORITHMS) + list(LEARNERS),
+                   help="; ".join([f"{a.name}: {a.summary}" for a in ALGORITHMS.values()]
+                                  + [f"{l.name} (env {l.env}, --set its config): {l.summary}" for l in LEARNERS.values()]))
     t.add_argument("--offline-situations", default=d.offline_situations,
                    help=".npz or .csv of test-environment situation sequences")
     t.add_argument("--steps", type=int, default=d.total_steps, help="environment steps (the budget)")
@@ -264,12 +310,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--vae-pretrain-steps", type=int, default=d.vae_pretrain_steps,
                    help="VAE updates on the offline sequences before training")
     t.add_argument("--vae-updates-per-episode", type=int, default=d.vae_updates_per_episode)
+    t.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="settings",
+                   help="a hindsight learner's config field (JSON value: --set episodes=2000 --set "
+                        "'family={\"stationary_probability\": 0.5}'); its runs always resume")
     t.add_argument("--out", required=True)
     t.add_argument("--resume", action="store_true",
                    help="continue from the run folders' resume.safetensors if present (a killed run ends as it would have)")
     t.add_argument("--quiet", action="store_true")
     t.add_argument("--no-tensorboard", action="store_true")
     t.set_defaults(func=cmd_train)
+    t.set_defaults(parser_defaults={a.dest: a.default for a in t._actions})
 
     e = sub.add_parser("eval", help="per-z returns of a checkpoint or rule file (inventory: warehouse KPIs)")
     e.add_argument("checkpoint", help="a policy .safetensors, or an inventory rule .json (cogol_ros.inventory.rules)")

@@ -45,7 +45,10 @@ def _sources():
     from cogol_ros.learn.trainer import TrainConfig
 
     # subcommand -> [(dataclass, {option dest: field name where they differ, None: not the field's type})]
-    return {"train": [(TrainConfig, {"steps": "total_steps", "checkpoint_every": "checkpoint_every_episodes"}),
+    # train's --env defaults to None: TrainConfig.env for the SAC family (the command fills it in), or a hindsight
+    # learner's own env
+    return {"train": [(TrainConfig, {"steps": "total_steps", "checkpoint_every": "checkpoint_every_episodes",
+                                     "env": None}),
                       (SACConfig, {})],
             "up": [(StackConfig, {"z": None})],  # --z is text ("3.0,1.5"), parsed by the command
             "situations from-history": [(HistoryConfig, {"sku": "skus"})],

@@ -6,7 +6,8 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LEVEL = {"envs": 0, "theory": 0, "data": 1, "learn": 2, "inventory": 3, "analysis": 4, "deploy": 4, "cli": 5}
+LEVEL = {"config_json": -1, "envs": 0, "theory": 0, "data": 1, "learn": 2, "inventory": 3, "analysis": 4,
+         "deploy": 4, "learners": 4, "cli": 5}
 NODE_PACKAGES = ("sim_node", "policy_node", "node_runtime", "msgs_doc")
 ABOVE_NODES = ("cogol_bringup", "lab")
 FLOOR = {"cogol_ros": 0, "node_runtime": 1, "msgs_doc": 1, "sim_node": 2, "policy_node": 2, "cogol_bringup": 3,
