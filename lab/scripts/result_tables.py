@@ -7,11 +7,13 @@
   the test-pooled profit, the per-seed paired differences of the summary and the aims;
 - lost-sales-learned (section 7.2): per row the cells above the best published online method and the gaps to CBS
   with the true parameters, the rows paired over the instances, and per instance the cold-start profits and the
-  long-run costs.
+  long-run costs;
+- scale-confirmatory (a lab script's protocol): per problem, the shipped files against CBS-true and the KM rule.
 
     python lab/scripts/result_tables.py lab/results/tracking/10-seeds/tracking.json
     python lab/scripts/result_tables.py lab/results/inventory/5-residual-gamma-0.9/inventory.json
     python lab/scripts/result_tables.py lab/results/lost-sales-learned/lyu16-learned/lost-sales-learned.json
+    python lab/scripts/result_tables.py lab/results/lost-sales-scale/scale-confirmatory/result.json
 """
 from __future__ import annotations
 
@@ -153,8 +155,31 @@ def lost_sales_tables(result: dict) -> str:
     return "\n".join(out)
 
 
+def scale_confirmatory_table(result: dict) -> str:
+    """Per problem: each shipped file's profit over CBS-true's at T = 2000 and its two claims (the difference
+    [95% t interval], "holds" after Holm) against 0.99 x CBS-true (T = 2000) and the online KM rule (T = 200)."""
+    claims = {(c["agent"], "KM" in c["kind"], c["problem"]): c for c in result["claims"]}
+
+    def claim(c: dict | None) -> str:
+        if c is None:
+            return "-"
+        return f"{c['mean']:+.2f} [{c['ci95'][0]:+.2f}, {c['ci95'][1]:+.2f}]" + (" **holds**" if c["holds"] else "")
+
+    last = max(result["relative_to_cbs_true"], key=int)
+    rel = result["relative_to_cbs_true"][last]
+    out = [f"| problem | learned / CBS-true, T = {last} | rule / CBS-true | learned - 0.99 x CBS-true | "
+           "rule - 0.99 x CBS-true | learned - KM, T = 200 | rule - KM, T = 200 |", "|---|" + "---|" * 6]
+    for key in rel:
+        out.append(f"| {key} | {rel[key]['learned']:.3f} | {rel[key]['rule']:.3f} | "
+                   + " | ".join(claim(claims.get((a, km, key))) for km in (False, True) for a in ("learned", "rule"))
+                   + " |")
+    return "\n".join(out)
+
+
 def tables_for(result: dict) -> str:
-    """The tables of a result file, by its experiment."""
+    """The tables of a result file, by its experiment (or, for a lab script's result, its protocol)."""
+    if result.get("protocol") == "scale-confirmatory":
+        return scale_confirmatory_table(result)
     kind = result.get("experiment")
     if kind == "inventory":
         return inventory_tables(result)
