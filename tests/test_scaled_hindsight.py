@@ -93,3 +93,24 @@ def test_a_stationary_share_draws_benchmark_like_paths_and_a_share_of_zero_chang
     assert 2.0 <= steady["penalty"].min() and steady["penalty"].max() <= 20.0
     over = steady["demand"].var(1).mean() / steady["demand"].mean(1).mean()
     assert over > 2.0  # negative binomial paths as dispersed as geometric among them
+
+
+def test_the_stationary_paths_span_the_means_and_lead_times_given():
+    import pytest
+
+    n, length = 400, 60
+    default = HistoryFamily(stationary_probability=1.0).sample(n, length, np.random.default_rng(3))
+    spelled = HistoryFamily(stationary_probability=1.0, stationary_means=(4.0, 20.0),
+                            stationary_lead_times=(0, 10)).sample(n, length, np.random.default_rng(3))
+    assert all(np.array_equal(default[k], spelled[k]) for k in default)  # the defaults are the benchmark family's
+    means = default["rate"][:, 0]
+    assert means.min() >= 4.0 and means.max() <= 20.0 and default["lead_time"].max() <= 10
+    wide = HistoryFamily(stationary_probability=1.0, stationary_means=(0.5, 10000.0),
+                         stationary_lead_times=(0, 30)).sample(n, length, np.random.default_rng(3))
+    means = wide["rate"][:, 0]
+    assert means.min() < 1.0 and means.max() > 3000.0 and np.all(wide["rate"] == means[:, None])  # steady
+    assert wide["lead_time"].max() > 20 and wide["lead_time"].min() >= 0
+    with pytest.raises(ValueError, match="stationary_means must be 0 < lo <= hi"):
+        HistoryFamily(stationary_means=(0.0, 5.0))
+    with pytest.raises(ValueError, match="stationary_lead_times must be integers 0 <= lo <= hi <= 30"):
+        HistoryFamily(stationary_lead_times=(0, 31))

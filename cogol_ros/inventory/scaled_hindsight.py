@@ -71,6 +71,20 @@ class HistoryFamily:
     (`lost_sales_problems.ProblemDistribution`'s ranges: stationary, no promotion, mean 4-20, Poisson or negative
     binomial with size 1-25 (1: as dispersed as geometric), L 0-10, p / h 2-20): the region where a steady heavy-tailed
     demand rewards a tight cap, which the broad draws above visit in about 2% of paths."""
+    stationary_means: tuple[float, float] = (4.0, 20.0)
+    """The stationary paths' mean, log-uniform: the benchmark family's by default; a wider range puts the steady
+    demand of fast movers (Poisson at a mean of 500 has a CV of 0.045, which no benchmark-family path has) in too."""
+    stationary_lead_times: tuple[int, int] = (0, 10)
+    """The stationary paths' lead times, uniform (the benchmark family's by default)."""
+
+    def __post_init__(self):
+        lo, hi = self.stationary_means
+        if not 0 < lo <= hi:
+            raise ValueError(f"HistoryFamily.stationary_means must be 0 < lo <= hi, got {self.stationary_means}")
+        lo, hi = self.stationary_lead_times
+        if not (int(lo) == lo and int(hi) == hi and 0 <= lo <= hi <= LEAD_TIME_LIMIT):
+            raise ValueError(f"HistoryFamily.stationary_lead_times must be integers 0 <= lo <= hi <= "
+                             f"{LEAD_TIME_LIMIT}, got {self.stationary_lead_times}")
 
     def to_dict(self) -> dict[str, Any]:
         return to_json(self)
@@ -109,21 +123,23 @@ class HistoryFamily:
         out = {"demand": demand, "rate": rate, "lead_time": lead, "penalty": penalty, "prior": prior}
         if self.stationary_probability > 0:  # drawn after the broad paths: a share of 0 leaves them as they were
             pick = rng.random(n) < self.stationary_probability
-            steady = self._stationary(n, length, rng)
+            steady = self._stationary(n, length, rng, self.stationary_means, self.stationary_lead_times)
             for k in out:
                 out[k] = np.where(pick[:, None] if out[k].ndim == 2 else pick, steady[k], out[k])
         return out
 
     @staticmethod
-    def _stationary(n: int, length: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """n stationary paths of the benchmark family's ranges (`stationary_probability`)."""
-        base = np.exp(rng.uniform(np.log(4.0), np.log(20.0), n))
+    def _stationary(n: int, length: int, rng: np.random.Generator, means: tuple[float, float] = (4.0, 20.0),
+                    leads: tuple[int, int] = (0, 10)) -> dict[str, np.ndarray]:
+        """n stationary paths (`stationary_probability`): the benchmark family's dispersion, p / h and priors, the
+        means and lead times given."""
+        base = np.exp(rng.uniform(np.log(means[0]), np.log(means[1]), n))
         rate = np.repeat(base[:, None], length, axis=1)
         size = np.exp(rng.uniform(0.0, np.log(25.0), n))
         poisson = rng.random(n) < 1.0 / 3.0
         lam = np.where(poisson[:, None], rate, rng.gamma(size[:, None] * np.ones((1, length)), 1.0) * rate / size[:, None])
         prior = np.where(rng.random(n) < 0.5, 12.0, base * np.exp(rng.normal(0.0, 0.7, n)))
-        return {"demand": rng.poisson(lam).astype(np.int64), "rate": rate, "lead_time": rng.integers(0, 11, n),
+        return {"demand": rng.poisson(lam).astype(np.int64), "rate": rate, "lead_time": rng.integers(leads[0], leads[1] + 1, n),
                 "penalty": np.exp(rng.uniform(np.log(2.0), np.log(20.0), n)), "prior": prior}
 
 
