@@ -126,3 +126,17 @@ def run_protocol(script: str, protocol: dict, folder, timeout: float = 280, name
                           cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return json.loads(out.read_text())
+
+
+def refuses_an_uncommitted_copy(script: str, protocol, folder) -> str:
+    """Run lab script `script` on a copy of committed protocol file `protocol` outside git; asserts it fails before
+    writing a result, and returns its stderr (the refusal)."""
+    import sys
+    from pathlib import Path
+
+    copy = Path(folder) / "protocol.json"
+    copy.write_text(Path(protocol).read_text())
+    proc = subprocess.run([sys.executable, script, "--protocol", str(copy)], cwd=Path(__file__).resolve().parents[1],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and not (Path(folder) / "result.json").exists(), proc.stderr[-2000:]
+    return proc.stderr

@@ -1,12 +1,10 @@
 """lab/scripts/adapt_confirmatory.py on a tiny protocol: the adapt-then-backtest path per warehouse, the metric and
 the claims' tests; and the refusal to run a protocol that is not committed as it is."""
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from helpers import run_protocol
+from helpers import refuses_an_uncommitted_copy, run_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = "lab/scripts/adapt_confirmatory.py"
@@ -36,9 +34,5 @@ def test_a_tiny_protocol_adapts_backtests_and_tests_its_claims(tmp_path):
 
 
 def test_an_uncommitted_protocol_is_refused_before_anything_runs(tmp_path):
-    path = tmp_path / "protocol.json"
-    path.write_text((ROOT / "lab/results/lost-sales-scale/adapt-confirmatory/protocol.json").read_text())
-    proc = subprocess.run([sys.executable, SCRIPT, "--protocol", str(path)], cwd=ROOT, capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode != 0 and "commit the protocol as it is" in proc.stderr
-    assert not (tmp_path / "result.json").exists()
+    protocol = ROOT / "lab/results/lost-sales-scale/adapt-confirmatory/protocol.json"
+    assert "commit the protocol as it is" in refuses_an_uncommitted_copy(SCRIPT, protocol, tmp_path)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import run_protocol
+from helpers import refuses_an_uncommitted_copy, run_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/scale-confirmatory/protocol.json"
@@ -59,11 +59,4 @@ def test_an_interrupted_run_goes_on_from_its_finished_problems(tmp_path):
 
 
 def test_the_script_refuses_an_uncommitted_protocol(tmp_path):
-    import subprocess
-    import sys
-
-    copy = tmp_path / "protocol.json"
-    copy.write_text(PROTOCOL.read_text())
-    proc = subprocess.run([sys.executable, "lab/scripts/scale_confirmatory.py", "--protocol", str(copy)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0 and "commit the protocol" in proc.stderr
+    assert "commit the protocol" in refuses_an_uncommitted_copy("lab/scripts/scale_confirmatory.py", PROTOCOL, tmp_path)

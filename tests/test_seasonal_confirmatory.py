@@ -1,12 +1,10 @@
 """lab/scripts/seasonal_confirmatory.py on a tiny protocol: the rules' rows, each arm per seed, the claims' pairing."""
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import run_protocol
+from helpers import refuses_an_uncommitted_copy, run_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOL = ROOT / "lab/results/inventory/seasonal-hindsight-confirmatory/protocol.json"
@@ -33,11 +31,8 @@ def test_a_tiny_protocol_pairs_each_claim_per_seed(tmp_path):
 
 
 def test_the_script_refuses_an_uncommitted_protocol(tmp_path):
-    copy = tmp_path / "protocol.json"
-    copy.write_text(PROTOCOL.read_text())
-    proc = subprocess.run([sys.executable, "lab/scripts/seasonal_confirmatory.py", "--protocol", str(copy)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0 and "commit the protocol" in proc.stderr
+    assert "commit the protocol" in refuses_an_uncommitted_copy("lab/scripts/seasonal_confirmatory.py", PROTOCOL,
+                                                                tmp_path)
 
 
 @pytest.mark.timeout(300)
