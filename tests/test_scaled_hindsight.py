@@ -110,6 +110,13 @@ def test_the_stationary_paths_span_the_means_and_lead_times_given():
     means = wide["rate"][:, 0]
     assert means.min() < 1.0 and means.max() > 3000.0 and np.all(wide["rate"] == means[:, None])  # steady
     assert wide["lead_time"].max() > 20 and wide["lead_time"].min() >= 0
+    mixed = HistoryFamily(stationary_probability=1.0, stationary_means=(0.5, 10000.0), stationary_lead_times=(0, 30),
+                          stationary_wide_share=0.35).sample(n, length, np.random.default_rng(3))
+    means = mixed["rate"][:, 0]
+    benchmark = (means >= 4.0) & (means <= 20.0) & (mixed["lead_time"] <= 10)
+    assert 0.6 < benchmark.mean() < 0.8 and means.max() > 3000.0  # about 65% kept at the benchmark family's ranges
+    with pytest.raises(ValueError, match="stationary_wide_share must be in"):
+        HistoryFamily(stationary_wide_share=1.5)
     with pytest.raises(ValueError, match="stationary_means must be 0 < lo <= hi"):
         HistoryFamily(stationary_means=(0.0, 5.0))
     with pytest.raises(ValueError, match="stationary_lead_times must be integers 0 <= lo <= hi <= 30"):

@@ -76,11 +76,16 @@ class HistoryFamily:
     demand of fast movers (Poisson at a mean of 500 has a CV of 0.045, which no benchmark-family path has) in too."""
     stationary_lead_times: tuple[int, int] = (0, 10)
     """The stationary paths' lead times, uniform (the benchmark family's by default)."""
+    stationary_wide_share: float = 1.0
+    """The share of the stationary paths drawn at `stationary_means` and `stationary_lead_times`; the rest keep the
+    benchmark family's (means 4-20, L 0-10), so a wide range can be added without thinning the benchmark's region."""
 
     def __post_init__(self):
         lo, hi = self.stationary_means
         if not 0 < lo <= hi:
             raise ValueError(f"HistoryFamily.stationary_means must be 0 < lo <= hi, got {self.stationary_means}")
+        if not 0.0 <= self.stationary_wide_share <= 1.0:
+            raise ValueError(f"HistoryFamily.stationary_wide_share must be in [0, 1], got {self.stationary_wide_share}")
         lo, hi = self.stationary_lead_times
         if not (int(lo) == lo and int(hi) == hi and 0 <= lo <= hi <= LEAD_TIME_LIMIT):
             raise ValueError(f"HistoryFamily.stationary_lead_times must be integers 0 <= lo <= hi <= "
@@ -124,6 +129,10 @@ class HistoryFamily:
         if self.stationary_probability > 0:  # drawn after the broad paths: a share of 0 leaves them as they were
             pick = rng.random(n) < self.stationary_probability
             steady = self._stationary(n, length, rng, self.stationary_means, self.stationary_lead_times)
+            if self.stationary_wide_share < 1.0:  # drawn only then: a share of 1 leaves the draws as they were
+                narrow = self._stationary(n, length, rng)
+                wide = rng.random(n) < self.stationary_wide_share
+                steady = {k: np.where(wide[:, None] if v.ndim == 2 else wide, v, narrow[k]) for k, v in steady.items()}
             for k in out:
                 out[k] = np.where(pick[:, None] if out[k].ndim == 2 else pick, steady[k], out[k])
         return out

@@ -13,7 +13,7 @@ cogol situations generate-company --warehouses 4 --skus 250 --days 730 --joins 1
   --out "$tmp/company.csv"
 cogol backtest "$tmp/company.csv" cogol_ros/assets/lost_sales_estimated.json "$tmp/shipped.safetensors" \
   "$tmp/candidate.safetensors" --warehouse-column warehouse --json "$tmp/bt.json"
-python - "$tmp" "$here/result.json" <<'PY'
+python - "$tmp" "${OUT:-$here/result.json}" <<'PY'
 import json, sys
 from pathlib import Path
 
