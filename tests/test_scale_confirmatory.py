@@ -11,6 +11,13 @@ ROOT = Path(__file__).resolve().parents[1]
 PROTOCOL = ROOT / "lab/results/lost-sales-scale/scale-confirmatory/protocol.json"
 
 
+def _read_profits(path) -> dict:
+    import gzip
+
+    with gzip.open(path, "rt") as f:
+        return json.loads(f.read())
+
+
 @pytest.mark.timeout(300)
 def test_a_tiny_protocol_pairs_each_claim_per_trajectory(tmp_path):
     protocol = json.loads(PROTOCOL.read_text())
@@ -18,8 +25,10 @@ def test_a_tiny_protocol_pairs_each_claim_per_trajectory(tmp_path):
     protocol["problems"].update(means=[0.5, 50.0], lead_times=[0, 12])
     r = run_protocol("lab/scripts/scale_confirmatory.py", protocol, tmp_path)
     keys = [f"{f}-m{m:g}-L{L}" for f in ("poisson", "negative_binomial") for m in (0.5, 50.0) for L in (0, 12)]
-    assert list(r["problems"]) == keys
-    for key, prob in r["problems"].items():
+    problems = _read_profits(tmp_path / r["profits"])  # the per-trajectory profits, gzip-compressed beside it
+    assert list(problems) == keys and list(r["cbs_true"]) == keys
+    assert all(r["cbs_true"][k] == problems[k]["cbs_true"] for k in keys)
+    for key, prob in problems.items():
         prof = prob["profit_per_period"]
         assert ("online-km-cbs" in prof) == key.endswith("-L0")  # the KM rule holds a pipeline of <= 10 periods
         assert {"cbs-true", "learned", "rule"} <= set(prof)
@@ -27,7 +36,7 @@ def test_a_tiny_protocol_pairs_each_claim_per_trajectory(tmp_path):
     # 8 problems x 2 agents within 1% of CBS-true, and the 4 with L <= 10 x 2 agents against the KM rule
     assert r["of"] == len(r["claims"]) == 16 + 8 and r["holding"] == sum(c["holds"] for c in r["claims"])
     for c in r["claims"]:
-        prof = r["problems"][c["problem"]]["profit_per_period"]
+        prof = problems[c["problem"]]["profit_per_period"]
         if "KM" in c["kind"]:
             d = np.subtract(prof[c["agent"]]["100"], prof["online-km-cbs"]["100"])
         else:
@@ -53,9 +62,9 @@ def test_an_interrupted_run_goes_on_from_its_finished_problems(tmp_path):
     proc = subprocess.run([sys.executable, "lab/scripts/scale_confirmatory.py", "--protocol", str(path), "--out",
                            str(tmp_path / "r.json")], cwd=ROOT, capture_output=True, text=True, timeout=200)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    r = json.loads((tmp_path / "r.json").read_text())
-    assert r["problems"]["poisson-m5-L0"] == kept["poisson-m5-L0"]  # kept as it was, not run again
-    assert r["problems"]["poisson-m5-L3"]["cbs_true"]["level"] > 0
+    problems = _read_profits(tmp_path / json.loads((tmp_path / "r.json").read_text())["profits"])
+    assert problems["poisson-m5-L0"] == kept["poisson-m5-L0"]  # kept as it was, not run again
+    assert problems["poisson-m5-L3"]["cbs_true"]["level"] > 0
 
 
 def test_the_script_refuses_an_uncommitted_protocol(tmp_path):

@@ -110,7 +110,7 @@ def main(argv=None) -> int:
               "trajectories": a.trajectories, "periods": a.periods,
               "problems": {key: problem(key, a.trajectories, a.periods, a.seed) for key in a.problems}}
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(result, indent=1))
+    Path(a.out).write_text(json.dumps(result, separators=(",", ":")))
     for key, r in result["problems"].items():
         c = r["cbs_true"]
         print(f"{key}: CBS-true S {c['level']} r {c['cap']} profit {c['steady_profit_per_period']:.2f} fill "

@@ -8,11 +8,14 @@ this script and its first run).
 Every policy starts cold on the same demand of each problem (common random numbers). CBS-true is tuned on a separate
 sample of the problem's demand model; the online KM rule runs where its simulator holds the pipeline (L <= 10).
 Finished problems go to `<result>.partial.json` as they end, so an interrupted run goes on where it stopped. The
+result holds the claims and the shares of CBS-true; the per-trajectory profits they come from go beside it as
+`<result>.profits.json.gz` (`read_profits`). The
 script refuses a protocol file that is not committed as it is; `--out` (tests: a tiny protocol) writes elsewhere and
 skips that check.
 """
 from __future__ import annotations
 
+import gzip
 import json
 import time
 from pathlib import Path
@@ -91,6 +94,23 @@ def relative(results: dict, horizon: str) -> dict[str, dict[str, float]]:
                   for name, v in r["profit_per_period"].items()} for key, r in results.items()}
 
 
+def profits_path(out: Path) -> Path:
+    """Where the per-trajectory profits of result `out` go: beside it, gzip-compressed (the tracked results have a
+    budget; the claims and tables need only the summary)."""
+    return out.with_name(out.stem + ".profits.json.gz")
+
+
+def write_profits(path: Path, results: dict) -> None:
+    with gzip.open(path, "wt") as f:
+        f.write(json.dumps(results, separators=(",", ":")))
+
+
+def read_profits(path: str | Path) -> dict:
+    """problem -> {"cbs_true", "profit_per_period": policy -> horizon -> per-trajectory profits}."""
+    with gzip.open(path, "rt") as f:
+        return json.loads(f.read())
+
+
 def main(argv=None) -> int:
     path, protocol, out = open_protocol(__doc__.splitlines()[0], PROTOCOL, argv)
     partial = out.with_name(out.stem + ".partial.json")
@@ -106,9 +126,11 @@ def main(argv=None) -> int:
     claims = claim_tests(claims_of(protocol, results))
     for c in claims:
         del c["diffs"]  # the per-trajectory profits are stored; the differences follow from them
-    result = {"protocol": protocol["protocol"], "problems": results, "claims": claims,
+    result = {"protocol": protocol["protocol"], "claims": claims,
               "relative_to_cbs_true": {t: relative(results, t) for t in map(str, protocol["horizons"])},
-              "holding": sum(c["holds"] for c in claims), "of": len(claims)}
+              "holding": sum(c["holds"] for c in claims), "of": len(claims),
+              "cbs_true": {key: r["cbs_true"] for key, r in results.items()}, "profits": profits_path(out).name}
+    write_profits(profits_path(out), results)
     out.write_text(json.dumps(result, separators=(",", ":")))
     partial.unlink()
     print_claims(claims, "profit per period, difference", "trajectories")

@@ -49,7 +49,7 @@ result = {"protocol": "selection-steady-wide", "sweep": {"share_of_cbs_true": pr
           "company": {"policies": bt["summary"]["policies"], "paired_vs_rule": company},
           "decision": {"a_sweep_better": bool(a), "b_company_holds": bool(b),
                        "ship": "candidate" if a and b else "shipped"}}
-out.write_text(json.dumps(result, indent=1))
+out.write_text(json.dumps(result, separators=(",", ":")))
 print(json.dumps(result["decision"]), json.dumps(sweep), json.dumps(company))
 PY
 rm -rf "$tmp"
