@@ -42,6 +42,22 @@ SAC_ONLY = ("env_arg", "offline_situations", "steps", "device", "num_envs", "lea
 """`cogol train` options of the SAC family's trainer, which a hindsight learner does not read."""
 
 
+def torch_threads(n: int | None) -> None:
+    """`--threads`: torch's intra-op threads for the run (None: torch's default)."""
+    if n is None:
+        return
+    if n < 1:
+        raise ValueError(f"--threads must be >= 1, got {n}")
+    import torch
+
+    torch.set_num_threads(n)
+
+
+def run_dirs(a: argparse.Namespace, seeds: list[int]) -> list[Path]:
+    """The run folders of `cogol train`: --seed alone, one seed in OUT; --seeds, one folder OUT/s<seed> each."""
+    return [Path(a.out) / f"s{s}" for s in seeds] if a.seeds is not None else [Path(a.out)]
+
+
 def cmd_train(a: argparse.Namespace) -> int:
     from cogol_ros.learners import LEARNERS
 
@@ -72,15 +88,9 @@ def cmd_train(a: argparse.Namespace) -> int:
                       learning_starts=min(a.learning_starts, a.steps), checkpoint_every_episodes=a.checkpoint_every,
                       vae_pretrain_steps=a.vae_pretrain_steps, vae_updates_per_episode=a.vae_updates_per_episode,
                       sac=SACConfig(hidden=hidden, batch_size=a.batch_size, gamma=a.gamma), vae=vae)
-    if a.threads is not None:
-        import torch
-
-        if a.threads < 1:
-            raise ValueError(f"--threads must be >= 1, got {a.threads}")
-        torch.set_num_threads(a.threads)
-    # one run of the seeds (--seed alone: one seed in OUT; --seeds: one folder OUT/s<seed> each)
+    torch_threads(a.threads)
     seeds = parse_seeds(a.seeds) if a.seeds is not None else [a.seed]
-    dirs = [Path(a.out) / f"s{s}" for s in seeds] if a.seeds is not None else [Path(a.out)]
+    dirs = run_dirs(a, seeds)
     paths = train(cfg, dirs, seeds, resume=a.resume, progress=not a.quiet, tensorboard=not a.no_tensorboard,
                   device=a.device)
     for s, path in zip(seeds, paths):
@@ -101,18 +111,13 @@ def train_hindsight_learner(a: argparse.Namespace, learner) -> int:
     if a.env is not None and a.env != learner.env:
         raise ValueError(f"--env {a.env}: {learner.name} learns on env {learner.env}")
     settings = dict(parse_setting(s) for s in a.settings)
-    if a.threads is not None:
-        import torch
-
-        if a.threads < 1:
-            raise ValueError(f"--threads must be >= 1, got {a.threads}")
-        torch.set_num_threads(a.threads)
+    torch_threads(a.threads)
     seeds = parse_seeds(a.seeds) if a.seeds is not None else [settings.pop("seed", a.seed)]
     if a.seeds is not None and "seed" in settings:
         raise ValueError("--set seed=... and --seeds: give the seeds once")
     configs = [learner.config({**settings, "seed": s}) for s in seeds]  # every config checked before any run
-    for s, cfg in zip(seeds, configs):
-        path = learner.train(cfg, Path(a.out) / f"s{s}" if a.seeds is not None else Path(a.out), progress=not a.quiet)
+    for s, cfg, out in zip(seeds, configs, run_dirs(a, seeds)):
+        path = learner.train(cfg, out, progress=not a.quiet)
         print(f"policy file{'' if a.seeds is None else f' (seed {s})'}: {path}")
     return 0
 
