@@ -126,8 +126,9 @@ def cmd_eval(a: argparse.Namespace) -> int:
     from cogol_ros.envs import adapter, resolve_asked_env
     from cogol_ros.envs.adapters import load
     from cogol_ros.learn.evaluate import evaluate_policy, format_table, z_rows_for
+    from cogol_ros.learners import load as load_agent
 
-    policy = load_acting(a.checkpoint)
+    policy = load_agent(a.checkpoint)
     env = resolve_asked_env(a.env or policy.meta["env"], policy.meta["env"])  # `--env inventory` of before too
     env_kwargs = policy.meta.get("env_kwargs", {}) if env == policy.meta["env"] else {}
     z_rows = z_rows_for(env, a.z, env_kwargs)
@@ -143,18 +144,6 @@ def cmd_eval(a: argparse.Namespace) -> int:
         Path(a.json).write_text(json.dumps(result, indent=1))
         print(f"wrote {a.json}")
     return 0
-
-
-def load_acting(path: str):
-    """A policy checkpoint (.safetensors), its export (`cogol export`), a classical rule's file (.json,
-    `cogol_ros.inventory.rules`) or a hindsight policy checkpoint (`cogol_ros.inventory.agent_files`)."""
-    from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
-
-    if is_agent_file(path):
-        return load_agent_file(path)
-    from cogol_ros.learn import backends
-
-    return backends.load(path)  # a .safetensors on torch, a `cogol export` folder or .onnx on onnxruntime, else numpy
 
 
 def cmd_situations_generate(a: argparse.Namespace) -> int:

@@ -82,11 +82,13 @@ def parse_setting(text: str) -> tuple[str, Any]:
 
 
 def load(path: str | Path, num_streams: int = 1) -> Any:
-    """The agent of any policy file a learner writes (or a rule file), by the kind it carries."""
+    """The agent of any file the CLI acts with, by its kind: a rule file (.json) or a hindsight policy
+    (`inventory.agent_files`), else a SAC-family policy checkpoint on torch or its export (`cogol export`) on
+    onnxruntime or numpy (`learn.backends.load`)."""
     from cogol_ros.inventory.agent_files import is_agent_file, load_agent_file
 
     if is_agent_file(path):
         return load_agent_file(path, num_streams)
-    from cogol_ros.learn.policy import Policy
+    from cogol_ros.learn import backends
 
-    return Policy.load(path, num_streams)
+    return backends.load(path, num_streams=num_streams)
